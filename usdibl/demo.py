@@ -3,7 +3,9 @@
 A synthetic HDR-video light probe is rendered from the built-in CC0 panorama (a mirror ball
 yawing slowly while the light flickers), then the temporal stage turns it into a time-sampled
 USD dome light; then the synthetic room's translation-stage capture goes through the focal
-volume to extracted area lights, compared with the room's truth. The demo reports where the
+volume to extracted area lights, compared with the room's truth, and (full demo only) through the
+whole spatial stage: room geometry with reprojected HDR textures, the lights and the far field in
+``OUT/spatial/spatial.usda``. The demo reports where the
 layers are and what they hold (``say`` receives each
 line as it is made; the CLI prints them).
 """
@@ -91,4 +93,18 @@ def run_demo(out: Path, quick: bool = False, say=None) -> list[str]:
         err = min(float(np.linalg.norm(light.centre - np.asarray(t["centre"]))) for t in truths)
         emit(f"  {light.describe()}; {err * 1000:.1f} mm from the nearest true light")
     emit(f"  {len(fres.extraction.lights)} light(s) extracted of {len(truths)} in the truth; {fres.wall_seconds:.1f} s")
+    if quick:
+        return lines
+
+    # the whole spatial stage on the same capture: geometry, reprojected radiance textures, far field
+    from .spatial.spatial_stage import SpatialSettings, run_spatial
+
+    sres = run_spatial(room_cap, out / "spatial", SpatialSettings(), command="usdibl demo")
+    stage = Usd.Stage.Open(str(sres.layer))
+    issues = validate_stage(stage)
+    errors = [i for i in issues if i.severity == "Error"]
+    emit(f"USD: {sres.layer} ({sres.summary.split('(', 1)[1].rsplit(';', 1)[0]})")
+    emit(f"  sublayers {', '.join(Path(p).name for p in stage.GetRootLayer().subLayerPaths)}; "
+         f"UsdValidation: {len(errors)} errors; {sres.wall_seconds:.1f} s")
+    emit(f"look at it: usdview {sres.layer}")
     return lines
