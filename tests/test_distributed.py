@@ -151,6 +151,18 @@ def test_dask_focal_volume_equals_single_process(cluster, tmp_path, pano):
     local = distributed_focal_partial(capture, grid, frames_per_task=1, split_every=2)
     np.testing.assert_array_equal(local.sum_rgb, part.sum_rgb)
     np.testing.assert_array_equal(local.lum_m2, part.lum_m2)
+    # slabs in space, all frames in one batch: the one-thread single pass, bit for bit
+    slabs = distributed_focal_partial(capture, grid, scheduler=cluster.scheduler_address, frames_per_task=None,
+                                      slab_voxels=8)
+    assert slabs.stats["slabs"] == 5 and slabs.stats["rays"] == len(s)
+    for f in ("ijk", "count", "sum_rgb", "lum_m2", "log_sum", "log_sumsq"):
+        np.testing.assert_array_equal(getattr(slabs, f), getattr(raw, f), err_msg=f)
+    # slabs x frame batches: merged per slab, then joined; the same as the ray partition's sums
+    both = distributed_focal_partial(capture, grid, scheduler=cluster.scheduler_address, frames_per_task=2,
+                                     slab_voxels=16, split_every=2)
+    assert both.stats["slabs"] == 3 and both.stats["partials"] == 3
+    np.testing.assert_array_equal(both.count, single.count)
+    np.testing.assert_allclose(both.sum_rgb, raw.sum_rgb, rtol=1e-12, atol=1e-12 * np.abs(raw.sum_rgb).max())
 
 
 def test_merge_partials_exact_on_any_partition():
@@ -247,3 +259,124 @@ def test_worker_dying_mid_chunk_reruns_the_chunk(cluster, capture, reference, tm
     for b in ref.results:
         np.testing.assert_array_equal(sh[b.frame], b.sh)
     assert not list((tmp_path / "out" / "chunks").glob(".*"))   # no partial folder left behind
+
+
+# ---------------------------------------------------------------------------------------------
+# the spatial stage on Dask
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory):
+    """The sample room at a small size: 27 lat-long panoramas of 128 x 64."""
+    from usdibl_samples import captures
+
+    p = captures.spatial(tmp_path_factory.mktemp("dask_room") / "room", res=128, supersample=1)
+    return load_capture(p if p.name == "capture.json" else p / "capture.json")
+
+
+def _exr_pixels(folder):
+    from usdibl.capture.frames import read_image
+
+    return {p.relative_to(folder).as_posix(): np.asarray(read_image(p)) for p in sorted(folder.rglob("*.exr"))}
+
+
+def _light_values(layer):
+    from pxr import Usd, UsdLux
+
+    st = Usd.Stage.Open(str(layer))
+    out = {}
+    for prim in st.Traverse():
+        if prim.HasAPI(UsdLux.LightAPI):
+            vals = {a.GetName(): a.Get() for a in prim.GetAttributes()}
+            # asset paths as authored (their resolved paths name the two output folders)
+            out[str(prim.GetPath())] = {k: (v.path if hasattr(v, "resolvedPath") else v) for k, v in vals.items()}
+    return out
+
+
+def test_dask_spatial_stage_equals_single_process(cluster, room, tmp_path):
+    """`spatial --scheduler`: the focal volume built on the workers in slabs; every output equal."""
+    from usdibl.spatial.focal_volume import read_focal_volume_vdb
+    from usdibl.spatial.spatial_stage import SpatialSettings, run_spatial
+
+    settings = SpatialSettings(threads=1)
+    local = run_spatial(room, tmp_path / "local", settings)
+    dask = run_spatial(room, tmp_path / "dask", settings, scheduler=cluster.scheduler_address)
+    a = read_focal_volume_vdb(tmp_path / "local" / "volume.vdb")
+    b = read_focal_volume_vdb(tmp_path / "dask" / "volume.vdb")
+    assert len(a) > 100_000
+    np.testing.assert_array_equal(a.ijk, b.ijk)
+    np.testing.assert_array_equal(a.count, b.count)
+    for f in ("mean", "luminance_variance", "log_luminance_variance"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    assert len(local.lights) == len(dask.lights) == 2
+    assert _light_values(tmp_path / "local" / "lights.usda") == _light_values(tmp_path / "dask" / "lights.usda")
+    pa, pb = _exr_pixels(tmp_path / "local"), _exr_pixels(tmp_path / "dask")
+    assert set(pa) == set(pb) and any(k.startswith("textures/") for k in pa) and "textures/farfield.exr" in pa
+    for k in pa:
+        np.testing.assert_array_equal(pa[k], pb[k], err_msg=k)
+    built = json.loads((tmp_path / "dask" / "report.json").read_text())
+    assert built["decisions"]["focal"]["volume_built"].startswith("on Dask: ")
+    assert json.loads((tmp_path / "local" / "report.json").read_text())["decisions"]["focal"]["volume_built"] == \
+        "in this process"
+
+
+def _arm_kill_focal_once(marker: str) -> int:
+    """On a worker: the next focal-volume task that starts kills its worker process (once)."""
+    import usdibl.spatial.focal_volume as fv
+
+    original = getattr(fv, "_usdibl_test_original", fv.build_focal_partial)
+    fv._usdibl_test_original = original
+
+    def dying(*args, **kwargs):
+        try:
+            fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            return original(*args, **kwargs)
+        os.write(fd, str(os.getpid()).encode())
+        os.close(fd)
+        os._exit(1)
+
+    fv.build_focal_partial = dying
+    return os.getpid()
+
+
+def _disarm_focal() -> None:
+    import usdibl.spatial.focal_volume as fv
+
+    if hasattr(fv, "_usdibl_test_original"):
+        fv.build_focal_partial = fv._usdibl_test_original
+
+
+def test_worker_dying_in_a_focal_task_reruns_it(cluster, room, tmp_path):
+    import cloudpickle
+
+    from usdibl.spatial.focal_stage import FocalSettings, run_focal
+    from usdibl.spatial.focal_volume import read_focal_volume_vdb
+
+    marker = tmp_path / "killed.pid"
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    with distributed.Client(cluster.scheduler_address, set_as_default=False) as client:
+        before = set(client.run(_arm_kill_focal_once, str(marker)).values())
+        try:
+            res = run_focal(room, tmp_path / "dask", FocalSettings(threads=1), scheduler=client, slab_voxels=16)
+        finally:
+            client.run(_disarm_focal)
+        after = set(client.run(os.getpid).values())
+    cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    killed = int(marker.read_text())
+    assert killed in before and killed not in after
+    ref = run_focal(room, tmp_path / "local", FocalSettings(threads=1))
+    a, b = (read_focal_volume_vdb(r.volume_vdb) for r in (ref, res))
+    np.testing.assert_array_equal(a.count, b.count)
+    np.testing.assert_array_equal(a.mean, b.mean)
+    assert [x.describe() for x in ref.extraction.lights] == [x.describe() for x in res.extraction.lights]
+
+
+@pytest.mark.parametrize("command", ["spatial", "focal"])
+def test_cli_spatial_unreachable_scheduler_one_line_exit_2(room, tmp_path, command):
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, "-m", "usdibl.cli", command, str(room.path), "-o", str(tmp_path / "o"),
+                        "--scheduler", "tcp://127.0.0.1:9"], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"usdibl {command}: error: cannot reach the Dask scheduler")
+    assert time.perf_counter() - t0 < 30.0 and not (tmp_path / "o").exists()

@@ -71,6 +71,7 @@ def focal_accumulate(
     threads: int = 1,
     log_floor: float = 1e-08,
     max_bytes: int = 0,
+    x_range: tuple[int, int] = (0, -1),
 ) -> dict[str, Any]:
     """Trace every ray through the grid by exact 3D DDA and accumulate per-voxel statistics.
 
@@ -87,6 +88,11 @@ def focal_accumulate(
     ``max_bytes`` > 0 refuses, before tracing, a run whose estimated memory (touched bricks x
     32 KiB per thread, brick tables, output) exceeds it, and aborts one that runs over it:
     :class:`FocalMemoryError`.
+
+    ``x_range = (i0, i1)`` keeps only the voxels with i0 <= i < i1 (i1 < 0: to the end): one
+    slab of a spatially partitioned build. Rays are traversed through the whole grid either
+    way, so a slab's voxels get exactly the updates, in the same order, as in a whole-grid
+    run; ray counters are those of the whole traversal, ``voxel_updates`` those of the slab.
 
     Returns ``{"ijk": (M, 3) int32, "count": (M,) uint64, "sum_rgb": (M, 3) float64,
     "lum_m2": (M,) float64 (sum of squared deviations of Rec.709 luminance from its mean),

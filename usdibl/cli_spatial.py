@@ -98,6 +98,16 @@ def _share(text: str) -> float:
 
 
 # ---------------------------------------------------------------------------------------------
+def add_scheduler_arguments(p: argparse.ArgumentParser) -> None:
+    """``--scheduler`` and ``--frames-per-task`` of the stages that build a focal volume."""
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="build the focal volume on a Dask scheduler's workers as a reduction of partial volumes "
+                        "(the capture on storage the workers see at the same paths); default in this process")
+    p.add_argument("--frames-per-task", type=_positive_int, default=None, metavar="N",
+                   help="probe frames per focal-volume task with --scheduler; default about a million rays per "
+                        "task (set by the capture, not the cluster: results do not depend on the workers)")
+
+
 def _cmd_focal(args: argparse.Namespace) -> int:
     from .capture.manifest import load_capture
     from .spatial.focal_stage import FocalSettings, run_focal
@@ -114,7 +124,8 @@ def _cmd_focal(args: argparse.Namespace) -> int:
                              max_distance=args.max_distance, footprint_distance=args.footprint_distance,
                              stride=args.stride, threads=args.threads, lights=LightSettings(**light_kw))
     capture = load_capture(args.capture)
-    result = run_focal(capture, args.output, settings, command=" ".join(["usdibl"] + sys.argv[1:]))
+    result = run_focal(capture, args.output, settings, command=" ".join(["usdibl"] + sys.argv[1:]),
+                       scheduler=args.scheduler, frames_per_task=args.frames_per_task)
     print(result.summary)
     return 0
 
@@ -275,6 +286,7 @@ def add_parsers(sub) -> None:
                    help="a user seed in world space (repeatable; --seed=-1.2,2.9,-0.6 for a leading minus); "
                         "replaces the automatic seeds")
     p.add_argument("--threads", type=_positive_int, default=None, help="worker threads; default all CPUs")
+    add_scheduler_arguments(p)
     p.set_defaults(func=_cmd_focal)
 
     p = sub.add_parser("focal-surface", help="sample a focal volume on a plane (or sweep planes for a depth map)",

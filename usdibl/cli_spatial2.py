@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .cli_spatial import _positive_float, _positive_int
+from .cli_spatial import _positive_float, _positive_int, add_scheduler_arguments
 from .errors import UsdiblError
 
 __all__ = ["add_parsers", "main"]
@@ -32,7 +32,8 @@ def _cmd_spatial(args: argparse.Namespace) -> int:
                                threads=args.threads)
     capture = load_capture(args.capture)
     result = run_spatial(capture, args.output, settings, from_stage=args.from_stage,
-                         command=" ".join(["usdibl"] + list(sys.argv[1:])))
+                         command=" ".join(["usdibl"] + list(sys.argv[1:])), scheduler=args.scheduler,
+                         frames_per_task=args.frames_per_task)
     print(result.summary)
     return 0
 
@@ -73,6 +74,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--far-field-width", type=int, default=256, metavar="W",
                    help="far-field dome width (height W/2); default 256")
     p.add_argument("--threads", type=_positive_int, default=None, help="worker threads; default all CPUs")
+    add_scheduler_arguments(p)
     p.set_defaults(func=_cmd_spatial)
 
 

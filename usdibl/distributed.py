@@ -31,6 +31,7 @@ import shutil
 import tempfile
 import time
 import uuid
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Sequence
@@ -45,7 +46,7 @@ from .temporal.filter import window_weights
 from .temporal.run import TemporalPlan, plan_outputs
 from .temporal.pipeline import STAGES, FrameResult, TemporalSettings, frame_rotations
 
-__all__ = ["SchedulerError", "CONNECT_TIMEOUT_S", "connect", "run_temporal_scaled", "distributed_focal_partial",
+__all__ = ["SchedulerError", "CONNECT_TIMEOUT_S", "connect", "scheduler_client", "run_temporal_scaled", "distributed_focal_partial",
            "distributed_focal_volume", "time_code"]
 
 log = logging.getLogger(__name__)
@@ -97,6 +98,24 @@ def connect(address: str, timeout: float = CONNECT_TIMEOUT_S):
     log.info("connected to %s in %.2f s: %d workers, %d threads", addr, time.perf_counter() - t0,
              len(client.nthreads()), sum(client.nthreads().values()))
     return client
+
+
+@contextmanager
+def scheduler_client(scheduler: Any) -> Iterator[Any]:
+    """A connected ``distributed.Client`` for ``scheduler`` (None stays None), closed on exit.
+
+    Stages call this first, so an unreachable scheduler fails within
+    :data:`CONNECT_TIMEOUT_S` before any work is done; a Client passed in is used as it is and
+    left open.
+    """
+    if scheduler is None or not isinstance(scheduler, str):
+        yield scheduler
+        return
+    client = connect(scheduler)
+    try:
+        yield client
+    finally:
+        client.close()
 
 
 class _LocalRunner:
@@ -190,10 +209,10 @@ def _runner(scheduler: str | None, workers: int):
     return _DaskRunner(connect(scheduler), own=True)
 
 
-def _native_threads(settings: TemporalSettings, threads_by_host: Mapping[str, int] | None) -> TemporalSettings:
-    """On a Dask worker: native threads = the host's cores shared among the host's worker threads."""
-    if settings.threads or threads_by_host is None:
-        return settings
+def _threads_here(threads_by_host: Mapping[str, int] | None) -> int:
+    """On a Dask worker: the host's cores shared among the host's worker threads (else 1)."""
+    if threads_by_host is None:
+        return 1
     from distributed import get_worker
     from distributed.comm import get_address_host
 
@@ -201,7 +220,14 @@ def _native_threads(settings: TemporalSettings, threads_by_host: Mapping[str, in
         slots = threads_by_host.get(get_address_host(get_worker().address), 1)
     except ValueError:  # not on a worker
         slots = 1
-    return replace(settings, threads=max(1, (os.cpu_count() or 1) // max(1, slots)))
+    return max(1, (os.cpu_count() or 1) // max(1, slots))
+
+
+def _native_threads(settings: TemporalSettings, threads_by_host: Mapping[str, int] | None) -> TemporalSettings:
+    """On a Dask worker: native threads = the host's cores shared among the host's worker threads."""
+    if settings.threads or threads_by_host is None:
+        return settings
+    return replace(settings, threads=_threads_here(threads_by_host))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -585,14 +611,18 @@ def _run_clips(capture: Capture, out: Path, plan: _Plan, runner, frames: str | N
 # ---------------------------------------------------------------------------------------------
 # the focal volume as a reduction
 
-def _focal_task(capture: Capture, frames: list[int], grid, sample_kwargs: Mapping[str, Any], threads: int,
-                log_floor: float):
-    """Radiance samples of a few frames -> a partial volume (on a worker)."""
+def _focal_task(capture: Capture, frames: list[int], grid, sample_kwargs: Mapping[str, Any], threads: int | None,
+                log_floor: float, threads_by_host: Mapping[str, int] | None = None,
+                x_range: tuple[int, int] | None = None):
+    """Radiance samples of a few frames -> a partial volume of one slab (on a worker)."""
     from .spatial.focal_volume import build_focal_partial
     from .spatial.radiance_samples import radiance_samples
 
+    if threads is None and threads_by_host is not None:  # on a worker: share the host's cores
+        threads = _threads_here(threads_by_host)
     s = radiance_samples(capture, frames=frames, **sample_kwargs)
-    return build_focal_partial(s.origins, s.dirs, s.radiance, grid, threads=threads, log_floor=log_floor)
+    return build_focal_partial(s.origins, s.dirs, s.radiance, grid, threads=threads, log_floor=log_floor,
+                               x_range=x_range)
 
 
 def _merge_task(parts: list):
@@ -601,30 +631,52 @@ def _merge_task(parts: list):
     return merge_focal_partials(parts)
 
 
+def _concat_task(parts: list):
+    from .spatial.focal_volume import concatenate_focal_slabs
+
+    return concatenate_focal_slabs(parts)
+
+
 def _groups(items: Sequence, size: int) -> Iterator[list]:
     for i in range(0, len(items), size):
         yield list(items[i:i + size])
 
 
 def distributed_focal_partial(capture: Capture, grid, *, scheduler: Any = None, frames: Sequence[int] | None = None,
-                              frames_per_task: int = 1, split_every: int = 8, threads: int = 1,
-                              log_floor: float = 1e-8, **sample_kwargs: Any):
-    """The focal volume's raw sums over a capture's probe frames, built as a reduction.
+                              frames_per_task: int | None = 1, slab_voxels: int | None = None, split_every: int = 8,
+                              threads: int | None = 1, log_floor: float = 1e-8, **sample_kwargs: Any):
+    """The focal volume's raw sums over a capture's probe frames, built as tasks.
+
+    The work is cut two ways, both fixed by the arguments (never by the cluster), so the result
+    does not depend on how many workers run it or which ran what:
+
+    * in space: slabs of ``slab_voxels`` voxel columns along x (:func:`~usdibl.spatial.
+      focal_volume.slab_ranges`). Each slab's task traces every ray of its frames through the
+      whole grid but keeps only its slab, so a slab's memory is its own voxels and slabs join
+      by concatenation: with one frame batch, the sums are bit for bit those of one process
+      with the same native threads (``threads=1``: of ``build_focal_partial(..., threads=1)``);
+    * in rays: batches of ``frames_per_task`` frames; a slab's batches merge in a fixed tree
+      (``split_every`` per merge task; Chan's update for the luminance M2): counts exact, sums
+      to float64 rounding.
 
     Parameters
     ----------
     capture : Capture
     grid : GridSpec
     scheduler : str or distributed.Client, optional
-        ``tcp://HOST:PORT`` (or a client); None: in this process.
+        ``tcp://HOST:PORT`` (or a client); None: in this process, task by task.
     frames : sequence of int, optional
         Positions in ``capture.probe.frames``; default all.
-    frames_per_task : int
-        Frames whose radiance samples one task traces (its partial volume).
+    frames_per_task : int, optional
+        Frames whose radiance samples one task traces; None: all in one batch.
+    slab_voxels : int, optional
+        Slab width in voxels (rounded up to 8-voxel bricks); None: the whole grid, one slab.
     split_every : int
-        Partials merged per reduction task (a fixed tree: deterministic).
-    threads : int
-        Native threads per task.
+        Partials merged per reduction task.
+    threads : int, optional
+        Native threads per task; None: the worker host's cores shared among its Dask threads
+        (all cores without a scheduler). Fixed ``threads`` keep results independent of the
+        cluster.
     log_floor : float
     **sample_kwargs
         Passed to :func:`usdibl.spatial.radiance_samples.radiance_samples` (``stride``,
@@ -633,36 +685,58 @@ def distributed_focal_partial(capture: Capture, grid, *, scheduler: Any = None, 
     Returns
     -------
     usdibl.spatial.focal_volume.FocalPartial
-        ``.volume()`` is the FocalVolume: counts equal to one pass over all the samples, sums
-        to float64 rounding.
+        ``.volume()`` is the FocalVolume. ``stats``: ``partials`` (frame batches), ``slabs``.
+
+    Notes
+    -----
+    What crosses the wire: the capture (paths and poses), the grid, the frame indices and the
+    slab; workers read the frames themselves. Results coming back are the slabs' sparse sums.
+    A ray partition makes every batch a whole-grid partial when the panoramas see the whole
+    room (each 256 x 128 panorama of the sample room touches 60 % of its grid), so slabs are
+    the cut that scales with the grid, batches the one that scales with the number of frames.
     """
-    if frames_per_task < 1 or split_every < 2:
+    from .spatial.focal_volume import slab_ranges
+
+    if (frames_per_task is not None and frames_per_task < 1) or split_every < 2:
         raise UsdiblError(f"frames_per_task must be >= 1 and split_every >= 2, got {frames_per_task}, {split_every}")
     indices = list(range(len(capture.probe.frames))) if frames is None else [int(i) for i in frames]
     if not indices:
         raise UsdiblError("distributed_focal_partial: no frames")
-    batches = list(_groups(indices, frames_per_task))
+    batches = list(_groups(indices, frames_per_task or len(indices)))
+    slabs = [None] if slab_voxels is None else slab_ranges(grid, slab_voxels)
+    kw = dict(sample_kwargs)
     if scheduler is None:
-        parts = [_focal_task(capture, b, grid, sample_kwargs, threads, log_floor) for b in batches]
-        while len(parts) > 1:
-            parts = [_merge_task(g) for g in _groups(parts, split_every)]
-        return parts[0]
+        done = []
+        for xr in slabs:
+            parts = [_focal_task(capture, b, grid, kw, threads, log_floor, None, xr) for b in batches]
+            while len(parts) > 1:
+                parts = [_merge_task(g) for g in _groups(parts, split_every)]
+            done.append(parts[0])
+        return done[0] if slab_voxels is None else _concat_task(done)
     runner = _runner(scheduler, 1)
     try:
         client = runner.client
-        cap = runner.put(capture)
-        level = [client.submit(_focal_task, cap, b, grid, dict(sample_kwargs), threads, log_floor,
-                               key=f"usdibl-focal-{i:05d}-{runner.token}", pure=False, retries=RETRIES)
-                 for i, b in enumerate(batches)]
-        depth = 0
-        while len(level) > 1:
-            depth += 1
-            level = [client.submit(_merge_task, g, key=f"usdibl-focal-merge{depth}-{i:05d}-{runner.token}",
-                                   pure=False, retries=RETRIES) for i, g in enumerate(_groups(level, split_every))]
+        tok = runner.token
+        heads = []
+        for si, xr in enumerate(slabs):
+            # the capture travels with each task (paths and poses: small); scattering it would tie
+            # the tasks to the workers holding the copy, and a worker's death would lose it
+            level = [client.submit(_focal_task, capture, b, grid, kw, threads, log_floor, runner.threads_by_host, xr,
+                                   key=f"usdibl-focal-s{si:03d}-{i:05d}-{tok}", pure=False, retries=RETRIES)
+                     for i, b in enumerate(batches)]
+            depth = 0
+            while len(level) > 1:
+                depth += 1
+                level = [client.submit(_merge_task, g, key=f"usdibl-focal-s{si:03d}-merge{depth}-{i:05d}-{tok}",
+                                       pure=False, retries=RETRIES) for i, g in enumerate(_groups(level, split_every))]
+            heads.append(level[0])
         from distributed import KilledWorker
 
         try:
-            return level[0].result()
+            if slab_voxels is None:
+                return heads[0].result()
+            # gathered here and joined in this process: each slab comes back once
+            return _concat_task(client.gather(heads))
         except KilledWorker as exc:
             raise SchedulerError(f"a focal-volume task kept killing its workers; giving up ({exc})") from None
     finally:

@@ -146,8 +146,15 @@ Grid make_grid(const std::array<double, 3>& bmin, double h, const std::array<int
 // ---------------------------------------------------------------------------------------------
 // Exact traversal. Returns 0 miss, 1 hit, 2 degenerate (no usable direction component).
 // visit(cx, cy, cz) is called once per positive-length interval, in order along the ray.
+//
+// xclip (optional) = {i0, i1}: visit only the part of the ray inside the slab i0 <= x < i1.
+// The traversal's state at time t is a pure function of t (per axis, the index whose lower
+// plane, by the same t_of expression, was crossed last; tied planes cross together), so
+// starting at the slab's entry time and stopping at its exit visits exactly the voxels, in
+// the same order, that a whole-grid traversal visits inside the slab.
 template <class Visit>
-inline int traverse(const double g[3], const double e[3], const double hi[3], Visit&& visit) {
+inline int traverse(const double g[3], const double e[3], const double hi[3], Visit&& visit,
+                    const int64_t* xclip = nullptr) {
     double inv[3];
     bool par[3];
     double t0 = 0.0, t1 = kInf;
@@ -176,6 +183,18 @@ inline int traverse(const double g[3], const double e[3], const double hi[3], Vi
         }
     }
     if (!(t0 < t1)) return 0;
+    if (xclip) {
+        const double lo = static_cast<double>(xclip[0]), hi_x = static_cast<double>(xclip[1]);
+        if (par[0]) {
+            const double fx = std::floor(g[0]);
+            if (!(fx >= lo && fx < hi_x)) return 1;  // crosses the grid, not the slab
+        } else {
+            const double ta = (lo - g[0]) * inv[0], tb = (hi_x - g[0]) * inv[0];  // = t_of(i0), t_of(i1)
+            t0 = std::max(t0, e[0] > 0.0 ? ta : tb);
+            t1 = std::min(t1, e[0] > 0.0 ? tb : ta);
+            if (!(t0 < t1)) return 1;
+        }
+    }
 
     int64_t c[3], step[3], plane_off[3];
     double tn[3];
@@ -498,8 +517,16 @@ nb::ndarray<nb::numpy, T> owned(T* p, std::initializer_list<size_t> shape) {
 nb::dict focal_accumulate(const AnyRays& origins, const AnyRays& dirs, const Radiance& radiance,
                           std::array<double, 3> bounds_min, double voxel_size,
                           std::array<int64_t, 3> dims, int threads, double log_floor,
-                          uint64_t max_bytes) {
+                          uint64_t max_bytes, std::array<int64_t, 2> x_range) {
     const Grid g = make_grid(bounds_min, voxel_size, dims);
+    // Only voxels with x_range[0] <= i < x_range[1] accumulate (a slab of the grid for one task
+    // of a spatially partitioned build); every ray is still traversed from its entry into the
+    // whole grid, so the voxels a ray visits, and their order, do not depend on the slab.
+    const int64_t x_lo = std::max<int64_t>(0, x_range[0]);
+    const int64_t x_hi = x_range[1] < 0 ? g.n[0] : std::min<int64_t>(g.n[0], x_range[1]);
+    if (x_lo >= x_hi) throw std::invalid_argument("x_range must hold at least one voxel column of the grid");
+    const int64_t xclip_v[2] = {x_lo, x_hi};
+    const int64_t* clip = (x_lo == 0 && x_hi == g.n[0]) ? nullptr : xclip_v;
     RayInput in = make_input(origins, dirs);
     if (static_cast<int64_t>(radiance.shape(0)) != in.n)
         throw std::invalid_argument("radiance must be (N, 3) float32 with one row per ray");
@@ -601,6 +628,10 @@ nb::dict focal_accumulate(const AnyRays& origins, const AnyRays& dirs, const Rad
                                 ++S.anomalies;
                                 return;
                             }
+                            if ((x < x_lo) | (x >= x_hi)) {  // the slab clip of traverse() failed
+                                ++S.anomalies;
+                                return;
+                            }
                             const int64_t b = ((x >> 3) * g.nb[1] + (y >> 3)) * g.nb[2] + (z >> 3);
                             Cell* br = A.brick(b);
                             if (!br) {
@@ -612,7 +643,7 @@ nb::dict focal_accumulate(const AnyRays& origins, const AnyRays& dirs, const Rad
                             if (head - tail == kDepth) update(ring[tail++ & (kDepth - 1)]);
                             ring[head++ & (kDepth - 1)] = Pending{cell, slot};
                             ++updates;
-                        });
+                        }, clip);
                         if (failed) {
                             drain();
                             S.aborted = true;
@@ -933,6 +964,7 @@ void register_focal(nb::module_& m) {
     m.attr("FOCAL_BRICK_EDGE") = int64_t(kBrickEdge);
     m.def("focal_accumulate", &focal_accumulate, "origins"_a, "dirs"_a, "radiance"_a, "bounds_min"_a,
           "voxel_size"_a, "dims"_a, "threads"_a = 1, "log_floor"_a = 1e-8, "max_bytes"_a = uint64_t(0),
+          "x_range"_a = std::array<int64_t, 2>{0, -1},
           "Trace every ray through the grid (exact 3D DDA) and return the touched voxels' sparse "
           "statistics in lexicographic (i, j, k) order. See usdibl/_native.pyi.");
     m.def("focal_memory_estimate", &focal_memory_estimate, "origins"_a, "dirs"_a, "bounds_min"_a,

@@ -513,3 +513,79 @@ def test_read_rejects_non_vdb(tmp_path):
         read_focal_volume_vdb(p)
     with pytest.raises(VolumeError):
         read_focal_volume_vdb(tmp_path / "missing.vdb")
+
+
+# ---------------------------------------------------------------------------------------------
+# slabs: the spatial partition of a distributed build
+
+SLAB_FIELDS = ("ijk", "count", "sum_rgb", "lum_m2", "log_sum", "log_sumsq")
+
+
+def _slab_rays(rng, grid, n, lattice):
+    if lattice:  # origins on voxel corners, edges and face centres, directions that tie on planes
+        o = np.asarray(grid.bounds_min) + (rng.integers(-2, np.max(grid.dims) + 3, (n, 3)) +
+                                           rng.choice([0.0, 0.5], (n, 3))) * grid.voxel_size
+        d = np.concatenate([AXES, DIAGONALS])[rng.integers(0, len(AXES) + len(DIAGONALS), n)]
+    else:
+        lo, hi = np.asarray(grid.bounds_min), np.asarray(grid.bounds_max)
+        o = rng.uniform(lo - 0.3 * (hi - lo), hi + 0.3 * (hi - lo), (n, 3))
+        d = unit(rng.normal(size=(n, 3)))
+    return o, d, rng.uniform(0.0, 4.0, (n, 3)).astype(np.float32)
+
+
+@settings(max_examples=30, deadline=None, derandomize=True, database=None)
+@given(dims=st.tuples(st.integers(1, 40), st.integers(1, 9), st.integers(1, 9)), slab=st.integers(1, 24),
+       seed=st.integers(0, 2**31), lattice=st.booleans(), threads=st.sampled_from([1, 2]))
+def test_property_slabs_concatenate_to_the_whole_grid_bit_for_bit(dims, slab, seed, lattice, threads):
+    """Each slab traverses only its part of every ray; joined, the slabs are the whole-grid run's bits."""
+    from usdibl.spatial.focal_volume import build_focal_partial, concatenate_focal_slabs, slab_ranges
+
+    rng = np.random.default_rng(seed)
+    grid = GridSpec(tuple(rng.integers(-3, 3, 3) * 0.25), 0.25 if lattice else 0.173, dims)
+    o, d, r = _slab_rays(rng, grid, 400, lattice)
+    whole = build_focal_partial(o, d, r, grid, threads=threads)
+    ranges = slab_ranges(grid, slab)
+    assert ranges[0][0] == 0 and ranges[-1][1] == dims[0] and all(b - a <= -(-slab // 8) * 8 for a, b in ranges)
+    parts = [build_focal_partial(o, d, r, grid, threads=threads, x_range=xr) for xr in ranges]
+    assert all(p.stats["anomalies"] == 0 for p in parts)
+    joined = concatenate_focal_slabs(parts[::-1])  # any order in
+    for f in SLAB_FIELDS:
+        np.testing.assert_array_equal(getattr(joined, f), getattr(whole, f), err_msg=f)
+    assert joined.stats["voxel_updates"] == whole.stats["voxel_updates"]
+    assert joined.stats["rays_traced"] == whole.stats["rays_traced"] and joined.stats["slabs"] == len(ranges)
+
+
+def test_slab_of_one_column_equals_the_brute_force():
+    """A one-voxel-wide slab in the middle: exactly the brute force's voxels of that column."""
+    from usdibl.spatial.focal_volume import build_focal_partial
+
+    rng = np.random.default_rng(11)
+    grid = GridSpec((0.0, 0.0, 0.0), 1.0, (7, 5, 6))
+    o, d = lattice_rays(rng, 3000, grid.dims, np.concatenate([AXES, DIAGONALS]))
+    r = rng.uniform(0.1, 2.0, (o.shape[0], 3)).astype(np.float32)
+    ref_ijk, ref_count = reference_counts(o, d, grid)
+    col = ref_ijk[:, 0] == 3
+    p = build_focal_partial(o, d, r, grid, threads=1, x_range=(3, 4))
+    np.testing.assert_array_equal(p.ijk, ref_ijk[col])
+    np.testing.assert_array_equal(p.count.astype(np.int64), ref_count[col])
+    assert p.stats["voxel_updates"] == int(ref_count[col].sum()) and p.stats["x_range"] == [3, 4]
+
+
+def test_slab_joining_rejects_gaps_overlaps_and_other_rays():
+    from usdibl.spatial.focal_volume import build_focal_partial, concatenate_focal_slabs
+
+    rng = np.random.default_rng(2)
+    grid = GridSpec((-1.0, -1.0, -1.0), 0.125, (24, 8, 8))
+    o, d, r = _slab_rays(rng, grid, 500, False)
+    a = build_focal_partial(o, d, r, grid, threads=1, x_range=(0, 8))
+    b = build_focal_partial(o, d, r, grid, threads=1, x_range=(8, 16))
+    c = build_focal_partial(o, d, r, grid, threads=1, x_range=(16, 24))
+    with pytest.raises(VolumeError, match="does not start at x = 8"):
+        concatenate_focal_slabs([a, c])
+    with pytest.raises(VolumeError, match="end at x = 16"):
+        concatenate_focal_slabs([a, b])
+    other = build_focal_partial(o[:400], d[:400], r[:400], grid, threads=1, x_range=(16, 24))
+    with pytest.raises(VolumeError, match="different rays"):
+        concatenate_focal_slabs([a, b, other])
+    with pytest.raises(VolumeError, match="x_range"):
+        build_focal_partial(o, d, r, grid, threads=1, x_range=(5, 30))

@@ -143,6 +143,13 @@ class FocalSettings:
         return out
 
 
+#: Most rays one focal-volume task on a Dask cluster traces (``frames_per_task`` default: all
+#: frames in one batch up to this many rays; a task holds about 40 bytes per ray).
+RAYS_PER_TASK = 1 << 24
+#: Slab width (voxel columns along x) of a focal-volume task on a Dask cluster.
+SLAB_VOXELS = 32
+
+
 @dataclass(frozen=True)
 class GridPlan:
     """The grid :func:`plan_grid` chose and why."""
@@ -165,6 +172,7 @@ class FocalResult:
     timings: Mapping[str, float]
     wall_seconds: float
     summary: str
+    volume_built: str = "in this process"
 
 
 def panorama_width(capture: Capture) -> float:
@@ -302,7 +310,8 @@ def _write_volume_layer(path: Path, volume: FocalVolume, stride: int, prov: Prov
 
 
 def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSettings = FocalSettings(), *,
-              command: str = "usdibl focal") -> FocalResult:
+              command: str = "usdibl focal", scheduler: Any = None,
+              frames_per_task: int | None = None, slab_voxels: int | None = None) -> FocalResult:
     """Run the focal stage and write OUT/volume.vdb, volume.usda, lights.usda and lights/*.exr.
 
     Parameters
@@ -313,6 +322,17 @@ def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSetti
     settings : FocalSettings
     command : str
         Recorded in the layers' provenance.
+    scheduler : str or distributed.Client, optional
+        ``tcp://HOST:PORT`` of a dask.distributed scheduler: the volume is built there
+        (:func:`usdibl.distributed.distributed_focal_partial`) in slabs of ``slab_voxels``
+        voxel columns along x (default :data:`SLAB_VOXELS`), each task tracing the rays of
+        ``frames_per_task`` frames that the workers read from the capture's paths. The grid
+        plan and the light extraction stay here. With one frame batch (the default up to
+        :data:`RAYS_PER_TASK` rays) and one native thread per task (the default there), the
+        volume is bit for bit the one-process volume with ``threads=1``, whatever the number
+        of workers; against the multithreaded default here, counts are exact and sums agree to
+        float64 rounding.
+    frames_per_task, slab_voxels : int, optional
 
     Returns
     -------
@@ -324,6 +344,12 @@ def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSetti
     CaptureError, FrameError, VolumeError, StageError
         Bad input; OUT is left as it was.
     """
+    if scheduler is not None and isinstance(scheduler, str):
+        from ..distributed import scheduler_client
+
+        with scheduler_client(scheduler) as client:  # fails fast, before any work
+            return run_focal(capture, out_dir, settings, command=command, scheduler=client,
+                             frames_per_task=frames_per_task, slab_voxels=slab_voxels)
     t_start = time.perf_counter()
     out = Path(out_dir).resolve()
     missing = [p for p in capture.probe.images if not p.is_file()]
@@ -343,7 +369,30 @@ def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSetti
     plan = plan_grid(samples, panorama_width(capture), settings)
     timings["plan"] = time.perf_counter() - t
     t = time.perf_counter()
-    volume = build_focal_volume(samples.origins, samples.dirs, samples.radiance, plan.grid, threads=settings.threads)
+    if scheduler is None:
+        volume = build_focal_volume(samples.origins, samples.dirs, samples.radiance, plan.grid,
+                                    threads=settings.threads)
+    else:
+        from ..distributed import distributed_focal_partial
+
+        n_frames = max(1, len(capture.probe.frames))
+        if frames_per_task is None:  # one batch unless a task's samples would grow too large
+            frames_per_task = min(n_frames, max(1, RAYS_PER_TASK * n_frames // max(len(samples), 1)))
+        elif int(frames_per_task) < 1:
+            raise VolumeError(f"frames per task must be >= 1, got {frames_per_task!r}")
+        slab = int(slab_voxels) if slab_voxels is not None else SLAB_VOXELS
+        partial = distributed_focal_partial(capture, plan.grid, scheduler=scheduler, frames_per_task=frames_per_task,
+                                            slab_voxels=slab, threads=settings.threads or 1,
+                                            stride=settings.stride, pixel_policy=settings.pixel_policy,
+                                            working_space=settings.working_space)
+        if partial.stats["rays"] != len(samples):
+            raise VolumeError(f"{capture.path}: the workers traced {partial.stats['rays']} rays, this process reads "
+                              f"{len(samples)}: do they see the same frames (shared storage)?")
+        volume = partial.volume()
+        plan = GridPlan(plan.grid, {**plan.decisions, "volume_built": (
+            f"on Dask: {partial.stats['slabs']} slab(s) of {slab} voxel columns x "
+            f"{math.ceil(n_frames / frames_per_task)} batch(es) of {frames_per_task} frame(s), "
+            f"{settings.threads or 1} native thread(s) per task")})
     timings["volume"] = time.perf_counter() - t
     t = time.perf_counter()
     extraction = extract_lights(volume, samples, settings.lights)
@@ -392,4 +441,5 @@ def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSetti
                f"{g.dims[0]}x{g.dims[1]}x{g.dims[2]} grid; {wall:.2f} s)")
     log.info("focal: %s", summary)
     return FocalResult(out, out / VOLUME_VDB, out / VOLUME_LAYER, out / LIGHTS_LAYER, tuple(textures), g,
-                       extraction, len(samples), len(volume), timings, wall, summary)
+                       extraction, len(samples), len(volume), timings, wall, summary,
+                       str(plan.decisions.get("volume_built", "in this process")))

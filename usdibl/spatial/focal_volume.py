@@ -62,6 +62,8 @@ __all__ = [
     "voxel_size_from_footprint",
     "bounds_from_rays",
     "build_focal_volume",
+    "slab_ranges",
+    "concatenate_focal_slabs",
     "estimate_focal_memory",
     "sample_volume",
     "focal_surface_plane",
@@ -446,7 +448,8 @@ def build_focal_volume(
 
 
 def _accumulate(origins: ArrayLike, dirs: ArrayLike, radiance: ArrayLike, grid: GridSpec, threads: int | None,
-                log_floor: float, max_bytes: int | None) -> tuple[dict[str, Any], float]:
+                log_floor: float, max_bytes: int | None,
+                x_range: tuple[int, int] | None = None) -> tuple[dict[str, Any], float]:
     """Validate the inputs and run the native kernel: its raw float64 sums and the log floor."""
     if not isinstance(grid, GridSpec):
         raise VolumeError(f"grid must be a GridSpec, got {type(grid).__name__}")
@@ -461,9 +464,15 @@ def _accumulate(origins: ArrayLike, dirs: ArrayLike, radiance: ArrayLike, grid: 
     limit = _available_memory() if max_bytes is None else int(max_bytes)
     if limit < 1:
         raise VolumeError(f"max_bytes must be >= 1, got {max_bytes!r}")
+    if x_range is None:
+        xr = (0, -1)
+    else:
+        xr = (int(x_range[0]), int(x_range[1]))
+        if not 0 <= xr[0] < xr[1] <= grid.dims[0]:
+            raise VolumeError(f"x_range must satisfy 0 <= i0 < i1 <= {grid.dims[0]}, got {x_range!r}")
     native = _native()
     try:
-        out = native.focal_accumulate(o, d, r, grid.bounds_min, grid.voxel_size, grid.dims, t, floor, limit)
+        out = native.focal_accumulate(o, d, r, grid.bounds_min, grid.voxel_size, grid.dims, t, floor, limit, xr)
     except native.FocalMemoryError as exc:
         raise VolumeError(str(exc)) from None
     except ValueError as exc:
@@ -565,20 +574,96 @@ def build_focal_partial(
     threads: int | None = None,
     log_floor: float = 1e-8,
     max_bytes: int | None = None,
+    x_range: tuple[int, int] | None = None,
 ) -> FocalPartial:
     """Trace a batch of radiance samples and keep the raw float64 sums (see :class:`FocalPartial`).
 
     Parameters are those of :func:`build_focal_volume`; ``build_focal_partial(...).volume()``
-    equals ``build_focal_volume(...)`` for the same rays.
+    equals ``build_focal_volume(...)`` for the same rays. ``x_range = (i0, i1)`` keeps only the
+    slab of voxels with i0 <= i < i1 (see :func:`concatenate_focal_slabs`): every ray is still
+    traversed through the whole grid, so the slab's sums are bit for bit those of a whole-grid
+    run with the same threads.
     """
-    out, floor = _accumulate(origins, dirs, radiance, grid, threads, log_floor, max_bytes)
+    out, floor = _accumulate(origins, dirs, radiance, grid, threads, log_floor, max_bytes, x_range)
     st = out["stats"]
     stats: dict[str, Any] = {k: int(st.get(k, 0)) for k in PARTIAL_COUNTERS}
     stats.update(log_floor=floor, partials=1)
+    if x_range is not None:
+        stats["x_range"] = [int(x_range[0]), int(x_range[1])]
     if stats["anomalies"]:
         log.warning("focal volume: %d traversal steps left the grid (a kernel bug; skipped)", stats["anomalies"])
     return FocalPartial(grid, np.ascontiguousarray(out["ijk"], dtype=np.int32), out["count"], out["sum_rgb"],
                         out["lum_m2"], out["log_sum"], out["log_sumsq"], stats)
+
+
+def slab_ranges(grid: GridSpec, slab_voxels: int) -> list[tuple[int, int]]:
+    """Split the grid's x axis into slabs ``(i0, i1)`` of ``slab_voxels`` columns (the last shorter).
+
+    ``slab_voxels`` is rounded up to whole 8-voxel bricks so that no brick straddles two slabs.
+    """
+    if int(slab_voxels) < 1:
+        raise VolumeError(f"slab width must be >= 1 voxel, got {slab_voxels!r}")
+    w = -(-int(slab_voxels) // 8) * 8
+    nx = int(grid.dims[0])
+    return [(i, min(i + w, nx)) for i in range(0, nx, w)]
+
+
+def concatenate_focal_slabs(parts: Sequence[FocalPartial]) -> FocalPartial:
+    """Join the slabs of one spatially partitioned build (:func:`slab_ranges`) into one partial.
+
+    The slabs hold disjoint voxels, so nothing is added: the arrays are concatenated in x order
+    (already the lexicographic (i, j, k) order). Every slab traced the same rays, so the ray
+    counters are those of one slab (checked equal); voxel updates add.
+
+    Raises
+    ------
+    VolumeError
+        No parts, different grids or log floors, slabs that overlap, leave a gap, or saw
+        different rays.
+    """
+    parts = sorted(parts, key=lambda p: tuple(p.stats.get("x_range", (0, 0))))
+    if not parts:
+        raise VolumeError("concatenate_focal_slabs: no slabs")
+    grid, floor = parts[0].grid, parts[0].log_floor
+    edge = 0
+    for p in parts:
+        if p.grid != grid or p.log_floor != floor:
+            raise VolumeError("concatenate_focal_slabs: slabs of different grids or log floors")
+        xr = p.stats.get("x_range")
+        if xr is None or int(xr[0]) != edge:
+            raise VolumeError(f"concatenate_focal_slabs: slab {xr} does not start at x = {edge} (overlap or gap)")
+        edge = int(xr[1])
+        for k in ("rays", "rays_traced", "rays_invalid", "rays_missed"):
+            if int(p.stats.get(k, 0)) != int(parts[0].stats.get(k, 0)):
+                raise VolumeError(f"concatenate_focal_slabs: slabs traced different rays ({k} "
+                                  f"{p.stats.get(k)} vs {parts[0].stats.get(k)})")
+    if edge != grid.dims[0]:
+        raise VolumeError(f"concatenate_focal_slabs: slabs end at x = {edge}, the grid at {grid.dims[0]}")
+    stats: dict[str, Any] = {k: int(parts[0].stats.get(k, 0)) for k in PARTIAL_COUNTERS}
+    stats["voxel_updates"] = int(sum(int(p.stats.get("voxel_updates", 0)) for p in parts))
+    stats["anomalies"] = int(sum(int(p.stats.get("anomalies", 0)) for p in parts))
+    stats.update(log_floor=floor, partials=max(int(p.stats.get("partials", 1)) for p in parts), slabs=len(parts))
+
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(p, name) for p in parts])
+
+    return FocalPartial(grid, cat("ijk"), cat("count"), cat("sum_rgb"), cat("lum_m2"), cat("log_sum"),
+                        cat("log_sumsq"), stats)
+
+
+def _union_keys(keys: np.ndarray, voxel_count: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(keys, return_inverse=True)`` of flat voxel keys in ``[0, voxel_count)``.
+
+    A presence mask over the grid and a rank lookup (O(N + V), no sort) when the grid is no
+    more than 8x the keys; the sort otherwise (a sparse grid). Same result either way.
+    """
+    if keys.size and voxel_count <= 8 * keys.size and voxel_count <= 2**31:
+        present = np.zeros(voxel_count, dtype=bool)
+        present[keys] = True
+        uk = np.flatnonzero(present)
+        rank = np.cumsum(present, dtype=np.int64) - 1
+        return uk.astype(keys.dtype, copy=False), rank[keys]
+    return np.unique(keys, return_inverse=True)
 
 
 def merge_focal_partials(parts: Sequence[FocalPartial]) -> FocalPartial:
@@ -604,11 +689,16 @@ def merge_focal_partials(parts: Sequence[FocalPartial]) -> FocalPartial:
             raise VolumeError(f"merge_focal_partials: log floors differ ({p.log_floor} vs {floor})")
     stats: dict[str, Any] = {k: int(sum(int(p.stats.get(k, 0)) for p in parts)) for k in PARTIAL_COUNTERS}
     stats.update(log_floor=floor, partials=int(sum(int(p.stats.get("partials", 1)) for p in parts)))
+    ranges = {tuple(p.stats["x_range"]) if "x_range" in p.stats else None for p in parts}
+    if len(ranges) > 1:
+        raise VolumeError(f"merge_focal_partials: parts of different slabs {sorted(map(str, ranges))}")
+    if None not in ranges:
+        stats["x_range"] = list(ranges.pop())
     if len(parts) == 1:
         return FocalPartial(grid, parts[0].ijk, parts[0].count, parts[0].sum_rgb, parts[0].lum_m2,
                             parts[0].log_sum, parts[0].log_sumsq, stats)
     keys = np.concatenate([grid.flat_keys(p.ijk) for p in parts])
-    uk, inv = np.unique(keys, return_inverse=True)
+    uk, inv = _union_keys(keys, grid.voxel_count)
     m = uk.shape[0]
 
     def add(values: np.ndarray) -> np.ndarray:
@@ -616,8 +706,11 @@ def merge_focal_partials(parts: Sequence[FocalPartial]) -> FocalPartial:
         return np.bincount(inv, weights=values, minlength=m)
 
     cnt_parts = np.concatenate([p.count for p in parts])
-    count = np.zeros(m, np.uint64)
-    np.add.at(count, inv, cnt_parts)
+    if int(cnt_parts.sum(dtype=np.uint64)) < 2**53:  # float64 bincount is exact below 2^53
+        count = np.bincount(inv, weights=cnt_parts.astype(np.float64), minlength=m).astype(np.uint64)
+    else:  # pragma: no cover - 9e15 ray crossings
+        count = np.zeros(m, np.uint64)
+        np.add.at(count, inv, cnt_parts)
     rgb_parts = np.concatenate([p.sum_rgb for p in parts])
     sum_rgb = np.stack([add(rgb_parts[:, c]) for c in range(3)], axis=1)
     # luminance of each part's sum, with the kernel's weights and order of operations

@@ -271,7 +271,8 @@ def _referenced_files(stage_path: Path) -> dict[str, Path]:
 
 
 def run_spatial(capture: Capture, out_dir: str | os.PathLike, settings: SpatialSettings = SpatialSettings(), *,
-                from_stage: str | os.PathLike | None = None, command: str = "usdibl spatial") -> SpatialResult:
+                from_stage: str | os.PathLike | None = None, command: str = "usdibl spatial",
+                scheduler: Any = None, frames_per_task: int | None = None) -> SpatialResult:
     """Run the spatial stage and write ``OUT/spatial.usda`` and its layers (see the module notes).
 
     Parameters
@@ -286,6 +287,14 @@ def run_spatial(capture: Capture, out_dir: str | os.PathLike, settings: SpatialS
         reused.
     command : str
         Recorded in the provenance.
+    scheduler : str or distributed.Client, optional
+        ``tcp://HOST:PORT`` of a dask.distributed scheduler: the focal volume is built on its
+        workers as a reduction (see :func:`usdibl.spatial.focal_stage.run_focal`); the workers
+        read the probe frames from the capture's paths. Everything after it (lights, point cloud,
+        geometry, reprojection) runs here: those steps need every sample against the whole
+        volume or scene, and the reprojection's per-texel medians do not split into partial sums.
+    frames_per_task : int, optional
+        Probe frames per focal-volume task (default: about a million rays per task).
 
     Returns
     -------
@@ -296,6 +305,12 @@ def run_spatial(capture: Capture, out_dir: str | os.PathLike, settings: SpatialS
     CaptureError, FrameError, GeometryError, StageError, VolumeError
         Bad input (the message names the file and the problem); OUT is left as it was.
     """
+    if scheduler is not None and isinstance(scheduler, str):
+        from ..distributed import scheduler_client
+
+        with scheduler_client(scheduler) as client:  # fails fast, before any work
+            return run_spatial(capture, out_dir, settings, from_stage=from_stage, command=command, scheduler=client,
+                               frames_per_task=frames_per_task)
     from pxr import Usd
 
     from ..usd.geometry_layer import (TexturedMeshSpec, read_lights, read_meshes, write_geometry_layer,
@@ -363,9 +378,10 @@ def run_spatial(capture: Capture, out_dir: str | os.PathLike, settings: SpatialS
                                                              stride=settings.stride, threads=settings.threads,
                                                              pixel_policy=settings.pixel_policy,
                                                              working_space=settings.working_space),
-                             command=command)
+                             command=command, scheduler=scheduler, frames_per_task=frames_per_task)
             lights = _lights_from_extraction(fres.extraction)
             decisions["focal"] = {"summary": fres.summary, "voxel_size": fres.grid.voxel_size,
+                                  "volume_built": fres.volume_built,
                                   "lights": [x.describe() for x in fres.extraction.lights]}
             vdb = staging / VOLUME_VDB
         else:
