@@ -1,4 +1,5 @@
-"""``usdibl bench scale``: the temporal stage on 1 and 2 Dask workers, and memory over long runs.
+"""``usdibl bench scale``: the temporal stage and the focal volume on 1 and 2 Dask workers, and
+memory over long runs.
 
 ``bench_scale(out_dir, quick=False)`` measures, on one machine (named in the report):
 
@@ -7,6 +8,9 @@
   ``distributed.LocalCluster`` of 1 and of 2 single-threaded worker processes (native threads
   pinned to 1 per task, so the comparison is one core against two); every run's textures are
   checked byte-identical to the in-process run;
+- **focal scaling**: the spatial stage's focal volume (read the panoramas, trace every ray) of
+  the sample room in this process (1 and 2 threads) and on 1 and 2 workers in slabs, checked
+  bit for bit against the one-thread build;
 - **memory flatness**: a long run of tiny frames (16 px ball -> 8 x 4 lat-long, gaussian 5,
   ``--chunk-frames``, 2 workers) at 1k, 3k and 10k frames (quick: 1k, 2k): peak RSS of the
   driver (the ``usdibl temporal --scheduler`` command, in its own process) and of each worker
@@ -159,6 +163,82 @@ def _scaling(work: Path, quick: bool) -> dict[str, Any]:
             "native_threads_per_task": 1, "runs": runs, "speedup_2_vs_1_workers": one / two}
 
 
+def _focal_task_warm() -> int:
+    from ..spatial import focal_volume, radiance_samples  # noqa: F401
+
+    return os.getpid()
+
+
+def _focal_scaling(work: Path, quick: bool) -> dict[str, Any]:
+    """The spatial stage's focal volume: in this process (1 and 2 threads) and on 1 and 2 workers.
+
+    Each run reads the panoramas and builds the volume (the part ``spatial --scheduler`` sends
+    to the workers); Dask runs use slabs of :data:`~usdibl.spatial.focal_stage.SLAB_VOXELS`
+    columns, all frames in one batch, one native thread per task, and are checked bit for bit
+    against the one-thread in-process volume.
+    """
+    from ..capture.manifest import load_capture
+    from ..distributed import distributed_focal_partial
+    from ..spatial.focal_stage import SLAB_VOXELS, FocalSettings, panorama_width, plan_grid
+    from ..spatial.focal_volume import build_focal_partial
+    from ..spatial.radiance_samples import radiance_samples
+    from usdibl_samples import captures
+
+    res = 256 if quick else 512
+    path = captures.spatial(work / "room", res=res)
+    capture = load_capture(path if path.name == "capture.json" else path / "capture.json")
+    samples = radiance_samples(capture)
+    grid = plan_grid(samples, panorama_width(capture), FocalSettings()).grid
+    n_rays = len(samples)
+    del samples
+    repeats = 2 if quick else 3
+    fields = ("ijk", "count", "sum_rgb", "lum_m2", "log_sum", "log_sumsq")
+    runs: dict[str, Any] = {}
+    ref = None
+
+    def in_process(threads: int):
+        s = radiance_samples(capture)
+        return build_focal_partial(s.origins, s.dirs, s.radiance, grid, threads=threads)
+
+    def timed(name: str, fn) -> None:
+        nonlocal ref
+        walls, part = [], None
+        for _ in range(repeats):
+            part = None
+            t = time.perf_counter()
+            part = fn()
+            walls.append(time.perf_counter() - t)
+        if ref is None:
+            ref = part
+        same = all(np.array_equal(getattr(part, f), getattr(ref, f)) for f in fields)
+        runs[name] = {"seconds": min(walls), "seconds_each": walls, "identical_to_1_thread": bool(same),
+                      "counts_identical": bool(np.array_equal(part.ijk, ref.ijk) and
+                                               np.array_equal(part.count, ref.count)),
+                      "max_relative_sum_difference": float(np.max(np.abs(part.sum_rgb - ref.sum_rgb)) /
+                                                           max(float(np.max(np.abs(ref.sum_rgb))), 1e-300))
+                      if len(part) == len(ref) else None,
+                      "voxels": len(part), "slabs": int(part.stats.get("slabs", 1))}
+        log.info("scale: focal %s %.2f s (runs %s), identical %s", name, min(walls),
+                 ", ".join(f"{w:.2f}" for w in walls), same)
+
+    timed("in_process_1_thread", lambda: in_process(1))
+    timed("in_process_2_threads", lambda: in_process(2))
+    for workers in (1, 2):
+        with _cluster(workers) as cluster:
+            from distributed import Client
+
+            with Client(cluster.scheduler_address, set_as_default=False) as client:
+                client.run(_focal_task_warm)
+                timed(f"dask_{workers}_worker{'s' if workers > 1 else ''}",
+                      lambda: distributed_focal_partial(capture, grid, scheduler=client, frames_per_task=None,
+                                                        slab_voxels=SLAB_VOXELS, threads=1))
+    one, two = runs["dask_1_worker"]["seconds"], runs["dask_2_workers"]["seconds"]
+    return {"panoramas": len(capture.probe.frames), "latlong": [res, res // 2], "rays": n_rays,
+            "grid": list(grid.dims), "voxel_size": grid.voxel_size, "slab_voxels": SLAB_VOXELS,
+            "runs": runs, "speedup_2_vs_1_workers": one / two,
+            "dask_2_workers_vs_in_process_2_threads": runs["in_process_2_threads"]["seconds"] / two}
+
+
 def _driver_command(manifest: Path, out: Path, scheduler: str, chunk_frames: int) -> list[str]:
     return [sys.executable, "-m", "usdibl.bench.scale", "--driver", "temporal", str(manifest), "-o", str(out),
             "--scheduler", scheduler, "--chunk-frames", str(chunk_frames), "--width", "8", "--supersample", "1",
@@ -222,6 +302,23 @@ def _markdown(result: dict[str, Any]) -> str:
     lines += ["", f"Speed-up, 2 workers over 1: **{s['speedup_2_vs_1_workers']:.2f}x** (best of "
               f"{len(s['runs']['in_process']['seconds_each'])} runs each, workers warmed up: imports done). "
               "Wall time of run_temporal: connect, scatter of the capture, the chunks, the layer.", ""]
+    f = result["focal"]
+    lines += [f"## The spatial stage's focal volume on 1 vs 2 Dask workers ({f['panoramas']} lat-long panoramas "
+              f"{f['latlong'][0]} x {f['latlong'][1]}, {f['rays']} rays, {f['grid'][0]}x{f['grid'][1]}x{f['grid'][2]} "
+              f"grid of {f['voxel_size'] * 100:.2f} cm voxels)", "",
+              "Each run reads the panoramas and builds the volume. Dask: slabs of "
+              f"{f['slab_voxels']} voxel columns along x, all frames in one batch per slab, one native thread "
+              "per task; workers read the frames from the capture's paths.", "",
+              "| run | seconds (best) | every run | slabs | voxels | bit for bit the 1-thread volume |",
+              "|---|---:|---|---:|---:|---|"]
+    for name, r in f["runs"].items():
+        each = ", ".join(f"{w:.2f}" for w in r["seconds_each"])
+        same = str(r["identical_to_1_thread"])
+        if not r["identical_to_1_thread"] and r["counts_identical"]:
+            same = f"counts exact, sums within {r['max_relative_sum_difference']:.1e} (addition order)"
+        lines.append(f"| {name} | {r['seconds']:.2f} | {each} | {r['slabs']} | {r['voxels']} | {same} |")
+    lines += ["", f"Speed-up, 2 workers over 1: **{f['speedup_2_vs_1_workers']:.2f}x**; 2 workers against 2 "
+              f"threads in one process: {f['dask_2_workers_vs_in_process_2_threads']:.2f}x.", ""]
     mem = result["memory"]
     lines += [f"## Memory over long runs ({mem['ball_px']} px ball -> {mem['latlong'][0]} x {mem['latlong'][1]}, "
               f"{mem['filter']}, --chunk-frames {mem['chunk_frames']}, {mem['workers']} workers)", "",
@@ -257,6 +354,7 @@ def bench_scale(out_dir: Path, quick: bool = False) -> dict:
     try:
         result: dict[str, Any] = {"machine": machine(), "dask": dask.__version__, "quick": quick}
         result["scaling"] = _scaling(work, quick)
+        result["focal"] = _focal_scaling(work, quick)
         result["memory"] = _memory(work, quick)
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -266,6 +364,9 @@ def bench_scale(out_dir: Path, quick: bool = False) -> dict:
         "frames_per_second_2_workers": s["runs"]["dask_2_workers"]["frames_per_second"],
         "speedup_2_vs_1_workers": s["speedup_2_vs_1_workers"],
         "identical": all(r["identical_to_in_process"] for r in s["runs"].values()),
+        "focal_speedup_2_vs_1_workers": result["focal"]["speedup_2_vs_1_workers"],
+        "focal_identical": all(r["identical_to_1_thread"] for k, r in result["focal"]["runs"].items()
+                               if k != "in_process_2_threads"),
         "driver_peak_rss_mib": {str(r["frames"]): round(r["driver_peak_rss_mib"], 1) for r in mem["rows"]},
         "worker_peak_rss_mib": {str(r["frames"]): round(r["worker_peak_rss_mib"], 1) for r in mem["rows"]},
     }
