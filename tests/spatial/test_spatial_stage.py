@@ -79,6 +79,10 @@ def test_layers_are_hygienic_valid_and_anchored(shared):
     # the point cloud, the probes and the focal volume are evidence, not for rendering
     for p in ("/World/PointCloud", "/World/Capture/Probes", "/World/FocalVolume"):
         assert UsdGeom.Imageable(stage.GetPrimAtPath(p)).ComputePurpose() == UsdGeom.Tokens.guide, p
+    # the payload's prim type wins (the root only holds the arc): a drawable UsdGeomPoints
+    cloud = stage.GetPrimAtPath("/World/PointCloud")
+    assert cloud.GetTypeName() == "Points" and cloud.IsA(UsdGeom.Points)
+    assert len(UsdGeom.Points(cloud).GetPointsAttr().Get()) > 1000
     assert len([p for p in stage.Traverse() if p.IsA(UsdGeom.Camera)]) == 12
 
 

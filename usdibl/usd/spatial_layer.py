@@ -189,7 +189,7 @@ def _save_with_composition_arcs(stage: Usd.Stage, path: Path, sublayers: Sequenc
         for name, asset in (payloads or {}).items():
             spec = layer.GetPrimAtPath(f"/World/{name}")
             if spec is None:
-                spec = Sdf.PrimSpec(layer.GetPrimAtPath("/World"), name, Sdf.SpecifierDef, "Xform")
+                spec = Sdf.PrimSpec(layer.GetPrimAtPath("/World"), name, Sdf.SpecifierDef)
             spec.payloadList.Prepend(Sdf.Payload(asset))
         if not layer.Save():
             raise StageError(f"{path}: USD could not write the layer")
@@ -205,7 +205,9 @@ def write_root_layer(path: str | os.PathLike, sublayers: Sequence[str], provenan
     path = Path(path)
     stage = new_stage(default_prim="World", provenance=provenance, up_axis=up_axis, meters_per_unit=meters_per_unit)
     for name in (payloads or {}):
-        stage.DefinePrim(f"/World/{name}", "Xform")
+        # typeless: the payload's own prim type (e.g. Points) must win; a typed def here is a
+        # stronger opinion and would turn the composed prim into that type
+        stage.DefinePrim(f"/World/{name}")
     for p in guide_prims:
         over = stage.OverridePrim(p)
         over.CreateAttribute("purpose", Sdf.ValueTypeNames.Token, custom=False,
