@@ -108,6 +108,14 @@ def add_scheduler_arguments(p: argparse.ArgumentParser) -> None:
                         "task (set by the capture, not the cluster: results do not depend on the workers)")
 
 
+def add_light_encoding_argument(p: argparse.ArgumentParser) -> None:
+    """``--light-encoding`` of the stages that write RectLights."""
+    p.add_argument("--light-encoding", choices=["normalized", "radiance"], default="normalized",
+                   help="RectLight textures: 'normalized' (default: unit-mean texture, mean radiance in intensity x "
+                        "color, so consumers that drop the texture still get the mean) or 'radiance' (the texture "
+                        "is the radiance, intensity 1, color 1)")
+
+
 def _cmd_focal(args: argparse.Namespace) -> int:
     from .capture.manifest import load_capture
     from .spatial.focal_stage import FocalSettings, run_focal
@@ -122,7 +130,8 @@ def _cmd_focal(args: argparse.Namespace) -> int:
     settings = FocalSettings(voxel_size=args.voxel_size,
                              bounds=parse_bounds(args.bounds) if args.bounds else None,
                              max_distance=args.max_distance, footprint_distance=args.footprint_distance,
-                             stride=args.stride, threads=args.threads, lights=LightSettings(**light_kw))
+                             stride=args.stride, threads=args.threads, lights=LightSettings(**light_kw),
+                             light_encoding=args.light_encoding)
     capture = load_capture(args.capture)
     result = run_focal(capture, args.output, settings, command=" ".join(["usdibl"] + sys.argv[1:]),
                        scheduler=args.scheduler, frames_per_task=args.frames_per_task)
@@ -287,6 +296,7 @@ def add_parsers(sub) -> None:
                         "replaces the automatic seeds")
     p.add_argument("--threads", type=_positive_int, default=None, help="worker threads; default all CPUs")
     add_scheduler_arguments(p)
+    add_light_encoding_argument(p)
     p.set_defaults(func=_cmd_focal)
 
     p = sub.add_parser("focal-surface", help="sample a focal volume on a plane (or sweep planes for a depth map)",

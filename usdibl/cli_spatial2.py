@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .cli_spatial import _positive_float, _positive_int, add_scheduler_arguments
+from .cli_spatial import _positive_float, _positive_int, add_light_encoding_argument, add_scheduler_arguments
 from .errors import UsdiblError
 
 __all__ = ["add_parsers", "main"]
@@ -29,7 +29,7 @@ def _cmd_spatial(args: argparse.Namespace) -> int:
                                voxel_size=args.voxel_size, max_distance=args.max_distance,
                                far_field_width=args.far_field_width, use_frames=not args.no_frames,
                                user_geometry=args.user_geometry, user_geometry_mode=args.user_geometry_mode,
-                               threads=args.threads)
+                               threads=args.threads, light_encoding=args.light_encoding)
     capture = load_capture(args.capture)
     result = run_spatial(capture, args.output, settings, from_stage=args.from_stage,
                          command=" ".join(["usdibl"] + list(sys.argv[1:])), scheduler=args.scheduler,
@@ -75,6 +75,7 @@ def add_parsers(sub) -> None:
                    help="far-field dome width (height W/2); default 256")
     p.add_argument("--threads", type=_positive_int, default=None, help="worker threads; default all CPUs")
     add_scheduler_arguments(p)
+    add_light_encoding_argument(p)
     p.set_defaults(func=_cmd_spatial)
 
 

@@ -13,7 +13,7 @@ from pxr import Gf, Usd, UsdGeom, UsdLux, UsdVol
 from usdibl.capture.frames import read_image, write_exr
 from usdibl.capture.manifest import load_capture
 from usdibl.cli_spatial import focal_sweep, main
-from usdibl.errors import FrameError, StageError
+from usdibl.errors import FrameError, StageError, VolumeError
 from usdibl.spatial.focal_stage import FocalSettings, run_focal
 from usdibl.spatial.focal_volume import GridSpec, build_focal_volume, focal_surface_plane, read_focal_volume_vdb
 from usdibl.usd.lights_layer import LightPrimSpec, define_extracted_light, write_lights_layer
@@ -91,11 +91,16 @@ def test_lights_layer_holds_the_extraction(run):
         assert rect.GetWidthAttr().Get() == pytest.approx(light.width, rel=1e-6)
         assert rect.GetHeightAttr().Get() == pytest.approx(light.height, rel=1e-6)
         api = UsdLux.LightAPI(prim)
-        assert api.GetIntensityAttr().Get() == 1.0 and api.GetExposureAttr().Get() == 0.0
-        assert api.GetColorAttr().Get() == Gf.Vec3f(1, 1, 1) and api.GetNormalizeAttr().Get() is False
+        # default encoding: unit-mean texture, the mean radiance in intensity x color
+        assert api.GetExposureAttr().Get() == 0.0 and api.GetNormalizeAttr().Get() is False
+        scale = api.GetIntensityAttr().Get() * np.array(api.GetColorAttr().Get(), dtype=np.float64)
+        np.testing.assert_allclose(scale, light.texture.reshape(-1, 3).mean(axis=0), rtol=1e-6)
+        assert max(api.GetColorAttr().Get()) == 1.0
         tex = rect.GetTextureFileAttr().Get()
         assert tex.path == f"./lights/Light_{i}.exr"
-        np.testing.assert_array_equal(read_image(tex.resolvedPath), light.texture)
+        stored = read_image(tex.resolvedPath)
+        np.testing.assert_allclose(stored.reshape(-1, 3).mean(axis=0), 1.0, rtol=1e-5)
+        np.testing.assert_allclose(stored * scale, light.texture, rtol=1e-5, atol=1e-6 * light.texture.max())
         world = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(0)).T   # row -> column vectors
         np.testing.assert_allclose(world, light.world_from_light, atol=1e-12)
         # local -Z is the emission direction, towards the probes below the ceiling
@@ -201,6 +206,37 @@ def test_writer_authors_every_shape(tmp_path):
     assert UsdLux.SphereLight(sphere).GetTreatAsPointAttr().Get() is False
     assert '"border"' in rect.GetCustomDataByKey("usdibl:light")
     assert stage.GetPrimAtPath("/World/Lighting/Extracted").GetAttribute("colorSpace:name").Get() == "lin_rec709_scene"
+
+
+def test_radiance_encoding_keeps_unit_radiometry(run, capture_dir, tmp_path):
+    """--light-encoding radiance: the texture is the radiance, intensity 1, color 1 (method.md's first form)."""
+    res = run_focal(load_capture(capture_dir), tmp_path / "OUT", FocalSettings(threads=2, light_encoding="radiance",
+                                                                               voxel_size=run.grid.voxel_size))
+    stage = Usd.Stage.Open(str(res.lights_layer))
+    for i, light in enumerate(res.extraction.lights, start=1):
+        prim = stage.GetPrimAtPath(f"/World/Lighting/Extracted/Light_{i}")
+        api = UsdLux.LightAPI(prim)
+        assert api.GetIntensityAttr().Get() == 1.0 and api.GetColorAttr().Get() == Gf.Vec3f(1, 1, 1)
+        tex = UsdLux.RectLight(prim).GetTextureFileAttr().Get()
+        np.testing.assert_array_equal(read_image(tex.resolvedPath), light.texture)
+    with pytest.raises(VolumeError, match="light encoding"):
+        FocalSettings(light_encoding="exposure")
+
+
+def test_normalized_light_texture_round_trip_and_edges():
+    from usdibl.usd.lux import normalized_light_texture
+
+    rng = np.random.default_rng(4)
+    tex = rng.uniform(0, 3e4, (5, 7, 3)).astype(np.float32)
+    tex[..., 2] = 0.0                                   # a channel that is dark everywhere
+    norm, scale = normalized_light_texture(tex)
+    assert norm.dtype == np.float32 and scale.dtype == np.float64
+    np.testing.assert_allclose(norm[..., :2].reshape(-1, 2).mean(axis=0), 1.0, rtol=1e-6)
+    assert np.all(norm[..., 2] == 0) and scale[2] == 0
+    np.testing.assert_allclose(norm * scale, tex, rtol=1e-6, atol=1e-3)
+    for bad in (np.full((2, 2, 3), np.nan, np.float32), -np.ones((2, 2, 3), np.float32), np.ones((4, 3))):
+        with pytest.raises(StageError):
+            normalized_light_texture(bad)
 
 
 def test_writer_empty_layer_is_valid(tmp_path):

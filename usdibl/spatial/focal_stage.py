@@ -40,7 +40,7 @@ import os
 import shutil
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -102,6 +102,11 @@ class FocalSettings:
     pixel_policy, working_space : str
         As in :func:`radiance_samples`.
     lights : LightSettings
+    light_encoding : {"normalized", "radiance"}
+        RectLight textures: "normalized" (default) writes the radiance divided by its mean RGB
+        and the mean in intensity x color (every consumer gets at least the mean radiance;
+        :func:`usdibl.usd.lux.normalized_light_texture`); "radiance" writes the radiance itself
+        with intensity 1, color 1 (consumers that drop RectLight textures get almost nothing).
     """
 
     voxel_size: float | None = None
@@ -114,8 +119,12 @@ class FocalSettings:
     pixel_policy: str = "keep-negative"
     working_space: str = "lin_rec709_scene"
     lights: LightSettings = field(default_factory=LightSettings)
+    light_encoding: str = "normalized"
 
     def __post_init__(self) -> None:
+        if self.light_encoding not in LIGHT_ENCODINGS:
+            raise VolumeError(f"light encoding must be one of {', '.join(LIGHT_ENCODINGS)}, got "
+                              f"{self.light_encoding!r}")
         if self.voxel_size is not None and not (math.isfinite(self.voxel_size) and self.voxel_size > 0):
             raise VolumeError(f"voxel size must be finite and > 0 (metres), got {self.voxel_size!r}")
         for name in ("max_distance", "footprint_distance"):
@@ -141,6 +150,19 @@ class FocalSettings:
         out["bounds"] = None if self.bounds is None else [list(self.bounds[0]), list(self.bounds[1])]
         out["lights"] = self.lights.as_dict()
         return out
+
+
+#: How RectLight textures are written (:class:`FocalSettings` ``light_encoding``).
+LIGHT_ENCODINGS = ("normalized", "radiance")
+
+
+def light_texture_encoding(texture: Any, encoding: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """The pixels to write for a RectLight's radiance texture and the scale its prim carries."""
+    from ..usd.lux import normalized_light_texture
+
+    if encoding == "radiance":
+        return np.asarray(texture, dtype=np.float32), None
+    return normalized_light_texture(texture)
 
 
 #: Most rays one focal-volume task on a Dask cluster traces (``frames_per_task`` default: all
@@ -421,11 +443,14 @@ def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSetti
             tex = None
             if light.shape == "rect":
                 name = f"{light_prim_name(i)}.exr"
+                pixels, scale = light_texture_encoding(light.texture, settings.light_encoding)
                 # no DateTime header (write_exr's default adds one): a rerun writes the same bytes
-                write_exr(tex_dir / name, light.texture, attributes={"DateTime": ""})
+                write_exr(tex_dir / name, pixels, attributes={"DateTime": ""})
                 tex = f"./{LIGHTS_DIR}/{name}"
                 textures.append(out / LIGHTS_DIR / name)
-            specs.append(_light_spec(light, tex))
+            else:
+                scale = None
+            specs.append(replace(_light_spec(light, tex), texture_scale=scale))
         write_lights_layer(staging / LIGHTS_LAYER, specs, prov, up_axis=capture.up_axis,
                            meters_per_unit=capture.meters_per_unit, color_space=settings.working_space)
         _install(staging, out)

@@ -95,6 +95,8 @@ class SpatialSettings:
         the automatic geometry.
     reject_k : float
         Per-texel outlier threshold (robust standard deviations).
+    light_encoding : {"normalized", "radiance"}
+        RectLight textures (see :class:`usdibl.spatial.focal_stage.FocalSettings`).
     """
 
     texel_size: float | None = None
@@ -114,6 +116,7 @@ class SpatialSettings:
     working_space: str = "lin_rec709_scene"
     pixel_policy: str = "keep-negative"
     seed: int = 0
+    light_encoding: str = "normalized"
 
     def __post_init__(self) -> None:
         if self.texel_size is not None and not (math.isfinite(self.texel_size) and self.texel_size > 0):
@@ -122,6 +125,8 @@ class SpatialSettings:
             raise GeometryError(f"--stride must be >= 1, got {self.stride!r}")
         if not (math.isfinite(self.tolerance) and self.tolerance > 0):
             raise GeometryError(f"--tolerance must be a positive length in metres, got {self.tolerance!r}")
+        if self.light_encoding not in ("normalized", "radiance"):
+            raise GeometryError(f"light encoding must be 'normalized' or 'radiance', got {self.light_encoding!r}")
         if self.user_geometry_mode not in ("replace", "add"):
             raise GeometryError(f"user geometry mode must be 'replace' or 'add', got {self.user_geometry_mode!r}")
         if int(self.far_field_width) < 8 or int(self.far_field_width) % 2:
@@ -176,12 +181,15 @@ def _install(staging: Path, out: Path) -> None:
     shutil.rmtree(staging, ignore_errors=True)
 
 
-def _lights_from_extraction(extraction) -> list[LightRect]:
+def _lights_from_extraction(extraction, encoding: str = "normalized") -> list[LightRect]:
+    from .focal_stage import light_texture_encoding
+
     out = []
     for i, x in enumerate(extraction.lights, start=1):
         st = {"energy_share": float(x.energy_share), "flags": list(x.flags), "extracted": x}
         if x.shape == "rect":
             st["texture_file"] = f"Light_{i}.exr"  # written by the focal stage into lights/
+            st["texture_scale"] = light_texture_encoding(x.texture, encoding)[1]  # as the focal stage wrote it
         out.append(LightRect(f"Light_{i}", np.asarray(x.world_from_light, dtype=np.float64), float(x.width),
                              float(x.height), np.asarray(x.radiance, dtype=np.float32), "focal volume", st, x.shape,
                              float(x.radius)))
@@ -201,8 +209,10 @@ def _lights_from_records(records: Sequence[Mapping[str, Any]]) -> list[LightRect
                 tex_mean = read_image(r["texture"]).reshape(-1, 3).mean(axis=0)
             radiance = (scale * tex_mean).astype(np.float32)
         st: dict[str, Any] = {"prim": r["prim"]}
-        if r.get("texture") and np.allclose(r["scale"], 1.0):
-            st["texture_source"] = r["texture"]  # copied as it is
+        if r.get("texture"):
+            # radiance = scale x texture (usdibl's normalised encoding, or a user's texture with scale 1)
+            st["texture_source"] = r["texture"]
+            st["texture_source_scale"] = [float(c) for c in np.asarray(r["scale"], dtype=np.float64)]
         out.append(LightRect(r["name"], np.asarray(r["world_from_light"]), float(r.get("width", 0.0)),
                              float(r.get("height", 0.0)), radiance, f"edited stage {r['prim']}", st,
                              r["shape"], float(r.get("radius", 0.0))))
@@ -377,9 +387,10 @@ def run_spatial(capture: Capture, out_dir: str | os.PathLike, settings: SpatialS
                                                              max_distance=settings.max_distance,
                                                              stride=settings.stride, threads=settings.threads,
                                                              pixel_policy=settings.pixel_policy,
-                                                             working_space=settings.working_space),
+                                                             working_space=settings.working_space,
+                                                             light_encoding=settings.light_encoding),
                              command=command, scheduler=scheduler, frames_per_task=frames_per_task)
-            lights = _lights_from_extraction(fres.extraction)
+            lights = _lights_from_extraction(fres.extraction, settings.light_encoding)
             decisions["focal"] = {"summary": fres.summary, "voxel_size": fres.grid.voxel_size,
                                   "volume_built": fres.volume_built,
                                   "lights": [x.describe() for x in fres.extraction.lights]}
@@ -596,7 +607,8 @@ def _write_lights(staging: Path, lights: Sequence[LightRect], rep: Reprojection,
                   settings: SpatialSettings, write_lights_layer, LightPrimSpec, lights_dir: str,
                   lights_layer: str) -> None:
     """A lights layer for lights that changed: radiance textures for rect lights."""
-    from ..capture.frames import write_exr
+    from ..capture.frames import read_image, write_exr
+    from .focal_stage import light_texture_encoding
 
     d = staging / lights_dir
     d.mkdir(exist_ok=True)
@@ -618,14 +630,20 @@ def _write_lights(staging: Path, lights: Sequence[LightRect], rep: Reprojection,
         if light.shape == "rect":
             name = f"Light_{i}.exr"
             if light.stats.get("texture_file") and (d / light.stats["texture_file"]).is_file():
-                name = light.stats["texture_file"]
-            elif light.stats.get("texture_source"):
-                shutil.copyfile(light.stats["texture_source"], d / name)
+                name = light.stats["texture_file"]   # the focal stage's, already encoded
+                scale = light.stats.get("texture_scale")
             else:
-                write_exr(d / name, np.broadcast_to(rad, (4, 4, 3)).astype(np.float32))
+                if light.stats.get("texture_source"):   # the edited stage's texture, times its prim's scale
+                    pixels = read_image(light.stats["texture_source"]) * np.asarray(
+                        light.stats.get("texture_source_scale", (1.0, 1.0, 1.0)), dtype=np.float32)
+                else:
+                    pixels = np.broadcast_to(rad, (4, 4, 3)).astype(np.float32)
+                pixels, scale = light_texture_encoding(np.maximum(pixels, 0.0), settings.light_encoding)
+                write_exr(d / name, pixels, attributes={"DateTime": ""})
             specs.append(LightPrimSpec(shape="rect", world_from_light=light.world_from_light, width=light.width,
                                        height=light.height, texture=f"./{lights_dir}/{name}", radiance=rad,
-                                       sample_count=int(st["samples"]), custom=custom, **extra))
+                                       sample_count=int(st["samples"]), custom=custom, texture_scale=scale,
+                                       **extra))
         else:
             specs.append(LightPrimSpec(shape=light.shape, world_from_light=light.world_from_light,
                                        radius=light.radius, radiance=rad, sample_count=int(st["samples"]),

@@ -9,8 +9,12 @@ Each light is authored under ``/World/Lighting/Extracted/Light_<n>`` as
 - ``sphere``: a UsdLuxSphereLight (``inputs:radius``, ``treatAsPoint`` false).
 
 The transform is one ``xformOp:transform``, the 4x4 ``world_from_light`` (local X, Y, Z axes
-and centre). Radiometry (method notes, section 4): the RectLight's texture *is* the radiance,
-so intensity 1, exposure 0, color (1, 1, 1), normalize false; Disk and Sphere lights have no
+and centre). Radiometry (method notes, section 4): by default the RectLight's texture is the
+radiance divided by its mean RGB (``LightPrimSpec.texture_scale``), and the mean goes into
+intensity (largest channel) and color (RGB divided by it), exposure 0, normalize false:
+L = intensity * color * texture where the texture is honoured, the mean radiance where a
+consumer drops it (Hydra Storm and Blender do, docs/interop.md); without a scale the texture
+*is* the radiance: intensity 1, exposure 0, color (1, 1, 1). Disk and Sphere lights have no
 texture input, so their mean radiance goes into intensity (the largest channel) and color (RGB
 divided by it), exposure 0, normalize false: L = intensity * color in every renderer.
 
@@ -90,6 +94,10 @@ class LightPrimSpec:
     fit_residual : float
     custom : mapping
         Extra JSON-able facts, stored in customData ``usdibl:light``.
+    texture_scale : (3,) array_like, optional
+        RGB the RectLight's texture is multiplied by (the texture was divided by it, see
+        :func:`usdibl.usd.lux.normalized_light_texture`): authored as intensity = max(scale),
+        color = scale / max(scale). None: the texture is the radiance (intensity 1, color 1).
     """
 
     shape: str
@@ -106,6 +114,7 @@ class LightPrimSpec:
     energy_share: float = 0.0
     fit_residual: float = 0.0
     custom: Mapping[str, Any] = field(default_factory=dict)
+    texture_scale: Any = None
 
 
 def _matrix(m: Any, where: str) -> Gf.Matrix4d:
@@ -199,7 +208,15 @@ def define_extracted_light(stage: Usd.Stage, prim_path: str | Sdf.Path, spec: Li
         light.CreateWidthAttr(width)
         light.CreateHeightAttr(height)
         light.CreateTextureFileAttr(Sdf.AssetPath(asset))
-        author_unit_radiometry(UsdLux.LightAPI(light))
+        api = UsdLux.LightAPI(light)
+        author_unit_radiometry(api)
+        if spec.texture_scale is not None:
+            scale = np.asarray(spec.texture_scale, dtype=np.float64).reshape(-1)
+            if scale.shape != (3,) or not np.all(np.isfinite(scale)) or np.any(scale < 0):
+                raise StageError(f"{where}: texture_scale must be 3 finite numbers >= 0, got {spec.texture_scale!r}")
+            peak = float(scale.max())
+            api.GetIntensityAttr().Set(peak)
+            api.GetColorAttr().Set(Gf.Vec3f(*(float(c / peak) if peak > 0 else 1.0 for c in scale)))
     else:
         radius = _positive(spec.radius, "radius", where)
         if spec.radiance is None:

@@ -1,7 +1,10 @@
 """UsdLux writers: lights authored so every renderer reproduces the measured radiance.
 
-Convention (method.md section 4): the texture holds linear radiance in nits; intensity 1,
-exposure 0, color (1, 1, 1), normalize false. DomeLight_1 with poleAxis "Y" and
+Convention (method.md section 4): the dome texture holds linear radiance in nits; intensity 1,
+exposure 0, color (1, 1, 1), normalize false. Area lights (RectLight) by default hold a
+unit-mean texture with the scale in intensity x color (:func:`normalized_light_texture`):
+exact where the texture is honoured, the mean radiance where a consumer drops it (Storm,
+Blender). DomeLight_1 with poleAxis "Y" and
 ``inputs:texture:format`` "latlong" authored explicitly. Asset-valued time samples are held
 by USD, never interpolated, and a default value is authored too.
 """
@@ -10,13 +13,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
+from numpy.typing import ArrayLike
+
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, Vt
 
 from ..errors import StageError
 from .stage import validate_prim_path
 
-__all__ = ["DomeLightSpec", "define_dome_light", "author_unit_radiometry"]
+__all__ = ["DomeLightSpec", "define_dome_light", "author_unit_radiometry", "normalized_light_texture"]
 
 
 def author_unit_radiometry(light: UsdLux.LightAPI) -> None:
@@ -26,6 +31,39 @@ def author_unit_radiometry(light: UsdLux.LightAPI) -> None:
     light.CreateColorAttr(Gf.Vec3f(1.0, 1.0, 1.0))
     light.CreateNormalizeAttr(False)
     light.CreateEnableColorTemperatureAttr(False)
+
+
+def normalized_light_texture(texture: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """Split an area light's radiance texture into a per-channel unit-mean texture and its scale.
+
+    ``texture = normalized * scale`` (per channel), ``scale`` the texture's mean RGB (float64,
+    over texels). A RectLight written with the normalised texture, ``intensity = max(scale)``
+    and ``color = scale / max(scale)`` (exposure 0, normalize false) emits exactly the captured
+    radiance where the renderer honours ``inputs:texture:file`` (L = intensity x color x
+    texture), and the light's mean radiance where it drops the texture: Hydra Storm (area
+    lights become point lights of intensity x area) and Blender's USD import both drop it
+    (docs/interop.md), which with the radiance in the texture and intensity 1 left the lights
+    about a thousand times too dark there.
+
+    Parameters
+    ----------
+    texture : (H, W, 3) array_like
+        Linear radiance, finite and >= 0.
+
+    Returns
+    -------
+    normalized : (H, W, 3) float32
+        Mean 1 in every channel whose mean is > 0; 0 in a channel that is 0 everywhere.
+    scale : (3,) float64
+    """
+    t = np.asarray(texture, dtype=np.float32)
+    if t.ndim != 3 or t.shape[2] != 3 or t.size == 0:
+        raise StageError(f"a light texture must be (H, W, 3), got shape {t.shape}")
+    if not np.all(np.isfinite(t)) or np.any(t < 0):
+        raise StageError("a light texture must be finite and >= 0")
+    scale = t.reshape(-1, 3).astype(np.float64).mean(axis=0)
+    inv = np.divide(1.0, scale, out=np.zeros(3), where=scale > 0)
+    return (t.astype(np.float64) * inv).astype(np.float32), scale
 
 
 @dataclass(frozen=True)
