@@ -105,6 +105,10 @@ def test_meshes_are_emissive_reprojected_surfaces(shared):
         surf = mat.ComputeSurfaceSource()[0]
         assert surf.GetIdAttr().Get() == "UsdPreviewSurface"
         assert tuple(surf.GetInput("diffuseColor").Get()) == (0.0, 0.0, 0.0)
+        # reflects nothing in either workflow: specularColor 0 (specular), ior 1 (metallic: F0 = 0)
+        assert surf.GetInput("useSpecularWorkflow").Get() == 1
+        assert tuple(surf.GetInput("specularColor").Get()) == (0.0, 0.0, 0.0)
+        assert surf.GetInput("ior").Get() == 1.0 and surf.GetInput("metallic").Get() == 0.0
         tex = surf.GetInput("emissiveColor").GetConnectedSources()[0][0].source
         tex = UsdShade.Shader(tex.GetPrim())
         assert tex.GetInput("sourceColorSpace").Get() == "raw"

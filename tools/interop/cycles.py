@@ -16,6 +16,14 @@ not apply the view transform to float outputs).
 It also records what the importer made of the dome (texture file, mapping rotation, strength,
 scene frame range and fps) for each view, and what it made of a textured RectLight and a UsdVol
 volume on a small synthetic stage (``importer_probe``), in ``<out>/cycles.json``.
+
+With ``--room-views VIEWS.json`` (written by ``scene.py room-views``) it renders the spatial
+stage's views instead, through the room camera (``scene.ROOM``), same import and render
+settings, and records per view what the import made of the stage (``describe_import``: the
+materials' node graphs, the lights, the World, volumes, what was not imported)::
+
+    .venv-interop/bin/python tools/interop/cycles.py --layer demo-out/spatial/spatial.usda \
+        --room-views build/interop/spatial/views.json --out build/interop/spatial/cycles --width 384 --spp 64
 """
 from __future__ import annotations
 
@@ -78,10 +86,20 @@ def describe_world(bpy) -> dict:
     return out
 
 
-def import_stage(bpy, path: str, frame: float) -> dict:
+def import_stage(bpy, path: str, frame: float, black_world: bool = False) -> dict:
+    """Import ``path`` into an empty file with a new World, scene at ``frame``.
+
+    ``black_world``: make the new World's background black first (a new World is grey 0.05,
+    which lights the scene wherever the importer writes no dome: the spatial views that
+    deactivate the far field)."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     sc = bpy.context.scene
     sc.world = bpy.data.worlds.new("World")
+    if black_world:
+        sc.world.color = (0.0, 0.0, 0.0)
+        for n in sc.world.node_tree.nodes if sc.world.node_tree else []:
+            if n.bl_idname == "ShaderNodeBackground":
+                n.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
     sc.frame_set(int(round(frame)))
     t = time.perf_counter()
     res = bpy.ops.wm.usd_import(filepath=path)
@@ -285,6 +303,102 @@ def probes_texture(layer: str) -> str:
     return tex.resolvedPath or tex.path
 
 
+def _principled(mat) -> dict:
+    """The Principled BSDF inputs the UsdPreviewSurface import sets, and what feeds each."""
+    if not mat or not mat.node_tree:
+        return {"material": mat.name if mat else None, "nodes": None}
+    out = {"material": mat.name, "nodes": sorted({n.bl_idname for n in mat.node_tree.nodes})}
+    bsdf = next((n for n in mat.node_tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled"), None)
+    if bsdf is None:
+        return out
+    for name in ("Base Color", "Emission Color", "Emission Strength", "Roughness", "Metallic",
+                 "Specular IOR Level", "Specular Tint", "IOR"):
+        sock = bsdf.inputs.get(name)
+        if sock is None:
+            continue
+        if sock.is_linked:
+            src = sock.links[0].from_node
+            d = {"linked": src.bl_idname}
+            if src.bl_idname == "ShaderNodeTexImage" and src.image:
+                d.update(image=os.path.basename(src.image.filepath), colorspace=src.image.colorspace_settings.name,
+                         extension=src.extension, interpolation=src.interpolation,
+                         float_buffer=bool(src.image.is_float))
+            out[name] = d
+        else:
+            out[name] = _value(sock)
+    return out
+
+
+def describe_import(bpy) -> dict:
+    """What the USD import made of a spatial stage: meshes and their materials, lights, the World,
+    volumes (grids, material), other objects."""
+    out = {"meshes": {}, "lights": {}, "volumes": {}, "other": [], "world": describe_world(bpy)}
+    for o in bpy.data.objects:
+        if o.type == "MESH":
+            mats = [s.material for s in o.material_slots]
+            out["meshes"][o.name] = {"polygons": len(o.data.polygons),
+                                     "uv_layers": [u.name for u in o.data.uv_layers],
+                                     "materials": [_principled(m) for m in mats]}
+        elif o.type == "LIGHT":
+            li = o.data
+            images = []
+            if getattr(li, "use_nodes", False) and li.node_tree:
+                images = [n.image.filepath for n in li.node_tree.nodes
+                          if n.bl_idname == "ShaderNodeTexImage" and n.image]
+            out["lights"][o.name] = {"blender_type": li.type, "shape": getattr(li, "shape", None),
+                                     "size": [round(getattr(li, "size", 0.0), 5), round(getattr(li, "size_y", 0.0), 5)],
+                                     "energy_W": round(li.energy, 6), "color": [round(c, 5) for c in li.color],
+                                     "exposure": round(float(getattr(li, "exposure", 0.0)), 6),
+                                     "normalize": bool(getattr(li, "normalize", False)),
+                                     "use_nodes": bool(getattr(li, "use_nodes", False)), "texture_images": images,
+                                     "is_portal": bool(getattr(getattr(li, "cycles", None), "is_portal", False)),
+                                     "visible_camera": bool(o.visible_camera)}
+        elif o.type == "VOLUME":
+            v = o.data
+            try:
+                v.grids.load()
+            except Exception:  # noqa: BLE001  (report, do not fail)
+                pass
+            out["volumes"][o.name] = {"filepath": os.path.basename(bpy.path.abspath(v.filepath)),
+                                      "grids": [gr.name for gr in v.grids],
+                                      "materials": [_principled(m) for m in v.materials if m]}
+        elif o.type != "CAMERA":
+            out["other"].append(f"{o.name}:{o.type}")
+    return out
+
+
+def room_main(args, bpy, layer: str, t0: float) -> int:
+    """The spatial views (scene.room_views) through the room camera."""
+    rig = scene.ROOM
+    width, height = args.width, rig.height(args.width)
+    info = {"consumer": f"Blender {bpy.app.version_string} USD import + Cycles (CPU)", "usd": bpy_env.usd_version(),
+            "settings": {"width": width, "height": height, "spp": args.spp, "seed": 0, "pixel_filter": "box 1px",
+                         "denoise": False, "adaptive": False, "import_options": "defaults", "max_bounces": 8,
+                         "world": "new World, background black before the import"},
+            "rig": rig.describe(), "layer_timing": scene.layer_timing(layer), "views": []}
+    with tempfile.TemporaryDirectory(prefix="usdibl-interop-cycles-") as tmp:
+        for name, v in scene.load_views(args.room_views).items():
+            wrapper = os.path.join(tmp, f"interop_{name}.usda")
+            scene.write_wrapper(layer, wrapper, v["overrides"], rig=rig, deactivate=v.get("deactivate", ()))
+            frame = 1 if v["time"] is None else v["time"]
+            imported = import_stage(bpy, wrapper, frame, black_world=True)
+            imported["scene"] = describe_import(bpy)
+            exr = os.path.join(os.path.abspath(args.out), f"cycles.{name}.exr")
+            dt = render(bpy, exr, width, height, args.spp, args.threads)
+            info["views"].append({"view": name, "time": v["time"], "exr": os.path.basename(exr), "seconds": round(dt, 2),
+                                  "overrides": v["overrides"], "deactivate": v.get("deactivate", []),
+                                  "imported": imported})
+            sc = imported["scene"]
+            print(f"cycles: {name} -> {exr} ({dt:.1f} s; {len(sc['meshes'])} meshes, lights "
+                  f"{ {k: (li['energy_W'], li['texture_images']) for k, li in sc['lights'].items()} }, volumes "
+                  f"{ {k: vo['grids'] for k, vo in sc['volumes'].items()} }, world texture "
+                  f"{sc['world'].get('texture')})", flush=True)
+    info["seconds"] = round(time.perf_counter() - t0, 2)
+    with open(os.path.join(args.out, "cycles.json"), "w") as f:
+        json.dump(info, f, indent=2)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--layer", required=True)
@@ -294,12 +408,15 @@ def main(argv=None) -> int:
     ap.add_argument("--spp", type=int, default=256)
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--no-probes", action="store_true")
+    ap.add_argument("--room-views", help="JSON of scene.room_views: render the spatial views (room camera)")
     args = ap.parse_args(argv)
 
     t0 = time.perf_counter()
     bpy = bpy_env.import_bpy_and_pxr()
     layer = os.path.abspath(args.layer)
     os.makedirs(args.out, exist_ok=True)
+    if args.room_views:
+        return room_main(args, bpy, layer, t0)
     width = args.width
     height = int(round(width * scene.APERTURE_MM[1] / scene.APERTURE_MM[0]))
     times = args.times or scene.default_times(layer)

@@ -91,6 +91,12 @@ def define_radiance_material(stage: Usd.Stage, path: Sdf.Path, texture: str) -> 
     pbr.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
     pbr.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
     pbr.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    # the same "reflects nothing" for consumers that ignore the specular workflow (Blender's
+    # import keeps its default IOR 1.5 / roughness 0.5 lobe and reflected the lights off the
+    # walls, +11% in docs/interop.md): ior 1 has no Fresnel reflection in the metallic workflow
+    pbr.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(1.0)
+    pbr.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+    pbr.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
     pbr.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.ConnectableAPI(), "rgb")
     pbr.CreateOutput("surface", Sdf.ValueTypeNames.Token)
     mat.CreateSurfaceOutput().ConnectToSource(pbr.ConnectableAPI(), "surface")
