@@ -620,9 +620,32 @@ def _focal_task(capture: Capture, frames: list[int], grid, sample_kwargs: Mappin
 
     if threads is None and threads_by_host is not None:  # on a worker: share the host's cores
         threads = _threads_here(threads_by_host)
-    s = radiance_samples(capture, frames=frames, **sample_kwargs)
+    key = (str(capture.path), tuple(capture.probe.images[i] for i in frames),
+           tuple(_mtime_ns(capture.probe.images[i]) for i in frames), json.dumps(dict(sample_kwargs), sort_keys=True))
+    s = _SAMPLES_CACHE.get(key)
+    if s is None:
+        # every slab of a batch needs the same samples: a worker reads its frames once, not once
+        # per slab (one batch kept, so a worker's memory holds at most one batch of samples)
+        _SAMPLES_CACHE.clear()
+        s = radiance_samples(capture, frames=frames, **sample_kwargs)
+        _SAMPLES_CACHE[key] = s
     return build_focal_partial(s.origins, s.dirs, s.radiance, grid, threads=threads, log_floor=log_floor,
                                x_range=x_range)
+
+
+#: The last batch of radiance samples a focal task read, per process (see :func:`_focal_task`).
+_SAMPLES_CACHE: dict = {}
+
+
+def _mtime_ns(path) -> int:
+    try:
+        return os.stat(path).st_mtime_ns
+    except OSError:
+        return -1
+
+
+def _clear_samples_cache() -> None:
+    _SAMPLES_CACHE.clear()
 
 
 def _merge_task(parts: list):
@@ -707,11 +730,14 @@ def distributed_focal_partial(capture: Capture, grid, *, scheduler: Any = None, 
     kw = dict(sample_kwargs)
     if scheduler is None:
         done = []
-        for xr in slabs:
-            parts = [_focal_task(capture, b, grid, kw, threads, log_floor, None, xr) for b in batches]
-            while len(parts) > 1:
-                parts = [_merge_task(g) for g in _groups(parts, split_every)]
-            done.append(parts[0])
+        try:
+            for xr in slabs:
+                parts = [_focal_task(capture, b, grid, kw, threads, log_floor, None, xr) for b in batches]
+                while len(parts) > 1:
+                    parts = [_merge_task(g) for g in _groups(parts, split_every)]
+                done.append(parts[0])
+        finally:
+            _clear_samples_cache()
         return done[0] if slab_voxels is None else _concat_task(done)
     runner = _runner(scheduler, 1)
     try:
@@ -739,6 +765,11 @@ def distributed_focal_partial(capture: Capture, grid, *, scheduler: Any = None, 
             return _concat_task(client.gather(heads))
         except KilledWorker as exc:
             raise SchedulerError(f"a focal-volume task kept killing its workers; giving up ({exc})") from None
+        finally:
+            try:  # the workers' cached samples are not needed once the slabs are back
+                client.run(_clear_samples_cache)
+            except Exception:  # noqa: BLE001 - best effort: a worker may be gone
+                log.debug("could not clear the workers' sample caches", exc_info=True)
     finally:
         runner.close()
 

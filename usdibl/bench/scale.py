@@ -315,7 +315,7 @@ def _markdown(result: dict[str, Any]) -> str:
         each = ", ".join(f"{w:.2f}" for w in r["seconds_each"])
         same = str(r["identical_to_1_thread"])
         if not r["identical_to_1_thread"] and r["counts_identical"]:
-            same = f"counts exact, sums within {r['max_relative_sum_difference']:.1e} (addition order)"
+            same = f"counts exact, RGB sums within {r['max_relative_sum_difference']:.1e} (thread order)"
         lines.append(f"| {name} | {r['seconds']:.2f} | {each} | {r['slabs']} | {r['voxels']} | {same} |")
     lines += ["", f"Speed-up, 2 workers over 1: **{f['speedup_2_vs_1_workers']:.2f}x**; 2 workers against 2 "
               f"threads in one process: {f['dask_2_workers_vs_in_process_2_threads']:.2f}x.", ""]
