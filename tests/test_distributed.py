@@ -207,12 +207,13 @@ def test_cli_unreachable_scheduler_one_line_exit_2(capture, tmp_path):
     assert time.perf_counter() - t0 < 30.0
 
 
-def _arm_kill_once(marker: str) -> int:
-    """On a worker: the next chunk that starts kills its worker process (once, machine-wide)."""
-    import usdibl.temporal.pipeline as pipeline
+def _arm_kill_once(marker: str, module: str = "usdibl.temporal.pipeline", name: str = "process_chunk") -> int:
+    """On a worker: the next call of ``module.name`` kills its worker process (once, machine-wide)."""
+    import importlib
 
-    original = getattr(pipeline, "_usdibl_test_original", pipeline.process_chunk)
-    pipeline._usdibl_test_original = original
+    mod = importlib.import_module(module)
+    original = getattr(mod, "_usdibl_test_original", getattr(mod, name))
+    mod._usdibl_test_original = original
 
     def dying(*args, **kwargs):
         try:
@@ -221,17 +222,19 @@ def _arm_kill_once(marker: str) -> int:
             return original(*args, **kwargs)
         os.write(fd, str(os.getpid()).encode())
         os.close(fd)
-        os._exit(1)   # the worker process dies mid-chunk, without a word to the scheduler
+        os._exit(1)   # the worker process dies mid-task, without a word to the scheduler
 
-    pipeline.process_chunk = dying
+    setattr(mod, name, dying)
     return os.getpid()
 
 
-def _disarm() -> None:
-    import usdibl.temporal.pipeline as pipeline
+def _disarm(module: str = "usdibl.temporal.pipeline", name: str = "process_chunk") -> None:
+    import importlib
 
-    if hasattr(pipeline, "_usdibl_test_original"):
-        pipeline.process_chunk = pipeline._usdibl_test_original
+    mod = importlib.import_module(module)
+    if hasattr(mod, "_usdibl_test_original"):
+        setattr(mod, name, mod._usdibl_test_original)
+        del mod._usdibl_test_original
 
 
 def test_worker_dying_mid_chunk_reruns_the_chunk(cluster, capture, reference, tmp_path):
@@ -319,33 +322,6 @@ def test_dask_spatial_stage_equals_single_process(cluster, room, tmp_path):
         "in this process"
 
 
-def _arm_kill_focal_once(marker: str) -> int:
-    """On a worker: the next focal-volume task that starts kills its worker process (once)."""
-    import usdibl.spatial.focal_volume as fv
-
-    original = getattr(fv, "_usdibl_test_original", fv.build_focal_partial)
-    fv._usdibl_test_original = original
-
-    def dying(*args, **kwargs):
-        try:
-            fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
-            return original(*args, **kwargs)
-        os.write(fd, str(os.getpid()).encode())
-        os.close(fd)
-        os._exit(1)
-
-    fv.build_focal_partial = dying
-    return os.getpid()
-
-
-def _disarm_focal() -> None:
-    import usdibl.spatial.focal_volume as fv
-
-    if hasattr(fv, "_usdibl_test_original"):
-        fv.build_focal_partial = fv._usdibl_test_original
-
-
 def test_worker_dying_in_a_focal_task_reruns_it(cluster, room, tmp_path):
     import cloudpickle
 
@@ -355,11 +331,12 @@ def test_worker_dying_in_a_focal_task_reruns_it(cluster, room, tmp_path):
     marker = tmp_path / "killed.pid"
     cloudpickle.register_pickle_by_value(sys.modules[__name__])
     with distributed.Client(cluster.scheduler_address, set_as_default=False) as client:
-        before = set(client.run(_arm_kill_focal_once, str(marker)).values())
+        focal = ("usdibl.spatial.focal_volume", "build_focal_partial")
+        before = set(client.run(_arm_kill_once, str(marker), *focal).values())
         try:
             res = run_focal(room, tmp_path / "dask", FocalSettings(threads=1), scheduler=client, slab_voxels=16)
         finally:
-            client.run(_disarm_focal)
+            client.run(_disarm, *focal)
         after = set(client.run(os.getpid).values())
     cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
     killed = int(marker.read_text())

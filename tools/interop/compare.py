@@ -155,6 +155,20 @@ def load_json(path):
         return json.load(f)
 
 
+def load_consumers(work: str) -> dict:
+    """The Storm and Cycles results (``<work>/<consumer>/<consumer>.json``) that exist."""
+    consumers = {}
+    for key in ("storm", "cycles"):
+        info = load_json(os.path.join(work, key, f"{key}.json"))
+        if info is None:
+            print(f"compare: no {key} results in {work}/{key} (skipped)", flush=True)
+            continue
+        consumers[key] = info
+    if not consumers:
+        raise SystemExit("compare: no consumer results to compare")
+    return consumers
+
+
 def render_reference(layer, view, tmp, width, height, spp, seed, out_exr, rig=scene.DOME):
     import usdibl_hydra
 
@@ -250,15 +264,7 @@ def main(argv=None) -> int:
     os.makedirs(args.docs, exist_ok=True)
     hyd_dir = os.path.join(args.work, "hydra")
     os.makedirs(hyd_dir, exist_ok=True)
-    consumers = {}
-    for key in ("storm", "cycles"):
-        info = load_json(os.path.join(args.work, key, f"{key}.json"))
-        if info is None:
-            print(f"compare: no {key} results in {args.work}/{key} (skipped)", flush=True)
-            continue
-        consumers[key] = info
-    if not consumers:
-        raise SystemExit("compare: no consumer results to compare")
+    consumers = load_consumers(args.work)
 
     views = {}
     for info in consumers.values():
@@ -778,15 +784,7 @@ def spatial_main(args) -> int:
     os.makedirs(args.docs, exist_ok=True)
     hyd_dir = os.path.join(args.work, "hydra")
     os.makedirs(hyd_dir, exist_ok=True)
-    consumers = {}
-    for key in ("storm", "cycles"):
-        info = load_json(os.path.join(args.work, key, f"{key}.json"))
-        if info is None:
-            print(f"compare: no {key} results in {args.work}/{key} (skipped)", flush=True)
-            continue
-        consumers[key] = info
-    if not consumers:
-        raise SystemExit("compare: no consumer results to compare")
+    consumers = load_consumers(args.work)
     width = next(iter(consumers.values()))["settings"]["width"]
     height = rig.height(width)
     regions = scene.room_regions(width, height, layer, rig)

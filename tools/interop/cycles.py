@@ -47,6 +47,14 @@ import bpy_env  # noqa: E402
 import scene  # noqa: E402
 
 
+
+def _light_images(li) -> list:
+    """Image files a Blender light's node tree reads (none: the import dropped the texture)."""
+    if not (getattr(li, "use_nodes", False) and li.node_tree):
+        return []
+    return [n.image.filepath for n in li.node_tree.nodes if n.bl_idname == "ShaderNodeTexImage" and n.image]
+
+
 def _value(sock):
     v = getattr(sock, "default_value", None)
     if v is None:
@@ -245,10 +253,7 @@ def importer_probe(bpy, tmp: str, layer: str) -> dict:
     for o in bpy.data.objects:
         if o.type == "LIGHT":
             li = o.data
-            images = []
-            if getattr(li, "use_nodes", False) and li.node_tree:
-                images = [n.image.filepath for n in li.node_tree.nodes
-                          if n.bl_idname == "ShaderNodeTexImage" and n.image]
+            images = _light_images(li)
             out["rect_light"] = {"blender_type": li.type, "shape": getattr(li, "shape", None),
                                  "size": [getattr(li, "size", None), getattr(li, "size_y", None)],
                                  "energy_W": round(li.energy, 6), "use_nodes": bool(getattr(li, "use_nodes", False)),
@@ -341,10 +346,7 @@ def describe_import(bpy) -> dict:
                                      "materials": [_principled(m) for m in mats]}
         elif o.type == "LIGHT":
             li = o.data
-            images = []
-            if getattr(li, "use_nodes", False) and li.node_tree:
-                images = [n.image.filepath for n in li.node_tree.nodes
-                          if n.bl_idname == "ShaderNodeTexImage" and n.image]
+            images = _light_images(li)
             out["lights"][o.name] = {"blender_type": li.type, "shape": getattr(li, "shape", None),
                                      "size": [round(getattr(li, "size", 0.0), 5), round(getattr(li, "size_y", 0.0), 5)],
                                      "energy_W": round(li.energy, 6), "color": [round(c, 5) for c in li.color],
