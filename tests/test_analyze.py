@@ -110,3 +110,33 @@ def test_temporal_with_tolerance_writes_a_static_dome_and_its_decision(tmp_path,
     assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (1, 5)
     analysis = stage.GetRootLayer().customLayerData["usdibl"]["decisions"]["analysis"]
     assert analysis["dome"] == "static" and dome.GetAttribute("usdibl:sh:order").Get() == analysis["sh_order"]
+
+
+def test_spatial_with_tolerance_writes_one_dome_when_the_scene_needs_no_model(tmp_path, pano):
+    """Model only what the scene requires: a distant environment seen from moving positions."""
+    from pxr import Usd, UsdLux
+
+    from usdibl.analyze import irradiance_brute_force, world_panorama
+    from usdibl.capture.colour import luminance_weights
+    from usdibl.capture.frames import read_image
+    from usdibl.spatial.spatial_stage import SpatialSettings, run_spatial
+
+    cap = _cap(tmp_path, pano, [1.0] * 3, "moving3", translate=0.5)
+    res = run_spatial(cap, tmp_path / "out", SpatialSettings(analysis_tolerance=TOL))
+    out = tmp_path / "out"
+    assert sorted(p.name for p in out.iterdir()) == ["report.json", "spatial.usda", "textures"]
+    stage = Usd.Stage.Open(str(res.layer))
+    lights = [p for p in stage.Traverse() if p.HasAPI(UsdLux.LightAPI)]
+    assert len(lights) == 1 and lights[0].IsA(UsdLux.DomeLight_1)
+    tex = read_image(UsdLux.DomeLight_1(lights[0]).GetTextureFileAttr().Get().resolvedPath)
+    # the centre probe (frame 2), world-aligned: its irradiance is every position's within 1%
+    np.testing.assert_array_equal(tex, world_panorama(cap, 1, tex.shape[1]))
+    normals = np.eye(3)
+    w = luminance_weights()
+    e_dome = irradiance_brute_force(tex @ w, normals)
+    for i in range(3):
+        e = irradiance_brute_force(world_panorama(cap, i, tex.shape[1]) @ w, normals)
+        np.testing.assert_allclose(e_dome, e, rtol=0.01)
+    decisions = json.loads((out / "report.json").read_text())["decisions"]
+    assert decisions["analysis"]["spatial_model_needed"] is False and decisions["model"].startswith("one dome")
+    assert "one dome" in res.summary and res.lights == ()

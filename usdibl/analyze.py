@@ -42,7 +42,7 @@ from .sh.irradiance import irradiance
 from .sh.project import project_latlong
 
 __all__ = ["Analysis", "analyze_capture", "analyze_panoramas", "cube_normals", "compact_sources",
-           "held_segments", "irradiance_brute_force", "choose_sh_and_lights", "LIGHT_COST"]
+           "held_segments", "irradiance_brute_force", "choose_sh_and_lights", "LIGHT_COST", "world_panorama"]
 
 log = logging.getLogger(__name__)
 LIGHT_COST = 9
@@ -187,6 +187,13 @@ def _world_panorama(capture: Capture, index: int, width: int, world_from_probe: 
     else:
         u = resample_latlong(img, width, source_from_target=rot.T)
     return u.image, img.shape[:2]
+
+
+def world_panorama(capture: Capture, index: int, width: int) -> np.ndarray:
+    """Probe frame ``index`` as a world-aligned lat-long of ``width`` x ``width // 2`` (float32
+    RGB radiance; the repair pixel policy, the CG config's linear Rec.709 working space)."""
+    poses = capture.probe.world_from_probe()
+    return np.asarray(_world_panorama(capture, index, width, poses[index], None)[0], dtype=np.float32)
 
 
 def analyze_panoramas(lums: Sequence[np.ndarray], frames: Sequence[int], positions: np.ndarray, tolerance: float,

@@ -59,8 +59,9 @@ def add_parsers(sub) -> None:
                    metavar="M", help="geometry tolerance in metres (RANSAC inliers, box fit, simplification); "
                                      "default 0.05")
     p.add_argument("--tolerance", type=_positive_float, default=None, metavar="T",
-                   help="relative irradiance tolerance of usdibl analyze: decide and record in the provenance "
-                        "whether the spatial model is needed, the SH order and compact sources")
+                   help="relative irradiance tolerance of usdibl analyze: decide (and record in the provenance) "
+                        "whether the spatial model is needed; where one dome does, write only that dome (the "
+                        "panorama nearest the positions' centroid, world-aligned)")
     p.add_argument("--user-geometry", default=None, metavar="LAYER",
                    help="USD layer whose meshes replace (or join, see --user-geometry-mode) the automatic geometry")
     p.add_argument("--user-geometry-mode", choices=["replace", "add"], default="replace",

@@ -97,13 +97,17 @@ class SpatialSettings:
         Per-texel outlier threshold (robust standard deviations).
     light_encoding : {"normalized", "radiance"}
         RectLight textures (see :class:`usdibl.spatial.focal_stage.FocalSettings`).
+    analysis_tolerance : float, optional
+        Run :func:`usdibl.analyze.analyze_capture` first; when one dome reproduces every
+        position's irradiance within it (and no geometry was given), ``spatial.usda`` is that
+        one dome and nothing else is built. The decision is recorded either way.
     """
 
     texel_size: float | None = None
     texel_factor: float = 1.0
     stride: int = 1
     tolerance: float = 0.05
-    analysis_tolerance: float | None = None   # usdibl.analyze: record what the scene requires
+    analysis_tolerance: float | None = None   # usdibl.analyze: model only what the scene requires
     voxel_size: float | None = None
     max_distance: float = 3.0
     far_field_width: int = 256
@@ -357,8 +361,12 @@ def run_spatial(capture: Capture, out_dir: str | os.PathLike, settings: SpatialS
         analysis = analyze_capture(capture, settings.analysis_tolerance)
         decisions["analysis"] = analysis.as_dict()
         if not analysis.spatial_model_needed:
-            log.warning("analysis at tolerance %g: one dome would do (spatial error %.4f); building the spatial "
-                        "model anyway", settings.analysis_tolerance, analysis.errors["spatial"])
+            if edited is None and not settings.user_geometry:
+                log.info("analysis at tolerance %g: one dome does (spatial error %.4f); writing one dome",
+                         settings.analysis_tolerance, analysis.errors["spatial"])
+                return _write_single_dome(capture, out, settings, decisions, report, command, t_start)
+            log.warning("analysis at tolerance %g: one dome would do (spatial error %.4f), but geometry was given; "
+                        "building the spatial model", settings.analysis_tolerance, analysis.errors["spatial"])
 
     # everything that can fail on bad user geometry fails before the expensive stages
     user_meshes: list[SurfaceMesh] = []
@@ -594,6 +602,58 @@ def run_spatial(capture: Capture, out_dir: str | os.PathLike, settings: SpatialS
     log.info("spatial: %s", summary)
     return SpatialResult(out, out / ROOT_LAYER, geometry, tuple(lights), tex_report, _json_safe(ff.stats),
                          _json_safe(report), timings, wall, summary)
+
+
+def _write_single_dome(capture: Capture, out: Path, settings: SpatialSettings, decisions: dict, report: dict,
+                       command: str, t_start: float) -> SpatialResult:
+    """What a scene that needs no spatial model gets: one DomeLight_1 (``spatial.usda``).
+
+    The panorama of the probe nearest the positions' centroid (the one ``usdibl analyze``
+    measured every other position against), world-aligned at the capture's resolution, as a
+    float32 lat-long texture; no volume, geometry or lights. The decision and its measured
+    error are in the provenance and ``report.json``.
+    """
+    from ..analyze import world_panorama
+    from ..capture.frames import write_latlong_texture
+    from ..usd.spatial_layer import write_single_probe_layer
+    from ..usd.stage import Provenance, file_digest
+    from ..usd.validate import require_valid
+    from .focal_stage import panorama_width
+    from pxr import Usd
+
+    positions = _probe_positions(capture)
+    centre = int(np.argmin(np.linalg.norm(positions - positions.mean(axis=0), axis=1)))
+    width = max(8, 2 * int(round(panorama_width(capture) / 2)))
+    pano = world_panorama(capture, centre, width)
+    decisions["model"] = (f"one dome: the panorama of frame {capture.probe.frames[centre]} (nearest the probe "
+                          f"positions' centroid), world-aligned, {width} x {width // 2}")
+    _clean_stale(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    try:
+        (staging / TEXTURES).mkdir()
+        write_latlong_texture(staging / TEXTURES / "dome.exr", pano, attributes={"DateTime": ""})
+        inputs = {"manifest": f"{capture.path.name} {file_digest(capture.path)}"}
+        prov = Provenance(command=command, parameters=settings.as_dict(), inputs=inputs,
+                          decisions=_json_safe(decisions))
+        root = staging / ROOT_LAYER
+        write_single_probe_layer(root, f"./{TEXTURES}/dome.exr", np.eye(4), prov, up_axis=capture.up_axis,
+                                 meters_per_unit=capture.meters_per_unit)
+        require_valid(Usd.Stage.Open(str(root)), str(out / ROOT_LAYER))
+        report["decisions"] = _json_safe(decisions)
+        report["timings"] = {"total": time.perf_counter() - t_start}
+        (staging / REPORT).write_text(json.dumps(_json_safe(report), indent=1, sort_keys=True) + "\n")
+        _install(staging, out)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    wall = time.perf_counter() - t_start
+    summary = (f"wrote {out / ROOT_LAYER} (one dome: the scene needs no spatial model at tolerance "
+               f"{settings.analysis_tolerance:g}, measured spatial error "
+               f"{decisions['analysis']['errors']['spatial']:.4f}; {wall:.1f} s)")
+    log.info("spatial: %s", summary)
+    return SpatialResult(out, out / ROOT_LAYER, SceneGeometry((), stats={"model": "one dome"}), (), {}, {},
+                         _json_safe(report), report["timings"], wall, summary)
 
 
 def _has_prim(layer: Path, path: str) -> bool:
