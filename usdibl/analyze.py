@@ -211,8 +211,8 @@ def analyze_panoramas(lums: Sequence[np.ndarray], frames: Sequence[int], positio
     mean_lum = np.mean(np.stack(lums), axis=0)
     choice = choose_sh_and_lights(mean_lum, normals, tolerance, max_order)
     # spatial: every position against the one nearest the centroid
+    centre = int(np.argmin(np.linalg.norm(positions - positions.mean(axis=0), axis=1))) if len(positions) else 0
     if spread > 0 and len(positions) > 1:
-        centre = int(np.argmin(np.linalg.norm(positions - positions.mean(axis=0), axis=1)))
         spatial_err = max(_rel_error(e[centre], e[i]) for i in range(len(e)))
     else:
         spatial_err = 0.0
@@ -224,6 +224,7 @@ def analyze_panoramas(lums: Sequence[np.ndarray], frames: Sequence[int], positio
                 "lights": float(choice["lights_error"])},
         tolerance=tolerance,
         details={"normals": len(normals), "frames": len(frames), "position_spread_m": spread,
+                 "centre_position": centre,   # the frame (position in ``frames``) nearest the centroid
                  "compact_sources_found": choice["sources_found"],
                  "sh_error_by_order": [float(x) for x in choice["error_table"][choice["lights"]]]})
 

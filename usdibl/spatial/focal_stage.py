@@ -195,6 +195,7 @@ class FocalResult:
     wall_seconds: float
     summary: str
     volume_built: str = "in this process"
+    light_texture_scales: tuple = ()   # per light: the RGB its RectLight prim carries (None: none)
 
 
 def panorama_width(capture: Capture) -> float:
@@ -331,6 +332,26 @@ def _write_volume_layer(path: Path, volume: FocalVolume, stride: int, prov: Prov
     require_valid(Usd.Stage.Open(str(path)), str(path))
 
 
+def check_stage_inputs(capture: Capture, out_dir: str | os.PathLike) -> Path:
+    """Every probe frame exists and OUT is a folder (or absent): the resolved OUT.
+
+    Raises
+    ------
+    FrameError
+        A frame is missing (named, with how many more).
+    CaptureError
+        OUT exists and is not a folder.
+    """
+    out = Path(out_dir).resolve()
+    missing = [p for p in capture.probe.images if not p.is_file()]
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        raise FrameError(f"{missing[0]}: frame not found{more} (capture {capture.path})")
+    if out.exists() and not out.is_dir():
+        raise CaptureError(f"{out}: output exists and is not a folder")
+    return out
+
+
 def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSettings = FocalSettings(), *,
               command: str = "usdibl focal", scheduler: Any = None,
               frames_per_task: int | None = None, slab_voxels: int | None = None) -> FocalResult:
@@ -373,13 +394,7 @@ def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSetti
             return run_focal(capture, out_dir, settings, command=command, scheduler=client,
                              frames_per_task=frames_per_task, slab_voxels=slab_voxels)
     t_start = time.perf_counter()
-    out = Path(out_dir).resolve()
-    missing = [p for p in capture.probe.images if not p.is_file()]
-    if missing:
-        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
-        raise FrameError(f"{missing[0]}: frame not found{more} (capture {capture.path})")
-    if out.exists() and not out.is_dir():
-        raise CaptureError(f"{out}: output exists and is not a folder")
+    out = check_stage_inputs(capture, out_dir)
     timings: dict[str, float] = {}
     t = time.perf_counter()
     samples = radiance_samples(capture, stride=settings.stride, pixel_policy=settings.pixel_policy,
@@ -438,7 +453,7 @@ def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSetti
         _write_volume_layer(staging / VOLUME_LAYER, volume, settings.stride, prov, capture)
         tex_dir = staging / LIGHTS_DIR
         tex_dir.mkdir()
-        specs, textures = [], []
+        specs, textures, scales = [], [], []
         for i, light in enumerate(extraction.lights, start=1):
             tex = None
             if light.shape == "rect":
@@ -450,6 +465,7 @@ def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSetti
                 textures.append(out / LIGHTS_DIR / name)
             else:
                 scale = None
+            scales.append(scale)
             specs.append(replace(_light_spec(light, tex), texture_scale=scale))
         write_lights_layer(staging / LIGHTS_LAYER, specs, prov, up_axis=capture.up_axis,
                            meters_per_unit=capture.meters_per_unit, color_space=settings.working_space)
@@ -467,4 +483,4 @@ def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSetti
     log.info("focal: %s", summary)
     return FocalResult(out, out / VOLUME_VDB, out / VOLUME_LAYER, out / LIGHTS_LAYER, tuple(textures), g,
                        extraction, len(samples), len(volume), timings, wall, summary,
-                       str(plan.decisions.get("volume_built", "in this process")))
+                       str(plan.decisions.get("volume_built", "in this process")), tuple(scales))

@@ -44,7 +44,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ..capture.manifest import Capture
-from ..errors import CaptureError, FrameError, StageError
+from ..errors import StageError
 from .farfield import far_field_dome
 from .geometry import (GeometryError, PointCloud, SceneGeometry, SurfaceMesh, fit_geometry, focal_point_cloud,
                        merge_point_clouds, sfm_point_cloud, user_geometry, with_openings)
@@ -129,8 +129,11 @@ class SpatialSettings:
             raise GeometryError(f"--stride must be >= 1, got {self.stride!r}")
         if not (math.isfinite(self.tolerance) and self.tolerance > 0):
             raise GeometryError(f"--tolerance must be a positive length in metres, got {self.tolerance!r}")
-        if self.light_encoding not in ("normalized", "radiance"):
-            raise GeometryError(f"light encoding must be 'normalized' or 'radiance', got {self.light_encoding!r}")
+        from .focal_stage import LIGHT_ENCODINGS
+
+        if self.light_encoding not in LIGHT_ENCODINGS:
+            raise GeometryError(f"light encoding must be one of {', '.join(LIGHT_ENCODINGS)}, got "
+                                f"{self.light_encoding!r}")
         if self.user_geometry_mode not in ("replace", "add"):
             raise GeometryError(f"user geometry mode must be 'replace' or 'add', got {self.user_geometry_mode!r}")
         if int(self.far_field_width) < 8 or int(self.far_field_width) % 2:
@@ -185,15 +188,13 @@ def _install(staging: Path, out: Path) -> None:
     shutil.rmtree(staging, ignore_errors=True)
 
 
-def _lights_from_extraction(extraction, encoding: str = "normalized") -> list[LightRect]:
-    from .focal_stage import light_texture_encoding
-
+def _lights_from_extraction(extraction, texture_scales: Sequence[Any]) -> list[LightRect]:
     out = []
-    for i, x in enumerate(extraction.lights, start=1):
+    for i, (x, scale) in enumerate(zip(extraction.lights, texture_scales), start=1):
         st = {"energy_share": float(x.energy_share), "flags": list(x.flags), "extracted": x}
         if x.shape == "rect":
             st["texture_file"] = f"Light_{i}.exr"  # written by the focal stage into lights/
-            st["texture_scale"] = light_texture_encoding(x.texture, encoding)[1]  # as the focal stage wrote it
+            st["texture_scale"] = scale           # and the scale its prim carries
         out.append(LightRect(f"Light_{i}", np.asarray(x.world_from_light, dtype=np.float64), float(x.width),
                              float(x.height), np.asarray(x.radiance, dtype=np.float32), "focal volume", st, x.shape,
                              float(x.radius)))
@@ -308,7 +309,8 @@ def run_spatial(capture: Capture, out_dir: str | os.PathLike, settings: SpatialS
         geometry, reprojection) runs here: those steps need every sample against the whole
         volume or scene, and the reprojection's per-texel medians do not split into partial sums.
     frames_per_task : int, optional
-        Probe frames per focal-volume task (default: about a million rays per task).
+        Probe frames per focal-volume task (default: all, up to
+        :data:`usdibl.spatial.focal_stage.RAYS_PER_TASK` rays per task).
 
     Returns
     -------
@@ -334,18 +336,12 @@ def run_spatial(capture: Capture, out_dir: str | os.PathLike, settings: SpatialS
     from ..usd.stage import Provenance, file_digest
     from ..usd.validate import require_valid
     from .focal_stage import (LIGHTS_DIR, LIGHTS_LAYER, VOLUME_LAYER, VOLUME_PRIM, VOLUME_VDB, FocalSettings,
-                              run_focal)
+                              check_stage_inputs, run_focal)
     from .focal_volume import read_focal_volume_vdb
     from .radiance_samples import radiance_samples
 
     t_start = time.perf_counter()
-    out = Path(out_dir).resolve()
-    missing = [p for p in capture.probe.images if not p.is_file()]
-    if missing:
-        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
-        raise FrameError(f"{missing[0]}: frame not found{more} (capture {capture.path})")
-    if out.exists() and not out.is_dir():
-        raise CaptureError(f"{out}: output exists and is not a folder")
+    out = check_stage_inputs(capture, out_dir)
     edited = Path(from_stage).resolve() if from_stage is not None else None
     if edited is not None and not edited.is_file():
         raise StageError(f"{edited}: no such USD layer (--from-stage)")
@@ -398,7 +394,7 @@ def run_spatial(capture: Capture, out_dir: str | os.PathLike, settings: SpatialS
                                                              working_space=settings.working_space,
                                                              light_encoding=settings.light_encoding),
                              command=command, scheduler=scheduler, frames_per_task=frames_per_task)
-            lights = _lights_from_extraction(fres.extraction, settings.light_encoding)
+            lights = _lights_from_extraction(fres.extraction, fres.light_texture_scales)
             decisions["focal"] = {"summary": fres.summary, "voxel_size": fres.grid.voxel_size,
                                   "volume_built": fres.volume_built,
                                   "lights": [x.describe() for x in fres.extraction.lights]}
@@ -621,8 +617,7 @@ def _write_single_dome(capture: Capture, out: Path, settings: SpatialSettings, d
     from .focal_stage import panorama_width
     from pxr import Usd
 
-    positions = _probe_positions(capture)
-    centre = int(np.argmin(np.linalg.norm(positions - positions.mean(axis=0), axis=1)))
+    centre = int(decisions["analysis"]["details"]["centre_position"])   # analysed over every frame
     width = max(8, 2 * int(round(panorama_width(capture) / 2)))
     pano = world_panorama(capture, centre, width)
     decisions["model"] = (f"one dome: the panorama of frame {capture.probe.frames[centre]} (nearest the probe "
