@@ -6,7 +6,8 @@ exception is a bug.
 """
 from __future__ import annotations
 
-__all__ = ["UsdiblError", "CaptureError", "FrameError", "ColourError", "StageError", "VolumeError", "GeometryError"]
+__all__ = ["UsdiblError", "CaptureError", "FrameError", "ColourError", "StageError", "VolumeError", "GeometryError",
+           "SettingsError", "OutputError"]
 
 
 class UsdiblError(Exception):
@@ -37,4 +38,20 @@ class GeometryError(UsdiblError):
     """Geometry cannot be made or read: no points, broken user meshes, degenerate faces.
 
     The message names the file (capture or USD layer), the prim and the problem.
+    """
+
+
+class SettingsError(UsdiblError, ValueError):
+    """A stage's settings (flags or keyword arguments) are out of range or inconsistent.
+
+    Names the setting (as its flag where there is one), the value and the allowed range. Also a
+    ``ValueError``, so callers of the Python API may catch either.
+    """
+
+
+class OutputError(UsdiblError):
+    """An output folder or file cannot be used: it holds or lies inside an input, another
+    stage's output, a file where a folder is needed, is read-only, or is locked by a live run.
+
+    Names the path and the problem; nothing of the user's is changed when it is raised.
     """
