@@ -13,16 +13,15 @@ import numpy as np
 import pytest
 
 import usdibl  # noqa: F401
-from usdibl.bench.spatial import (EVAL_POSITIONS, cached_run, evaluate_irradiance, evaluation_table, geometry_error,
-                                  glossy_appearance, no_frames_capture, single_probe_stage, small_capture,
-                                  stage_irradiance, truth_irradiance, wall_texture_error)
+from usdibl.capture.colour import luminance_weights
+from usdibl.evaluation import (EVAL_POSITIONS, evaluate_irradiance, evaluation_table, geometry_error, glossy_appearance,
+                               single_probe_stage, stage_irradiance, truth_irradiance, wall_texture_error)
 
 
 @pytest.fixture(scope="module")
-def shared(tmp_path_factory):
-    base = tmp_path_factory.getbasetemp() / "spatial_shared"
-    cap = small_capture(base / "capture", res=256, cameras=12)
-    return cap, cached_run(cap, base / "out"), base
+def shared(spatial_shared):
+    """(capture, spatial.usda, base folder): the run tests/spatial/conftest.py makes once."""
+    return spatial_shared
 
 
 @pytest.fixture(scope="module")
@@ -56,8 +55,9 @@ def _check_table(result, label):
 def test_truth_integration_agrees_with_truth_usda_rendered(shared, room):
     cap = shared[0]
     pts = np.array([EVAL_POSITIONS["near_key_light"][0], EVAL_POSITIONS["corner"][0]])
-    a = truth_irradiance(room, pts, width=1024) @ [0.2126, 0.7152, 0.0722]
-    b = stage_irradiance(cap / "truth.usda", pts, spp=4096) @ [0.2126, 0.7152, 0.0722]
+    w = luminance_weights()
+    a = truth_irradiance(room, pts, width=1024) @ w
+    b = stage_irradiance(cap / "truth.usda", pts, spp=4096) @ w
     assert np.allclose(a, b, rtol=0.04, atol=0.05)
 
 
@@ -71,10 +71,8 @@ def test_spatial_ibl_meets_the_target_against_single_probe_ibl(shared, room, sin
     assert rows["near_key_light"]["single_error"] > 0.3 and rows["corner"]["single_error"] > 1.0
 
 
-def test_spatial_ibl_without_ordinary_frames_meets_the_target(shared, room, single):
-    cap, _, base = shared
-    nf = no_frames_capture(cap, base / "capture_no_frames")
-    root = cached_run(nf, base / "out_no_frames")
+def test_spatial_ibl_without_ordinary_frames_meets_the_target(spatial_no_frames, room, single):
+    _, root = spatial_no_frames
     res = evaluate_irradiance(room, root, single, spp=2048, width=1024)
     assert _check_table(res, "no ordinary frames: geometry from the focal volume alone")
 

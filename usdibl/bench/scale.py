@@ -13,7 +13,8 @@ memory over long runs.
   bit for bit against the one-thread build;
 - **memory flatness**: a long run of tiny frames (16 px ball -> 8 x 4 lat-long, gaussian 5,
   ``--chunk-frames``, 2 workers) at 1k, 3k and 10k frames (quick: 1k, 2k): peak RSS of the
-  driver (the ``usdibl temporal --scheduler`` command, in its own process) and of each worker
+  driver (``run_temporal`` on the scheduler, as ``usdibl temporal --scheduler`` runs it, in its
+  own process) and of each worker
   (its own ``ru_maxrss``; a fresh cluster per size).
 
 It writes ``scale.json`` (the returned dict) and ``scale.md``.
@@ -239,10 +240,16 @@ def _focal_scaling(work: Path, quick: bool) -> dict[str, Any]:
             "dask_2_workers_vs_in_process_2_threads": runs["in_process_2_threads"]["seconds"] / two}
 
 
+#: the memory runs' settings: 16 px ball -> 8 x 4 lat-long, gaussian 5, uncompressed textures
+#: (the frames are tiny so the run measures the driver's bookkeeping, not the pixels)
+_TINY_SETTINGS = {"width": 8, "supersample": 1, "filter_kind": "gaussian", "filter_width": 5,
+                  "texture_compression": "none"}
+
+
 def _driver_command(manifest: Path, out: Path, scheduler: str, chunk_frames: int) -> list[str]:
-    return [sys.executable, "-m", "usdibl.bench.scale", "--driver", "temporal", str(manifest), "-o", str(out),
-            "--scheduler", scheduler, "--chunk-frames", str(chunk_frames), "--width", "8", "--supersample", "1",
-            "--filter", "gaussian", "--filter-width", "5", "--texture-compression", "none", "-q"]
+    """The driver of a memory run in its own process (so its peak RSS is its own)."""
+    return [sys.executable, "-m", "usdibl.bench.scale", "--driver", str(manifest), str(out), scheduler,
+            str(chunk_frames)]
 
 
 def _memory(work: Path, quick: bool) -> dict[str, Any]:
@@ -375,12 +382,19 @@ def bench_scale(out_dir: Path, quick: bool = False) -> dict:
 
 
 def _driver_main(argv: list[str]) -> int:
-    """The driver of a memory run: ``usdibl`` in this process, then its peak RSS as one JSON line."""
-    from ..cli import main
+    """The driver of a memory run: ``run_temporal`` on the scheduler in this process (what
+    ``usdibl temporal --scheduler`` runs), then this process's peak RSS as one JSON line.
 
-    rc = main(argv)
-    print(json.dumps({"rc": rc, "peak_rss_kib": _peak_rss_kib(), "pid": os.getpid()}))
-    return rc
+    ``argv``: manifest, output folder, scheduler address, frames per chunk.
+    """
+    from ..capture.manifest import load_capture
+    from ..temporal import TemporalSettings, run_temporal
+
+    manifest, out, scheduler, chunk_frames = argv
+    run_temporal(load_capture(manifest), out, TemporalSettings(**_TINY_SETTINGS), scheduler=scheduler,
+                 chunk_frames=int(chunk_frames), command="usdibl bench scale (memory driver)")
+    print(json.dumps({"rc": 0, "peak_rss_kib": _peak_rss_kib(), "pid": os.getpid()}))
+    return 0
 
 
 if __name__ == "__main__":

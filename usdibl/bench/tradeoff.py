@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import shutil
 import tempfile
 import time
@@ -22,6 +23,7 @@ import numpy as np
 
 from ..analyze import _cos_matrix, _without, compact_sources
 from ..capture.frames import read_image, write_exr
+from ..capture.colour import luminance_weights
 from ..capture.manifest import MirrorBall, load_capture
 from ..probe.latlong import latlong_directions
 from ..probe.resample import remap_table, resample_latlong
@@ -31,7 +33,21 @@ from ..temporal import TemporalSettings, run_temporal
 from . import machine, write_report
 
 log = logging.getLogger(__name__)
-LUM = np.array([0.2126, 0.7152, 0.0722])
+
+#: environment variable naming a folder of real HDR panoramas (courtyard, interior, sunset,
+#: studio .exr) the SH and PRT sweeps measure; without it they use the built-in panorama.
+#: ``make bench`` points it at the project's CC0 set.
+HDRI_ENV = "USDIBL_BENCH_HDRI"
+
+
+def hdri_folder() -> Path | None:
+    """The folder :data:`HDRI_ENV` names, or None (logged) when unset or not a folder."""
+    value = os.environ.get(HDRI_ENV)
+    if value and Path(value).is_dir():
+        return Path(value)
+    log.warning("%s %s: the SH and PRT sweeps measure the built-in panorama only", HDRI_ENV,
+                f"= {value!r} is not a folder" if value else "is not set")
+    return None
 
 
 def pareto_front(times, errors) -> list[int]:
@@ -133,12 +149,13 @@ def sweep_sh(quick: bool, hdri_dir: Path | None) -> list[dict]:
     width = 256 if quick else 512
     maps = {}
     names = ["courtyard", "interior", "sunset", "studio"]
+    lum_w = luminance_weights().astype(np.float32)
     for name in names:
         p = (hdri_dir / f"{name}.exr") if hdri_dir else None
         if p is not None and p.is_file():
-            maps[name] = resample_latlong(read_image(p), width, supersample=4).image @ LUM.astype(np.float32)
+            maps[name] = resample_latlong(read_image(p), width, supersample=4).image @ lum_w
     if not maps:
-        maps["courtyard"] = resample_latlong(_sample_pano(), width, supersample=4).image @ LUM.astype(np.float32)
+        maps["courtyard"] = resample_latlong(_sample_pano(), width, supersample=4).image @ lum_w
     maps["sun 100x sky"] = _sun_sky(width)
     normals = latlong_directions(16, 8, np.float64).reshape(-1, 3)
     rows = []
@@ -192,12 +209,13 @@ def sweep_filter(quick: bool) -> list[dict]:
         capture = load_capture(cap.manifest)
         kinds = [("none", 1)] + [(k, w) for k in ("box", "triangle", "gaussian") for w in ((3, 5) if quick else (3, 5, 7, 9))]
         up = np.array([[0.0, 1.0, 0.0]])
+        w = luminance_weights(capture.color_space)
         for kind, width in kinds:
             t0 = time.perf_counter()
             res = run_temporal(capture, tmp / f"out-{kind}-{width}",
                                TemporalSettings(width=64, filter_kind=kind, filter_width=width))
             wall = time.perf_counter() - t0
-            e = np.array([float(irradiance(r.sh, up)[0] @ LUM) for r in res.results])
+            e = np.array([float(irradiance(r.sh, up)[0] @ w) for r in res.results])
             static = e[2:step - 5]
             flicker = float(np.std(np.diff(static)) / static.mean())
             before, after = e[:step - 4].mean(), e[step + 5:].mean()
@@ -259,75 +277,63 @@ def sweep_focal(quick: bool) -> list[dict]:
 
 
 # ---------------------------------------------------------------- PRT order
-def sweep_prt(quick: bool) -> list[dict]:
-    """PRT irradiance error against the path tracer, and shading frames per second, by SH order:
-    a diffuse sphere resting on a ground plane (so visibility matters) under the sunset probe."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
+#: the PRT test object's albedo (UsdPreviewSurface diffuseColor): PRT's outgoing radiance is
+#: albedo / pi x irradiance, so the sweep divides it back out
+_PRT_ALBEDO = 0.8
 
+
+def _prt_scene(folder: Path, pano: np.ndarray, quick: bool) -> tuple[Path, np.ndarray, np.ndarray]:
+    """A diffuse unit sphere resting on a black ground plane under ``pano``: the stage, its
+    vertices and their normals."""
+    from ..capture.frames import write_latlong_texture
+    from ..usd.evaluation_stage import PlainMesh, write_dome_scene
+    from ..usd.stage import Provenance
+
+    write_latlong_texture(folder / "sky.exr", pano)
+    n_lat, n_lon = (12, 24) if quick else (24, 48)
+    th = np.pi * (np.arange(n_lat + 1)) / n_lat
+    ph = 2 * np.pi * np.arange(n_lon) / n_lon
+    t, p = np.meshgrid(th, ph, indexing="ij")
+    pts = np.stack([np.sin(t) * np.sin(p), np.cos(t) + 1.0, np.sin(t) * np.cos(p)], -1).reshape(-1, 3)
+    faces, counts = [], []
+    for i in range(n_lat):
+        for j in range(n_lon):
+            a0, b0 = i * n_lon + j, i * n_lon + (j + 1) % n_lon
+            faces += [a0, a0 + n_lon, b0 + n_lon, b0]
+            counts.append(4)
+    normals = (pts - [0.0, 1.0, 0.0]).astype(np.float32)
+    sphere = PlainMesh("Sphere", pts, counts, faces, normals, diffuse=(_PRT_ALBEDO,) * 3, roughness=1.0)
+    ground = PlainMesh("Ground", np.array([(-20, 0, -20), (20, 0, -20), (20, 0, 20), (-20, 0, 20)], float), [4],
+                       [0, 3, 2, 1], diffuse=(0.0, 0.0, 0.0), roughness=None, specular=False)
+    stage = write_dome_scene(folder / "prt.usda", "./sky.exr", [sphere, ground],
+                             Provenance(command="usdibl bench tradeoff (PRT scene)"))
+    return stage, pts, normals
+
+
+def sweep_prt(quick: bool, hdri_dir: Path | None = None) -> list[dict]:
+    """PRT irradiance error against the path tracer, and shading frames per second, by SH order:
+    a diffuse sphere resting on a ground plane (so visibility matters) under the sunset probe
+    (``hdri_dir/sunset.exr``; the built-in panorama without it)."""
     from usdibl_hydra import irradiance_at
     from usdibl_hydra.prt import bake_transfer, shade
 
-    from ..capture.frames import write_latlong_texture
-
+    w = luminance_weights()
     tmp = Path(tempfile.mkdtemp(prefix="usdibl-tradeoff-prt-"))
     rows = []
     try:
-        hd = Path(__file__).resolve().parents[2] / "tests" / "fixtures" / "hdri" / "sunset.exr"
-        pano = resample_latlong(read_image(hd) if hd.is_file() else _sample_pano(), 256, supersample=4).image
-        write_latlong_texture(tmp / "sky.exr", pano)
-        stage = Usd.Stage.CreateNew(str(tmp / "prt.usda"))
-        UsdGeom.SetStageUpAxis(stage, "Y")
-        dome = UsdLux.DomeLight_1.Define(stage, "/Dome")
-        dome.CreateTextureFileAttr(Sdf.AssetPath("./sky.exr"))
-        dome.CreateTextureFormatAttr("latlong")
-        dome.CreatePoleAxisAttr("Y")
-        n_lat, n_lon = (12, 24) if quick else (24, 48)
-        th = np.pi * (np.arange(n_lat + 1)) / n_lat
-        ph = 2 * np.pi * np.arange(n_lon) / n_lon
-        t, p = np.meshgrid(th, ph, indexing="ij")
-        pts = np.stack([np.sin(t) * np.sin(p), np.cos(t) + 1.0, np.sin(t) * np.cos(p)], -1).reshape(-1, 3)
-        faces, counts = [], []
-        for i in range(n_lat):
-            for j in range(n_lon):
-                a0, b0 = i * n_lon + j, i * n_lon + (j + 1) % n_lon
-                faces += [a0, a0 + n_lon, b0 + n_lon, b0]
-                counts.append(4)
-        mesh = UsdGeom.Mesh.Define(stage, "/Sphere")
-        mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
-        mesh.CreateFaceVertexCountsAttr(counts)
-        mesh.CreateFaceVertexIndicesAttr(faces)
-        normals = (pts - [0.0, 1.0, 0.0]).astype(np.float32)
-        mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(normals))
-        mesh.SetNormalsInterpolation("vertex")
-        ground = UsdGeom.Mesh.Define(stage, "/Ground")
-        ground.CreatePointsAttr([(-20, 0, -20), (20, 0, -20), (20, 0, 20), (-20, 0, 20)])
-        ground.CreateFaceVertexCountsAttr([4])
-        ground.CreateFaceVertexIndicesAttr([0, 3, 2, 1])
-        mat = UsdShade.Material.Define(stage, "/Mat")
-        sh = UsdShade.Shader.Define(stage, "/Mat/S")
-        sh.CreateIdAttr("UsdPreviewSurface")
-        sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.8, 0.8, 0.8))
-        sh.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
-        mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
-        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
-        black = UsdShade.Material.Define(stage, "/Black")
-        bs = UsdShade.Shader.Define(stage, "/Black/S")
-        bs.CreateIdAttr("UsdPreviewSurface")
-        bs.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0, 0, 0))
-        bs.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0, 0, 0))
-        bs.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
-        black.CreateSurfaceOutput().ConnectToSource(bs.ConnectableAPI(), "surface")
-        UsdShade.MaterialBindingAPI.Apply(ground.GetPrim()).Bind(black)
-        stage.GetRootLayer().Save()
+        hd = hdri_dir / "sunset.exr" if hdri_dir is not None else None
+        pano = resample_latlong(read_image(hd) if hd is not None and hd.is_file() else _sample_pano(), 256,
+                                supersample=4).image
+        stage, pts, normals = _prt_scene(tmp, pano, quick)
         # truth: path-traced irradiance at the vertices; the ground is black, so PRT's missing
         # interreflection is not counted against it: what remains is SH truncation and noise
         offs = pts + 1e-3 * normals
-        e_ref = irradiance_at(tmp / "prt.usda", offs, normals, spp=256 if quick else 1024, seed=1)
-        lum_ref = e_ref @ LUM
+        e_ref = irradiance_at(stage, offs, normals, spp=256 if quick else 1024, seed=1)
+        lum_ref = e_ref @ w
         coeffs_full = project_latlong(pano, 8)
         for order in range(1, 9):
             t0 = time.perf_counter()
-            transfer = bake_transfer(tmp / "prt.usda", "/Sphere", order, n_dirs=128 if quick else 512, seed=0)
+            transfer = bake_transfer(stage, "/World/Sphere", order, n_dirs=128 if quick else 512, seed=0)
             bake = time.perf_counter() - t0
             c = coeffs_full[: (order + 1) ** 2]
             t0 = time.perf_counter()
@@ -335,7 +341,7 @@ def sweep_prt(quick: bool) -> list[dict]:
             for _ in range(reps):
                 out = shade(transfer, c)
             fps = reps / (time.perf_counter() - t0)
-            e_prt = (out * np.pi / 0.8) @ LUM          # outgoing radiance -> irradiance
+            e_prt = (out * np.pi / _PRT_ALBEDO) @ w          # outgoing radiance -> irradiance
             # over the mean irradiance: the shadowed underside sees almost nothing, so per-vertex
             # relative errors there measure ringing around zero, not the lighting
             dev = np.abs(e_prt - lum_ref) / lum_ref.mean()
@@ -350,9 +356,7 @@ def bench_tradeoff(out_dir: Path, quick: bool = False, hdri_dir: Path | None = N
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if hdri_dir is None:
-        for cand in (Path(__file__).resolve().parents[2] / "tests" / "fixtures" / "hdri",):
-            if cand.is_dir():
-                hdri_dir = cand
+        hdri_dir = hdri_folder()
     result: dict = {"machine": machine(), "quick": quick}
     t0 = time.perf_counter()
     tracemalloc.start()
@@ -361,7 +365,7 @@ def bench_tradeoff(out_dir: Path, quick: bool = False, hdri_dir: Path | None = N
     result["filter"] = sweep_filter(quick)
     result["focal"] = sweep_focal(quick)
     try:
-        result["prt"] = sweep_prt(quick)
+        result["prt"] = sweep_prt(quick, hdri_dir)
     except Exception as e:  # the consumer package is optional here
         log.warning("PRT sweep not measured: %s", e)
         result["prt"] = f"not measured: {e}"
