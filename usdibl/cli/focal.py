@@ -1,0 +1,271 @@
+"""``usdibl focal`` and ``usdibl focal-surface``: the focal volume of a static capture with its
+extracted area lights, and views of a focal volume on planes.
+
+``usdibl focal CAPTURE -o OUT`` builds the focal volume of a static capture and extracts its
+area lights (OUT/volume.vdb, volume.usda, lights.usda, lights/*.exr); ``usdibl focal-surface
+VOLUME.vdb --plane P N --size M --res N -o slice.exr`` samples a focal volume on a plane, or,
+with ``--sweep K --depth-map depth.exr``, on K parallel planes, keeping per pixel the most
+photo-consistent one (lowest variance of log luminance across the rays meeting there).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..errors import SettingsError, VolumeError
+from .args import (add_light_encoding_argument, add_scheduler_arguments, memory_check, parse_bounds, parse_threshold,
+                   parse_vec3, positive_float, positive_int, share)
+from .outputs import check_output_file, check_output_folder
+
+__all__ = ["add_parsers", "focal_sweep", "main", "SWEEP_BYTES_PER_PIXEL", "SLICE_BYTES_PER_PIXEL"]
+
+#: Memory of a plane sweep per pixel and plane (bytes): the float32 variance (4) and the float32
+#: RGB mean image (12) that focal_sweep keeps for every plane until the per-pixel argmin.
+SWEEP_BYTES_PER_PIXEL = 16
+#: Memory of one slice per pixel (bytes): the float64 sample points (24), the float32 RGB result
+#: (12) and the interpolation weights and indices (about 40) of the volume lookup.
+SLICE_BYTES_PER_PIXEL = 76
+
+
+def _cmd_focal(args: argparse.Namespace) -> int:
+    from ..capture.manifest import load_capture
+    from ..spatial.focal_stage import FocalSettings, run_focal
+    from ..spatial.lights import LightSettings
+
+    light_kw: dict = {"min_energy_share": args.min_energy_share, "threshold_percentile": args.threshold_percentile}
+    if args.threshold is not None:
+        kind, value = parse_threshold(args.threshold)
+        light_kw["threshold" if kind == "absolute" else "threshold_factor"] = value
+    if args.seed:
+        light_kw["seeds"] = tuple(parse_vec3(s, "--seed") for s in args.seed)
+    settings = FocalSettings(voxel_size=args.voxel_size,
+                             bounds=parse_bounds(args.bounds) if args.bounds else None,
+                             max_distance=args.max_distance, footprint_distance=args.footprint_distance,
+                             stride=args.stride, threads=args.threads, lights=LightSettings(**light_kw),
+                             light_encoding=args.light_encoding)
+    check_output_folder(args.output)
+    capture = load_capture(args.capture)
+    result = run_focal(capture, args.output, settings, command=" ".join(["usdibl"] + sys.argv[1:]),
+                       scheduler=args.scheduler, frames_per_task=args.frames_per_task)
+    print(result.summary)
+    return 0
+
+
+def focal_sweep(volume, point, normal, size_m: float, res: int, planes: int, step: float | None = None, *,
+                up=None, threads: int | None = None, min_count: int = 2):
+    """Plane sweep through a focal volume: per pixel, the most photo-consistent plane.
+
+    Parameters
+    ----------
+    volume : FocalVolume
+    point, normal : (3,) array_like
+        The middle plane; the others are offset along the unit normal by
+        ``(k - (planes - 1) / 2) * step``, k = 0 .. planes - 1.
+    size_m, res : float, int
+        Square image of ``res`` x ``res`` pixels covering ``size_m`` metres (as
+        :func:`usdibl.spatial.focal_surface_plane`).
+    planes : int
+    step : float, optional
+        Plane spacing, metres (default: the voxel size).
+    min_count : int
+        Fewest rays a pixel's voxel needs to take part.
+
+    Returns
+    -------
+    depth : (res, res) float32
+        Offset of the chosen plane from ``point`` along the normal, metres (parabolic
+        sub-step refinement; NaN where no plane has data).
+    image : (res, res, 3) float32
+        The mean radiance on the chosen plane (an all-in-focus image).
+    focus : (res, res) float32
+        The focus measure there: the log-luminance variance (3 x 3 box-filtered), lower = sharper.
+
+    Notes
+    -----
+    Photo-consistency (method notes, section 5): the variance of log luminance across the rays
+    meeting at a voxel is low where a real diffuse surface is. Variances are box-filtered over
+    3 x 3 pixels per plane before the per-pixel argmin.
+    """
+    from scipy import ndimage
+
+    from ..spatial.focal_volume import focal_surface_plane
+
+    if planes < 1:
+        raise VolumeError(f"--sweep must be >= 1, got {planes}")
+    n = np.asarray(normal, dtype=np.float64).reshape(3)
+    nn = float(np.linalg.norm(n))
+    if not (math.isfinite(nn) and nn > 0):
+        raise VolumeError(f"plane normal must be a non-zero vector, got {n.tolist()}")
+    n = n / nn
+    h = float(step) if step is not None else volume.grid.voxel_size
+    if not (math.isfinite(h) and h > 0):
+        raise VolumeError(f"--sweep-step must be > 0, got {step!r}")
+    p = np.asarray(point, dtype=np.float64).reshape(3)
+    offsets = (np.arange(planes) - 0.5 * (planes - 1)) * h
+    var = np.full((planes, res, res), np.inf, np.float32)
+    imgs = np.zeros((planes, res, res, 3), np.float32)
+    for k, o in enumerate(offsets):
+        q = p + o * n
+        kw = dict(up=up, threads=threads, method="trilinear")
+        lv = focal_surface_plane(volume, q, n, size_m, res, field="log_luminance_variance", fill=np.nan, **kw)
+        cnt = focal_surface_plane(volume, q, n, size_m, res, field="count", fill=0.0, **kw)
+        imgs[k] = focal_surface_plane(volume, q, n, size_m, res, field="mean", fill=0.0, **kw)
+        ok = np.isfinite(lv) & (cnt >= min_count)
+        smooth = ndimage.uniform_filter(np.where(ok, lv, 0.0), size=3, mode="nearest")
+        weight = ndimage.uniform_filter(ok.astype(np.float32), size=3, mode="nearest")
+        with np.errstate(invalid="ignore", divide="ignore"):
+            v = np.where(ok & (weight > 0), smooth / np.maximum(weight, 1e-12), np.inf)
+        var[k] = v
+    best = np.argmin(var, axis=0)
+    have = np.isfinite(np.take_along_axis(var, best[None], axis=0)[0])
+    # parabolic refinement of the minimum between its neighbours
+    km = np.clip(best - 1, 0, planes - 1)
+    kp = np.clip(best + 1, 0, planes - 1)
+    v0 = np.take_along_axis(var, best[None], 0)[0].astype(np.float64)
+    vm = np.take_along_axis(var, km[None], 0)[0].astype(np.float64)
+    vp = np.take_along_axis(var, kp[None], 0)[0].astype(np.float64)
+    inner = (best > 0) & (best < planes - 1) & np.isfinite(vm) & np.isfinite(vp)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        den = vm - 2 * v0 + vp
+        frac = np.where(inner & (den > 0), 0.5 * (vm - vp) / np.where(den > 0, den, 1.0), 0.0)
+    depth = offsets[best] + np.clip(frac, -0.5, 0.5) * h
+    depth = np.where(have, depth, np.nan).astype(np.float32)
+    image = np.take_along_axis(imgs, best[None, :, :, None], axis=0)[0]
+    focus = np.where(have, v0, np.nan).astype(np.float32)
+    return depth, image.astype(np.float32), focus
+
+
+def _plane(args: argparse.Namespace) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The ``--plane`` point and normal (two X,Y,Z values, or one PX,PY,PZ,NX,NY,NZ)."""
+    plane = list(args.plane)
+    if len(plane) == 1:        # --plane=PX,PY,PZ,NX,NY,NZ (the form for a leading minus sign)
+        parts = plane[0].split(",")
+        if len(parts) != 6:
+            raise SettingsError("--plane must be PX,PY,PZ NX,NY,NZ (or --plane=PX,PY,PZ,NX,NY,NZ), "
+                                f"got {plane[0]!r}")
+        plane = [",".join(parts[:3]), ",".join(parts[3:])]
+    if len(plane) != 2:
+        raise SettingsError(f"--plane takes a point and a normal, got {len(plane)} values")
+    point = parse_vec3(plane[0], "--plane point")
+    normal = parse_vec3(plane[1], "--plane normal")
+    if not math.sqrt(sum(c * c for c in normal)) > 0:
+        raise SettingsError("--plane normal must be a non-zero vector")
+    return point, normal
+
+
+def _check_surface_request(args: argparse.Namespace) -> None:
+    """Outputs and memory of a focal-surface request, before the volume is read."""
+    if (args.depth_map is not None) != (args.sweep is not None):
+        raise SettingsError("--sweep and --depth-map go together")
+    check_output_file(args.output, inputs=[args.volume])
+    if args.depth_map is not None:
+        check_output_file(args.depth_map, flag="--depth-map", inputs=[args.volume, args.output])
+    pixels = args.res * args.res
+    if args.sweep is None:
+        memory_check(pixels * SLICE_BYTES_PER_PIXEL, f"a {args.res}x{args.res} slice", "--res")
+    else:
+        memory_check(pixels * (args.sweep * SWEEP_BYTES_PER_PIXEL + SLICE_BYTES_PER_PIXEL),
+                     f"a sweep of {args.sweep} planes of {args.res}x{args.res}", "--sweep/--res")
+
+
+def _cmd_focal_surface(args: argparse.Namespace) -> int:
+    from ..capture.frames import write_exr
+    from ..spatial.focal_volume import focal_surface_plane, read_focal_volume_vdb
+
+    point, normal = _plane(args)
+    up = parse_vec3(args.up, "--up") if args.up else None
+    _check_surface_request(args)
+    t0 = time.perf_counter()
+    volume = read_focal_volume_vdb(args.volume)
+    t_read = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    if args.sweep is None:
+        image = focal_surface_plane(volume, point, normal, args.size, args.res, up=up, field=args.field,
+                                    threads=args.threads)
+        t_slice = time.perf_counter() - t1
+        write_exr(args.output, image)
+        print(f"wrote {args.output} ({args.res}x{args.res} {args.field} slice, {args.size:g} m square at "
+              f"{point} normal {normal}; read {t_read:.2f} s, slice {t_slice:.3f} s)")
+        return 0
+    depth, image, focus = focal_sweep(volume, point, normal, args.size, args.res, args.sweep, args.sweep_step,
+                                      up=up, threads=args.threads)
+    t_slice = time.perf_counter() - t1
+    write_exr(args.output, image)
+    write_exr(args.depth_map, depth)
+    valid = np.isfinite(depth)
+    span = (f"{np.nanmin(depth):+.3f} .. {np.nanmax(depth):+.3f} m" if valid.any() else "no data")
+    print(f"wrote {args.output} (all-in-focus) and {args.depth_map} (depth along the normal, {span}; "
+          f"{valid.mean():.0%} of pixels) from {args.sweep} planes; read {t_read:.2f} s, sweep {t_slice:.2f} s")
+    return 0
+
+
+def add_parsers(sub: Any) -> None:
+    """Add ``focal`` and ``focal-surface`` to an argparse subparsers object."""
+    p = sub.add_parser("focal", help="static capture -> focal volume (OpenVDB, UsdVol) + extracted area lights",
+                       description="Trace every radiance sample of a static capture through a voxel grid (the focal "
+                                   "volume), find the light sources where the bright rays converge, and write "
+                                   "OUT/volume.vdb, OUT/volume.usda, OUT/lights.usda and OUT/lights/*.exr.")
+    p.add_argument("capture", help="capture manifest (capture.json or its folder)")
+    p.add_argument("-o", "--output", required=True, help="output folder")
+    p.add_argument("--voxel-size", type=positive_float, default=None,
+                   help="voxel edge in metres; default: one panorama pixel's footprint at --footprint-distance")
+    p.add_argument("--bounds", default=None,
+                   help="xmin,ymin,zmin,xmax,ymax,zmax in metres (write --bounds=-3,0,... for a leading minus); "
+                        "default: where the rays reach within --max-distance")
+    p.add_argument("--max-distance", type=positive_float, default=3.0,
+                   help="reach of the rays for the automatic bounds, metres; default 3")
+    p.add_argument("--footprint-distance", type=positive_float, default=2.0,
+                   help="distance at which a voxel matches a pixel (automatic voxel size), metres; default 2")
+    p.add_argument("--stride", type=positive_int, default=1, help="use every N-th pixel per image axis; default 1")
+    p.add_argument("--threshold", default=None,
+                   help="seed threshold: a factor on the --threshold-percentile of voxel luminance (default 100), "
+                        "or an absolute luminance such as 500nits")
+    p.add_argument("--threshold-percentile", type=float, default=90.0,
+                   help="percentile of voxel luminance the factor multiplies; default 90")
+    p.add_argument("--min-energy-share", type=share, default=0.01,
+                   help="keep a light only if it carries this share of the captured energy; default 0.01")
+    p.add_argument("--seed", action="append", default=[], metavar="X,Y,Z",
+                   help="a user seed in world space (repeatable; --seed=-1.2,2.9,-0.6 for a leading minus); "
+                        "replaces the automatic seeds")
+    p.add_argument("--threads", type=positive_int, default=None, help="worker threads; default all CPUs")
+    add_scheduler_arguments(p)
+    add_light_encoding_argument(p)
+    p.set_defaults(func=_cmd_focal)
+
+    p = sub.add_parser("focal-surface", help="sample a focal volume on a plane (or sweep planes for a depth map)",
+                       description="Sample a focal volume (.vdb from 'usdibl focal') on a square plane: sharp where "
+                                   "the plane meets real geometry. With --sweep N --depth-map D, sweep N parallel "
+                                   "planes and keep per pixel the most photo-consistent one: -o gets the "
+                                   "all-in-focus image and D the offset along the normal (metres).")
+    p.add_argument("volume", help="focal volume .vdb")
+    p.add_argument("--plane", nargs="+", required=True, metavar="PX,PY,PZ NX,NY,NZ",
+                   help="plane centre and normal (the image looks along -normal); write --plane=PX,PY,PZ,NX,NY,NZ "
+                        "when the point starts with a minus sign")
+    p.add_argument("--size", type=positive_float, required=True, help="edge of the square, metres")
+    p.add_argument("--res", type=positive_int, required=True, help="pixels per edge")
+    p.add_argument("-o", "--output", required=True, help="output EXR (float32; the name must end in .exr)")
+    p.add_argument("--up", default=None, metavar="X,Y,Z", help="image up direction in the plane; default +Y (or -Z)")
+    p.add_argument("--field", choices=["mean", "count", "luminance_variance", "log_luminance_variance"],
+                   default="mean", help="what to sample (single slice); default mean radiance")
+    p.add_argument("--sweep", type=positive_int, default=None, metavar="N", help="number of parallel planes")
+    p.add_argument("--sweep-step", type=positive_float, default=None, metavar="M",
+                   help="plane spacing, metres; default the voxel size")
+    p.add_argument("--depth-map", default=None, metavar="EXR", help="output depth map (with --sweep)")
+    p.add_argument("--threads", type=positive_int, default=None, help="worker threads; default all CPUs")
+    p.set_defaults(func=_cmd_focal_surface)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Standalone entry point (``python -m usdibl.cli.focal focal ...``)."""
+    from .app import run_standalone
+
+    return run_standalone(add_parsers, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""``usdibl spatial CAPTURE -o OUT``: the whole spatial stage.
+
+Runs the whole spatial pipeline (focal volume and lights, point cloud, geometry, reprojected
+HDR textures, far field) and writes ``OUT/spatial.usda`` (see
+:mod:`usdibl.spatial.spatial_stage`). ``--from-stage EDITED.usda`` reruns the later stages on a
+user-edited stage without recomputing the earlier ones; ``--user-geometry LAYER`` uses meshes
+from a USD layer instead of (or, with ``--user-geometry-mode add``, beside) the automatic ones.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any, Sequence
+
+from .args import (add_light_encoding_argument, add_scheduler_arguments, even_width, open_unit, positive_float,
+                   positive_int)
+from .outputs import check_output_folder
+
+__all__ = ["add_parsers", "main", "MAX_FAR_FIELD_WIDTH"]
+
+#: Widest far-field dome (texels): 16k, the temporal stage's limit; the dome is one float RGB
+#: lat-long (1.5 GiB at 16k), far beyond what the window's few degrees of the sphere resolve.
+MAX_FAR_FIELD_WIDTH = 16384
+
+
+def _cmd_spatial(args: argparse.Namespace) -> int:
+    from ..capture.manifest import load_capture
+    from ..spatial.spatial_stage import SpatialSettings, run_spatial
+
+    check_output_folder(args.output)
+    settings = SpatialSettings(texel_size=args.texel_size, stride=args.stride, tolerance=args.geometry_tolerance,
+                               analysis_tolerance=args.tolerance,
+                               voxel_size=args.voxel_size, max_distance=args.max_distance,
+                               far_field_width=args.far_field_width, use_frames=not args.no_frames,
+                               user_geometry=args.user_geometry, user_geometry_mode=args.user_geometry_mode,
+                               threads=args.threads, light_encoding=args.light_encoding)
+    capture = load_capture(args.capture)
+    result = run_spatial(capture, args.output, settings, from_stage=args.from_stage,
+                         command=" ".join(["usdibl"] + list(sys.argv[1:])), scheduler=args.scheduler,
+                         frames_per_task=args.frames_per_task)
+    print(result.summary)
+    return 0
+
+
+def add_parsers(sub: Any) -> None:
+    """Add ``spatial`` to the ``usdibl`` sub-command parser."""
+    p = sub.add_parser(
+        "spatial", help="static capture -> spatially varying lighting (geometry, HDR textures, lights, far field)",
+        description="Build the focal volume and extract lights, triangulate the ordinary HDR frames at their "
+                    "known poses (and find surfaces by depth from focus), fit the room, furniture boxes and "
+                    "remainder meshes, reproject every radiance sample onto them as HDR textures, build a far-field "
+                    "dome for what leaves the room, and write OUT/spatial.usda sublayering all of it.")
+    p.add_argument("capture", help="capture manifest (capture.json or its folder)")
+    p.add_argument("-o", "--output", required=True, help="output folder (spatial.usda and its layers)")
+    p.add_argument("--from-stage", default=None, metavar="EDITED.usda",
+                   help="rerun reprojection and the far field on a user-edited stage (its meshes and lights), reusing "
+                        "the focal volume and point cloud it references")
+    p.add_argument("--texel-size", type=positive_float, default=None, metavar="M",
+                   help="texel edge in metres; default the samples' median footprint on the surfaces")
+    p.add_argument("--stride", type=positive_int, default=1, metavar="N",
+                   help="use every N-th panorama pixel in each axis; default 1")
+    p.add_argument("--geometry-tolerance", "--tol-m", dest="geometry_tolerance", type=positive_float, default=0.05,
+                   metavar="M", help="geometry tolerance in metres (RANSAC inliers, box fit, simplification); "
+                                     "default 0.05")
+    p.add_argument("--tolerance", type=open_unit, default=None, metavar="T",
+                   help="relative irradiance tolerance of usdibl analyze, in (0, 1): decide (and record in the provenance) "
+                        "whether the spatial model is needed; where one dome does, write only that dome (the "
+                        "panorama nearest the positions' centroid, world-aligned)")
+    p.add_argument("--user-geometry", default=None, metavar="LAYER",
+                   help="USD layer whose meshes replace (or join, see --user-geometry-mode) the automatic geometry")
+    p.add_argument("--user-geometry-mode", choices=["replace", "add"], default="replace",
+                   help="replace the automatic geometry (default) or add the user's meshes beside it")
+    p.add_argument("--no-frames", action="store_true",
+                   help="ignore the ordinary HDR frames: geometry from the focal volume alone")
+    p.add_argument("--voxel-size", type=positive_float, default=None, metavar="M",
+                   help="focal-volume voxel edge in metres; default the pixel footprint at 2 m")
+    p.add_argument("--max-distance", type=positive_float, default=3.0, metavar="M",
+                   help="how far along each ray the focal volume reaches; default 3")
+    p.add_argument("--far-field-width", type=even_width(8, MAX_FAR_FIELD_WIDTH), default=256, metavar="W",
+                   help="far-field dome width (height W/2); default 256")
+    p.add_argument("--threads", type=positive_int, default=None, help="worker threads; default all CPUs")
+    add_scheduler_arguments(p)
+    add_light_encoding_argument(p)
+    p.set_defaults(func=_cmd_spatial)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Standalone entry point (``python -m usdibl.cli.spatial spatial ...``)."""
+    from .app import run_standalone
+
+    return run_standalone(add_parsers, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

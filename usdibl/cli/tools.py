@@ -1,0 +1,55 @@
+"""``usdibl demo``, ``usdibl bench`` and ``usdibl info``: the built-in sample run, the
+benchmarks and what is installed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from .outputs import check_output_folder
+
+__all__ = ["add_parsers"]
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from ..demo import run_demo
+
+    run_demo(check_output_folder(args.output), quick=args.quick, say=print)
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from ..bench import run_bench
+
+    result = run_bench(args.suite, check_output_folder(args.output), quick=args.quick)
+    print(json.dumps(result.get("summary", {}), indent=2))
+    return 0
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from .. import __version__, _native, schema_plugin_dir
+
+    print(f"usdibl {__version__}; OpenVDB {_native.openvdb_version}; schemas {schema_plugin_dir()}")
+    return 0
+
+
+def add_parsers(sub: Any) -> None:
+    """Add ``demo``, ``bench`` and ``info`` to the ``usdibl`` sub-command parser."""
+    p = sub.add_parser("demo", help="run the main job on the built-in sample data",
+                       description="Make a synthetic capture from the built-in HDR panorama, run the temporal "
+                                   "stage on it and say where the USD is and what it holds.")
+    p.add_argument("-o", "--output", default="demo-out", help="output folder; default demo-out")
+    p.add_argument("--quick", action="store_true", help="small frames")
+    p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("bench", help="speed and accuracy benchmarks (writes JSON and markdown)",
+                       description="Measure speed against a baseline run in the same process.")
+    p.add_argument("suite", nargs="?", default="temporal", help="temporal, render, focal, or all")
+    p.add_argument("-o", "--output", default="docs/bench", help="output folder; default docs/bench")
+    p.add_argument("--quick", action="store_true", help="smaller sizes, fewer repeats")
+    p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser("info", help="versions and where the schema plugin is")
+    p.set_defaults(func=_cmd_info)
