@@ -11,8 +11,10 @@ line as it is made; the CLI prints them).
 """
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -32,54 +34,42 @@ def sample_panorama_path(name: str = "courtyard.exr") -> Path:
     raise FileNotFoundError(f"built-in sample panorama {name} not found next to {here}")
 
 
-def run_demo(out: Path, quick: bool = False, say=None) -> list[str]:
-    from pxr import Usd
-
+def _temporal_demo(out: Path, quick: bool, emit: Callable[[str], None]) -> None:
+    """A yawing, flickering mirror-ball capture of the built-in panorama -> the temporal stage."""
     from .capture.frames import read_image
     from .capture.manifest import load_capture
     from .temporal import TemporalSettings, run_temporal
-    from .usd.validate import validate_stage
+    from .usd.summary import summarize_dome_stage
     from usdibl_samples.environment import write_environment_capture
 
-    lines: list[str] = []
-
-    def emit(text: str) -> None:
-        lines.append(text)
-        if say is not None:
-            say(text)
-
-    out = Path(out)
     pano = read_image(sample_panorama_path())
     n = 8 if quick else 25
     gains = 1.0 + 0.25 * (np.arange(n) >= n // 2)  # a light switched on half-way
     cap = write_environment_capture(pano, out / "capture", frames=range(1001, 1001 + n), size=256 if quick else 512,
                                     yaw_per_frame_deg=2.0, gains=gains, supersample=2, name="demo_probe")
     emit(f"capture: {cap.manifest} ({n} mirror-ball frames, {256 if quick else 512} px, yawing 2 deg/frame, "
-          f"light +25% from frame {1001 + n // 2})")
+         f"light +25% from frame {1001 + n // 2})")
     res = run_temporal(load_capture(cap.manifest), out / "temporal", TemporalSettings(width=256 if quick else 512),
                        command="usdibl demo", show_progress=True)
-    stage = Usd.Stage.Open(str(res.layer))
-    dome = stage.GetPrimAtPath("/World/Lighting/ProbeDome")
-    issues = validate_stage(stage)
-    errors = [i for i in issues if i.severity == "Error"]
+    d = summarize_dome_stage(res.layer)
     emit(f"USD: {res.layer}")
-    emit(f"  {dome.GetPath()} ({dome.GetTypeName()}, API schemas {list(dome.GetAppliedSchemas())})")
-    emit(f"  inputs:texture:file: {len(dome.GetAttribute('inputs:texture:file').GetTimeSamples())} time samples "
-          f"({res.frames[0]}..{res.frames[-1]} at {stage.GetTimeCodesPerSecond():g} fps), textures in "
-          f"{res.layer.parent / 'textures'}")
-    emit(f"  usdibl:sh:coefficients: order {dome.GetAttribute('usdibl:sh:order').Get()}, "
-          f"{len(dome.GetAttribute('usdibl:sh:coefficients').GetTimeSamples())} time samples; "
-          f"xformOp:orient follows the probe's yaw")
-    emit(f"  UsdValidation: {len(errors)} errors, {len(issues) - len(errors)} warnings; "
-          f"pixel policy repaired {res.pixel_report.total} values; {res.wall_seconds:.1f} s")
+    emit(f"  {d.prim_path} ({d.type_name}, API schemas {list(d.api_schemas)})")
+    emit(f"  inputs:texture:file: {d.texture_samples} time samples "
+         f"({res.frames[0]}..{res.frames[-1]} at {d.time_codes_per_second:g} fps), textures in "
+         f"{res.layer.parent / 'textures'}")
+    emit(f"  usdibl:sh:coefficients: order {d.sh_order}, {d.sh_samples} time samples; "
+         f"xformOp:orient follows the probe's yaw")
+    emit(f"  UsdValidation: {d.errors} errors, {d.warnings} warnings; "
+         f"pixel policy repaired {res.pixel_report.total} values; {res.wall_seconds:.1f} s")
     emit(f"look at it: usdview {res.layer}")
 
-    # spatial: the synthetic room's translation-stage capture -> focal volume + extracted lights
-    import json
 
-    from usdibl_samples import captures
-
+def _focal_demo(out: Path, quick: bool, emit: Callable[[str], None]):
+    """The synthetic room's translation-stage capture -> focal volume + extracted lights,
+    compared with the room's truth; returns the room's capture."""
+    from .capture.manifest import load_capture
     from .spatial.focal_stage import FocalSettings, run_focal
+    from usdibl_samples import captures
 
     room = captures.spatial(out / "room", res=128 if quick else 256)
     room_cap = load_capture(room if room.name == "capture.json" else room / "capture.json")
@@ -93,18 +83,36 @@ def run_demo(out: Path, quick: bool = False, say=None) -> list[str]:
         err = min(float(np.linalg.norm(light.centre - np.asarray(t["centre"]))) for t in truths)
         emit(f"  {light.describe()}; {err * 1000:.1f} mm from the nearest true light")
     emit(f"  {len(fres.extraction.lights)} light(s) extracted of {len(truths)} in the truth; {fres.wall_seconds:.1f} s")
-    if quick:
-        return lines
+    return room_cap
 
-    # the whole spatial stage on the same capture: geometry, reprojected radiance textures, far field
+
+def _spatial_demo(out: Path, room_cap, emit: Callable[[str], None]) -> None:
+    """The whole spatial stage on the room: geometry, reprojected radiance textures, far field."""
     from .spatial.spatial_stage import SpatialSettings, run_spatial
+    from .usd.summary import summarize_layer
 
     sres = run_spatial(room_cap, out / "spatial", SpatialSettings(), command="usdibl demo")
-    stage = Usd.Stage.Open(str(sres.layer))
-    issues = validate_stage(stage)
-    errors = [i for i in issues if i.severity == "Error"]
+    layer = summarize_layer(sres.layer)
     emit(f"USD: {sres.layer} ({sres.summary.split('(', 1)[1].rsplit(';', 1)[0]})")
-    emit(f"  sublayers {', '.join(Path(p).name for p in stage.GetRootLayer().subLayerPaths)}; "
-         f"UsdValidation: {len(errors)} errors; {sres.wall_seconds:.1f} s")
+    emit(f"  sublayers {', '.join(layer.sublayers)}; UsdValidation: {layer.errors} errors; {sres.wall_seconds:.1f} s")
     emit(f"look at it: usdview {sres.layer}")
+
+
+def run_demo(out: Path, quick: bool = False, say: Callable[[str], None] | None = None) -> list[str]:
+    """Run the demo into ``out``; returns its report lines (each also given to ``say``).
+
+    ``quick``: smaller captures, and the whole spatial stage is skipped.
+    """
+    lines: list[str] = []
+
+    def emit(text: str) -> None:
+        lines.append(text)
+        if say is not None:
+            say(text)
+
+    out = Path(out)
+    _temporal_demo(out, quick, emit)
+    room_cap = _focal_demo(out, quick, emit)
+    if not quick:
+        _spatial_demo(out, room_cap, emit)
     return lines
