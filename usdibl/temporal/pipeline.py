@@ -20,6 +20,7 @@ here; the same function serves a distributed scheduler) and give identical resul
 from __future__ import annotations
 
 import logging
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -30,16 +31,32 @@ import numpy as np
 from ..capture.colour import WORKING_SPACE
 from ..capture.frames import PixelReport, check_ball_fits, load_probe_frame, write_latlong_texture
 from ..capture.manifest import Capture
+from ..errors import SettingsError
 from ..probe.resample import DEFAULT_MASK_POLAR_DEG, resample_latlong, unwarp_mirrorball
 from ..sh.project import project_latlong
 from .filter import check_filter, window_weights
 
-__all__ = ["TemporalSettings", "FrameResult", "process_chunk", "frame_rotations", "texture_name", "STAGES"]
+__all__ = ["TemporalSettings", "FrameResult", "process_chunk", "frame_rotations", "texture_name", "STAGES",
+           "MAX_WIDTH", "MAX_FILTER_WIDTH", "panorama_bytes", "working_set_bytes", "check_memory"]
 
 log = logging.getLogger(__name__)
 STAGES = ("decode", "unwarp", "filter", "sh", "encode")
 TEXTURE_FRAMES = ("probe", "world")
 TEXTURE_COMPRESSIONS = ("zip", "zips", "piz", "rle", "none")
+#: Largest lat-long width (texels). A 32768 x 16384 float32 RGB panorama is 6 GiB, beyond what
+#: any light-probe capture resolves (a 4k mirror ball holds about 8k x 4k of detail); wider
+#: requests are typing errors that would otherwise allocate until the machine swaps.
+MAX_WIDTH = 32768
+#: Widest temporal filter window (frames): 1001 frames are 40 s at 25 fps, a hundred times the
+#: paper's 3-5 frames; a longer window is a mean over the shot, which ``--tolerance`` makes as
+#: held segments. Bounds the kernel (one per output) and the panoramas a window holds.
+MAX_FILTER_WIDTH = 1001
+#: Bytes per lat-long texel the temporal stage keeps per panorama: RGB float32 (12) and the
+#: float32 validity mask (4).
+_TEXEL_BYTES = 16
+#: Share of this machine's physical memory one process may plan to hold: the rest is for the
+#: decoded source frames, OpenImageIO's caches and the other processes.
+MEMORY_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -59,18 +76,30 @@ class TemporalSettings:
     texture_compression: str = "zip"  # lossless EXR compression: zip, zips, piz, rle, none
 
     def __post_init__(self) -> None:
-        if self.width < 2 or self.width % 2:
-            raise ValueError(f"lat-long width must be an even number >= 2, got {self.width}")
+        if isinstance(self.width, bool) or int(self.width) != self.width or self.width < 2 or self.width % 2:
+            raise SettingsError(f"--width: lat-long width must be an even number >= 2, got {self.width}")
+        if self.width > MAX_WIDTH:
+            raise SettingsError(f"--width {self.width}: at most {MAX_WIDTH} texels (a panorama of that width "
+                                f"needs about {_gib(panorama_bytes(self.width))} GiB)")
         if not 1 <= self.supersample <= 16:
-            raise ValueError(f"supersample must be in 1..16, got {self.supersample}")
-        check_filter(self.filter_kind, self.filter_width)
+            raise SettingsError(f"--supersample must be in 1..16, got {self.supersample}")
+        try:
+            check_filter(self.filter_kind, self.filter_width)
+        except ValueError as exc:
+            raise SettingsError(f"--filter / --filter-width: {exc}") from None
+        if self.filter_kind != "none" and self.filter_width > MAX_FILTER_WIDTH:
+            raise SettingsError(f"--filter-width {self.filter_width}: at most {MAX_FILTER_WIDTH} frames "
+                                f"(use --tolerance for held segments over longer stretches)")
         if not 0 <= self.sh_order <= 64:
-            raise ValueError(f"SH order must be in 0..64, got {self.sh_order}")
+            raise SettingsError(f"--sh-order must be in 0..64, got {self.sh_order}")
         if self.texture_compression not in TEXTURE_COMPRESSIONS:
-            raise ValueError(f"texture compression must be one of {TEXTURE_COMPRESSIONS} (lossless), "
-                             f"got {self.texture_compression!r}")
+            raise SettingsError(f"--texture-compression must be one of {TEXTURE_COMPRESSIONS} (lossless), "
+                                f"got {self.texture_compression!r}")
         if self.texture_frame not in TEXTURE_FRAMES:
-            raise ValueError(f"texture frame must be one of {TEXTURE_FRAMES}, got {self.texture_frame!r}")
+            raise SettingsError(f"--texture-frame must be one of {TEXTURE_FRAMES}, got {self.texture_frame!r}")
+        if isinstance(self.threads, bool) or int(self.threads) != self.threads or self.threads < 0:
+            raise SettingsError(f"threads must be a whole number >= 0, got {self.threads!r}")
+        check_memory(self, 1)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -88,6 +117,44 @@ class FrameResult:
     valid_fraction: float             # measured (unmasked) share of the sphere, solid-angle weighted
     peak: float                       # largest texel value written
     timings: dict[str, float] = field(default_factory=dict)
+
+
+def _gib(n: float) -> str:
+    return f"{n / 2**30:.3g}"
+
+
+def panorama_bytes(width: int) -> int:
+    """Bytes of one working panorama (RGB and validity, float32) of lat-long width ``width``."""
+    return int(width) * (int(width) // 2) * _TEXEL_BYTES
+
+
+def working_set_bytes(settings: "TemporalSettings", window: int) -> int:
+    """Estimated peak bytes of one process: the accumulator, and ``window`` unwarped panoramas
+    (one per tap of the widest filter window in use; a panorama is dropped after its last use).
+
+    The decoded source frames come on top (their size is the capture's, not a setting).
+    """
+    return panorama_bytes(settings.width) * (max(1, int(window)) + 1)
+
+
+def _physical_memory() -> int:
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):   # pragma: no cover - not POSIX
+        return 0
+
+
+def check_memory(settings: "TemporalSettings", window: int, processes: int = 1) -> int:
+    """Refuse (:class:`SettingsError`, naming the flags) a plan whose estimated memory exceeds
+    :data:`MEMORY_SHARE` of this machine's; returns the estimate in bytes."""
+    need = working_set_bytes(settings, window) * max(1, processes)
+    have = _physical_memory()
+    if have and need > MEMORY_SHARE * have:
+        raise SettingsError(f"--width {settings.width} / --filter-width {settings.filter_width}"
+                            f"{f' / --workers {processes}' if processes > 1 else ''}: needs about "
+                            f"{_gib(need)} GiB ({window} panorama(s) of {_gib(panorama_bytes(settings.width))} GiB "
+                            f"per process), more than {MEMORY_SHARE:.0%} of this machine's {_gib(have)} GiB")
+    return need
 
 
 def texture_name(frame: int) -> str:

@@ -1,37 +1,42 @@
-"""Run the temporal stage over a capture: chunks of frames on local processes, then the layer.
+"""Run the temporal stage over a capture: the one temporal runner.
 
-Outputs go to a hidden staging folder beside OUT and are moved into place only when every
-frame and the validated layer exist, so a failure or a crash leaves OUT as it was (stale
-staging folders of crashed runs are removed by the next run).
+Composes the steps: check and lock OUT and stage the outputs beside it
+(:func:`usdibl.io.staging.staged_output`), plan the outputs (:func:`plan_outputs`), run the
+chunks of frames on an executor (:mod:`usdibl.executor`: this process, local processes or a
+Dask cluster), write the layer (one time-sampled layer, or value clips stitched by
+:mod:`usdibl.temporal.clip_run`) and install it. A failure or a kill leaves OUT as it was.
 """
 from __future__ import annotations
 
-import hashlib
 import logging
-import os
-import shutil
-import tempfile
+import math
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
-from multiprocessing import get_context
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
 from ..capture.colour import canonical_name
 from ..capture.frames import PixelReport
 from ..capture.manifest import Capture
-from ..errors import CaptureError, FrameError
-from ..usd.stage import Provenance, file_digest, relative_asset_path
+from ..errors import CaptureError, FrameError, SettingsError
+from ..executor import make_executor, normalise_address
+from ..io.staging import Staging, staged_output
+from ..usd.stage import relative_asset_path
 from ..usd.temporal_layer import TemporalLayer, write_temporal_layer
-from .pipeline import STAGES, FrameResult, TemporalSettings, frame_rotations, process_chunk
+from . import pipeline
+from .clip_run import CLIP_CLAIMS, run_clips
+from .outputs import (LAYER_NAME, Summary, TemporalPlan, local_threads, native_threads, progress_bar, provenance,
+                      time_code, time_decisions)
+from .pipeline import FrameResult, TemporalSettings, check_memory, frame_rotations
 
-__all__ = ["TemporalResult", "TemporalPlan", "run_temporal", "plan_outputs", "select_frames", "plan_chunks"]
+__all__ = ["TemporalResult", "TemporalPlan", "LAYER_NAME", "run_temporal", "plan_outputs", "select_frames",
+           "plan_chunks", "output_inputs"]
 
 log = logging.getLogger(__name__)
-LAYER_NAME = "temporal.usda"
+#: What a single-layer run writes into OUT besides the root layer.
+SINGLE_CLAIMS = ("textures",)
 
 
 @dataclass(frozen=True)
@@ -82,37 +87,9 @@ def _needed(indices: Sequence[int], settings: TemporalSettings, n: int) -> set[i
     return {j for i in indices for j in range(max(0, i - h), min(n, i + h + 1))}
 
 
-def _clean_stale(out: Path) -> None:
-    for p in out.parent.glob(f".{out.name}.partial-*"):
-        shutil.rmtree(p, ignore_errors=True)
-
-
-def _install(staging: Path, out: Path) -> None:
-    """Move the staged outputs into OUT: textures first, the layer last."""
-    out.mkdir(parents=True, exist_ok=True)
-    src_tex, dst_tex = staging / "textures", out / "textures"
-    if src_tex.exists():
-        old = None
-        if dst_tex.exists():
-            old = out / f".textures.old-{os.getpid()}"
-            os.replace(dst_tex, old)
-        os.replace(src_tex, dst_tex)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    os.replace(staging / LAYER_NAME, out / LAYER_NAME)
-    shutil.rmtree(staging, ignore_errors=True)
-
-
-@dataclass(frozen=True)
-class TemporalPlan:
-    """What a run will produce: output positions, the selected frames, replaced filter windows
-    (held segments), the settings after analysis, and the decisions for the provenance."""
-
-    indices: list[int]
-    all_indices: list[int]
-    windows: dict[int, dict[int, float]]
-    settings: TemporalSettings
-    decisions: dict
+def output_inputs(capture: Capture) -> list[Path]:
+    """The folders OUT must neither hold nor lie in: the capture's, and those of its frames."""
+    return [capture.path.parent, *sorted({Path(p).parent for p in capture.probe.images})]
 
 
 def plan_outputs(capture: Capture, frames: str | None, settings: TemporalSettings, tolerance: float | None,
@@ -145,10 +122,31 @@ def plan_outputs(capture: Capture, frames: str | None, settings: TemporalSetting
     return TemporalPlan(indices, all_indices, windows, settings, decisions)
 
 
+def _check_scaling(scheduler: Any, workers: int, chunk_frames: int | None, fps_out: float | None) -> None:
+    if chunk_frames is not None and (isinstance(chunk_frames, bool) or int(chunk_frames) != chunk_frames
+                                     or int(chunk_frames) < 1):
+        raise SettingsError(f"--chunk-frames must be a whole number >= 1, got {chunk_frames!r}")
+    if fps_out is not None and not (math.isfinite(float(fps_out)) and float(fps_out) > 0):
+        raise SettingsError(f"--fps-out must be a frame rate > 0, got {fps_out!r}")
+    if scheduler is not None and isinstance(scheduler, str):
+        normalise_address(scheduler)   # fail fast on a malformed address
+    if scheduler is not None and workers > 1:
+        log.warning("--workers %d is ignored with --scheduler: the cluster's workers run the chunks", workers)
+
+
+def _extra_params(executor, chunk_frames: int | None, fps_out: float | None) -> dict:
+    extra: dict[str, Any] = {"executor": executor.kind}
+    if chunk_frames is not None:
+        extra["chunk_frames"] = chunk_frames
+    if fps_out is not None:
+        extra["fps_out"] = float(fps_out)
+    return extra
+
+
 def run_temporal(capture: Capture, out_dir: str | Path, settings: TemporalSettings = TemporalSettings(), *,
                  frames: str | None = None, workers: int = 1, command: str = "usdibl temporal",
                  show_progress: bool = False, tolerance: float | None = None,
-                 sh_order_given: bool = True, scheduler: str | None = None, chunk_frames: int | None = None,
+                 sh_order_given: bool = True, scheduler: Any = None, chunk_frames: int | None = None,
                  fps_out: float | None = None) -> TemporalResult:
     """Run the temporal stage and write ``OUT/temporal.usda`` and ``OUT/textures/``.
 
@@ -159,83 +157,122 @@ def run_temporal(capture: Capture, out_dir: str | Path, settings: TemporalSettin
     the SH order is the lowest that meets the tolerance. The decision and its measured errors
     go into the layer's provenance.
 
-    ``scheduler`` (``tcp://HOST:PORT`` of a Dask scheduler), ``chunk_frames`` (one value-clip
-    layer per N frames, stitched) and ``fps_out`` (the layer written at the shot's frame rate)
-    are handled by :func:`usdibl.distributed.run_temporal_scaled` (docs/scaling.md).
+    Parameters
+    ----------
+    workers : int
+        Local processes (at most the CPUs and the chunks of work; ignored with a scheduler).
+    scheduler : str or distributed.Client, optional
+        ``tcp://HOST:PORT`` of a running Dask scheduler (or a connected client); None: local.
+    chunk_frames : int, optional
+        Frames per clip layer (value clips stitched into ``temporal.usda``); None: one layer.
+    fps_out : float, optional
+        Write the layer at this many time codes per second: the sample of capture frame f at
+        time code ``f * fps_out / fps`` (seconds kept; docs/scaling.md).
+
+    Returns
+    -------
+    TemporalResult
+        With ``chunk_frames``, ``results`` is empty (the per-frame results are in each chunk's
+        ``done.json``); frames, pixel report and timings are set.
+
+    Raises
+    ------
+    OutputError
+        Before any work: OUT is unusable (see :func:`usdibl.io.staging.check_output`) or locked.
     """
-    # --- scaling (usdibl.distributed): Dask scheduler, value clips, output frame rate ---
-    if scheduler is not None or chunk_frames is not None or fps_out is not None:
-        from ..distributed import run_temporal_scaled
-
-        return run_temporal_scaled(capture, out_dir, settings, frames=frames, workers=workers, command=command,
-                                   show_progress=show_progress, tolerance=tolerance, sh_order_given=sh_order_given,
-                                   scheduler=scheduler, chunk_frames=chunk_frames, fps_out=fps_out)
-    # --- end scaling ---
+    _check_scaling(scheduler, workers, chunk_frames, fps_out)
+    scaled = scheduler is not None or chunk_frames is not None or fps_out is not None
     t_start = time.perf_counter()
-    out = Path(out_dir).resolve()
-    plan = plan_outputs(capture, frames, settings, tolerance, sh_order_given)
-    indices, all_indices, windows, settings, decisions = (plan.indices, plan.all_indices, plan.windows,
-                                                          plan.settings, plan.decisions)
-    _clean_stale(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    try:
-        textures = staging / "textures"
-        textures.mkdir()
-        results = _run_chunks(capture, settings, indices, textures, workers, show_progress, windows)
-        results.sort(key=lambda r: r.frame)
-        report = sum((r.report for r in results), PixelReport())
-        timings = {s: float(sum(r.timings.get(s, 0.0) for r in results)) for s in STAGES}
-        rotations = frame_rotations(capture)
-        layer_path = staging / LAYER_NAME
-        layer = TemporalLayer(
-            frames=[r.frame for r in results], fps=capture.fps,
-            start=capture.probe.frames[all_indices[0]], end=capture.probe.frames[all_indices[-1]],
-            textures=[relative_asset_path(textures / r.texture, layer_path) for r in results],
-            sh=[r.sh for r in results], sh_order=settings.sh_order,
-            rotations=[rotations[i] for i in indices] if settings.texture_frame == "probe" else None,
-            up_axis=capture.up_axis, meters_per_unit=capture.meters_per_unit, filter_kind=settings.filter_kind,
-            filter_width=settings.filter_width if settings.filter_kind != "none" else 1,
-            source_projection=capture.probe.projection, source_pattern=capture.probe.pattern,
-            source_colour_space=canonical_name(capture.color_space), working_colour_space=settings.working_space,
-            repaired_pixels=report.total)
-        frames_digest = hashlib.blake2b("".join(r.digest for r in results).encode(), digest_size=16).hexdigest()
-        prov = Provenance(
-            command=command,
-            parameters={**settings.as_dict(), "frames": frames or "all", "workers": workers},
-            inputs={"manifest": f"{capture.path.name} {file_digest(capture.path)}",
-                    "frames": f"{len(results)} frames blake2b:{frames_digest}"},
-            decisions={**decisions, "pixel_policy": {**report.as_dict(), "policy": settings.pixel_policy},
-                       "measured_fraction_min": min(r.valid_fraction for r in results)})
-        write_temporal_layer(layer_path, layer, prov)
-        _install(staging, out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
+    claims = CLIP_CLAIMS if chunk_frames is not None else SINGLE_CLAIMS
+    with staged_output(out_dir, stage="temporal", root=LAYER_NAME, claims=claims,
+                       inputs=output_inputs(capture)) as staging:
+        plan = plan_outputs(capture, frames, settings, tolerance, sh_order_given)
+        executor = make_executor(scheduler, workers)
+        try:
+            if scaled:
+                log.info("temporal: %d outputs on %s", len(plan.indices), executor.description)
+            extra = _extra_params(executor, chunk_frames, fps_out) if scaled else {}
+            if chunk_frames is None:
+                results = _run_single_layer(capture, staging, plan, executor, frames, command, show_progress,
+                                            fps_out, workers if not scaled else executor.slots, extra)
+                summary = Summary.of(results)
+            else:
+                _check_plan_memory(plan, len(capture.probe.frames), executor, 1)
+                results = []
+                summary = run_clips(capture, staging, plan, executor, frames, command, show_progress,
+                                    int(chunk_frames), fps_out, extra)
+        finally:
+            executor.close()
+    out = staging.out
     wall = time.perf_counter() - t_start
-    log.info("temporal: %d frames in %.2f s -> %s", len(results), wall, out / LAYER_NAME)
-    return TemporalResult(out / LAYER_NAME, tuple(r.frame for r in results), tuple(results), report, timings, wall)
+    log.info("temporal: %d frames in %.2f s -> %s", len(summary.frames), wall, out / LAYER_NAME)
+    return TemporalResult(out / LAYER_NAME, summary.frames, tuple(results), summary.report, summary.timings, wall)
 
 
-def _run_chunks(capture: Capture, settings: TemporalSettings, indices: list[int], textures: Path, workers: int,
-                show_progress: bool, windows: dict | None = None) -> list[FrameResult]:
-    from tqdm import tqdm
+def _check_plan_memory(plan: TemporalPlan, n_frames: int, executor, processes: int) -> None:
+    """Refuse before any allocation a plan whose panoramas would not fit this machine."""
+    s = plan.settings
+    window = 1 if s.filter_kind == "none" else min(s.filter_width, n_frames)
+    check_memory(s, window, processes if executor.kind == "local" else 1)
 
-    # progress only on a terminal (None: tqdm decides), never in logs or CI
-    bar = tqdm(total=len(indices), unit="frame", desc="temporal", disable=None if show_progress else True, leave=False)
+
+def _chunk_results(capture: Capture, staging: Staging, plan: TemporalPlan, executor, textures: Path,
+                   show_progress: bool) -> list[FrameResult]:
+    """The outputs' frame results, made on the executor (textures written into ``textures``)."""
+    chunks = plan_chunks(plan.indices, executor.slots) if executor.slots > 1 else [list(plan.indices)]
+    processes = executor.processes(len(chunks))
+    _check_plan_memory(plan, len(capture.probe.frames), executor, processes)
+    bar = progress_bar(len(plan.indices), show_progress)
     try:
-        if workers <= 1:
-            return process_chunk(capture, settings, indices, textures, progress=bar.update, windows=windows)
-        per_worker = replace(settings, threads=settings.threads or max(1, (os.cpu_count() or 1) // workers))
-        chunks = plan_chunks(indices, workers)
-        results: list[FrameResult] = []
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(process_chunk, capture, per_worker, chunk, textures, None, None,
-                                   {i: windows[i] for i in chunk if i in windows} if windows else None): len(chunk)
-                       for chunk in chunks}
-            for fut in as_completed(futures):
-                results.extend(fut.result())
-                bar.update(futures[fut])
-        return results
+        if executor.kind == "local" and processes <= 1:
+            return pipeline.process_chunk(capture, plan.settings, plan.indices, textures, progress=bar.update,
+                                          windows=plan.windows or None)
+        settings = local_threads(plan.settings, processes) if executor.kind == "local" else plan.settings
+        cap = executor.put(capture)
+        args = [(cap, settings, c, str(textures), {i: plan.windows[i] for i in c if i in plan.windows} or None,
+                 executor.threads_by_host) for c in chunks]
+        parts = executor.map(_temporal_chunk_task, args, lambda i: bar.update(len(chunks[i])), name="temporal")
+        return [r for part in parts for r in part]
     finally:
         bar.close()
+
+
+def _temporal_chunk_task(capture: Capture, settings: TemporalSettings, indices: list[int], textures_dir: str,
+                         windows: dict | None, threads_by_host) -> list[FrameResult]:
+    """One chunk into one textures folder (the single-layer mode); runs on a worker."""
+    return pipeline.process_chunk(capture, native_threads(settings, threads_by_host), indices, textures_dir,
+                                  None, None, windows)
+
+
+def _run_single_layer(capture: Capture, staging: Staging, plan: TemporalPlan, executor, frames: str | None,
+                      command: str, show_progress: bool, fps_out: float | None, workers: int,
+                      extra: dict) -> list[FrameResult]:
+    """Chunks on the executor into the staging folder, then one time-sampled layer."""
+    settings = plan.settings
+    textures = staging.path / "textures"
+    textures.mkdir()
+    results = sorted(_chunk_results(capture, staging, plan, executor, textures, show_progress),
+                     key=lambda r: r.frame)
+    report = sum((r.report for r in results), PixelReport())
+    rotations = frame_rotations(capture)
+    layer_path = staging.path / LAYER_NAME
+    fps = capture.fps
+
+    def tc(f: int) -> float:
+        return time_code(f, fps, fps_out)
+
+    layer = TemporalLayer(
+        frames=[tc(r.frame) for r in results], fps=fps_out or fps,
+        start=tc(capture.probe.frames[plan.all_indices[0]]), end=tc(capture.probe.frames[plan.all_indices[-1]]),
+        textures=[relative_asset_path(textures / r.texture, layer_path) for r in results],
+        sh=[r.sh for r in results], sh_order=settings.sh_order,
+        rotations=[rotations[i] for i in plan.indices] if settings.texture_frame == "probe" else None,
+        up_axis=capture.up_axis, meters_per_unit=capture.meters_per_unit, filter_kind=settings.filter_kind,
+        filter_width=settings.filter_width if settings.filter_kind != "none" else 1,
+        source_projection=capture.probe.projection, source_pattern=capture.probe.pattern,
+        source_colour_space=canonical_name(capture.color_space), working_colour_space=settings.working_space,
+        repaired_pixels=report.total)
+    plan_t = replace(plan, decisions={**plan.decisions, **time_decisions(capture, fps_out)})
+    prov = provenance(capture, plan_t, frames, workers, command, Summary.of(results), extra)
+    write_temporal_layer(layer_path, layer, prov)
+    return results

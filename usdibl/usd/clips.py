@@ -22,52 +22,40 @@ first frame (its time range ends there), so values between the last frame of a c
 first of the next interpolate exactly as in a single layer; asset values are held, so the
 texture needs no such sample.
 
-A chunk folder is complete when its marker (``done.json``, written last and atomically) names
-the chunk's key (a digest of everything that determines its content) and the blake2b digest of
-every file in it. Folders are built under a hidden name and renamed into place, so a crash
-leaves either a complete folder or none; anything else (a truncated clip, a missing or stale
-marker) is detected by :func:`read_chunk_marker` and the chunk is redone.
+The chunk folders themselves (completion markers, install, leftovers: no USD) are
+:mod:`usdibl.io.chunks`; their names stay importable here.
 """
 from __future__ import annotations
 
-import json
 import logging
 import os
-import shutil
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Sequence
 
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom, UsdUtils, Vt
 
-from .._fs import atomic_output
 from ..errors import StageError
+from ..io.chunks import (CHUNKS_DIR, CLIP_NAME, MARKER_NAME, chunk_dir_name, install_chunk_dir, read_chunk_marker,
+                         remove_stale_chunks, write_chunk_marker)
+from ..io.staging import atomic_output
 from .lux import DomeLightSpec, _quat, define_dome_light
-from .stage import Provenance, file_digest, new_stage, save_stage
+from .stage import Provenance, new_stage, save_stage
 from .temporal_layer import DOME_PATH
 from .validate import require_valid
 
 __all__ = ["CLIP_ATTRIBUTES", "CLIP_NAME", "MARKER_NAME", "CHUNKS_DIR", "ClipSamples", "chunk_dir_name",
            "write_clip_layer", "write_chunk_marker", "read_chunk_marker", "install_chunk_dir",
-           "stitch_clip_layers", "remove_stale_chunks"]
+           "stitch_clip_layers", "remove_stale_chunks", "reload_layers"]
 
 log = logging.getLogger(__name__)
 
 #: The dome attributes the clips drive (never authored in the root layer).
 CLIP_ATTRIBUTES = ("inputs:texture:file", "xformOp:orient", "usdibl:sh:coefficients")
-CLIP_NAME = "clip.usdc"
-MARKER_NAME = "done.json"
-CHUNKS_DIR = "chunks"
-_MARKER_VERSION = 1
 _ATTR_TYPES = {"inputs:texture:file": Sdf.ValueTypeNames.Asset, "xformOp:orient": Sdf.ValueTypeNames.Quatf,
                "usdibl:sh:coefficients": Sdf.ValueTypeNames.Float3Array}
-
-
-def chunk_dir_name(first: int, last: int) -> str:
-    """Folder name of the chunk whose outputs are frames ``first..last``: ``1001_1100``."""
-    return f"{int(first):04d}_{int(last):04d}"
 
 
 @dataclass(frozen=True)
@@ -128,91 +116,11 @@ def write_clip_layer(path: str | os.PathLike, samples: ClipSamples, provenance: 
 
 
 # ---------------------------------------------------------------------------------------------
-# completion markers
-
-def _folder_digests(folder: Path) -> dict[str, str]:
-    out = {}
-    for p in sorted(folder.rglob("*")):
-        if p.is_file() and p.name != MARKER_NAME:
-            out[p.relative_to(folder).as_posix()] = file_digest(p, "blake2b")
-    return out
-
-
-def write_chunk_marker(folder: str | os.PathLike, key: str, payload: Mapping[str, Any]) -> Path:
-    """Write ``done.json`` last: the chunk's key, the digest of every file, and ``payload``."""
-    folder = Path(folder)
-    data = {"usdibl_chunk": _MARKER_VERSION, "key": key, "files": _folder_digests(folder), **dict(payload)}
-    path = folder / MARKER_NAME
-    with atomic_output(path) as tmp:
-        Path(tmp).write_text(json.dumps(data, sort_keys=True))
-    return path
-
-
-def read_chunk_marker(folder: str | os.PathLike, key: str, *, verify: bool = True) -> dict[str, Any] | None:
-    """The marker of a complete chunk folder, or None (missing, stale or damaged; logged).
-
-    Complete means: ``done.json`` parses, names ``key``, and (``verify``) every file it lists
-    exists with the recorded blake2b digest and no clip layer is unlisted.
-    """
-    folder = Path(folder)
-    path = folder / MARKER_NAME
-    if not folder.is_dir():
-        return None
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        log.info("chunk %s: no valid completion marker (%s); redoing it", folder.name, type(exc).__name__)
-        return None
-    if not isinstance(data, dict) or data.get("usdibl_chunk") != _MARKER_VERSION or data.get("key") != key:
-        log.info("chunk %s: made with other inputs or settings; redoing it", folder.name)
-        return None
-    files = data.get("files")
-    if not isinstance(files, dict) or CLIP_NAME not in files:
-        log.info("chunk %s: marker lists no clip layer; redoing it", folder.name)
-        return None
-    if verify:
-        for rel, digest in files.items():
-            p = folder / rel
-            if not p.is_file() or file_digest(p, "blake2b") != digest:
-                log.info("chunk %s: %s is missing or differs from its marker; redoing it", folder.name, rel)
-                return None
-    return data
-
-
-def install_chunk_dir(partial: str | os.PathLike, final: str | os.PathLike) -> Path:
-    """Rename a finished chunk folder into place, replacing whatever (incomplete) was there."""
-    partial, final = Path(partial), Path(final)
-    for _ in range(3):
-        try:
-            os.rename(partial, final)
-            return final
-        except OSError:
-            if not final.exists():
-                raise
-            trash = final.parent / f".{final.name}.old-{uuid.uuid4().hex[:8]}"
-            os.rename(final, trash)
-            shutil.rmtree(trash, ignore_errors=True)
-    raise StageError(f"{final}: could not install the chunk folder")
-
-
-def remove_stale_chunks(chunks_dir: str | os.PathLike, keep: Sequence[str]) -> list[str]:
-    """Remove chunk folders not in ``keep`` and leftovers of crashed writers; returns their names."""
-    chunks_dir = Path(chunks_dir)
-    keep_set = set(keep)
-    removed = []
-    if chunks_dir.is_dir():
-        for p in sorted(chunks_dir.iterdir()):
-            if p.is_dir() and p.name not in keep_set:
-                shutil.rmtree(p, ignore_errors=True)
-                removed.append(p.name)
-    return removed
-
-
-# ---------------------------------------------------------------------------------------------
 # stitching
 
-def _refresh(paths: Sequence[Path]) -> None:
-    """Reload layers this process still holds open whose files were rewritten (by workers)."""
+def reload_layers(paths: Sequence[str | os.PathLike]) -> None:
+    """Reload layers this process still holds open whose files were rewritten (by workers, or
+    by the install of a staged output)."""
     for p in paths:
         layer = Sdf.Layer.Find(str(p))
         if layer is not None:
@@ -264,7 +172,7 @@ def stitch_clip_layers(root_path: str | os.PathLike, clip_paths: Sequence[str | 
         raise StageError(f"{root_path}: clip layer(s) missing: {', '.join(missing[:3])}")
     for p in folder.glob(f".{stem}.stitch-*"):
         p.unlink(missing_ok=True)
-    _refresh(clips)
+    reload_layers(clips)
     token = uuid.uuid4().hex[:12]
     tmp_root = folder / f".{stem}.stitch-{token}{ext}"
     final_topology = Path(UsdUtils.GenerateClipTopologyName(str(root_path)))
@@ -319,12 +227,12 @@ def stitch_clip_layers(root_path: str | os.PathLike, clip_paths: Sequence[str | 
         _hygiene(manifest, fps=fps, up_axis=up_axis, meters_per_unit=meters_per_unit, provenance=provenance)
         _export(topology, final_topology)
         _export(manifest, final_manifest)
-        _refresh([final_topology, final_manifest])
+        reload_layers([final_topology, final_manifest])
 
         _export(layer, tmp_final)
         require_valid(Usd.Stage.Open(str(tmp_final)), str(root_path))
         os.replace(tmp_final, root_path)
-        _refresh([root_path])
+        reload_layers([root_path])
     finally:
         for p in (tmp_root, tmp_topology, tmp_manifest, tmp_final):
             p.unlink(missing_ok=True)

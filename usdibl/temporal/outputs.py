@@ -1,0 +1,131 @@
+"""What the temporal runners share: the per-run summary, the provenance, time codes, threads.
+
+Used by the single-layer runner (:mod:`usdibl.temporal.run`) and the value-clip runner
+(:mod:`usdibl.temporal.clip_run`); imports neither.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass, replace
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ..capture.frames import PixelReport
+from ..capture.manifest import Capture
+from .pipeline import STAGES, FrameResult, TemporalSettings
+
+__all__ = ["LAYER_NAME", "TemporalPlan", "Summary", "time_code", "time_decisions", "provenance", "progress_bar",
+           "native_threads", "local_threads", "result_json", "result_from_json"]
+
+LAYER_NAME = "temporal.usda"
+
+
+@dataclass(frozen=True)
+class TemporalPlan:
+    """What a run will produce: output positions, the selected frames, replaced filter windows
+    (held segments), the settings after analysis, and the decisions for the provenance."""
+
+    indices: list[int]
+    all_indices: list[int]
+    windows: dict[int, dict[int, float]]
+    settings: TemporalSettings
+    decisions: dict
+
+
+@dataclass(frozen=True)
+class Summary:
+    """What the driver keeps of a run of frames: O(1) objects, plus 32 characters a frame."""
+
+    frames: tuple[int, ...]
+    digests: str                    # the frames' source digests, concatenated in frame order
+    report: PixelReport
+    valid_min: float
+    timings: dict[str, float]
+    first: FrameResult              # the first output (its texture name and SH)
+
+    @classmethod
+    def of(cls, results: Sequence[FrameResult]) -> "Summary":
+        rs = sorted(results, key=lambda r: r.frame)
+        return cls(tuple(r.frame for r in rs), "".join(r.digest for r in rs),
+                   sum((r.report for r in rs), PixelReport()), min(r.valid_fraction for r in rs),
+                   {k: float(sum(r.timings.get(k, 0.0) for r in rs)) for k in STAGES}, rs[0])
+
+    @classmethod
+    def join(cls, parts: Sequence["Summary"]) -> "Summary":
+        """Summaries of consecutive runs of frames, in frame order."""
+        return cls(tuple(f for p in parts for f in p.frames), "".join(p.digests for p in parts),
+                   sum((p.report for p in parts), PixelReport()), min(p.valid_min for p in parts),
+                   {k: float(sum(p.timings.get(k, 0.0) for p in parts)) for k in STAGES}, parts[0].first)
+
+
+def time_code(frame: float, fps: float, fps_out: float | None) -> float:
+    """Time code of a capture frame in a layer written at ``fps_out`` (the capture's when None).
+
+    ``frame * fps_out / fps``: seconds are kept (time code / timeCodesPerSecond), which is what
+    USD itself does to a sublayer of another rate. Multiplying first keeps integer results exact.
+    """
+    return float(frame) if fps_out is None else float(frame) * float(fps_out) / float(fps)
+
+
+def time_decisions(capture: Capture, fps_out: float | None) -> dict:
+    """The provenance's account of the output frame rate (empty at the capture's rate)."""
+    if fps_out is None:
+        return {}
+    return {"time_codes": {"capture_fps": float(capture.fps), "fps_out": float(fps_out),
+                           "rule": f"time code = frame * {float(fps_out):g} / {float(capture.fps):g}; at shot time "
+                                   f"code t the capture frame held is the last f with f * {float(fps_out):g} / "
+                                   f"{float(capture.fps):g} <= t"}}
+
+
+def provenance(capture: Capture, plan: TemporalPlan, frames: str | None, workers: int, command: str,
+               summary: Summary, extra: Mapping[str, Any]):
+    """The layer's provenance: settings, selection, workers (plus the scaling options in ``extra``)."""
+    from ..usd.stage import Provenance, file_digest
+
+    report = summary.report
+    frames_digest = hashlib.blake2b(summary.digests.encode(), digest_size=16).hexdigest()
+    return Provenance(
+        command=command,
+        parameters={**plan.settings.as_dict(), "frames": frames or "all", "workers": workers, **extra},
+        inputs={"manifest": f"{capture.path.name} {file_digest(capture.path)}",
+                "frames": f"{len(summary.frames)} frames blake2b:{frames_digest}"},
+        decisions={**plan.decisions, "pixel_policy": {**report.as_dict(), "policy": plan.settings.pixel_policy},
+                   "measured_fraction_min": summary.valid_min})
+
+
+def progress_bar(total: int, show: bool):
+    """A tqdm bar on a terminal when ``show`` (never in logs or CI)."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="frame", desc="temporal", disable=None if show else True, leave=False)
+
+
+def native_threads(settings: TemporalSettings, threads_by_host: Mapping[str, int] | None) -> TemporalSettings:
+    """On a Dask worker: native threads = the host's cores shared among the host's worker threads."""
+    if settings.threads or threads_by_host is None:
+        return settings
+    from ..executor import threads_here
+
+    return replace(settings, threads=threads_here(threads_by_host))
+
+
+def local_threads(settings: TemporalSettings, processes: int) -> TemporalSettings:
+    """With several local processes: this machine's cores shared among them (unless set)."""
+    if processes <= 1:
+        return settings
+    return replace(settings, threads=settings.threads or max(1, (os.cpu_count() or 1) // processes))
+
+
+def result_json(r: FrameResult) -> dict:
+    """A frame result as the chunk marker stores it."""
+    return {"frame": r.frame, "texture": r.texture, "sh": np.asarray(r.sh, dtype=np.float64).tolist(),
+            "report": r.report.as_dict(), "digest": r.digest, "valid_fraction": r.valid_fraction, "peak": r.peak}
+
+
+def result_from_json(d: Mapping) -> FrameResult:
+    """:func:`result_json` read back."""
+    return FrameResult(int(d["frame"]), str(d["texture"]), np.asarray(d["sh"], dtype=np.float64),
+                       PixelReport(**{k: int(v) for k, v in d["report"].items()}), str(d["digest"]),
+                       float(d["valid_fraction"]), float(d["peak"]), {})
