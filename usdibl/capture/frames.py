@@ -1,4 +1,7 @@
-"""HDR frame I/O over OpenImageIO, and the pixel policy for NaN, Inf and negative pixels.
+"""Probe frames: loading a capture's frame, and the pixel policy for NaN, Inf and negative pixels.
+
+The OpenImageIO reading and writing lives in :mod:`usdibl.io.images`; ``read_image``,
+``write_exr``, ``write_latlong_texture`` and ``mip_chain`` are re-exported here.
 
 Policy (explicit, counted, logged):
 
@@ -18,16 +21,13 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import OpenImageIO as oiio
 from scipy.ndimage import uniform_filter
 
-from .._fs import atomic_output
 from ..errors import FrameError
+from ..io.images import mip_chain, read_image, require_regular_file, write_exr, write_latlong_texture
 
 __all__ = ["PixelReport", "read_image", "apply_pixel_policy", "write_exr", "write_latlong_texture", "mip_chain",
            "PIXEL_POLICIES",
@@ -56,38 +56,6 @@ class PixelReport:
 
     def as_dict(self) -> dict[str, int]:
         return {"nan": self.nan, "pos_inf": self.pos_inf, "neg_inf": self.neg_inf, "negative": self.negative}
-
-
-def read_image(path: str | os.PathLike, channels: int = 3) -> np.ndarray:
-    """Read an HDR image (EXR, HDR, float TIFF, ...) as (H, W, channels) float32.
-
-    Grey images are broadcast to RGB; alpha and extra channels are dropped. Raises
-    :class:`FrameError` naming the file if it is missing, unreadable, truncated or empty.
-    """
-    path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise FrameError(f"{path}: frame not found")
-    inp = oiio.ImageInput.open(path)
-    if inp is None:
-        raise FrameError(f"{path}: cannot open image ({oiio.geterror() or 'unknown format'})")
-    try:
-        spec = inp.spec()
-        if spec.width <= 0 or spec.height <= 0 or spec.nchannels <= 0:
-            raise FrameError(f"{path}: image has zero size ({spec.width}x{spec.height}x{spec.nchannels})")
-        nch = min(spec.nchannels, channels)
-        pixels = inp.read_image(0, 0, 0, nch, "float")
-        if pixels is None or (hasattr(pixels, "size") and pixels.size == 0):
-            raise FrameError(f"{path}: truncated or corrupt image ({inp.geterror() or 'no pixels read'})")
-    finally:
-        inp.close()
-    err = oiio.geterror()
-    if err:
-        log.debug("%s: OpenImageIO reported: %s", path, err)
-    arr = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, nch)
-    if nch < channels:
-        arr = np.repeat(arr[..., :1], channels, axis=-1) if nch == 1 else np.concatenate(
-            [arr, np.zeros(arr.shape[:2] + (channels - nch,), np.float32)], axis=-1)
-    return np.ascontiguousarray(arr)
 
 
 def apply_pixel_policy(image: np.ndarray, policy: str = "repair", source: str = "<array>") -> tuple[np.ndarray, PixelReport]:
@@ -127,80 +95,6 @@ def apply_pixel_policy(image: np.ndarray, policy: str = "repair", source: str = 
     return out, report
 
 
-def write_exr(path: str | os.PathLike, image: np.ndarray, *, compression: str = "zip",
-              attributes: dict[str, str] | None = None) -> Path:
-    """Write a float32 scanline EXR atomically (temp name + rename). Never half-float."""
-    img = np.ascontiguousarray(image, dtype=np.float32)
-    if img.ndim == 2:
-        img = img[..., None]
-    path = Path(path)
-    with atomic_output(path) as tmp:
-        spec = oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], "float")
-        spec.attribute("compression", compression)
-        spec.attribute("DateTime", "")  # no timestamp: a rerun writes the same bytes
-        for k, v in (attributes or {}).items():
-            spec.attribute(k, v)
-        out = oiio.ImageOutput.create(tmp)
-        if out is None or not out.open(tmp, spec):
-            raise FrameError(f"{path}: cannot write ({oiio.geterror()})")
-        ok = out.write_image(img)
-        out.close()
-        if not ok:
-            raise FrameError(f"{path}: write failed ({out.geterror()})")
-    return path
-
-
-def mip_chain(image: np.ndarray) -> list[np.ndarray]:
-    """Box-filtered mip levels down to 1x1 (OpenEXR round-down sizes), float32 (H, W, C)."""
-    levels = [np.ascontiguousarray(image, dtype=np.float32)]
-    while levels[-1].shape[0] > 1 or levels[-1].shape[1] > 1:
-        a = levels[-1]
-        h, w = a.shape[:2]
-        if h > 1:
-            a = 0.5 * (a[0:h - h % 2:2] + a[1:h - h % 2:2])
-        if w > 1:
-            a = 0.5 * (a[:, 0:w - w % 2:2] + a[:, 1:w - w % 2:2])
-        levels.append(np.ascontiguousarray(a, dtype=np.float32))
-    return levels
-
-
-def write_latlong_texture(path: str | os.PathLike, image: np.ndarray, *, compression: str = "zip",
-                          attributes: dict[str, str] | None = None, tile: int = 64) -> Path:
-    """Write a lat-long radiance texture: float32 EXR, tiled, mip-mapped, lossless.
-
-    Level 0 is the exact input; the mip levels are 2x2 box means in float32 (OpenEXR
-    round-down sizes), so no value is clipped or rounded to half. Written through
-    OpenImageIO's ImageOutput (OpenEXR compresses the tiles of a level in parallel), with
-    ``wrapmodes`` "periodic,clamp" for renderers' texture systems. About 2x faster than
-    ``make_texture``, whose lat-long environment mode also rewrites level-0 pixels.
-    """
-    img = np.ascontiguousarray(image, dtype=np.float32)
-    if img.ndim == 2:
-        img = img[..., None]
-    path = Path(path)
-    with atomic_output(path) as tmp:
-        out = oiio.ImageOutput.create(tmp)
-        if out is None:
-            raise FrameError(f"{path}: cannot write texture ({oiio.geterror()})")
-        for level, data in enumerate(mip_chain(img)):
-            spec = oiio.ImageSpec(data.shape[1], data.shape[0], data.shape[2], "float")
-            spec.tile_width = tile
-            spec.tile_height = tile
-            spec.attribute("compression", compression)
-            spec.attribute("wrapmodes", "periodic,clamp")
-            spec.attribute("textureformat", "Plain Texture")
-            spec.attribute("DateTime", "")  # no timestamp: a rerun writes the same bytes
-            for k, v in (attributes or {}).items():
-                spec.attribute(k, v)
-            mode = "Create" if level == 0 else "AppendMIPLevel"
-            if not out.open(tmp, spec, mode) or not out.write_image(data):
-                err = out.geterror()
-                out.close()
-                raise FrameError(f"{path}: cannot write texture level {level} ({err})")
-        out.close()
-    return path
-
-
 def load_probe_frame(capture, index: int, policy: str = "repair", working_space: str = "lin_rec709_scene",
                      expected: tuple[int, int] | None = None) -> tuple[np.ndarray, PixelReport, str]:
     """Read probe frame ``index`` of a capture: pixels in the working space, what the pixel
@@ -212,10 +106,13 @@ def load_probe_frame(capture, index: int, policy: str = "repair", working_space:
     from .colour import canonical_name, convert
 
     path = capture.probe.images[index]
+    require_regular_file(path, f"frame {capture.probe.frames[index]}")
     try:
         data = path.read_bytes()
     except FileNotFoundError:
         raise FrameError(f"{path}: frame {capture.probe.frames[index]} not found") from None
+    except OSError as e:
+        raise FrameError(f"{path}: cannot read frame {capture.probe.frames[index]} ({e.strerror})") from None
     digest = "blake2b:" + hashlib.blake2b(data, digest_size=16).hexdigest()
     del data
     img = read_image(path)

@@ -1,0 +1,302 @@
+"""Image I/O room: every OpenImageIO read and write of usdibl.
+
+Reading (:func:`read_image`) decides per file what its pixels are, and says what it did:
+
+- Only regular files are opened (a FIFO or a device never reaches OpenImageIO).
+- Encoding: integer-encoded images (8/16/32-bit PNG, JPEG, TIFF, ...) are display-referred,
+  not radiance, and are refused; float EXR, HDR (RGBE) and float TIFF are read.
+- Channel layout, by channel name, never by position: ``R, G, B`` (any order, other channels
+  such as alpha dropped); one layer ``name.R, name.G, name.B``; ``Y`` or ``Y, A`` (luminance:
+  grey RGB, alpha dropped). Anything else (``X, Y, Z``, ``R, G``, unnamed data) is refused.
+- Windows: pixel coordinates are display-window coordinates. Where an EXR's data window
+  differs from its display window (overscan, a crop), the data are placed in the display
+  window: pixels outside the display window are cropped, display pixels the file holds no
+  data for are NaN, so the pixel policy (``usdibl.capture.frames``) fills and counts them.
+
+Writing (:func:`write_exr`, :func:`write_latlong_texture`) is atomic (temporary name in the
+target's folder, then rename); a failed write (full disk, file-size limit) raises one line
+naming the final path and the cause and leaves nothing behind.
+
+Every OpenImageIO error is wrapped into one line naming the path (:func:`one_line`).
+"""
+from __future__ import annotations
+
+import errno
+import logging
+import os
+import resource
+import stat
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+
+from .._fs import atomic_output
+from ..errors import FrameError
+
+__all__ = ["read_image", "write_exr", "write_latlong_texture", "mip_chain", "one_line", "require_regular_file",
+           "INTEGER_FORMATS"]
+
+log = logging.getLogger(__name__)
+
+# OpenImageIO base types of integer-encoded (display-referred) pixel data
+INTEGER_FORMATS = frozenset({oiio.UINT8, oiio.INT8, oiio.UINT16, oiio.INT16, oiio.UINT32, oiio.INT32,
+                             oiio.UINT64, oiio.INT64})
+# free bytes on a device below which a failed write is reported as "no space left" (bytes; a
+# tiled texture's last compressed tile is at most a few hundred KiB, so a failure with less
+# free than this is the disk filling up, not another fault)
+_LOW_SPACE_BYTES = 1 << 20
+_KIND = {stat.S_IFIFO: "a FIFO (named pipe)", stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device",
+         stat.S_IFSOCK: "a socket", stat.S_IFDIR: "a folder"}
+
+
+def one_line(message: str) -> str:
+    """Collapse a (possibly multi-line) library error message into one line."""
+    return " ".join(part.strip() for part in str(message).splitlines() if part.strip())
+
+
+def require_regular_file(path: str | os.PathLike, what: str = "frame", error: type = FrameError) -> os.stat_result:
+    """``os.stat`` of ``path``, or ``error`` naming it if it is missing or not a regular file.
+
+    A FIFO would block the reader forever and ``/dev/zero`` never ends: neither is opened.
+    """
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise error(f"{os.fspath(path)}: {what} not found") from None
+    except OSError as e:
+        raise error(f"{os.fspath(path)}: cannot read {what} ({e.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = _KIND.get(stat.S_IFMT(st.st_mode), "not a regular file")
+        raise error(f"{os.fspath(path)}: {what} is {kind}, not a regular file")
+    return st
+
+
+def read_image(path: str | os.PathLike, channels: int = 3) -> np.ndarray:
+    """Read an HDR image (EXR, HDR, float TIFF, ...) as (H, W, channels) float32.
+
+    Parameters
+    ----------
+    path : path-like
+        A regular file OpenImageIO can read.
+    channels : int
+        3 (default): radiance RGB, chosen by channel name (see the module notes; Y and Y+A
+        give grey RGB, alpha is dropped). Any other count: the file's first ``channels``
+        channels as stored (zero-filled beyond the file's), for data images such as depth.
+
+    Returns
+    -------
+    numpy.ndarray
+        float32 (H, W, channels) in display-window coordinates.
+
+    Raises
+    ------
+    FrameError
+        Naming the file: missing, not a regular file, unreadable, truncated, empty, integer
+        encoded, or a channel layout that holds no radiance.
+    """
+    path = os.fspath(path)
+    require_regular_file(path)
+    inp = oiio.ImageInput.open(path)
+    if inp is None:
+        raise FrameError(f"{path}: cannot open image ({one_line(oiio.geterror()) or 'unknown format'})")
+    try:
+        spec = inp.spec()
+        if spec.width <= 0 or spec.height <= 0 or spec.nchannels <= 0:
+            raise FrameError(f"{path}: image has zero size ({spec.width}x{spec.height}x{spec.nchannels})")
+        picks, what = _channel_picks(spec, path, channels)
+        _check_encoding(spec, path, picks)
+        lo, hi = min(picks), max(picks) + 1
+        pixels = inp.read_image(0, 0, lo, hi, "float")
+        if pixels is None or (hasattr(pixels, "size") and pixels.size == 0):
+            raise FrameError(f"{path}: truncated or corrupt image ({one_line(inp.geterror()) or 'no pixels read'})")
+    finally:
+        inp.close()
+    err = oiio.geterror()
+    if err:
+        log.debug("%s: OpenImageIO reported: %s", path, one_line(err))
+    arr = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, hi - lo)
+    if what:
+        log.info("%s: %s", path, what)
+    arr = _select(arr, [p - lo for p in picks], channels)
+    return np.ascontiguousarray(_to_display_window(arr, spec, path))
+
+
+def _channel_picks(spec, path: str, channels: int) -> tuple[list[int], str]:
+    """Indices of the file's channels to read, and a note of what was done ('' when plain).
+
+    Plain means R, G, B as the first three channels, with at most an alpha channel after
+    them (dropped, as every reader of a radiance image does).
+    """
+    names = list(spec.channelnames)
+    if channels != 3:
+        return list(range(min(spec.nchannels, channels))), ""
+    index = {n: i for i, n in enumerate(names)}
+    layers = sorted({n.rsplit(".", 1)[0] for n in names
+                     if "." in n and all(f"{n.rsplit('.', 1)[0]}.{c}" in index for c in "RGB")})
+    if all(c in index for c in "RGB"):
+        picks = [index[c] for c in "RGB"]
+    elif len(layers) == 1:
+        picks = [index[f"{layers[0]}.{c}"] for c in "RGB"]
+    elif set(names) in ({"Y"}, {"Y", "A"}):
+        picks = [index["Y"]] * 3
+    else:
+        raise FrameError(f"{path}: channels ({', '.join(names)}) hold no R, G, B, no single layer's .R, .G, .B "
+                         f"and no Y (luminance): cannot tell which channels are radiance")
+    dropped = [n for i, n in enumerate(names) if i not in picks]
+    if picks == [0, 1, 2] and dropped in ([], ["A"]):
+        return picks, ""
+    kept = "grey RGB from Y" if picks[0] == picks[1] else "RGB from channels " + ", ".join(names[p] for p in picks)
+    return picks, kept + (f" (dropped {', '.join(dropped)})" if dropped else "")
+
+
+def _select(arr: np.ndarray, picks: list[int], channels: int) -> np.ndarray:
+    if picks == list(range(arr.shape[-1])) and len(picks) == channels:
+        return arr
+    if len(picks) < channels:  # fewer stored channels than asked for (channels != 3)
+        grey = len(picks) == 1
+        if grey:
+            return np.repeat(arr[..., picks[0]:picks[0] + 1], channels, axis=-1)
+        return np.concatenate([arr[..., picks], np.zeros(arr.shape[:2] + (channels - len(picks),), np.float32)],
+                              axis=-1)
+    return arr[..., picks]
+
+
+def _check_encoding(spec, path: str, picks: list[int]) -> None:
+    formats = list(spec.channelformats) or [spec.format]
+    used = {formats[p] if p < len(formats) and len(formats) > 1 else formats[0] for p in picks}
+    ints = [f for f in used if f.basetype in INTEGER_FORMATS]
+    if ints:
+        raise FrameError(f"{path}: {ints[0]} integer pixels: a display-referred integer image is not radiance; "
+                         f"use a float EXR, HDR or float TIFF frame")
+
+
+def _to_display_window(arr: np.ndarray, spec, path: str) -> np.ndarray:
+    """Place the data window inside the display window: crop overscan, NaN where no data."""
+    fx, fy, fw, fh = spec.full_x, spec.full_y, spec.full_width, spec.full_height
+    if (spec.x, spec.y, spec.width, spec.height) == (fx, fy, fw, fh) or fw <= 0 or fh <= 0:
+        return arr
+    out = np.full((fh, fw, arr.shape[-1]), np.nan, np.float32)
+    x0, y0 = max(spec.x, fx), max(spec.y, fy)
+    x1, y1 = min(spec.x + spec.width, fx + fw), min(spec.y + spec.height, fy + fh)
+    if x1 > x0 and y1 > y0:
+        out[y0 - fy:y1 - fy, x0 - fx:x1 - fx] = arr[y0 - spec.y:y1 - spec.y, x0 - spec.x:x1 - spec.x]
+    inside = max(0, x1 - x0) * max(0, y1 - y0)
+    log.warning("%s: data window %dx%d at (%d, %d) placed in the %dx%d display window at (%d, %d): %d data pixels "
+                "outside it cropped, %d display pixels without data set to NaN (the pixel policy fills and counts "
+                "them)", path, spec.width, spec.height, spec.x, spec.y, fw, fh, fx, fy,
+                spec.width * spec.height - inside, fw * fh - inside)
+    return out
+
+
+def _write_cause(tmp: str, oiio_message: str, final: Path) -> str:
+    """The cause of a failed write in words: the file-size limit, a full disk, or OpenImageIO's."""
+    try:
+        size = os.stat(tmp).st_size
+    except OSError:
+        size = -1
+    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    if soft != resource.RLIM_INFINITY and size >= soft:
+        return f"{os.strerror(errno.EFBIG)}: the process's file-size limit (RLIMIT_FSIZE) of {soft} bytes was reached"
+    try:
+        vfs = os.statvfs(os.path.dirname(tmp) or ".")
+        if vfs.f_bavail * vfs.f_frsize < _LOW_SPACE_BYTES:
+            return f"{os.strerror(errno.ENOSPC)} ({vfs.f_bavail * vfs.f_frsize} bytes free)"
+    except OSError:
+        pass
+    return one_line(oiio_message).replace(tmp, os.fspath(final)) or "unknown OpenImageIO error"
+
+
+def write_exr(path: str | os.PathLike, image: np.ndarray, *, compression: str = "zip",
+              attributes: dict[str, str] | None = None) -> Path:
+    """Write a float32 scanline EXR atomically (temp name + rename). Never half-float.
+
+    Raises
+    ------
+    FrameError
+        One line naming ``path`` and the cause (full disk, file-size limit, ...); nothing is left.
+    """
+    img = np.ascontiguousarray(image, dtype=np.float32)
+    if img.ndim == 2:
+        img = img[..., None]
+    path = Path(path)
+    with atomic_output(path) as tmp:
+        spec = oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], "float")
+        spec.attribute("compression", compression)
+        spec.attribute("DateTime", "")  # no timestamp: a rerun writes the same bytes
+        for k, v in (attributes or {}).items():
+            spec.attribute(k, v)
+        out = oiio.ImageOutput.create(tmp)
+        if out is None or not out.open(tmp, spec):
+            raise FrameError(f"{path}: cannot write ({_write_cause(tmp, oiio.geterror(), path)})")
+        ok = out.write_image(img)
+        err = out.geterror()
+        ok = out.close() and ok
+        if not ok:
+            raise FrameError(f"{path}: write failed ({_write_cause(tmp, err or out.geterror(), path)})")
+    return path
+
+
+def mip_chain(image: np.ndarray) -> list[np.ndarray]:
+    """Box-filtered mip levels down to 1x1 (OpenEXR round-down sizes), float32 (H, W, C)."""
+    levels = [np.ascontiguousarray(image, dtype=np.float32)]
+    while levels[-1].shape[0] > 1 or levels[-1].shape[1] > 1:
+        a = levels[-1]
+        h, w = a.shape[:2]
+        if h > 1:
+            a = 0.5 * (a[0:h - h % 2:2] + a[1:h - h % 2:2])
+        if w > 1:
+            a = 0.5 * (a[:, 0:w - w % 2:2] + a[:, 1:w - w % 2:2])
+        levels.append(np.ascontiguousarray(a, dtype=np.float32))
+    return levels
+
+
+def write_latlong_texture(path: str | os.PathLike, image: np.ndarray, *, compression: str = "zip",
+                          attributes: dict[str, str] | None = None, tile: int = 64) -> Path:
+    """Write a lat-long radiance texture: float32 EXR, tiled, mip-mapped, lossless.
+
+    Level 0 is the exact input; the mip levels are 2x2 box means in float32 (OpenEXR
+    round-down sizes), so no value is clipped or rounded to half. Written through
+    OpenImageIO's ImageOutput (OpenEXR compresses the tiles of a level in parallel), with
+    ``wrapmodes`` "periodic,clamp" for renderers' texture systems. About 2x faster than
+    ``make_texture``, whose lat-long environment mode also rewrites level-0 pixels.
+
+    Raises
+    ------
+    FrameError
+        One line naming ``path`` and the cause (full disk, file-size limit, ...); nothing is left.
+
+    Notes
+    -----
+    Each level is written with one ``write_tiles`` call over the whole level, not with
+    ``write_image``: OpenImageIO 3.2's ``write_image`` of a tiled EXR deadlocks in its thread
+    pool when a tile write fails (ENOSPC, EFBIG), while ``write_tiles`` returns the error. The
+    bytes written are the same (tested), and it is slightly faster.
+    """
+    img = np.ascontiguousarray(image, dtype=np.float32)
+    if img.ndim == 2:
+        img = img[..., None]
+    path = Path(path)
+    with atomic_output(path) as tmp:
+        out = oiio.ImageOutput.create(tmp)
+        if out is None:
+            raise FrameError(f"{path}: cannot write texture ({one_line(oiio.geterror())})")
+        for level, data in enumerate(mip_chain(img)):
+            spec = oiio.ImageSpec(data.shape[1], data.shape[0], data.shape[2], "float")
+            spec.tile_width = tile
+            spec.tile_height = tile
+            spec.attribute("compression", compression)
+            spec.attribute("wrapmodes", "periodic,clamp")
+            spec.attribute("textureformat", "Plain Texture")
+            spec.attribute("DateTime", "")  # no timestamp: a rerun writes the same bytes
+            for k, v in (attributes or {}).items():
+                spec.attribute(k, v)
+            mode = "Create" if level == 0 else "AppendMIPLevel"
+            if (not out.open(tmp, spec, mode)
+                    or not out.write_tiles(0, data.shape[1], 0, data.shape[0], 0, 1, data)):
+                err = out.geterror()
+                out.close()
+                raise FrameError(f"{path}: cannot write texture level {level} ({_write_cause(tmp, err, path)})")
+        if not out.close():
+            raise FrameError(f"{path}: cannot write texture ({_write_cause(tmp, out.geterror(), path)})")
+    return path
