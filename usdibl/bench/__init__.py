@@ -1,7 +1,11 @@
 """Benchmarks: speed and accuracy measured against a baseline run in the same process.
 
 ``usdibl bench SUITE -o DIR`` writes ``DIR/SUITE.json`` and ``DIR/SUITE.md``; the machine is
-named in both. Suites: temporal (here), render (usdibl_hydra), focal (spatial), all.
+named in both. Suites: temporal, tradeoff, focal, spatial and scale (one module each here),
+render (``usdibl_hydra.bench``); ``all`` runs temporal, render and focal.
+
+The suites only measure: the evaluation they report (truth, single-probe baseline, error
+tables) is :mod:`usdibl.evaluation`, the stages they run are the library's.
 """
 from __future__ import annotations
 
@@ -10,7 +14,7 @@ import os
 import platform
 from pathlib import Path
 
-from ..errors import UsdiblError
+from ..errors import SettingsError
 
 __all__ = ["run_bench", "machine", "write_report"]
 
@@ -35,12 +39,20 @@ def machine() -> dict:
 
 
 def write_report(out_dir: Path, name: str, result: dict, markdown: str) -> None:
+    """Write ``out_dir/name.json`` (the result) and ``out_dir/name.md`` (the markdown)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / f"{name}.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
     (out_dir / f"{name}.md").write_text(markdown)
 
 
 def run_bench(suite: str, out_dir: Path, quick: bool = False) -> dict:
+    """Run one suite (or ``all``) into ``out_dir``; its result, or all results with a summary.
+
+    Raises
+    ------
+    SettingsError
+        For an unknown suite name.
+    """
     suites = ("temporal", "render", "focal", "spatial", "tradeoff", "scale")
     names = ("temporal", "render", "focal") if suite == "all" else (suite,)
     results = {}
@@ -58,7 +70,7 @@ def run_bench(suite: str, out_dir: Path, quick: bool = False) -> dict:
         elif name == "scale":
             from .scale import bench_scale as fn
         else:
-            raise UsdiblError(f"unknown benchmark suite {name!r} (choose from {', '.join(suites)}, all)")
+            raise SettingsError(f"unknown benchmark suite {name!r} (choose from {', '.join(suites)}, all)")
         results[name] = fn(out_dir, quick=quick)
     if len(results) == 1:
         return next(iter(results.values()))

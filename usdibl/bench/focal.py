@@ -161,6 +161,83 @@ def _reference(o, d, grid: GridSpec) -> dict[str, Any]:
             "updates_per_s": rays.size / max(dt, 1e-12), "rays_per_s": o.shape[0] / max(dt, 1e-12)}
 
 
+#: the throughput grid's size per axis (voxels): 128^3 fits in cache-friendly bricks and is the
+#: size the paper's volumes are built at for a room
+_THROUGHPUT_GRID = 128
+#: the grid sizes the scaling runs sweep (voxels per axis)
+_GRID_SIZES = (64, 128, 256, 512, 1024)
+#: repeats of each timed build: best of two, the first run in a process also pays first-touch
+#: page faults
+_REPEATS = 2
+
+
+def _throughput(quick: bool, grid: GridSpec, cap: int) -> tuple[dict[str, Any], tuple]:
+    """Kernel at 1 and 2 threads against the numpy reference, incoherent and panorama-like rays;
+    returns the figures and the random ray set (the slice reuses it)."""
+    n_rand = 300_000 if quick else 2_000_000
+    n_ref = 3_000 if quick else 20_000
+    sets = {
+        "random": random_rays(n_rand),
+        "panorama": panorama_rays(512 if quick else 1024, 2 if quick else 4),
+    }
+    throughput: dict[str, Any] = {"grid": list(grid.dims)}
+    for name, (o, d, r) in sets.items():
+        entry: dict[str, Any] = {"rays": int(o.shape[0])}
+        for threads in (1, 2):
+            entry[f"kernel_{threads}t"] = _run(o, d, r, grid, threads, _REPEATS, cap)
+        entry["numpy_reference"] = _reference(o[:n_ref], d[:n_ref], grid)
+        ref = entry["numpy_reference"]["updates_per_s"]
+        entry["speedup_1t_vs_numpy"] = entry["kernel_1t"]["updates_per_s_trace"] / ref
+        entry["speedup_2t_vs_numpy"] = entry["kernel_2t"]["updates_per_s_trace"] / ref
+        entry["scaling_2t_over_1t"] = (entry["kernel_2t"]["updates_per_s_trace"]
+                                       / entry["kernel_1t"]["updates_per_s_trace"])
+        throughput[name] = entry
+        log.info("focal %s: %.1f / %.1f M updates/s (1 / 2 threads), numpy %.2f M/s", name,
+                 entry["kernel_1t"]["updates_per_s_trace"] / 1e6, entry["kernel_2t"]["updates_per_s_trace"] / 1e6,
+                 ref / 1e6)
+    return throughput, sets["random"]
+
+
+def _slice(rays: tuple, grid: GridSpec, cap: int) -> dict[str, Any]:
+    """The time of a 512 x 512 focal-surface slice of the random rays' volume."""
+    o, d, r = rays
+    vol = build_focal_volume(o, d, r, grid, threads=2, max_bytes=cap)
+    t = time.perf_counter()
+    focal_surface_plane(vol, (0.5, 0.5, 0.7), (0.0, 0.0, -1.0), 0.9, 512)
+    return {"res": 512, "seconds": time.perf_counter() - t, "voxels": len(vol)}
+
+
+def _scaling_rays(quick: bool, grid: GridSpec, cap: int) -> list[dict[str, Any]]:
+    ray_counts = [100_000, 300_000] if quick else [100_000, 300_000, 1_000_000, 3_000_000]
+    o_all, d_all, r_all = random_rays(ray_counts[-1], seed=1)
+    return [{"grid": list(grid.dims), **_run(o_all[:n], d_all[:n], r_all[:n], grid, 2, 1, cap)} for n in ray_counts]
+
+
+def _scaling_grid(quick: bool, cap: int) -> list[dict[str, Any]]:
+    """Time and memory per grid size, for rays filling the volume and for a narrow bundle;
+    refusals (over the memory cap) carry the kernel's estimate."""
+    n_dense = 50_000 if quick else 200_000
+    n_bundle = 50_000 if quick else 200_000
+    dense = random_rays(n_dense, seed=2)
+    bundle = bundle_rays(n_bundle, seed=3)
+    rows = []
+    for n in _GRID_SIZES:
+        g = GridSpec((0.0, 0.0, 0.0), 1.0 / n, (n, n, n))
+        for occupancy, (o, d, r) in (("dense", dense), ("bundle", bundle)):
+            row: dict[str, Any] = {"grid": n, "occupancy": occupancy, "rays": int(o.shape[0]),
+                                   "dense_bytes_mib": n ** 3 * 64 / _MIB}
+            try:
+                row.update(_run(o, d, r, g, 2, 1, cap))
+                row["refused"] = False
+            except VolumeError as exc:
+                est = estimate_focal_memory(o, d, g, threads=2)
+                row.update({"refused": True, "message": str(exc), "estimate_mib": est["estimate_bytes"] / _MIB})
+            rows.append(row)
+            log.info("focal %d^3 %s: %s", n, occupancy, "refused" if row["refused"] else
+                     f"{row['seconds_wall']:.2f} s, {row['accumulator_mib']:.0f} MiB")
+    return rows
+
+
 def bench_focal(out_dir: Path, quick: bool = False) -> dict[str, Any]:
     """Run the focal-volume benchmark; write ``focal.json`` and ``focal.md`` into out_dir.
 
@@ -182,74 +259,15 @@ def bench_focal(out_dir: Path, quick: bool = False) -> dict[str, Any]:
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     res: dict[str, Any] = {"benchmark": "focal", "quick": bool(quick), "machine": _machine(), "load_before": _load()}
-    repeats = 2  # best of two: the first run in a process also pays first-touch page faults
     cap = int(min(6 << 30, 0.5 * _avail_bytes()))
     res["memory_cap_mib"] = cap / _MIB
-
-    # -- throughput at 128^3, incoherent and panorama-like rays, vs numpy -------------------
-    grid = GridSpec((0.0, 0.0, 0.0), 1 / 128, (128, 128, 128))
-    n_rand = 300_000 if quick else 2_000_000
-    n_ref = 3_000 if quick else 20_000
-    sets = {
-        "random": random_rays(n_rand),
-        "panorama": panorama_rays(512 if quick else 1024, 2 if quick else 4),
-    }
-    throughput: dict[str, Any] = {"grid": list(grid.dims)}
-    for name, (o, d, r) in sets.items():
-        entry: dict[str, Any] = {"rays": int(o.shape[0])}
-        for threads in (1, 2):
-            entry[f"kernel_{threads}t"] = _run(o, d, r, grid, threads, repeats, cap)
-        entry["numpy_reference"] = _reference(o[:n_ref], d[:n_ref], grid)
-        ref = entry["numpy_reference"]["updates_per_s"]
-        entry["speedup_1t_vs_numpy"] = entry["kernel_1t"]["updates_per_s_trace"] / ref
-        entry["speedup_2t_vs_numpy"] = entry["kernel_2t"]["updates_per_s_trace"] / ref
-        entry["scaling_2t_over_1t"] = (entry["kernel_2t"]["updates_per_s_trace"]
-                                       / entry["kernel_1t"]["updates_per_s_trace"])
-        throughput[name] = entry
-        log.info("focal %s: %.1f / %.1f M updates/s (1 / 2 threads), numpy %.2f M/s", name,
-                 entry["kernel_1t"]["updates_per_s_trace"] / 1e6, entry["kernel_2t"]["updates_per_s_trace"] / 1e6,
-                 ref / 1e6)
-    res["throughput"] = throughput
-
-    # -- slice --------------------------------------------------------------------------------
-    o, d, r = sets["random"]
-    vol = build_focal_volume(o, d, r, grid, threads=2, max_bytes=cap)
-    t = time.perf_counter()
-    focal_surface_plane(vol, (0.5, 0.5, 0.7), (0.0, 0.0, -1.0), 0.9, 512)
-    res["slice"] = {"res": 512, "seconds": time.perf_counter() - t, "voxels": len(vol)}
-    del vol, sets
-
-    # -- scaling with rays ----------------------------------------------------------------------
-    ray_counts = [100_000, 300_000] if quick else [100_000, 300_000, 1_000_000, 3_000_000]
-    o_all, d_all, r_all = random_rays(ray_counts[-1], seed=1)
-    res["scaling_rays"] = [
-        {"grid": list(grid.dims), **_run(o_all[:n], d_all[:n], r_all[:n], grid, 2, 1, cap)} for n in ray_counts
-    ]
-    del o_all, d_all, r_all
-
-    # -- scaling with grid size and occupancy ------------------------------------------------
-    sizes = [64, 128, 256, 512, 1024]
-    n_dense = 50_000 if quick else 200_000
-    n_bundle = 50_000 if quick else 200_000
-    dense = random_rays(n_dense, seed=2)
-    bundle = bundle_rays(n_bundle, seed=3)
-    scaling_grid = []
-    for n in sizes:
-        g = GridSpec((0.0, 0.0, 0.0), 1.0 / n, (n, n, n))
-        for occupancy, (o, d, r) in (("dense", dense), ("bundle", bundle)):
-            row: dict[str, Any] = {"grid": n, "occupancy": occupancy, "rays": int(o.shape[0]),
-                                   "dense_bytes_mib": n ** 3 * 64 / _MIB}
-            try:
-                row.update(_run(o, d, r, g, 2, 1, cap))
-                row["refused"] = False
-            except VolumeError as exc:
-                est = estimate_focal_memory(o, d, g, threads=2)
-                row.update({"refused": True, "message": str(exc), "estimate_mib": est["estimate_bytes"] / _MIB})
-            scaling_grid.append(row)
-            log.info("focal %d^3 %s: %s", n, occupancy, "refused" if row["refused"] else
-                     f"{row['seconds_wall']:.2f} s, {row['accumulator_mib']:.0f} MiB")
-    res["scaling_grid"] = scaling_grid
-
+    n = _THROUGHPUT_GRID
+    grid = GridSpec((0.0, 0.0, 0.0), 1 / n, (n, n, n))
+    res["throughput"], rays = _throughput(quick, grid, cap)
+    res["slice"] = _slice(rays, grid, cap)
+    del rays
+    res["scaling_rays"] = _scaling_rays(quick, grid, cap)
+    res["scaling_grid"] = _scaling_grid(quick, cap)
     res["peak_rss_mib"] = _peak_rss_mib()
     res["load_after"] = _load()
     res["seconds_total"] = time.perf_counter() - t_start

@@ -8,6 +8,7 @@ conversion; both are compared for time and for error against the true panorama.
 """
 from __future__ import annotations
 
+import json
 import logging
 import tempfile
 import time
@@ -35,21 +36,8 @@ def _rel_err(img, truth, mask):
     return float(np.abs(img - truth)[mask].mean() / truth[mask].mean())
 
 
-def bench_temporal(out_dir: Path, quick: bool = False) -> dict:
-    from usdibl_samples.environment import render_mirrorball
-
-    size = 850 if quick else 1700
-    width = 512 if quick else 1024
-    n_frames = 6 if quick else 16
-    pano = _sample_panorama()
-    t0 = time.perf_counter()
-    ball = render_mirrorball(pano, size, reflectance=(0.6, 0.6, 0.6), supersample=2)
-    log.info("rendered a %d px ball in %.1f s", size, time.perf_counter() - t0)
-    mb = MirrorBall((size / 2, size / 2), size / 2, None, (0.6, 0.6, 0.6))
-    truth = resample_latlong(pano, width, supersample=4).image
-    result: dict = {"machine": machine(), "ball_px": size, "latlong": [width, width // 2], "frames": n_frames}
-
-    # --- the conversion alone: usdibl vs skylibs, same ball, same process ---
+def _conversion(ball: np.ndarray, mb: MirrorBall, width: int, truth: np.ndarray, quick: bool) -> dict:
+    """The conversion alone: usdibl vs skylibs, same ball, same process."""
     build0 = time.perf_counter()
     table = remap_table(ball.shape[:2], width, ball=mb, supersample=2)
     build = time.perf_counter() - build0
@@ -63,38 +51,44 @@ def bench_temporal(out_dir: Path, quick: bool = False) -> dict:
             "usdibl_rel_error": _rel_err(ours.image, truth, mask)}
     try:
         import envmap  # skylibs
-
-        t0 = time.perf_counter()
-        e = envmap.EnvironmentMap(ball / np.float32(0.6), "sphere")
-        sky = e.convertTo("latlong", width // 2).data.astype(np.float32)
-        sky_s = time.perf_counter() - t0
-        # skylibs' conventions differ (its lat-long is rotated 180 degrees about +Y, its "sphere" is
-        # mirrored): pick the flip / half-turn that best matches ours and say which
-        candidates = {"as is": sky, "half turn about +Y": np.roll(sky, width // 2, axis=1),
-                      "mirrored left-right": sky[:, ::-1], "half turn + mirrored": np.roll(sky[:, ::-1], width // 2, 1)}
-        errs = {k: _rel_err(np.nan_to_num(v), truth, mask) for k, v in candidates.items()}
-        best = min(errs, key=errs.get)
-        conv.update({"skylibs_s": sky_s, "skylibs_rel_error": errs[best], "skylibs_convention": best,
-                     "speedup_vs_skylibs": sky_s / ours_s,
-                     "speedup_vs_skylibs_incl_table_build": sky_s / (ours_s + build)})
     except ImportError:
         conv["skylibs_s"] = None
-    result["conversion"] = conv
+        return conv
+    t0 = time.perf_counter()
+    e = envmap.EnvironmentMap(ball / np.float32(0.6), "sphere")
+    sky = e.convertTo("latlong", width // 2).data.astype(np.float32)
+    sky_s = time.perf_counter() - t0
+    # skylibs' conventions differ (its lat-long is rotated 180 degrees about +Y, its "sphere" is
+    # mirrored): pick the flip / half-turn that best matches ours and say which
+    candidates = {"as is": sky, "half turn about +Y": np.roll(sky, width // 2, axis=1),
+                  "mirrored left-right": sky[:, ::-1], "half turn + mirrored": np.roll(sky[:, ::-1], width // 2, 1)}
+    errs = {k: _rel_err(np.nan_to_num(v), truth, mask) for k, v in candidates.items()}
+    best = min(errs, key=errs.get)
+    conv.update({"skylibs_s": sky_s, "skylibs_rel_error": errs[best], "skylibs_convention": best,
+                 "speedup_vs_skylibs": sky_s / ours_s,
+                 "speedup_vs_skylibs_incl_table_build": sky_s / (ours_s + build)})
+    return conv
 
-    # --- the whole stage on a flickering sequence, per step ---
+
+def _write_sequence(folder: Path, ball: np.ndarray, size: int, n_frames: int) -> Path:
+    """The ball with a per-frame gain (flicker) as an EXR sequence, and its capture manifest
+    (``folder/capture.json``; outputs go beside ``folder``, never inside the capture)."""
+    gains = 1.0 + 0.2 * np.sin(np.arange(n_frames))
+    for i, g in enumerate(gains):
+        write_exr(folder / "probe" / f"probe.{1001 + i:04d}.exr", ball * np.float32(g))
+    (folder / "capture.json").write_text(json.dumps({
+        "usdibl_capture": 1, "name": "bench", "fps": 25.0, "color_space": "lin_rec709_scene",
+        "probe": {"projection": "mirrorball", "images": "probe/probe.####.exr", "frames": [1001, 1000 + n_frames],
+                  "mirrorball": {"center_px": [size / 2, size / 2], "radius_px": size / 2,
+                                 "reflectance": [0.6, 0.6, 0.6]}}}))
+    return folder / "capture.json"
+
+
+def _stage(ball: np.ndarray, size: int, width: int, n_frames: int) -> dict:
+    """The whole stage on a flickering sequence, per step, with ZIP and uncompressed textures."""
     with tempfile.TemporaryDirectory(prefix="usdibl-bench-") as tmp:
         tmp = Path(tmp)
-        gains = 1.0 + 0.2 * np.sin(np.arange(n_frames))
-        for i, g in enumerate(gains):
-            write_exr(tmp / "probe" / f"probe.{1001 + i:04d}.exr", ball * np.float32(g))
-        import json
-
-        (tmp / "capture.json").write_text(json.dumps({
-            "usdibl_capture": 1, "name": "bench", "fps": 25.0, "color_space": "lin_rec709_scene",
-            "probe": {"projection": "mirrorball", "images": "probe/probe.####.exr", "frames": [1001, 1000 + n_frames],
-                      "mirrorball": {"center_px": [size / 2, size / 2], "radius_px": size / 2,
-                                     "reflectance": [0.6, 0.6, 0.6]}}}))
-        capture = load_capture(tmp / "capture.json")
+        capture = load_capture(_write_sequence(tmp / "capture", ball, size, n_frames))
         stage = {}
         for comp in ("zip", "none"):
             settings = TemporalSettings(width=width, texture_compression=comp)
@@ -109,7 +103,26 @@ def bench_temporal(out_dir: Path, quick: bool = False) -> dict:
             stage[comp] = {"per_frame_ms": per_step, "fps_excluding_decode": 1000 / no_decode,
                            "fps_including_decode": n_frames / wall1,
                            "fps_2_workers_wall": n_frames / (time.perf_counter() - t0)}
-        result["stage"] = stage
+    return stage
+
+
+def bench_temporal(out_dir: Path, quick: bool = False) -> dict:
+    """Frames per second of the temporal stage per step, and the conversion against skylibs;
+    writes ``temporal.json`` and ``temporal.md`` into ``out_dir`` (see the module notes)."""
+    from usdibl_samples.environment import render_mirrorball
+
+    size = 850 if quick else 1700
+    width = 512 if quick else 1024
+    n_frames = 6 if quick else 16
+    pano = _sample_panorama()
+    t0 = time.perf_counter()
+    ball = render_mirrorball(pano, size, reflectance=(0.6, 0.6, 0.6), supersample=2)
+    log.info("rendered a %d px ball in %.1f s", size, time.perf_counter() - t0)
+    mb = MirrorBall((size / 2, size / 2), size / 2, None, (0.6, 0.6, 0.6))
+    truth = resample_latlong(pano, width, supersample=4).image
+    result: dict = {"machine": machine(), "ball_px": size, "latlong": [width, width // 2], "frames": n_frames}
+    result["conversion"] = conv = _conversion(ball, mb, width, truth, quick)
+    result["stage"] = stage = _stage(ball, size, width, n_frames)
     result["summary"] = {
         "fps_excluding_decode_zip": round(stage["zip"]["fps_excluding_decode"], 1),
         "fps_excluding_decode_uncompressed": round(stage["none"]["fps_excluding_decode"], 1),
