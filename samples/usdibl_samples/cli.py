@@ -1,22 +1,46 @@
 """``usdibl samples``: make synthetic captures with known ground truth.
 
-The main ``usdibl`` CLI calls :func:`add_parsers` with its subparsers; ``python -m
-usdibl_samples.cli samples make temporal -o out`` works standalone too.
+The main ``usdibl`` CLI calls :func:`add_parsers` with its subparsers and maps the types in
+:data:`USER_ERRORS` to one line and exit code 2; ``python -m usdibl_samples.cli samples make
+temporal -o out`` works standalone too. A request is sized before anything is rendered: its
+memory per image and the bytes it would write are estimated and refused, with the estimate,
+when they do not fit the machine.
 """
 from __future__ import annotations
 
 import argparse
 import logging
+import shutil
 import sys
 import time
+from pathlib import Path
 from typing import Any, Sequence
 
+from usdibl.cli.args import available_memory, format_bytes, positive_int
+from usdibl.cli.outputs import check_output_folder, nearest_existing
+from usdibl.errors import UsdiblError
+
 from .captures import CAPTURES
+from .errors import SampleError
 from .render import Sensor
 
-__all__ = ["add_parsers", "main"]
+__all__ = ["add_parsers", "main", "USER_ERRORS", "estimate_request"]
 
 log = logging.getLogger(__name__)
+
+#: The exception types the ``samples`` commands raise for user errors.
+USER_ERRORS = (SampleError,)
+#: Defaults of the generators (usdibl_samples.captures), used to size a request: mirror-ball
+#: size (px), lat-long width (px), camera width (px), temporal frames, spatial grid per axis,
+#: camera views, and the supersampling of each projection.
+DEFAULT_MIRRORBALL_RES, DEFAULT_LATLONG_RES, DEFAULT_CAMERA_RES = 256, 512, 320
+DEFAULT_FRAMES, DEFAULT_GRID, DEFAULT_VIEWS = 10, 3, 16
+DEFAULT_SUPERSAMPLE = {"mirrorball": 4, "latlong": 2, "camera": 3}
+#: Memory per supersample of an image being rendered (bytes): float64 ray origin and direction
+#: (48), hit point and normal (48), float64 RGB radiance (24) and the float32 result (12).
+RENDER_BYTES_PER_SAMPLE = 132
+#: Bytes written per pixel: a float32 RGB EXR before compression (the worst case of zip).
+FILE_BYTES_PER_PIXEL = 12
 
 
 def _floats(text: str, n: int | tuple[int, ...], what: str) -> list[float]:
@@ -51,11 +75,11 @@ def add_parsers(subparsers: Any) -> None:
     mk = sub.add_parser("make", help="write a sample capture (manifest, images, truth)")
     mk.add_argument("name", choices=sorted(CAPTURES), help="which capture")
     mk.add_argument("-o", "--output", required=True, help="output folder")
-    mk.add_argument("--res", type=int, help="mirror-ball size N (N x N, default 256), lat-long width W "
+    mk.add_argument("--res", type=positive_int, help="mirror-ball size N (N x N, default 256), lat-long width W "
                     "(W x W/2, default 512) or camera width (height 3/4 of it, fx scaled; default 320)")
-    mk.add_argument("--frames", type=int, help="temporal: number of frames (default 10)")
-    mk.add_argument("--grid", type=int, help="spatial: N positions per axis (N^3, default 3)")
-    mk.add_argument("--views", type=int, help="cameras: number of views (default 16); spatial: add this many")
+    mk.add_argument("--frames", type=positive_int, help="temporal: number of frames (default 10)")
+    mk.add_argument("--grid", type=positive_int, help="spatial: N positions per axis (N^3, default 3)")
+    mk.add_argument("--views", type=positive_int, help="cameras: number of views (default 16); spatial: add this many")
     mk.add_argument("--seed", type=int, default=0, help="seed of all noise (default 0)")
     mk.add_argument("--noise", type=float, default=0.0, metavar="GAIN",
                     help="photon shot noise: electrons per unit pixel value (0 = no noise)")
@@ -68,7 +92,7 @@ def add_parsers(subparsers: Any) -> None:
     mk.add_argument("--projection", choices=["mirrorball", "latlong"],
                     help="probe images (temporal default mirrorball, spatial default latlong)")
     mk.add_argument("--distance-over-radius", type=float, help="perspective mirror ball at this distance")
-    mk.add_argument("--supersample", type=int, help="S x S samples per pixel")
+    mk.add_argument("--supersample", type=positive_int, help="S x S samples per pixel")
     mk.add_argument("--texels-per-m", type=float, default=64.0, help="bake density of the room textures")
     mk.add_argument("--far-field", help="lat-long EXR seen through the window (default: bundled courtyard)")
     mk.add_argument("--no-switch", action="store_true", help="temporal: no light switching on")
@@ -132,14 +156,64 @@ def _kwargs(args: argparse.Namespace, name: str) -> dict[str, Any]:
     return {**common, "temporal_kw": temporal, "spatial_kw": spatial, "cameras_kw": cams}
 
 
+def _images(args: argparse.Namespace, name: str) -> list[tuple[str, int, int, int]]:
+    """``(what, count, pixels per image, supersamples per pixel)`` of every image kind asked for."""
+    parts = []
+    if name in ("temporal", "room"):
+        proj = args.projection or "mirrorball"
+        res = args.res or (DEFAULT_MIRRORBALL_RES if proj == "mirrorball" else DEFAULT_LATLONG_RES)
+        px = res * res if proj == "mirrorball" else res * (res // 2)
+        parts.append(("temporal probe frames", args.frames or DEFAULT_FRAMES, px,
+                      (args.supersample or DEFAULT_SUPERSAMPLE[proj]) ** 2))
+    if name in ("spatial", "room"):
+        proj = args.projection or "latlong"
+        res = args.res or (DEFAULT_MIRRORBALL_RES if proj == "mirrorball" else DEFAULT_LATLONG_RES)
+        px = res * res if proj == "mirrorball" else res * (res // 2)
+        parts.append(("spatial probe positions", (args.grid or DEFAULT_GRID) ** 3, px,
+                      (args.supersample or DEFAULT_SUPERSAMPLE[proj]) ** 2))
+    if name in ("cameras", "room") or (name == "spatial" and args.views):
+        width = args.res or DEFAULT_CAMERA_RES
+        parts.append(("camera views", args.views or DEFAULT_VIEWS, width * (width * 3 // 4),
+                      (args.supersample or DEFAULT_SUPERSAMPLE["camera"]) ** 2))
+    return parts
+
+
+def estimate_request(args: argparse.Namespace, name: str) -> tuple[int, int]:
+    """``(peak memory, bytes written)`` of ``samples make NAME`` with these flags (estimates)."""
+    parts = _images(args, name)
+    memory = max((px * ss * RENDER_BYTES_PER_SAMPLE for _, _, px, ss in parts), default=0)
+    written = sum(n * px * FILE_BYTES_PER_PIXEL * (2 if args.write_clean else 1) for _, n, px, _ in parts)
+    return memory, written
+
+
+def _check_request(args: argparse.Namespace, name: str) -> None:
+    """Refuse a request whose images cannot be held in memory or written to the output's disk."""
+    try:
+        out = check_output_folder(args.output)
+    except UsdiblError as e:
+        raise SampleError(str(e)) from None
+    memory, written = estimate_request(args, name)
+    limit = available_memory()
+    if memory > limit:
+        raise SampleError(f"--res/--supersample: one image needs about {format_bytes(memory)} while rendering, more "
+                          f"than the {format_bytes(limit)} this machine can spare; refused before rendering")
+    free = shutil.disk_usage(nearest_existing(Path(out).absolute())).free
+    if written > free:
+        what = ", ".join(f"{n:,} {w}" for w, n, _, _ in _images(args, name))
+        raise SampleError(f"--res/--grid/--frames/--views: {what} would write about {format_bytes(written)}, "
+                          f"more than the {format_bytes(free)} free on {out}'s disk; refused before rendering")
+
+
 def _make(args: argparse.Namespace) -> int:
     func, _ = CAPTURES[args.name]
+    _check_request(args, args.name)
     t0 = time.perf_counter()
     try:
         result = func(args.output, **_kwargs(args, args.name))
-    except (ValueError, FileNotFoundError, OSError) as exc:
-        print(f"usdibl samples make {args.name}: error: {exc}", file=sys.stderr)
-        return 2
+    except SampleError:
+        raise
+    except (ValueError, FileNotFoundError, OSError) as exc:  # the generators' argument and file errors
+        raise SampleError(str(exc)) from None
     paths = result if isinstance(result, list) else [result]
     for p in paths:
         print(p)
@@ -149,10 +223,9 @@ def _make(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Standalone entry point: ``python -m usdibl_samples.cli samples make NAME -o DIR``."""
-    parser = argparse.ArgumentParser(prog="usdibl")
-    add_parsers(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return int(args.func(args))
+    from usdibl.cli.app import run_standalone
+
+    return run_standalone(add_parsers, argv, errors=USER_ERRORS + (UsdiblError,))
 
 
 if __name__ == "__main__":
