@@ -124,7 +124,7 @@ def test_spatial_with_tolerance_writes_one_dome_when_the_scene_needs_no_model(tm
     cap = _cap(tmp_path, pano, [1.0] * 3, "moving3", translate=0.5)
     res = run_spatial(cap, tmp_path / "out", SpatialSettings(analysis_tolerance=TOL))
     out = tmp_path / "out"
-    assert sorted(p.name for p in out.iterdir()) == ["report.json", "spatial.usda", "textures"]
+    assert sorted(p.name for p in out.iterdir()) == [".usdibl-output.json", "report.json", "spatial.usda", "textures"]
     stage = Usd.Stage.Open(str(res.layer))
     lights = [p for p in stage.Traverse() if p.HasAPI(UsdLux.LightAPI)]
     assert len(lights) == 1 and lights[0].IsA(UsdLux.DomeLight_1)

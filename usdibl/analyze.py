@@ -36,12 +36,14 @@ from scipy import ndimage
 from .capture.colour import luminance_weights
 from .capture.frames import check_ball_fits, load_probe_frame
 from .capture.manifest import Capture
+from .errors import SettingsError
 from .probe.latlong import latlong_directions, latlong_solid_angles
 from .probe.resample import resample_latlong, unwarp_mirrorball
 from .sh.irradiance import irradiance
 from .sh.project import project_latlong
 
-__all__ = ["Analysis", "analyze_capture", "analyze_panoramas", "cube_normals", "compact_sources",
+__all__ = ["Analysis", "CaptureAnalysis", "analyze_capture", "analyze_capture_frames", "analyze_panoramas",
+           "centre_position", "world_panorama_from_image", "cube_normals", "compact_sources",
            "held_segments", "irradiance_brute_force", "choose_sh_and_lights", "LIGHT_COST", "world_panorama"]
 
 log = logging.getLogger(__name__)
@@ -178,29 +180,49 @@ def choose_sh_and_lights(lum: np.ndarray, normals: np.ndarray, tolerance: float,
             "error_table": table, "sources_found": len(sources)}
 
 
-def _world_panorama(capture: Capture, index: int, width: int, world_from_probe: np.ndarray, shape):
+def _load_frame(capture: Capture, index: int, shape) -> np.ndarray:
+    """Probe frame ``index`` as the analysis reads it: the repair pixel policy, the CG config's
+    linear Rec.709 working space; ``shape`` (H, W) the sequence's, or None for the first."""
     img, _, _ = load_probe_frame(capture, index, "repair", "lin_rec709_scene", shape)
-    rot = world_from_probe[:3, :3]
+    return img
+
+
+def _unwarped(capture: Capture, image: np.ndarray, world_from_probe: np.ndarray, width: int) -> np.ndarray:
+    rot = np.asarray(world_from_probe, dtype=np.float64)[:3, :3]
     if capture.probe.projection == "mirrorball":
-        check_ball_fits(capture, img.shape[:2])
-        u = unwarp_mirrorball(img, capture.probe.mirrorball, width, source_from_target=rot.T, supersample=2)
+        check_ball_fits(capture, image.shape[:2])
+        u = unwarp_mirrorball(image, capture.probe.mirrorball, width, source_from_target=rot.T, supersample=2)
     else:
-        u = resample_latlong(img, width, source_from_target=rot.T)
-    return u.image, img.shape[:2]
+        u = resample_latlong(image, width, source_from_target=rot.T)
+    return u.image
+
+
+def world_panorama_from_image(capture: Capture, image: np.ndarray, world_from_probe: np.ndarray,
+                              width: int) -> np.ndarray:
+    """A probe frame already read (:func:`_load_frame`, or :class:`CaptureAnalysis`'s
+    ``centre_image``) as a world-aligned lat-long of ``width`` x ``width // 2`` (float32 RGB
+    radiance): unwarped (mirror ball) or resampled (lat-long)."""
+    return np.asarray(_unwarped(capture, image, world_from_probe, width), dtype=np.float32)
 
 
 def world_panorama(capture: Capture, index: int, width: int) -> np.ndarray:
     """Probe frame ``index`` as a world-aligned lat-long of ``width`` x ``width // 2`` (float32
     RGB radiance; the repair pixel policy, the CG config's linear Rec.709 working space)."""
     poses = capture.probe.world_from_probe()
-    return np.asarray(_world_panorama(capture, index, width, poses[index], None)[0], dtype=np.float32)
+    return world_panorama_from_image(capture, _load_frame(capture, index, None), poses[index], width)
+
+
+def centre_position(positions: np.ndarray) -> int:
+    """Index of the position nearest the positions' centroid (0 when there is none)."""
+    positions = np.asarray(positions, dtype=np.float64)
+    return int(np.argmin(np.linalg.norm(positions - positions.mean(axis=0), axis=1))) if len(positions) else 0
 
 
 def analyze_panoramas(lums: Sequence[np.ndarray], frames: Sequence[int], positions: np.ndarray, tolerance: float,
                       max_order: int = 8) -> Analysis:
     """The decisions for world-aligned luminance lat-longs (F, H, W) with probe positions (F, 3)."""
     if not 0 < tolerance < 1:
-        raise ValueError(f"tolerance must be in (0, 1), got {tolerance}")
+        raise SettingsError(f"--tolerance must be a relative error in (0, 1), got {tolerance}")
     normals = cube_normals()
     e = np.stack([irradiance_brute_force(l, normals) for l in lums])
     # temporal: held segments (a static scene seen from several positions is judged spatially)
@@ -211,7 +233,7 @@ def analyze_panoramas(lums: Sequence[np.ndarray], frames: Sequence[int], positio
     mean_lum = np.mean(np.stack(lums), axis=0)
     choice = choose_sh_and_lights(mean_lum, normals, tolerance, max_order)
     # spatial: every position against the one nearest the centroid
-    centre = int(np.argmin(np.linalg.norm(positions - positions.mean(axis=0), axis=1))) if len(positions) else 0
+    centre = centre_position(positions)
     if spread > 0 and len(positions) > 1:
         spatial_err = max(_rel_error(e[centre], e[i]) for i in range(len(e)))
     else:
@@ -229,15 +251,38 @@ def analyze_panoramas(lums: Sequence[np.ndarray], frames: Sequence[int], positio
                  "sh_error_by_order": [float(x) for x in choice["error_table"][choice["lights"]]]})
 
 
+@dataclass(frozen=True, eq=False)
+class CaptureAnalysis:
+    """:func:`analyze_capture_frames`: the analysis, and the centre position's frame as read
+    (``centre_image``: the repair policy, linear Rec.709), for a caller that builds the one dome
+    from it without reading the frame again."""
+
+    analysis: Analysis
+    centre_index: int
+    centre_image: np.ndarray
+
+
+def analyze_capture_frames(capture: Capture, tolerance: float = 0.05, *, width: int = 128, max_order: int = 8,
+                           frames: Sequence[int] | None = None) -> CaptureAnalysis:
+    """Analyse a capture (every frame read once, unwarped world-aligned at ``width``), keeping
+    the frame nearest the positions' centroid (the one every position is measured against)."""
+    indices = list(range(len(capture.probe.frames))) if frames is None else list(frames)
+    poses = capture.probe.world_from_probe()
+    centre = centre_position(poses[indices, :3, 3]) if indices else 0
+    w = luminance_weights()
+    lums, shape, kept = [], None, None
+    for k, i in enumerate(indices):
+        img = _load_frame(capture, i, shape)
+        shape = img.shape[:2]
+        lums.append(_unwarped(capture, img, poses[i], width) @ w)
+        if k == centre:
+            kept = img
+    analysis = analyze_panoramas(lums, [capture.probe.frames[i] for i in indices], poses[indices, :3, 3], tolerance,
+                                 max_order)
+    return CaptureAnalysis(analysis, indices[centre] if indices else 0, kept)
+
+
 def analyze_capture(capture: Capture, tolerance: float = 0.05, *, width: int = 128, max_order: int = 8,
                     frames: Sequence[int] | None = None) -> Analysis:
     """Analyse a capture (every frame unwarped world-aligned at ``width``)."""
-    indices = list(range(len(capture.probe.frames))) if frames is None else list(frames)
-    poses = capture.probe.world_from_probe()
-    w = luminance_weights()
-    lums, shape = [], None
-    for i in indices:
-        pano, shape = _world_panorama(capture, i, width, poses[i], shape)
-        lums.append(pano @ w)
-    return analyze_panoramas(lums, [capture.probe.frames[i] for i in indices], poses[indices, :3, 3], tolerance,
-                             max_order)
+    return analyze_capture_frames(capture, tolerance, width=width, max_order=max_order, frames=frames).analysis

@@ -13,7 +13,7 @@ from pxr import Gf, Usd, UsdGeom, UsdLux, UsdVol
 from usdibl.capture.frames import read_image, write_exr
 from usdibl.capture.manifest import load_capture
 from usdibl.cli_spatial import focal_sweep, main
-from usdibl.errors import FrameError, StageError, VolumeError
+from usdibl.errors import FrameError, SettingsError, StageError, VolumeError
 from usdibl.spatial.focal_stage import FocalSettings, run_focal
 from usdibl.spatial.focal_volume import GridSpec, build_focal_volume, focal_surface_plane, read_focal_volume_vdb
 from usdibl.usd.lights_layer import LightPrimSpec, define_extracted_light, write_lights_layer
@@ -53,7 +53,8 @@ def _snapshot(folder: Path) -> dict[str, bytes]:
 
 def test_outputs_and_vdb_read_back(run):
     out = run.out
-    assert sorted(p.name for p in out.iterdir()) == ["lights", "lights.usda", "volume.usda", "volume.vdb"]
+    assert sorted(p.name for p in out.iterdir()) == [".usdibl-output.json", "lights", "lights.usda", "volume.usda",
+                                                    "volume.vdb"]
     assert sorted(p.name for p in (out / "lights").iterdir()) == ["Light_1.exr", "Light_2.exr"]
     vol = read_focal_volume_vdb(out / "volume.vdb")
     assert len(vol) == run.voxels and vol.grid == run.grid
@@ -219,7 +220,7 @@ def test_radiance_encoding_keeps_unit_radiometry(run, capture_dir, tmp_path):
         assert api.GetIntensityAttr().Get() == 1.0 and api.GetColorAttr().Get() == Gf.Vec3f(1, 1, 1)
         tex = UsdLux.RectLight(prim).GetTextureFileAttr().Get()
         np.testing.assert_array_equal(read_image(tex.resolvedPath), light.texture)
-    with pytest.raises(VolumeError, match="light encoding"):
+    with pytest.raises(SettingsError, match="light encoding"):
         FocalSettings(light_encoding="exposure")
 
 

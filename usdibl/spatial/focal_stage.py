@@ -1,6 +1,8 @@
 """Run the focal stage: capture -> radiance samples -> focal volume -> lights -> USD layers.
 
-``run_focal(capture, OUT)`` writes
+:func:`compute_focal` computes (samples, grid plan, volume, lights: no file is written) and
+returns a :class:`FocalComputation`; :func:`write_focal_outputs` writes one into a folder;
+``run_focal(capture, OUT)`` composes them, staged, and writes
 
 - ``OUT/volume.vdb``: the focal volume (grids radiance, count, variance, log_luminance_variance);
 - ``OUT/volume.usda``: a UsdVol Volume ``/World/FocalVolume`` whose fields read that file
@@ -9,9 +11,9 @@
   (:func:`usdibl.usd.lights_layer.write_lights_layer`);
 - ``OUT/lights/Light_<n>.exr``: each RectLight's float32 radiance texture.
 
-Outputs go to a hidden staging folder beside OUT and are moved into place only when all of
-them exist and both layers pass UsdValidation, so a failure leaves OUT as it was; stale
-staging folders of crashed runs are removed by the next run. A rerun on the same inputs writes
+Outputs go to a staging folder beside OUT (:func:`usdibl.io.staging.staged_output`) and are
+moved into place only when all of them exist and both layers pass UsdValidation, so a failure
+leaves OUT as it was; staging folders of dead runs are removed by the next run. A rerun on the same inputs writes
 the same bytes (no timings or temporary names in any file).
 
 Grid planning
@@ -37,23 +39,21 @@ import hashlib
 import logging
 import math
 import os
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-from pxr import Usd
 
 from ..capture.frames import write_exr
 from ..capture.manifest import Capture
-from ..errors import CaptureError, FrameError, VolumeError
-from ..usd.lights_layer import LightPrimSpec, light_prim_name, write_lights_layer
-from ..usd.stage import Provenance, file_digest, new_stage, save_stage
-from ..usd.validate import require_valid
-from ..usd.vol import FOCAL_VOLUME_FIELDS, define_focal_volume, focal_volume_parameters
+from ..errors import CaptureError, FrameError, SettingsError, VolumeError
+# the encodings live with the lights writer; re-exported here under their old names
+from ..usd.lights_layer import LIGHT_ENCODINGS, LightPrimSpec, encode_light_texture, light_prim_name, write_lights_layer
+from ..usd.lights_layer import light_texture_encoding  # noqa: F401 - the old name
+from ..usd.stage import Provenance, file_digest
+from ..usd.vol import FOCAL_VOLUME_PRIM, focal_volume_parameters, write_focal_volume_layer
 from .focal_volume import (
     FocalVolume,
     GridSpec,
@@ -66,7 +66,9 @@ from .focal_volume import (
 from .lights import ExtractedLight, LightExtraction, LightSettings, extract_lights
 from .radiance_samples import RadianceSamples, radiance_samples
 
-__all__ = ["FocalSettings", "FocalResult", "GridPlan", "plan_grid", "panorama_width", "run_focal",
+__all__ = ["FocalSettings", "FocalResult", "FocalComputation", "GridPlan", "plan_grid", "panorama_width",
+           "compute_focal", "write_focal_outputs", "focal_summary", "run_focal", "check_stage_inputs",
+           "encode_light_textures", "light_texture_encoding", "LIGHT_ENCODINGS",
            "VOLUME_VDB", "VOLUME_LAYER", "LIGHTS_LAYER", "LIGHTS_DIR", "VOLUME_PRIM"]
 
 log = logging.getLogger(__name__)
@@ -75,7 +77,7 @@ VOLUME_VDB = "volume.vdb"
 VOLUME_LAYER = "volume.usda"
 LIGHTS_LAYER = "lights.usda"
 LIGHTS_DIR = "lights"
-VOLUME_PRIM = "/World/FocalVolume"
+VOLUME_PRIM = FOCAL_VOLUME_PRIM
 _BYTES_PER_DENSE_VOXEL = 48   # light extraction: 7 float32 / int32 fields per voxel of its window + labels
 
 
@@ -123,46 +125,37 @@ class FocalSettings:
 
     def __post_init__(self) -> None:
         if self.light_encoding not in LIGHT_ENCODINGS:
-            raise VolumeError(f"light encoding must be one of {', '.join(LIGHT_ENCODINGS)}, got "
-                              f"{self.light_encoding!r}")
+            raise SettingsError(f"--light-encoding: light encoding must be one of {', '.join(LIGHT_ENCODINGS)}, got "
+                                f"{self.light_encoding!r}")
         if self.voxel_size is not None and not (math.isfinite(self.voxel_size) and self.voxel_size > 0):
-            raise VolumeError(f"voxel size must be finite and > 0 (metres), got {self.voxel_size!r}")
+            raise SettingsError(f"--voxel-size: voxel size must be finite and > 0 (metres), got {self.voxel_size!r}")
         for name in ("max_distance", "footprint_distance"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0):
-                raise VolumeError(f"{name.replace('_', ' ')} must be finite and > 0 (metres), got {v!r}")
+                raise SettingsError(f"--{name.replace('_', '-')}: {name.replace('_', ' ')} must be finite and > 0 "
+                                    f"(metres), got {v!r}")
         if int(self.stride) < 1:
-            raise VolumeError(f"stride must be >= 1, got {self.stride!r}")
+            raise SettingsError(f"--stride must be >= 1, got {self.stride!r}")
         if self.threads is not None and int(self.threads) < 1:
-            raise VolumeError(f"threads must be >= 1, got {self.threads!r}")
+            raise SettingsError(f"--threads must be >= 1, got {self.threads!r}")
         if self.max_bytes is not None and int(self.max_bytes) < 1:
-            raise VolumeError(f"max_bytes must be >= 1, got {self.max_bytes!r}")
+            raise SettingsError(f"max_bytes must be >= 1, got {self.max_bytes!r}")
         if self.bounds is not None:
-            lo, hi = (np.asarray(b, dtype=np.float64).reshape(-1) for b in self.bounds)
-            if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-                raise VolumeError(f"bounds must be two finite (x, y, z) corners, got {self.bounds!r}")
-            if np.any(hi <= lo):
-                raise VolumeError(f"bounds must have max > min on every axis, got {lo.tolist()} .. {hi.tolist()}")
-            object.__setattr__(self, "bounds", (tuple(lo.tolist()), tuple(hi.tolist())))
+            self._check_bounds()
+
+    def _check_bounds(self) -> None:
+        lo, hi = (np.asarray(b, dtype=np.float64).reshape(-1) for b in self.bounds)
+        if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise SettingsError(f"--bounds must be two finite (x, y, z) corners, got {self.bounds!r}")
+        if np.any(hi <= lo):
+            raise SettingsError(f"--bounds must have max > min on every axis, got {lo.tolist()} .. {hi.tolist()}")
+        object.__setattr__(self, "bounds", (tuple(lo.tolist()), tuple(hi.tolist())))
 
     def as_dict(self) -> dict[str, Any]:
         out = {k: v for k, v in self.__dict__.items() if k != "lights"}
         out["bounds"] = None if self.bounds is None else [list(self.bounds[0]), list(self.bounds[1])]
         out["lights"] = self.lights.as_dict()
         return out
-
-
-#: How RectLight textures are written (:class:`FocalSettings` ``light_encoding``).
-LIGHT_ENCODINGS = ("normalized", "radiance")
-
-
-def light_texture_encoding(texture: Any, encoding: str) -> tuple[np.ndarray, np.ndarray | None]:
-    """The pixels to write for a RectLight's radiance texture and the scale its prim carries."""
-    from ..usd.lux import normalized_light_texture
-
-    if encoding == "radiance":
-        return np.asarray(texture, dtype=np.float32), None
-    return normalized_light_texture(texture)
 
 
 #: Most rays one focal-volume task on a Dask cluster traces (``frames_per_task`` default: all
@@ -196,6 +189,44 @@ class FocalResult:
     summary: str
     volume_built: str = "in this process"
     light_texture_scales: tuple = ()   # per light: the RGB its RectLight prim carries (None: none)
+
+
+@dataclass(frozen=True, eq=False)
+class FocalComputation:
+    """What the focal stage computes before anything is written (:func:`compute_focal`).
+
+    Attributes
+    ----------
+    samples : RadianceSamples
+        Every radiance sample of the capture (the spatial stage reuses them).
+    plan : GridPlan
+        The grid and why (``decisions`` also says where the volume was built).
+    volume : FocalVolume
+        The focal volume, in memory.
+    extraction : LightExtraction
+        The extracted lights.
+    light_textures : tuple
+        Per light: (pixels to write, the RGB scale its prim carries) for a RectLight in the
+        settings' encoding (:func:`encode_light_textures`), None for disks and spheres.
+    timings : mapping
+        Seconds of ``samples``, ``plan``, ``volume``, ``lights``.
+    """
+
+    samples: RadianceSamples
+    plan: GridPlan
+    volume: FocalVolume
+    extraction: LightExtraction
+    light_textures: tuple
+    timings: Mapping[str, float]
+
+    @property
+    def volume_built(self) -> str:
+        return str(self.plan.decisions.get("volume_built", "in this process"))
+
+    @property
+    def light_texture_scales(self) -> tuple:
+        """Per light: the RGB its RectLight prim carries (None: none, or not a RectLight)."""
+        return tuple(None if t is None else t[1] for t in self.light_textures)
 
 
 def panorama_width(capture: Capture) -> float:
@@ -283,27 +314,6 @@ def plan_grid(samples: RadianceSamples, width_px: float, settings: FocalSettings
     return GridPlan(grid, decisions)
 
 
-def _clean_stale(out: Path) -> None:
-    for p in out.parent.glob(f".{out.name}.partial-*"):
-        shutil.rmtree(p, ignore_errors=True)
-
-
-def _install(staging: Path, out: Path) -> None:
-    """Move the staged outputs into OUT: the volume and textures first, the lights layer last."""
-    out.mkdir(parents=True, exist_ok=True)
-    src_tex, dst_tex = staging / LIGHTS_DIR, out / LIGHTS_DIR
-    old = None
-    if dst_tex.exists():
-        old = out / f".{LIGHTS_DIR}.old-{os.getpid()}"
-        os.replace(dst_tex, old)
-    os.replace(src_tex, dst_tex)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-    for name in (VOLUME_VDB, VOLUME_LAYER, LIGHTS_LAYER):
-        os.replace(staging / name, out / name)
-    shutil.rmtree(staging, ignore_errors=True)
-
-
 def _light_spec(light: ExtractedLight, texture: str | None) -> LightPrimSpec:
     custom = {"shape": light.shape, "radiance": [round(float(c), 6) for c in light.radiance],
               "residuals": {k: round(float(v), 6) for k, v in sorted(light.residuals.items())},
@@ -321,15 +331,6 @@ def _frames_digest(capture: Capture) -> str:
     for p in capture.probe.images:
         h.update(file_digest(p).encode())
     return f"{len(capture.probe.images)} frames blake2b:{h.hexdigest()}"
-
-
-def _write_volume_layer(path: Path, volume: FocalVolume, stride: int, prov: Provenance, capture: Capture) -> None:
-    stage = new_stage(default_prim="World", provenance=prov, up_axis=capture.up_axis,
-                      meters_per_unit=capture.meters_per_unit)
-    define_focal_volume(stage, VOLUME_PRIM, f"./{VOLUME_VDB}", FOCAL_VOLUME_FIELDS,
-                        focal_volume_parameters(volume, ray_stride=stride), layer_path=path)
-    save_stage(stage, path)
-    require_valid(Usd.Stage.Open(str(path)), str(path))
 
 
 def check_stage_inputs(capture: Capture, out_dir: str | os.PathLike) -> Path:
@@ -352,10 +353,156 @@ def check_stage_inputs(capture: Capture, out_dir: str | os.PathLike) -> Path:
     return out
 
 
+# ---------------------------------------------------------------------------------------------
+# compute (no file is written)
+
+
+def encode_light_textures(extraction: LightExtraction, encoding: str) -> tuple:
+    """Per extracted light: (pixels, prim scale) of its RectLight texture, None for other shapes."""
+    return tuple(encode_light_texture(x.texture, encoding) if x.shape == "rect" else None
+                 for x in extraction.lights)
+
+
+def _volume_on_dask(capture: Capture, samples: RadianceSamples, plan: GridPlan, settings: FocalSettings,
+                    scheduler: Any, frames_per_task: int | None,
+                    slab_voxels: int | None) -> tuple[FocalVolume, GridPlan]:
+    """The focal volume built on a Dask cluster in slabs (see :func:`run_focal`), and the plan
+    with where it was built."""
+    from .focal_tasks import distributed_focal_partial
+
+    n_frames = max(1, len(capture.probe.frames))
+    if frames_per_task is None:  # one batch unless a task's samples would grow too large
+        frames_per_task = min(n_frames, max(1, RAYS_PER_TASK * n_frames // max(len(samples), 1)))
+    elif int(frames_per_task) < 1:
+        raise SettingsError(f"--frames-per-task must be >= 1, got {frames_per_task!r}")
+    slab = int(slab_voxels) if slab_voxels is not None else SLAB_VOXELS
+    partial = distributed_focal_partial(capture, plan.grid, scheduler=scheduler, frames_per_task=frames_per_task,
+                                        slab_voxels=slab, threads=settings.threads or 1,
+                                        stride=settings.stride, pixel_policy=settings.pixel_policy,
+                                        working_space=settings.working_space)
+    if partial.stats["rays"] != len(samples):
+        raise VolumeError(f"{capture.path}: the workers traced {partial.stats['rays']} rays, this process reads "
+                          f"{len(samples)}: do they see the same frames (shared storage)?")
+    plan = GridPlan(plan.grid, {**plan.decisions, "volume_built": (
+        f"on Dask: {partial.stats['slabs']} slab(s) of {slab} voxel columns x "
+        f"{math.ceil(n_frames / frames_per_task)} batch(es) of {frames_per_task} frame(s), "
+        f"{settings.threads or 1} native thread(s) per task")})
+    return partial.volume(), plan
+
+
+def compute_focal(capture: Capture, settings: FocalSettings = FocalSettings(), *,
+                  samples: RadianceSamples | None = None, scheduler: Any = None, frames_per_task: int | None = None,
+                  slab_voxels: int | None = None) -> FocalComputation:
+    """The focal stage's computation: samples, grid plan, focal volume, lights; writes nothing.
+
+    Parameters
+    ----------
+    capture : Capture
+    settings : FocalSettings
+    samples : RadianceSamples, optional
+        The capture's radiance samples at ``settings``' stride, pixel policy and working space,
+        when the caller has them (the spatial stage); built here otherwise.
+    scheduler : distributed.Client, optional
+        Build the volume on a Dask cluster (see :func:`run_focal`).
+    frames_per_task, slab_voxels : int, optional
+
+    Returns
+    -------
+    FocalComputation
+
+    Raises
+    ------
+    FrameError, VolumeError, SettingsError
+        Unreadable frames, no sample, no grid within the memory budget, bad task sizes.
+    """
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    if samples is None:
+        samples = radiance_samples(capture, stride=settings.stride, pixel_policy=settings.pixel_policy,
+                                   working_space=settings.working_space)
+    timings["samples"] = time.perf_counter() - t
+    if len(samples) == 0:
+        raise VolumeError(f"{capture.path}: the capture gives no radiance samples")
+    t = time.perf_counter()
+    plan = plan_grid(samples, panorama_width(capture), settings)
+    timings["plan"] = time.perf_counter() - t
+    t = time.perf_counter()
+    if scheduler is None:
+        volume = build_focal_volume(samples.origins, samples.dirs, samples.radiance, plan.grid,
+                                    threads=settings.threads)
+    else:
+        volume, plan = _volume_on_dask(capture, samples, plan, settings, scheduler, frames_per_task, slab_voxels)
+    timings["volume"] = time.perf_counter() - t
+    t = time.perf_counter()
+    extraction = extract_lights(volume, samples, settings.lights)
+    textures = encode_light_textures(extraction, settings.light_encoding)
+    timings["lights"] = time.perf_counter() - t
+    return FocalComputation(samples, plan, volume, extraction, textures, timings)
+
+
+# ---------------------------------------------------------------------------------------------
+# write
+
+
+def write_focal_outputs(folder: Path, focal: FocalComputation, capture: Capture, settings: FocalSettings, *,
+                        command: str) -> tuple[str, ...]:
+    """Write a computation's volume.vdb, volume.usda, lights/ and lights.usda into ``folder``.
+
+    ``folder`` is a staging folder (nothing else is in ``lights/``); returns the RectLight
+    texture names written there, in light order.
+
+    Raises
+    ------
+    StageError, VolumeError
+        A layer fails validation, or a file cannot be written.
+    """
+    inputs = {"manifest": f"{capture.path.name} {file_digest(capture.path)}", "frames": _frames_digest(capture)}
+    decisions = dict(focal.plan.decisions)
+    decisions["threshold"] = focal.extraction.threshold
+    decisions["skipped"] = [f"{tuple(round(c, 4) for c in s.seed)}: {s.reason}" for s in focal.extraction.skipped]
+    prov = Provenance(command=command, parameters=settings.as_dict(), inputs=inputs, decisions=decisions)
+    write_focal_volume_vdb(focal.volume, folder / VOLUME_VDB,
+                           parameters={"stride": settings.stride, "capture": capture.name,
+                                       **{k: v for k, v in focal.plan.decisions.items()
+                                          if k in ("bounds_from", "voxel_from")}})
+    write_focal_volume_layer(folder / VOLUME_LAYER, f"./{VOLUME_VDB}",
+                             focal_volume_parameters(focal.volume, ray_stride=settings.stride), prov,
+                             up_axis=capture.up_axis, meters_per_unit=capture.meters_per_unit)
+    tex_dir = folder / LIGHTS_DIR
+    tex_dir.mkdir()
+    specs, names = [], []
+    for i, (light, encoded) in enumerate(zip(focal.extraction.lights, focal.light_textures), start=1):
+        tex, scale = None, None
+        if encoded is not None:
+            name = f"{light_prim_name(i)}.exr"
+            pixels, scale = encoded
+            # no DateTime header (write_exr's default adds one): a rerun writes the same bytes
+            write_exr(tex_dir / name, pixels, attributes={"DateTime": ""})
+            tex = f"./{LIGHTS_DIR}/{name}"
+            names.append(name)
+        specs.append(replace(_light_spec(light, tex), texture_scale=scale))
+    write_lights_layer(folder / LIGHTS_LAYER, specs, prov, up_axis=capture.up_axis,
+                       meters_per_unit=capture.meters_per_unit, color_space=settings.working_space)
+    return tuple(names)
+
+
+def focal_summary(out: Path, focal: FocalComputation, wall: float) -> str:
+    """The one line the focal stage reports (and the spatial stage records)."""
+    g = focal.plan.grid
+    lights = focal.extraction.lights
+    desc = "; ".join(f"{light_prim_name(i)} {x.describe()}" for i, x in enumerate(lights, start=1))
+    return (f"wrote {out} ({len(lights)} light(s){': ' + desc if desc else ''}; "
+            f"{len(focal.samples)} samples, {len(focal.volume)} voxels of {g.voxel_size:.4g} m in a "
+            f"{g.dims[0]}x{g.dims[1]}x{g.dims[2]} grid; {wall:.2f} s)")
+
+
 def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSettings = FocalSettings(), *,
               command: str = "usdibl focal", scheduler: Any = None,
               frames_per_task: int | None = None, slab_voxels: int | None = None) -> FocalResult:
     """Run the focal stage and write OUT/volume.vdb, volume.usda, lights.usda and lights/*.exr.
+
+    :func:`compute_focal`, then :func:`write_focal_outputs` into a staging folder beside OUT,
+    moved into place when every output exists.
 
     Parameters
     ----------
@@ -384,103 +531,32 @@ def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSetti
 
     Raises
     ------
-    CaptureError, FrameError, VolumeError, StageError
+    CaptureError, FrameError, VolumeError, StageError, SettingsError
         Bad input; OUT is left as it was.
     """
     if scheduler is not None and isinstance(scheduler, str):
-        from ..distributed import scheduler_client
+        from ..executor import scheduler_client
 
         with scheduler_client(scheduler) as client:  # fails fast, before any work
             return run_focal(capture, out_dir, settings, command=command, scheduler=client,
                              frames_per_task=frames_per_task, slab_voxels=slab_voxels)
+    from ..io.staging import staged_output
+
     t_start = time.perf_counter()
     out = check_stage_inputs(capture, out_dir)
-    timings: dict[str, float] = {}
-    t = time.perf_counter()
-    samples = radiance_samples(capture, stride=settings.stride, pixel_policy=settings.pixel_policy,
-                               working_space=settings.working_space)
-    timings["samples"] = time.perf_counter() - t
-    if len(samples) == 0:
-        raise VolumeError(f"{capture.path}: the capture gives no radiance samples")
-    t = time.perf_counter()
-    plan = plan_grid(samples, panorama_width(capture), settings)
-    timings["plan"] = time.perf_counter() - t
-    t = time.perf_counter()
-    if scheduler is None:
-        volume = build_focal_volume(samples.origins, samples.dirs, samples.radiance, plan.grid,
-                                    threads=settings.threads)
-    else:
-        from ..distributed import distributed_focal_partial
-
-        n_frames = max(1, len(capture.probe.frames))
-        if frames_per_task is None:  # one batch unless a task's samples would grow too large
-            frames_per_task = min(n_frames, max(1, RAYS_PER_TASK * n_frames // max(len(samples), 1)))
-        elif int(frames_per_task) < 1:
-            raise VolumeError(f"frames per task must be >= 1, got {frames_per_task!r}")
-        slab = int(slab_voxels) if slab_voxels is not None else SLAB_VOXELS
-        partial = distributed_focal_partial(capture, plan.grid, scheduler=scheduler, frames_per_task=frames_per_task,
-                                            slab_voxels=slab, threads=settings.threads or 1,
-                                            stride=settings.stride, pixel_policy=settings.pixel_policy,
-                                            working_space=settings.working_space)
-        if partial.stats["rays"] != len(samples):
-            raise VolumeError(f"{capture.path}: the workers traced {partial.stats['rays']} rays, this process reads "
-                              f"{len(samples)}: do they see the same frames (shared storage)?")
-        volume = partial.volume()
-        plan = GridPlan(plan.grid, {**plan.decisions, "volume_built": (
-            f"on Dask: {partial.stats['slabs']} slab(s) of {slab} voxel columns x "
-            f"{math.ceil(n_frames / frames_per_task)} batch(es) of {frames_per_task} frame(s), "
-            f"{settings.threads or 1} native thread(s) per task")})
-    timings["volume"] = time.perf_counter() - t
-    t = time.perf_counter()
-    extraction = extract_lights(volume, samples, settings.lights)
-    timings["lights"] = time.perf_counter() - t
-
-    _clean_stale(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    t = time.perf_counter()
-    try:
-        inputs = {"manifest": f"{capture.path.name} {file_digest(capture.path)}", "frames": _frames_digest(capture)}
-        params = settings.as_dict()
-        decisions = dict(plan.decisions)
-        decisions["threshold"] = extraction.threshold
-        decisions["skipped"] = [f"{tuple(round(c, 4) for c in s.seed)}: {s.reason}" for s in extraction.skipped]
-        prov = Provenance(command=command, parameters=params, inputs=inputs, decisions=decisions)
-        write_focal_volume_vdb(volume, staging / VOLUME_VDB,
-                               parameters={"stride": settings.stride, "capture": capture.name,
-                                           **{k: v for k, v in plan.decisions.items()
-                                              if k in ("bounds_from", "voxel_from")}})
-        _write_volume_layer(staging / VOLUME_LAYER, volume, settings.stride, prov, capture)
-        tex_dir = staging / LIGHTS_DIR
-        tex_dir.mkdir()
-        specs, textures, scales = [], [], []
-        for i, light in enumerate(extraction.lights, start=1):
-            tex = None
-            if light.shape == "rect":
-                name = f"{light_prim_name(i)}.exr"
-                pixels, scale = light_texture_encoding(light.texture, settings.light_encoding)
-                # no DateTime header (write_exr's default adds one): a rerun writes the same bytes
-                write_exr(tex_dir / name, pixels, attributes={"DateTime": ""})
-                tex = f"./{LIGHTS_DIR}/{name}"
-                textures.append(out / LIGHTS_DIR / name)
-            else:
-                scale = None
-            scales.append(scale)
-            specs.append(replace(_light_spec(light, tex), texture_scale=scale))
-        write_lights_layer(staging / LIGHTS_LAYER, specs, prov, up_axis=capture.up_axis,
-                           meters_per_unit=capture.meters_per_unit, color_space=settings.working_space)
-        _install(staging, out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
+    with staged_output(out, stage="focal", root=LIGHTS_LAYER, claims=(VOLUME_VDB, VOLUME_LAYER, LIGHTS_DIR),
+                       inputs=[capture.path.parent, *capture.probe.images]) as st:
+        focal = compute_focal(capture, settings, scheduler=scheduler, frames_per_task=frames_per_task,
+                              slab_voxels=slab_voxels)
+        timings = dict(focal.timings)
+        t = time.perf_counter()
+        names = write_focal_outputs(st.path, focal, capture, settings, command=command)
+        st.install()
     timings["write"] = time.perf_counter() - t
     wall = time.perf_counter() - t_start
-    g = plan.grid
-    desc = "; ".join(f"{light_prim_name(i)} {x.describe()}" for i, x in enumerate(extraction.lights, start=1))
-    summary = (f"wrote {out} ({len(extraction.lights)} light(s){': ' + desc if desc else ''}; "
-               f"{len(samples)} samples, {len(volume)} voxels of {g.voxel_size:.4g} m in a "
-               f"{g.dims[0]}x{g.dims[1]}x{g.dims[2]} grid; {wall:.2f} s)")
+    summary = focal_summary(out, focal, wall)
     log.info("focal: %s", summary)
-    return FocalResult(out, out / VOLUME_VDB, out / VOLUME_LAYER, out / LIGHTS_LAYER, tuple(textures), g,
-                       extraction, len(samples), len(volume), timings, wall, summary,
-                       str(plan.decisions.get("volume_built", "in this process")), tuple(scales))
+    return FocalResult(out, out / VOLUME_VDB, out / VOLUME_LAYER, out / LIGHTS_LAYER,
+                       tuple(out / LIGHTS_DIR / n for n in names), focal.plan.grid, focal.extraction,
+                       len(focal.samples), len(focal.volume), timings, wall, summary, focal.volume_built,
+                       focal.light_texture_scales)

@@ -14,9 +14,17 @@ textures -> far field -> ``OUT/spatial.usda``.
 - ``spatial.usda``: the root, sublayering all of them (point cloud as a payload);
 - ``report.json``: every measurement and decision (also in the root's provenance).
 
-Outputs are staged in a hidden folder beside OUT and moved into place only when every layer
-exists and the composed root passes UsdValidation: a failure leaves OUT as it was. Inputs are
-only read.
+The run is a sequence of phases, each a function with a typed (frozen) result that can be run
+and tested alone: :func:`samples_phase` (every radiance sample, built once), :func:`volume_phase`
+(the focal volume and extracted lights, in memory: :func:`usdibl.spatial.focal_stage.compute_focal`),
+:func:`lights_phase`, :func:`point_cloud_phase`, :func:`geometry_phase`,
+:func:`reprojection_phase` (lights seated, texel size, atlases, reprojection, openings and
+emitters), :func:`far_field_phase` and :func:`layers_phase` (every file, written once into the
+staging folder). :func:`run_spatial` only composes them.
+
+Outputs are staged beside OUT (:func:`usdibl.io.staging.staged_output`) and moved into place
+only when every layer exists and the composed root passes UsdValidation: a failure leaves OUT
+as it was. Inputs are only read.
 
 ``from_stage``: rerun the later stages (reprojection, far field, layers) on a user-edited
 stage (meshes corrected or added, lights deleted, moved or added): its meshes and lights are
@@ -37,23 +45,30 @@ import os
 import shutil
 import tempfile
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from ..capture.manifest import Capture
-from ..errors import StageError
-from .farfield import far_field_dome
-from .geometry import (GeometryError, PointCloud, SceneGeometry, SurfaceMesh, fit_geometry, focal_point_cloud,
-                       merge_point_clouds, sfm_point_cloud, user_geometry, with_openings)
-from .reproject import (HIT_MESH, HIT_NONE, Caster, LightRect, Reprojection, build_atlas, find_openings,
-                        clear_lines_of_sight, lights_from_textures, reproject, seat_lights,
-                        texel_size_from_footprint,
-                        write_surface_texture)
+from ..errors import GeometryError, SettingsError, StageError
+from .farfield import FarField, far_field_dome
+from .focal_stage import (LIGHT_ENCODINGS, LIGHTS_DIR, LIGHTS_LAYER, VOLUME_LAYER, VOLUME_PRIM, VOLUME_VDB,
+                          FocalComputation, FocalSettings, _available_memory, check_stage_inputs, compute_focal,
+                          focal_summary, write_focal_outputs)
+from .focal_volume import FocalVolume, read_focal_volume_vdb
+from .geometry import (PointCloud, SceneGeometry, SurfaceMesh, fit_geometry, focal_point_cloud, merge_point_clouds,
+                       sfm_point_cloud, user_geometry, with_openings)
+from .radiance_samples import RadianceSamples, radiance_samples
+from .reproject import (HIT_MESH, HIT_NONE, Caster, LightRect, MeshAtlas, Reprojection, build_atlas,
+                        clear_lines_of_sight, find_openings, lights_from_textures, reproject, seat_lights,
+                        texel_size_from_footprint, write_surface_texture)
 
-__all__ = ["SpatialSettings", "SpatialResult", "run_spatial", "ROOT_LAYER", "STAGES"]
+__all__ = ["SpatialSettings", "SpatialResult", "run_spatial", "ROOT_LAYER", "STAGES", "EditedInputs",
+           "SamplesPhase", "VolumePhase", "LightsPhase", "PointCloudPhase", "GeometryPhase", "ReprojectionPhase",
+           "FarFieldPhase", "read_inputs", "samples_phase", "volume_phase", "lights_phase", "point_cloud_phase",
+           "geometry_phase", "reprojection_phase", "far_field_phase", "layers_phase", "check_atlas_budget"]
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +81,28 @@ REPORT = "report.json"
 TEXTURES = "textures"
 #: timed steps, in order
 STAGES = ("focal", "samples", "point_cloud", "geometry", "atlas", "reproject", "openings", "far_field", "write")
+#: Top-level names the spatial stage writes in OUT besides the root layer (its claims on OUT).
+OUTPUT_NAMES = (CAPTURE_LAYER, GEOMETRY_LAYER, POINTS_LAYER, FARFIELD_LAYER, REPORT, TEXTURES, VOLUME_VDB,
+                VOLUME_LAYER, LIGHTS_LAYER, LIGHTS_DIR)
+
+#: Texel edge (m) of the coarse atlases that seat the lights on their surfaces and measure the
+#: samples' footprint: a quarter metre charts a room in milliseconds and is still finer than
+#: the surfaces the lights sit on.
+COARSE_TEXEL_M = 0.25
+#: Largest atlas side (texels) :func:`usdibl.spatial.reproject.build_atlas` accepts (its
+#: ``max_size``); a mesh whose area needs more than its square is refused before xatlas.
+MAX_ATLAS_SIDE = 8192
+#: Largest coordinate (m) of a mesh handed to xatlas: beyond 1000 km no room is meant, and
+#: float32 (xatlas' type) steps there are 6 cm, coarser than a texel.
+MAX_COORDINATE_M = 1.0e6
+#: Peak bytes per far-field texel (float64 directions 24, robust means and counts 32, the
+#: pull-push pyramid ~43, the filled image and temporaries 48, the float32 image and its
+#: confidence 24, rounded up): the estimate a far-field width is refused by.
+FAR_FIELD_BYTES_PER_TEXEL = 176
+
+
+def _far_field_bytes(width: int) -> int:
+    return int(width) * (int(width) // 2) * FAR_FIELD_BYTES_PER_TEXEL
 
 
 @dataclass(frozen=True)
@@ -85,7 +122,8 @@ class SpatialSettings:
     voxel_size, max_distance : float
         Focal volume (see :class:`usdibl.spatial.focal_stage.FocalSettings`).
     far_field_width : int
-        Width of the far-field dome.
+        Width of the far-field dome (even, >= 8, and its estimated memory,
+        :data:`FAR_FIELD_BYTES_PER_TEXEL` per texel, within half the available memory).
     focal_rays : int
         Rays searched for depth from focus.
     use_frames : bool
@@ -98,9 +136,14 @@ class SpatialSettings:
     light_encoding : {"normalized", "radiance"}
         RectLight textures (see :class:`usdibl.spatial.focal_stage.FocalSettings`).
     analysis_tolerance : float, optional
-        Run :func:`usdibl.analyze.analyze_capture` first; when one dome reproduces every
-        position's irradiance within it (and no geometry was given), ``spatial.usda`` is that
-        one dome and nothing else is built. The decision is recorded either way.
+        In (0, 1). Run :func:`usdibl.analyze.analyze_capture` first; when one dome reproduces
+        every position's irradiance within it (and no geometry was given), ``spatial.usda`` is
+        that one dome and nothing else is built. The decision is recorded either way.
+
+    Raises
+    ------
+    SettingsError
+        A setting out of range (the message names its flag).
     """
 
     texel_size: float | None = None
@@ -124,20 +167,29 @@ class SpatialSettings:
 
     def __post_init__(self) -> None:
         if self.texel_size is not None and not (math.isfinite(self.texel_size) and self.texel_size > 0):
-            raise GeometryError(f"--texel-size must be a positive length in metres, got {self.texel_size!r}")
+            raise SettingsError(f"--texel-size must be a positive length in metres, got {self.texel_size!r}")
         if int(self.stride) < 1:
-            raise GeometryError(f"--stride must be >= 1, got {self.stride!r}")
+            raise SettingsError(f"--stride must be >= 1, got {self.stride!r}")
         if not (math.isfinite(self.tolerance) and self.tolerance > 0):
-            raise GeometryError(f"--tolerance must be a positive length in metres, got {self.tolerance!r}")
-        from .focal_stage import LIGHT_ENCODINGS
-
+            raise SettingsError(f"--geometry-tolerance must be a positive length in metres, got {self.tolerance!r}")
+        if self.analysis_tolerance is not None and not 0 < float(self.analysis_tolerance) < 1:
+            raise SettingsError(f"--tolerance must be a relative error in (0, 1), got {self.analysis_tolerance!r}")
         if self.light_encoding not in LIGHT_ENCODINGS:
-            raise GeometryError(f"light encoding must be one of {', '.join(LIGHT_ENCODINGS)}, got "
+            raise SettingsError(f"--light-encoding must be one of {', '.join(LIGHT_ENCODINGS)}, got "
                                 f"{self.light_encoding!r}")
         if self.user_geometry_mode not in ("replace", "add"):
-            raise GeometryError(f"user geometry mode must be 'replace' or 'add', got {self.user_geometry_mode!r}")
-        if int(self.far_field_width) < 8 or int(self.far_field_width) % 2:
-            raise GeometryError(f"far-field width must be even and >= 8, got {self.far_field_width!r}")
+            raise SettingsError(f"--user-geometry-mode must be 'replace' or 'add', got {self.user_geometry_mode!r}")
+        self._check_far_field_width()
+
+    def _check_far_field_width(self) -> None:
+        w = self.far_field_width
+        if not isinstance(w, (int, np.integer)) or isinstance(w, bool) or w < 8 or w % 2:
+            raise SettingsError(f"--far-field-width must be an even whole number >= 8, got {w!r}")
+        need, budget = _far_field_bytes(w), _available_memory() // 2
+        if need > budget:
+            raise SettingsError(f"--far-field-width {w}: the {w}x{w // 2} far-field dome needs about "
+                                f"{need / 2**30:.3g} GiB, over the budget of {budget / 2**30:.3g} GiB (half the "
+                                "available memory); give a smaller width")
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -158,34 +210,90 @@ class SpatialResult:
 
 
 # ---------------------------------------------------------------------------------------------
+# phase results
+
+
+@dataclass(frozen=True, eq=False)
+class EditedInputs:
+    """What :func:`read_inputs` read before any expensive work: the user's meshes
+    (``user_geometry``) and an edited stage's meshes, lights and referenced files."""
+
+    user_meshes: tuple[SurfaceMesh, ...] = ()
+    edited: Path | None = None
+    edited_meshes: tuple[SurfaceMesh, ...] = ()
+    edited_lights: tuple[LightRect, ...] = ()
+    refs: Mapping[str, Path] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class SamplesPhase:
+    """Every radiance sample of the capture (built once, used by every later phase)."""
+
+    samples: RadianceSamples
+    seconds: float
+
+
+@dataclass(frozen=True, eq=False)
+class VolumePhase:
+    """The focal volume: computed here (``focal``, with the extracted lights) or, for an edited
+    stage, the one it references (``focal`` None)."""
+
+    volume: FocalVolume
+    focal: FocalComputation | None
+    focal_settings: FocalSettings | None
+    seconds: float
+
+
+@dataclass(frozen=True, eq=False)
+class LightsPhase:
+    """The lights the later phases cast against: extracted, or the edited stage's."""
+
+    lights: tuple[LightRect, ...]
+    decisions: Mapping[str, Any]
+
+
+@dataclass(frozen=True, eq=False)
+class PointCloudPhase:
+    """The surface points fitted (``cloud``; None for an edited stage) and those the point-cloud
+    layer stores (``saved``: also SfM points excluded from fitting)."""
+
+    cloud: PointCloud | None
+    saved: PointCloud | None
+    report: Mapping[str, Any]
+    decisions: Mapping[str, Any]
+    seconds: float
+
+
+@dataclass(frozen=True, eq=False)
+class GeometryPhase:
+    geometry: SceneGeometry
+    seconds: float
+
+
+@dataclass(frozen=True, eq=False)
+class ReprojectionPhase:
+    """Meshes (openings cut), lights (seated, emitters added), atlases at ``texel`` and the
+    final reprojection of every sample onto them."""
+
+    geometry: SceneGeometry
+    lights: tuple[LightRect, ...]
+    atlases: tuple[MeshAtlas, ...]
+    reprojection: Reprojection
+    texel: float
+    emitters: tuple[LightRect, ...]
+    decisions: Mapping[str, Any]
+    timings: Mapping[str, float]
+
+
+@dataclass(frozen=True, eq=False)
+class FarFieldPhase:
+    far_field: FarField
+    openings: tuple[Mapping[str, Any], ...]
+    seconds: float
+
+
+# ---------------------------------------------------------------------------------------------
 # helpers
-
-
-def _clean_stale(out: Path) -> None:
-    for p in out.parent.glob(f".{out.name}.partial-*"):
-        shutil.rmtree(p, ignore_errors=True)
-
-
-def _install(staging: Path, out: Path) -> None:
-    """Move staged outputs into OUT: folders and data first, the root layer last."""
-    out.mkdir(parents=True, exist_ok=True)
-    entries = sorted(p.name for p in staging.iterdir())
-    for name in entries:
-        if name == ROOT_LAYER:
-            continue
-        src, dst = staging / name, out / name
-        if src.is_dir():
-            old = None
-            if dst.exists():
-                old = out / f".{name}.old-{os.getpid()}"
-                os.replace(dst, old)
-            os.replace(src, dst)
-            if old is not None:
-                shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(src, dst)
-    os.replace(staging / ROOT_LAYER, out / ROOT_LAYER)
-    shutil.rmtree(staging, ignore_errors=True)
 
 
 def _lights_from_extraction(extraction, texture_scales: Sequence[Any]) -> list[LightRect]:
@@ -252,37 +360,469 @@ def _json_safe(v: Any) -> Any:
     return str(v)
 
 
-def _referenced_files(stage_path: Path) -> dict[str, Path]:
-    """volume.usda / volume.vdb / pointcloud.usdc / lights textures an edited stage relies on."""
-    from pxr import Sdf, Usd, UsdVol
+def _timed(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, float]:
+    t = time.perf_counter()
+    out = fn(*args, **kwargs)
+    return out, time.perf_counter() - t
 
-    out: dict[str, Path] = {}
-    try:
-        stage = Usd.Stage.Open(str(stage_path))
-    except Exception as exc:  # noqa: BLE001 - Tf errors
-        raise StageError(f"{stage_path}: cannot open as USD ({exc})") from None
-    if stage is None:
-        raise StageError(f"{stage_path}: cannot open as USD")
-    for layer in stage.GetLayerStack(includeSessionLayers=False):
-        p = layer.realPath
-        if p and os.path.basename(p) == "volume.usda":
-            out["volume_layer"] = Path(p)
-        if p and os.path.basename(p) == POINTS_LAYER:
-            out["points_layer"] = Path(p)
-    for prim in stage.Traverse():
-        if prim.IsA(UsdVol.OpenVDBAsset):
-            v = UsdVol.OpenVDBAsset(prim).GetFilePathAttr().Get()
-            if v is not None and v.resolvedPath:
-                out["volume_vdb"] = Path(v.resolvedPath)
-    for prim_spec_layer in stage.GetUsedLayers():
-        p = prim_spec_layer.realPath
-        if p and os.path.basename(p) == POINTS_LAYER:
-            out["points_layer"] = Path(p)
-    return out
+
+def check_atlas_budget(meshes: Sequence[SurfaceMesh], texel: float, *, flag: str | None = None) -> None:
+    """Refuse, before xatlas, meshes whose atlases at ``texel`` cannot exist.
+
+    A mesh's atlas holds at least its area / texel^2 texels (charts are packed with gaps, never
+    overlapping), so a mesh needing more than :data:`MAX_ATLAS_SIDE` squared is refused with
+    that estimate; so is one with a coordinate beyond :data:`MAX_COORDINATE_M` or not finite.
+    xatlas crashes (segfault, assert then hang) on such input instead of failing.
+
+    Raises
+    ------
+    SettingsError
+        ``flag`` given (the texel came from that flag): the flag is named.
+    GeometryError
+        Otherwise: the mesh (and its source) is named.
+    """
+    for m in meshes:
+        pts = np.asarray(m.points, dtype=np.float64)
+        reach = float(np.abs(pts).max(initial=0.0)) if pts.size else 0.0
+        if not math.isfinite(reach) or reach > MAX_COORDINATE_M:
+            raise GeometryError(f"mesh {m.name!r} ({m.source}): coordinates reach {reach:.3g} m (beyond "
+                                f"{MAX_COORDINATE_M:g} m, or not finite): not a scene usdibl can texture")
+        tri = pts[np.asarray(m.faces, dtype=np.int64)]
+        area = float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
+        need = area / (float(texel) ** 2)
+        if not math.isfinite(need) or need > MAX_ATLAS_SIDE ** 2:
+            what = (f"{flag} {texel:g}" if flag else f"texel {texel:g} m")
+            msg = (f"{what}: mesh {m.name!r} ({area:.3g} m^2) needs at least {need:.3g} texels, over the "
+                   f"{MAX_ATLAS_SIDE}x{MAX_ATLAS_SIDE} atlas limit; ")
+            if flag:
+                raise SettingsError(msg + f"give a larger {flag}")
+            raise GeometryError(msg + f"the mesh ({m.source}) is too large for a texture atlas")
+
+
+# ---------------------------------------------------------------------------------------------
+# phases
+
+
+def read_inputs(settings: SpatialSettings, from_stage: str | os.PathLike | None) -> EditedInputs:
+    """Read and validate the user's geometry and an edited stage, before any expensive work.
+
+    Raises
+    ------
+    StageError, GeometryError, SettingsError
+        The layer is missing or unreadable, a mesh is broken, or too large for an atlas.
+    """
+    from ..usd.read import read_lights, read_meshes, referenced_files
+
+    edited = Path(from_stage).resolve() if from_stage is not None else None
+    if edited is not None and not edited.is_file():
+        raise StageError(f"{edited}: no such USD layer (--from-stage)")
+    user_meshes: list[SurfaceMesh] = []
+    if settings.user_geometry and edited is None:
+        ug = Path(settings.user_geometry).resolve()
+        user_meshes = user_geometry(read_meshes(ug), ug)
+    if edited is None:
+        _check_given_meshes(user_meshes, settings)
+        return EditedInputs(tuple(user_meshes))
+    recs = read_meshes(edited)
+    meshes = [replace(m, kind=("room" if r["kind"] == "room" else m.kind))
+              for m, r in zip(user_geometry(recs, edited), recs)]
+    _check_given_meshes(meshes, settings)
+    return EditedInputs((), edited, tuple(meshes), tuple(_lights_from_records(read_lights(edited))),
+                        referenced_files(edited, volume_layer=VOLUME_LAYER, points_layer=POINTS_LAYER))
+
+
+def _check_given_meshes(meshes: Sequence[SurfaceMesh], settings: SpatialSettings) -> None:
+    check_atlas_budget(meshes, COARSE_TEXEL_M)
+    if settings.texel_size is not None:
+        check_atlas_budget(meshes, settings.texel_size, flag="--texel-size")
+
+
+def _focal_settings(settings: SpatialSettings) -> FocalSettings:
+    return FocalSettings(voxel_size=settings.voxel_size, max_distance=settings.max_distance, stride=settings.stride,
+                         threads=settings.threads, pixel_policy=settings.pixel_policy,
+                         working_space=settings.working_space, light_encoding=settings.light_encoding)
+
+
+def samples_phase(capture: Capture, settings: SpatialSettings) -> SamplesPhase:
+    """Every radiance sample of the capture (frames read once)."""
+    samples, seconds = _timed(radiance_samples, capture, stride=settings.stride, pixel_policy=settings.pixel_policy,
+                              working_space=settings.working_space)
+    return SamplesPhase(samples, seconds)
+
+
+def volume_phase(capture: Capture, samples: RadianceSamples, settings: SpatialSettings, inputs: EditedInputs, *,
+                 scheduler: Any = None, frames_per_task: int | None = None) -> VolumePhase:
+    """The focal volume and extracted lights, in memory; for an edited stage, its volume.
+
+    Raises
+    ------
+    StageError
+        The edited stage references no focal volume.
+    VolumeError
+        The volume cannot be built, or the referenced .vdb cannot be read.
+    """
+    t = time.perf_counter()
+    if inputs.edited is None:
+        fs = _focal_settings(settings)
+        focal = compute_focal(capture, fs, samples=samples, scheduler=scheduler, frames_per_task=frames_per_task)
+        return VolumePhase(focal.volume, focal, fs, time.perf_counter() - t)
+    if "volume_vdb" not in inputs.refs or "volume_layer" not in inputs.refs:
+        raise StageError(f"{inputs.edited}: the edited stage references no focal volume (volume.usda / .vdb); "
+                         "rerun without --from-stage")
+    volume = read_focal_volume_vdb(inputs.refs["volume_vdb"])   # an input: checked readable before use
+    return VolumePhase(volume, None, None, time.perf_counter() - t)
+
+
+def lights_phase(vol: VolumePhase, inputs: EditedInputs) -> LightsPhase:
+    """The extracted lights (as the reprojection casts them), or the edited stage's."""
+    if vol.focal is None:
+        return LightsPhase(inputs.edited_lights, {"from_stage": {
+            "stage": str(inputs.edited), "meshes": len(inputs.edited_meshes), "lights": len(inputs.edited_lights)}})
+    lights = _lights_from_extraction(vol.focal.extraction, vol.focal.light_texture_scales)
+    return LightsPhase(tuple(lights), {})
+
+
+def point_cloud_phase(capture: Capture, samples: RadianceSamples, volume: FocalVolume, settings: SpatialSettings,
+                      work_dir: Path | None = None) -> PointCloudPhase:
+    """Surface points: SfM at the known poses (when the capture has frames) and depth from focus.
+
+    ``work_dir`` is SfM's scratch folder (removed here; default a temporary folder). SfM points
+    are kept out of fitting (but stored) when the camera poses disagree with the images.
+    """
+    t = time.perf_counter()
+    clouds, evidence = [], []   # evidence: every point found, for the point-cloud layer
+    decisions: dict[str, Any] = {}
+    report: dict[str, Any] = {}
+    if capture.cameras and settings.use_frames:
+        scratch = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="usdibl-sfm-"))
+        try:
+            sfm = sfm_point_cloud(capture, scratch, working_space=settings.working_space, seed=settings.seed,
+                                  threads=settings.threads or 2)
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
+        pc = sfm.stats["sfm"]["pose_check"]
+        if not pc["ok"]:
+            decisions["sfm_points_excluded"] = ("the camera poses disagree with the images (median "
+                                                f"epipolar error {pc['median_epipolar_px']:.2f} px): "
+                                                "SfM points are not used for fitting")
+            report["sfm_excluded_points"] = len(sfm)
+            evidence.append(sfm)
+            sfm = PointCloud.empty(sfm.stats)
+        clouds.append(sfm)
+    clouds.append(focal_point_cloud(volume, samples.origins, samples.dirs, max_rays=settings.focal_rays,
+                                    seed=settings.seed, threads=settings.threads))
+    cloud = merge_point_clouds(clouds)
+    report["point_cloud"] = {**_json_safe(cloud.stats), "points": len(cloud),
+                             "sfm_points": int(np.sum(cloud.source == 0)),
+                             "focal_points": int(np.sum(cloud.source == 1))}
+    saved = merge_point_clouds(evidence + clouds) if evidence else cloud
+    return PointCloudPhase(cloud, saved, report, decisions, time.perf_counter() - t)
+
+
+def geometry_phase(capture: Capture, cloud: PointCloud | None, volume: FocalVolume, settings: SpatialSettings,
+                   inputs: EditedInputs) -> GeometryPhase:
+    """The meshes: the edited stage's, the user's (replace), or fitted (plus the user's: add)."""
+    t = time.perf_counter()
+    up = (0.0, 1.0, 0.0) if capture.up_axis == "Y" else (0.0, 0.0, 1.0)
+    if inputs.edited is not None:
+        geometry = SceneGeometry(tuple(inputs.edited_meshes), stats={"source": str(inputs.edited)})
+    elif inputs.user_meshes and settings.user_geometry_mode == "replace":
+        geometry = SceneGeometry(tuple(inputs.user_meshes), stats={"source": str(settings.user_geometry)})
+    else:
+        geometry = fit_geometry(cloud, tolerance=settings.tolerance, up=up, volume=volume, seed=settings.seed,
+                                threads=settings.threads, source_name=str(capture.path))
+        if inputs.user_meshes:
+            names = {m.name for m in inputs.user_meshes}
+            kept = [m for m in geometry.meshes if m.name not in names]
+            geometry = replace(geometry, meshes=tuple(kept) + tuple(inputs.user_meshes))
+    return GeometryPhase(geometry, time.perf_counter() - t)
+
+
+def _atlases(meshes: Sequence[SurfaceMesh], texel: float, flag: str | None = None) -> list[MeshAtlas]:
+    check_atlas_budget(meshes, texel, flag=flag)
+    return [build_atlas(m, texel) for m in meshes]
+
+
+def _seat_and_size(capture: Capture, samples: RadianceSamples, geometry: SceneGeometry, lights: Sequence[LightRect],
+                   settings: SpatialSettings, edited: bool, decisions: dict[str, Any]):
+    """Clear the probes' lines of sight, seat the lights on their surfaces, choose the texel."""
+    if not edited:
+        kept, dropped = clear_lines_of_sight(geometry.meshes, lights, _probe_positions(capture))
+        if dropped:
+            geometry = replace(geometry, meshes=tuple(kept))
+            decisions["meshes_dropped"] = dropped
+        lights, moves = seat_lights(lights, _atlases(geometry.meshes, COARSE_TEXEL_M), tolerance=settings.tolerance)
+        if moves:
+            decisions["lights_seated"] = moves
+    if settings.texel_size is not None:
+        texel = float(settings.texel_size)
+        decisions["texel_size"] = {"value": texel, "from": "given"}
+    else:
+        h0 = Caster(_atlases(geometry.meshes, COARSE_TEXEL_M), lights).cast(samples.origins, samples.dirs)
+        on = h0.kind == HIT_MESH
+        texel = texel_size_from_footprint(samples.solid_angle[on], h0.distance[on], factor=settings.texel_factor)
+        decisions["texel_size"] = {"value": texel, "from": f"median sample footprint x {settings.texel_factor:g}"}
+    return geometry, list(lights), texel
+
+
+def reprojection_phase(capture: Capture, samples: RadianceSamples, geometry: SceneGeometry,
+                       lights: Sequence[LightRect], settings: SpatialSettings, *,
+                       edited: bool = False) -> ReprojectionPhase:
+    """Lights seated, texel size, atlases; every sample reprojected; openings and emitters
+    found (not for an edited stage), and the reprojection redone on the final model.
+
+    Raises
+    ------
+    SettingsError, GeometryError
+        A mesh too large for an atlas at the texel size (refused before xatlas).
+    """
+    decisions: dict[str, Any] = {}
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    geometry, lights, texel = _seat_and_size(capture, samples, geometry, lights, settings, edited, decisions)
+    flag = "--texel-size" if settings.texel_size is not None else None
+    atlases = _atlases(geometry.meshes, texel, flag)
+    timings["atlas"] = time.perf_counter() - t
+
+    def cast(atl: Sequence[MeshAtlas], lts: Sequence[LightRect]) -> Reprojection:
+        return reproject(atl, lts, samples.origins, samples.dirs, samples.radiance, samples.frame,
+                         reject_k=settings.reject_k, solid_angle=samples.solid_angle)
+
+    rep, timings["reproject"] = _timed(cast, atlases, lights)
+    t = time.perf_counter()
+    openings = {} if edited else find_openings(geometry, atlases, rep.textures)
+    emitters: list[LightRect] = []
+    if not lights and not edited:
+        emitters, _ = lights_from_textures(atlases, rep.textures)
+        if emitters:
+            decisions["lights_from_textures"] = (f"the focal stage found no light; {len(emitters)} emitter(s) "
+                                                 "found on the reprojected textures")
+    if openings or emitters:
+        geometry = with_openings(geometry, openings)
+        lights = list(lights) + emitters
+        atlases = _atlases(geometry.meshes, texel, flag)
+        rep = cast(atlases, lights)
+    timings["openings"] = time.perf_counter() - t
+    return ReprojectionPhase(geometry, tuple(lights), tuple(atlases), rep, texel, tuple(emitters), decisions,
+                             timings)
+
+
+def far_field_phase(samples: RadianceSamples, rep: Reprojection, geometry: SceneGeometry,
+                    settings: SpatialSettings) -> FarFieldPhase:
+    """The dome for the samples that left the model, masked to the openings' half-spaces."""
+    t = time.perf_counter()
+    esc = rep.hits.kind == HIT_NONE
+    openings = tuple(o for o in geometry.openings if "normal_out" in o)
+    ff = far_field_dome(samples.dirs[esc], samples.radiance[esc], width=settings.far_field_width,
+                        openings=list(openings), frames=samples.frame[esc], reject_k=settings.reject_k)
+    return FarFieldPhase(ff, openings, time.perf_counter() - t)
+
+
+# ---------------------------------------------------------------------------------------------
+# the layers (everything written, once, into the staging folder)
+
+
+def _publish_volume(staging: Path, capture: Capture, vol: VolumePhase, inputs: EditedInputs, command: str,
+                    samples_seconds: float) -> dict[str, Any]:
+    """volume.vdb, volume.usda, lights.usda and lights/ (the focal stage's outputs, or the edited
+    stage's volume copied); returns the decisions to record."""
+    if vol.focal is None:
+        shutil.copyfile(inputs.refs["volume_vdb"], staging / VOLUME_VDB)
+        shutil.copyfile(inputs.refs["volume_layer"], staging / VOLUME_LAYER)
+        if "points_layer" in inputs.refs:
+            shutil.copyfile(inputs.refs["points_layer"], staging / POINTS_LAYER)
+        return {}
+    _, seconds = _timed(write_focal_outputs, staging, vol.focal, capture, vol.focal_settings, command=command)
+    summary = focal_summary(staging, vol.focal, samples_seconds + vol.seconds + seconds)
+    return {"focal": {"summary": summary, "voxel_size": vol.focal.plan.grid.voxel_size,
+                      "volume_built": vol.focal.volume_built,
+                      "lights": [x.describe() for x in vol.focal.extraction.lights]}}
+
+
+def _write_point_cloud(staging: Path, capture: Capture, pc: PointCloudPhase, settings: SpatialSettings,
+                       command: str) -> None:
+    from ..usd.geometry_layer import write_point_cloud_layer
+    from ..usd.stage import Provenance, file_digest
+
+    saved = pc.saved
+    write_point_cloud_layer(staging / POINTS_LAYER, saved.points, saved.colors, saved.source, saved.error,
+                            Provenance(command=command, parameters=settings.as_dict(),
+                                       inputs={"manifest": f"{capture.path.name} {file_digest(capture.path)}"},
+                                       decisions={"points": len(saved), "used_for_fitting": len(pc.cloud)}),
+                            up_axis=capture.up_axis, meters_per_unit=capture.meters_per_unit)
+
+
+def _write_meshes(staging: Path, capture: Capture, rp: ReprojectionPhase, settings: SpatialSettings,
+                  prov) -> dict[str, Any]:
+    """Each mesh's radiance and confidence textures and geometry.usdc; returns the texture report."""
+    from ..usd.geometry_layer import TexturedMeshSpec, write_geometry_layer
+
+    tex_dir = staging / TEXTURES
+    specs, tex_report = [], {}
+    for a, tx in zip(rp.atlases, rp.reprojection.textures):
+        write_surface_texture(tex_dir / f"{a.name}.exr", tx.radiance)
+        write_surface_texture(tex_dir / f"{a.name}.confidence.exr", tx.confidence(),
+                              channel_names=tx.CONFIDENCE_CHANNELS)
+        mesh_stats = next(m for m in rp.geometry.meshes if m.name == a.name).stats
+        specs.append(TexturedMeshSpec(a.name, a.points, a.faces, a.st, f"./{TEXTURES}/{a.name}.exr",
+                                      f"./{TEXTURES}/{a.name}.confidence.exr", a.texel_size,
+                                      int(tx.stats.get("samples", 0)), a.kind,
+                                      _json_safe({**dict(tx.stats), **{k: v for k, v in mesh_stats.items()}})))
+        tex_report[a.name] = _json_safe(tx.stats)
+    write_geometry_layer(staging / GEOMETRY_LAYER, specs, prov, up_axis=capture.up_axis,
+                         meters_per_unit=capture.meters_per_unit, color_space=settings.working_space)
+    return tex_report
+
+
+def _write_far_field_and_capture(staging: Path, capture: Capture, ffp: FarFieldPhase, settings: SpatialSettings,
+                                 prov) -> None:
+    from ..usd.spatial_layer import write_capture_layer, write_farfield_layer
+
+    ff = ffp.far_field
+    write_surface_texture(staging / TEXTURES / "farfield.exr", ff.image)
+    write_surface_texture(staging / TEXTURES / "farfield.confidence.exr", ff.confidence(),
+                          channel_names=ff.CONFIDENCE_CHANNELS)
+    write_farfield_layer(staging / FARFIELD_LAYER, f"./{TEXTURES}/farfield.exr", list(ffp.openings), prov,
+                         confidence=f"./{TEXTURES}/farfield.confidence.exr", up_axis=capture.up_axis,
+                         meters_per_unit=capture.meters_per_unit, color_space=settings.working_space,
+                         stats=_json_safe(ff.stats))
+    write_capture_layer(staging / CAPTURE_LAYER, _probe_positions(capture), capture.probe.frames,
+                        _camera_specs(capture), prov, up_axis=capture.up_axis,
+                        meters_per_unit=capture.meters_per_unit)
+
+
+def _inputs_record(capture: Capture, settings: SpatialSettings, edited: Path | None) -> dict[str, str]:
+    from ..usd.stage import file_digest
+
+    inputs = {"manifest": f"{capture.path.name} {file_digest(capture.path)}"}
+    if edited is not None:
+        inputs["from_stage"] = f"{edited.name} {file_digest(edited)}"
+    if settings.user_geometry:
+        inputs["user_geometry"] = f"{Path(settings.user_geometry).name} {file_digest(settings.user_geometry)}"
+    return inputs
+
+
+def layers_phase(staging: Path, out: Path, capture: Capture, settings: SpatialSettings, command: str,
+                 inputs: EditedInputs, vol: VolumePhase, pc: PointCloudPhase | None, rp: ReprojectionPhase,
+                 ffp: FarFieldPhase, decisions: dict[str, Any], report: dict[str, Any],
+                 timings: dict[str, float]) -> dict[str, Any]:
+    """Write every layer, texture and report.json into ``staging`` (the root last, validated as
+    ``out``'s); ``decisions``, ``report`` and ``timings`` are completed in place. Returns the
+    per-mesh texture report."""
+    from ..usd.read import layer_has_prim, require_valid_layer
+    from ..usd.spatial_layer import write_root_layer
+    from ..usd.stage import Provenance
+
+    t = time.perf_counter()
+    decisions.update(_publish_volume(staging, capture, vol, inputs, command, timings.get("samples", 0.0)))
+    if pc is not None and pc.cloud is not None:
+        _write_point_cloud(staging, capture, pc, settings, command)
+    (staging / TEXTURES).mkdir(exist_ok=True)
+    rec = _inputs_record(capture, settings, inputs.edited)
+    prov = Provenance(command=command, parameters=settings.as_dict(), inputs=rec, decisions=_json_safe(decisions))
+    report["textures"] = tex_report = _write_meshes(staging, capture, rp, settings, prov)
+    _write_far_field_and_capture(staging, capture, ffp, settings, prov)
+    # the lights layer: the focal stage's, unless lights changed (edited stage, emitters)
+    if inputs.edited is not None or rp.emitters or decisions.get("lights_seated"):
+        _write_lights(staging, rp.lights, rp.reprojection, prov, capture, settings)
+    sublayers = [f"./{GEOMETRY_LAYER}", f"./{LIGHTS_LAYER}", f"./{FARFIELD_LAYER}", f"./{CAPTURE_LAYER}",
+                 f"./{VOLUME_LAYER}"]
+    payloads = {"PointCloud": f"./{POINTS_LAYER}"} if (staging / POINTS_LAYER).exists() else {}
+    guide = [VOLUME_PRIM] if layer_has_prim(staging / VOLUME_LAYER, VOLUME_PRIM) else []
+    report["decisions"] = _json_safe(decisions)
+    root_prov = Provenance(command=command, parameters=settings.as_dict(), inputs=rec,
+                           decisions=_json_safe({**decisions, "geometry": rp.geometry.stats,
+                                                 "openings": len(rp.geometry.openings), "lights": len(rp.lights),
+                                                 "far_field": ffp.far_field.stats}))
+    write_root_layer(staging / ROOT_LAYER, sublayers, root_prov, payloads=payloads, guide_prims=guide,
+                     up_axis=capture.up_axis, meters_per_unit=capture.meters_per_unit)
+    require_valid_layer(staging / ROOT_LAYER, str(out / ROOT_LAYER))
+    timings["write"] = time.perf_counter() - t
+    report["timings"] = timings
+    (staging / REPORT).write_text(json.dumps(_json_safe(report), indent=1, sort_keys=True) + "\n")
+    shutil.rmtree(staging / ".sfm", ignore_errors=True)
+    return tex_report
+
+
+def _write_lights(staging: Path, lights: Sequence[LightRect], rep: Reprojection, prov, capture: Capture,
+                  settings: SpatialSettings) -> None:
+    """A lights layer for lights that changed: radiance textures for rect lights."""
+    from ..capture.frames import read_image, write_exr
+    from ..usd.lights_layer import LightPrimSpec, encode_light_texture, write_lights_layer
+
+    d = staging / LIGHTS_DIR
+    d.mkdir(exist_ok=True)
+    specs = []
+    for i, (light, st) in enumerate(zip(lights, rep.light_stats), start=1):
+        rad = light.radiance
+        if rad is None:  # a light added with default radiometry: the samples that hit it tell
+            rad = np.asarray(st["measured_radiance"], dtype=np.float32)
+            if st["samples"] == 0:
+                log.warning("light %s: no radiance sample hits it and it has no radiance; written dark", light.name)
+        rad = np.maximum(np.asarray(rad, dtype=np.float32), 0.0)
+        custom = {"source": light.source, "measured_radiance": st["measured_radiance"], "samples": st["samples"],
+                  "seated_shift_m": light.stats.get("seated_shift_m", 0.0)}
+        x = light.stats.get("extracted")
+        extra = {}
+        if x is not None:
+            extra = {"seed": x.seed, "threshold": x.threshold, "eigenvalues": x.eigenvalues,
+                     "energy_share": x.energy_share, "fit_residual": x.fit_residual}
+        if light.shape != "rect":
+            specs.append(LightPrimSpec(shape=light.shape, world_from_light=light.world_from_light,
+                                       radius=light.radius, radiance=rad, sample_count=int(st["samples"]),
+                                       custom=custom, **extra))
+            continue
+        name = f"Light_{i}.exr"
+        if light.stats.get("texture_file") and (d / light.stats["texture_file"]).is_file():
+            name = light.stats["texture_file"]   # the focal stage's, already encoded
+            scale = light.stats.get("texture_scale")
+        else:
+            if light.stats.get("texture_source"):   # the edited stage's texture, times its prim's scale
+                pixels = read_image(light.stats["texture_source"]) * np.asarray(
+                    light.stats.get("texture_source_scale", (1.0, 1.0, 1.0)), dtype=np.float32)
+            else:
+                pixels = np.broadcast_to(rad, (4, 4, 3)).astype(np.float32)
+            pixels, scale = encode_light_texture(np.maximum(pixels, 0.0), settings.light_encoding)
+            write_exr(d / name, pixels, attributes={"DateTime": ""})
+        specs.append(LightPrimSpec(shape="rect", world_from_light=light.world_from_light, width=light.width,
+                                   height=light.height, texture=f"./{LIGHTS_DIR}/{name}", radiance=rad,
+                                   sample_count=int(st["samples"]), custom=custom, texture_scale=scale, **extra))
+    write_lights_layer(staging / LIGHTS_LAYER, specs, prov, up_axis=capture.up_axis,
+                       meters_per_unit=capture.meters_per_unit, color_space=settings.working_space)
 
 
 # ---------------------------------------------------------------------------------------------
 # the run
+
+
+def _staged(out: Path, capture: Capture, settings: SpatialSettings, edited: Path | None, claims: Sequence[str]):
+    from ..io.staging import staged_output
+
+    inputs = [capture.path.parent, *capture.probe.images]
+    inputs += [edited] if edited is not None else []
+    inputs += [Path(settings.user_geometry).resolve()] if settings.user_geometry else []
+    return staged_output(out, stage="spatial", root=ROOT_LAYER, claims=tuple(claims), inputs=inputs)
+
+
+def _analysis_decision(capture: Capture, settings: SpatialSettings, decisions: dict[str, Any],
+                       geometry_given: bool):
+    """Run the analysis when asked; the loaded centre panorama's analysis when one dome does."""
+    from ..analyze import analyze_capture_frames
+
+    if settings.analysis_tolerance is None:
+        return None
+    # model only what the scene requires: the same decision as `usdibl analyze`, recorded
+    analysis = analyze_capture_frames(capture, settings.analysis_tolerance)
+    decisions["analysis"] = analysis.analysis.as_dict()
+    if analysis.analysis.spatial_model_needed:
+        return None
+    if geometry_given:
+        log.warning("analysis at tolerance %g: one dome would do (spatial error %.4f), but geometry was given; "
+                    "building the spatial model", settings.analysis_tolerance, analysis.analysis.errors["spatial"])
+        return None
+    log.info("analysis at tolerance %g: one dome does (spatial error %.4f); writing one dome",
+             settings.analysis_tolerance, analysis.analysis.errors["spatial"])
+    return analysis
 
 
 def run_spatial(capture: Capture, out_dir: str | os.PathLike, settings: SpatialSettings = SpatialSettings(), *,
@@ -318,330 +858,111 @@ def run_spatial(capture: Capture, out_dir: str | os.PathLike, settings: SpatialS
 
     Raises
     ------
-    CaptureError, FrameError, GeometryError, StageError, VolumeError
+    CaptureError, FrameError, GeometryError, StageError, VolumeError, SettingsError, OutputError
         Bad input (the message names the file and the problem); OUT is left as it was.
     """
     if scheduler is not None and isinstance(scheduler, str):
-        from ..distributed import scheduler_client
+        from ..executor import scheduler_client
 
         with scheduler_client(scheduler) as client:  # fails fast, before any work
             return run_spatial(capture, out_dir, settings, from_stage=from_stage, command=command, scheduler=client,
                                frames_per_task=frames_per_task)
-    from pxr import Usd
-
-    from ..usd.geometry_layer import (TexturedMeshSpec, read_lights, read_meshes, write_geometry_layer,
-                                      write_point_cloud_layer)
-    from ..usd.lights_layer import LightPrimSpec, write_lights_layer
-    from ..usd.spatial_layer import write_capture_layer, write_farfield_layer, write_root_layer
-    from ..usd.stage import Provenance, file_digest
-    from ..usd.validate import require_valid
-    from .focal_stage import (LIGHTS_DIR, LIGHTS_LAYER, VOLUME_LAYER, VOLUME_PRIM, VOLUME_VDB, FocalSettings,
-                              check_stage_inputs, run_focal)
-    from .focal_volume import read_focal_volume_vdb
-    from .radiance_samples import radiance_samples
+    from ..io.staging import check_output
 
     t_start = time.perf_counter()
     out = check_stage_inputs(capture, out_dir)
     edited = Path(from_stage).resolve() if from_stage is not None else None
-    if edited is not None and not edited.is_file():
-        raise StageError(f"{edited}: no such USD layer (--from-stage)")
-    if edited is not None and edited.parent == out:
-        log.info("--from-stage lies in the output folder; it is read before anything is replaced")
-    timings: dict[str, float] = {}
+    check_output(out, stage="spatial", claims=(ROOT_LAYER, *OUTPUT_NAMES),
+                 inputs=[capture.path.parent, *capture.probe.images, *([edited] if edited else [])])
     decisions: dict[str, Any] = {}
     report: dict[str, Any] = {"settings": settings.as_dict(), "capture": str(capture.path)}
-    if settings.analysis_tolerance is not None:
-        # model only what the scene requires: the same decision as `usdibl analyze`, recorded
-        from ..analyze import analyze_capture
-
-        analysis = analyze_capture(capture, settings.analysis_tolerance)
-        decisions["analysis"] = analysis.as_dict()
-        if not analysis.spatial_model_needed:
-            if edited is None and not settings.user_geometry:
-                log.info("analysis at tolerance %g: one dome does (spatial error %.4f); writing one dome",
-                         settings.analysis_tolerance, analysis.errors["spatial"])
-                return _write_single_dome(capture, out, settings, decisions, report, command, t_start)
-            log.warning("analysis at tolerance %g: one dome would do (spatial error %.4f), but geometry was given; "
-                        "building the spatial model", settings.analysis_tolerance, analysis.errors["spatial"])
-
+    dome = _analysis_decision(capture, settings, decisions, edited is not None or bool(settings.user_geometry))
+    if dome is not None:
+        return _write_single_dome(capture, out, settings, dome, decisions, report, command, t_start)
     # everything that can fail on bad user geometry fails before the expensive stages
-    user_meshes: list[SurfaceMesh] = []
-    if settings.user_geometry and edited is None:
-        ug = Path(settings.user_geometry).resolve()
-        user_meshes = user_geometry(read_meshes(ug), ug)
-    edited_meshes: list[SurfaceMesh] = []
-    edited_lights: list[LightRect] = []
-    refs: dict[str, Path] = {}
-    if edited is not None:
-        recs = read_meshes(edited)
-        edited_meshes = user_geometry(recs, edited)
-        edited_meshes = [replace(m, kind=("room" if r["kind"] == "room" else m.kind))
-                         for m, r in zip(edited_meshes, recs)]
-        edited_lights = _lights_from_records(read_lights(edited))
-        refs = _referenced_files(edited)
+    inputs = read_inputs(settings, from_stage)
+    with _staged(out, capture, settings, edited, OUTPUT_NAMES) as st:
+        return _run_phases(st.path, out, capture, settings, inputs, decisions, report, command, t_start,
+                           scheduler=scheduler, frames_per_task=frames_per_task, install=st.install)
 
-    _clean_stale(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    try:
-        # 1. focal volume and extracted lights
-        t = time.perf_counter()
-        if edited is None:
-            fres = run_focal(capture, staging, FocalSettings(voxel_size=settings.voxel_size,
-                                                             max_distance=settings.max_distance,
-                                                             stride=settings.stride, threads=settings.threads,
-                                                             pixel_policy=settings.pixel_policy,
-                                                             working_space=settings.working_space,
-                                                             light_encoding=settings.light_encoding),
-                             command=command, scheduler=scheduler, frames_per_task=frames_per_task)
-            lights = _lights_from_extraction(fres.extraction, fres.light_texture_scales)
-            decisions["focal"] = {"summary": fres.summary, "voxel_size": fres.grid.voxel_size,
-                                  "volume_built": fres.volume_built,
-                                  "lights": [x.describe() for x in fres.extraction.lights]}
-            vdb = staging / VOLUME_VDB
-        else:
-            if "volume_vdb" not in refs or "volume_layer" not in refs:
-                raise StageError(f"{edited}: the edited stage references no focal volume (volume.usda / .vdb); "
-                                 "rerun without --from-stage")
-            shutil.copyfile(refs["volume_vdb"], staging / VOLUME_VDB)
-            shutil.copyfile(refs["volume_layer"], staging / VOLUME_LAYER)
-            lights = edited_lights
-            vdb = staging / VOLUME_VDB
-            decisions["from_stage"] = {"stage": str(edited), "meshes": len(edited_meshes), "lights": len(lights)}
-        volume = read_focal_volume_vdb(vdb)
-        timings["focal"] = time.perf_counter() - t
 
-        t = time.perf_counter()
-        samples = radiance_samples(capture, stride=settings.stride, pixel_policy=settings.pixel_policy,
-                                   working_space=settings.working_space)
-        timings["samples"] = time.perf_counter() - t
-
-        # 2. point cloud
-        t = time.perf_counter()
-        if edited is None:
-            clouds = []
-            evidence = []  # every point found, for the point-cloud layer
-            if capture.cameras and settings.use_frames:
-                sfm = sfm_point_cloud(capture, staging / ".sfm", working_space=settings.working_space,
-                                      seed=settings.seed, threads=settings.threads or 2)
-                pc = sfm.stats["sfm"]["pose_check"]
-                if not pc["ok"]:
-                    decisions["sfm_points_excluded"] = ("the camera poses disagree with the images (median "
-                                                        f"epipolar error {pc['median_epipolar_px']:.2f} px): "
-                                                        "SfM points are not used for fitting")
-                    report["sfm_excluded_points"] = len(sfm)
-                    evidence.append(sfm)
-                    sfm = PointCloud.empty(sfm.stats)
-                clouds.append(sfm)
-            focal = focal_point_cloud(volume, samples.origins, samples.dirs, max_rays=settings.focal_rays,
-                                      seed=settings.seed, threads=settings.threads)
-            clouds.append(focal)
-            cloud = merge_point_clouds(clouds)
-            report["point_cloud"] = {**_json_safe(cloud.stats), "points": len(cloud),
-                                     "sfm_points": int(np.sum(cloud.source == 0)),
-                                     "focal_points": int(np.sum(cloud.source == 1))}
-            saved = merge_point_clouds(evidence + clouds) if evidence else cloud
-            write_point_cloud_layer(staging / POINTS_LAYER, saved.points, saved.colors, saved.source, saved.error,
-                                    Provenance(command=command, parameters=settings.as_dict(),
-                                               inputs={"manifest": f"{capture.path.name} {file_digest(capture.path)}"},
-                                               decisions={"points": len(saved),
-                                                          "used_for_fitting": len(cloud)}),
-                                    up_axis=capture.up_axis, meters_per_unit=capture.meters_per_unit)
-        else:
-            cloud = None
-            if "points_layer" in refs:
-                shutil.copyfile(refs["points_layer"], staging / POINTS_LAYER)
-        timings["point_cloud"] = time.perf_counter() - t
-
-        # 3. geometry
-        t = time.perf_counter()
-        up = (0.0, 1.0, 0.0) if capture.up_axis == "Y" else (0.0, 0.0, 1.0)
-        if edited is not None:
-            geometry = SceneGeometry(tuple(edited_meshes), stats={"source": str(edited)})
-        elif user_meshes and settings.user_geometry_mode == "replace":
-            geometry = SceneGeometry(tuple(user_meshes), stats={"source": str(settings.user_geometry)})
-        else:
-            geometry = fit_geometry(cloud, tolerance=settings.tolerance, up=up, volume=volume, seed=settings.seed,
-                                    threads=settings.threads, source_name=str(capture.path))
-            if user_meshes:
-                names = {m.name for m in user_meshes}
-                kept = [m for m in geometry.meshes if m.name not in names]
-                geometry = replace(geometry, meshes=tuple(kept) + tuple(user_meshes))
-        report["geometry"] = _json_safe(geometry.stats)
-        timings["geometry"] = time.perf_counter() - t
-
-        # 4. texel size and atlases (lights seated on their surfaces first)
-        t = time.perf_counter()
-        if edited is None:
-            kept, dropped = clear_lines_of_sight(geometry.meshes, lights, _probe_positions(capture))
-            if dropped:
-                geometry = replace(geometry, meshes=tuple(kept))
-                decisions["meshes_dropped"] = dropped
-            lights, moves = seat_lights(lights, [build_atlas(m, 0.25) for m in geometry.meshes],
-                                        tolerance=settings.tolerance)
-            if moves:
-                decisions["lights_seated"] = moves
-        if settings.texel_size is not None:
-            texel = float(settings.texel_size)
-            decisions["texel_size"] = {"value": texel, "from": "given"}
-        else:
-            coarse = [build_atlas(m, 0.25) for m in geometry.meshes]
-            h0 = Caster(coarse, lights).cast(samples.origins, samples.dirs)
-            on = h0.kind == HIT_MESH
-            texel = texel_size_from_footprint(samples.solid_angle[on], h0.distance[on], factor=settings.texel_factor)
-            decisions["texel_size"] = {"value": texel, "from": f"median sample footprint x {settings.texel_factor:g}"}
-        atlases = [build_atlas(m, texel) for m in geometry.meshes]
-        timings["atlas"] = time.perf_counter() - t
-
-        # 5. reprojection, openings, emitters, and the final pass
-        t = time.perf_counter()
-        rep = reproject(atlases, lights, samples.origins, samples.dirs, samples.radiance, samples.frame,
-                        reject_k=settings.reject_k, solid_angle=samples.solid_angle)
-        timings["reproject"] = time.perf_counter() - t
-        t = time.perf_counter()
-        openings = {} if edited is not None else find_openings(geometry, atlases, rep.textures)
-        emitters: list[LightRect] = []
-        if not lights and edited is None:
-            emitters, _ = lights_from_textures(atlases, rep.textures)
-            if emitters:
-                decisions["lights_from_textures"] = (f"the focal stage found no light; {len(emitters)} emitter(s) "
-                                                     "found on the reprojected textures")
-        if openings or emitters:
-            geometry = with_openings(geometry, openings)
-            lights = list(lights) + emitters
-            atlases = [build_atlas(m, texel) for m in geometry.meshes]
-            rep = reproject(atlases, lights, samples.origins, samples.dirs, samples.radiance, samples.frame,
-                            reject_k=settings.reject_k, solid_angle=samples.solid_angle)
-        timings["openings"] = time.perf_counter() - t
-        report["reprojection"] = _json_safe(rep.stats)
-        report["lights"] = _json_safe(rep.light_stats)
-        report["openings"] = _json_safe(list(geometry.openings))
-
-        # 6. far field
-        t = time.perf_counter()
-        esc = rep.hits.kind == HIT_NONE
-        ff_openings = [o for o in geometry.openings if "normal_out" in o]
-        ff = far_field_dome(samples.dirs[esc], samples.radiance[esc], width=settings.far_field_width,
-                            openings=ff_openings, frames=samples.frame[esc], reject_k=settings.reject_k)
-        report["far_field"] = _json_safe(ff.stats)
-        timings["far_field"] = time.perf_counter() - t
-
-        # 7. layers
-        t = time.perf_counter()
-        tex_dir = staging / TEXTURES
-        tex_dir.mkdir(exist_ok=True)
-        inputs = {"manifest": f"{capture.path.name} {file_digest(capture.path)}"}
-        if edited is not None:
-            inputs["from_stage"] = f"{edited.name} {file_digest(edited)}"
-        if settings.user_geometry:
-            inputs["user_geometry"] = f"{Path(settings.user_geometry).name} {file_digest(settings.user_geometry)}"
-        prov = Provenance(command=command, parameters=settings.as_dict(), inputs=inputs,
-                          decisions=_json_safe(decisions))
-        specs = []
-        tex_report = {}
-        for a, tx in zip(atlases, rep.textures):
-            rad_path = tex_dir / f"{a.name}.exr"
-            conf_path = tex_dir / f"{a.name}.confidence.exr"
-            write_surface_texture(rad_path, tx.radiance)
-            write_surface_texture(conf_path, tx.confidence(), channel_names=tx.CONFIDENCE_CHANNELS)
-            specs.append(TexturedMeshSpec(a.name, a.points, a.faces, a.st, f"./{TEXTURES}/{a.name}.exr",
-                                          f"./{TEXTURES}/{a.name}.confidence.exr", a.texel_size,
-                                          int(tx.stats.get("samples", 0)), a.kind,
-                                          _json_safe({**dict(tx.stats), **{k: v for k, v in next(
-                                              m for m in geometry.meshes if m.name == a.name).stats.items()}})))
-            tex_report[a.name] = _json_safe(tx.stats)
-        report["textures"] = tex_report
-        geo_path = staging / GEOMETRY_LAYER
-        write_geometry_layer(geo_path, specs, prov, up_axis=capture.up_axis, meters_per_unit=capture.meters_per_unit,
-                             color_space=settings.working_space)
-        write_surface_texture(tex_dir / "farfield.exr", ff.image)
-        write_surface_texture(tex_dir / "farfield.confidence.exr", ff.confidence(),
-                              channel_names=ff.CONFIDENCE_CHANNELS)
-        write_farfield_layer(staging / FARFIELD_LAYER, f"./{TEXTURES}/farfield.exr", ff_openings, prov,
-                             confidence=f"./{TEXTURES}/farfield.confidence.exr", up_axis=capture.up_axis,
-                             meters_per_unit=capture.meters_per_unit, color_space=settings.working_space,
-                             stats=_json_safe(ff.stats))
-        write_capture_layer(staging / CAPTURE_LAYER, _probe_positions(capture), capture.probe.frames,
-                            _camera_specs(capture), prov, up_axis=capture.up_axis,
-                            meters_per_unit=capture.meters_per_unit)
-        # the lights layer: the focal stage's, unless lights changed (edited stage, emitters)
-        if edited is not None or emitters or decisions.get("lights_seated"):
-            _write_lights(staging, lights, rep, prov, capture, settings, write_lights_layer, LightPrimSpec, LIGHTS_DIR,
-                          LIGHTS_LAYER)
-        sublayers = [f"./{GEOMETRY_LAYER}", f"./{LIGHTS_LAYER}", f"./{FARFIELD_LAYER}", f"./{CAPTURE_LAYER}",
-                     f"./{VOLUME_LAYER}"]
-        payloads = {"PointCloud": f"./{POINTS_LAYER}"} if (staging / POINTS_LAYER).exists() else {}
-        guide = [VOLUME_PRIM] if _has_prim(staging / VOLUME_LAYER, VOLUME_PRIM) else []
-        report["decisions"] = _json_safe(decisions)
-        report["timings"] = timings
-        root_prov = Provenance(command=command, parameters=settings.as_dict(), inputs=inputs,
-                               decisions=_json_safe({**decisions, "geometry": geometry.stats,
-                                                     "openings": len(geometry.openings), "lights": len(lights),
-                                                     "far_field": ff.stats}))
-        root = staging / ROOT_LAYER
-        write_root_layer(root, sublayers, root_prov, payloads=payloads, guide_prims=guide,
-                         up_axis=capture.up_axis, meters_per_unit=capture.meters_per_unit)
-        require_valid(Usd.Stage.Open(str(root)), str(out / ROOT_LAYER))
-        timings["write"] = time.perf_counter() - t
-        report["timings"] = timings
-        (staging / REPORT).write_text(json.dumps(_json_safe(report), indent=1, sort_keys=True) + "\n")
-        shutil.rmtree(staging / ".sfm", ignore_errors=True)
-        _install(staging, out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
+def _run_phases(staging: Path, out: Path, capture: Capture, settings: SpatialSettings, inputs: EditedInputs,
+                decisions: dict[str, Any], report: dict[str, Any], command: str, t_start: float, *,
+                scheduler: Any, frames_per_task: int | None, install: Callable[[], Any]) -> SpatialResult:
+    """The phases in order, then the layers into ``staging``, installed into ``out``."""
+    timings: dict[str, float] = {}
+    sp = samples_phase(capture, settings)
+    samples, timings["samples"] = sp.samples, sp.seconds
+    vol = volume_phase(capture, samples, settings, inputs, scheduler=scheduler, frames_per_task=frames_per_task)
+    timings["focal"] = vol.seconds
+    lp = lights_phase(vol, inputs)
+    decisions.update(lp.decisions)
+    pc = None
+    if inputs.edited is None:
+        pc = point_cloud_phase(capture, samples, vol.volume, settings, staging / ".sfm")
+        decisions.update(pc.decisions)
+        report.update(pc.report)
+    timings["point_cloud"] = pc.seconds if pc is not None else 0.0
+    gp = geometry_phase(capture, pc.cloud if pc is not None else None, vol.volume, settings, inputs)
+    report["geometry"] = _json_safe(gp.geometry.stats)
+    timings["geometry"] = gp.seconds
+    rp = reprojection_phase(capture, samples, gp.geometry, lp.lights, settings, edited=inputs.edited is not None)
+    decisions.update(rp.decisions)
+    timings.update(rp.timings)
+    report["reprojection"] = _json_safe(rp.reprojection.stats)
+    report["lights"] = _json_safe(rp.reprojection.light_stats)
+    report["openings"] = _json_safe(list(rp.geometry.openings))
+    ffp = far_field_phase(samples, rp.reprojection, rp.geometry, settings)
+    report["far_field"] = _json_safe(ffp.far_field.stats)
+    timings["far_field"] = ffp.seconds
+    tex_report = layers_phase(staging, out, capture, settings, command, inputs, vol, pc, rp, ffp, decisions,
+                              report, timings)
+    install()
     wall = time.perf_counter() - t_start
-    summary = (f"wrote {out / ROOT_LAYER} ({len(geometry.meshes)} meshes, {len(lights)} light(s), "
-               f"{len(geometry.openings)} opening(s), texel {texel * 100:.1f} cm, {len(samples)} samples "
+    rep, geometry = rp.reprojection, rp.geometry
+    summary = (f"wrote {out / ROOT_LAYER} ({len(geometry.meshes)} meshes, {len(rp.lights)} light(s), "
+               f"{len(geometry.openings)} opening(s), texel {rp.texel * 100:.1f} cm, {len(samples)} samples "
                f"({rep.stats['on_meshes']} on meshes, {rep.stats['on_lights']} on lights, {rep.stats['escaped']} "
                f"to the far field); {wall:.1f} s)")
     log.info("spatial: %s", summary)
-    return SpatialResult(out, out / ROOT_LAYER, geometry, tuple(lights), tex_report, _json_safe(ff.stats),
+    return SpatialResult(out, out / ROOT_LAYER, geometry, tuple(rp.lights), tex_report, _json_safe(ffp.far_field.stats),
                          _json_safe(report), timings, wall, summary)
 
 
-def _write_single_dome(capture: Capture, out: Path, settings: SpatialSettings, decisions: dict, report: dict,
-                       command: str, t_start: float) -> SpatialResult:
+def _write_single_dome(capture: Capture, out: Path, settings: SpatialSettings, analysis, decisions: dict,
+                       report: dict, command: str, t_start: float) -> SpatialResult:
     """What a scene that needs no spatial model gets: one DomeLight_1 (``spatial.usda``).
 
     The panorama of the probe nearest the positions' centroid (the one ``usdibl analyze``
-    measured every other position against), world-aligned at the capture's resolution, as a
-    float32 lat-long texture; no volume, geometry or lights. The decision and its measured
-    error are in the provenance and ``report.json``.
+    measured every other position against, as the analysis read it), world-aligned at the
+    capture's resolution, as a float32 lat-long texture; no volume, geometry or lights. The
+    decision and its measured error are in the provenance and ``report.json``.
     """
-    from ..analyze import world_panorama
+    from ..analyze import world_panorama_from_image
     from ..capture.frames import write_latlong_texture
+    from ..usd.read import require_valid_layer
     from ..usd.spatial_layer import write_single_probe_layer
-    from ..usd.stage import Provenance, file_digest
-    from ..usd.validate import require_valid
+    from ..usd.stage import Provenance
     from .focal_stage import panorama_width
-    from pxr import Usd
 
     centre = int(decisions["analysis"]["details"]["centre_position"])   # analysed over every frame
     width = max(8, 2 * int(round(panorama_width(capture) / 2)))
-    pano = world_panorama(capture, centre, width)
+    pano = world_panorama_from_image(capture, analysis.centre_image, capture.probe.world_from_probe()[centre], width)
     decisions["model"] = (f"one dome: the panorama of frame {capture.probe.frames[centre]} (nearest the probe "
                           f"positions' centroid), world-aligned, {width} x {width // 2}")
-    _clean_stale(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    try:
+    with _staged(out, capture, settings, None, (TEXTURES, REPORT)) as st:
+        staging = st.path
         (staging / TEXTURES).mkdir()
         write_latlong_texture(staging / TEXTURES / "dome.exr", pano, attributes={"DateTime": ""})
-        inputs = {"manifest": f"{capture.path.name} {file_digest(capture.path)}"}
-        prov = Provenance(command=command, parameters=settings.as_dict(), inputs=inputs,
-                          decisions=_json_safe(decisions))
+        prov = Provenance(command=command, parameters=settings.as_dict(),
+                          inputs=_inputs_record(capture, settings, None), decisions=_json_safe(decisions))
         root = staging / ROOT_LAYER
         write_single_probe_layer(root, f"./{TEXTURES}/dome.exr", np.eye(4), prov, up_axis=capture.up_axis,
                                  meters_per_unit=capture.meters_per_unit)
-        require_valid(Usd.Stage.Open(str(root)), str(out / ROOT_LAYER))
+        require_valid_layer(root, str(out / ROOT_LAYER))
         report["decisions"] = _json_safe(decisions)
         report["timings"] = {"total": time.perf_counter() - t_start}
         (staging / REPORT).write_text(json.dumps(_json_safe(report), indent=1, sort_keys=True) + "\n")
-        _install(staging, out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     wall = time.perf_counter() - t_start
     summary = (f"wrote {out / ROOT_LAYER} (one dome: the scene needs no spatial model at tolerance "
                f"{settings.analysis_tolerance:g}, measured spatial error "
@@ -649,59 +970,3 @@ def _write_single_dome(capture: Capture, out: Path, settings: SpatialSettings, d
     log.info("spatial: %s", summary)
     return SpatialResult(out, out / ROOT_LAYER, SceneGeometry((), stats={"model": "one dome"}), (), {}, {},
                          _json_safe(report), report["timings"], wall, summary)
-
-
-def _has_prim(layer: Path, path: str) -> bool:
-    from pxr import Sdf
-
-    lay = Sdf.Layer.FindOrOpen(str(layer))
-    return bool(lay and lay.GetPrimAtPath(path))
-
-
-def _write_lights(staging: Path, lights: Sequence[LightRect], rep: Reprojection, prov, capture: Capture,
-                  settings: SpatialSettings, write_lights_layer, LightPrimSpec, lights_dir: str,
-                  lights_layer: str) -> None:
-    """A lights layer for lights that changed: radiance textures for rect lights."""
-    from ..capture.frames import read_image, write_exr
-    from .focal_stage import light_texture_encoding
-
-    d = staging / lights_dir
-    d.mkdir(exist_ok=True)
-    specs = []
-    for i, (light, st) in enumerate(zip(lights, rep.light_stats), start=1):
-        rad = light.radiance
-        if rad is None:  # a light added with default radiometry: the samples that hit it tell
-            rad = np.asarray(st["measured_radiance"], dtype=np.float32)
-            if st["samples"] == 0:
-                log.warning("light %s: no radiance sample hits it and it has no radiance; written dark", light.name)
-        rad = np.maximum(np.asarray(rad, dtype=np.float32), 0.0)
-        custom = {"source": light.source, "measured_radiance": st["measured_radiance"], "samples": st["samples"],
-                  "seated_shift_m": light.stats.get("seated_shift_m", 0.0)}
-        x = light.stats.get("extracted")
-        extra = {}
-        if x is not None:
-            extra = {"seed": x.seed, "threshold": x.threshold, "eigenvalues": x.eigenvalues,
-                     "energy_share": x.energy_share, "fit_residual": x.fit_residual}
-        if light.shape == "rect":
-            name = f"Light_{i}.exr"
-            if light.stats.get("texture_file") and (d / light.stats["texture_file"]).is_file():
-                name = light.stats["texture_file"]   # the focal stage's, already encoded
-                scale = light.stats.get("texture_scale")
-            else:
-                if light.stats.get("texture_source"):   # the edited stage's texture, times its prim's scale
-                    pixels = read_image(light.stats["texture_source"]) * np.asarray(
-                        light.stats.get("texture_source_scale", (1.0, 1.0, 1.0)), dtype=np.float32)
-                else:
-                    pixels = np.broadcast_to(rad, (4, 4, 3)).astype(np.float32)
-                pixels, scale = light_texture_encoding(np.maximum(pixels, 0.0), settings.light_encoding)
-                write_exr(d / name, pixels, attributes={"DateTime": ""})
-            specs.append(LightPrimSpec(shape="rect", world_from_light=light.world_from_light, width=light.width,
-                                       height=light.height, texture=f"./{lights_dir}/{name}", radiance=rad,
-                                       sample_count=int(st["samples"]), custom=custom, texture_scale=scale,
-                                       **extra))
-        else:
-            specs.append(LightPrimSpec(shape=light.shape, world_from_light=light.world_from_light,
-                                       radius=light.radius, radiance=rad, sample_count=int(st["samples"]),
-                                       custom=custom, **extra))
-    write_lights_layer(staging / lights_layer, specs, prov, up_axis=capture.up_axis,
-                       meters_per_unit=capture.meters_per_unit, color_space=settings.working_space)

@@ -25,9 +25,13 @@ from typing import Any, Mapping, Sequence
 from pxr import Gf, Sdf, Usd, UsdVol, Vt
 
 from ..errors import StageError
-from .stage import relative_asset_path, validate_prim_path
+from .stage import Provenance, new_stage, relative_asset_path, save_stage, validate_prim_path
 
-__all__ = ["FOCAL_VOLUME_FIELDS", "define_focal_volume", "focal_volume_parameters"]
+__all__ = ["FOCAL_VOLUME_FIELDS", "FOCAL_VOLUME_PRIM", "define_focal_volume", "focal_volume_parameters",
+           "write_focal_volume_layer"]
+
+#: Where the focal stage's ``volume.usda`` puts its Volume prim.
+FOCAL_VOLUME_PRIM = "/World/FocalVolume"
 
 #: The fields of a usdibl focal-volume .vdb: (field / VDB grid name, fieldDataType, role hint).
 FOCAL_VOLUME_FIELDS: tuple[tuple[str, str, str], ...] = (
@@ -187,3 +191,34 @@ def define_focal_volume(
     if params:
         prim.SetCustomDataByKey("usdibl:parameters", json.dumps(params, sort_keys=True, default=str))
     return volume
+
+
+def write_focal_volume_layer(path: str | os.PathLike, vdb_asset_path: str, parameters: Mapping[str, Any],
+                             provenance: Provenance, *, prim_path: str = FOCAL_VOLUME_PRIM, up_axis: str = "Y",
+                             meters_per_unit: float = 1.0) -> os.PathLike:
+    """Write a layer (defaultPrim ``World``) holding one focal Volume, and validate it.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.usda`` to write (atomically, by :func:`usdibl.usd.stage.save_stage`).
+    vdb_asset_path : str
+        The .vdb as an anchored relative path ("./volume.vdb") or a file path.
+    parameters : mapping
+        As :func:`define_focal_volume` (see :func:`focal_volume_parameters`).
+    provenance : Provenance
+    prim_path : str
+        The Volume prim (default :data:`FOCAL_VOLUME_PRIM`).
+
+    Raises
+    ------
+    StageError
+        Bad parameters, or the written layer fails UsdValidation.
+    """
+    from .validate import require_valid
+
+    stage = new_stage(default_prim="World", provenance=provenance, up_axis=up_axis, meters_per_unit=meters_per_unit)
+    define_focal_volume(stage, prim_path, vdb_asset_path, FOCAL_VOLUME_FIELDS, parameters, layer_path=path)
+    out = save_stage(stage, path)
+    require_valid(Usd.Stage.Open(str(path)), str(path))
+    return out
