@@ -95,3 +95,19 @@ def test_geometry_and_wall_texture_errors_are_small(shared, room):
     assert we["median"] < 0.05 and we["p90"] < 0.15
     for name, s in we["surfaces"].items():
         assert s["mean_radiance_error"] < 0.05, name
+
+
+def test_the_no_frames_copy_drops_the_cameras_and_keeps_the_panoramas(tmp_path):
+    from usdibl_samples import captures
+
+    from usdibl.capture.manifest import load_capture
+    from usdibl.evaluation import no_frames_copy
+
+    cap = captures.spatial(tmp_path / "cap", grid=(2, 2, 2), res=32, supersample=1, cameras=2,
+                           camera_size=(40, 30, 31.25))
+    cap_dir = cap if cap.is_dir() else cap.parent
+    full = load_capture(cap_dir)
+    copy = load_capture(no_frames_copy(cap_dir, tmp_path / "elsewhere" / "nf"))
+    assert len(full.cameras) == 2 and copy.cameras == ()
+    assert [p.resolve() for p in copy.probe.images] == [p.resolve() for p in full.probe.images]
+    assert len(copy.probe.images) == 8

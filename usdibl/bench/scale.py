@@ -179,7 +179,7 @@ def _focal_scaling(work: Path, quick: bool) -> dict[str, Any]:
     against the one-thread in-process volume.
     """
     from ..capture.manifest import load_capture
-    from ..distributed import distributed_focal_partial
+    from ..spatial.focal_tasks import distributed_focal_partial
     from ..spatial.focal_stage import SLAB_VOXELS, FocalSettings, panorama_width, plan_grid
     from ..spatial.focal_volume import build_focal_partial
     from ..spatial.radiance_samples import radiance_samples
