@@ -211,7 +211,9 @@ def test_textured_light_reads_back_where_it_was_measured(tmp_path):
     """Extract a light with an asymmetric texture, write its layer, render the capture's rays with
     the reference renderer (which reads only USD): the radiance lands where it was measured."""
     from usdibl.capture.frames import write_exr
-    from usdibl.usd.lights_layer import LightPrimSpec, write_lights_layer
+    from dataclasses import replace
+
+    from usdibl.usd.lights_layer import write_lights_layer
     from usdibl.usd.stage import Provenance
     from usdibl_hydra import radiance_along
     from usdibl_hydra.scene import clear_scene_cache
@@ -232,10 +234,7 @@ def test_textured_light_reads_back_where_it_was_measured(tmp_path):
     def rendered_error(texture: np.ndarray, name: str) -> np.ndarray:
         """Relative luminance error of the rendered radiance along the measured rays."""
         write_exr(tmp_path / name / "lights" / "Light_1.exr", texture)
-        layer = write_lights_layer(tmp_path / name / "lights.usda", [LightPrimSpec(
-            "rect", light.world_from_light, light.width, light.height, texture="./lights/Light_1.exr",
-            seed=light.seed, threshold=light.threshold, eigenvalues=light.eigenvalues,
-            sample_count=light.sample_count, energy_share=light.energy_share, fit_residual=light.fit_residual)],
+        layer = write_lights_layer(tmp_path / name / "lights.usda", [replace(light, texture_file="./lights/Light_1.exr")],
             Provenance("test textured light"))
         clear_scene_cache()
         rendered = radiance_along(layer, samples.origins[idx], samples.dirs[idx].astype(np.float64), spp=1,
@@ -422,7 +421,9 @@ def test_settings_are_validated():
 def test_random_boxes_never_crash_and_every_light_is_writable(boxes):
     """Any union of boxes (single voxels, lines, slabs, blocks, touching or overlapping, at the
     border): a clear outcome for every region, and every light is valid for the USD writer."""
-    from usdibl.usd.lights_layer import LightPrimSpec, define_extracted_light
+    from dataclasses import replace
+
+    from usdibl.usd.lights_layer import define_extracted_light
     from usdibl.usd.stage import Provenance, new_stage
 
     dims = (10, 8, 10)
@@ -440,7 +441,4 @@ def test_random_boxes_never_crash_and_every_light_is_writable(boxes):
         r = x.world_from_light[:3, :3]
         np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-9)
         assert np.linalg.det(r) > 0
-        define_extracted_light(stage, f"/World/Light_{n}", LightPrimSpec(
-            x.shape, x.world_from_light, x.width, x.height, x.radius, texture="./t.exr", radiance=x.radiance,
-            seed=x.seed, threshold=x.threshold, eigenvalues=x.eigenvalues, sample_count=x.sample_count,
-            energy_share=x.energy_share, fit_residual=x.fit_residual))
+        define_extracted_light(stage, f"/World/Light_{n}", replace(x, texture_file="./t.exr"))

@@ -10,8 +10,9 @@ Each light is authored under ``/World/Lighting/Extracted/Light_<n>`` as
 
 The transform is one ``xformOp:transform``, the 4x4 ``world_from_light`` (local X, Y, Z axes
 and centre). Radiometry (method notes, section 4): by default the RectLight's texture is the
-radiance divided by its mean RGB (``LightPrimSpec.texture_scale``), and the mean goes into
-intensity (largest channel) and color (RGB divided by it), exposure 0, normalize false:
+radiance divided by its mean RGB (``AreaLight.texture_scale``, :func:`encode_light`), and the
+mean goes into intensity (largest channel) and color (RGB divided by it), exposure 0, normalize
+false:
 L = intensity * color * texture where the texture is honoured, the mean radiance where a
 consumer drops it (Hydra Storm and Blender do, docs/interop.md); without a scale the texture
 *is* the radiance: intensity 1, exposure 0, color (1, 1, 1). Disk and Sphere lights have no
@@ -24,6 +25,11 @@ row at (-X, -Y), so pixel (row r, column c) of an H x W image covers the light-l
 x = (0.5 - (c + 0.5) / W) width, y = (0.5 - (r + 0.5) / H) height. Seen from the lit side
 (looking along +Z) the image reads upright and unmirrored. The writer only references the file:
 whoever makes the texture lays it out this way.
+
+The encodings (:data:`LIGHT_ENCODINGS`: "normalized", a unit-mean texture with its mean in
+intensity x color; "radiance", the texture is the radiance, intensity 1) live here alone:
+:func:`encode_light` gives the pixels to write and the light with its file and scale; the
+algorithms that find lights never see an encoding.
 
 ``UsdIblExtractedLightAPI`` records why the light exists (seed, threshold, PCA eigenvalues,
 sample count, energy share, fit residual); anything else (flags, residuals of the other shapes,
@@ -39,11 +45,11 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
 from .._fs import atomic_output
@@ -52,8 +58,12 @@ from .lux import author_unit_radiometry
 from .stage import Provenance, new_stage, relative_asset_path, save_stage, validate_prim_path
 from .validate import require_valid
 
+if TYPE_CHECKING:
+    from ..spatial.light import AreaLight
+
 __all__ = ["LightPrimSpec", "EXTRACTED_LIGHTS_PATH", "define_extracted_light", "write_lights_layer",
-           "light_prim_name"]
+           "light_prim_name", "LIGHT_ENCODINGS", "normalized_light_texture", "encode_light_texture",
+           "encode_light"]
 
 #: Where the extracted lights live.
 EXTRACTED_LIGHTS_PATH = "/World/Lighting/Extracted"
@@ -67,54 +77,129 @@ def light_prim_name(index: int) -> str:
     return f"Light_{int(index)}"
 
 
-@dataclass(frozen=True)
-class LightPrimSpec:
-    """One extracted light, as the writer needs it (no knowledge of how it was found).
+def LightPrimSpec(shape: str, world_from_light: Any, width: float = 0.0, height: float = 0.0, radius: float = 0.0,
+                  texture: str | os.PathLike | None = None, radiance: Any = None, seed: Any = (0.0, 0.0, 0.0),
+                  threshold: float = 0.0, eigenvalues: Any = (0.0, 0.0, 0.0), sample_count: int = 0,
+                  energy_share: float = 0.0, fit_residual: float = 0.0, custom: Mapping[str, Any] | None = None,
+                  texture_scale: Any = None) -> "AreaLight":
+    """The writer's old spec type, kept as a constructor of :class:`usdibl.spatial.light.AreaLight`.
 
-    Attributes
-    ----------
-    shape : {"rect", "disk", "sphere"}
-    world_from_light : (4, 4) array_like
-        Column-vector transform: columns are the local X, Y, Z axes (orthonormal, right-handed:
-        the light emits along -Z) and the centre, world units.
-    width, height : float
-        RectLight extents along local X and Y (> 0).
-    radius : float
-        Disk / Sphere radius (> 0).
-    texture : str or path-like, optional
-        RectLight radiance texture: an anchored relative asset path ("./lights/Light_1.exr") or a
-        filesystem path (made relative to the layer). Required for a RectLight.
-    radiance : (3,) array_like, optional
-        Disk / Sphere mean RGB radiance (nits). Required for them.
-    seed : (3,) array_like
-    threshold : float
-    eigenvalues : (3,) array_like
-    sample_count : int
-    energy_share : float
-    fit_residual : float
-    custom : mapping
-        Extra JSON-able facts, stored in customData ``usdibl:light``.
-    texture_scale : (3,) array_like, optional
-        RGB the RectLight's texture is multiplied by (the texture was divided by it, see
-        :func:`usdibl.usd.lux.normalized_light_texture`): authored as intensity = max(scale),
-        color = scale / max(scale). None: the texture is the radiance (intensity 1, color 1).
+    ``texture`` is the texture *file* (``AreaLight.texture_file``); everything else keeps its
+    name. Kept for callers and tests that still build specs this way; new code builds an
+    ``AreaLight``.
     """
+    from ..spatial.light import AreaLight
 
-    shape: str
-    world_from_light: Any
-    width: float = 0.0
-    height: float = 0.0
-    radius: float = 0.0
-    texture: str | os.PathLike | None = None
-    radiance: Any = None
-    seed: Any = (0.0, 0.0, 0.0)
-    threshold: float = 0.0
-    eigenvalues: Any = (0.0, 0.0, 0.0)
-    sample_count: int = 0
-    energy_share: float = 0.0
-    fit_residual: float = 0.0
-    custom: Mapping[str, Any] = field(default_factory=dict)
-    texture_scale: Any = None
+    return AreaLight(shape=shape, world_from_light=world_from_light, width=width, height=height, radius=radius,
+                     texture_file=texture, radiance=radiance, seed=seed, threshold=threshold,
+                     eigenvalues=eigenvalues, sample_count=sample_count, energy_share=energy_share,
+                     fit_residual=fit_residual, custom=dict(custom or {}), texture_scale=texture_scale,
+                     provenance="lights layer")
+
+
+# ---------------------------------------------------------------------------------------------
+# encodings: how a RectLight's radiance texture is split between its file and its prim
+
+
+#: How RectLight textures are written: "normalized" (a unit-mean texture, the mean in intensity
+#: x color) or "radiance" (the texture is the radiance, intensity 1, color 1).
+LIGHT_ENCODINGS = ("normalized", "radiance")
+
+
+def normalized_light_texture(texture: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """Split an area light's radiance texture into a per-channel unit-mean texture and its scale.
+
+    ``texture = normalized * scale`` (per channel), ``scale`` the texture's mean RGB (float64,
+    over texels). A RectLight written with the normalised texture, ``intensity = max(scale)``
+    and ``color = scale / max(scale)`` (exposure 0, normalize false) emits exactly the captured
+    radiance where the renderer honours ``inputs:texture:file`` (L = intensity x color x
+    texture), and the light's mean radiance where it drops the texture: Hydra Storm (area
+    lights become point lights of intensity x area) and Blender's USD import both drop it
+    (docs/interop.md), which with the radiance in the texture and intensity 1 left the lights
+    about a thousand times too dark there.
+
+    Parameters
+    ----------
+    texture : (H, W, 3) array_like
+        Linear radiance, finite and >= 0.
+
+    Returns
+    -------
+    normalized : (H, W, 3) float32
+        Mean 1 in every channel whose mean is > 0; 0 in a channel that is 0 everywhere.
+    scale : (3,) float64
+
+    Raises
+    ------
+    StageError
+        Not an (H, W, 3) texture, or not finite and >= 0.
+    """
+    t = np.asarray(texture, dtype=np.float32)
+    if t.ndim != 3 or t.shape[2] != 3 or t.size == 0:
+        raise StageError(f"a light texture must be (H, W, 3), got shape {t.shape}")
+    if not np.all(np.isfinite(t)) or np.any(t < 0):
+        raise StageError("a light texture must be finite and >= 0")
+    scale = t.reshape(-1, 3).astype(np.float64).mean(axis=0)
+    inv = np.divide(1.0, scale, out=np.zeros(3), where=scale > 0)
+    return (t.astype(np.float64) * inv).astype(np.float32), scale
+
+
+def encode_light_texture(texture: ArrayLike, encoding: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """The pixels to write for a RectLight's radiance texture, and the scale its prim carries.
+
+    Parameters
+    ----------
+    texture : (H, W, 3) array_like
+        Linear radiance, nits.
+    encoding : {"normalized", "radiance"}
+        See :data:`LIGHT_ENCODINGS`.
+
+    Returns
+    -------
+    pixels : (H, W, 3) float32
+    scale : (3,) float64 or None
+        None for "radiance" (intensity 1, color 1).
+
+    Raises
+    ------
+    StageError
+        Unknown encoding, or a bad texture (:func:`normalized_light_texture`).
+    """
+    if encoding not in LIGHT_ENCODINGS:
+        raise StageError(f"light encoding must be one of {', '.join(LIGHT_ENCODINGS)}, got {encoding!r}")
+    if encoding == "radiance":
+        return np.asarray(texture, dtype=np.float32), None
+    return normalized_light_texture(texture)
+
+
+#: The focal stage's old name of :func:`encode_light_texture`.
+light_texture_encoding = encode_light_texture
+
+
+def encode_light(light: "AreaLight", texture_file: str | os.PathLike, encoding: str,
+                 texture: ArrayLike | None = None) -> tuple["AreaLight", np.ndarray]:
+    """A RectLight ready for the writer, and the texture pixels to write to ``texture_file``.
+
+    Parameters
+    ----------
+    light : AreaLight
+    texture_file : str or path-like
+        Where the caller writes the pixels, as the prim will reference it
+        (``./lights/Light_1.exr``).
+    encoding : {"normalized", "radiance"}
+    texture : (H, W, 3) array_like, optional
+        The radiance texture (default: ``light.texture``).
+
+    Returns
+    -------
+    light : AreaLight
+        With ``texture_file`` and ``texture_scale`` set.
+    pixels : (H, W, 3) float32
+    """
+    from dataclasses import replace
+
+    pixels, scale = encode_light_texture(light.texture if texture is None else texture, encoding)
+    return replace(light, texture_file=texture_file, texture_scale=scale), pixels
 
 
 def _matrix(m: Any, where: str) -> Gf.Matrix4d:
@@ -157,7 +242,74 @@ def _asset(path: str | os.PathLike, stage: Usd.Stage, layer_path: str | os.PathL
     return relative_asset_path(asset, anchor)
 
 
-def define_extracted_light(stage: Usd.Stage, prim_path: str | Sdf.Path, spec: LightPrimSpec, *,
+def _author_rect(stage: Usd.Stage, path: Sdf.Path, spec: "AreaLight", layer_path: str | os.PathLike | None,
+                 where: str) -> UsdLux.RectLight:
+    """A RectLight: size, texture file, and the encoding's scale in intensity x color."""
+    width = _positive(spec.width, "width", where)
+    height = _positive(spec.height, "height", where)
+    if spec.texture_file is None:
+        raise StageError(f"{where}: a rect light needs its radiance texture")
+    asset = _asset(spec.texture_file, stage, layer_path, where)
+    light = UsdLux.RectLight.Define(stage, path)
+    light.CreateWidthAttr(width)
+    light.CreateHeightAttr(height)
+    light.CreateTextureFileAttr(Sdf.AssetPath(asset))
+    api = UsdLux.LightAPI(light)
+    author_unit_radiometry(api)
+    if spec.texture_scale is not None:
+        scale = np.asarray(spec.texture_scale, dtype=np.float64).reshape(-1)
+        if scale.shape != (3,) or not np.all(np.isfinite(scale)) or np.any(scale < 0):
+            raise StageError(f"{where}: texture_scale must be 3 finite numbers >= 0, got {spec.texture_scale!r}")
+        _author_rgb(api, scale)
+    return light
+
+
+def _author_round(stage: Usd.Stage, path: Sdf.Path, spec: "AreaLight", where: str) -> UsdLux.BoundableLightBase:
+    """A DiskLight or SphereLight: radius, and the mean radiance in intensity x color."""
+    radius = _positive(spec.radius, "radius", where)
+    if spec.radiance is None:
+        raise StageError(f"{where}: a {spec.shape} light needs its radiance (it has no texture input)")
+    rgb = np.asarray(spec.radiance, dtype=np.float64).reshape(-1)
+    if rgb.shape != (3,) or not np.all(np.isfinite(rgb)) or np.any(rgb < 0):
+        raise StageError(f"{where}: radiance must be 3 finite numbers >= 0, got {spec.radiance!r}")
+    light = (UsdLux.DiskLight if spec.shape == "disk" else UsdLux.SphereLight).Define(stage, path)
+    light.CreateRadiusAttr(radius)
+    if spec.shape == "sphere":
+        light.CreateTreatAsPointAttr(False)
+    api = UsdLux.LightAPI(light)
+    author_unit_radiometry(api)
+    _author_rgb(api, rgb)
+    return light
+
+
+def _author_rgb(api: UsdLux.LightAPI, rgb: np.ndarray) -> None:
+    """intensity = the largest channel, color = RGB / intensity (white for black)."""
+    peak = float(rgb.max())
+    api.GetIntensityAttr().Set(peak)
+    api.GetColorAttr().Set(Gf.Vec3f(*(float(c / peak) if peak > 0 else 1.0 for c in rgb)))
+
+
+def _author_extraction_facts(prim: Usd.Prim, spec: "AreaLight", seed: Gf.Vec3f, eig: Gf.Vec3f, where: str) -> None:
+    """UsdIblExtractedLightAPI's attributes and the customData JSON."""
+    if not prim.ApplyAPI("UsdIblExtractedLightAPI"):
+        raise StageError(f"{where}: UsdIblExtractedLightAPI is not registered (import usdibl before opening stages)")
+    values = {
+        "usdibl:light:seed": seed,
+        "usdibl:light:threshold": float(spec.threshold),
+        "usdibl:light:eigenvalues": eig,
+        "usdibl:light:sampleCount": int(spec.sample_count),
+        "usdibl:light:energyShare": float(spec.energy_share),
+        "usdibl:light:fitResidual": float(spec.fit_residual),
+    }
+    for name, value in values.items():
+        attr = prim.GetAttribute(name)
+        if not attr or not attr.Set(value):
+            raise StageError(f"{where}: could not author {name}")
+    if spec.custom:
+        prim.SetCustomDataByKey("usdibl:light", json.dumps(dict(spec.custom), sort_keys=True, default=str))
+
+
+def define_extracted_light(stage: Usd.Stage, prim_path: str | Sdf.Path, spec: "AreaLight", *,
                            layer_path: str | os.PathLike | None = None) -> UsdLux.BoundableLightBase:
     """Author one extracted light (see the module notes) with UsdIblExtractedLightAPI applied.
 
@@ -166,7 +318,9 @@ def define_extracted_light(stage: Usd.Stage, prim_path: str | Sdf.Path, spec: Li
     stage : Usd.Stage
     prim_path : str or Sdf.Path
         Absolute path; its parent must exist and nothing may be there yet.
-    spec : LightPrimSpec
+    spec : AreaLight
+        A rect needs ``texture_file`` (and ``texture_scale`` for the normalised encoding,
+        :func:`encode_light`); a disk or sphere its ``radiance``.
     layer_path : path-like, optional
         Where the layer will be saved, to anchor a filesystem texture path.
 
@@ -197,67 +351,18 @@ def define_extracted_light(stage: Usd.Stage, prim_path: str | Sdf.Path, spec: Li
             raise StageError(f"{where}: {what} must be finite, got {getattr(spec, what)!r}")
     if int(spec.sample_count) < 0:
         raise StageError(f"{where}: sample_count must be >= 0, got {spec.sample_count!r}")
-
     if spec.shape == "rect":
-        width = _positive(spec.width, "width", where)
-        height = _positive(spec.height, "height", where)
-        if spec.texture is None:
-            raise StageError(f"{where}: a rect light needs its radiance texture")
-        asset = _asset(spec.texture, stage, layer_path, where)
-        light = UsdLux.RectLight.Define(stage, path)
-        light.CreateWidthAttr(width)
-        light.CreateHeightAttr(height)
-        light.CreateTextureFileAttr(Sdf.AssetPath(asset))
-        api = UsdLux.LightAPI(light)
-        author_unit_radiometry(api)
-        if spec.texture_scale is not None:
-            scale = np.asarray(spec.texture_scale, dtype=np.float64).reshape(-1)
-            if scale.shape != (3,) or not np.all(np.isfinite(scale)) or np.any(scale < 0):
-                raise StageError(f"{where}: texture_scale must be 3 finite numbers >= 0, got {spec.texture_scale!r}")
-            peak = float(scale.max())
-            api.GetIntensityAttr().Set(peak)
-            api.GetColorAttr().Set(Gf.Vec3f(*(float(c / peak) if peak > 0 else 1.0 for c in scale)))
+        light = _author_rect(stage, path, spec, layer_path, where)
     else:
-        radius = _positive(spec.radius, "radius", where)
-        if spec.radiance is None:
-            raise StageError(f"{where}: a {spec.shape} light needs its radiance (it has no texture input)")
-        rgb = np.asarray(spec.radiance, dtype=np.float64).reshape(-1)
-        if rgb.shape != (3,) or not np.all(np.isfinite(rgb)) or np.any(rgb < 0):
-            raise StageError(f"{where}: radiance must be 3 finite numbers >= 0, got {spec.radiance!r}")
-        light = (UsdLux.DiskLight if spec.shape == "disk" else UsdLux.SphereLight).Define(stage, path)
-        light.CreateRadiusAttr(radius)
-        if spec.shape == "sphere":
-            light.CreateTreatAsPointAttr(False)
-        api = UsdLux.LightAPI(light)
-        author_unit_radiometry(api)
-        peak = float(rgb.max())
-        api.GetIntensityAttr().Set(peak)
-        api.GetColorAttr().Set(Gf.Vec3f(*(float(c / peak) if peak > 0 else 1.0 for c in rgb)))
+        light = _author_round(stage, path, spec, where)
     UsdGeom.Xformable(light).AddTransformOp().Set(xform)
-
-    prim = light.GetPrim()
-    if not prim.ApplyAPI("UsdIblExtractedLightAPI"):
-        raise StageError(f"{where}: UsdIblExtractedLightAPI is not registered (import usdibl before opening stages)")
-    values = {
-        "usdibl:light:seed": seed,
-        "usdibl:light:threshold": float(spec.threshold),
-        "usdibl:light:eigenvalues": eig,
-        "usdibl:light:sampleCount": int(spec.sample_count),
-        "usdibl:light:energyShare": float(spec.energy_share),
-        "usdibl:light:fitResidual": float(spec.fit_residual),
-    }
-    for name, value in values.items():
-        attr = prim.GetAttribute(name)
-        if not attr or not attr.Set(value):
-            raise StageError(f"{where}: could not author {name}")
-    if spec.custom:
-        prim.SetCustomDataByKey("usdibl:light", json.dumps(dict(spec.custom), sort_keys=True, default=str))
+    _author_extraction_facts(light.GetPrim(), spec, seed, eig, where)
     return light
 
 
 def write_lights_layer(
     path: str | os.PathLike,
-    lights: Sequence[LightPrimSpec],
+    lights: Sequence["AreaLight"],
     provenance: Provenance,
     *,
     up_axis: str = "Y",
@@ -271,7 +376,7 @@ def write_lights_layer(
     ----------
     path : path-like
         Target ``.usda`` (or ``.usdc``); relative texture paths are anchored to it.
-    lights : sequence of LightPrimSpec
+    lights : sequence of AreaLight
         In order; may be empty (the layer then holds the empty ``parent`` group).
     provenance : Provenance
     up_axis, meters_per_unit : str, float

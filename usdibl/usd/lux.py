@@ -2,7 +2,8 @@
 
 Convention (method.md section 4): the dome texture holds linear radiance in nits; intensity 1,
 exposure 0, color (1, 1, 1), normalize false. Area lights (RectLight) by default hold a
-unit-mean texture with the scale in intensity x color (:func:`normalized_light_texture`):
+unit-mean texture with the scale in intensity x color
+(:func:`usdibl.usd.lights_layer.normalized_light_texture`):
 exact where the texture is honoured, the mean radiance where a consumer drops it (Storm,
 Blender). DomeLight_1 with poleAxis "Y" and
 ``inputs:texture:format`` "latlong" authored explicitly. Asset-valued time samples are held
@@ -12,8 +13,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
-
-from numpy.typing import ArrayLike
 
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, Vt
@@ -33,37 +32,14 @@ def author_unit_radiometry(light: UsdLux.LightAPI) -> None:
     light.CreateEnableColorTemperatureAttr(False)
 
 
-def normalized_light_texture(texture: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-    """Split an area light's radiance texture into a per-channel unit-mean texture and its scale.
+def __getattr__(name: str):
+    """``normalized_light_texture`` moved to :mod:`usdibl.usd.lights_layer` (the lights writer owns
+    the encodings); still importable from here."""
+    if name == "normalized_light_texture":
+        from .lights_layer import normalized_light_texture
 
-    ``texture = normalized * scale`` (per channel), ``scale`` the texture's mean RGB (float64,
-    over texels). A RectLight written with the normalised texture, ``intensity = max(scale)``
-    and ``color = scale / max(scale)`` (exposure 0, normalize false) emits exactly the captured
-    radiance where the renderer honours ``inputs:texture:file`` (L = intensity x color x
-    texture), and the light's mean radiance where it drops the texture: Hydra Storm (area
-    lights become point lights of intensity x area) and Blender's USD import both drop it
-    (docs/interop.md), which with the radiance in the texture and intensity 1 left the lights
-    about a thousand times too dark there.
-
-    Parameters
-    ----------
-    texture : (H, W, 3) array_like
-        Linear radiance, finite and >= 0.
-
-    Returns
-    -------
-    normalized : (H, W, 3) float32
-        Mean 1 in every channel whose mean is > 0; 0 in a channel that is 0 everywhere.
-    scale : (3,) float64
-    """
-    t = np.asarray(texture, dtype=np.float32)
-    if t.ndim != 3 or t.shape[2] != 3 or t.size == 0:
-        raise StageError(f"a light texture must be (H, W, 3), got shape {t.shape}")
-    if not np.all(np.isfinite(t)) or np.any(t < 0):
-        raise StageError("a light texture must be finite and >= 0")
-    scale = t.reshape(-1, 3).astype(np.float64).mean(axis=0)
-    inv = np.divide(1.0, scale, out=np.zeros(3), where=scale > 0)
-    return (t.astype(np.float64) * inv).astype(np.float32), scale
+        return normalized_light_texture
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,141 @@
+"""Step 8, energy and bookkeeping: which fitted lights are kept, merged or skipped, and why.
+
+A light carries the share of the captured energy (sum over all samples of luminance x solid
+angle) of the rays that hit it; lights below ``min_energy_share`` are skipped. Regions are
+fitted brightest first; a light claims the rays it explains, so a later seed in the same cone
+cannot fit it again, and a candidate whose plane and footprint overlap an accepted light is
+merged into it (its seed is recorded). Without samples the share is of the candidates' total
+luminance x projected area.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import replace
+from typing import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ..light import AreaLight
+from .crop import Crop
+from .fit import fit_candidate
+from .rays import SampleSet
+from .regions import Candidate
+from .settings import LightSettings, SkippedRegion
+from .threshold import volume_weights
+
+__all__ = ["duplicate_of", "power_proxy", "accept_lights", "volume_only_shares"]
+
+log = logging.getLogger("usdibl.spatial.lights")
+
+#: Two planar lights are the same plane when their normals are within 20 degrees and one's
+#: centre lies within 2 voxels of the other's plane (a light fitted twice from two seeds of one
+#: cone differs by a few degrees and a voxel at most).
+DUPLICATE_NORMAL_DEG = 20.0
+DUPLICATE_PLANE_VOXELS = 2
+
+
+def duplicate_of(light: AreaLight, accepted: Sequence[AreaLight], h: float) -> int | None:
+    """Index of an accepted light this one duplicates: centres closer than half the smaller
+    radius plus a voxel, or the same plane (normals within 20 degrees, centre within 2 voxels of
+    the plane) with the centre inside the footprint (plus a voxel)."""
+    for i, a in enumerate(accepted):
+        d = light.centre - a.centre
+        if float(np.linalg.norm(d)) < 0.5 * min(light.radius, a.radius) + h:
+            return i
+        if "sphere" in (a.shape, light.shape):
+            continue
+        if abs(float(np.dot(light.normal, a.normal))) < math.cos(math.radians(DUPLICATE_NORMAL_DEG)):
+            continue
+        if abs(float(np.dot(d, a.normal))) > DUPLICATE_PLANE_VOXELS * h:
+            continue
+        lx, ly = float(np.dot(d, a.x_axis)), float(np.dot(d, a.y_axis))
+        if a.shape == "rect":
+            if abs(lx) <= 0.5 * a.width + h and abs(ly) <= 0.5 * a.height + h:
+                return i
+        elif math.hypot(lx, ly) <= a.radius + h:
+            return i
+    return None
+
+
+def power_proxy(x: AreaLight, weights: ArrayLike | None = None) -> float:
+    """Luminance x projected area (the volume-only stand-in for the captured energy)."""
+    y = float(np.asarray(x.radiance) @ volume_weights(weights))
+    projected = math.pi * x.radius ** 2 if x.shape in ("disk", "sphere") else x.width * x.height
+    return max(y, 0.0) * projected
+
+
+def _judge(light: AreaLight, cand: Candidate, accepted: list[AreaLight], smp: SampleSet | None,
+           settings: LightSettings, h: float, skipped: list[SkippedRegion]) -> bool:
+    """Whether a fitted light is accepted; a rejected one is recorded (skipped or merged)."""
+    seed_t = tuple(float(x) for x in cand.seed_world)
+    where = np.round(cand.seed_world, 3).tolist()
+    n_vox = int(cand.loc.shape[0])
+    if light.fit_residual >= settings.max_residual:
+        reason = (f"no shape explains its bright rays: best {light.shape} residual {light.fit_residual:.3f} "
+                  f">= max_residual {settings.max_residual:g}")
+        skipped.append(SkippedRegion(seed_t, reason, light.energy_share, n_vox))
+        log.info("region %d at %s: %s; skipped", cand.region_id, where, reason)
+        return False
+    dup = duplicate_of(light, accepted, h)
+    if dup is not None:
+        old = accepted[dup]
+        accepted[dup] = replace(old, merged_seeds=old.merged_seeds + (seed_t,))
+        skipped.append(SkippedRegion(seed_t, f"merged into candidate {dup + 1} ({old.describe()}): same plane "
+                                             "and footprint", light.energy_share, n_vox))
+        log.info("region %d at %s: duplicate of candidate %d; merged", cand.region_id, where, dup + 1)
+        return False
+    if smp is not None and light.energy_share < settings.min_energy_share:
+        skipped.append(SkippedRegion(seed_t, f"energy share {light.energy_share:.4f} below min_energy_share "
+                                             f"{settings.min_energy_share:g}", light.energy_share, n_vox))
+        log.info("region %d at %s: %s below min_energy_share %g; skipped", cand.region_id, where,
+                 light.describe(), settings.min_energy_share)
+        return False
+    return True
+
+
+def accept_lights(crop: Crop, candidates: Sequence[Candidate], smp: SampleSet | None, settings: LightSettings,
+                  skipped: list[SkippedRegion]) -> list[AreaLight]:
+    """Fit the regions in order (brightest first); an accepted light claims the rays it explains."""
+    accepted: list[AreaLight] = []
+    for cand in candidates:
+        seed_t = tuple(float(x) for x in cand.seed_world)
+        where = np.round(cand.seed_world, 3).tolist()
+        n_vox = int(cand.loc.shape[0])
+        result = fit_candidate(crop, cand, smp, settings)
+        if isinstance(result, str):
+            skipped.append(SkippedRegion(seed_t, result, None, n_vox))
+            log.info("region %d at %s (%d voxels): %s; skipped", cand.region_id, where, n_vox, result)
+            continue
+        light, ray_idx = result
+        if not _judge(light, cand, accepted, smp, settings, crop.h, skipped):
+            continue
+        if ray_idx is not None and smp is not None:
+            smp.claimed[ray_idx] = len(accepted) + 1
+        accepted.append(light)
+        log.info("region %d at %s (%d voxels): %s, residual %.3f, flags %s", cand.region_id, where, n_vox,
+                 light.describe(), light.fit_residual, list(light.flags))
+    return accepted
+
+
+def volume_only_shares(accepted: list[AreaLight], settings: LightSettings, skipped: list[SkippedRegion],
+                       weights: ArrayLike | None = None) -> list[AreaLight]:
+    """Without samples: each light's share of the lights' total luminance x projected area;
+    lights below ``min_energy_share`` are skipped."""
+    if not accepted:
+        return accepted
+    proxy = np.array([power_proxy(x, weights) for x in accepted])
+    total = float(proxy.sum())
+    kept = []
+    for x, p in zip(accepted, proxy):
+        share = p / total if total > 0 else 0.0
+        x = replace(x, energy_share=float(share))
+        if share < settings.min_energy_share:
+            skipped.append(SkippedRegion(tuple(float(c) for c in x.seed),
+                                         f"energy share {share:.4f} below min_energy_share "
+                                         f"{settings.min_energy_share:g}", float(share), x.region_voxels))
+            log.info("%s: below min_energy_share; skipped", x.describe())
+            continue
+        kept.append(x)
+    return kept

@@ -1,0 +1,202 @@
+"""Steps 5 to 7 with radiance samples: plane by ray agreement, shape and extent from the hits,
+texture and energy from the rays.
+
+The rays passing within the window radius of the region's photo-consistent core are
+intersected with candidate planes (:func:`usdibl.spatial.light_extraction.plane.inconsistency`):
+coarse (one-voxel cells, a third of the rays), then fine (half-voxel cells), and last with the
+window shrunk to the fitted light's edges. On the emitter the rays of every capture position
+meet the same spot: it is the narrowest, sharpest cross-section of the converging cones.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..light import AreaLight
+from .crop import Crop
+from .make import make_light
+from .plane import (EDGE_OFFSET_VOXELS, EDGE_TILT_STEP, FINE_OFFSET_VOXELS, FINE_TILT_STEP, WINDOW_ATTEMPTS,
+                    WINDOW_GROWTH, WINDOW_REACH, inconsistency, nelder_mead_plane, optimise_plane, window_radius)
+from .rays import RaySet, SampleSet, subsample_rays
+from .regions import Candidate
+from .settings import LightSettings
+from .shape import choose_shape, fit_to_world, rays_inside, shape_fits
+from .texture import FOOTPRINT_MIN_COS, MIN_INTERIOR_SAMPLES, texture_from_rays
+from .vectors import normalised, outline, perp_frame, sphere_frame
+
+__all__ = ["fit_with_rays", "EDGE_BAND", "FEW_SAMPLES"]
+
+log = logging.getLogger("usdibl.spatial.lights")
+
+#: Rays within +-5 % (of the seed's luminance) of the bright threshold straddle an edge: they
+#: say nothing about which side it is on (a 2 x 2 supersampled pixel is exactly half bright for
+#: a quarter pixel), so the fits leave them out.
+EDGE_BAND = 0.05
+
+#: Fewest unclaimed bright rays near a region for a fit (3: a sphere's centre needs three lines).
+MIN_BRIGHT_RAYS = 3
+
+#: The coarse plane search uses a third of ``max_rays`` (at least 1000): it only has to find
+#: the basin the fine search refines.
+COARSE_RAY_DIVISOR = 3
+MIN_COARSE_RAYS = 1000
+
+#: Cell edge of the fine and edge searches, voxels (half a voxel: the coarse search's is one).
+FINE_CELL_VOXELS = 0.5
+
+#: The edge search's window: the fitted light's radius plus 3 voxels (its edges and their blur).
+EDGE_WINDOW_VOXELS = 3.0
+
+#: The rays a light explains pass within its radius (a rect: half its diagonal) plus 2 voxels.
+EXPLAINED_MARGIN_VOXELS = 2
+
+#: A light fitted from fewer bright rays than this is flagged ``few-samples``.
+FEW_SAMPLES = 20
+
+
+@dataclass
+class _Search:
+    """Where the window search ended: the rays of the last window and the plane and fits on it."""
+
+    rays: RaySet
+    bright: NDArray
+    clear: NDArray
+    n_bright: int
+    radius: float
+    p0: NDArray
+    n: NDArray
+    fits: dict[str, Any]
+    residuals: dict[str, float]
+    best: str
+    flags: list[str]
+
+
+def _search_window(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSettings, flags: list[str]
+                   ) -> _Search | str:
+    """Plane and shapes in a window that grows while the fitted light reaches its rim."""
+    h = crop.h
+    c0 = cand.core_centroid
+    radius = window_radius(cand, h)
+    bright_thr = settings.bright_relative * cand.seed_y
+    for attempt in range(WINDOW_ATTEMPTS):
+        rays = smp.near(c0, radius)
+        bright = rays.y >= bright_thr
+        clear = np.abs(rays.y / cand.seed_y - settings.bright_relative) > EDGE_BAND
+        nb = int(bright.sum())
+        if nb < MIN_BRIGHT_RAYS:
+            return (f"{nb} unclaimed bright ray(s) pass within {radius:.3f} m of the region "
+                    "(its rays belong to an earlier light, or the region is not an emitter)")
+        sub = subsample_rays(rays, settings.max_rays)
+        sub_coarse = subsample_rays(rays, max(settings.max_rays // COARSE_RAY_DIVISOR, MIN_COARSE_RAYS))
+        mean_dir = -normalised(rays.d[bright].mean(axis=0))
+        starts = [mean_dir] + list(cand.axes) + list(cand.core_axes)
+
+        def coarse(p: NDArray, n: NDArray, u: NDArray, v: NDArray, sub=sub_coarse, radius=radius) -> float:
+            return inconsistency(sub, p, n, u, v, radius, h)
+
+        def fine(p: NDArray, n: NDArray, u: NDArray, v: NDArray, sub=sub, radius=radius) -> float:
+            return inconsistency(sub, p, n, u, v, radius, FINE_CELL_VOXELS * h)
+
+        p0, n, _ = optimise_plane(coarse, starts, c0, radius, h)
+        p0, n, _ = nelder_mead_plane(fine, n, p0, radius, FINE_TILT_STEP, FINE_OFFSET_VOXELS * h)
+        if float(np.mean(rays.d[bright] @ n)) > 0:
+            n = -n     # emission towards the capture positions: bright rays arrive against n
+        fits, residuals, ab, br = shape_fits(rays, bright, clear, p0, n, radius, settings)
+        if not fits:
+            return "no shape could be fitted to the bright rays"
+        best = choose_shape(fits, residuals)
+        reach = float(np.max(np.linalg.norm(ab[br], axis=1))) if br.any() else 0.0
+        if reach < WINDOW_REACH * radius or attempt == WINDOW_ATTEMPTS - 1:
+            if reach >= WINDOW_REACH * radius:
+                flags = flags + ["window-limited"]
+            break
+        radius *= WINDOW_GROWTH
+    return _Search(rays, bright, clear, nb, radius, p0, n, fits, residuals, best, flags)
+
+
+def _refine_on_edges(s: _Search, smp: SampleSet, h: float, settings: LightSettings) -> None:
+    """Last refinement of a planar light: the agreement of the rays near the fitted light only
+    (its edges); kept when the chosen shape's residual does not grow."""
+    u, v = perp_frame(s.n)
+    fit = s.fits[s.best]
+    centre = s.p0 + fit.centre[0] * u + fit.centre[1] * v
+    tight = fit.radius + EDGE_WINDOW_VOXELS * h
+    near = subsample_rays(smp.near(centre, tight), settings.max_rays)
+
+    def local(p: NDArray, n: NDArray, u: NDArray, v: NDArray) -> float:
+        return inconsistency(near, p, n, u, v, tight, FINE_CELL_VOXELS * h)
+
+    p1, n1, _ = nelder_mead_plane(local, s.n, centre, tight, EDGE_TILT_STEP, EDGE_OFFSET_VOXELS * h)
+    if float(np.dot(n1, s.n)) < 0:
+        n1 = -n1
+    fits1, residuals1, _, _ = shape_fits(s.rays, s.bright, s.clear, p1, n1, s.radius, settings)
+    if s.best in fits1 and residuals1[s.best] <= s.residuals[s.best]:
+        s.p0, s.n, s.fits, s.residuals = p1, n1, fits1, residuals1
+        s.best = choose_shape(s.fits, s.residuals)
+
+
+def _round_radiance(final: RaySet, s_in: NDArray, t_in: NDArray, lx: NDArray, ly: NDArray, cos_in: NDArray,
+                    foot_rad: NDArray, shape: str, r: float) -> NDArray:
+    """1 x 1 texture of a disk or sphere: the mean of the samples wholly inside it (or of all)."""
+    foot = t_in * foot_rad / (np.maximum(np.abs(cos_in), FOOTPRINT_MIN_COS) if shape == "disk" else 1.0)
+    rho = np.hypot(lx, ly) if shape == "disk" else lx
+    inner = rho <= r - foot
+    pick = s_in[inner] if np.count_nonzero(inner) >= MIN_INTERIOR_SAMPLES else s_in
+    return final.rgb[pick].mean(axis=0).reshape(1, 1, 3)
+
+
+def _emitter(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSettings, s: _Search
+             ) -> tuple[AreaLight, NDArray] | str:
+    """The light of the final fit, its texture and energy from every ray it explains (steps 7-8)."""
+    h = crop.h
+    best, n = s.best, s.n
+    u, v = perp_frame(n)
+    if best == "sphere":
+        c, r, _ = s.fits["sphere"]
+        n, ex, ey = sphere_frame()
+        centre, w, hgt = c, 2 * r, 2 * r
+    else:
+        fit = s.fits[best]
+        centre, ex, ey, w, hgt = fit_to_world(fit, s.p0, u, v, n)
+        r = fit.radius
+    # the rays the light explains, from everywhere (not only the search window)
+    final = smp.near(centre, (r if best != "rect" else 0.5 * math.hypot(w, hgt)) + EXPLAINED_MARGIN_VOXELS * h)
+    s_in, t_in, lx, ly, cos_in = rays_inside(final, best, centre, n, ex, ey, w, hgt, r)
+    if s_in.size == 0:
+        return "the fitted shape is hit by no unclaimed ray"
+    foot_rad = smp.footprint(final.idx[s_in])
+    if best == "rect":
+        tex = texture_from_rays(final, s_in, t_in, lx, ly, cos_in, foot_rad, w, hgt, settings)
+    else:
+        tex = _round_radiance(final, s_in, t_in, lx, ly, cos_in, foot_rad, best, r)
+    energy = float(smp.energy[final.idx[s_in]].sum())
+    share = energy / smp.total_energy if smp.total_energy > 0 else 0.0
+    flags = s.flags
+    if s.n_bright < FEW_SAMPLES:
+        flags = flags + ["few-samples"]
+    if crop.near_border(outline(best, centre, ex, ey, w, hgt, r)):
+        flags = flags + ["border"]
+    light = make_light(best, centre, n, ex, ey, w, hgt, r, tex, cand, int(s_in.size), share, s.residuals, flags)
+    log.debug("light %s: residuals %s", light.describe(), s.residuals)
+    return light, final.idx[s_in]
+
+
+def fit_with_rays(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSettings, flags: list[str],
+                  point_like: bool) -> tuple[AreaLight, NDArray] | str:
+    """Plane by ray agreement, shape and extent from the hits, texture and energy from the rays.
+
+    Returns the light and the indices of the samples it explains, or why the region was skipped.
+    """
+    if point_like:
+        flags = flags + ["point-like"]
+    search = _search_window(crop, cand, smp, settings, flags)
+    if isinstance(search, str):
+        return search
+    if search.best != "sphere":
+        _refine_on_edges(search, smp, crop.h, settings)
+    return _emitter(crop, cand, smp, settings, search)

@@ -1,0 +1,124 @@
+"""The radiance samples as light extraction uses them (steps 5 to 8).
+
+:class:`SampleSet` prepares the samples once (float64 rays, luminance, captured energy, which
+light claimed each ray); :class:`RaySet` is the subset near one region.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ...errors import VolumeError
+from .threshold import volume_weights
+from .vectors import normalised
+
+__all__ = ["RaySet", "SampleSet", "subsample_rays", "plane_hits", "line_distance", "GRAZING_COS"]
+
+#: Smallest |cos| between a ray and a plane for its hit to be used by the plane search (0.1:
+#: about 84 degrees; a more grazing hit lands far from where it crossed the cone).
+GRAZING_COS = 0.1
+
+
+class RaySet:
+    """Samples near a region: sample indices, origins, unit directions, luminance, RGB, solid angle."""
+
+    def __init__(self, idx: NDArray, o: NDArray, d: NDArray, y: NDArray, rgb: NDArray, sa: NDArray) -> None:
+        self.idx, self.o, self.d, self.y, self.rgb, self.sa = idx, o, d, y, rgb, sa
+
+    def __len__(self) -> int:
+        return int(self.idx.size)
+
+    def subset(self, k: NDArray) -> "RaySet":
+        return RaySet(self.idx[k], self.o[k], self.d[k], self.y[k], self.rgb[k], self.sa[k])
+
+
+class SampleSet:
+    """Radiance samples prepared once: float64 rays, luminance, the captured energy, claims."""
+
+    def __init__(self, samples: Any, weights: ArrayLike | None = None) -> None:
+        self.o = np.ascontiguousarray(samples.origins, dtype=np.float64).reshape(-1, 3)
+        self.d = normalised(np.ascontiguousarray(samples.dirs, dtype=np.float64).reshape(-1, 3))
+        self.rgb = np.ascontiguousarray(samples.radiance, dtype=np.float64).reshape(-1, 3)
+        self.sa = np.ascontiguousarray(samples.solid_angle, dtype=np.float64).reshape(-1)
+        n = self.o.shape[0]
+        if self.d.shape[0] != n or self.rgb.shape[0] != n or self.sa.shape[0] != n:
+            raise VolumeError("radiance samples: origins, dirs, radiance and solid_angle differ in length")
+        self.y = self.rgb @ volume_weights(weights)
+        self.valid = (np.isfinite(self.o).all(axis=1) & np.isfinite(self.d).all(axis=1) & np.isfinite(self.y)
+                      & np.isfinite(self.sa) & (np.linalg.norm(self.d, axis=1) > 0))
+        self.energy = np.where(self.valid, np.maximum(self.y, 0.0) * np.maximum(self.sa, 0.0), 0.0)
+        self.total_energy = float(self.energy.sum())
+        self.claimed = np.zeros(n, dtype=np.int32)
+        frame = getattr(samples, "frame", None)
+        self.frame = (np.zeros(n, np.int64) if frame is None
+                      else np.ascontiguousarray(frame, dtype=np.int64).reshape(-1))
+
+    def __len__(self) -> int:
+        return int(self.y.shape[0])
+
+    def footprint(self, idx: NDArray) -> NDArray:
+        """Half-diagonal (radians) of each sample's pixel footprint, from its solid angle and the
+        nearest sample of the same frame (a lat-long pixel near a pole is long and thin: its long
+        side is solid angle / short side)."""
+        from scipy.spatial import cKDTree
+
+        idx = np.asarray(idx, dtype=np.int64)
+        sa = np.maximum(self.sa[idx], 0.0)
+        p_min = np.sqrt(sa)
+        fr = self.frame[idx]
+        for f in np.unique(fr):
+            k = np.flatnonzero(fr == f)
+            if k.size < 2:
+                continue
+            dist, _ = cKDTree(self.d[idx[k]]).query(self.d[idx[k]], k=2)
+            nn = dist[:, 1]
+            ok = nn > 0
+            p_min[k[ok]] = nn[ok]
+        p_min = np.maximum(p_min, 1e-12)         # no zero-width pixel (solid angle 0)
+        p_max = np.maximum(sa / p_min, p_min)
+        return 0.5 * np.sqrt(p_min * p_min + p_max * p_max)
+
+    def near(self, c: NDArray, radius: float) -> RaySet:
+        """Unclaimed valid rays whose forward half-line passes within ``radius`` of c."""
+        w = np.asarray(c, dtype=np.float64) - self.o
+        tt = np.einsum("ij,ij->i", w, self.d)
+        dist2 = np.einsum("ij,ij->i", w, w) - tt * tt
+        idx = np.flatnonzero(self.valid & (tt > 0) & (dist2 < radius * radius) & (self.claimed == 0))
+        return RaySet(idx, self.o[idx], self.d[idx], self.y[idx], self.rgb[idx], self.sa[idx])
+
+
+def subsample_rays(rays: RaySet, limit: int) -> RaySet:
+    """At most ``limit`` rays, evenly spaced in index order (deterministic)."""
+    if len(rays) <= limit:
+        return rays
+    return rays.subset(np.linspace(0, len(rays) - 1, limit).astype(np.int64))
+
+
+def plane_hits(rays: RaySet, p0: NDArray, n: NDArray, u: NDArray, v: NDArray, min_cos: float = GRAZING_COS
+               ) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+    """Hits of rays with the plane (p0, n) at t > 0 and |cos| >= min_cos: (selector, t, a, b,
+    cos) with (a, b) in the plane's (u, v) frame and cos = d . n."""
+    m = np.stack([n, u, v], axis=1)
+    om = rays.o @ m - p0 @ m                  # origin relative to p0, in (n, u, v)
+    dm = rays.d @ m
+    dn = dm[:, 0]
+    ok = np.abs(dn) >= min_cos
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -om[:, 0] / np.where(ok, dn, 1.0)
+    ok &= t > 0
+    sel = np.flatnonzero(ok)
+    t = t[sel]
+    a = om[sel, 1] + t * dm[sel, 1]
+    b = om[sel, 2] + t * dm[sel, 2]
+    return sel, t, a, b, dn[sel]
+
+
+def line_distance(rays: RaySet, c: NDArray) -> NDArray:
+    """Distance of each forward half-line from c (inf where c is behind the origin)."""
+    w = c - rays.o
+    tt = np.einsum("ij,ij->i", w, rays.d)
+    dist = np.sqrt(np.maximum(np.einsum("ij,ij->i", w, w) - tt * tt, 0.0))
+    return np.where(tt > 0, dist, np.inf)
+

@@ -1,0 +1,70 @@
+"""Step 2, seeds: photo-consistent local maxima of voxel luminance, or the user's seeds.
+
+A voxel on an emitter is crossed by rays that all see the emitter (coefficient of variation at
+most ``max_cv``), a voxel in a cone by a mixture. User seeds (world points) snap to the
+brightest voxel within ``seed_snap_voxels``.
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from .crop import Crop, min_consistency
+from .settings import LightSettings, SkippedRegion
+
+__all__ = ["auto_seeds", "snap_seed", "find_seeds"]
+
+log = logging.getLogger("usdibl.spatial.lights")
+
+#: Edge of the local-maximum window, voxels (3: the 26-neighbourhood).
+MAXIMUM_WINDOW = 3
+
+
+def auto_seeds(crop: Crop, tau: float, settings: LightSettings) -> NDArray:
+    """Local maxima (26-neighbourhood, ties included) at or above tau that are photo-consistent,
+    brightest first (ties by flat index)."""
+    mx = ndimage.maximum_filter(crop.y, size=MAXIMUM_WINDOW, mode="constant", cval=0.0)
+    ok = ((crop.y >= mx) & (crop.y >= tau) & (crop.y > 0) & (crop.q >= min_consistency(settings.max_cv))
+          & (crop.count >= settings.min_count))
+    loc = np.argwhere(ok)
+    if loc.shape[0] == 0:
+        return loc
+    vals = crop.y[tuple(loc.T)]
+    order = np.lexsort((np.ravel_multi_index(tuple(loc.T), crop.shape), -vals))
+    return loc[order]
+
+
+def snap_seed(crop: Crop, p: NDArray, radius: int) -> NDArray | None:
+    """The brightest voxel (crop index) within ``radius`` voxels of world point p, or None."""
+    c = np.floor(crop.to_index(p) + 0.5).astype(np.int64)
+    lo = np.maximum(c - radius, 0)
+    hi = np.minimum(c + radius, np.asarray(crop.shape) - 1)
+    if np.any(hi < lo):
+        return None
+    sub = crop.y[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1]
+    if sub.size == 0 or float(sub.max()) <= 0:
+        return None
+    return lo + np.asarray(np.unravel_index(int(np.argmax(sub)), sub.shape))
+
+
+
+def find_seeds(crop: Crop, tau: float, settings: LightSettings, skipped: list[SkippedRegion]
+               ) -> list[tuple[NDArray, bool]]:
+    """The seeds to grow from, brightest first: (crop index, is a user seed).
+
+    User seeds that find no voxel with radiance near them are recorded in ``skipped``.
+    """
+    if not settings.seeds:
+        return [(loc, False) for loc in auto_seeds(crop, tau, settings)]
+    seeds: list[tuple[NDArray, bool]] = []
+    for s in settings.seeds:
+        loc = snap_seed(crop, np.asarray(s, dtype=np.float64), settings.seed_snap_voxels)
+        if loc is None:
+            skipped.append(SkippedRegion(tuple(s), "user seed: no voxel with radiance near it"))
+            log.info("user seed %s: no voxel with radiance near it; skipped", list(s))
+            continue
+        seeds.append((loc, True))
+    return seeds

@@ -1,0 +1,259 @@
+"""Step 6, shape and extent: rectangle, disk and sphere fitted to the bright and dark rays.
+
+Each fit places its edges where they misclassify the fewest points (bright outside + dark
+inside, :func:`best_threshold`); residual = misclassified / bright; the smallest wins (ties in
+:data:`usdibl.spatial.light_extraction.settings.SHAPES` order).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .rays import RaySet, line_distance, plane_hits
+from .settings import SHAPES, LightSettings
+from .vectors import canonical_axes, perp_frame
+
+__all__ = ["Fit2D", "best_threshold", "fit_rect_2d", "fit_disk_2d", "planar_fits", "choose_shape", "fit_to_world",
+           "sphere_fit_rays", "rays_inside", "shape_fits"]
+
+#: Rotation search of the rectangle: coarse steps of 3 degrees over 90, then 0.25 degree steps
+#: around the best (a quarter degree turns a 1 m edge by 4 mm, below a voxel).
+RECT_ANGLE_STEP_DEG = 3.0
+RECT_FINE_ANGLE_STEP_DEG = 0.25
+
+#: Trimmed bounding box of the rotation search: the 0.5-99.5 % percentiles of the bright points
+#: (a few mis-tracked rays do not turn the rectangle), used from 200 bright points on (fewer:
+#: the full extent, 0-100 %).
+RECT_TRIM_PERCENTILES = (0.5, 99.5)
+RECT_TRIM_MIN_POINTS = 200
+
+#: Rounds of edge-by-edge refinement of the rectangle (4: the edges stop moving after two or
+#: three).
+RECT_EDGE_ROUNDS = 4
+
+#: Re-centring rounds of the disk on its bright points inside (2: converged after one).
+DISK_RECENTRE_ROUNDS = 2
+
+#: Fewest bright rays for a sphere fit (3: the least-squares centre of fewer lines is undetermined).
+SPHERE_MIN_RAYS = 3
+
+#: Largest condition number of the sphere centre's normal equations (1e8: parallel rays have
+#: no nearest point; beyond this the centre is noise).
+SPHERE_MAX_CONDITION = 1e8
+
+#: Smallest |cos| of a ray that hits the fitted light (1e-3: only rays in the light's plane are
+#: left out; the plane search's :data:`usdibl.spatial.light_extraction.rays.GRAZING_COS` is stricter).
+HIT_MIN_COS = 1e-3
+
+
+def best_threshold(x: NDArray, lab: NDArray, inside_low: bool) -> tuple[float, int]:
+    """1D edge that best separates labels: inside is x <= t (``inside_low``) or x >= t.
+
+    Only cuts between distinct coordinates are allowed; among the optimal ones the middle one is
+    taken, and the edge lies midway between the two points it separates (the outermost bright
+    and the innermost dark point). Returns (threshold, misclassified count).
+    """
+    if x.size == 0:
+        return 0.0, 0
+    order = np.argsort(x, kind="stable")
+    xs = x[order]
+    ls = lab[order].astype(np.int64)
+    n = xs.size
+    bright_low = np.concatenate([[0], np.cumsum(ls)])       # bright points below cut k (k = 0..n)
+    dark_low = np.arange(n + 1) - bright_low
+    bright_total = int(bright_low[-1])
+    dark_total = n - bright_total
+    if inside_low:
+        cost = dark_low + (bright_total - bright_low)
+    else:
+        cost = bright_low + (dark_total - dark_low)
+    allowed = np.ones(n + 1, dtype=bool)
+    allowed[1:n] = xs[1:] > xs[:-1]
+    cost = np.where(allowed, cost, np.iinfo(np.int64).max)
+    best = int(cost.min())
+    ks = np.flatnonzero(cost == best)
+    k = int(ks[(ks.size - 1) // 2])
+    if k == 0:
+        t = float(xs[0]) - 1e-9
+    elif k == n:
+        t = float(xs[-1]) + 1e-9
+    else:
+        t = 0.5 * float(xs[k - 1] + xs[k])
+    return t, best
+
+
+@dataclass(frozen=True)
+class Fit2D:
+    """A rect or disk fitted in a plane's (u, v) coordinates."""
+
+    shape: str
+    centre: NDArray          # (2,) in the plane's (u, v) coordinates
+    axes: NDArray            # (2, 2): rows are the light's x and y axes in (u, v)
+    extent: NDArray          # (2,) full width and height (disk: the diameter twice)
+    radius: float
+    errors: int              # misclassified points
+
+
+def fit_rect_2d(ab: NDArray, bright: NDArray, angle_step_deg: float = RECT_ANGLE_STEP_DEG) -> Fit2D | None:
+    """Rectangle (in-plane rotation, 4 edges) best separating bright from dark in-plane points.
+
+    The rotation minimises the area of the trimmed (0.5 % .. 99.5 %) bounding box of the bright
+    points (coarse 3 degree steps over 90 degrees, then 0.25 degree steps); each edge then
+    minimises the misclassified points in its band (:func:`best_threshold`), four rounds.
+    """
+    nb = int(bright.sum())
+    if nb == 0:
+        return None
+    pb = ab[bright]
+    lo_q, hi_q = RECT_TRIM_PERCENTILES if nb >= RECT_TRIM_MIN_POINTS else (0.0, 100.0)
+
+    def area(theta: float) -> float:
+        c, s = math.cos(theta), math.sin(theta)
+        x = pb[:, 0] * c + pb[:, 1] * s
+        y = -pb[:, 0] * s + pb[:, 1] * c
+        qx = np.percentile(x, [lo_q, hi_q])
+        qy = np.percentile(y, [lo_q, hi_q])
+        return float((qx[1] - qx[0] + 1e-12) * (qy[1] - qy[0] + 1e-12))
+
+    coarse = np.radians(np.arange(0.0, 90.0, angle_step_deg))
+    t0 = float(coarse[int(np.argmin([area(t) for t in coarse]))])
+    fine = t0 + np.radians(np.arange(-angle_step_deg, angle_step_deg + 1e-9, RECT_FINE_ANGLE_STEP_DEG))
+    theta = float(fine[int(np.argmin([area(t) for t in fine]))])
+    c, s = math.cos(theta), math.sin(theta)
+    ex = np.array([c, s])
+    ey = np.array([-s, c])
+    x = ab @ ex
+    y = ab @ ey
+    x0, x1 = float(x[bright].min()), float(x[bright].max())
+    y0, y1 = float(y[bright].min()), float(y[bright].max())
+    for _ in range(RECT_EDGE_ROUNDS):
+        band = (y >= y0) & (y <= y1)
+        m = band & (x <= x1)
+        x0, _ = best_threshold(x[m], bright[m], inside_low=False)
+        m = band & (x >= x0)
+        x1, _ = best_threshold(x[m], bright[m], inside_low=True)
+        band = (x >= x0) & (x <= x1)
+        m = band & (y <= y1)
+        y0, _ = best_threshold(y[m], bright[m], inside_low=False)
+        m = band & (y >= y0)
+        y1, _ = best_threshold(y[m], bright[m], inside_low=True)
+    inside = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+    errors = int(np.count_nonzero(inside != bright))
+    centre = 0.5 * (x0 + x1) * ex + 0.5 * (y0 + y1) * ey
+    w, hh = max(x1 - x0, 0.0), max(y1 - y0, 0.0)
+    return Fit2D("rect", centre, np.stack([ex, ey]), np.array([w, hh]), 0.5 * math.hypot(w, hh), errors)
+
+
+def fit_disk_2d(ab: NDArray, bright: NDArray) -> Fit2D | None:
+    """Disk: centre at the bright points' centroid (re-centred twice on the bright points inside),
+    radius by :func:`best_threshold` on the distances."""
+    if int(bright.sum()) == 0:
+        return None
+    centre = ab[bright].mean(axis=0)
+    for _ in range(DISK_RECENTRE_ROUNDS):
+        rho = np.linalg.norm(ab - centre, axis=1)
+        r, _ = best_threshold(rho, bright, inside_low=True)
+        inner = (rho <= r) & bright
+        if inner.any():
+            centre = ab[inner].mean(axis=0)
+    rho = np.linalg.norm(ab - centre, axis=1)
+    r, _ = best_threshold(rho, bright, inside_low=True)
+    r = max(r, 0.0)
+    errors = int(np.count_nonzero((rho <= r) != bright))
+    return Fit2D("disk", centre, np.eye(2), np.array([2 * r, 2 * r]), r, errors)
+
+
+def planar_fits(ab: NDArray, bright: NDArray, settings: LightSettings) -> dict[str, Fit2D]:
+    """Rect and disk fits (as allowed); a fit of zero extent (e.g. a lone bright point among dark
+    ones) is no fit."""
+    fits: dict[str, Fit2D] = {}
+    if "rect" in settings.shapes:
+        f = fit_rect_2d(ab, bright)
+        if f is not None and np.all(f.extent > 0) and np.all(np.isfinite(f.extent)):
+            fits["rect"] = f
+    if "disk" in settings.shapes:
+        f = fit_disk_2d(ab, bright)
+        if f is not None and f.radius > 0 and math.isfinite(f.radius):
+            fits["disk"] = f
+    return fits
+
+
+def choose_shape(fits: Mapping[str, Any], residuals: Mapping[str, float]) -> str:
+    """The shape with the smallest residual; exact ties in :data:`SHAPES` order."""
+    return min(fits, key=lambda k: (residuals[k], SHAPES.index(k)))
+
+
+def fit_to_world(fit: Fit2D, p0: NDArray, u: NDArray, v: NDArray, n: NDArray
+                 ) -> tuple[NDArray, NDArray, NDArray, float, float]:
+    """A plane fit in world terms: centre, x and y axes (canonical), width, height."""
+    centre = p0 + fit.centre[0] * u + fit.centre[1] * v
+    ex = fit.axes[0, 0] * u + fit.axes[0, 1] * v
+    ey = fit.axes[1, 0] * u + fit.axes[1, 1] * v
+    w, hgt = float(fit.extent[0]), float(fit.extent[1])
+    ex, ey, w, hgt = canonical_axes(ex, ey, n, w, hgt)
+    return centre, ex, ey, w, hgt
+
+
+def sphere_fit_rays(rays: RaySet, bright: NDArray) -> tuple[NDArray, float, int] | None:
+    """Centre nearest to all bright rays (least squares over their lines), radius by
+    :func:`best_threshold` on the rays' distances from it."""
+    if int(bright.sum()) < SPHERE_MIN_RAYS:
+        return None
+    d = rays.d[bright]
+    o = rays.o[bright]
+    m = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
+    a = m.sum(axis=0)
+    b = np.einsum("nij,nj->i", m, o)
+    if np.linalg.cond(a) > SPHERE_MAX_CONDITION:
+        return None
+    c = np.linalg.solve(a, b)
+    dist = line_distance(rays, c)
+    finite = np.isfinite(dist)
+    r, _ = best_threshold(dist[finite], bright[finite], inside_low=True)
+    r = max(r, 0.0)
+    errors = int(np.count_nonzero((dist <= r) != bright))
+    return c, r, errors
+
+
+def rays_inside(rays: RaySet, shape: str, centre: NDArray, n: NDArray, ex: NDArray, ey: NDArray, w: float,
+                 hgt: float, radius: float):
+    """Rays that hit the light: (selector into rays, t, local x, local y, cos)."""
+    if shape == "sphere":
+        dist = line_distance(rays, centre)
+        sel = np.flatnonzero(dist <= radius)
+        tt = np.einsum("ij,ij->i", centre - rays.o[sel], rays.d[sel])
+        t = tt - np.sqrt(np.maximum(radius * radius - dist[sel] ** 2, 0.0))
+        return sel, t, dist[sel], np.zeros(sel.size), np.ones(sel.size)
+    s, t, lx, ly, cos = plane_hits(rays, centre, n, ex, ey, min_cos=HIT_MIN_COS)
+    front = cos < 0
+    if shape == "rect":
+        ins = front & (np.abs(lx) <= 0.5 * w) & (np.abs(ly) <= 0.5 * hgt)
+    else:
+        ins = front & (lx * lx + ly * ly <= radius * radius)
+    return s[ins], t[ins], lx[ins], ly[ins], cos[ins]
+
+
+def shape_fits(rays: RaySet, bright: NDArray, clear: NDArray, p0: NDArray, n: NDArray, radius: float,
+                settings: LightSettings) -> tuple[dict[str, Any], dict[str, float], NDArray, NDArray]:
+    """Fit every allowed shape to the rays on the plane (p0, n): fits, residuals, and the window's
+    in-plane points and labels. Residual = misclassified / clearly bright rays."""
+    u, v = perp_frame(n)
+    sel, _, a, b, cos = plane_hits(rays, p0, n, u, v)
+    keep = (cos < 0) & (a * a + b * b < radius * radius) & clear[sel]
+    ab = np.stack([a[keep], b[keep]], axis=1)
+    br = bright[sel[keep]]
+    nb_clear = max(int(np.count_nonzero(bright & clear)), 1)
+    missed = nb_clear - int(br.sum())     # bright rays that do not hit the window from the front
+    fits: dict[str, Any] = dict(planar_fits(ab, br, settings))
+    residuals = {k: (f.errors + missed) / nb_clear for k, f in fits.items()}
+    if "sphere" in settings.shapes:
+        sph = sphere_fit_rays(rays.subset(np.flatnonzero(clear)), bright[clear])
+        if sph is not None and sph[1] > 0:
+            fits["sphere"] = sph
+            residuals["sphere"] = sph[2] / nb_clear
+    return fits, residuals, ab, br
+
