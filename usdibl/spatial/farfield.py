@@ -28,6 +28,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..errors import SettingsError
 from ..probe.latlong import latlong_directions, latlong_solid_angles, world_to_latlong
 from .reproject import pull_push, robust_means
 
@@ -104,10 +105,15 @@ def far_field_dome(
     Returns
     -------
     FarField
+
+    Raises
+    ------
+    SettingsError
+        An odd width or one below 2 (also a ``ValueError``).
     """
     w = int(width)
     if w < 2 or w % 2:
-        raise ValueError(f"dome width must be even and >= 2, got {width}")
+        raise SettingsError(f"dome width must be even and >= 2, got {width}")
     h = w // 2
     d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
     rad = np.asarray(radiance, dtype=np.float64).reshape(-1, 3)

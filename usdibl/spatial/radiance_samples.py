@@ -17,13 +17,19 @@ from typing import Sequence
 
 import numpy as np
 
+from ..capture.colour import WORKING_SPACE, luminance_weights
 from ..capture.frames import PixelReport, check_ball_fits, load_probe_frame
 from ..capture.manifest import Capture
+from ..errors import SettingsError
 from ..probe.latlong import latlong_directions, latlong_solid_angles
 from ..probe.mirrorball import mirrorball_origins, mirrorball_solid_angle, mirrorball_to_world, pixel_to_disc
 from ..probe.resample import DEFAULT_MASK_POLAR_DEG, mask_polar_for
 
-__all__ = ["RadianceSamples", "radiance_samples", "concatenate_samples"]
+__all__ = ["RadianceSamples", "radiance_samples", "concatenate_samples", "RIM_INSET_PX"]
+
+#: A mirror-ball pixel is a sample only if its centre lies this far inside the ball's silhouette,
+#: pixels: the rim pixel mixes ball and background, and the silhouette is known to about a pixel.
+RIM_INSET_PX = 1.5
 
 
 @dataclass(frozen=True)
@@ -44,17 +50,17 @@ class RadianceSamples:
 
 
 def concatenate_samples(parts: Sequence[RadianceSamples]) -> RadianceSamples:
+    """One set of samples of several (in order; the pixel reports added)."""
     if not parts:
-        raise ValueError("no radiance samples to concatenate")
+        raise SettingsError("no radiance samples to concatenate (no frames selected)")
     return RadianceSamples(*(np.concatenate([getattr(p, f) for p in parts]) for f in
                              ("origins", "dirs", "radiance", "solid_angle", "frame")),
                            report=sum((p.report for p in parts), PixelReport()))
 
 
-def _luminance(rgb: np.ndarray) -> np.ndarray:
-    from ..capture.colour import luminance_weights
-
-    return rgb @ luminance_weights().astype(np.float32)
+def _luminance(rgb: np.ndarray, working_space: str = WORKING_SPACE) -> np.ndarray:
+    """Relative luminance of RGB rows in ``working_space`` (that space's own weights)."""
+    return rgb @ luminance_weights(working_space).astype(np.float32)
 
 
 def _frame_samples(capture: Capture, index: int, img: np.ndarray, world_from_probe: np.ndarray, stride: int,
@@ -67,7 +73,7 @@ def _frame_samples(capture: Capture, index: int, img: np.ndarray, world_from_pro
     if probe.projection == "mirrorball":
         mb = probe.mirrorball
         x, y = pixel_to_disc(cc, rr, mb.center_px, mb.radius_px)
-        r_lim = max(0.0, 1.0 - 1.5 / mb.radius_px)
+        r_lim = max(0.0, 1.0 - RIM_INSET_PX / mb.radius_px)
         inside = x * x + y * y <= r_lim * r_lim
         x, y, rr, cc = x[inside], y[inside], rr[inside], cc[inside]
         dirs = mirrorball_to_world(x, y, mb.distance_over_radius)
@@ -91,7 +97,7 @@ def _frame_samples(capture: Capture, index: int, img: np.ndarray, world_from_pro
 
 def radiance_samples(capture: Capture, *, frames: Sequence[int] | None = None, stride: int = 1,
                      min_luminance_percentile: float | None = None, pixel_policy: str = "keep-negative",
-                     working_space: str = "lin_rec709_scene",
+                     working_space: str = WORKING_SPACE,
                      mask_polar_deg: float = DEFAULT_MASK_POLAR_DEG) -> RadianceSamples:
     """Radiance samples of a static capture's probe frames.
 
@@ -107,11 +113,19 @@ def radiance_samples(capture: Capture, *, frames: Sequence[int] | None = None, s
     pixel_policy : str
         Default ``keep-negative``: sensor noise stays unbiased in the averages built from the
         samples (non-finite pixels are still repaired and counted).
+    working_space : str
+        Colour space the radiance is converted to; the percentile selection uses its
+        luminance weights.
+
+    Raises
+    ------
+    SettingsError
+        A stride below 1 or a percentile outside [0, 100] (also a ``ValueError``).
     """
     if stride < 1:
-        raise ValueError(f"stride must be >= 1, got {stride}")
+        raise SettingsError(f"stride must be >= 1, got {stride}")
     if min_luminance_percentile is not None and not 0 <= min_luminance_percentile <= 100:
-        raise ValueError(f"percentile must be in [0, 100], got {min_luminance_percentile}")
+        raise SettingsError(f"percentile must be in [0, 100], got {min_luminance_percentile}")
     indices = list(range(len(capture.probe.frames))) if frames is None else list(frames)
     poses = capture.probe.world_from_probe()
     parts = []
@@ -124,7 +138,7 @@ def radiance_samples(capture: Capture, *, frames: Sequence[int] | None = None, s
                 check_ball_fits(capture, shape)
         o, d, L, sa = _frame_samples(capture, i, img, poses[i], stride, mask_polar_deg)
         if min_luminance_percentile is not None and len(L):
-            lum = _luminance(L)
+            lum = _luminance(L, working_space)
             keep = lum >= np.percentile(lum, min_luminance_percentile)
             o, d, L, sa = o[keep], d[keep], L[keep], sa[keep]
         parts.append(RadianceSamples(o, d, L, sa, np.full(len(o), i, np.int32), report))
