@@ -8,7 +8,8 @@ import pytest
 import usdibl  # noqa: F401
 from usdibl.spatial.farfield import escape_mask, far_field_dome
 from usdibl.spatial.geometry import GeometryError, SurfaceMesh, rectangle_mesh
-from usdibl.spatial.reproject import (HIT_LIGHT, HIT_MESH, HIT_NONE, Caster, LightRect, build_atlas,
+from usdibl.spatial.light import AreaLight
+from usdibl.spatial.reproject import (HIT_LIGHT, HIT_MESH, HIT_NONE, Caster, build_atlas,
                                       lights_from_textures, pull_push, reproject, robust_means, seat_lights,
                                       write_surface_texture)
 
@@ -101,7 +102,8 @@ def test_samples_in_a_lights_pixel_footprint_do_not_paint_a_halo():
     # a 0.4 m light 2 mm above the plane, emitting up (towards the "room" above)
     m = np.eye(4)
     m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = [1, 0, 0], [0, 0, 1], [0, -1, 0], [0, 0.002, 0]
-    light = LightRect("L", m, 0.4, 0.4, np.full(3, 1000.0, np.float32))
+    light = AreaLight(name="L", world_from_light=m, width=0.4, height=0.4,
+                      radiance=np.full(3, 1000.0, np.float32))
     origins = np.array([[0.3, 1.0, 0.2], [-0.4, 1.1, -0.3]])
     targets = np.c_[rng.uniform(-0.9, 0.9, 40000), np.zeros(40000), rng.uniform(-0.9, 0.9, 40000)]
     o, d = _rays_to(targets, origins)
@@ -146,7 +148,7 @@ def test_lights_are_seated_in_front_of_their_surface():
     z = np.array([0.0, -np.cos(tilt), np.sin(tilt)])  # local +Z = -emission: emits up, tilted 1.5 degrees
     x = np.array([1.0, 0.0, 0.0])
     m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, np.cross(z, x), z, [0.1, -0.004, 0.0]  # 4 mm behind
-    seated, moves = seat_lights([LightRect("L", m, 0.6, 0.6)], [atlas], tolerance=0.05)
+    seated, moves = seat_lights([AreaLight(name="L", world_from_light=m, width=0.6, height=0.6)], [atlas], tolerance=0.05)
     s = seated[0]
     assert moves and s.world_from_light[1, 3] == pytest.approx(0.002, abs=1e-6)
     assert np.allclose(s.emission_direction, [0, 1, 0], atol=1e-9)
@@ -157,7 +159,7 @@ def test_caster_reports_meshes_lights_and_escapes():
     atlas = build_atlas(_plane(2.0), 0.1)
     m = np.eye(4)
     m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = [1, 0, 0], [0, 0, 1], [0, -1, 0], [0.5, 1.0, 0.5]  # horizontal
-    c = Caster([atlas], [LightRect("L", m, 0.2, 0.2)])
+    c = Caster([atlas], [AreaLight(name="L", world_from_light=m, width=0.2, height=0.2)])
     h = c.cast(np.array([[0.0, 0.5, 0.0], [0.5, 0.5, 0.5], [0.0, 0.5, 0.0]]),
                np.array([[0, -1.0, 0], [0, 1.0, 0], [0, 1.0, 0]]))
     assert h.kind.tolist() == [HIT_MESH, HIT_LIGHT, HIT_NONE]
@@ -231,7 +233,7 @@ def test_fitted_meshes_that_hide_a_light_from_the_probes_are_dropped():
     table = box("box_01", [-2.6, 0.0, -2.2], [-1.2, 0.75, -1.3])
     around = box("box_02", [-0.2, 1.3, -0.2], [0.2, 1.7, 0.2])  # encloses the centre probe
     user = box("mine", [-1.4, 2.6, -0.8], [-1.0, 2.9, -0.4], kind="user")
-    kept, dropped = clear_lines_of_sight([junk, table, around, user], [LightRect("L", m, 0.6, 0.6)], probes)
+    kept, dropped = clear_lines_of_sight([junk, table, around, user], [AreaLight(name="L", world_from_light=m, width=0.6, height=0.6)], probes)
     assert [k.name for k in kept] == ["box_01", "mine"]
     assert {d["mesh"] for d in dropped} == {"box_00", "box_02"}
     assert "hides a light" in dropped[0]["reason"]

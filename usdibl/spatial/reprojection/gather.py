@@ -1,0 +1,262 @@
+"""Steps 2 and 3: cast every radiance sample and gather the hits into per-texel robust means.
+
+Each texel keeps the samples whose hit falls in it, down-weighted at grazing incidence by
+|n . d|; outliers in log luminance are rejected (:func:`usdibl.spatial.reprojection.robust.robust_means`);
+the texel stores the weighted mean, the sample count, the weight and the robust spread of log
+luminance. Samples whose pixel footprint overlaps a light's outline before they hit a surface
+(a halo the light already carries) are left out.
+
+References
+----------
+Unger, J., Kronander, J., Larsson, P., Gustavson, S., Löw, J., Ynnerman, A. (2013). Spatially
+varying image based lighting using HDR-video. Computers & Graphics 37(7), 923-934.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..light import AreaLight
+from .atlas import MeshAtlas
+from .caster import HIT_LIGHT, HIT_MESH, HIT_NONE, Caster, Hits
+from .fill import pull_push
+from .robust import robust_means
+
+__all__ = ["SurfaceTexture", "Reprojection", "reproject"]
+
+log = logging.getLogger("usdibl.spatial.reproject")
+
+#: Floor of |cos| of a sample's ray on a light's plane in the halo test (0.1: a grazing ray's
+#: footprint counts at most 10 times its width).
+HALO_MIN_COS = 0.1
+
+#: Slack of the halo test's "the plane is reached no later than the hit": 2 footprints plus
+#: a millimetre (the plane crossing and the hit are both a footprint wide).
+HALO_DEPTH_FOOTPRINTS = 2.0
+HALO_DEPTH_SLACK = 1e-3
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceTexture:
+    """The reprojected radiance of one mesh.
+
+    ``radiance`` (H, W, 3) float32 is filled (pull-push) and dilated; ``count``, ``weight``,
+    ``variance`` (weighted, of the inliers' luminance, nits^2) and ``spread`` (1.4826 MAD of ln
+    luminance over all samples in the texel, before rejection) are the confidence; ``observed``
+    marks texels with at least one inlier; ``probes`` counts the distinct capture frames that
+    reached the texel.
+    """
+
+    name: str
+    radiance: NDArray[np.float32]
+    count: NDArray[np.float32]
+    weight: NDArray[np.float32]
+    spread: NDArray[np.float32]
+    probes: NDArray[np.float32]
+    observed: NDArray[np.bool_]
+    stats: Mapping[str, Any] = field(default_factory=dict)
+    variance: NDArray[np.float32] | None = None
+
+    #: channel names of :meth:`confidence` (alphabetical, the order OpenEXR stores them in)
+    CONFIDENCE_CHANNELS = ("count", "log_spread", "variance", "weight")
+
+    def confidence(self) -> NDArray[np.float32]:
+        """(H, W, 4): sample count, log-luminance spread, luminance variance, weight."""
+        var = np.zeros_like(self.count) if self.variance is None else self.variance
+        return np.stack([self.count, self.spread, var, self.weight], axis=-1).astype(np.float32)
+
+
+@dataclass(frozen=True, eq=False)
+class Reprojection:
+    """Everything one reprojection pass produced."""
+
+    textures: tuple[SurfaceTexture, ...]
+    hits: Hits
+    light_stats: tuple[Mapping[str, Any], ...]
+    stats: Mapping[str, Any]
+
+
+def _halo(lights: Sequence[AreaLight], o: NDArray, d: NDArray, hits: Hits, on_mesh: NDArray,
+          solid_angle: ArrayLike | None, footprint_factor: float) -> NDArray:
+    """Samples on a mesh whose pixel footprint also saw a light (see :func:`reproject`)."""
+    halo = np.zeros(len(o), bool)
+    if solid_angle is not None and lights:
+        sa = np.asarray(solid_angle, dtype=np.float64).reshape(-1)
+        cand = np.flatnonzero(on_mesh)
+        for light in lights:
+            halo[cand] |= _near_light(light, np.asarray(o[cand], np.float64), np.asarray(d[cand], np.float64),
+                                      hits.distance[cand].astype(np.float64), sa[cand], footprint_factor)
+    return halo
+
+
+def _texel_keys(atlases: Sequence[MeshAtlas], hits: Hits, idx: NDArray, offsets: NDArray) -> NDArray:
+    """The atlas texel (a key over all atlases, offset by ``offsets``) of each used hit."""
+    keys = np.zeros(len(idx), np.int64)
+    for i, a in enumerate(atlases):
+        sel = hits.target[idx] == i
+        if not sel.any():
+            continue
+        j = idx[sel]
+        f = a.faces[hits.tri[j]]
+        u, v = hits.bary[j, 0:1].astype(np.float64), hits.bary[j, 1:2].astype(np.float64)
+        uv = (1.0 - u - v) * a.uv[f[:, 0]] + u * a.uv[f[:, 1]] + v * a.uv[f[:, 2]]
+        ix = np.clip(np.floor(uv[:, 0] * a.width).astype(np.int64), 0, a.width - 1)
+        iy = np.clip(np.floor(uv[:, 1] * a.height).astype(np.int64), 0, a.height - 1)
+        keys[sel] = offsets[i] + iy * a.width + ix
+    return keys
+
+
+def _surface_textures(atlases: Sequence[MeshAtlas], stats: Mapping[str, Any], hits: Hits, idx: NDArray,
+                      offsets: NDArray) -> list[SurfaceTexture]:
+    """One filled texture per atlas from the robust means."""
+    textures = []
+    for i, a in enumerate(atlases):
+        sl = slice(int(offsets[i]), int(offsets[i + 1]))
+        shape = (a.height, a.width)
+        mean = stats["mean"][sl].reshape(shape + (3,))
+        count = stats["count"][sl].reshape(shape)
+        weight = stats["weight"][sl].reshape(shape)
+        observed = count > 0
+        filled = pull_push(mean, observed.astype(np.float64))
+        n_hits = int(np.count_nonzero(hits.target[idx] == i))
+        cov = float(observed[a.chart].mean()) if a.chart.any() else 0.0
+        textures.append(SurfaceTexture(
+            a.name, filled, count.astype(np.float32), weight.astype(np.float32),
+            stats["spread"][sl].reshape(shape).astype(np.float32),
+            stats["probes"][sl].reshape(shape).astype(np.float32), observed,
+            {"samples": n_hits, "texels": int(a.chart.sum()), "observed_fraction": cov,
+             "size": [a.width, a.height], "texel_size": a.texel_size},
+            stats["variance"][sl].reshape(shape).astype(np.float32)))
+    return textures
+
+
+def _light_stats(lights: Sequence[AreaLight], hits: Hits, rad: NDArray, reject_k: float,
+                 luminance: ArrayLike | None) -> list[dict[str, Any]]:
+    """Per light: the samples that hit it and their robust mean radiance."""
+    light_stats = []
+    for i, light in enumerate(lights):
+        sel = (hits.kind == HIT_LIGHT) & (hits.target == i)
+        n = int(sel.sum())
+        if n:
+            r = robust_means(np.zeros(n, np.int64), rad[sel], np.ones(n), 1, reject_k=reject_k, luminance=luminance)
+            measured = r["mean"][0].astype(np.float32)
+        else:
+            measured = np.zeros(3, np.float32)
+        light_stats.append({"name": light.name, "samples": n, "measured_radiance": measured.tolist(),
+                            "authored_radiance": None if light.radiance is None else
+                            np.asarray(light.radiance, dtype=float).tolist()})
+    return light_stats
+
+
+def reproject(
+    atlases: Sequence[MeshAtlas],
+    lights: Sequence[AreaLight],
+    origins: ArrayLike,
+    dirs: ArrayLike,
+    radiance: ArrayLike,
+    frames: ArrayLike | None = None,
+    *,
+    caster: Caster | None = None,
+    reject_k: float = 3.0,
+    min_cos: float = 0.05,
+    solid_angle: ArrayLike | None = None,
+    footprint_factor: float = 0.75,
+    luminance: ArrayLike | None = None,
+) -> Reprojection:
+    """Cast every radiance sample and build one texture per mesh.
+
+    Parameters
+    ----------
+    atlases : sequence of MeshAtlas
+    lights : sequence of AreaLight
+        Area lights the samples may hit first (their samples go to ``light_stats``).
+    origins, dirs, radiance : (N, 3) array_like
+        The radiance samples (world origins, unit directions, RGB nits).
+    frames : (N,) int, optional
+        Capture frame of each sample (distinct probes per texel).
+    caster : Caster, optional
+        Reuse an Embree scene of exactly these atlases and lights.
+    reject_k : float
+        Outlier threshold in robust standard deviations (see :func:`robust_means`).
+    min_cos : float
+        Hits more grazing than this |n . d| are not used (their footprint is unbounded).
+    solid_angle : (N,) array_like, optional
+        Solid angle of each sample's pixel. With it, a sample that hits a surface within
+        ``footprint_factor`` pixel footprints of a light's edge is not used on the surface:
+        its pixel also saw the light (the panorama's pixel filter blends them), and the light
+        already carries that energy; keeping it would paint a bright halo around every light
+        and count its edge twice.
+    luminance : (3,) array_like, optional
+        Luminance weights of the working space for the robust means
+        (:func:`usdibl.capture.colour.luminance_weights`; default: of ``lin_rec709_scene``).
+
+    Returns
+    -------
+    Reprojection
+
+    Notes
+    -----
+    The halo test intersects each surface sample's ray with each light's plane: when the plane
+    is reached no later than the hit (the light is not hidden behind the surface) and the
+    crossing lies within ``footprint_factor * sqrt(w) * t / |cos|`` of the light's outline
+    (w the pixel's solid angle, t the distance, cos the incidence on the light's plane), the
+    sample is dropped (``stats["light_halo_dropped"]``).
+    """
+    o = np.asarray(origins)
+    d = np.asarray(dirs)
+    rad = np.asarray(radiance, dtype=np.float32)
+    caster = caster or Caster(atlases, lights)
+    hits = caster.cast(o, d)
+    fr = np.zeros(len(o), np.int64) if frames is None else np.asarray(frames, dtype=np.int64)
+    offsets = np.cumsum([0] + [a.width * a.height for a in atlases])
+    on_mesh = (hits.kind == HIT_MESH) & (hits.cos >= min_cos)
+    halo = _halo(lights, o, d, hits, on_mesh, solid_angle, footprint_factor)
+    on_mesh &= ~halo
+    idx = np.flatnonzero(on_mesh)
+    keys = _texel_keys(atlases, hits, idx, offsets)
+    stats = robust_means(keys, rad[idx], hits.cos[idx], int(offsets[-1]), reject_k=reject_k, groups=fr[idx],
+                         luminance=luminance)
+    textures = _surface_textures(atlases, stats, hits, idx, offsets)
+    light_stats = _light_stats(lights, hits, rad, reject_k, luminance)
+    summary = {"samples": int(len(o)), "on_meshes": int(on_mesh.sum()),
+               "grazing_dropped": int(((hits.kind == HIT_MESH) & (hits.cos < min_cos)).sum()),
+               "on_lights": int((hits.kind == HIT_LIGHT).sum()), "escaped": int((hits.kind == HIT_NONE).sum()),
+               "rejected_outliers": int(stats["rejected"]), "light_halo_dropped": int(halo.sum())}
+    log.info("reprojection: %d samples, %d on meshes, %d on lights, %d escaped, %d outliers rejected",
+             summary["samples"], summary["on_meshes"], summary["on_lights"], summary["escaped"],
+             summary["rejected_outliers"])
+    return Reprojection(tuple(textures), hits, tuple(light_stats), summary)
+
+
+def _near_light(light: AreaLight, o: NDArray, d: NDArray, t_hit: NDArray, sa: NDArray, factor: float) -> NDArray:
+    """Rays whose pixel footprint overlaps the light's outline before they hit (see reproject)."""
+    m = np.asarray(light.world_from_light, dtype=np.float64)
+    c = m[:3, 3]
+    ex = m[:3, 0] / np.linalg.norm(m[:3, 0])
+    ey = m[:3, 1] / np.linalg.norm(m[:3, 1])
+    n = np.cross(ex, ey)
+    dn = d @ n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = ((c - o) @ n) / dn
+    cosn = np.maximum(np.abs(dn), HALO_MIN_COS)
+    reach = factor * np.sqrt(sa) * np.abs(t) / cosn
+    ok = np.isfinite(t) & (t > 0) & (t <= t_hit + HALO_DEPTH_FOOTPRINTS * reach + HALO_DEPTH_SLACK)
+    p = o + np.nan_to_num(t)[:, None] * d - c
+    x, y = p @ ex, p @ ey
+    if light.shape == "rect":
+        dist = np.hypot(np.maximum(np.abs(x) - 0.5 * light.width, 0.0), np.maximum(np.abs(y) - 0.5 * light.height, 0.0))
+    elif light.shape == "disk":
+        dist = np.maximum(np.hypot(x, y) - light.radius, 0.0)
+    else:  # sphere: distance of the ray to the centre, less the radius
+        q = o - c
+        b = np.einsum("ij,ij->i", q, d)
+        dist = np.maximum(np.sqrt(np.maximum(np.einsum("ij,ij->i", q, q) - b * b, 0.0)) - light.radius, 0.0)
+        t = -b
+        ok = (t > 0) & (t <= t_hit)
+        reach = factor * np.sqrt(sa) * np.maximum(t, 0.0)
+    return ok & (dist <= reach)
+

@@ -1,0 +1,176 @@
+"""Lights and fitted meshes made consistent: lights seated on their surfaces, meshes that hide a
+light from the capture positions dropped."""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import replace
+from typing import Any, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ..geometry import SurfaceMesh
+from ..light import AreaLight
+from .atlas import MeshAtlas
+from .caster import HIT_MESH, Caster
+
+__all__ = ["seat_lights", "clear_lines_of_sight"]
+
+log = logging.getLogger("usdibl.spatial.reproject")
+
+#: A disk or sphere is probed on a grid over 0.7 of its diameter (the grid's corners stay
+#: inside the round outline: 0.7 < 1 / sqrt(2)).
+ROUND_PROBE_SHARE = 0.7
+
+#: Lines of sight stop 1 cm short of the light (they must not hit the surface it sits on).
+SIGHT_STOP_SHORT_M = 0.01
+
+#: A fitted mesh blocking more than a tenth of a light's lines of sight is wrong.
+MAX_BLOCKED_SHARE = 0.1
+
+#: How far beyond ``tolerance`` the seating ray may find the surface (twice: the light may be
+#: up to ``tolerance`` behind it, and the ray starts ``tolerance`` in front).
+SEAT_REACH = 2.0
+
+
+def seat_lights(lights: Sequence[AreaLight], atlases: Sequence[MeshAtlas], *, tolerance: float,
+                offset: float = 0.002, max_tilt_deg: float = 10.0) -> tuple[list[AreaLight], list[dict[str, Any]]]:
+    """Put each light just in front of the surface it hangs on.
+
+    A light found in the focal volume and a surface fitted to points can disagree by a few
+    millimetres; a light behind its ceiling would be hidden from every sample and every
+    renderer, and a light tilted by a degree against its ceiling dips behind it at one edge. A
+    light whose centre lies within ``tolerance`` of a surface along its emission direction (in
+    front of or behind it) is turned parallel to that surface when within ``max_tilt_deg`` of
+    it, and moved to ``offset`` in front of it.
+
+    Returns
+    -------
+    lights, moves (name and signed distance moved along the emission direction)
+    """
+    if not lights or not atlases:
+        return list(lights), []
+    caster = Caster(atlases, ())
+    out, moves = [], []
+    for light in lights:
+        if light.shape == "sphere":
+            out.append(light)
+            continue
+        m = np.asarray(light.world_from_light, dtype=np.float64).copy()
+        e = light.emission_direction
+        c = m[:3, 3]
+        start = c + e * float(tolerance)
+        h = caster.cast(start[None], (-e)[None])
+        if h.kind[0] != HIT_MESH or not np.isfinite(h.distance[0]) or h.distance[0] > SEAT_REACH * tolerance:
+            out.append(light)
+            continue
+        a = atlases[int(h.target[0])]
+        tri = a.points[a.faces[int(h.tri[0])]]
+        n = np.cross(tri[1] - tri[0], tri[2] - tri[0])
+        n /= np.linalg.norm(n)
+        if n @ e < 0:
+            n = -n  # the surface's side the light shines into
+        tilt = math.degrees(math.acos(float(np.clip(n @ e, -1.0, 1.0))))
+        if tilt <= max_tilt_deg:
+            # parallel to its surface: emission along the surface normal, axes re-orthonormalised
+            z = -n
+            x = m[:3, 0] - (m[:3, 0] @ z) * z
+            x /= np.linalg.norm(x)
+            y = np.cross(z, x)
+            sx, sy = np.linalg.norm(m[:3, 0]), np.linalg.norm(m[:3, 1])
+            m[:3, 0], m[:3, 1], m[:3, 2] = x * sx, y * sy, z * np.linalg.norm(m[:3, 2])
+            e = n
+        surface = start - light.emission_direction * float(h.distance[0])
+        target = c + e * (float((surface - c) @ e) + float(offset))
+        shift = float((target - c) @ e)
+        if abs(shift) < 1e-9 and tilt < 1e-9:
+            out.append(light)
+            continue
+        m[:3, 3] = target
+        out.append(replace(light, world_from_light=m, stats={**dict(light.stats), "seated_shift_m": shift,
+                                                             "seated_tilt_deg": tilt if tilt <= max_tilt_deg else 0.0}))
+        moves.append({"light": light.name, "shift_m": shift, "tilt_removed_deg": tilt if tilt <= max_tilt_deg else 0.0})
+        log.info("light %s moved %.4f m along its emission (tilt %.2f deg removed) to sit %.3f m in front of "
+                 "its surface", light.name, shift, tilt if tilt <= max_tilt_deg else 0.0, offset)
+    return out, moves
+
+
+def clear_lines_of_sight(meshes: Sequence[SurfaceMesh], lights: Sequence[AreaLight], positions: ArrayLike, *,
+                         kinds: Sequence[str] = ("box", "remainder"), grid: int = 5
+                         ) -> tuple[list[SurfaceMesh], list[dict[str, Any]]]:
+    """Drop fitted meshes that hide a light from the capture positions, or enclose one.
+
+    The lights were found from the samples, so every capture position that saw a light had a
+    clear line of sight to it: a fitted box or hull between them (a cluster of depth-from-focus
+    outliers near the light) is wrong. Meshes of ``kinds`` that block more than a tenth of the
+    lines from the positions to a ``grid`` x ``grid`` of points on each light, or that contain a
+    capture position, are dropped with a warning; room faces and user meshes are not judged.
+
+    Returns
+    -------
+    kept meshes, list of {mesh, reason}
+    """
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    dropped: list[dict[str, Any]] = []
+    if not len(meshes):
+        return list(meshes), dropped
+    tris, owner = [], []
+    for i, m in enumerate(meshes):
+        if m.kind not in kinds:
+            continue
+        t = m.points[m.faces]
+        tris.append(t)
+        owner.append(np.full(len(t), i))
+    if not tris:
+        return list(meshes), dropped
+    from embreex import rtcore as rtc
+    from embreex import rtcore_scene as rtcs
+    from embreex.mesh_construction import TriangleMesh
+
+    tri = np.concatenate(tris).astype(np.float32)
+    own = np.concatenate(owner)
+    dev = rtc.EmbreeDevice()
+    scene = rtcs.EmbreeScene(dev)
+    TriangleMesh(scene, tri)
+    blocked = np.zeros(len(meshes))
+    total = 0
+    f = (np.arange(grid) + 0.5) / grid - 0.5
+    for light in lights:
+        m = np.asarray(light.world_from_light, dtype=np.float64)
+        if light.shape == "rect":
+            gx, gy = np.meshgrid(f * light.width, f * light.height)
+        else:
+            gx, gy = np.meshgrid(f * 2 * light.radius * ROUND_PROBE_SHARE, f * 2 * light.radius * ROUND_PROBE_SHARE)
+        local = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
+        targets = local @ m[:3, :3].T + m[:3, 3]
+        o = np.repeat(pos, len(targets), axis=0)
+        tg = np.tile(targets, (len(pos), 1))
+        d = tg - o
+        dist = np.linalg.norm(d, axis=1)
+        d /= dist[:, None]
+        res = scene.run(o.astype(np.float32), d.astype(np.float32), dists=(dist - SIGHT_STOP_SHORT_M).astype(np.float32), output=1)
+        prim = np.asarray(res["primID"]).astype(np.int64)
+        hit = prim >= 0
+        np.add.at(blocked, own[prim[hit]], 1.0)
+        total += len(o)
+    kept = []
+    for i, mesh in enumerate(meshes):
+        if mesh.kind not in kinds:
+            kept.append(mesh)
+            continue
+        reason = None
+        if total and blocked[i] > MAX_BLOCKED_SHARE * total / max(len(lights), 1):
+            reason = f"hides a light from the capture positions ({int(blocked[i])} of {total} lines of sight)"
+        else:
+            p = mesh.points
+            lo, hi = p.min(axis=0), p.max(axis=0)
+            if np.any(np.all((pos > lo) & (pos < hi), axis=1)):
+                reason = "contains a capture position"
+        if reason:
+            dropped.append({"mesh": mesh.name, "reason": reason})
+            log.warning("fitted mesh %s dropped: it %s", mesh.name, reason)
+            continue
+        kept.append(mesh)
+    return kept, dropped
+
