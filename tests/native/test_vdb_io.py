@@ -64,3 +64,54 @@ def test_bad_inputs():
         _native.write_grids("/tmp/x.vdb", ["a"], [ijk], [density[:3]], [{}], 1.0, (0, 0, 0), "fog volume", {}, "blosc")
     with pytest.raises(RuntimeError, match="not a readable OpenVDB file"):
         _native.read_grids("/nonexistent.vdb")
+
+
+# ---------------------------------------------------------------------------------------------
+# usdibl.io.vdb: the one room for .vdb files
+
+
+def test_io_sparse_grids_round_trip_atomically(tmp_path):
+    import os
+
+    from usdibl.io.vdb import SparseGrid, read_sparse_grids, write_sparse_grids
+
+    ijk, density, radiance = _grids()
+    path = write_sparse_grids(tmp_path / "sub" / "g.vdb", [SparseGrid("density", ijk, density, {"units": "x"}),
+                                                           SparseGrid("radiance", ijk, radiance)],
+                              voxel_size=0.25, translation=(1.0, 0.0, 0.0), metadata={"creator": "t"})
+    assert path.is_file() and sorted(os.listdir(path.parent)) == ["g.vdb"]    # no temp file left
+    assert path.stat().st_mode & 0o777 == 0o666 & ~_umask()
+    meta, grids = read_sparse_grids(path)
+    assert meta["creator"] == "t" and set(grids) == {"density", "radiance"}
+    c, d = _sort(grids["density"]["coords"], grids["density"]["values"])
+    np.testing.assert_array_equal(d, _sort(ijk, density)[1])
+    assert grids["density"]["metadata"]["units"] == "x"
+    np.testing.assert_allclose(grids["radiance"]["voxel_size"], 0.25)
+
+
+def _umask() -> int:
+    import os
+
+    u = os.umask(0o022)
+    os.umask(u)
+    return u
+
+
+def test_io_errors_are_volume_errors_and_leave_nothing(tmp_path):
+    import os
+
+    from usdibl.errors import VolumeError
+    from usdibl.io.vdb import SparseGrid, read_focal_vdb, read_sparse_grids, write_sparse_grids
+
+    ijk, density, _ = _grids()
+    with pytest.raises(VolumeError, match=r"bad\.vdb: could not write the grids \(.*compression"):
+        write_sparse_grids(tmp_path / "bad.vdb", [SparseGrid("a", ijk, density)], voxel_size=1.0,
+                           translation=(0, 0, 0), compression="lzma")
+    assert os.listdir(tmp_path) == []
+    with pytest.raises(VolumeError, match="no such focal-volume file"):
+        read_sparse_grids(tmp_path / "missing.vdb")
+    # a VDB that is not a focal volume: named as such, not a KeyError
+    write_sparse_grids(tmp_path / "other.vdb", [SparseGrid("count", ijk, density)], voxel_size=1.0,
+                       translation=(0, 0, 0))
+    with pytest.raises(VolumeError, match="not a usdibl focal volume"):
+        read_focal_vdb(tmp_path / "other.vdb")

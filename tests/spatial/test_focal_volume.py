@@ -589,3 +589,53 @@ def test_slab_joining_rejects_gaps_overlaps_and_other_rays():
         concatenate_focal_slabs([a, b, other])
     with pytest.raises(VolumeError, match="x_range"):
         build_focal_partial(o, d, r, grid, threads=1, x_range=(5, 30))
+
+
+# ---------------------------------------------------------------------------------------------
+# the package's steps alone
+
+
+def test_kernel_luminance_weights_are_the_kernels():
+    """luminance_variance is of KERNEL_LUMINANCE_WEIGHTS' luminance (the merge depends on it)."""
+    from usdibl.spatial.focal_volume import KERNEL_LUMINANCE_WEIGHTS
+
+    g = GridSpec((0.0, 0.0, 0.0), 1.0, (1, 1, 1))
+    o = np.array([[0.5, 0.5, -1.0]] * 2)
+    d = np.array([[0.0, 0.0, 1.0]] * 2)
+    rgb = np.array([[3.0, 0.0, 0.0], [0.0, 0.0, 5.0]], np.float32)   # luminance from R alone, B alone
+    v = build_focal_volume(o, d, rgb, g, threads=1)
+    y = rgb.astype(np.float64) @ np.asarray(KERNEL_LUMINANCE_WEIGHTS)
+    assert v.count.tolist() == [2]
+    np.testing.assert_allclose(v.luminance_variance[0], np.var(y), rtol=1e-6)
+    assert abs(np.var(y) - np.var(rgb @ np.array([0.2126, 0.7152, 0.0723]))) > 1e-6   # would tell other weights
+
+
+def test_as_rays_keeps_float32_and_widens_the_rest():
+    from usdibl.spatial.focal.grid import as_rays
+
+    o32, d32 = as_rays(np.zeros((4, 3), np.float32), np.ones((4, 3), np.float32))
+    assert o32.dtype == d32.dtype == np.float32
+    o, d = as_rays(np.zeros((4, 3), np.float32), np.ones((4, 3), np.int32))
+    assert o.dtype == d.dtype == np.float64
+    with pytest.raises(VolumeError, match=r"both be \(N, 3\)"):
+        as_rays(np.zeros((4, 3)), np.zeros((3, 3)))
+
+
+def test_slab_ranges_are_whole_bricks():
+    from usdibl.spatial.focal.grid import BRICK_EDGE
+    from usdibl.spatial.focal_volume import slab_ranges
+
+    g = GridSpec((0.0, 0.0, 0.0), 1.0, (21, 2, 2))
+    assert slab_ranges(g, 5) == [(0, 8), (8, 16), (16, 21)]
+    assert all((i1 - i0) % BRICK_EDGE == 0 for i0, i1 in slab_ranges(g, 9)[:-1])
+    with pytest.raises(VolumeError, match="slab width"):
+        slab_ranges(g, 0)
+
+
+def test_focal_surface_res_limit_is_named():
+    from usdibl.spatial.focal.sampling import MAX_SURFACE_RES
+
+    g = GridSpec((0.0, 0.0, 0.0), 1.0, (2, 2, 2))
+    v = build_focal_volume(np.array([[0.5, 0.5, -1.0]]), np.array([[0.0, 0.0, 1.0]]), np.ones((1, 3)), g, threads=1)
+    with pytest.raises(VolumeError, match=rf"res must be in \[1, {MAX_SURFACE_RES}\]"):
+        focal_surface_plane(v, (1, 1, 1), (0, 0, 1), 1.0, MAX_SURFACE_RES + 1)

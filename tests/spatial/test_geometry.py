@@ -210,3 +210,108 @@ def test_depth_from_focus_finds_the_walls(shared):
     assert len(pc) > 3000
     d = _dist_to_truth(pc.points, _room())
     assert np.median(d) < 0.03 and np.mean(d < 0.1) > 0.85
+
+
+# ---------------------------------------------------------------------------------------------
+# the steps of fit_geometry and sfm_point_cloud, each alone (small inputs, no capture)
+
+
+def test_room_box_takes_the_extreme_strong_planes_and_names_unsupported_sides():
+    from usdibl.spatial.geom.fit import room_box
+    from usdibl.spatial.geom.planes import ransac_planes
+
+    rng = np.random.default_rng(0)
+    p = _box_points([-2, 0, -1.5], [2, 2.5, 1.5], 400, rng, faces=("xneg", "xpos", "yneg", "ypos", "zneg"))
+    planes = ransac_planes(p, 0.02, min_inliers=50)
+    lo, hi, stats = room_box(p, planes, np.eye(3), 12.0, 0.02, "cap.json")
+    np.testing.assert_allclose(lo[:2], [-2, 0], atol=1e-9)
+    np.testing.assert_allclose(hi[:2], [2, 2.5], atol=1e-9)
+    assert lo[2] == pytest.approx(-1.5, abs=1e-9)
+    # no wall at z = +1.5: the 99.5th percentile of the points, and the side is named
+    assert 1.4 < hi[2] < 1.5 and stats["unsupported"] == ["zmax"]
+    assert stats["planes"] == len(planes) == 5
+
+
+def test_room_box_refuses_points_that_enclose_no_room():
+    from usdibl.spatial.geom.fit import room_box
+    from usdibl.spatial.geom.planes import ransac_planes
+
+    rng = np.random.default_rng(1)
+    p = np.c_[rng.uniform(-1, 1, 500), np.zeros(500), rng.uniform(-1, 1, 500)]   # a floor alone
+    with pytest.raises(GeometryError, match=r"f\.json: the points do not enclose a room"):
+        room_box(p, ransac_planes(p, 0.02, min_inliers=50), np.eye(3), 12.0, 0.02, "f.json")
+
+
+def test_cluster_box_rests_furniture_on_the_floor_and_extends_one_seen_side():
+    from usdibl.spatial.geom.fit import RoomFrame, cluster_box
+
+    room = RoomFrame(np.eye(3), np.array([-2.0, 0.0, -1.5]), np.array([2.0, 2.5, 1.5]), 0.05)
+    rng = np.random.default_rng(2)
+    # a table top 0.15 m above the floor (within 4 tolerances: rests on it) seen from +z only
+    qc = np.c_[rng.uniform(0.5, 1.0, 300), rng.uniform(0.15, 0.7, 300), np.full(300, 0.9)]
+    blo, bhi, snapped = cluster_box(qc, room, centre=np.zeros(3))
+    assert blo[1] == 0.0 and "ymin" in snapped
+    # seen from one side, on the +z half of the room: extended towards the wall behind it (+z)
+    assert "zextended" in snapped and blo[2] == pytest.approx(0.9) and bhi[2] == pytest.approx(1.5)
+    assert 0.5 < blo[0] < 0.52 and 0.98 < bhi[0] < 1.0
+
+
+def test_accept_shift_moves_only_to_sharp_minima_a_voxel_away():
+    from usdibl.spatial.geom.fit import MOVE_CONTRAST, accept_shift
+
+    assert accept_shift({"shift": 0.02, "contrast": MOVE_CONTRAST}, 0.02)
+    assert not accept_shift({"shift": 0.019, "contrast": 10.0}, 0.02)          # under a voxel
+    assert not accept_shift({"shift": 0.04, "contrast": MOVE_CONTRAST - 0.01}, 0.02)
+    assert not accept_shift({"shift": 0.04, "contrast": float("nan")}, 0.02)
+
+
+def test_fit_geometry_with_focal_points_raises_the_tolerance_to_the_voxel():
+    from usdibl.spatial.geom.fit import FOCAL_TOLERANCE_VOXELS, _fit_tolerance
+
+    class _Vol:
+        grid = type("G", (), {"voxel_size": 0.1})()
+
+        def __len__(self):
+            return 1
+
+    focal = _cloud(np.zeros((3, 3)))
+    assert _fit_tolerance(focal, 0.02, _Vol()) == pytest.approx(FOCAL_TOLERANCE_VOXELS * 0.1)
+    assert _fit_tolerance(focal, 0.02, None) == 0.02
+    with pytest.raises(GeometryError, match="positive length"):
+        _fit_tolerance(focal, -1.0, None)
+
+
+def test_epipolar_distance_is_zero_for_true_correspondences_and_grows_off_the_line():
+    from usdibl.spatial.geom.epipolar import cam_from_world, fundamental, sampson
+
+    class Cam:
+        def __init__(self, x):
+            self.fx = self.fy = 100.0
+            self.cx, self.cy = 64.0, 48.0
+            self.world_from_camera = np.array([[1, 0, 0, x], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+    c1, c2 = Cam(0.0), Cam(0.3)
+    rng = np.random.default_rng(3)
+    world = np.c_[rng.uniform(-1, 1, 20), rng.uniform(-1, 1, 20), rng.uniform(-5, -2, 20)]   # USD cameras look down -Z
+
+    def project(cam):
+        m = cam_from_world(cam.world_from_camera)
+        x = world @ m[:, :3].T + m[:, 3]
+        assert np.all(x[:, 2] > 0)   # in front of the COLMAP camera
+        return np.c_[cam.fx * x[:, 0] / x[:, 2] + cam.cx, cam.fy * x[:, 1] / x[:, 2] + cam.cy]
+
+    x1, x2 = project(c1), project(c2)
+    f = fundamental(c1, c2)
+    assert np.max(sampson(f, x1, x2)) < 1e-9
+    # a pure horizontal baseline: moving x2 vertically by 2 px puts it 2 px off its epipolar line
+    np.testing.assert_allclose(sampson(f, x1, x2 + [0.0, 2.0]), 2.0 / np.sqrt(2.0), rtol=1e-6)
+
+
+def test_tonemap_exposes_to_the_geometric_mean_luminance():
+    rng = np.random.default_rng(4)
+    img = (rng.random((16, 24, 3)) * 2.0).astype(np.float32)
+    a = tonemap_for_features(img, local_sigma_px=0)
+    # scaling the image (an exposure change) leaves the exposed image unchanged: the key is the
+    # geometric mean luminance
+    assert np.abs(a.astype(int) - tonemap_for_features(4.0 * img, local_sigma_px=0)).max() <= 1
+    assert 40 < np.median(a) < 215 and a.std() > 10
