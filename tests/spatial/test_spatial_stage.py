@@ -306,3 +306,85 @@ def test_the_analysis_decision_is_recorded_in_the_root_layer(shared):
     # dome decision of a grid capture says that holding one panorama would not do either
     assert analysis["dome"] == "time-sampled" and analysis["errors"]["spatial"] == max(
         analysis["errors"]["spatial"], 0.1)
+
+
+# ---------------------------------------------------------------------------------------------
+# the phases, one at a time, and the settings refused before any allocation
+
+
+def test_settings_refuse_a_far_field_beyond_memory_with_its_estimate():
+    from usdibl.errors import SettingsError
+    from usdibl.spatial.spatial_stage import SpatialSettings
+
+    with pytest.raises(SettingsError) as e:
+        SpatialSettings(far_field_width=1_000_000)
+    msg = str(e.value)
+    assert msg.startswith("--far-field-width 1000000:") and "GiB" in msg and "\n" not in msg
+    assert "needs about 8.2e+04 GiB" in msg          # 1e6 x 5e5 texels x 176 B = 8.8e13 B
+    for bad in (7, 257, 0):
+        with pytest.raises(SettingsError, match="--far-field-width"):
+            SpatialSettings(far_field_width=bad)
+    with pytest.raises(SettingsError, match="--tolerance"):
+        SpatialSettings(analysis_tolerance=1.5)
+    assert SpatialSettings(far_field_width=512).far_field_width == 512
+
+
+def _square(scale: float):
+    from usdibl.spatial.geometry import SurfaceMesh
+
+    pts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64) * scale
+    return SurfaceMesh("square", pts, np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int32), "user", {}, source="t.usda")
+
+
+def test_atlas_budget_is_checked_before_xatlas():
+    from usdibl.errors import GeometryError, SettingsError
+    from usdibl.spatial.spatial_stage import check_atlas_budget
+
+    check_atlas_budget([_square(1.0)], 0.01)                      # 1 m^2 at 1 cm: 1e4 texels
+    with pytest.raises(SettingsError, match=r"--texel-size 1e-06: .* needs at least 1e\+12 texels"):
+        check_atlas_budget([_square(1.0)], 1e-6, flag="--texel-size")
+    with pytest.raises(GeometryError, match=r"coordinates reach 1e\+30 m"):
+        check_atlas_budget([_square(1e30)], 0.25)
+    with pytest.raises(GeometryError, match="atlas limit"):
+        check_atlas_budget([_square(1e4)], 0.25)                 # 1e8 m^2: 1.6e9 texels > 8192^2
+
+
+def test_from_stage_mesh_scaled_by_1e30_is_refused_before_any_work(shared, tmp_path):
+    from pxr import Gf, Usd, UsdGeom
+
+    from usdibl.errors import GeometryError
+    from usdibl.spatial.spatial_stage import SpatialSettings, read_inputs
+
+    _, root = shared
+    edited = tmp_path / "huge.usda"
+    stage = Usd.Stage.CreateNew(str(edited))
+    stage.GetRootLayer().subLayerPaths = [os.path.relpath(root, tmp_path)]
+    UsdGeom.Xformable(stage.OverridePrim("/World/Geometry")).AddScaleOp().Set(Gf.Vec3f(1e30, 1e30, 1e30))
+    stage.GetRootLayer().Save()
+    with pytest.raises(GeometryError, match=r"coordinates reach .*e\+30 m"):
+        read_inputs(SpatialSettings(), edited)
+
+
+def test_volume_phase_is_the_published_volume_from_the_samples_given(shared):
+    """The focal volume is computed in memory from the samples phase's samples (built once)
+    and equals the volume.vdb the run published (no write-then-read in between)."""
+    from usdibl.capture.manifest import load_capture
+    from usdibl.spatial.focal_volume import read_focal_volume_vdb
+    from usdibl.spatial.spatial_stage import (EditedInputs, SpatialSettings, lights_phase, samples_phase,
+                                              volume_phase)
+
+    cap, root = shared
+    capture = load_capture(cap)
+    settings = SpatialSettings()
+    sp = samples_phase(capture, settings)
+    assert len(sp.samples) == 27 * 256 * 128
+    vol = volume_phase(capture, sp.samples, settings, EditedInputs())
+    assert vol.focal.samples is sp.samples
+    stored = read_focal_volume_vdb(root.parent / "volume.vdb")
+    assert vol.volume.grid == stored.grid and len(vol.volume) == len(stored)
+    np.testing.assert_array_equal(vol.volume.ijk, stored.ijk)
+    np.testing.assert_array_equal(vol.volume.count, stored.count)
+    np.testing.assert_array_equal(vol.volume.mean, stored.mean)
+    lp = lights_phase(vol, EditedInputs())
+    assert [x.name for x in lp.lights] == ["Light_1", "Light_2"]
+    assert all(x.stats["texture_scale"] is not None for x in lp.lights if x.shape == "rect")

@@ -69,6 +69,64 @@ def _vec3(v: Any, what: str) -> Gf.Vec3f:
     return Gf.Vec3f(*x)
 
 
+def _volume_parameters(path: Sdf.Path, parameters: Mapping[str, Any] | None):
+    """(voxel, samples, stride, bounds_min, bounds_max, the other parameters), checked."""
+    params = dict(parameters or {})
+    missing = [k for k in ("voxel_size", "sample_count", "bounds_min", "bounds_max") if k not in params]
+    if missing:
+        raise StageError(f"{path}: focal volume parameters lack {', '.join(missing)}")
+    voxel = float(params.pop("voxel_size"))
+    if not voxel > 0:
+        raise StageError(f"{path}: voxel_size must be > 0, got {voxel!r}")
+    samples = int(params.pop("sample_count"))
+    stride = int(params.pop("ray_stride", 1))
+    bmin = _vec3(params.pop("bounds_min"), "bounds_min")
+    bmax = _vec3(params.pop("bounds_max"), "bounds_max")
+    if any(bmax[i] < bmin[i] for i in range(3)):
+        raise StageError(f"{path}: bounds_max {tuple(bmax)} is below bounds_min {tuple(bmin)}")
+    return voxel, samples, stride, bmin, bmax, params
+
+
+def _anchored_asset(stage: Usd.Stage, path: Sdf.Path, vdb_asset_path: str | os.PathLike,
+                    layer_path: str | os.PathLike | None) -> str:
+    asset = os.fspath(vdb_asset_path)
+    if not (asset.startswith("./") or asset.startswith("../")):
+        anchor = os.fspath(layer_path) if layer_path is not None else None
+        if anchor is None:
+            root = stage.GetRootLayer()
+            if root.anonymous or not root.realPath:
+                raise StageError(f"{path}: {asset!r} is not an anchored relative path and the stage has no "
+                                 "file to anchor it to; pass layer_path")
+            anchor = root.realPath
+        asset = relative_asset_path(asset, anchor)
+    return asset
+
+
+def _grid_specs(path: Sdf.Path, grids: Sequence[tuple[str, str, str]]) -> list[tuple[str, str, str]]:
+    specs: list[tuple[str, str, str]] = []
+    seen: set[str] = set()
+    for item in grids:
+        try:
+            name, dtype, role = item
+        except (TypeError, ValueError):
+            raise StageError(f"{path}: grid spec must be (field_name, data_type, role_hint), got {item!r}") from None
+        if not Sdf.Path.IsValidIdentifier(str(name)):
+            raise StageError(f"{path}: field name {name!r} is not a valid identifier")
+        if name in seen:
+            raise StageError(f"{path}: field {name!r} given twice")
+        seen.add(name)
+        dt = _VDB_TYPE_ALIASES.get(str(dtype).lower())
+        if dt is None:
+            raise StageError(f"{path}: field {name!r}: unknown data type {dtype!r}")
+        rh = _ROLE_ALIASES.get(str(role).lower()) if role is not None else "None"
+        if rh is None:
+            raise StageError(f"{path}: field {name!r}: unknown vectorDataRoleHint {role!r}")
+        specs.append((str(name), dt, rh))
+    if not specs:
+        raise StageError(f"{path}: a focal volume needs at least one grid")
+    return specs
+
+
 def define_focal_volume(
     stage: Usd.Stage,
     prim_path: str | Sdf.Path,
@@ -114,52 +172,9 @@ def define_focal_volume(
     parent = path.GetParentPath()
     if parent != Sdf.Path.absoluteRootPath and not stage.GetPrimAtPath(parent):
         raise StageError(f"{path}: parent prim does not exist")
-    params = dict(parameters or {})
-    missing = [k for k in ("voxel_size", "sample_count", "bounds_min", "bounds_max") if k not in params]
-    if missing:
-        raise StageError(f"{path}: focal volume parameters lack {', '.join(missing)}")
-    voxel = float(params.pop("voxel_size"))
-    if not voxel > 0:
-        raise StageError(f"{path}: voxel_size must be > 0, got {voxel!r}")
-    samples = int(params.pop("sample_count"))
-    stride = int(params.pop("ray_stride", 1))
-    bmin = _vec3(params.pop("bounds_min"), "bounds_min")
-    bmax = _vec3(params.pop("bounds_max"), "bounds_max")
-    if any(bmax[i] < bmin[i] for i in range(3)):
-        raise StageError(f"{path}: bounds_max {tuple(bmax)} is below bounds_min {tuple(bmin)}")
-
-    asset = os.fspath(vdb_asset_path)
-    if not (asset.startswith("./") or asset.startswith("../")):
-        anchor = os.fspath(layer_path) if layer_path is not None else None
-        if anchor is None:
-            root = stage.GetRootLayer()
-            if root.anonymous or not root.realPath:
-                raise StageError(f"{path}: {asset!r} is not an anchored relative path and the stage has no "
-                                 "file to anchor it to; pass layer_path")
-            anchor = root.realPath
-        asset = relative_asset_path(asset, anchor)
-
-    specs: list[tuple[str, str, str]] = []
-    seen: set[str] = set()
-    for item in grids:
-        try:
-            name, dtype, role = item
-        except (TypeError, ValueError):
-            raise StageError(f"{path}: grid spec must be (field_name, data_type, role_hint), got {item!r}") from None
-        if not Sdf.Path.IsValidIdentifier(str(name)):
-            raise StageError(f"{path}: field name {name!r} is not a valid identifier")
-        if name in seen:
-            raise StageError(f"{path}: field {name!r} given twice")
-        seen.add(name)
-        dt = _VDB_TYPE_ALIASES.get(str(dtype).lower())
-        if dt is None:
-            raise StageError(f"{path}: field {name!r}: unknown data type {dtype!r}")
-        rh = _ROLE_ALIASES.get(str(role).lower()) if role is not None else "None"
-        if rh is None:
-            raise StageError(f"{path}: field {name!r}: unknown vectorDataRoleHint {role!r}")
-        specs.append((str(name), dt, rh))
-    if not specs:
-        raise StageError(f"{path}: a focal volume needs at least one grid")
+    voxel, samples, stride, bmin, bmax, params = _volume_parameters(path, parameters)
+    asset = _anchored_asset(stage, path, vdb_asset_path, layer_path)
+    specs = _grid_specs(path, grids)
 
     volume = UsdVol.Volume.Define(stage, path)
     volume.CreateExtentAttr(Vt.Vec3fArray([bmin, bmax]))
