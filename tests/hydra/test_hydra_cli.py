@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import stat
 
 import numpy as np
 import OpenImageIO as oiio
@@ -79,3 +81,23 @@ def test_bench_quick(tmp_path):
     # Monte Carlo convergence: slope near -0.5 (quick run: 3 points, loose bound)
     assert -0.8 < r["convergence"]["slope_log_rmse_vs_log_spp"] < -0.3
     assert set(r["prt"]["orders"]) == {"2", "4"}
+
+
+def test_render_and_bake_outputs_get_the_ordinary_file_mode(tmp_path, capsys):
+    # mkstemp's 0600 used to survive the rename: outputs must be what open() would create
+    stage = new_stage(tmp_path / "s.usda")
+    UsdLux.DomeLight.Define(stage, "/Dome")
+    UsdGeom.Sphere.Define(stage, "/Ball")
+    add_camera(stage, "/Cam", (0, 0, 5), (0, 0, 0))
+    stage.Save()
+    old = os.umask(0o027)
+    try:
+        args = _parser().parse_args(["render", str(tmp_path / "s.usda"), "-o", str(tmp_path / "img.exr"),
+                                     "--res", "4x4", "--spp", "1", "--threads", "1"])
+        assert args.func(args) == 0
+        args = _parser().parse_args(["prt-bake", str(tmp_path / "s.usda"), "--dirs", "4", "--order", "1"])
+        assert args.func(args) == 0
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(os.stat(tmp_path / "img.exr").st_mode) == 0o640
+    assert stat.S_IMODE(os.stat(tmp_path / "s.prt.usda").st_mode) == 0o640
