@@ -122,8 +122,20 @@ def focal_sweep(volume, point, normal, size_m: float, res: int, planes: int, ste
             v = np.where(ok & (weight > 0), smooth / np.maximum(weight, 1e-12), np.inf)
         var[k] = v
     best = np.argmin(var, axis=0)
+    depth, have, v0 = _refine_minimum(var, best, offsets, h)
+    image = np.take_along_axis(imgs, best[None, :, :, None], axis=0)[0]
+    focus = np.where(have, v0, np.nan).astype(np.float32)
+    return depth, image.astype(np.float32), focus
+
+
+def _refine_minimum(var: np.ndarray, best: np.ndarray, offsets: np.ndarray, h: float):
+    """Parabolic refinement of each pixel's minimum between its neighbouring planes.
+
+    Returns the depth (NaN where no plane has data), the mask of pixels with data and the
+    variance at the chosen plane.
+    """
+    planes = var.shape[0]
     have = np.isfinite(np.take_along_axis(var, best[None], axis=0)[0])
-    # parabolic refinement of the minimum between its neighbours
     km = np.clip(best - 1, 0, planes - 1)
     kp = np.clip(best + 1, 0, planes - 1)
     v0 = np.take_along_axis(var, best[None], 0)[0].astype(np.float64)
@@ -135,9 +147,7 @@ def focal_sweep(volume, point, normal, size_m: float, res: int, planes: int, ste
         frac = np.where(inner & (den > 0), 0.5 * (vm - vp) / np.where(den > 0, den, 1.0), 0.0)
     depth = offsets[best] + np.clip(frac, -0.5, 0.5) * h
     depth = np.where(have, depth, np.nan).astype(np.float32)
-    image = np.take_along_axis(imgs, best[None, :, :, None], axis=0)[0]
-    focus = np.where(have, v0, np.nan).astype(np.float32)
-    return depth, image.astype(np.float32), focus
+    return depth, have, v0
 
 
 def _plane(args: argparse.Namespace) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
