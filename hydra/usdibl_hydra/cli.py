@@ -99,13 +99,6 @@ def _check_memory(need: float, what: str, flag: str) -> None:
                           "available memory); refused before allocating")
 
 
-def _file_mode() -> int:
-    """0666 less the umask: the mode an ordinary ``open()`` gives a new file."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
 def _stage_files(stage_path: str) -> list[str]:
     """Absolute paths of the stage's layer and every layer and asset it composes.
 
@@ -244,7 +237,6 @@ def _cmd_render(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     write_exr(args.output, result.image)
-    os.chmod(args.output, _file_mode())
     stats = result.stats
     print(f"wrote {args.output} ({res[0]}x{res[1]}, {args.spp} spp, camera {result.camera}, "
           f"{stats['seconds']:.2f} s, {stats['paths_per_second']:.0f} paths/s)")
@@ -265,7 +257,6 @@ def _cmd_prt_bake(args: argparse.Namespace) -> int:
     _check_prt_memory(_check_order(args.stage, args.order), args.dirs)
     written = prt_bake(args.stage, args.output, order=args.order, n_dirs=args.dirs,
                        mesh_prims=args.mesh, seed=args.seed)
-    os.chmod(written, _file_mode())
     print(f"wrote {written}")
     return 0
 

@@ -24,6 +24,7 @@ from typing import Callable
 import numpy as np
 
 from .errors import RenderError
+from .files import default_file_mode
 from .integrator import trace_paths
 from .scene import load_scene
 
@@ -336,6 +337,7 @@ def write_exr(path: str | os.PathLike, image: np.ndarray) -> None:
         out.close()
         if not ok:
             raise RenderError(f"cannot write EXR {path}: {oiio.geterror()}")
+        os.chmod(tmp, default_file_mode())
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import RenderError
+from .files import default_file_mode
 from .sampling import cosine_hemisphere, normalize, orthonormal_basis
 from .scene import Scene, load_scene
 from .sh import cosine_lobe, n_coeffs, order_from_count, project_latlong, sh_eval, sh_rotation
@@ -468,6 +469,7 @@ def prt_bake(stage_path: str | os.PathLike, out_path: str | os.PathLike | None =
     try:
         if not final.Export(tmp):
             raise RenderError(f"cannot write {out_path}")
+        os.chmod(tmp, default_file_mode())
         os.replace(tmp, out_path)
     finally:
         if os.path.exists(tmp):
