@@ -1,5 +1,11 @@
 """Spatially varying lighting: the focal volume of radiance samples (Unger et al. 2013).
 
+Where each step lives: radiance samples (:mod:`.radiance_samples`); the focal volume
+(:mod:`.focal_volume`, code in :mod:`.focal`; its .vdb files in :mod:`usdibl.io.vdb`); lights
+(:mod:`.lights`); the scene model (:mod:`.geometry`, code in :mod:`.geom`); reprojection onto
+it (:mod:`.reproject`); the far field (:mod:`.farfield`); the stage runners
+(:mod:`.focal_stage`, :mod:`.spatial_stage`).
+
 References
 ----------
 Unger, J., Kronander, J., Larsson, P., Gustavson, S., Löw, J., Ynnerman, A. (2013). Spatially

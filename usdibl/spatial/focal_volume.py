@@ -58,7 +58,8 @@ from __future__ import annotations
 
 from .focal.files import FOCAL_VDB_GRIDS, read_focal_volume_vdb, write_focal_volume_vdb
 from .focal.grid import GridSpec, bounds_from_rays, voxel_size_from_footprint
-from .focal.kernel import DEFAULT_LOG_FLOOR, KERNEL_LUMINANCE_WEIGHTS, FocalVolume, build_focal_volume, estimate_focal_memory
+from .focal.kernel import (DEFAULT_LOG_FLOOR, KERNEL_LUMINANCE_WEIGHTS, FocalVolume, build_focal_volume,
+                           estimate_focal_memory)
 from .focal.partials import (PARTIAL_COUNTERS, FocalPartial, build_focal_partial, concatenate_focal_slabs,
                        merge_focal_partials, slab_ranges)
 from .focal.reference import reference_counts, reference_visits

@@ -263,6 +263,20 @@ def _sfm_stats(n_frames: int, n_features: Sequence[int], n_matches: int, points:
     }
 
 
+def _scratch(work_dir: str | os.PathLike) -> Path:
+    """An empty scratch folder with ``images/``; COLMAP's own log quietened."""
+    import pycolmap
+
+    work = Path(work_dir)
+    shutil.rmtree(work, ignore_errors=True)
+    (work / "images").mkdir(parents=True)
+    try:
+        pycolmap.logging.minloglevel = _COLMAP_LOG_LEVEL
+    except AttributeError:  # pragma: no cover - older pycolmap
+        pass
+    return work
+
+
 def sfm_point_cloud(
     capture,
     work_dir: str | os.PathLike,
@@ -312,25 +326,12 @@ def sfm_point_cloud(
 
     Notes
     -----
-    The steps, and why each is done so, are in this module's docstring.
-
-    References
-    ----------
-    Schönberger & Frahm (2016), COLMAP; Lowe (2004), SIFT ratio test; Hartley & Zisserman
-    (2004), section 11.4.3 (Sampson distance).
+    The steps, why each is done so, and the references are in this module's docstring.
     """
-    import pycolmap
-
     cams = list(capture.cameras)
     if not cams:
         return PointCloud.empty({"sfm": {"frames": 0}})
-    work = Path(work_dir)
-    shutil.rmtree(work, ignore_errors=True)
-    (work / "images").mkdir(parents=True)
-    try:
-        pycolmap.logging.minloglevel = _COLMAP_LOG_LEVEL
-    except AttributeError:  # pragma: no cover - older pycolmap
-        pass
+    work = _scratch(work_dir)
     hdr, names = _feature_images(capture, cams, working_space, work / "images")
     db_path = work / "features.db"
     _extract_features(db_path, work / "images", cams, names, max_features, threads)
