@@ -1,21 +1,19 @@
-"""Shared fixtures: the real CC0 HDR panoramas (copied from ../shared/hdri into fixtures/)."""
+"""Shared fixtures: the real CC0 HDR panoramas bundled with usdibl_samples (samples/usdibl_samples/data)."""
 from __future__ import annotations
 
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-FIXTURES = Path(__file__).parent / "fixtures"
-HDRI = FIXTURES / "hdri"
+from usdibl_samples.panoramas import panorama_path
 
 
 @lru_cache(maxsize=8)
 def _load(name: str) -> np.ndarray:
     from usdibl.capture.frames import read_image
 
-    img = read_image(HDRI / f"{name}.exr")
+    img = read_image(panorama_path(name))
     img.setflags(write=False)
     return img
 
