@@ -21,7 +21,10 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 from scipy.ndimage import uniform_filter
@@ -31,7 +34,7 @@ from ..io.images import mip_chain, read_image, require_regular_file, write_exr, 
 
 __all__ = ["PixelReport", "read_image", "apply_pixel_policy", "write_exr", "write_latlong_texture", "mip_chain",
            "PIXEL_POLICIES",
-           "load_probe_frame", "check_ball_fits"]
+           "load_probe_frame", "check_ball_fits", "missing_frames", "check_frames_exist"]
 
 log = logging.getLogger(__name__)
 PIXEL_POLICIES = ("repair", "keep-negative", "reject")
@@ -124,6 +127,53 @@ def load_probe_frame(capture, index: int, policy: str = "repair", working_space:
     if src_space != canonical_name(working_space):
         img = convert(img, src_space, working_space)
     return img, report, digest
+
+
+def missing_frames(capture, indices: Sequence[int] | None = None, show: int = 5) -> tuple[list[Path], int]:
+    """The first ``show`` probe frames (of ``indices``, default all) that are not regular files,
+    and how many are missing in all.
+
+    One ``os.scandir`` per folder, not a ``stat`` per frame: a million frames are checked in
+    about a second. A folder that cannot be listed is checked frame by frame.
+    """
+    images = capture.probe.images
+    indices = range(len(images)) if indices is None else indices
+    listed: dict[str, dict[str, bool | None] | None] = {}
+    first: list[Path] = []
+    count = 0
+    for i in indices:
+        folder, _, name = os.fspath(images[i]).rpartition(os.sep)
+        if folder not in listed:
+            listed[folder] = _regular_files(folder or os.sep)
+        names = listed[folder]
+        ok = names.get(name) if names is not None else None
+        if ok is None:
+            ok = images[i].is_file() if names is None or name in names else False
+        if not ok:
+            count += 1
+            if len(first) < show:
+                first.append(images[i])
+    return first, count
+
+
+def _regular_files(folder: str) -> dict[str, bool | None] | None:
+    """name -> is a regular file (None for symbolic links: followed by the caller); None if unlistable."""
+    try:
+        with os.scandir(folder) as it:
+            return {e.name: (None if e.is_symlink() else e.is_file(follow_symlinks=False)) for e in it}
+    except FileNotFoundError:
+        return {}
+    except OSError:
+        return None
+
+
+def check_frames_exist(capture, indices: Sequence[int] | None = None) -> None:
+    """FrameError naming the first missing probe frame, the next few and the count, if any is missing."""
+    first, count = missing_frames(capture, indices)
+    if count:
+        more = f" (and {count - 1} more: {', '.join(p.name for p in first[1:])}" if count > 1 else ""
+        more += ", ...)" if count > len(first) else (")" if count > 1 else "")
+        raise FrameError(f"{first[0]}: frame not found{more} (capture {capture.path})")
 
 
 def check_ball_fits(capture, shape: tuple[int, int]) -> None:

@@ -6,11 +6,25 @@ acting on column vectors (translation in the 4th column).
 
 Poses are optional (identity) and may cover a subset of frames: rotations are interpolated
 with slerp, positions linearly, and held constant outside the first and last pose.
+
+Reading is defensive (every refusal is one :class:`~usdibl.errors.CaptureError` line naming
+the file): only a regular file of at most :data:`MANIFEST_MAX_BYTES` is read; the encoding is
+UTF-8 (a UTF-8 byte-order mark is accepted; UTF-16, UTF-32, latin-1 and any other encoding are
+refused with a line saying so); duplicate keys are refused (JSON would keep the last one
+silently); unknown keys are logged as warnings naming the closest known key; numbers must be
+finite and inside each field's range; the frame count is checked against :data:`MAX_FRAMES`
+and every generated file name against the file-system limit before anything per frame is
+allocated. A manifest without ``fps`` gets :data:`DEFAULT_FPS`, with a logged warning.
 """
 from __future__ import annotations
 
+import difflib
 import json
+import logging
+import math
+import os
 import re
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -21,10 +35,44 @@ from scipy.spatial.transform import Rotation, Slerp
 from ..errors import CaptureError
 
 __all__ = ["Capture", "Probe", "MirrorBall", "CameraFrame", "load_capture", "parse_capture",
-           "frame_paths", "MANIFEST_VERSION"]
+           "frame_paths", "MANIFEST_VERSION", "MANIFEST_MAX_BYTES", "MAX_FRAMES", "DEFAULT_FPS", "FPS_RANGE",
+           "METERS_PER_UNIT_RANGE", "NAME_MAX_BYTES"]
+
+log = logging.getLogger(__name__)
 
 MANIFEST_VERSION = 1
 _PROJECTIONS = ("mirrorball", "latlong")
+# largest manifest read (bytes): a tracked pose per frame costs about 700 bytes of indented
+# JSON, so 64 MiB holds about 95 000 posed frames (an hour at 25 fps); a larger file is not a
+# manifest (and /dev/zero would otherwise be read until memory runs out)
+MANIFEST_MAX_BYTES = 64 << 20
+# most frames one capture may list: 1 000 000 frames is 11.6 hours at 24 fps; the per-frame
+# path list then holds about 150 MB, and frames: [1, 1e9] is refused before it is built
+MAX_FRAMES = 1_000_000
+# frame rate (frames per second) assumed, with a logged warning, when the manifest has no fps
+DEFAULT_FPS = 25.0
+# accepted frame rates (fps): one frame per 1000 s (time-lapse) to 10 000 fps (beyond any camera
+# a probe is filmed with); 1e308 would overflow the time-code arithmetic downstream
+FPS_RANGE = (1e-3, 1e4)
+# accepted meters_per_unit: micrometres to 1000 km per scene unit; Infinity or 1e300 is a typo
+METERS_PER_UNIT_RANGE = (1e-6, 1e6)
+# longest file-name component (bytes, NAME_MAX of Linux/macOS file systems) and longest path
+# (bytes, PATH_MAX) a frame may have
+NAME_MAX_BYTES = 255
+PATH_MAX_BYTES = 4096
+# widest camera image side (pixels): beyond every sensor (150 MP is about 14 200 px wide)
+_MAX_CAMERA_SIDE = 1 << 16
+_UTF8_BOM = b"\xef\xbb\xbf"
+_OTHER_BOMS = ((b"\xff\xfe\x00\x00", "UTF-32"), (b"\x00\x00\xfe\xff", "UTF-32"), (b"\xff\xfe", "UTF-16"),
+               (b"\xfe\xff", "UTF-16"))
+# the keys each manifest object may hold (others are warned about, with the closest of these)
+_KEYS = {
+    "": ("usdibl_capture", "name", "up_axis", "meters_per_unit", "color_space", "fps", "probe", "cameras"),
+    "probe.": ("projection", "images", "frames", "mirrorball", "poses"),
+    "probe.mirrorball.": ("center_px", "radius_px", "distance_over_radius", "reflectance", "radius_m"),
+    "probe.poses[].": ("frame", "world_from_probe"),
+    "cameras[].": ("image", "width", "height", "fx", "fy", "cx", "cy", "world_from_camera"),
+}
 
 
 @dataclass(frozen=True)
@@ -102,6 +150,22 @@ class _Ctx:
     def fail(self, where: str, msg: str) -> CaptureError:
         return CaptureError(f"{self.path}: field '{where}': {msg}")
 
+    def known(self, obj: dict, where: str, kind: str | None = None) -> None:
+        """Warn about keys of ``obj`` the manifest does not define (naming the closest known)."""
+        keys = _KEYS[where if kind is None else kind]
+        for key in obj:
+            if key not in keys:
+                close = difflib.get_close_matches(str(key), keys, n=1, cutoff=0.6)
+                hint = f" (did you mean '{where}{close[0]}'?)" if close else f" (known here: {', '.join(keys)})"
+                log.warning("%s: unknown key '%s%s' ignored%s", self.path, where, key, hint)
+
+    def number(self, obj: dict, key: str, where: str, lo: float, hi: float, default: float | None) -> float | None:
+        """An optional float field inside [lo, hi], with the range in the error."""
+        val = self.get(obj, key, where, float, required=False, default=default)
+        if val is not None and not lo <= val <= hi:
+            raise self.fail(f"{where}{key}", f"must be in [{lo:g}, {hi:g}], got {val:g}")
+        return val
+
     def get(self, obj: dict, key: str, where: str, types, required: bool = True, default=None):
         if key not in obj or obj[key] is None:
             if required:
@@ -109,10 +173,15 @@ class _Ctx:
             return default
         val = obj[key]
         if types is float and isinstance(val, int) and not isinstance(val, bool):
-            val = float(val)
+            try:
+                val = float(val)
+            except OverflowError:
+                raise self.fail(f"{where}{key}", f"a {len(str(abs(val)))}-digit integer is out of range") from None
         if not isinstance(val, types) or (isinstance(val, bool) and types is not bool):
             tname = types.__name__ if isinstance(types, type) else "/".join(t.__name__ for t in types)
-            raise self.fail(f"{where}{key}", f"must be {tname}, got {type(val).__name__} {val!r}")
+            raise self.fail(f"{where}{key}", f"must be {tname}, got {type(val).__name__} {_short(val)}")
+        if isinstance(val, float) and not math.isfinite(val):
+            raise self.fail(f"{where}{key}", f"must be a finite number, got {val}")
         return val
 
     def matrix(self, val: Any, where: str) -> tuple[tuple[float, ...], ...]:
@@ -134,13 +203,30 @@ _HASHES = re.compile(r"#+")
 _PRINTF = re.compile(r"%0?(\d*)d")
 
 
+def _short(val: Any, limit: int = 60) -> str:
+    """``repr(val)`` cut to ``limit`` characters (a hostile value must not flood the one line)."""
+    text = repr(val) if not isinstance(val, int) or abs(val) < 10 ** 30 else f"<{len(str(abs(val)))}-digit integer>"
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
 def frame_paths(pattern: str, frames: Sequence[int]) -> list[str]:
-    """Expand a ``####`` or ``%04d`` frame pattern (``#`` count = zero padding)."""
+    """Expand a ``####`` or ``%04d`` frame pattern (``#`` count = zero padding).
+
+    Raises ``ValueError`` for a pattern without a frame field or one padded wider than a
+    file name can be (:data:`NAME_MAX_BYTES`), before anything is expanded.
+    """
     if _HASHES.search(pattern):
         m = _HASHES.search(pattern)
         width = len(m.group(0))
+        if width > NAME_MAX_BYTES:
+            raise ValueError(f"frame field of {width} '#' is wider than a file name ({NAME_MAX_BYTES} bytes)")
         return [pattern[: m.start()] + f"{f:0{width}d}" + pattern[m.end():] for f in frames]
-    if _PRINTF.search(pattern):
+    m = _PRINTF.search(pattern)
+    if m:
+        digits = m.group(1)
+        if len(digits) > 3 or (digits and int(digits) > NAME_MAX_BYTES):
+            raise ValueError(f"frame field {_short(m.group(0), 24)} pads wider than a file name "
+                             f"({NAME_MAX_BYTES} bytes)")
         return [pattern % f for f in frames]
     raise ValueError(f"pattern {pattern!r} has no #### or %04d frame field")
 
@@ -150,73 +236,147 @@ def parse_capture(data: dict, path: Path) -> Capture:
     ctx = _Ctx(path)
     if not isinstance(data, dict):
         raise CaptureError(f"{path}: the manifest must be a JSON object")
+    ctx.known(data, "")
     version = ctx.get(data, "usdibl_capture", "", int)
     if version != MANIFEST_VERSION:
-        raise ctx.fail("usdibl_capture", f"unsupported manifest version {version} (this usdibl reads {MANIFEST_VERSION})")
+        raise ctx.fail("usdibl_capture", f"unsupported manifest version {_short(version)} "
+                                         f"(this usdibl reads {MANIFEST_VERSION})")
     name = ctx.get(data, "name", "", str, required=False, default=path.parent.name or "capture")
     up_axis = ctx.get(data, "up_axis", "", str, required=False, default="Y")
     if up_axis not in ("Y", "Z"):
-        raise ctx.fail("up_axis", f"must be 'Y' or 'Z', got {up_axis!r}")
-    mpu = ctx.get(data, "meters_per_unit", "", float, required=False, default=1.0)
-    if not mpu > 0:
-        raise ctx.fail("meters_per_unit", f"must be > 0, got {mpu}")
+        raise ctx.fail("up_axis", f"must be 'Y' or 'Z', got {_short(up_axis)}")
+    mpu = ctx.number(data, "meters_per_unit", "", *METERS_PER_UNIT_RANGE, default=1.0)
     color_space = ctx.get(data, "color_space", "", str, required=False, default="lin_rec709_scene")
-    fps = ctx.get(data, "fps", "", float, required=False, default=25.0)
-    if not (np.isfinite(fps) and fps > 0):
-        raise ctx.fail("fps", f"must be a positive number, got {fps}")
+    fps = _fps(ctx, data)
+    probe = _parse_probe(ctx, ctx.get(data, "probe", "", dict))
+    cameras = _parse_cameras(ctx, data.get("cameras") or [])
+    return Capture(path.resolve(), name, up_axis, float(mpu), color_space, float(fps), probe, tuple(cameras))
 
-    p = ctx.get(data, "probe", "", dict)
+
+def _fps(ctx: _Ctx, data: dict) -> float:
+    if data.get("fps") is None:
+        log.warning("%s: no 'fps' in the manifest; assuming %g fps (write the camera's frame rate as fps)",
+                    ctx.path, DEFAULT_FPS)
+        return DEFAULT_FPS
+    fps = ctx.get(data, "fps", "", float)
+    if not fps > 0:
+        raise ctx.fail("fps", f"must be a positive number, got {fps}")
+    return ctx.number(data, "fps", "", *FPS_RANGE, default=DEFAULT_FPS)
+
+
+def _parse_probe(ctx: _Ctx, p: dict) -> Probe:
+    ctx.known(p, "probe.")
     projection = ctx.get(p, "projection", "probe.", str)
     if projection not in _PROJECTIONS:
-        raise ctx.fail("probe.projection", f"must be one of {', '.join(_PROJECTIONS)}, got {projection!r}")
+        raise ctx.fail("probe.projection", f"must be one of {', '.join(_PROJECTIONS)}, got {_short(projection)}")
+    rel, frames, pattern = _probe_images(ctx, p)
+    image_paths = _resolve_images(ctx.path.parent, rel)
+    mb = None
+    if projection == "mirrorball":
+        mb = _parse_mirrorball(ctx, ctx.get(p, "mirrorball", "probe.", dict))
+    pose_frames, pose_mats = _parse_poses(ctx, p.get("poses") or [])
+    return Probe(projection, image_paths, tuple(frames), pattern, mb, tuple(pose_frames), tuple(pose_mats))
+
+
+def _probe_images(ctx: _Ctx, p: dict) -> tuple[list[str], list[int], str]:
+    """The probe's image paths as written (relative), its frame numbers and its pattern."""
     images = ctx.get(p, "images", "probe.", (str, list))
     fr = p.get("frames")
     if isinstance(images, list):
         if not images or not all(isinstance(s, str) for s in images):
             raise ctx.fail("probe.images", "a list of images must be non-empty strings")
+        if len(images) > MAX_FRAMES:
+            raise ctx.fail("probe.images", f"lists {len(images)} images; at most {MAX_FRAMES} frames")
         if fr is None:
             frames = list(range(1, len(images) + 1))
         else:
             frames = _frames(ctx, fr)
             if len(frames) != len(images):
                 raise ctx.fail("probe.frames", f"covers {len(frames)} frames but probe.images lists {len(images)}")
-        rel = list(images)
-        pattern = images[0]
-    else:
-        if fr is None:
-            raise ctx.fail("probe.frames", "is required with a frame pattern")
-        frames = _frames(ctx, fr)
-        try:
-            rel = frame_paths(images, frames)
-        except (ValueError, TypeError) as e:
-            raise ctx.fail("probe.images", str(e)) from None
-        pattern = images
-    image_paths = tuple((path.parent / r).resolve() for r in rel)
+        _check_names(ctx, images)
+        return list(images), frames, images[0]
+    if fr is None:
+        raise ctx.fail("probe.frames", "is required with a frame pattern")
+    frames = _frames(ctx, fr)
+    try:
+        _check_names(ctx, frame_paths(images, [frames[0], frames[-1]]))
+        rel = frame_paths(images, frames)
+    except (ValueError, TypeError) as e:
+        raise ctx.fail("probe.images", str(e)) from None
+    return rel, frames, images
 
-    mb = None
-    if projection == "mirrorball":
-        m = ctx.get(p, "mirrorball", "probe.", dict)
-        c = ctx.get(m, "center_px", "probe.mirrorball.", list)
-        if len(c) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in c):
-            raise ctx.fail("probe.mirrorball.center_px", f"must be [x, y] in pixels, got {c!r}")
-        radius = ctx.get(m, "radius_px", "probe.mirrorball.", float)
-        if not radius > 0:
-            raise ctx.fail("probe.mirrorball.radius_px", f"must be > 0, got {radius}")
-        dor = ctx.get(m, "distance_over_radius", "probe.mirrorball.", float, required=False)
-        if dor is not None and not dor > 1.0:
-            raise ctx.fail("probe.mirrorball.distance_over_radius", f"must be > 1 or null (orthographic), got {dor}")
-        refl = m.get("reflectance", [1.0, 1.0, 1.0])
-        if isinstance(refl, (int, float)) and not isinstance(refl, bool):
-            refl = [refl] * 3
-        if (not isinstance(refl, list) or len(refl) != 3
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1 for v in refl)):
-            raise ctx.fail("probe.mirrorball.reflectance", f"must be three numbers in (0, 1], got {refl!r}")
-        radius_m = ctx.get(m, "radius_m", "probe.mirrorball.", float, required=False)
-        if radius_m is not None and not radius_m > 0:
-            raise ctx.fail("probe.mirrorball.radius_m", f"must be > 0, got {radius_m}")
-        mb = MirrorBall((float(c[0]), float(c[1])), float(radius), dor, tuple(float(v) for v in refl), radius_m)
 
-    poses = p.get("poses") or []
+def _check_names(ctx: _Ctx, names: Sequence[str]) -> None:
+    """CaptureError if a path or one of its components is longer than a file system allows."""
+    for rel in names:
+        full = os.fsencode(os.fspath(ctx.path.parent / rel))
+        longest = max(full.split(b"/"), key=len)
+        if len(longest) > NAME_MAX_BYTES:
+            raise ctx.fail("probe.images", f"file name {_short(os.fsdecode(longest), 40)} is {len(longest)} bytes; "
+                                           f"a file name holds at most {NAME_MAX_BYTES}")
+        if len(full) > PATH_MAX_BYTES:
+            raise ctx.fail("probe.images", f"path is {len(full)} bytes; at most {PATH_MAX_BYTES}")
+
+
+def _resolve_images(root: Path, rel: Sequence[str]) -> tuple[Path, ...]:
+    """``(root / r).resolve()`` for every path, resolving each folder once (not every frame).
+
+    The same paths as resolving each one: a frame that is itself a symbolic link (found in
+    one ``os.scandir`` of its folder) is resolved on its own; other names are appended to
+    their resolved folder. ``Path.resolve`` per frame took 89 s for a million frames.
+    """
+    root_str = os.fspath(root)
+    folders: dict[str, tuple[Path, frozenset[str] | None]] = {}
+    out = []
+    for r in rel:
+        head, name = os.path.split(r)
+        if name in ("", ".", ".."):
+            out.append((root / r).resolve())
+            continue
+        key = os.path.join(root_str, head)
+        if key not in folders:
+            folders[key] = (Path(key).resolve(), _symlinks(key))
+        folder, links = folders[key]
+        out.append((folder / name).resolve() if links is None or name in links else folder / name)
+    return tuple(out)
+
+
+def _symlinks(folder: str) -> frozenset[str] | None:
+    """Names of the symbolic links in ``folder`` (empty if it does not exist; None if unreadable)."""
+    try:
+        with os.scandir(folder) as it:
+            return frozenset(e.name for e in it if e.is_symlink())
+    except FileNotFoundError:
+        return frozenset()
+    except OSError:
+        return None
+
+
+def _parse_mirrorball(ctx: _Ctx, m: dict) -> MirrorBall:
+    ctx.known(m, "probe.mirrorball.")
+    c = ctx.get(m, "center_px", "probe.mirrorball.", list)
+    if len(c) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                              for v in c):
+        raise ctx.fail("probe.mirrorball.center_px", f"must be [x, y] finite numbers in pixels, got {_short(c)}")
+    radius = ctx.get(m, "radius_px", "probe.mirrorball.", float)
+    if not radius > 0:
+        raise ctx.fail("probe.mirrorball.radius_px", f"must be > 0, got {radius}")
+    dor = ctx.get(m, "distance_over_radius", "probe.mirrorball.", float, required=False)
+    if dor is not None and not dor > 1.0:
+        raise ctx.fail("probe.mirrorball.distance_over_radius", f"must be > 1 or null (orthographic), got {dor}")
+    refl = m.get("reflectance", [1.0, 1.0, 1.0])
+    if isinstance(refl, (int, float)) and not isinstance(refl, bool):
+        refl = [refl] * 3
+    if (not isinstance(refl, list) or len(refl) != 3
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1 for v in refl)):
+        raise ctx.fail("probe.mirrorball.reflectance", f"must be three numbers in (0, 1], got {_short(refl)}")
+    radius_m = ctx.get(m, "radius_m", "probe.mirrorball.", float, required=False)
+    if radius_m is not None and not radius_m > 0:
+        raise ctx.fail("probe.mirrorball.radius_m", f"must be > 0, got {radius_m}")
+    return MirrorBall((float(c[0]), float(c[1])), float(radius), dor, tuple(float(v) for v in refl), radius_m)
+
+
+def _parse_poses(ctx: _Ctx, poses: Any) -> tuple[list[int], list[tuple[tuple[float, ...], ...]]]:
     if not isinstance(poses, list):
         raise ctx.fail("probe.poses", "must be a list of {frame, world_from_probe}")
     pose_frames, pose_mats = [], []
@@ -224,14 +384,16 @@ def parse_capture(data: dict, path: Path) -> Capture:
         where = f"probe.poses[{i}]."
         if not isinstance(pose, dict):
             raise ctx.fail(f"probe.poses[{i}]", "must be an object {frame, world_from_probe}")
+        ctx.known(pose, where, "probe.poses[].")
         pf = ctx.get(pose, "frame", where, int)
         pose_frames.append(pf)
         pose_mats.append(ctx.matrix(ctx.get(pose, "world_from_probe", where, list), where + "world_from_probe"))
     if pose_frames and any(b <= a for a, b in zip(pose_frames, pose_frames[1:])):
         raise ctx.fail("probe.poses", "frames must be strictly increasing")
-    probe = Probe(projection, image_paths, tuple(frames), pattern, mb, tuple(pose_frames), tuple(pose_mats))
+    return pose_frames, pose_mats
 
-    cams = data.get("cameras") or []
+
+def _parse_cameras(ctx: _Ctx, cams: Any) -> list[CameraFrame]:
     if not isinstance(cams, list):
         raise ctx.fail("cameras", "must be a list")
     cameras = []
@@ -239,23 +401,78 @@ def parse_capture(data: dict, path: Path) -> Capture:
         where = f"cameras[{i}]."
         if not isinstance(cdata, dict):
             raise ctx.fail(f"cameras[{i}]", "must be an object")
+        ctx.known(cdata, where, "cameras[].")
         vals = {k: ctx.get(cdata, k, where, float) for k in ("fx", "fy", "cx", "cy")}
         w, h = ctx.get(cdata, "width", where, int), ctx.get(cdata, "height", where, int)
         if w <= 0 or h <= 0 or vals["fx"] <= 0 or vals["fy"] <= 0:
             raise ctx.fail(f"cameras[{i}]", "width, height, fx and fy must be > 0")
-        img = (path.parent / ctx.get(cdata, "image", where, str)).resolve()
+        if w > _MAX_CAMERA_SIDE or h > _MAX_CAMERA_SIDE:
+            raise ctx.fail(f"cameras[{i}]", f"width and height must be at most {_MAX_CAMERA_SIDE} pixels, "
+                                            f"got {_short(w)}x{_short(h)}")
+        img = (ctx.path.parent / ctx.get(cdata, "image", where, str)).resolve()
         mat = ctx.matrix(ctx.get(cdata, "world_from_camera", where, list), where + "world_from_camera")
         cameras.append(CameraFrame(img, w, h, vals["fx"], vals["fy"], vals["cx"], vals["cy"], mat))
-    return Capture(path.resolve(), name, up_axis, float(mpu), color_space, float(fps), probe, tuple(cameras))
+    return cameras
 
 
 def _frames(ctx: _Ctx, fr: Any) -> list[int]:
+    """The frame numbers of ``[first, last]``, refused before building when more than MAX_FRAMES."""
     if (not isinstance(fr, list) or len(fr) != 2
             or not all(isinstance(v, int) and not isinstance(v, bool) for v in fr)):
-        raise ctx.fail("probe.frames", f"must be [first, last] integers, got {fr!r}")
+        raise ctx.fail("probe.frames", f"must be [first, last] integers, got {_short(fr)}")
     if fr[1] < fr[0]:
-        raise ctx.fail("probe.frames", f"last frame {fr[1]} is before the first {fr[0]}")
+        raise ctx.fail("probe.frames", f"last frame {_short(fr[1])} is before the first {_short(fr[0])}")
+    count = fr[1] - fr[0] + 1
+    if count > MAX_FRAMES:
+        raise ctx.fail("probe.frames", f"[{_short(fr[0])}, {_short(fr[1])}] is {_short(count)} frames; "
+                                       f"at most {MAX_FRAMES} per capture")
     return list(range(fr[0], fr[1] + 1))
+
+
+class _DuplicateKey(Exception):
+    pass
+
+
+def _unique_pairs(pairs: list[tuple[str, Any]]) -> dict:
+    obj: dict = {}
+    for key, val in pairs:
+        if key in obj:
+            raise _DuplicateKey(key)
+        obj[key] = val
+    return obj
+
+
+def _read_manifest_text(path: Path) -> str:
+    """The manifest's text: a regular file, at most MANIFEST_MAX_BYTES, UTF-8 (BOM accepted)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    except FileNotFoundError:
+        raise CaptureError(f"{path}: manifest not found") from None
+    except OSError as e:
+        raise CaptureError(f"{path}: cannot read manifest ({e.strerror})") from None
+    with os.fdopen(fd, "rb") as f:
+        st = os.fstat(f.fileno())
+        if not stat.S_ISREG(st.st_mode):
+            raise CaptureError(f"{path}: the manifest is not a regular file (a FIFO, device or socket is not read)")
+        data = f.read(MANIFEST_MAX_BYTES + 1)
+    if len(data) > MANIFEST_MAX_BYTES:
+        raise CaptureError(f"{path}: the manifest is larger than {MANIFEST_MAX_BYTES >> 20} MiB; not read")
+    for bom, name in _OTHER_BOMS:
+        if data.startswith(bom):
+            raise CaptureError(f"{path}: the manifest is {name}; manifests are UTF-8 (a UTF-8 byte-order mark is "
+                               f"accepted)")
+    if data.startswith(_UTF8_BOM):
+        data = data[len(_UTF8_BOM):]
+    nul = data.find(b"\x00")
+    if nul >= 0:  # JSON text never holds a raw NUL byte; UTF-16 and UTF-32 text of ASCII does
+        raise CaptureError(f"{path}: the manifest is not UTF-8 (a NUL byte at offset {nul}: UTF-16 or UTF-32 "
+                           f"without a byte-order mark?); manifests are UTF-8 (a UTF-8 byte-order mark is accepted)")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise CaptureError(f"{path}: the manifest is not UTF-8 (byte 0x{data[e.start]:02x} at offset {e.start}: "
+                           f"latin-1 or another 8-bit encoding?); manifests are UTF-8 (a UTF-8 byte-order mark is "
+                           f"accepted)") from None
 
 
 def load_capture(path: str | Path) -> Capture:
@@ -263,14 +480,21 @@ def load_capture(path: str | Path) -> Capture:
     path = Path(path)
     if path.is_dir():
         path = path / "capture.json"
+    text = _read_manifest_text(path)
     try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise CaptureError(f"{path}: manifest not found") from None
-    except OSError as e:
-        raise CaptureError(f"{path}: cannot read manifest ({e.strerror})") from None
-    try:
-        data = json.loads(text)
+        data = json.loads(text, object_pairs_hook=_unique_pairs)
     except json.JSONDecodeError as e:
         raise CaptureError(f"{path}: not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
+    except _DuplicateKey as e:
+        raise CaptureError(f"{path}: duplicate key {_short(e.args[0], 40)} in one JSON object (JSON would keep "
+                           f"only the last; remove one)") from None
+    except RecursionError:
+        raise CaptureError(f"{path}: not a manifest: JSON nested too deeply to read") from None
+    except ValueError as e:  # a number with more digits than Python converts (sys.get_int_max_str_digits)
+        raise CaptureError(f"{path}: not a manifest: {_first_line(e)}") from None
     return parse_capture(data, path)
+
+
+def _first_line(err: BaseException) -> str:
+    """First line of an exception's message."""
+    return (str(err).splitlines() or [type(err).__name__])[0]
