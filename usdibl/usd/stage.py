@@ -15,7 +15,7 @@ from typing import Any, Mapping
 
 from pxr import Sdf, Usd, UsdGeom
 
-from .._fs import atomic_output
+from ..io.staging import atomic_output
 from ..errors import StageError
 
 __all__ = ["Provenance", "new_stage", "save_stage", "file_digest", "validate_prim_path", "relative_asset_path"]
