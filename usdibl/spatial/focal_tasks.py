@@ -16,7 +16,7 @@ import os
 from typing import Any, Iterator, Mapping, Sequence
 
 from ..capture.manifest import Capture
-from ..errors import UsdiblError
+from ..errors import SettingsError
 from ..executor import SchedulerError, make_executor, threads_here
 
 __all__ = ["distributed_focal_partial", "distributed_focal_volume"]
@@ -134,24 +134,37 @@ def distributed_focal_partial(capture: Capture, grid, *, scheduler: Any = None, 
     from .focal_volume import slab_ranges
 
     if (frames_per_task is not None and frames_per_task < 1) or split_every < 2:
-        raise UsdiblError(f"frames_per_task must be >= 1 and split_every >= 2, got {frames_per_task}, {split_every}")
+        raise SettingsError(f"frames_per_task must be >= 1 and split_every >= 2, got {frames_per_task}, {split_every}")
     indices = list(range(len(capture.probe.frames))) if frames is None else [int(i) for i in frames]
     if not indices:
-        raise UsdiblError("distributed_focal_partial: no frames")
+        raise SettingsError("distributed_focal_partial: no frames")
     batches = list(_groups(indices, frames_per_task or len(indices)))
     slabs = [None] if slab_voxels is None else slab_ranges(grid, slab_voxels)
     kw = dict(sample_kwargs)
     if scheduler is None:
-        done = []
-        try:
-            for xr in slabs:
-                parts = [_focal_task(capture, b, grid, kw, threads, log_floor, None, xr) for b in batches]
-                while len(parts) > 1:
-                    parts = [_merge_task(g) for g in _groups(parts, split_every)]
-                done.append(parts[0])
-        finally:
-            _clear_samples_cache()
-        return done[0] if slab_voxels is None else _concat_task(done)
+        return _partial_here(capture, grid, batches, slabs, kw, threads, log_floor, split_every, slab_voxels is None)
+    return _partial_on_dask(capture, grid, scheduler, batches, slabs, kw, threads, log_floor, split_every,
+                            slab_voxels is None)
+
+
+def _partial_here(capture: Capture, grid, batches: list, slabs: list, kw: Mapping[str, Any], threads: int | None,
+                  log_floor: float, split_every: int, one_slab: bool):
+    """The tasks of :func:`distributed_focal_partial` in this process, in the same tree."""
+    done = []
+    try:
+        for xr in slabs:
+            parts = [_focal_task(capture, b, grid, kw, threads, log_floor, None, xr) for b in batches]
+            while len(parts) > 1:
+                parts = [_merge_task(g) for g in _groups(parts, split_every)]
+            done.append(parts[0])
+    finally:
+        _clear_samples_cache()
+    return done[0] if one_slab else _concat_task(done)
+
+
+def _partial_on_dask(capture: Capture, grid, scheduler: Any, batches: list, slabs: list, kw: Mapping[str, Any],
+                     threads: int | None, log_floor: float, split_every: int, one_slab: bool):
+    """The tasks of :func:`distributed_focal_partial` on a Dask cluster; slabs gathered here."""
     runner = make_executor(scheduler, 1)
     try:
         client = runner.client
@@ -171,7 +184,7 @@ def distributed_focal_partial(capture: Capture, grid, *, scheduler: Any = None, 
         from distributed import KilledWorker
 
         try:
-            if slab_voxels is None:
+            if one_slab:
                 return heads[0].result()
             # gathered here and joined in this process: each slab comes back once
             return _concat_task(client.gather(heads))

@@ -208,25 +208,8 @@ def process_chunk(capture: Capture, settings: TemporalSettings, indices: Sequenc
             source_from_target = rotations[s].T @ world_from_target
             key = (s, np.round(source_from_target, 9).tobytes())
             if key not in unwarped:
-                if s not in decoded:
-                    t0 = time.perf_counter()
-                    decoded[s] = _decode(capture, s, settings, shape)
-                    if shape is None:
-                        shape = decoded[s][0].shape[:2]
-                        if probe.projection == "mirrorball":
-                            check_ball_fits(capture, shape)
-                    timings["decode"] += time.perf_counter() - t0
-                t0 = time.perf_counter()
-                img = decoded[s][0]
-                if probe.projection == "mirrorball":
-                    u = unwarp_mirrorball(img, probe.mirrorball, settings.width, source_from_target=source_from_target,
-                                          supersample=settings.supersample, mask_polar_deg=settings.mask_polar_deg,
-                                          threads=settings.threads)
-                else:
-                    u = resample_latlong(img, settings.width, source_from_target=source_from_target,
-                                         supersample=settings.supersample, threads=settings.threads)
-                unwarped[key] = (u.image, u.valid)
-                timings["unwarp"] += time.perf_counter() - t0
+                shape = _unwarp_source(capture, settings, s, source_from_target, key, decoded, unwarped, shape,
+                                       timings)
             t0 = time.perf_counter()
             image, vmask = unwarped[key]
             if len(taps) == 1:
@@ -261,6 +244,34 @@ def process_chunk(capture: Capture, settings: TemporalSettings, indices: Sequenc
         if progress is not None:
             progress(1)
     return results
+
+
+def _unwarp_source(capture: Capture, settings: TemporalSettings, s: int, source_from_target: np.ndarray,
+                   key: tuple, decoded: dict, unwarped: dict, shape: tuple[int, int] | None,
+                   timings: dict[str, float]) -> tuple[int, int] | None:
+    """Decode source frame ``s`` (once) and unwarp it into the target's frame (``unwarped[key]``);
+    returns the sequence's frame shape (set by the first frame decoded)."""
+    probe = capture.probe
+    if s not in decoded:
+        t0 = time.perf_counter()
+        decoded[s] = _decode(capture, s, settings, shape)
+        if shape is None:
+            shape = decoded[s][0].shape[:2]
+            if probe.projection == "mirrorball":
+                check_ball_fits(capture, shape)
+        timings["decode"] += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    img = decoded[s][0]
+    if probe.projection == "mirrorball":
+        u = unwarp_mirrorball(img, probe.mirrorball, settings.width, source_from_target=source_from_target,
+                              supersample=settings.supersample, mask_polar_deg=settings.mask_polar_deg,
+                              threads=settings.threads)
+    else:
+        u = resample_latlong(img, settings.width, source_from_target=source_from_target,
+                             supersample=settings.supersample, threads=settings.threads)
+    unwarped[key] = (u.image, u.valid)
+    timings["unwarp"] += time.perf_counter() - t0
+    return shape
 
 
 def _solid_angle_weights(width: int) -> np.ndarray:

@@ -145,6 +145,31 @@ def _export(layer: Sdf.Layer, path: Path) -> None:
             raise StageError(f"{path}: USD could not write the layer")
 
 
+def _root_layer(name: str, dome: DomeLightSpec, dome_path: str, clip_info: dict, topology: str, *, fps: float,
+                start: float, end: float, provenance: Provenance, up_axis: str,
+                meters_per_unit: float) -> tuple[Sdf.Layer, dict]:
+    """The root: everything but the clip-driven attributes, whose defaults are returned."""
+    stage = new_stage(default_prim="World", provenance=provenance, up_axis=up_axis,
+                      meters_per_unit=meters_per_unit, time_codes_per_second=fps,
+                      start_time_code=float(start), end_time_code=float(end))
+    UsdGeom.Scope.Define(stage, str(Sdf.Path(dome_path).GetParentPath()))
+    define_dome_light(stage, dome_path, dome)
+    # edited as a plain layer: a stage would try to compose the relative paths from memory
+    layer = Sdf.Layer.CreateAnonymous(name)
+    layer.TransferContent(stage.GetRootLayer())
+    spec = layer.GetPrimAtPath(dome_path)
+    defaults = {}
+    for attr in CLIP_ATTRIBUTES:
+        prop = spec.properties.get(attr)
+        if prop is not None:
+            if prop.HasDefaultValue():
+                defaults[attr] = prop.default
+            spec.RemoveProperty(prop)
+    spec.SetInfo("clips", clip_info)
+    layer.subLayerPaths.append(topology)
+    return layer, defaults
+
+
 def stitch_clip_layers(root_path: str | os.PathLike, clip_paths: Sequence[str | os.PathLike], dome: DomeLightSpec, *,
                        fps: float, start: float, end: float, provenance: Provenance, up_axis: str = "Y",
                        meters_per_unit: float = 1.0, dome_path: str = DOME_PATH) -> Path:
@@ -190,25 +215,9 @@ def stitch_clip_layers(root_path: str | os.PathLike, clip_paths: Sequence[str | 
             d["manifestAssetPath"] = Sdf.AssetPath(f"./{final_manifest.name}")
             clip_info[name] = d
 
-        # the root: everything but the clip-driven attributes
-        stage = new_stage(default_prim="World", provenance=provenance, up_axis=up_axis,
-                          meters_per_unit=meters_per_unit, time_codes_per_second=fps,
-                          start_time_code=float(start), end_time_code=float(end))
-        UsdGeom.Scope.Define(stage, str(Sdf.Path(dome_path).GetParentPath()))
-        define_dome_light(stage, dome_path, dome)
-        # edited as a plain layer: a stage would try to compose the relative paths from memory
-        layer = Sdf.Layer.CreateAnonymous(f"{stem}{ext}")
-        layer.TransferContent(stage.GetRootLayer())
-        spec = layer.GetPrimAtPath(dome_path)
-        defaults = {}
-        for name in CLIP_ATTRIBUTES:
-            prop = spec.properties.get(name)
-            if prop is not None:
-                if prop.HasDefaultValue():
-                    defaults[name] = prop.default
-                spec.RemoveProperty(prop)
-        spec.SetInfo("clips", clip_info)
-        layer.subLayerPaths.append(f"./{final_topology.name}")
+        layer, defaults = _root_layer(f"{stem}{ext}", dome, dome_path, clip_info, f"./{final_topology.name}",
+                                      fps=fps, start=start, end=end, provenance=provenance, up_axis=up_axis,
+                                      meters_per_unit=meters_per_unit)
 
         # the topology: the defaults of the clip-driven attributes (weaker than the clips)
         topology = Sdf.Layer.FindOrOpen(str(tmp_topology))
