@@ -276,9 +276,26 @@ def test_rgb_found_by_name_not_position(tmp_path, caplog):
 def test_frames_that_are_not_radiance_are_refused(tmp_path, name, pixels, names, fmt, needle):
     p = _write(tmp_path / name, pixels, names, fmt)
     with pytest.raises(FrameError) as err:
-        read_image(p)
+        read_image(p, layout="radiance")              # as probe frames are read (load_probe_frame)
     msg = str(err.value)
     assert msg.startswith(f"{p}: ") and needle in msg and "\n" not in msg, msg
+    if fmt != "float":                                # integer RGB is refused in every layout but "stored"
+        with pytest.raises(FrameError, match="integer"):
+            read_image(p)
+        assert read_image(p, layout="stored").shape == (4, 6, 3)
+
+
+def test_data_textures_are_read_as_stored_in_auto_layout(tmp_path, caplog):
+    # usdibl's own confidence textures: channels (count, mask, observed), read positionally and said so
+    p = _write(tmp_path / "farfield.confidence.exr", _planes(4.0, 1.0, 0.5), ["count", "mask", "observed"])
+    with caplog.at_level(logging.INFO, logger="usdibl.io.images"):
+        img = read_image(p)
+    assert np.all(img[2, 3] == [4.0, 1.0, 0.5])
+    assert f"{p}: channels (count, mask, observed) are not R, G, B or Y: read as stored" in caplog.text
+    with pytest.raises(FrameError, match="cannot tell which channels are radiance"):
+        read_image(p, layout="radiance")
+    with pytest.raises(ValueError, match="layout must be one of"):
+        read_image(p, layout="rgb")
 
 
 def test_overscan_data_window_is_cropped_to_display_coordinates(tmp_path, caplog):

@@ -118,7 +118,7 @@ def load_probe_frame(capture, index: int, policy: str = "repair", working_space:
         raise FrameError(f"{path}: cannot read frame {capture.probe.frames[index]} ({e.strerror})") from None
     digest = "blake2b:" + hashlib.blake2b(data, digest_size=16).hexdigest()
     del data
-    img = read_image(path)
+    img = read_image(path, layout="radiance")
     if expected is not None and img.shape[:2] != tuple(expected):
         raise FrameError(f"{path}: frame is {img.shape[1]}x{img.shape[0]} but the sequence is "
                          f"{expected[1]}x{expected[0]}")

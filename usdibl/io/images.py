@@ -46,6 +46,8 @@ INTEGER_FORMATS = frozenset({oiio.UINT8, oiio.INT8, oiio.UINT16, oiio.INT16, oii
 # tiled texture's last compressed tile is at most a few hundred KiB, so a failure with less
 # free than this is the disk filling up, not another fault)
 _LOW_SPACE_BYTES = 1 << 20
+_LAYOUTS = ("auto", "radiance", "stored")
+_STORED = "stored"  # _channel_picks' note: an unrecognised layout read as stored (layout "auto")
 _KIND = {stat.S_IFIFO: "a FIFO (named pipe)", stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device",
          stat.S_IFSOCK: "a socket", stat.S_IFDIR: "a folder"}
 
@@ -72,7 +74,7 @@ def require_regular_file(path: str | os.PathLike, what: str = "frame", error: ty
     return st
 
 
-def read_image(path: str | os.PathLike, channels: int = 3) -> np.ndarray:
+def read_image(path: str | os.PathLike, channels: int = 3, layout: str = "auto") -> np.ndarray:
     """Read an HDR image (EXR, HDR, float TIFF, ...) as (H, W, channels) float32.
 
     Parameters
@@ -80,9 +82,17 @@ def read_image(path: str | os.PathLike, channels: int = 3) -> np.ndarray:
     path : path-like
         A regular file OpenImageIO can read.
     channels : int
-        3 (default): radiance RGB, chosen by channel name (see the module notes; Y and Y+A
-        give grey RGB, alpha is dropped). Any other count: the file's first ``channels``
-        channels as stored (zero-filled beyond the file's), for data images such as depth.
+        3 (default): RGB, chosen by channel name (see the module notes; Y and Y+A give grey
+        RGB, alpha is dropped). Any other count: the file's first ``channels`` channels as
+        stored (a single channel broadcast, zero-filled beyond the file's), for data images
+        such as depth.
+    layout : {"auto", "radiance", "stored"}
+        ``radiance``: the file must hold radiance (R, G, B by name, one layer's, Y or Y+A, not
+        integer encoded), else FrameError; probe frames are read so. ``auto`` (default): the
+        same where the channels are named so; other layouts (usdibl's own data textures, such
+        as a confidence map's ``count, mask, observed``) are read as stored, and logged.
+        ``stored``: the first ``channels`` channels as stored, whatever they are (integer
+        pixels too, scaled to [0, 1] by OpenImageIO).
 
     Returns
     -------
@@ -104,8 +114,9 @@ def read_image(path: str | os.PathLike, channels: int = 3) -> np.ndarray:
         spec = inp.spec()
         if spec.width <= 0 or spec.height <= 0 or spec.nchannels <= 0:
             raise FrameError(f"{path}: image has zero size ({spec.width}x{spec.height}x{spec.nchannels})")
-        picks, what = _channel_picks(spec, path, channels)
-        _check_encoding(spec, path, picks)
+        picks, what = _channel_picks(spec, path, channels, layout)
+        if layout != "stored" and what != _STORED:
+            _check_encoding(spec, path, picks)
         lo, hi = min(picks), max(picks) + 1
         pixels = inp.read_image(0, 0, lo, hi, "float")
         if pixels is None or (hasattr(pixels, "size") and pixels.size == 0):
@@ -117,20 +128,25 @@ def read_image(path: str | os.PathLike, channels: int = 3) -> np.ndarray:
         log.debug("%s: OpenImageIO reported: %s", path, one_line(err))
     arr = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, hi - lo)
     if what:
-        log.info("%s: %s", path, what)
+        log.info("%s: %s", path, what if what != _STORED else f"channels ({', '.join(spec.channelnames)}) are not "
+                 "R, G, B or Y: read as stored (data, not radiance)")
     arr = _select(arr, [p - lo for p in picks], channels)
     return np.ascontiguousarray(_to_display_window(arr, spec, path))
 
 
-def _channel_picks(spec, path: str, channels: int) -> tuple[list[int], str]:
-    """Indices of the file's channels to read, and a note of what was done ('' when plain).
+def _channel_picks(spec, path: str, channels: int, layout: str) -> tuple[list[int], str]:
+    """Indices of the file's channels to read, and a note of what was done ('' when plain,
+    ``_STORED`` when read as stored in ``auto`` layout).
 
     Plain means R, G, B as the first three channels, with at most an alpha channel after
     them (dropped, as every reader of a radiance image does).
     """
+    if layout not in _LAYOUTS:
+        raise ValueError(f"layout must be one of {_LAYOUTS}, got {layout!r}")
     names = list(spec.channelnames)
-    if channels != 3:
-        return list(range(min(spec.nchannels, channels))), ""
+    stored = list(range(min(spec.nchannels, channels)))
+    if channels != 3 or layout == "stored":
+        return stored, ""
     index = {n: i for i, n in enumerate(names)}
     layers = sorted({n.rsplit(".", 1)[0] for n in names
                      if "." in n and all(f"{n.rsplit('.', 1)[0]}.{c}" in index for c in "RGB")})
@@ -140,6 +156,8 @@ def _channel_picks(spec, path: str, channels: int) -> tuple[list[int], str]:
         picks = [index[f"{layers[0]}.{c}"] for c in "RGB"]
     elif set(names) in ({"Y"}, {"Y", "A"}):
         picks = [index["Y"]] * 3
+    elif layout == "auto":
+        return stored, _STORED
     else:
         raise FrameError(f"{path}: channels ({', '.join(names)}) hold no R, G, B, no single layer's .R, .G, .B "
                          f"and no Y (luminance): cannot tell which channels are radiance")
