@@ -44,6 +44,7 @@ from .sh.project import project_latlong
 
 __all__ = ["Analysis", "CaptureAnalysis", "analyze_capture", "analyze_capture_frames", "analyze_panoramas",
            "centre_position", "world_panorama_from_image", "cube_normals", "compact_sources",
+           "cosine_matrix", "without_source",
            "held_segments", "irradiance_brute_force", "choose_sh_and_lights", "LIGHT_COST", "world_panorama"]
 
 log = logging.getLogger(__name__)
@@ -72,7 +73,22 @@ def cube_normals() -> np.ndarray:
     return g / np.linalg.norm(g, axis=1, keepdims=True)
 
 
-def _cos_matrix(width: int, normals: np.ndarray) -> np.ndarray:
+def cosine_matrix(width: int, normals: np.ndarray) -> np.ndarray:
+    """The irradiance operator of a lat-long map: clamped cosine times texel solid angle.
+
+    Parameters
+    ----------
+    width : int
+        Lat-long width (the height is ``width // 2``).
+    normals : (N, 3) float64
+        Unit surface normals.
+
+    Returns
+    -------
+    (N, width * width // 2) float64
+        ``C[i, t] = max(n_i . d_t, 0) dw_t``, texels in row-major order: ``C @ L.reshape(-1)``
+        is the irradiance E(n_i) = sum over texels of L cos dw of a luminance map L.
+    """
     d = latlong_directions(width, width // 2, np.float64).reshape(-1, 3)
     dw = np.broadcast_to(latlong_solid_angles(width, width // 2), (width // 2, width)).reshape(-1)
     return np.maximum(normals @ d.T, 0.0) * dw
@@ -80,7 +96,7 @@ def _cos_matrix(width: int, normals: np.ndarray) -> np.ndarray:
 
 def irradiance_brute_force(lum: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """E(n) = sum over texels of L cos dw for a (H, W) luminance lat-long (float64)."""
-    return _cos_matrix(lum.shape[1], normals) @ lum.reshape(-1).astype(np.float64)
+    return cosine_matrix(lum.shape[1], normals) @ lum.reshape(-1).astype(np.float64)
 
 
 def _rel_error(approx: np.ndarray, truth: np.ndarray) -> float:
@@ -134,8 +150,23 @@ def compact_sources(lum: np.ndarray, *, contrast: float = 20.0, max_solid_angle:
     return out[:max_sources]
 
 
-def _without(lum: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """The map with a source's texels replaced by the median of the ring around it."""
+def without_source(lum: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The map with a source's texels replaced by the median of the ring around it.
+
+    Parameters
+    ----------
+    lum : (H, W) array
+        Luminance lat-long.
+    mask : (H, W) bool
+        The source's texels (one mask of :func:`compact_sources`).
+
+    Returns
+    -------
+    (H, W) array
+        A copy of ``lum`` where ``mask`` holds the median of the texels within two texels
+        around it (8-connected), or 0 where there is no such ring; ``lum - result`` is the
+        source alone, which a light carries exactly.
+    """
     ring = ndimage.binary_dilation(mask, structure=np.ones((3, 3)), iterations=2) & ~mask
     out = lum.copy()
     out[mask] = float(np.median(lum[ring])) if ring.any() else 0.0
@@ -147,7 +178,7 @@ def choose_sh_and_lights(lum: np.ndarray, normals: np.ndarray, tolerance: float,
     """The cheapest (lights k, SH order L) whose irradiance meets the tolerance on one map."""
     truth = irradiance_brute_force(lum, normals)
     sources = compact_sources(lum) if sources is None else sources
-    cmat = _cos_matrix(lum.shape[1], normals)
+    cmat = cosine_matrix(lum.shape[1], normals)
     table = []
     residual = lum.copy()
     exact = np.zeros(len(normals))
@@ -155,7 +186,7 @@ def choose_sh_and_lights(lum: np.ndarray, normals: np.ndarray, tolerance: float,
         if k > 0:
             m = sources[k - 1]
             before = residual
-            residual = _without(residual, m)
+            residual = without_source(residual, m)
             exact = exact + cmat @ (before - residual).reshape(-1)  # the source, added back exactly
         coeffs = project_latlong(residual[..., None].astype(np.float64), max_order)[:, 0]
         errs = []

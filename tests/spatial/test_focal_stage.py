@@ -12,11 +12,13 @@ from pxr import Gf, Usd, UsdGeom, UsdLux, UsdVol
 
 from usdibl.capture.frames import read_image, write_exr
 from usdibl.capture.manifest import load_capture
-from usdibl.cli_spatial import focal_sweep, main
+from usdibl.cli.focal import main
 from usdibl.errors import FrameError, SettingsError, StageError, VolumeError
 from usdibl.spatial.focal_stage import FocalSettings, run_focal
+from usdibl.spatial.focal_sweep import focal_sweep
 from usdibl.spatial.focal_volume import GridSpec, build_focal_volume, focal_surface_plane, read_focal_volume_vdb
-from usdibl.usd.lights_layer import LightPrimSpec, define_extracted_light, write_lights_layer
+from usdibl.spatial.light import AreaLight
+from usdibl.usd.lights_layer import define_extracted_light, write_lights_layer
 from usdibl.usd.stage import Provenance, new_stage
 from usdibl.usd.validate import validate_stage
 
@@ -172,22 +174,22 @@ def test_a_failure_leaves_out_untouched(run, capture_dir, monkeypatch, tmp_path)
 
 # ---------------------------------------------------------------------------------------------
 # the lights-layer writer
-def _spec(**kw) -> LightPrimSpec:
+def _spec(**kw) -> AreaLight:
     m = np.eye(4)
     m[:3, 3] = [0.5, 2.9, -0.4]
-    base = dict(shape="rect", world_from_light=m, width=0.6, height=0.3, texture="./lights/Light_1.exr",
+    base = dict(shape="rect", world_from_light=m, width=0.6, height=0.3, texture_file="./lights/Light_1.exr",
                 seed=(0.5, 2.9, -0.4), threshold=75.0, eigenvalues=(0.2, 0.03, 0.01), sample_count=1234,
                 energy_share=0.42, fit_residual=0.01, custom={"flags": ["border"]})
     base.update(kw)
-    return LightPrimSpec(**base)
+    return AreaLight(**base)
 
 
 def test_writer_authors_every_shape(tmp_path):
     write_exr(tmp_path / "lights" / "Light_1.exr", np.ones((2, 4, 3), np.float32))
     path = write_lights_layer(tmp_path / "lights.usda", [
         _spec(),
-        _spec(shape="disk", radius=0.2, texture=None, radiance=(500.0, 250.0, 100.0)),
-        _spec(shape="sphere", radius=0.05, texture=None, radiance=(90.0, 90.0, 90.0))], Provenance("test"))
+        _spec(shape="disk", radius=0.2, texture_file=None, radiance=(500.0, 250.0, 100.0)),
+        _spec(shape="sphere", radius=0.05, texture_file=None, radiance=(90.0, 90.0, 90.0))], Provenance("test"))
     stage = Usd.Stage.Open(str(path))
     assert [i for i in validate_stage(stage) if i.severity == "Error"] == []
     rect = stage.GetPrimAtPath("/World/Lighting/Extracted/Light_1")
@@ -254,7 +256,7 @@ def test_writer_refuses_bad_input(tmp_path):
     with pytest.raises(StageError, match="rotation"):
         define_extracted_light(stage, "/World/L", _spec(world_from_light=np.diag([2.0, 1, 1, 1])))
     with pytest.raises(StageError, match="texture"):
-        define_extracted_light(stage, "/World/L", _spec(texture=None))
+        define_extracted_light(stage, "/World/L", _spec(texture_file=None))
     with pytest.raises(StageError, match="radiance"):
         define_extracted_light(stage, "/World/L", _spec(shape="disk", radius=0.1))
     with pytest.raises(StageError, match="width"):
@@ -262,14 +264,14 @@ def test_writer_refuses_bad_input(tmp_path):
     with pytest.raises(StageError, match="parent"):
         define_extracted_light(stage, "/World/Nope/L", _spec())
     with pytest.raises(StageError, match="anchor"):
-        define_extracted_light(stage, "/World/L", _spec(texture="/abs/t.exr"))
+        define_extracted_light(stage, "/World/L", _spec(texture_file="/abs/t.exr"))
     assert not stage.GetPrimAtPath("/World/L")
     define_extracted_light(stage, "/World/L", _spec())
     with pytest.raises(StageError, match="already exists"):
         define_extracted_light(stage, "/World/L", _spec())
     # a layer that fails validation (its texture does not resolve) is not written at all
     with pytest.raises(StageError, match="UsdValidation"):
-        write_lights_layer(tmp_path / "bad.usda", [_spec(texture="./missing.exr")], Provenance("t"))
+        write_lights_layer(tmp_path / "bad.usda", [_spec(texture_file="./missing.exr")], Provenance("t"))
     assert list(tmp_path.iterdir()) == []
 
 

@@ -12,16 +12,15 @@ import numpy as np
 import pytest
 
 import usdibl  # noqa: F401
-from usdibl.bench.spatial import cached_run, small_capture
 from usdibl.errors import UsdiblError
 
 
 @pytest.fixture(scope="module")
-def shared(tmp_path_factory):
-    """The small spatial capture (3x3x3 256x128 panoramas, 12 frames) and one spatial run, shared."""
-    base = tmp_path_factory.getbasetemp() / "spatial_shared"
-    cap = small_capture(base / "capture", res=256, cameras=12)
-    return cap, cached_run(cap, base / "out")
+def shared(spatial_shared):
+    """The small spatial capture (3x3x3 256x128 panoramas, 12 frames) and one spatial run, shared
+    (tests/spatial/conftest.py)."""
+    cap, root, _ = spatial_shared
+    return cap, root
 
 
 def _truth():
@@ -261,7 +260,7 @@ def test_a_failed_run_leaves_the_output_as_it_was(shared, tmp_path):
 
 
 def test_cli_spatial_help_errors_and_from_stage(shared, tmp_path, capsys):
-    from usdibl.cli_spatial2 import main
+    from usdibl.cli.spatial import main
 
     cap, root = shared
     with pytest.raises(SystemExit) as e:
@@ -278,13 +277,8 @@ def test_cli_spatial_help_errors_and_from_stage(shared, tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out and (tmp_path / "o2" / "spatial.usda").is_file()
 
 
-def test_no_frames_geometry_from_the_focal_volume_alone(shared, tmp_path_factory):
-    from usdibl.bench.spatial import no_frames_capture
-
-    cap, _ = shared
-    base = tmp_path_factory.getbasetemp() / "spatial_shared"
-    nf = no_frames_capture(cap, base / "capture_no_frames")
-    root = cached_run(nf, base / "out_no_frames")
+def test_no_frames_geometry_from_the_focal_volume_alone(spatial_no_frames):
+    _, root = spatial_no_frames
     rep = json.loads((root.parent / "report.json").read_text())
     assert rep["point_cloud"]["sfm_points"] == 0 and rep["point_cloud"]["focal_points"] > 10000
     g = rep["geometry"]

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..analyze import _cos_matrix, _without, compact_sources
+from ..analyze import compact_sources, cosine_matrix, without_source
 from ..capture.frames import read_image, write_exr
 from ..capture.colour import luminance_weights
 from ..capture.manifest import MirrorBall, load_capture
@@ -161,13 +161,13 @@ def sweep_sh(quick: bool, hdri_dir: Path | None) -> list[dict]:
     rows = []
     for name, lum in maps.items():
         lum = lum.astype(np.float64)
-        cmat = _cos_matrix(width, normals)
+        cmat = cosine_matrix(width, normals)
         truth = cmat @ lum.reshape(-1)
         srcs = compact_sources(lum)
         residual, exact = lum, np.zeros(len(normals))
         for m in srcs:
             before = residual
-            residual = _without(residual, m)
+            residual = without_source(residual, m)
             exact = exact + cmat @ (before - residual).reshape(-1)
         for extracted in (False, True):
             base = residual if extracted else lum

@@ -5,7 +5,8 @@ extracted area lights, and views of a focal volume on planes.
 area lights (OUT/volume.vdb, volume.usda, lights.usda, lights/*.exr); ``usdibl focal-surface
 VOLUME.vdb --plane P N --size M --res N -o slice.exr`` samples a focal volume on a plane, or,
 with ``--sweep K --depth-map depth.exr``, on K parallel planes, keeping per pixel the most
-photo-consistent one (lowest variance of log luminance across the rays meeting there).
+photo-consistent one (lowest variance of log luminance across the rays meeting there; the sweep
+itself is :func:`usdibl.spatial.focal_sweep.focal_sweep`).
 """
 from __future__ import annotations
 
@@ -17,16 +18,13 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..errors import SettingsError, VolumeError
+from ..errors import SettingsError
 from .args import (add_light_encoding_argument, add_scheduler_arguments, memory_check, parse_bounds, parse_threshold,
                    parse_vec3, positive_float, positive_int, share)
 from .outputs import check_output_file, check_output_folder
 
-__all__ = ["add_parsers", "focal_sweep", "main", "SWEEP_BYTES_PER_PIXEL", "SLICE_BYTES_PER_PIXEL"]
+__all__ = ["add_parsers", "main", "SLICE_BYTES_PER_PIXEL"]
 
-#: Memory of a plane sweep per pixel and plane (bytes): the float32 variance (4) and the float32
-#: RGB mean image (12) that focal_sweep keeps for every plane until the per-pixel argmin.
-SWEEP_BYTES_PER_PIXEL = 16
 #: Memory of one slice per pixel (bytes): the float64 sample points (24), the float32 RGB result
 #: (12) and the interpolation weights and indices (about 40) of the volume lookup.
 SLICE_BYTES_PER_PIXEL = 76
@@ -56,100 +54,6 @@ def _cmd_focal(args: argparse.Namespace) -> int:
     return 0
 
 
-def focal_sweep(volume, point, normal, size_m: float, res: int, planes: int, step: float | None = None, *,
-                up=None, threads: int | None = None, min_count: int = 2):
-    """Plane sweep through a focal volume: per pixel, the most photo-consistent plane.
-
-    Parameters
-    ----------
-    volume : FocalVolume
-    point, normal : (3,) array_like
-        The middle plane; the others are offset along the unit normal by
-        ``(k - (planes - 1) / 2) * step``, k = 0 .. planes - 1.
-    size_m, res : float, int
-        Square image of ``res`` x ``res`` pixels covering ``size_m`` metres (as
-        :func:`usdibl.spatial.focal_surface_plane`).
-    planes : int
-    step : float, optional
-        Plane spacing, metres (default: the voxel size).
-    min_count : int
-        Fewest rays a pixel's voxel needs to take part.
-
-    Returns
-    -------
-    depth : (res, res) float32
-        Offset of the chosen plane from ``point`` along the normal, metres (parabolic
-        sub-step refinement; NaN where no plane has data).
-    image : (res, res, 3) float32
-        The mean radiance on the chosen plane (an all-in-focus image).
-    focus : (res, res) float32
-        The focus measure there: the log-luminance variance (3 x 3 box-filtered), lower = sharper.
-
-    Notes
-    -----
-    Photo-consistency (method notes, section 5): the variance of log luminance across the rays
-    meeting at a voxel is low where a real diffuse surface is. Variances are box-filtered over
-    3 x 3 pixels per plane before the per-pixel argmin.
-    """
-    from scipy import ndimage
-
-    from ..spatial.focal_volume import focal_surface_plane
-
-    if planes < 1:
-        raise VolumeError(f"--sweep must be >= 1, got {planes}")
-    n = np.asarray(normal, dtype=np.float64).reshape(3)
-    nn = float(np.linalg.norm(n))
-    if not (math.isfinite(nn) and nn > 0):
-        raise VolumeError(f"plane normal must be a non-zero vector, got {n.tolist()}")
-    n = n / nn
-    h = float(step) if step is not None else volume.grid.voxel_size
-    if not (math.isfinite(h) and h > 0):
-        raise VolumeError(f"--sweep-step must be > 0, got {step!r}")
-    p = np.asarray(point, dtype=np.float64).reshape(3)
-    offsets = (np.arange(planes) - 0.5 * (planes - 1)) * h
-    var = np.full((planes, res, res), np.inf, np.float32)
-    imgs = np.zeros((planes, res, res, 3), np.float32)
-    for k, o in enumerate(offsets):
-        q = p + o * n
-        kw = dict(up=up, threads=threads, method="trilinear")
-        lv = focal_surface_plane(volume, q, n, size_m, res, field="log_luminance_variance", fill=np.nan, **kw)
-        cnt = focal_surface_plane(volume, q, n, size_m, res, field="count", fill=0.0, **kw)
-        imgs[k] = focal_surface_plane(volume, q, n, size_m, res, field="mean", fill=0.0, **kw)
-        ok = np.isfinite(lv) & (cnt >= min_count)
-        smooth = ndimage.uniform_filter(np.where(ok, lv, 0.0), size=3, mode="nearest")
-        weight = ndimage.uniform_filter(ok.astype(np.float32), size=3, mode="nearest")
-        with np.errstate(invalid="ignore", divide="ignore"):
-            v = np.where(ok & (weight > 0), smooth / np.maximum(weight, 1e-12), np.inf)
-        var[k] = v
-    best = np.argmin(var, axis=0)
-    depth, have, v0 = _refine_minimum(var, best, offsets, h)
-    image = np.take_along_axis(imgs, best[None, :, :, None], axis=0)[0]
-    focus = np.where(have, v0, np.nan).astype(np.float32)
-    return depth, image.astype(np.float32), focus
-
-
-def _refine_minimum(var: np.ndarray, best: np.ndarray, offsets: np.ndarray, h: float):
-    """Parabolic refinement of each pixel's minimum between its neighbouring planes.
-
-    Returns the depth (NaN where no plane has data), the mask of pixels with data and the
-    variance at the chosen plane.
-    """
-    planes = var.shape[0]
-    have = np.isfinite(np.take_along_axis(var, best[None], axis=0)[0])
-    km = np.clip(best - 1, 0, planes - 1)
-    kp = np.clip(best + 1, 0, planes - 1)
-    v0 = np.take_along_axis(var, best[None], 0)[0].astype(np.float64)
-    vm = np.take_along_axis(var, km[None], 0)[0].astype(np.float64)
-    vp = np.take_along_axis(var, kp[None], 0)[0].astype(np.float64)
-    inner = (best > 0) & (best < planes - 1) & np.isfinite(vm) & np.isfinite(vp)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        den = vm - 2 * v0 + vp
-        frac = np.where(inner & (den > 0), 0.5 * (vm - vp) / np.where(den > 0, den, 1.0), 0.0)
-    depth = offsets[best] + np.clip(frac, -0.5, 0.5) * h
-    depth = np.where(have, depth, np.nan).astype(np.float32)
-    return depth, have, v0
-
-
 def _plane(args: argparse.Namespace) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """The ``--plane`` point and normal (two X,Y,Z values, or one PX,PY,PZ,NX,NY,NZ)."""
     plane = list(args.plane)
@@ -175,6 +79,8 @@ def _check_surface_request(args: argparse.Namespace) -> None:
     check_output_file(args.output, inputs=[args.volume])
     if args.depth_map is not None:
         check_output_file(args.depth_map, flag="--depth-map", inputs=[args.volume, args.output])
+    from ..spatial.focal_sweep import SWEEP_BYTES_PER_PIXEL
+
     pixels = args.res * args.res
     if args.sweep is None:
         memory_check(pixels * SLICE_BYTES_PER_PIXEL, f"a {args.res}x{args.res} slice", "--res")
@@ -185,6 +91,7 @@ def _check_surface_request(args: argparse.Namespace) -> None:
 
 def _cmd_focal_surface(args: argparse.Namespace) -> int:
     from ..capture.frames import write_exr
+    from ..spatial.focal_sweep import focal_sweep
     from ..spatial.focal_volume import focal_surface_plane, read_focal_volume_vdb
 
     point, normal = _plane(args)
@@ -268,6 +175,17 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--depth-map", default=None, metavar="EXR", help="output depth map (with --sweep)")
     p.add_argument("--threads", type=positive_int, default=None, help="worker threads; default all CPUs")
     p.set_defaults(func=_cmd_focal_surface)
+
+
+def __getattr__(name: str) -> Any:
+    """The plane sweep's old names here (``focal_sweep``, ``SWEEP_BYTES_PER_PIXEL``), imported
+    on first use: they live in :mod:`usdibl.spatial.focal_sweep` (importing the spatial package
+    up front would slow every command's start)."""
+    if name in ("focal_sweep", "SWEEP_BYTES_PER_PIXEL"):
+        from ..spatial.focal_sweep import SWEEP_BYTES_PER_PIXEL, focal_sweep
+
+        return {"focal_sweep": focal_sweep, "SWEEP_BYTES_PER_PIXEL": SWEEP_BYTES_PER_PIXEL}[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,6 +1,6 @@
 """Appearance under a lighting stage: a glossy sphere's pixels, and side-by-side renders.
 
-The test objects (:class:`usdibl.usd.spatial_layer.TestObject`: diffuse spheres at the
+The test objects (:class:`usdibl.usd.evaluation_stage.TestObject`: diffuse spheres at the
 evaluation positions, one glossy metallic sphere) are put into an evaluation stage that
 sublayers the lighting under test (truth, spatial or single probe) and rendered by
 ``usdibl_hydra``; the truth scene's pixels are the reference.
@@ -58,7 +58,7 @@ def look_at(eye: Sequence[float], target: Sequence[float], up: Sequence[float] =
 
 
 def _eval_stage(base: Path, work: Path, name: str, objects, camera) -> Path:
-    from ..usd.spatial_layer import write_evaluation_stage
+    from ..usd.evaluation_stage import write_evaluation_stage
     from ..usd.stage import Provenance, relative_asset_path
 
     path = work / f"{name}.usda"
@@ -106,7 +106,8 @@ def glossy_appearance(truth_stage: str | os.PathLike, spatial_stage_path: str | 
     difference over the pixels that see the sphere (the same in the three renders), and the
     relative error of the sphere's mean luminance.
     """
-    from ..usd.spatial_layer import CameraSpec, TestObject
+    from ..usd.evaluation_stage import TestObject
+    from ..usd.spatial_layer import CameraSpec
 
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
@@ -163,7 +164,8 @@ def render_side_by_side(truth_stage: str | os.PathLike, spatial_stage_path: str 
     tone-mapped through OpenColorIO with one exposure and written side by side (truth | spatial
     | single probe) to ``out_png``.
     """
-    from ..usd.spatial_layer import CameraSpec, TestObject
+    from ..usd.evaluation_stage import TestObject
+    from ..usd.spatial_layer import CameraSpec
 
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)

@@ -50,7 +50,7 @@ from ..capture.frames import write_exr
 from ..capture.manifest import Capture
 from ..errors import CaptureError, FrameError, SettingsError, VolumeError
 # the encodings live with the lights writer; re-exported here under their old names
-from ..usd.lights_layer import LIGHT_ENCODINGS, LightPrimSpec, encode_light_texture, light_prim_name, write_lights_layer
+from ..usd.lights_layer import LIGHT_ENCODINGS, encode_light_texture, light_prim_name, write_lights_layer
 from ..usd.lights_layer import light_texture_encoding  # noqa: F401 - the old name
 from ..usd.stage import Provenance, file_digest
 from ..usd.vol import FOCAL_VOLUME_PRIM, focal_volume_parameters, write_focal_volume_layer
@@ -63,7 +63,8 @@ from .focal_volume import (
     voxel_size_from_footprint,
     write_focal_volume_vdb,
 )
-from .lights import ExtractedLight, LightExtraction, LightSettings, extract_lights
+from .light import AreaLight
+from .lights import LightExtraction, LightSettings, extract_lights
 from .radiance_samples import RadianceSamples, radiance_samples
 
 __all__ = ["FocalSettings", "FocalResult", "FocalComputation", "GridPlan", "plan_grid", "panorama_width",
@@ -314,16 +315,15 @@ def plan_grid(samples: RadianceSamples, width_px: float, settings: FocalSettings
     return GridPlan(grid, decisions)
 
 
-def _light_spec(light: ExtractedLight, texture: str | None) -> LightPrimSpec:
+def _light_spec(light: AreaLight, texture: str | None, scale: Any) -> AreaLight:
+    """An extracted light as the writer takes it: its texture file and prim scale, and the
+    extraction's record (shape, radiance, residuals, flags, merged seeds, region, cone axis) in
+    ``custom``."""
     custom = {"shape": light.shape, "radiance": [round(float(c), 6) for c in light.radiance],
               "residuals": {k: round(float(v), 6) for k, v in sorted(light.residuals.items())},
               "flags": list(light.flags), "merged_seeds": [list(s) for s in light.merged_seeds],
               "region_voxels": int(light.region_voxels), "cone_axis": [round(float(c), 6) for c in light.cone_axis]}
-    return LightPrimSpec(shape=light.shape, world_from_light=light.world_from_light, width=light.width,
-                         height=light.height, radius=light.radius, texture=texture, radiance=light.radiance,
-                         seed=light.seed, threshold=light.threshold, eigenvalues=light.eigenvalues,
-                         sample_count=light.sample_count, energy_share=light.energy_share,
-                         fit_residual=light.fit_residual, custom=custom)
+    return replace(light, texture_file=texture, texture_scale=scale, custom=custom)
 
 
 def _frames_digest(capture: Capture) -> str:
@@ -480,7 +480,7 @@ def write_focal_outputs(folder: Path, focal: FocalComputation, capture: Capture,
             write_exr(tex_dir / name, pixels, attributes={"DateTime": ""})
             tex = f"./{LIGHTS_DIR}/{name}"
             names.append(name)
-        specs.append(replace(_light_spec(light, tex), texture_scale=scale))
+        specs.append(_light_spec(light, tex, scale))
     write_lights_layer(folder / LIGHTS_LAYER, specs, prov, up_axis=capture.up_axis,
                        meters_per_unit=capture.meters_per_unit, color_space=settings.working_space)
     return tuple(names)

@@ -78,7 +78,7 @@ Degenerate regions
 
 Notes
 -----
-Lights are :class:`usdibl.spatial.light.AreaLight` (``ExtractedLight`` is its old name here).
+Lights are :class:`usdibl.spatial.light.AreaLight`.
 Frames: every position and direction is in world space (metres); a light's frame has local +X
 along its width, +Y along its height and emits along local -Z (``normal`` is the emission
 direction, towards the capture positions): ``world_from_light`` has columns (x_axis, y_axis,
@@ -105,7 +105,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import VolumeError
 from .focal_volume import FocalVolume
-from .light import AreaLight
 from .light_extraction.crop import CROP_PAD_VOXELS, Crop, crop_bounds
 from .light_extraction.energy import accept_lights, volume_only_shares
 from .light_extraction.pca import region_pca
@@ -119,7 +118,6 @@ from .light_extraction.threshold import (luminance_threshold, region_threshold, 
 
 __all__ = [
     "LightSettings",
-    "ExtractedLight",
     "SkippedRegion",
     "LightExtraction",
     "extract_lights",
@@ -132,9 +130,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-#: The extraction's light type under its old name (focal_stage.py still imports it).
-ExtractedLight = AreaLight
 
 #: With user seeds the dense window also covers the voxels above this percentile of luminance
 #: (a user seed may sit below tau; 99: the brightest percent is where the lights are).

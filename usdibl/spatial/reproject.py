@@ -45,11 +45,6 @@ Wald, I. et al. (2014). Embree: a kernel framework for efficient CPU ray tracing
 """
 from __future__ import annotations
 
-from typing import Any, Mapping
-
-from numpy.typing import ArrayLike
-
-from .light import AreaLight
 from .reprojection.atlas import MeshAtlas, build_atlas, texel_size_from_footprint
 from .reprojection.caster import HIT_LIGHT, HIT_MESH, HIT_NONE, Caster, Hits
 from .reprojection.emitters import lights_from_textures
@@ -61,7 +56,6 @@ from .reprojection.seating import clear_lines_of_sight, seat_lights
 from .reprojection.texture_files import write_surface_texture
 
 __all__ = [
-    "LightRect",
     "MeshAtlas",
     "Hits",
     "Caster",
@@ -81,15 +75,3 @@ __all__ = [
     "HIT_MESH",
     "HIT_LIGHT",
 ]
-
-
-def LightRect(name: str, world_from_light: ArrayLike, width: float, height: float, radiance: Any = None,
-              source: str = "lights layer", stats: Mapping[str, Any] | None = None, shape: str = "rect",
-              radius: float = 0.0) -> AreaLight:
-    """The reprojection's old light type, kept as a constructor of
-    :class:`usdibl.spatial.light.AreaLight` (``source`` is its ``provenance``).
-
-    Kept while spatial_stage.py builds lights this way; new code builds an ``AreaLight``.
-    """
-    return AreaLight(shape=shape, world_from_light=world_from_light, width=width, height=height, radius=radius,
-                     radiance=radiance, name=name, provenance=source, stats=dict(stats or {}))

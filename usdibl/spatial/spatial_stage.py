@@ -61,9 +61,10 @@ from .focal_volume import FocalVolume, read_focal_volume_vdb
 from .geometry import (PointCloud, SceneGeometry, SurfaceMesh, fit_geometry, focal_point_cloud, merge_point_clouds,
                        sfm_point_cloud, user_geometry, with_openings)
 from .radiance_samples import RadianceSamples, radiance_samples
-from .reproject import (HIT_MESH, HIT_NONE, Caster, LightRect, MeshAtlas, Reprojection, build_atlas,
-                        clear_lines_of_sight, find_openings, lights_from_textures, reproject, seat_lights,
-                        texel_size_from_footprint, write_surface_texture)
+from .light import AreaLight, light_from_record
+from .reproject import (HIT_MESH, HIT_NONE, Caster, MeshAtlas, Reprojection, build_atlas, clear_lines_of_sight,
+                        find_openings, lights_from_textures, reproject, seat_lights, texel_size_from_footprint,
+                        write_surface_texture)
 
 __all__ = ["SpatialSettings", "SpatialResult", "run_spatial", "ROOT_LAYER", "STAGES", "EditedInputs",
            "SamplesPhase", "VolumePhase", "LightsPhase", "PointCloudPhase", "GeometryPhase", "ReprojectionPhase",
@@ -200,7 +201,7 @@ class SpatialResult:
     out: Path
     layer: Path
     geometry: SceneGeometry
-    lights: tuple[LightRect, ...]
+    lights: tuple[AreaLight, ...]
     textures: Mapping[str, Mapping[str, Any]]
     far_field: Mapping[str, Any]
     report: Mapping[str, Any]
@@ -221,7 +222,7 @@ class EditedInputs:
     user_meshes: tuple[SurfaceMesh, ...] = ()
     edited: Path | None = None
     edited_meshes: tuple[SurfaceMesh, ...] = ()
-    edited_lights: tuple[LightRect, ...] = ()
+    edited_lights: tuple[AreaLight, ...] = ()
     refs: Mapping[str, Path] = field(default_factory=dict)
 
 
@@ -248,7 +249,7 @@ class VolumePhase:
 class LightsPhase:
     """The lights the later phases cast against: extracted, or the edited stage's."""
 
-    lights: tuple[LightRect, ...]
+    lights: tuple[AreaLight, ...]
     decisions: Mapping[str, Any]
 
 
@@ -276,11 +277,11 @@ class ReprojectionPhase:
     final reprojection of every sample onto them."""
 
     geometry: SceneGeometry
-    lights: tuple[LightRect, ...]
+    lights: tuple[AreaLight, ...]
     atlases: tuple[MeshAtlas, ...]
     reprojection: Reprojection
     texel: float
-    emitters: tuple[LightRect, ...]
+    emitters: tuple[AreaLight, ...]
     decisions: Mapping[str, Any]
     timings: Mapping[str, float]
 
@@ -296,39 +297,20 @@ class FarFieldPhase:
 # helpers
 
 
-def _lights_from_extraction(extraction, texture_scales: Sequence[Any]) -> list[LightRect]:
+def _lights_from_extraction(extraction, texture_scales: Sequence[Any]) -> list[AreaLight]:
+    """The extracted lights as the spatial stage casts and writes them: named ``Light_<n>``,
+    provenance "focal volume", radiance float32 (as the report records it) and, for a rect, the
+    texture file the focal stage wrote into ``lights/`` and the scale its prim carries."""
     out = []
     for i, (x, scale) in enumerate(zip(extraction.lights, texture_scales), start=1):
-        st = {"energy_share": float(x.energy_share), "flags": list(x.flags), "extracted": x}
+        st: dict[str, Any] = {"energy_share": float(x.energy_share), "flags": list(x.flags)}
         if x.shape == "rect":
             st["texture_file"] = f"Light_{i}.exr"  # written by the focal stage into lights/
             st["texture_scale"] = scale           # and the scale its prim carries
-        out.append(LightRect(f"Light_{i}", np.asarray(x.world_from_light, dtype=np.float64), float(x.width),
-                             float(x.height), np.asarray(x.radiance, dtype=np.float32), "focal volume", st, x.shape,
-                             float(x.radius)))
-    return out
-
-
-def _lights_from_records(records: Sequence[Mapping[str, Any]]) -> list[LightRect]:
-    from ..capture.frames import read_image
-
-    out = []
-    for r in records:
-        radiance = None
-        if not r["default_radiometry"]:
-            scale = np.asarray(r["scale"], dtype=np.float64)
-            tex_mean = np.ones(3)
-            if r.get("texture"):
-                tex_mean = read_image(r["texture"]).reshape(-1, 3).mean(axis=0)
-            radiance = (scale * tex_mean).astype(np.float32)
-        st: dict[str, Any] = {"prim": r["prim"]}
-        if r.get("texture"):
-            # radiance = scale x texture (usdibl's normalised encoding, or a user's texture with scale 1)
-            st["texture_source"] = r["texture"]
-            st["texture_source_scale"] = [float(c) for c in np.asarray(r["scale"], dtype=np.float64)]
-        out.append(LightRect(r["name"], np.asarray(r["world_from_light"]), float(r.get("width", 0.0)),
-                             float(r.get("height", 0.0)), radiance, f"edited stage {r['prim']}", st,
-                             r["shape"], float(r.get("radius", 0.0))))
+        out.append(replace(x, name=f"Light_{i}", provenance="focal volume",
+                           world_from_light=np.asarray(x.world_from_light, dtype=np.float64),
+                           width=float(x.width), height=float(x.height), radius=float(x.radius),
+                           radiance=np.asarray(x.radiance, dtype=np.float32), stats=st))
     return out
 
 
@@ -427,7 +409,7 @@ def read_inputs(settings: SpatialSettings, from_stage: str | os.PathLike | None)
     meshes = [replace(m, kind=("room" if r["kind"] == "room" else m.kind))
               for m, r in zip(user_geometry(recs, edited), recs)]
     _check_given_meshes(meshes, settings)
-    return EditedInputs((), edited, tuple(meshes), tuple(_lights_from_records(read_lights(edited))),
+    return EditedInputs((), edited, tuple(meshes), tuple(light_from_record(r) for r in read_lights(edited)),
                         referenced_files(edited, volume_layer=VOLUME_LAYER, points_layer=POINTS_LAYER))
 
 
@@ -543,7 +525,7 @@ def _atlases(meshes: Sequence[SurfaceMesh], texel: float, flag: str | None = Non
     return [build_atlas(m, texel) for m in meshes]
 
 
-def _seat_and_size(capture: Capture, samples: RadianceSamples, geometry: SceneGeometry, lights: Sequence[LightRect],
+def _seat_and_size(capture: Capture, samples: RadianceSamples, geometry: SceneGeometry, lights: Sequence[AreaLight],
                    settings: SpatialSettings, edited: bool, decisions: dict[str, Any]):
     """Clear the probes' lines of sight, seat the lights on their surfaces, choose the texel."""
     if not edited:
@@ -566,7 +548,7 @@ def _seat_and_size(capture: Capture, samples: RadianceSamples, geometry: SceneGe
 
 
 def reprojection_phase(capture: Capture, samples: RadianceSamples, geometry: SceneGeometry,
-                       lights: Sequence[LightRect], settings: SpatialSettings, *,
+                       lights: Sequence[AreaLight], settings: SpatialSettings, *,
                        edited: bool = False) -> ReprojectionPhase:
     """Lights seated, texel size, atlases; every sample reprojected; openings and emitters
     found (not for an edited stage), and the reprojection redone on the final model.
@@ -584,14 +566,14 @@ def reprojection_phase(capture: Capture, samples: RadianceSamples, geometry: Sce
     atlases = _atlases(geometry.meshes, texel, flag)
     timings["atlas"] = time.perf_counter() - t
 
-    def cast(atl: Sequence[MeshAtlas], lts: Sequence[LightRect]) -> Reprojection:
+    def cast(atl: Sequence[MeshAtlas], lts: Sequence[AreaLight]) -> Reprojection:
         return reproject(atl, lts, samples.origins, samples.dirs, samples.radiance, samples.frame,
                          reject_k=settings.reject_k, solid_angle=samples.solid_angle)
 
     rep, timings["reproject"] = _timed(cast, atlases, lights)
     t = time.perf_counter()
     openings = {} if edited else find_openings(geometry, atlases, rep.textures)
-    emitters: list[LightRect] = []
+    emitters: list[AreaLight] = []
     if not lights and not edited:
         emitters, _ = lights_from_textures(atlases, rep.textures)
         if emitters:
@@ -744,11 +726,16 @@ def layers_phase(staging: Path, out: Path, capture: Capture, settings: SpatialSe
     return tex_report
 
 
-def _write_lights(staging: Path, lights: Sequence[LightRect], rep: Reprojection, prov, capture: Capture,
+def _write_lights(staging: Path, lights: Sequence[AreaLight], rep: Reprojection, prov, capture: Capture,
                   settings: SpatialSettings) -> None:
-    """A lights layer for lights that changed: radiance textures for rect lights."""
-    from ..capture.frames import read_image, write_exr
-    from ..usd.lights_layer import LightPrimSpec, encode_light_texture, write_lights_layer
+    """A lights layer for lights that changed: radiance textures for rect lights.
+
+    Each light is written with its own extraction facts (seed, threshold, eigenvalues, energy
+    share, fit residual: an extracted light's, zero for an edited stage's or a texture
+    emitter), the radiance it was given (or, for a light added with default radiometry, the
+    samples' measurement) and the samples that hit it.
+    """
+    from ..usd.lights_layer import write_lights_layer
 
     d = staging / LIGHTS_DIR
     d.mkdir(exist_ok=True)
@@ -762,33 +749,36 @@ def _write_lights(staging: Path, lights: Sequence[LightRect], rep: Reprojection,
         rad = np.maximum(np.asarray(rad, dtype=np.float32), 0.0)
         custom = {"source": light.source, "measured_radiance": st["measured_radiance"], "samples": st["samples"],
                   "seated_shift_m": light.stats.get("seated_shift_m", 0.0)}
-        x = light.stats.get("extracted")
-        extra = {}
-        if x is not None:
-            extra = {"seed": x.seed, "threshold": x.threshold, "eigenvalues": x.eigenvalues,
-                     "energy_share": x.energy_share, "fit_residual": x.fit_residual}
-        if light.shape != "rect":
-            specs.append(LightPrimSpec(shape=light.shape, world_from_light=light.world_from_light,
-                                       radius=light.radius, radiance=rad, sample_count=int(st["samples"]),
-                                       custom=custom, **extra))
-            continue
-        name = f"Light_{i}.exr"
-        if light.stats.get("texture_file") and (d / light.stats["texture_file"]).is_file():
-            name = light.stats["texture_file"]   # the focal stage's, already encoded
-            scale = light.stats.get("texture_scale")
-        else:
-            if light.stats.get("texture_source"):   # the edited stage's texture, times its prim's scale
-                pixels = read_image(light.stats["texture_source"]) * np.asarray(
-                    light.stats.get("texture_source_scale", (1.0, 1.0, 1.0)), dtype=np.float32)
-            else:
-                pixels = np.broadcast_to(rad, (4, 4, 3)).astype(np.float32)
-            pixels, scale = encode_light_texture(np.maximum(pixels, 0.0), settings.light_encoding)
-            write_exr(d / name, pixels, attributes={"DateTime": ""})
-        specs.append(LightPrimSpec(shape="rect", world_from_light=light.world_from_light, width=light.width,
-                                   height=light.height, texture=f"./{LIGHTS_DIR}/{name}", radiance=rad,
-                                   sample_count=int(st["samples"]), custom=custom, texture_scale=scale, **extra))
+        texture, scale = None, None
+        if light.shape == "rect":
+            texture, scale = _rect_light_texture(d, i, light, rad, settings)
+        specs.append(replace(light, radiance=rad, sample_count=int(st["samples"]), custom=custom,
+                             texture_file=texture, texture_scale=scale))
     write_lights_layer(staging / LIGHTS_LAYER, specs, prov, up_axis=capture.up_axis,
                        meters_per_unit=capture.meters_per_unit, color_space=settings.working_space)
+
+
+def _rect_light_texture(d: Path, index: int, light: AreaLight, rad: np.ndarray,
+                        settings: SpatialSettings) -> tuple[str, Any]:
+    """A rect light's texture asset path and prim scale: the focal stage's file (already
+    encoded) where it is there, else the edited stage's texture times its prim's scale, or the
+    flat radiance, encoded and written into ``d``."""
+    from ..capture.frames import read_image, write_exr
+    from ..usd.lights_layer import encode_light_texture
+
+    name = f"Light_{index}.exr"
+    if light.stats.get("texture_file") and (d / light.stats["texture_file"]).is_file():
+        name = light.stats["texture_file"]   # the focal stage's, already encoded
+        scale = light.stats.get("texture_scale")
+    else:
+        if light.stats.get("texture_source"):   # the edited stage's texture, times its prim's scale
+            pixels = read_image(light.stats["texture_source"]) * np.asarray(
+                light.stats.get("texture_source_scale", (1.0, 1.0, 1.0)), dtype=np.float32)
+        else:
+            pixels = np.broadcast_to(rad, (4, 4, 3)).astype(np.float32)
+        pixels, scale = encode_light_texture(np.maximum(pixels, 0.0), settings.light_encoding)
+        write_exr(d / name, pixels, attributes={"DateTime": ""})
+    return f"./{LIGHTS_DIR}/{name}", scale
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,9 +1,14 @@
-"""Small USD scenes the evaluation and the benchmarks render: a dome over plain meshes.
+"""Small USD scenes the evaluation and the benchmarks render.
 
 :func:`write_dome_scene` writes a lat-long radiance dome (intensity 1, exposure 0, color 1,
 normalize false: the texture is the radiance) and meshes with UsdPreviewSurface materials, with
 the hygiene of :func:`usdibl.usd.stage.new_stage` (upAxis, metersPerUnit, defaultPrim
 ``World``, provenance). ``usdibl bench tradeoff`` renders its PRT scene from it.
+
+:func:`write_evaluation_stage` sublayers a lighting stage under test (the truth, a spatial
+result or a single-probe dome, :func:`usdibl.usd.spatial_layer.write_single_probe_layer`) and
+adds the evaluation's test spheres (:class:`TestObject`) and a camera
+(:mod:`usdibl.evaluation.appearance` renders them).
 """
 from __future__ import annotations
 
@@ -13,13 +18,13 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-from pxr import Gf, Sdf, UsdGeom, UsdLux, UsdShade, Vt
+from pxr import Gf, Sdf, UsdGeom, UsdShade, Vt
 
 from ..errors import StageError
-from .lux import author_unit_radiometry
+from .spatial_layer import CameraSpec, _define_camera, _dome, _save_with_composition_arcs
 from .stage import Provenance, new_stage, save_stage
 
-__all__ = ["PlainMesh", "write_dome_scene", "DOME_PATH"]
+__all__ = ["PlainMesh", "TestObject", "write_dome_scene", "write_evaluation_stage", "DOME_PATH"]
 
 DOME_PATH = "/World/Dome"
 
@@ -42,6 +47,23 @@ class PlainMesh:
     diffuse: tuple[float, float, float] = (0.8, 0.8, 0.8)
     roughness: float | None = 1.0
     specular: bool = True
+
+
+@dataclass(frozen=True)
+class TestObject:
+    """A test object of the evaluation: a sphere with a UsdPreviewSurface.
+
+    ``roughness`` 1 and ``metallic`` 0 is the diffuse object; a low roughness with ``metallic``
+    1 the glossy one.
+    """
+
+    name: str
+    centre: tuple[float, float, float]
+    radius: float
+    albedo: tuple[float, float, float] = (0.8, 0.8, 0.8)
+    roughness: float = 1.0
+    metallic: float = 0.0
+
 
 
 def _material(stage, path: Sdf.Path, mesh: PlainMesh) -> UsdShade.Material:
@@ -80,11 +102,7 @@ def write_dome_scene(path: str | os.PathLike, texture: str, meshes: Sequence[Pla
     ``/World/Materials/<name>``.
     """
     stage = new_stage(default_prim="World", provenance=provenance, up_axis=up_axis, meters_per_unit=meters_per_unit)
-    dome = UsdLux.DomeLight_1.Define(stage, DOME_PATH)
-    author_unit_radiometry(UsdLux.LightAPI(dome))
-    dome.CreateTextureFileAttr(Sdf.AssetPath(texture))
-    dome.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
-    dome.CreatePoleAxisAttr(UsdLux.Tokens.Y)
+    _dome(stage, DOME_PATH, texture)
     mats = Sdf.Path("/World/Materials")
     UsdGeom.Scope.Define(stage, mats)
     for mesh in meshes:
@@ -93,3 +111,38 @@ def write_dome_scene(path: str | os.PathLike, texture: str, meshes: Sequence[Pla
         m = _mesh(stage, Sdf.Path("/World").AppendChild(mesh.name), mesh)
         UsdShade.MaterialBindingAPI.Apply(m.GetPrim()).Bind(_material(stage, mats.AppendChild(mesh.name), mesh))
     return save_stage(stage, path)
+
+
+def write_evaluation_stage(path: str | os.PathLike, base_layer: str, objects: Sequence[TestObject],
+                           camera: CameraSpec | None, provenance: Provenance, *, up_axis: str = "Y",
+                           meters_per_unit: float = 1.0) -> Path:
+    """A stage sublayering a lighting stage and adding test spheres and a camera.
+
+    ``base_layer`` is an anchored relative path to the stage under test (truth, spatial or
+    single probe). Objects go under ``/World/TestObjects`` with UsdPreviewSurface materials;
+    the camera is ``/World/TestObjects/Camera``.
+    """
+    path = Path(path)
+    stage = new_stage(default_prim="World", provenance=provenance, up_axis=up_axis, meters_per_unit=meters_per_unit)
+    root = Sdf.Path("/World/TestObjects")
+    UsdGeom.Xform.Define(stage, root)
+    mats = root.AppendChild("Materials")
+    UsdGeom.Scope.Define(stage, mats)
+    for ob in objects:
+        mat = UsdShade.Material.Define(stage, mats.AppendChild(ob.name))
+        pbr = UsdShade.Shader.Define(stage, mat.GetPath().AppendChild("PreviewSurface"))
+        pbr.CreateIdAttr("UsdPreviewSurface")
+        pbr.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*ob.albedo))
+        pbr.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(ob.roughness))
+        pbr.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(float(ob.metallic))
+        pbr.CreateOutput("surface", Sdf.ValueTypeNames.Token)
+        mat.CreateSurfaceOutput().ConnectToSource(pbr.ConnectableAPI(), "surface")
+        sph = UsdGeom.Sphere.Define(stage, root.AppendChild(ob.name))
+        sph.CreateRadiusAttr(float(ob.radius))
+        sph.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(-ob.radius, -ob.radius, -ob.radius),
+                                            Gf.Vec3f(ob.radius, ob.radius, ob.radius)]))
+        sph.AddTranslateOp().Set(Gf.Vec3d(*[float(c) for c in ob.centre]))
+        UsdShade.MaterialBindingAPI.Apply(sph.GetPrim()).Bind(mat)
+    if camera is not None:
+        _define_camera(stage, root.AppendChild("Camera"), camera)
+    return _save_with_composition_arcs(stage, path, [base_layer])

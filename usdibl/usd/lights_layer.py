@@ -46,7 +46,7 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -61,7 +61,7 @@ from .validate import require_valid
 if TYPE_CHECKING:
     from ..spatial.light import AreaLight
 
-__all__ = ["LightPrimSpec", "EXTRACTED_LIGHTS_PATH", "define_extracted_light", "write_lights_layer",
+__all__ = ["EXTRACTED_LIGHTS_PATH", "define_extracted_light", "write_lights_layer",
            "light_prim_name", "LIGHT_ENCODINGS", "normalized_light_texture", "encode_light_texture",
            "encode_light"]
 
@@ -75,26 +75,6 @@ def light_prim_name(index: int) -> str:
     if int(index) < 1:
         raise StageError(f"light index must be >= 1, got {index!r}")
     return f"Light_{int(index)}"
-
-
-def LightPrimSpec(shape: str, world_from_light: Any, width: float = 0.0, height: float = 0.0, radius: float = 0.0,
-                  texture: str | os.PathLike | None = None, radiance: Any = None, seed: Any = (0.0, 0.0, 0.0),
-                  threshold: float = 0.0, eigenvalues: Any = (0.0, 0.0, 0.0), sample_count: int = 0,
-                  energy_share: float = 0.0, fit_residual: float = 0.0, custom: Mapping[str, Any] | None = None,
-                  texture_scale: Any = None) -> "AreaLight":
-    """The writer's old spec type, kept as a constructor of :class:`usdibl.spatial.light.AreaLight`.
-
-    ``texture`` is the texture *file* (``AreaLight.texture_file``); everything else keeps its
-    name. Kept for callers and tests that still build specs this way; new code builds an
-    ``AreaLight``.
-    """
-    from ..spatial.light import AreaLight
-
-    return AreaLight(shape=shape, world_from_light=world_from_light, width=width, height=height, radius=radius,
-                     texture_file=texture, radiance=radiance, seed=seed, threshold=threshold,
-                     eigenvalues=eigenvalues, sample_count=sample_count, energy_share=energy_share,
-                     fit_residual=fit_residual, custom=dict(custom or {}), texture_scale=texture_scale,
-                     provenance="lights layer")
 
 
 # ---------------------------------------------------------------------------------------------

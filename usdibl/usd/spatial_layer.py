@@ -1,5 +1,6 @@
 """The spatial stage's USD layers: capture, far field, the root ``spatial.usda``, and the
-evaluation stages (single-probe dome, test objects).
+single-probe dome (the spatial stage's one-dome result, and the evaluation's baseline; the
+evaluation's test-object stages are in :mod:`usdibl.usd.evaluation_stage`).
 
 Layout (every layer: upAxis, metersPerUnit, defaultPrim, provenance in customLayerData):
 
@@ -27,14 +28,14 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, Vt
 
 from ..errors import StageError
 from .lux import author_unit_radiometry
 from .stage import Provenance, new_stage, save_stage
 
-__all__ = ["CameraSpec", "TestObject", "write_capture_layer", "write_farfield_layer", "write_root_layer",
-           "write_single_probe_layer", "write_evaluation_stage", "FAR_FIELD_PATH"]
+__all__ = ["CameraSpec", "write_capture_layer", "write_farfield_layer", "write_root_layer",
+           "write_single_probe_layer", "FAR_FIELD_PATH"]
 
 FAR_FIELD_PATH = "/World/Lighting/FarField"
 
@@ -51,22 +52,6 @@ class CameraSpec:
     cx: float
     cy: float
     world_from_camera: np.ndarray
-
-
-@dataclass(frozen=True)
-class TestObject:
-    """A test object of the evaluation: a sphere with a UsdPreviewSurface.
-
-    ``roughness`` 1 and ``metallic`` 0 is the diffuse object; a low roughness with ``metallic``
-    1 the glossy one.
-    """
-
-    name: str
-    centre: tuple[float, float, float]
-    radius: float
-    albedo: tuple[float, float, float] = (0.8, 0.8, 0.8)
-    roughness: float = 1.0
-    metallic: float = 0.0
 
 
 def _gf(m: np.ndarray) -> Gf.Matrix4d:
@@ -217,7 +202,11 @@ def write_root_layer(path: str | os.PathLike, sublayers: Sequence[str], provenan
 
 def write_single_probe_layer(path: str | os.PathLike, texture: str, world_from_probe: np.ndarray,
                              provenance: Provenance, *, up_axis: str = "Y", meters_per_unit: float = 1.0) -> Path:
-    """Traditional IBL: one DomeLight_1 from one panorama (the single-probe baseline)."""
+    """Traditional IBL: one DomeLight_1 from one panorama.
+
+    The spatial stage's root layer where the analysis finds no spatial model needed, and the
+    evaluation's single-probe baseline.
+    """
     from scipy.spatial.transform import Rotation
 
     path = Path(path)
@@ -230,38 +219,3 @@ def write_single_probe_layer(path: str | os.PathLike, texture: str, world_from_p
         UsdGeom.Xformable(dome).AddOrientOp(UsdGeom.XformOp.PrecisionFloat).Set(
             Gf.Quatf(float(w), Gf.Vec3f(float(x), float(y), float(z))))
     return save_stage(stage, path)
-
-
-def write_evaluation_stage(path: str | os.PathLike, base_layer: str, objects: Sequence[TestObject],
-                           camera: CameraSpec | None, provenance: Provenance, *, up_axis: str = "Y",
-                           meters_per_unit: float = 1.0) -> Path:
-    """A stage sublayering a lighting stage and adding test spheres and a camera.
-
-    ``base_layer`` is an anchored relative path to the stage under test (truth, spatial or
-    single probe). Objects go under ``/World/TestObjects`` with UsdPreviewSurface materials;
-    the camera is ``/World/TestObjects/Camera``.
-    """
-    path = Path(path)
-    stage = new_stage(default_prim="World", provenance=provenance, up_axis=up_axis, meters_per_unit=meters_per_unit)
-    root = Sdf.Path("/World/TestObjects")
-    UsdGeom.Xform.Define(stage, root)
-    mats = root.AppendChild("Materials")
-    UsdGeom.Scope.Define(stage, mats)
-    for ob in objects:
-        mat = UsdShade.Material.Define(stage, mats.AppendChild(ob.name))
-        pbr = UsdShade.Shader.Define(stage, mat.GetPath().AppendChild("PreviewSurface"))
-        pbr.CreateIdAttr("UsdPreviewSurface")
-        pbr.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*ob.albedo))
-        pbr.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(ob.roughness))
-        pbr.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(float(ob.metallic))
-        pbr.CreateOutput("surface", Sdf.ValueTypeNames.Token)
-        mat.CreateSurfaceOutput().ConnectToSource(pbr.ConnectableAPI(), "surface")
-        sph = UsdGeom.Sphere.Define(stage, root.AppendChild(ob.name))
-        sph.CreateRadiusAttr(float(ob.radius))
-        sph.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(-ob.radius, -ob.radius, -ob.radius),
-                                            Gf.Vec3f(ob.radius, ob.radius, ob.radius)]))
-        sph.AddTranslateOp().Set(Gf.Vec3d(*[float(c) for c in ob.centre]))
-        UsdShade.MaterialBindingAPI.Apply(sph.GetPrim()).Bind(mat)
-    if camera is not None:
-        _define_camera(stage, root.AppendChild("Camera"), camera)
-    return _save_with_composition_arcs(stage, path, [base_layer])
