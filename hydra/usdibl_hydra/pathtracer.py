@@ -17,7 +17,7 @@ import logging
 import os
 import tempfile
 import time as _time
-from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -167,13 +167,39 @@ def render(stage_path: str | os.PathLike, *, camera: str | None = None,
 
         image = render_prt(scene, cam, width, height, spp=spp, seed=seed, order=prt_order,
                            n_dirs=prt_dirs)
-        dt = _time.perf_counter() - t0
-        return RenderResult(image=image.astype(np.float32), skipped=list(scene.skipped),
-                            camera=cam.path, time=time_value,
-                            stats={"seconds": dt, "paths": width * height * spp,
-                                   "paths_per_second": width * height * spp / max(dt, 1e-9)})
-    tiles = _tiles(width, height)
-    image = np.zeros((height, width, 3))
+    else:
+        job = _TileJob(stage_path, time, width, height, spp, seed, max_depth)
+        image = _render_tiles(scene, cam, job, threads, executor, progress)
+    dt = _time.perf_counter() - t0
+    paths = width * height * spp
+    return RenderResult(image=image.astype(np.float32), skipped=list(scene.skipped),
+                        camera=cam.path, time=time_value,
+                        stats={"seconds": dt, "paths": paths,
+                               "paths_per_second": paths / max(dt, 1e-9)})
+
+
+@dataclass(frozen=True)
+class _TileJob:
+    """What every tile of one :func:`render` call shares."""
+
+    stage_path: str
+    time: float | None
+    width: int
+    height: int
+    spp: int
+    seed: int
+    max_depth: int
+
+
+def _render_tiles(scene, cam, job: _TileJob, threads: int | None, executor: str,
+                  progress: Callable[[int, int], None] | None) -> np.ndarray:
+    """Path trace all tiles of the image on the chosen backend; ``(H, W, 3)`` float64.
+
+    Tile ``i`` is seeded with ``(seed, i)`` whichever worker renders it, so the backends and
+    worker counts give bit-identical images.
+    """
+    tiles = _tiles(job.width, job.height)
+    image = np.zeros((job.height, job.width, 3))
     workers = int(threads) if threads else (os.cpu_count() or 1)
     workers = max(1, min(workers, len(tiles)))
     done = 0
@@ -186,34 +212,38 @@ def render(stage_path: str | os.PathLike, *, camera: str | None = None,
         if progress is not None:
             progress(done, len(tiles))
 
-    if executor == "process" and workers > 1:
-        import multiprocessing as mp
+    def one(i: int) -> np.ndarray:
+        return _render_tile(scene, cam, tiles[i], i, job.width, job.height, job.spp, job.seed,
+                            job.max_depth)
 
-        chunks = [[(i, tiles[i]) for i in range(w, len(tiles), workers)] for w in range(workers)]
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            futs = [pool.submit(_process_worker, stage_path, time, cam.path, c, width, height,
-                                spp, seed, max_depth) for c in chunks]
-            for fut in futs:
-                for i, block in fut.result():
-                    place(i, block)
+    if executor == "process" and workers > 1:
+        _tiles_on_processes(job, cam.path, tiles, workers, place)
     elif executor not in ("thread", "process"):
         raise RenderError(f"executor must be 'thread' or 'process', got {executor!r}")
     elif workers == 1:
-        for i, t in enumerate(tiles):
-            place(i, _render_tile(scene, cam, t, i, width, height, spp, seed, max_depth))
+        for i in range(len(tiles)):
+            place(i, one(i))
     else:
         with ThreadPoolExecutor(workers) as pool:
-            futs = {pool.submit(_render_tile, scene, cam, t, i, width, height, spp, seed,
-                                max_depth): i for i, t in enumerate(tiles)}
-            from concurrent.futures import as_completed
+            futs = {pool.submit(one, i): i for i in range(len(tiles))}
             for fut in as_completed(futs):
                 place(futs[fut], fut.result())
-    dt = _time.perf_counter() - t0
-    paths = width * height * spp
-    return RenderResult(image=image.astype(np.float32), skipped=list(scene.skipped),
-                        camera=cam.path, time=time_value,
-                        stats={"seconds": dt, "paths": paths,
-                               "paths_per_second": paths / max(dt, 1e-9)})
+    return image
+
+
+def _tiles_on_processes(job: _TileJob, camera: str, tiles: list[tuple[int, int, int, int]],
+                        workers: int, place: Callable[[int, np.ndarray], None]) -> None:
+    """Render the tiles on ``workers`` spawned processes (tile ``i`` on worker ``i % workers``);
+    each process reloads the scene."""
+    import multiprocessing as mp
+
+    chunks = [[(i, tiles[i]) for i in range(w, len(tiles), workers)] for w in range(workers)]
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        futs = [pool.submit(_process_worker, job.stage_path, job.time, camera, c, job.width,
+                            job.height, job.spp, job.seed, job.max_depth) for c in chunks]
+        for fut in futs:
+            for i, block in fut.result():
+                place(i, block)
 
 
 _BLOCK = 2048

@@ -383,8 +383,9 @@ def prt_bake(stage_path: str | os.PathLike, out_path: str | os.PathLike | None =
     value when nothing is time-sampled).  Transfer is baked once, at the
     stage's start time.
     """
-    from pxr import Sdf, Usd, UsdGeom, UsdShade, Vt
+    from pxr import Usd
 
+    # inputs: the stage, its domes, the SH order and the output path
     stage_path = os.path.abspath(os.fspath(stage_path))
     scene = load_scene(stage_path, None)
     stage = Usd.Stage.Open(stage_path)
@@ -393,6 +394,32 @@ def prt_bake(stage_path: str | os.PathLike, out_path: str | os.PathLike | None =
         raise RenderError(f"no DomeLight in {stage_path}: nothing to bake")
     if order is None:
         order = _default_order(scene)
+    out_path = _bake_output_path(stage_path, out_path)
+    # transfer of every target mesh, once, at the stage's start time
+    targets = _bake_targets(scene, mesh_prims, stage_path)
+    transfers = {}
+    for p in targets:
+        s, e = scene.prim_vertex_slice[p]
+        t = visibility_transfer(scene, scene.vertex_p[s:e], scene.vertex_n[s:e], order, n_dirs,
+                                seed)
+        transfers[p] = (t, _vertex_albedo(scene, s, e))
+    # the layer: displayColor per dome time sample, sublayering the input
+    times = _bake_times(domes)
+    sample_times = times if times is not None else [None]
+    notes: list[str] = []
+    final = _bake_layer(stage, stage_path, os.path.dirname(out_path), domes, sample_times, order,
+                        scene.up_axis, targets, transfers, preview_material and bool(targets),
+                        notes)
+    for msg in notes:
+        _LOG.warning("prt_bake: %s", msg)
+    _export_layer_atomic(final, out_path)
+    _LOG.info("prt_bake: wrote %s (%d meshes, %d samples, order %d)", out_path, len(targets),
+              len(sample_times), order)
+    return Path(out_path)
+
+
+def _bake_output_path(stage_path: str, out_path: str | os.PathLike | None) -> str:
+    """Absolute output path (default ``<stem>.prt.usda``), in a folder that exists."""
     if out_path is None:
         stem = os.path.splitext(stage_path)[0]
         out_path = stem + ".prt.usda"
@@ -400,25 +427,26 @@ def prt_bake(stage_path: str | os.PathLike, out_path: str | os.PathLike | None =
     out_dir = os.path.dirname(out_path)
     if not os.path.isdir(out_dir):
         raise RenderError(f"output directory does not exist: {out_dir}")
+    return out_path
+
+
+def _bake_targets(scene: Scene, mesh_prims: list[str] | None, stage_path: str) -> list[str]:
+    """The meshes to bake: those named (each must be a renderable UsdGeomMesh) or, by default,
+    every diffuse, non-emissive one."""
     if mesh_prims is None:
         targets = [p for p, kind in scene.prim_kind.items() if kind == "Mesh"]
-        targets = [p for p in targets if _is_diffuse_mesh(scene, p)]
-    else:
-        targets = list(mesh_prims)
-        for p in targets:
-            if scene.prim_kind.get(p) != "Mesh":
-                raise RenderError(f"not a renderable UsdGeomMesh in {stage_path}: {p}")
-    transfers = {}
+        return [p for p in targets if _is_diffuse_mesh(scene, p)]
+    targets = list(mesh_prims)
     for p in targets:
-        s, e = scene.prim_vertex_slice[p]
-        t = visibility_transfer(scene, scene.vertex_p[s:e], scene.vertex_n[s:e], order, n_dirs,
-                                seed)
-        transfers[p] = (t, _vertex_albedo(scene, s, e))
-    times = _bake_times(domes)
-    notes: list[str] = []
+        if scene.prim_kind.get(p) != "Mesh":
+            raise RenderError(f"not a renderable UsdGeomMesh in {stage_path}: {p}")
+    return targets
 
-    def note(path: str, why: str) -> None:
-        notes.append(f"{path}: {why}")
+
+def _override_layer(stage, stage_path: str):
+    """Anonymous layer sublayering ``stage_path`` with the root layer's stage metadata, and a
+    stage on it whose edit target is that layer."""
+    from pxr import Sdf, Usd
 
     layer = Sdf.Layer.CreateAnonymous(".usda")
     layer.subLayerPaths.append(stage_path)
@@ -429,45 +457,76 @@ def prt_bake(stage_path: str | os.PathLike, out_path: str | os.PathLike | None =
             layer.pseudoRoot.SetInfo(key, root_layer.pseudoRoot.GetInfo(key))
     out_stage = Usd.Stage.Open(layer)
     out_stage.SetEditTarget(Usd.EditTarget(layer))
+    return layer, out_stage
+
+
+def _bake_layer(stage, stage_path: str, out_dir: str, domes, sample_times: list, order: int,
+                up_axis: str, targets: list[str], transfers: dict, with_preview: bool,
+                notes: list[str]):
+    """The baked layer (not yet saved), its sublayer path relative to ``out_dir``.
+
+    ``transfers`` maps each target to its ``(transfer (V, K), albedo (V, 3))``.
+
+    ``notes`` collects ``"<prim>: <why>"`` for domes read with problems.
+    """
+    from pxr import Sdf, Usd, UsdGeom
+
+    def note(path: str, why: str) -> None:
+        notes.append(f"{path}: {why}")
+
+    layer, out_stage = _override_layer(stage, stage_path)
     preview = None
-    if preview_material and targets:
+    if with_preview:
         root = "/UsdiblPrt"
         UsdGeom.Scope.Define(out_stage, root)
         preview = _author_preview_material(out_stage, root)
-    up_axis = scene.up_axis
-    sample_times = times if times is not None else [None]
     coeffs_at = {}
     for tc in sample_times:
         utc = Usd.TimeCode.Default() if tc is None else Usd.TimeCode(tc)
         coeffs_at[tc] = _dome_world_sh_at(stage, domes, utc, order, up_axis, note)
     for p in targets:
-        prim = out_stage.OverridePrim(p)
-        pv = UsdGeom.PrimvarsAPI(prim).CreatePrimvar("displayColor",
-                                                     Sdf.ValueTypeNames.Color3fArray,
-                                                     UsdGeom.Tokens.vertex)
         t, albedo = transfers[p]
-        for tc in sample_times:
-            colors = np.clip(albedo * (t @ coeffs_at[tc]), 0.0, None).astype(np.float32)
-            value = Vt.Vec3fArray.FromNumpy(colors)
-            if tc is None:
-                pv.Set(value)
-            else:
-                pv.Set(value, Usd.TimeCode(tc))
-        if preview is not None:
-            binding = UsdShade.MaterialBindingAPI.Apply(prim)
-            binding.Bind(preview, UsdShade.Tokens.weakerThanDescendants,
-                         UsdShade.Tokens.preview)
+        _author_display_color(out_stage.OverridePrim(p), t, albedo, coeffs_at, sample_times,
+                              preview)
     # copy into a layer no stage is using, so re-anchoring the sublayer does not recompose
     final = Sdf.Layer.CreateAnonymous(".usda")
     final.TransferContent(layer)
     del out_stage
     final.subLayerPaths[0] = os.path.relpath(stage_path, out_dir)
-    for msg in notes:
-        _LOG.warning("prt_bake: %s", msg)
-    fd, tmp = tempfile.mkstemp(suffix=".usda", prefix=".tmp-prt-", dir=out_dir)
+    return final
+
+
+def _author_display_color(prim, transfer: np.ndarray, albedo: np.ndarray, coeffs_at: dict,
+                          sample_times: list, preview) -> None:
+    """Vertex ``primvars:displayColor`` = ``albedo (T @ c_world)`` clamped at 0, one sample per
+    time (``None``: the default value), and the preview-purpose binding when ``preview``."""
+    from pxr import Sdf, Usd, UsdGeom, UsdShade, Vt
+
+    pv = UsdGeom.PrimvarsAPI(prim).CreatePrimvar("displayColor",
+                                                 Sdf.ValueTypeNames.Color3fArray,
+                                                 UsdGeom.Tokens.vertex)
+    for tc in sample_times:
+        colors = np.clip(albedo * (transfer @ coeffs_at[tc]), 0.0, None).astype(np.float32)
+        value = Vt.Vec3fArray.FromNumpy(colors)
+        if tc is None:
+            pv.Set(value)
+        else:
+            pv.Set(value, Usd.TimeCode(tc))
+    if preview is not None:
+        binding = UsdShade.MaterialBindingAPI.Apply(prim)
+        binding.Bind(preview, UsdShade.Tokens.weakerThanDescendants,
+                     UsdShade.Tokens.preview)
+
+
+def _export_layer_atomic(layer, out_path: str) -> None:
+    """Export ``layer`` to a temporary file beside ``out_path`` (mode 0666 & ~umask), rename it
+    into place, and reload a layer already open at that path."""
+    from pxr import Sdf
+
+    fd, tmp = tempfile.mkstemp(suffix=".usda", prefix=".tmp-prt-", dir=os.path.dirname(out_path))
     os.close(fd)
     try:
-        if not final.Export(tmp):
+        if not layer.Export(tmp):
             raise RenderError(f"cannot write {out_path}")
         os.chmod(tmp, default_file_mode())
         os.replace(tmp, out_path)
@@ -477,9 +536,6 @@ def prt_bake(stage_path: str | os.PathLike, out_path: str | os.PathLike | None =
     existing = Sdf.Layer.Find(out_path)
     if existing:
         existing.Reload(True)
-    _LOG.info("prt_bake: wrote %s (%d meshes, %d samples, order %d)", out_path, len(targets),
-              len(sample_times), order)
-    return Path(out_path)
 
 
 def _is_diffuse_mesh(scene: Scene, path: str) -> bool:

@@ -165,6 +165,18 @@ class _GeometryBuilder:
         self.prim_kind[path] = kind
 
 
+@dataclass(frozen=True)
+class _MeshTriangles:
+    """Fan triangulation of a UsdGeomMesh (local frame)."""
+
+    points: np.ndarray  #: (P, 3) float64 mesh points
+    n_faces: int  #: authored faces
+    n_fv: int  #: face-vertices (length of faceVertexIndices)
+    face: np.ndarray  #: (T,) authored face of each triangle
+    fv: np.ndarray  #: (T, 3) face-vertex index of each corner
+    pidx: np.ndarray  #: (T, 3) point index of each corner
+
+
 def _corner_values(values: np.ndarray, interp: str, fv: np.ndarray, pidx: np.ndarray,
                    face: np.ndarray, n_points: int, n_faces: int, n_fv: int) -> np.ndarray | None:
     """Per-triangle-corner ``(T, 3, C)`` values of a primvar, or None on size mismatch."""
@@ -485,23 +497,47 @@ class Scene:
         return face_mat
 
     def _mesh(self, prim, world: np.ndarray) -> None:
-        from pxr import UsdGeom, UsdLux
+        """Add a UsdGeomMesh: fan triangulation, shading normals, materials and st.
+
+        Meshes without points or faces, with inconsistent topology or with no triangle are
+        noted in :attr:`skipped` and left out.
+        """
+        from pxr import UsdGeom
 
         path = str(prim.GetPath())
         mesh = UsdGeom.Mesh(prim)
+        topo = self._mesh_triangles(mesh, path)
+        if topo is None:
+            return
+        world_pts = _transform_points(world, topo.points)
+        tris_world = world_pts[topo.pidx]
+        # shading normals (world frame)
+        corner_ns, vertex_n = self._mesh_normals(mesh, path, topo, world, world_pts, tris_world)
+        # materials: the mesh's own (emissive for MeshLightAPI), GeomSubsets per face
+        base_mat = self._mesh_material(prim, tris_world)
+        face_mat = self._face_materials(prim, topo.n_faces, base_mat)
+        tri_mat = face_mat[topo.face]
+        # texture coordinates of the material's uv set
+        corner_st, vertex_st = self._mesh_st(mesh, path, topo, base_mat, tri_mat)
+        self._geo.add(path, "Mesh", world_pts, topo.pidx, vertex_n, vertex_st, corner_ns,
+                      corner_st, tri_mat)
+
+    def _mesh_triangles(self, mesh, path: str) -> _MeshTriangles | None:
+        """Fan-triangulate the mesh's faces (holes and faces under 3 vertices skipped, winding
+        flipped for leftHanded), or None (noted) when it has nothing to render."""
         t = self.time
         pts = mesh.GetPointsAttr().Get(t)
         counts = mesh.GetFaceVertexCountsAttr().Get(t)
         indices = mesh.GetFaceVertexIndicesAttr().Get(t)
         if not pts or not counts or not indices:
             self.note(path, "mesh has no points or faces")
-            return
+            return None
         pts = np.asarray(pts, dtype=np.float64)
         counts = np.asarray(counts, dtype=np.int64)
         indices = np.asarray(indices, dtype=np.int64)
         if counts.sum() != indices.size or indices.max() >= pts.shape[0] or indices.min() < 0:
             self.note(path, "inconsistent faceVertexCounts / faceVertexIndices")
-            return
+            return None
         n_faces = counts.size
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
         keep = counts >= 3
@@ -513,42 +549,50 @@ class Scene:
         face = np.repeat(np.arange(n_faces), ntri)
         if face.size == 0:
             self.note(path, "mesh has no triangles")
-            return
+            return None
         first = np.concatenate([[0], np.cumsum(ntri)[:-1]])
         k = np.arange(face.size) - first[face] + 1
         fv = np.stack([starts[face], starts[face] + k, starts[face] + k + 1], axis=1)
         if (mesh.GetOrientationAttr().Get(t) or "rightHanded") == "leftHanded":
             fv = fv[:, [0, 2, 1]]
-        pidx = indices[fv]
-        world_pts = _transform_points(world, pts)
-        n_fv = indices.size
-        normal_xf = np.linalg.inv(world[:3, :3]).T
+        return _MeshTriangles(pts, n_faces, indices.size, face, fv, indices[fv])
 
-        # shading normals
+    def _mesh_normals(self, mesh, path: str, topo: _MeshTriangles, world: np.ndarray,
+                      world_pts: np.ndarray, tris_world: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """World-frame ``(corner normals (T, 3, 3), vertex normals (P, 3))``.
+
+        Authored normals (``primvars:normals`` first, else ``normals``) when their size fits
+        their interpolation; otherwise flat normals (subdivisionScheme "none") or area-weighted
+        smooth ones (which approximate the limit surface of the cage).
+        """
+        from pxr import UsdGeom
+
+        t = self.time
+        n_points = topo.points.shape[0]
+        normal_xf = np.linalg.inv(world[:3, :3]).T
         corner_ns = None
         vertex_n = None
-        pv_api = UsdGeom.PrimvarsAPI(prim)
-        npv = pv_api.GetPrimvar("normals")
+        npv = UsdGeom.PrimvarsAPI(mesh.GetPrim()).GetPrimvar("normals")
         if npv and npv.HasAuthoredValue():
             nvals, ninterp = npv.ComputeFlattened(t), npv.GetInterpolation()
         else:
             nvals, ninterp = mesh.GetNormalsAttr().Get(t), mesh.GetNormalsInterpolation()
         if nvals is not None and len(nvals) > 0:
             nv = normalize(np.asarray(nvals, dtype=np.float64) @ normal_xf.T)
-            corner_ns = _corner_values(nv, str(ninterp), fv, pidx, face, pts.shape[0], n_faces,
-                                       n_fv)
+            corner_ns = _corner_values(nv, str(ninterp), topo.fv, topo.pidx, topo.face, n_points,
+                                       topo.n_faces, topo.n_fv)
             if corner_ns is None:
                 self.note(path, f"normals size does not match interpolation '{ninterp}'")
             elif str(ninterp) in ("vertex", "varying"):
-                vertex_n = nv[: pts.shape[0]]
-        tris_world = world_pts[pidx]
+                vertex_n = nv[:n_points]
         ng, _ = _triangle_normals(tris_world)
         if vertex_n is None:
-            vertex_n = _vertex_normals(world_pts, pidx)
+            vertex_n = _vertex_normals(world_pts, topo.pidx)
             if corner_ns is not None:  # faceVarying/uniform authored normals: average per point
                 acc = np.zeros_like(world_pts)
                 for c in range(3):
-                    np.add.at(acc, pidx[:, c], corner_ns[:, c])
+                    np.add.at(acc, topo.pidx[:, c], corner_ns[:, c])
                 vertex_n = np.where(np.linalg.norm(acc, axis=1, keepdims=True) > 0,
                                     normalize(acc), vertex_n)
         if corner_ns is None:
@@ -556,45 +600,54 @@ class Scene:
             if scheme == "none":
                 corner_ns = np.repeat(ng[:, None, :], 3, axis=1)
             else:  # smooth normals approximate the limit surface of the cage
-                corner_ns = vertex_n[pidx]
+                corner_ns = vertex_n[topo.pidx]
+        return corner_ns, vertex_n
 
-        # materials
-        mesh_light = prim.HasAPI(UsdLux.MeshLightAPI)
-        if mesh_light:
-            scale, override, normalize_power = self._mesh_light_emission(prim)
-            if normalize_power:
-                _, areas = _triangle_normals(tris_world)
-                area = float(areas.sum())
-                if area > 0:
-                    scale = None if scale is None else scale / area
-                    override = None if override is None else override / area
-            base_mat = self._material_for(prim, scale, override)
-        else:
-            base_mat = self._material_for(prim)
-        face_mat = self._face_materials(prim, n_faces, base_mat)
-        tri_mat = face_mat[face]
+    def _mesh_material(self, prim, tris_world: np.ndarray) -> int:
+        """Index of the mesh's bound material; a MeshLightAPI mesh emits its light's radiance
+        (divided by its world area when the light normalizes)."""
+        from pxr import UsdLux
+
+        if not prim.HasAPI(UsdLux.MeshLightAPI):
+            return self._material_for(prim)
+        scale, override, normalize_power = self._mesh_light_emission(prim)
+        if normalize_power:
+            _, areas = _triangle_normals(tris_world)
+            area = float(areas.sum())
+            if area > 0:
+                scale = None if scale is None else scale / area
+                override = None if override is None else override / area
+        return self._material_for(prim, scale, override)
+
+    def _mesh_st(self, mesh, path: str, topo: _MeshTriangles, base_mat: int,
+                 tri_mat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(corner st (T, 3, 2), vertex st (P, 2))`` of the base material's uv set (zeros,
+        noted when a textured material needs it, if the mesh lacks it); vertex st is the mean
+        of the corners at each point."""
+        from pxr import UsdGeom
+
+        n_points = topo.points.shape[0]
         uv_set = self.materials[base_mat].uv_set
-        corner_st = np.zeros((face.size, 3, 2))
-        vertex_st = np.zeros((pts.shape[0], 2))
-        stpv = pv_api.GetPrimvar(uv_set)
+        corner_st = np.zeros((topo.face.size, 3, 2))
+        vertex_st = np.zeros((n_points, 2))
+        stpv = UsdGeom.PrimvarsAPI(mesh.GetPrim()).GetPrimvar(uv_set)
         if stpv and stpv.HasValue():
-            sv = np.asarray(stpv.ComputeFlattened(t), dtype=np.float64).reshape(-1, 2)
-            cs = _corner_values(sv, str(stpv.GetInterpolation()), fv, pidx, face, pts.shape[0],
-                                n_faces, n_fv)
+            sv = np.asarray(stpv.ComputeFlattened(self.time), dtype=np.float64).reshape(-1, 2)
+            cs = _corner_values(sv, str(stpv.GetInterpolation()), topo.fv, topo.pidx, topo.face,
+                                n_points, topo.n_faces, topo.n_fv)
             if cs is None:
                 self.note(path, f"primvar '{uv_set}' size does not match its interpolation")
             else:
                 corner_st = cs
-                acc = np.zeros((pts.shape[0], 2))
-                cnt = np.zeros(pts.shape[0])
+                acc = np.zeros((n_points, 2))
+                cnt = np.zeros(n_points)
                 for c in range(3):
-                    np.add.at(acc, pidx[:, c], cs[:, c])
-                    np.add.at(cnt, pidx[:, c], 1.0)
+                    np.add.at(acc, topo.pidx[:, c], cs[:, c])
+                    np.add.at(cnt, topo.pidx[:, c], 1.0)
                 vertex_st = acc / np.maximum(cnt, 1.0)[:, None]
         elif any(self._material_uses_texture(m) for m in np.unique(tri_mat)):
             self.note(path, f"material reads primvar '{uv_set}' which the mesh lacks")
-        self._geo.add(path, "Mesh", world_pts, pidx, vertex_n, vertex_st, corner_ns, corner_st,
-                      tri_mat)
+        return corner_st, vertex_st
 
     def _material_uses_texture(self, index: int) -> bool:
         from .materials import TextureInput
