@@ -324,6 +324,17 @@ def test_small_data_window_is_placed_and_the_rest_left_to_the_pixel_policy(tmp_p
         apply_pixel_policy(img, "reject", str(p))
 
 
+def test_openimageio_errors_of_several_lines_become_one(tmp_path):
+    good = write_exr(tmp_path / "good.exr", np.ones((8, 8, 3), np.float32)).read_bytes()
+    bad = tmp_path / "header.exr"
+    bad.write_bytes(good[:100])                  # OpenEXR reports this in three lines, two the same
+    with pytest.raises(FrameError) as err:
+        read_image(bad)
+    msg = str(err.value)
+    assert msg.startswith(f"{bad}: cannot open image (") and "\n" not in msg, msg
+    assert msg.count("End of file attempting to read header") == 1 and "EXR_ERR_FILE_BAD_HEADER" in msg, msg
+
+
 def test_fifo_frame_is_refused_not_waited_on(tmp_path):
     p = _fifo(tmp_path / "probe.0001.exr")
     with pytest.raises(FrameError, match=r"probe.0001.exr: frame is a FIFO \(named pipe\), not a regular file"):
@@ -361,3 +372,38 @@ def test_file_size_limit_fails_the_texture_write_in_one_line(tmp_path):
         f"ERR {tmp_path}/s.exr: write failed (File too large: the process's file-size limit (RLIMIT_FSIZE) of "
         f"20000 bytes was reached)"], res.stdout + res.stderr
     assert os.listdir(tmp_path) == []                                # nothing left behind
+
+
+_DISK_FULL_SCRIPT = """
+import os, sys
+import numpy as np
+from usdibl.capture.frames import write_exr, write_latlong_texture
+from usdibl.errors import FrameError
+img = np.random.default_rng(0).random((128, 256, 3)).astype(np.float32)
+for fn, name in ((write_latlong_texture, "t.exr"), (write_exr, "s.exr")):
+    try:
+        fn(os.path.join(sys.argv[1], name), img)
+        print("WROTE", name)
+    except FrameError as e:
+        print("ERR", e)
+print(sorted(os.listdir(sys.argv[1])))
+"""
+
+
+def test_full_disk_fails_the_texture_write_in_one_line(tmp_path):
+    # a 64 KiB tmpfs in a private mount namespace (needs unshare -m and mount rights)
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    inner = f"mount -t tmpfs -o size=64k tmpfs {mnt} && exec {sys.executable} -c \"$0\" {mnt}"
+    try:
+        res = subprocess.run(["unshare", "-m", "sh", "-c", inner, _DISK_FULL_SCRIPT], capture_output=True, text=True,
+                             timeout=120)
+    except FileNotFoundError:
+        pytest.skip("no unshare(1) on this machine to make a small private tmpfs")
+    if res.returncode != 0 and ("mount" in res.stderr or "unshare" in res.stderr):
+        pytest.skip(f"cannot mount a private tmpfs here: {res.stderr.strip()[:200]}")
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.splitlines() == [
+        f"ERR {mnt}/t.exr: cannot write texture level 0 (No space left on device (0 bytes free))",
+        f"ERR {mnt}/s.exr: write failed (No space left on device (0 bytes free))",
+        "[]"], res.stdout + res.stderr

@@ -53,8 +53,10 @@ _KIND = {stat.S_IFIFO: "a FIFO (named pipe)", stat.S_IFCHR: "a character device"
 
 
 def one_line(message: str) -> str:
-    """Collapse a (possibly multi-line) library error message into one line."""
-    return " ".join(part.strip() for part in str(message).splitlines() if part.strip())
+    """Collapse a (possibly multi-line) library error message into one line: its distinct
+    lines, in order, joined by "; " (OpenEXR repeats a truncated header's error per attempt)."""
+    parts = [part.strip() for part in str(message).splitlines() if part.strip()]
+    return "; ".join(dict.fromkeys(parts))
 
 
 def require_regular_file(path: str | os.PathLike, what: str = "frame", error: type = FrameError) -> os.stat_result:
