@@ -29,7 +29,7 @@ from typing import Sequence
 import numpy as np
 from scipy.ndimage import uniform_filter
 
-from ..errors import FrameError
+from ..errors import FrameError, SettingsError
 from ..io.images import mip_chain, read_image, require_regular_file, write_exr, write_latlong_texture
 
 __all__ = ["PixelReport", "read_image", "apply_pixel_policy", "write_exr", "write_latlong_texture", "mip_chain",
@@ -61,10 +61,15 @@ class PixelReport:
         return {"nan": self.nan, "pos_inf": self.pos_inf, "neg_inf": self.neg_inf, "negative": self.negative}
 
 
-def apply_pixel_policy(image: np.ndarray, policy: str = "repair", source: str = "<array>") -> tuple[np.ndarray, PixelReport]:
-    """Apply the pixel policy; returns a new float32 array (the input is not modified)."""
+def apply_pixel_policy(image: np.ndarray, policy: str = "repair",
+                       source: str = "<array>") -> tuple[np.ndarray, PixelReport]:
+    """Apply the pixel policy; returns a new float32 array (the input is not modified).
+
+    Raises :class:`~usdibl.errors.SettingsError` (a ``ValueError``) for an unknown policy and
+    :class:`FrameError` naming ``source`` under the ``reject`` policy.
+    """
     if policy not in PIXEL_POLICIES:
-        raise ValueError(f"pixel policy must be one of {PIXEL_POLICIES}, got {policy!r}")
+        raise SettingsError(f"pixel policy must be one of {PIXEL_POLICIES}, got {policy!r}")
     img = np.asarray(image, dtype=np.float32)
     finite = np.isfinite(img)
     all_finite = bool(finite.all())
