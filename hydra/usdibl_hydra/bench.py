@@ -158,17 +158,23 @@ def bench_render(out_dir: pathlib.Path, quick: bool = False) -> dict:
     dict (JSON-serialisable) with keys ``machine``, ``throughput``,
     ``convergence``, ``prt``.
     """
-    from . import prt as prt_mod
-    from .pathtracer import render
-    from .scene import load_scene
-
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     scene_path = build_bench_scene(out_dir)
-    ncpu = os.cpu_count() or 1
     result: dict = {"machine": _machine()}
+    result["throughput"] = _bench_throughput(scene_path, quick)
+    result["convergence"] = _bench_convergence(scene_path, quick)
+    result["prt"] = _bench_prt(build_bench_scene(out_dir, prt_mesh=True), quick)
+    (out_dir / "render.json").write_text(json.dumps(result, indent=2))
+    (out_dir / "render.md").write_text(_markdown(result))
+    return result
 
-    # -- throughput ---------------------------------------------------------
+
+def _bench_throughput(scene_path: pathlib.Path, quick: bool) -> dict:
+    """Paths per second on 1 thread, ``cpu_count`` threads and (full runs) processes."""
+    from .pathtracer import render
+
+    ncpu = os.cpu_count() or 1
     res = (48, 36) if quick else (128, 96)
     spp = 4 if quick else 16
     render(scene_path, res=(8, 8), spp=1)  # load + warm caches
@@ -178,15 +184,18 @@ def bench_render(out_dir: pathlib.Path, quick: bool = False) -> dict:
         if label.startswith("processes") and (quick or ncpu == 1):
             continue
         t0 = time.perf_counter()
-        r = render(scene_path, res=res, spp=spp, seed=1, **kw)
+        render(scene_path, res=res, spp=spp, seed=1, **kw)
         dt = time.perf_counter() - t0
         thr[label] = {"seconds": dt, "paths_per_second": res[0] * res[1] * spp / dt}
     best = max(thr.values(), key=lambda v: v["paths_per_second"])
-    result["throughput"] = {"scene": scene_path.name, "res": list(res), "spp": spp,
-                            "max_depth": 5, "runs": thr,
-                            "paths_per_second": best["paths_per_second"]}
+    return {"scene": scene_path.name, "res": list(res), "spp": spp, "max_depth": 5, "runs": thr,
+            "paths_per_second": best["paths_per_second"]}
 
-    # -- convergence --------------------------------------------------------
+
+def _bench_convergence(scene_path: pathlib.Path, quick: bool) -> dict:
+    """Image RMSE against a high-spp reference, and the slope of log RMSE vs log spp."""
+    from .pathtracer import render
+
     cres = (24, 18) if quick else (32, 24)
     spps = [1, 4, 16] if quick else [1, 4, 16, 64]
     ref_spp = 256 if quick else 1024
@@ -198,42 +207,45 @@ def bench_render(out_dir: pathlib.Path, quick: bool = False) -> dict:
         img = render(scene_path, res=cres, spp=s, seed=7 + s).image.astype(np.float64)
         errs.append(float(np.sqrt(np.mean((img - ref) ** 2))))
     slope = float(np.polyfit(np.log(spps), np.log(errs), 1)[0])
-    result["convergence"] = {"res": list(cres), "spp": spps, "rmse": errs,
-                             "reference_spp": ref_spp, "reference_seconds": t_ref,
-                             "slope_log_rmse_vs_log_spp": slope,
-                             "note": "RMSE includes the reference's own noise "
-                                     "(factor sqrt(1 + spp/ref_spp))"}
+    return {"res": list(cres), "spp": spps, "rmse": errs, "reference_spp": ref_spp,
+            "reference_seconds": t_ref, "slope_log_rmse_vs_log_spp": slope,
+            "note": "RMSE includes the reference's own noise (factor sqrt(1 + spp/ref_spp))"}
 
-    # -- PRT ----------------------------------------------------------------
-    prt_path = build_bench_scene(out_dir, prt_mesh=True)
+
+def _bench_prt(prt_path: pathlib.Path, quick: bool) -> dict:
+    """Transfer bake time and shade-only frames per second of the PRT mesh at SH order 2, 4."""
+    from . import prt as prt_mod
+    from .scene import load_scene
+
     scene = load_scene(prt_path)
     s, e = scene.prim_vertex_slice["/Ball"]
-    nverts = e - s
     n_dirs = 64 if quick else 128
-    prt = {"vertices": int(nverts), "n_dirs": n_dirs, "orders": {}}
+    prt = {"vertices": int(e - s), "n_dirs": n_dirs, "orders": {}}
+    reps = 50 if quick else 200
     for order in (2, 4):
         t0 = time.perf_counter()
         transfer = prt_mod.bake_transfer(prt_path, "/Ball", order, n_dirs, 0)
         t_bake = time.perf_counter() - t0
         coeffs = prt_mod.dome_sh_world(scene, order)
-        reps = 50 if quick else 200
-        prt_mod.shade(transfer, coeffs)
-        t0 = time.perf_counter()
-        for _ in range(reps):
-            prt_mod.shade(transfer, coeffs)
-        fps = reps / (time.perf_counter() - t0)
-        rot = np.eye(3)
-        t0 = time.perf_counter()
-        for _ in range(max(5, reps // 10)):
-            prt_mod.shade(transfer, coeffs, rot)
-        fps_rot = max(5, reps // 10) / (time.perf_counter() - t0)
-        prt["orders"][str(order)] = {"coefficients": (order + 1) ** 2,
-                                     "bake_seconds": t_bake, "shade_fps": fps,
-                                     "shade_fps_with_sh_rotation": fps_rot}
-    result["prt"] = prt
-    (out_dir / "render.json").write_text(json.dumps(result, indent=2))
-    (out_dir / "render.md").write_text(_markdown(result))
-    return result
+        prt["orders"][str(order)] = {"coefficients": (order + 1) ** 2, "bake_seconds": t_bake,
+                                     **_shade_rates(prt_mod.shade, transfer, coeffs, reps)}
+    return prt
+
+
+def _shade_rates(shade, transfer: np.ndarray, coeffs: np.ndarray, reps: int) -> dict:
+    """Frames per second of ``shade`` (after one warm-up call), without and with an SH rotation
+    (identity, so only its cost is measured)."""
+    shade(transfer, coeffs)
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        shade(transfer, coeffs)
+    fps = reps / (time.perf_counter() - t0)
+    rot = np.eye(3)
+    t0 = time.perf_counter()
+    for _ in range(max(5, reps // 10)):
+        shade(transfer, coeffs, rot)
+    fps_rot = max(5, reps // 10) / (time.perf_counter() - t0)
+    return {"shade_fps": fps, "shade_fps_with_sh_rotation": fps_rot}
 
 
 def _markdown(r: dict) -> str:

@@ -265,6 +265,32 @@ def temporal_poses(frames: int = 10, path_centre: Sequence[float] = (0.0, 1.4, 0
     return out
 
 
+def _temporal_rooms(texels_per_m: float, far_field: str | os.PathLike | FarField | None, frames: int,
+                    first_frame: int, switch_light: str | None, switch_on_frame: int | None,
+                    occluder_path: tuple[Sequence[float], Sequence[float]] | None) -> tuple[list[Room], int]:
+    """The room at each frame, and the frame ``switch_light`` comes on (default the middle one).
+
+    The occluder (when ``occluder_path`` is given) moves linearly from ``occluder_path[0]`` at the
+    first frame to ``occluder_path[1]`` at the last; ``switch_light`` is off before the switch frame.
+    """
+    on_frame = first_frame + frames // 2 if switch_on_frame is None else int(switch_on_frame)
+    base = _room(texels_per_m, far_field, occluder=occluder_path is not None,
+                 occluder_centre=occluder_path[0] if occluder_path is not None else (0.0, 1.1, 1.7))
+    frame_numbers = [first_frame + k for k in range(frames)]
+    rooms = []
+    for k, f in enumerate(frame_numbers):
+        r = base
+        if occluder_path is not None:
+            p = k / (frames - 1) if frames > 1 else 0.0
+            start, end = np.asarray(occluder_path[0], float), np.asarray(occluder_path[1], float)
+            c = start + (end - start) * p
+            r = move_box(r, "occluder", c)
+        if switch_light is not None:
+            r = set_light(r, switch_light, f >= on_frame)
+        rooms.append(r)
+    return rooms, on_frame
+
+
 def temporal(
     out_dir: str | os.PathLike,
     *,
@@ -329,29 +355,16 @@ def temporal(
     Path
         The manifest.
     """
-    out = Path(out_dir)
-    base = _room(texels_per_m, far_field, occluder=occluder,
-                 occluder_centre=occluder_from if occluder else (0.0, 1.1, 1.7))
+    # the scene at each frame, and the probe's path through it
+    rooms, on_frame = _temporal_rooms(texels_per_m, far_field, frames, first_frame, switch_light, switch_on_frame,
+                                      (occluder_from, occluder_to) if occluder else None)
     poses = temporal_poses(frames, path_centre, path_radius, arc_deg, yaw_deg)
-    frame_numbers = [first_frame + k for k in range(frames)]
-    on_frame = first_frame + frames // 2 if switch_on_frame is None else int(switch_on_frame)
-    rooms = []
-    for k, f in enumerate(frame_numbers):
-        r = base
-        if occluder:
-            p = k / (frames - 1) if frames > 1 else 0.0
-            start, end = np.asarray(occluder_from, float), np.asarray(occluder_to, float)
-            c = start + (end - start) * p
-            r = move_box(r, "occluder", c)
-        if switch_light is not None:
-            r = set_light(r, switch_light, f >= on_frame)
-        rooms.append(r)
     params = {"path_centre": list(path_centre), "path_radius": path_radius, "arc_deg": arc_deg,
               "yaw_deg": yaw_deg, "switch_light": switch_light,
               "switch_on_frame": on_frame if switch_light is not None else None, "occluder": occluder,
               "occluder_from": list(occluder_from), "occluder_to": list(occluder_to), "seed": seed,
               "texels_per_m": texels_per_m, "distance_over_radius": distance_over_radius}
-    return _probe_capture(out, name="room_temporal", kind="temporal", rooms=rooms, poses=poses,
+    return _probe_capture(Path(out_dir), name="room_temporal", kind="temporal", rooms=rooms, poses=poses,
                           first_frame=first_frame, projection=projection, res=res, supersample=supersample,
                           distance_over_radius=distance_over_radius, reflectance=reflectance, radius_m=radius_m,
                           fps=fps, sensor=sensor, tracking_noise=tracking_noise, seed=seed,

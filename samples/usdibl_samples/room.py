@@ -732,10 +732,28 @@ def default_room(
     lo = np.array([-sx / 2, 0.0, -sz / 2])
     hi = np.array([sx / 2, sy, sz / 2])
     ff = far_field if isinstance(far_field, FarField) else load_far_field(far_field)
-    P = DEFAULT_PATTERNS
+    window, hole = _default_window(lo, hi, size)
+    surfaces = _default_walls(lo, hi, hole, texels_per_m)
+    boxes, furniture = _default_furniture(lo, hi, texels_per_m, occluder, occluder_centre, occluder_size)
+    surfaces += furniture
+    lights = _default_ceiling_lights(hi, sx, sz, light_radiance)
+    return Room(bounds_min=lo, bounds_max=hi, surfaces=tuple(surfaces), lights=tuple(lights),
+                windows=(window,), boxes=tuple(boxes), far_field=ff, texels_per_m=float(texels_per_m))
 
-    # window on the +X wall: 1.5 m along z centred at z = 0.1 sz, 1.2 m tall centred at y = 8/15 sy
-    win_w, win_h = 1.5, 1.2
+
+#: the default window: 1.5 m wide (along z) x 1.2 m tall (m), a typical domestic window
+_WINDOW_SIZE_M = (1.5, 1.2)
+
+
+def _default_window(lo: NDArray[np.float64], hi: NDArray[np.float64], size: Sequence[float]
+                    ) -> tuple[Window, tuple[float, float, float, float]]:
+    """The window in the +X wall and its hole in that wall's st: ``(s0, s1, t0, t1)``.
+
+    It is :data:`_WINDOW_SIZE_M`, centred at z = 0.1 sz and y = 8/15 sy ((0.5, 1.6) m in the
+    default room).
+    """
+    sy, sz = float(size[1]), float(size[2])
+    win_w, win_h = _WINDOW_SIZE_M
     win_cz, win_cy = 0.1 * sz, sy * 8 / 15  # (0.5, 1.6) in the default room
     wall_xpos = _axis_rect((-1, 0, 0), hi[0], lo, hi)  # u = +Z from z = lo, v = +Y
     s0 = (win_cz - win_w / 2 - lo[2]) / sz
@@ -746,21 +764,35 @@ def default_room(
         raise ValueError(f"room {size} too small for the {win_w} x {win_h} m window")
     window = Window("window", "wall_xpos", Rect(wall_xpos.point(s0, t0), wall_xpos.u * (s1 - s0),
                                                 wall_xpos.v * (t1 - t0)))
+    return window, (s0, s1, t0, t1)
 
-    surfaces = [
+
+def _default_walls(lo: NDArray[np.float64], hi: NDArray[np.float64], hole: tuple[float, float, float, float],
+                   texels_per_m: float) -> list[Surface]:
+    """Floor, ceiling and the four walls (facing into the room), the +X wall with the window hole."""
+    P = DEFAULT_PATTERNS
+    return [
         _surface("floor", _axis_rect((0, 1, 0), lo[1], lo, hi), P["floor"], texels_per_m),
         _surface("ceiling", _axis_rect((0, -1, 0), hi[1], lo, hi), P["ceiling"], texels_per_m),
         _surface("wall_xneg", _axis_rect((1, 0, 0), lo[0], lo, hi), P["wall_xneg"], texels_per_m),
-        _surface("wall_xpos", wall_xpos, P["wall_xpos"], texels_per_m, holes=((s0, s1, t0, t1),)),
+        _surface("wall_xpos", _axis_rect((-1, 0, 0), hi[0], lo, hi), P["wall_xpos"], texels_per_m,
+                 holes=(hole,)),
         _surface("wall_zneg", _axis_rect((0, 0, 1), lo[2], lo, hi), P["wall_zneg"], texels_per_m),
         _surface("wall_zpos", _axis_rect((0, 0, -1), hi[2], lo, hi), P["wall_zpos"], texels_per_m),
     ]
+
+
+def _default_furniture(lo: NDArray[np.float64], hi: NDArray[np.float64], texels_per_m: float, occluder: bool,
+                       occluder_centre: Sequence[float], occluder_size: float) -> tuple[list[Box], list[Surface]]:
+    """The boxes (a table and a cabinet on the floor, optionally the floating occluder cube) and
+    their surfaces."""
+    P = DEFAULT_PATTERNS
     boxes = [
         Box("table", lo + [0.4, 0.0, 0.3], [lo[0] + 1.8, 0.75, lo[2] + 1.2]),
         Box("cabinet", [hi[0] - 1.5, 0.0, lo[2] + 0.05], [hi[0] - 0.5, 1.1, lo[2] + 0.65]),
     ]
-    surfaces += box_surfaces("table", boxes[0].lo, boxes[0].hi,
-                             {"top": P["table_top"], "side": P["table_side"]}, texels_per_m)
+    surfaces = box_surfaces("table", boxes[0].lo, boxes[0].hi,
+                            {"top": P["table_top"], "side": P["table_side"]}, texels_per_m)
     surfaces += box_surfaces("cabinet", boxes[1].lo, boxes[1].hi,
                              {"top": P["cabinet_top"], "side": P["cabinet_side"]}, texels_per_m)
     if occluder:
@@ -770,15 +802,19 @@ def default_room(
         surfaces += box_surfaces("occluder", c - half, c + half,
                                  {"top": P["occluder"], "side": P["occluder"], "bottom": P["occluder"]},
                                  texels_per_m, bottom=True)
+    return boxes, surfaces
 
+
+def _default_ceiling_lights(hi: NDArray[np.float64], sx: float, sz: float,
+                            light_radiance: Sequence[Sequence[float]]) -> list[AreaLight]:
+    """The "key" (0.6 x 0.6 m) and "strip" (1.2 x 0.3 m) lights, :data:`LIGHT_OFFSET_M` below
+    the ceiling, emitting down."""
     # ceiling lights: local X = +X, local Y = -Z, so local -Z (emission) = -Y (down)
     y_light = hi[1] - LIGHT_OFFSET_M
-    lights = [
+    return [
         AreaLight("key", [-0.2 * sx, y_light, -0.12 * sz], _X, -_Z, 0.6, 0.6, light_radiance[0]),
         AreaLight("strip", [0.17 * sx, y_light, 0.18 * sz], _X, -_Z, 1.2, 0.3, light_radiance[1]),
     ]
-    return Room(bounds_min=lo, bounds_max=hi, surfaces=tuple(surfaces), lights=tuple(lights),
-                windows=(window,), boxes=tuple(boxes), far_field=ff, texels_per_m=float(texels_per_m))
 
 
 def move_box(room: Room, name: str, centre: ArrayLike) -> Room:

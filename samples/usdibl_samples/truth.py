@@ -40,6 +40,9 @@ TEXTURE_DIR = "textures"
 _SCALAR = r"(?:-?[0-9][0-9.eE+-]*|null|true|false)"
 _NUMBER_LIST = re.compile(rf"\[\s*({_SCALAR}(?:\s*,\s*{_SCALAR})*)\s*\]")
 LIGHT_TEXTURE_SIZE = 4
+#: film-back width (mm) the cameras' pinhole intrinsics are expressed on: 36 mm is full frame;
+#: any width gives the same projection, since focal length and apertures scale with it
+_CAMERA_APERTURE_MM = 36.0
 
 
 def write_json(path: str | os.PathLike, data: Any) -> Path:
@@ -234,6 +237,11 @@ def _gf_matrix(m: NDArray) -> Gf.Matrix4d:
 def _write_usda(path: Path, room: Room, frames: Sequence[int] | None, rooms: Sequence[Room] | None,
                 probe_poses: Mapping[int, NDArray] | None, cameras: Sequence[Mapping[str, Any]] | None,
                 fps: float, provenance: Provenance) -> Path:
+    """Write ``truth.usda``: /Room with Geometry, Materials, Lights, and optionally Probe and Cameras.
+
+    With frames, the stage's time range is the frames' and moving boxes, switching lights and
+    the probe pose are time-sampled at them.
+    """
     timed = frames is not None and len(frames) > 0
     stage = new_stage(default_prim="Room", provenance=provenance,
                       time_codes_per_second=fps if timed else None,
@@ -246,14 +254,30 @@ def _write_usda(path: Path, room: Room, frames: Sequence[int] | None, rooms: Seq
     UsdGeom.Scope.Define(stage, mats)
     lights_path = root.AppendChild("Lights")
     UsdGeom.Scope.Define(stage, lights_path)
+    animated = frames if timed and rooms is not None else None
+    _define_surfaces(stage, geom, mats, room, animated, rooms)
+    for light in room.lights:
+        _define_rect_light(stage, lights_path, light, animated, rooms)
+    _define_far_field(stage, lights_path, room)
+    if probe_poses:
+        _define_probe(stage, root, probe_poses, timed)
+    if cameras:
+        _define_cameras(stage, root, cameras)
+    saved = save_stage(stage, path)
+    make_readable(saved)
+    return saved
 
-    # surfaces: walls directly, each box under an Xform translated to its centre
+
+def _define_surfaces(stage, geom: Sdf.Path, mats: Sdf.Path, room: Room, frames: Sequence[int] | None,
+                     rooms: Sequence[Room] | None) -> None:
+    """Surfaces: walls directly under Geometry/Walls, each box under an Xform translated to its
+    centre (time-sampled when ``frames`` is given and the box moves); one material each."""
     groups: dict[str, UsdGeom.Xform] = {}
     for box in room.boxes:
         xf = UsdGeom.Xform.Define(stage, geom.AppendChild(box.name))
         op = xf.AddTranslateOp()
         op.Set(Gf.Vec3d(*box.centre))
-        if timed and rooms is not None:
+        if frames is not None:
             centres = [r.box(box.name).centre for r in rooms]
             if any(not np.array_equal(c, box.centre) for c in centres):
                 for f, c in zip(frames, centres):
@@ -269,24 +293,31 @@ def _write_usda(path: Path, room: Room, frames: Sequence[int] | None, rooms: Seq
             parent, offset = walls, np.zeros(3)
         _mesh(stage, parent.AppendChild(s.name), s, offset, mat)
 
-    for light in room.lights:
-        lp = UsdLux.RectLight.Define(stage, lights_path.AppendChild(light.name))
-        UsdGeom.Xformable(lp).AddTransformOp().Set(_gf_matrix(light.world_from_light))
-        lp.CreateWidthAttr(float(light.width))
-        lp.CreateHeightAttr(float(light.height))
-        intensity = lp.CreateIntensityAttr(1.0)
-        lp.CreateExposureAttr(0.0)
-        lp.CreateColorAttr(Gf.Vec3f(1.0, 1.0, 1.0))
-        lp.CreateNormalizeAttr(False)
-        lp.CreateTextureFileAttr(Sdf.AssetPath(f"./{TEXTURE_DIR}/light_{light.name}.exr"))
-        if timed and rooms is not None:
-            states = [r.light(light.name).on for r in rooms]
-            if not all(states):
-                vis = lp.CreateVisibilityAttr(UsdGeom.Tokens.inherited)
-                for f, on in zip(frames, states):
-                    intensity.Set(1.0 if on else 0.0, Usd.TimeCode(float(f)))
-                    vis.Set(UsdGeom.Tokens.inherited if on else UsdGeom.Tokens.invisible, Usd.TimeCode(float(f)))
 
+def _define_rect_light(stage, lights_path: Sdf.Path, light: AreaLight, frames: Sequence[int] | None,
+                       rooms: Sequence[Room] | None) -> None:
+    """A RectLight showing its radiance texture; a light off in some frame gets time-sampled
+    intensity (1 / 0) and visibility (inherited / invisible)."""
+    lp = UsdLux.RectLight.Define(stage, lights_path.AppendChild(light.name))
+    UsdGeom.Xformable(lp).AddTransformOp().Set(_gf_matrix(light.world_from_light))
+    lp.CreateWidthAttr(float(light.width))
+    lp.CreateHeightAttr(float(light.height))
+    intensity = lp.CreateIntensityAttr(1.0)
+    lp.CreateExposureAttr(0.0)
+    lp.CreateColorAttr(Gf.Vec3f(1.0, 1.0, 1.0))
+    lp.CreateNormalizeAttr(False)
+    lp.CreateTextureFileAttr(Sdf.AssetPath(f"./{TEXTURE_DIR}/light_{light.name}.exr"))
+    if frames is not None:
+        states = [r.light(light.name).on for r in rooms]
+        if not all(states):
+            vis = lp.CreateVisibilityAttr(UsdGeom.Tokens.inherited)
+            for f, on in zip(frames, states):
+                intensity.Set(1.0 if on else 0.0, Usd.TimeCode(float(f)))
+                vis.Set(UsdGeom.Tokens.inherited if on else UsdGeom.Tokens.invisible, Usd.TimeCode(float(f)))
+
+
+def _define_far_field(stage, lights_path: Sdf.Path, room: Room) -> None:
+    """The far field: a lat-long DomeLight_1 (pole +Y) with a PortalLight in each window."""
     dome = UsdLux.DomeLight_1.Define(stage, lights_path.AppendChild("FarField"))
     dome.CreateTextureFileAttr(Sdf.AssetPath(f"./{TEXTURE_DIR}/farfield.exr"))
     dome.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
@@ -314,32 +345,33 @@ def _write_usda(path: Path, room: Room, frames: Sequence[int] | None, rooms: Seq
     if portals:
         dome.CreatePortalsRel().SetTargets(portals)
 
-    if probe_poses:
-        probe = UsdGeom.Xform.Define(stage, root.AppendChild("Probe"))
-        op = probe.AddTransformOp()
-        items = list(probe_poses.items())
-        op.Set(_gf_matrix(items[0][1]))
-        if timed:
-            for f, m in items:
-                op.Set(_gf_matrix(m), Usd.TimeCode(float(f)))
 
-    if cameras:
-        cams = root.AppendChild("Cameras")
-        UsdGeom.Scope.Define(stage, cams)
-        for c in cameras:
-            cam = UsdGeom.Camera.Define(stage, cams.AppendChild(c["name"]))
-            UsdGeom.Xformable(cam).AddTransformOp().Set(_gf_matrix(np.asarray(c["world_from_camera"])))
-            aperture_mm = 36.0
-            focal = float(c["fx"]) * aperture_mm / float(c["width"])
-            cam.CreateFocalLengthAttr(focal)
-            cam.CreateHorizontalApertureAttr(aperture_mm)
-            cam.CreateVerticalApertureAttr(float(c["height"]) / float(c["fy"]) * focal)
-            cam.CreateHorizontalApertureOffsetAttr((float(c["cx"]) - 0.5 * c["width"]) / float(c["fx"]) * focal)
-            cam.CreateVerticalApertureOffsetAttr(-(float(c["cy"]) - 0.5 * c["height"]) / float(c["fy"]) * focal)
-            cam.CreateClippingRangeAttr(Gf.Vec2f(0.01, 100.0))
-    saved = save_stage(stage, path)
-    make_readable(saved)
-    return saved
+def _define_probe(stage, root: Sdf.Path, probe_poses: Mapping[int, NDArray], timed: bool) -> None:
+    """/Room/Probe: the first pose as default value, every frame's as time samples when timed."""
+    probe = UsdGeom.Xform.Define(stage, root.AppendChild("Probe"))
+    op = probe.AddTransformOp()
+    items = list(probe_poses.items())
+    op.Set(_gf_matrix(items[0][1]))
+    if timed:
+        for f, m in items:
+            op.Set(_gf_matrix(m), Usd.TimeCode(float(f)))
+
+
+def _define_cameras(stage, root: Sdf.Path, cameras: Sequence[Mapping[str, Any]]) -> None:
+    """/Room/Cameras: one UsdGeomCamera per record, the pinhole intrinsics on a 36 mm aperture."""
+    cams = root.AppendChild("Cameras")
+    UsdGeom.Scope.Define(stage, cams)
+    for c in cameras:
+        cam = UsdGeom.Camera.Define(stage, cams.AppendChild(c["name"]))
+        UsdGeom.Xformable(cam).AddTransformOp().Set(_gf_matrix(np.asarray(c["world_from_camera"])))
+        aperture_mm = _CAMERA_APERTURE_MM
+        focal = float(c["fx"]) * aperture_mm / float(c["width"])
+        cam.CreateFocalLengthAttr(focal)
+        cam.CreateHorizontalApertureAttr(aperture_mm)
+        cam.CreateVerticalApertureAttr(float(c["height"]) / float(c["fy"]) * focal)
+        cam.CreateHorizontalApertureOffsetAttr((float(c["cx"]) - 0.5 * c["width"]) / float(c["fx"]) * focal)
+        cam.CreateVerticalApertureOffsetAttr(-(float(c["cy"]) - 0.5 * c["height"]) / float(c["fy"]) * focal)
+        cam.CreateClippingRangeAttr(Gf.Vec2f(0.01, 100.0))
 
 
 def write_truth(
