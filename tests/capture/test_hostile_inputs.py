@@ -51,8 +51,8 @@ def _dup_key() -> bytes:
 
 # (id, manifest bytes or a maker of the manifest path, the substrings the one line must hold)
 MANIFEST_ROWS = [
-    ("dev-zero", lambda tmp: Path("/dev/zero"), ["/dev/zero", "not a regular file"]),
-    ("fifo", lambda tmp: _fifo(tmp / "capture.json"), ["capture.json", "not a regular file"]),
+    ("dev-zero", lambda tmp: Path("/dev/zero"), ["/dev/zero", "is a character device, not a regular file"]),
+    ("fifo", lambda tmp: _fifo(tmp / "capture.json"), ["capture.json", "is a FIFO (named pipe), not a regular file"]),
     ("folder-without-manifest", lambda tmp: tmp, ["capture.json", "manifest not found"]),
     ("too-large", lambda tmp: _sparse(tmp / "capture.json", MANIFEST_MAX_BYTES + 1), ["larger than 64 MiB"]),
     ("latin-1", _text(json.dumps(_manifest(name="Café")).replace("\\u00e9", "é"), "latin-1"),
@@ -69,9 +69,12 @@ MANIFEST_ROWS = [
     ("image-list-name-over-255-bytes", _json(_probe(images=["é" * 130 + ".exr"], frames=None)),
      ["'probe.images'", "264 bytes"]),
     ("frames-1-1e9-float", _json(_probe(frames=[1, 1e9])), ["'probe.frames'", "integers"]),
-    ("frames-1-1e9", _json(_probe(frames=[1, 10 ** 9])), ["'probe.frames'", "1000000000 frames", "at most 1000000"]),
+    ("frames-1-1e9", _json(_probe(frames=[1, 10 ** 9])), ["'probe.frames'", "1000000000 frames (about 400 GB to list)", "at most 1000000"]),
     ("frames-5000-digits", b'{"usdibl_capture": 1, "probe": {"projection": "latlong", "images": "a.####.exr", '
-                           b'"frames": [1, 1' + b"0" * 4000 + b"]}}", ["'probe.frames'", "4001-digit integer"]),
+                           b'"frames": [1, 1' + b"0" * 4000 + b"]}}", ["'probe.frames'", "<4001-digit integer> frames (about 10^4002 bytes"]),
+    ("frames-span-4301-digits", b'{"usdibl_capture": 1, "probe": {"projection": "latlong", "images": "a.####.exr", '
+                                b'"frames": [-' + b"9" * 4300 + b", " + b"9" * 4300 + b"]}}",
+     ["'probe.frames'", "<4301-digit integer> frames"]),
     ("printf-width-999999999", _json(_probe(images="probe.%0999999999d.exr")),
      ["'probe.images'", "wider than a file name"]),
     ("hash-width-300", _json(_probe(images="probe." + "#" * 300 + ".exr")), ["'probe.images'", "300 '#'"]),

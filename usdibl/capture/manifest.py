@@ -46,9 +46,13 @@ _PROJECTIONS = ("mirrorball", "latlong")
 # JSON, so 64 MiB holds about 95 000 posed frames (an hour at 25 fps); a larger file is not a
 # manifest (and /dev/zero would otherwise be read until memory runs out)
 MANIFEST_MAX_BYTES = 64 << 20
-# most frames one capture may list: 1 000 000 frames is 11.6 hours at 24 fps; the per-frame
-# path list then holds about 150 MB, and frames: [1, 1e9] is refused before it is built
+# most frames one capture may list: 1 000 000 frames is 11.6 hours at 24 fps; reading such a
+# manifest peaks at about 400 MB (_BYTES_PER_FRAME), and frames: [1, 1e9] is refused before
+# anything per frame is built
 MAX_FRAMES = 1_000_000
+# memory per listed frame while a manifest is read (bytes; measured with tracemalloc for a
+# million-frame pattern: the expanded names, their resolved Paths and the frame numbers)
+_BYTES_PER_FRAME = 400
 # frame rate (frames per second) assumed, with a logged warning, when the manifest has no fps
 DEFAULT_FPS = 25.0
 # accepted frame rates (fps): one frame per 1000 s (time-lapse) to 10 000 fps (beyond any camera
@@ -62,6 +66,8 @@ NAME_MAX_BYTES = 255
 PATH_MAX_BYTES = 4096
 # widest camera image side (pixels): beyond every sensor (150 MP is about 14 200 px wide)
 _MAX_CAMERA_SIDE = 1 << 16
+_KINDS = {stat.S_IFIFO: "a FIFO (named pipe)", stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device",
+          stat.S_IFSOCK: "a socket"}
 _UTF8_BOM = b"\xef\xbb\xbf"
 _OTHER_BOMS = ((b"\xff\xfe\x00\x00", "UTF-32"), (b"\x00\x00\xfe\xff", "UTF-32"), (b"\xff\xfe", "UTF-16"),
                (b"\xfe\xff", "UTF-16"))
@@ -176,7 +182,7 @@ class _Ctx:
             try:
                 val = float(val)
             except OverflowError:
-                raise self.fail(f"{where}{key}", f"a {len(str(abs(val)))}-digit integer is out of range") from None
+                raise self.fail(f"{where}{key}", f"a {_digits(val)}-digit integer is out of range") from None
         if not isinstance(val, types) or (isinstance(val, bool) and types is not bool):
             tname = types.__name__ if isinstance(types, type) else "/".join(t.__name__ for t in types)
             raise self.fail(f"{where}{key}", f"must be {tname}, got {type(val).__name__} {_short(val)}")
@@ -205,8 +211,23 @@ _PRINTF = re.compile(r"%0?(\d*)d")
 
 def _short(val: Any, limit: int = 60) -> str:
     """``repr(val)`` cut to ``limit`` characters (a hostile value must not flood the one line)."""
-    text = repr(val) if not isinstance(val, int) or abs(val) < 10 ** 30 else f"<{len(str(abs(val)))}-digit integer>"
+    text = repr(val) if not isinstance(val, int) or abs(val) < 10 ** 30 else f"<{_digits(val)}-digit integer>"
     return text if len(text) <= limit else text[:limit] + "..."
+
+
+def _digits(n: int) -> int:
+    """Decimal digits of an integer, without ``str`` (which refuses more than 4300 digits)."""
+    n = abs(n)
+    return 1 if n < 10 else int(math.log10(n)) + 1
+
+
+def _size(nbytes: int) -> str:
+    """A byte count in words (MB, GB, ...; '10^N bytes' beyond)."""
+    for unit, scale in (("GB", 10 ** 9), ("MB", 10 ** 6)):
+        if nbytes >= scale:
+            value = nbytes // scale
+            return f"{value} {unit}" if value < 10 ** 6 else f"10^{_digits(nbytes) - 1} bytes"
+    return f"{nbytes} bytes"
 
 
 def frame_paths(pattern: str, frames: Sequence[int]) -> list[str]:
@@ -424,8 +445,8 @@ def _frames(ctx: _Ctx, fr: Any) -> list[int]:
         raise ctx.fail("probe.frames", f"last frame {_short(fr[1])} is before the first {_short(fr[0])}")
     count = fr[1] - fr[0] + 1
     if count > MAX_FRAMES:
-        raise ctx.fail("probe.frames", f"[{_short(fr[0])}, {_short(fr[1])}] is {_short(count)} frames; "
-                                       f"at most {MAX_FRAMES} per capture")
+        raise ctx.fail("probe.frames", f"[{_short(fr[0])}, {_short(fr[1])}] is {_short(count)} frames (about "
+                                       f"{_size(count * _BYTES_PER_FRAME)} to list); at most {MAX_FRAMES} per capture")
     return list(range(fr[0], fr[1] + 1))
 
 
@@ -453,7 +474,8 @@ def _read_manifest_text(path: Path) -> str:
     with os.fdopen(fd, "rb") as f:
         st = os.fstat(f.fileno())
         if not stat.S_ISREG(st.st_mode):
-            raise CaptureError(f"{path}: the manifest is not a regular file (a FIFO, device or socket is not read)")
+            kind = _KINDS.get(stat.S_IFMT(st.st_mode), "a special file")
+            raise CaptureError(f"{path}: the manifest is {kind}, not a regular file; not read")
         data = f.read(MANIFEST_MAX_BYTES + 1)
     if len(data) > MANIFEST_MAX_BYTES:
         raise CaptureError(f"{path}: the manifest is larger than {MANIFEST_MAX_BYTES >> 20} MiB; not read")
