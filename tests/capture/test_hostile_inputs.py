@@ -68,6 +68,10 @@ MANIFEST_ROWS = [
     ("frame-name-over-255-bytes", _json(_probe(images="p" * 300 + ".####.exr")), ["'probe.images'", "at most 255"]),
     ("image-list-name-over-255-bytes", _json(_probe(images=["é" * 130 + ".exr"], frames=None)),
      ["'probe.images'", "264 bytes"]),
+    ("camera-image-name-over-255-bytes", _json(_manifest(cameras=[{"image": "c" * 256 + ".exr", "width": 2,
+                                                                   "height": 2, "fx": 1, "fy": 1, "cx": 0, "cy": 0,
+                                                                   "world_from_camera": np.eye(4).tolist()}])),
+     ["'cameras[0].image'", "260 bytes"]),
     ("frames-1-1e9-float", _json(_probe(frames=[1, 1e9])), ["'probe.frames'", "integers"]),
     ("frames-1-1e9", _json(_probe(frames=[1, 10 ** 9])), ["'probe.frames'", "1000000000 frames (about 400 GB to list)", "at most 1000000"]),
     ("frames-5000-digits", b'{"usdibl_capture": 1, "probe": {"projection": "latlong", "images": "a.####.exr", '

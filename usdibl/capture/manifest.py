@@ -327,16 +327,17 @@ def _probe_images(ctx: _Ctx, p: dict) -> tuple[list[str], list[int], str]:
     return rel, frames, images
 
 
-def _check_names(ctx: _Ctx, names: Sequence[str]) -> None:
-    """CaptureError if a path or one of its components is longer than a file system allows."""
+def _check_names(ctx: _Ctx, names: Sequence[str], field: str = "probe.images") -> None:
+    """CaptureError naming ``field`` if a path or one of its components is longer than a file
+    system allows (the OS would answer ENAMETOOLONG at the first stat, as a traceback)."""
     for rel in names:
         full = os.fsencode(os.fspath(ctx.path.parent / rel))
         longest = max(full.split(b"/"), key=len)
         if len(longest) > NAME_MAX_BYTES:
-            raise ctx.fail("probe.images", f"file name {_short(os.fsdecode(longest), 40)} is {len(longest)} bytes; "
-                                           f"a file name holds at most {NAME_MAX_BYTES}")
+            raise ctx.fail(field, f"file name {_short(os.fsdecode(longest), 40)} is {len(longest)} bytes; "
+                                  f"a file name holds at most {NAME_MAX_BYTES}")
         if len(full) > PATH_MAX_BYTES:
-            raise ctx.fail("probe.images", f"path is {len(full)} bytes; at most {PATH_MAX_BYTES}")
+            raise ctx.fail(field, f"path is {len(full)} bytes; at most {PATH_MAX_BYTES}")
 
 
 def _resolve_images(root: Path, rel: Sequence[str]) -> tuple[Path, ...]:
@@ -430,7 +431,9 @@ def _parse_cameras(ctx: _Ctx, cams: Any) -> list[CameraFrame]:
         if w > _MAX_CAMERA_SIDE or h > _MAX_CAMERA_SIDE:
             raise ctx.fail(f"cameras[{i}]", f"width and height must be at most {_MAX_CAMERA_SIDE} pixels, "
                                             f"got {_short(w)}x{_short(h)}")
-        img = (ctx.path.parent / ctx.get(cdata, "image", where, str)).resolve()
+        rel = ctx.get(cdata, "image", where, str)
+        _check_names(ctx, [rel], where + "image")
+        img = (ctx.path.parent / rel).resolve()
         mat = ctx.matrix(ctx.get(cdata, "world_from_camera", where, list), where + "world_from_camera")
         cameras.append(CameraFrame(img, w, h, vals["fx"], vals["fy"], vals["cx"], vals["cy"], mat))
     return cameras
