@@ -1,0 +1,168 @@
+"""``usdibl capture init`` and ``usdibl capture check``: the way in from a folder of frames.
+
+``capture init FOLDER -o capture.json`` finds the frame sequence, reads fps, size and colour
+from the headers, detects the mirror ball (sub-pixel circle fit with its residual) and writes
+a manifest to edit. ``capture check capture.json [-o overlay.png]`` fits the ball in a frame,
+warns with numbers where the manifest's ball disagrees, and draws the overlay PNG (circle,
+masked rim band and blind cone, exposure histogram).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from typing import Any
+
+from .outputs import check_output_file
+
+__all__ = ["add_parsers", "EXIT_CHECK_FAILED"]
+
+log = logging.getLogger("usdibl.cli")
+
+#: Exit code of ``capture check --strict`` when the manifest's ball disagrees with the image.
+EXIT_CHECK_FAILED = 1
+
+
+def _frame_range(text: str) -> tuple[int, int]:
+    try:
+        a, b = (int(v) for v in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected FIRST:LAST frame numbers, got {text!r}") from None
+    if b < a:
+        raise argparse.ArgumentTypeError(f"last frame {b} is before the first {a}")
+    return a, b
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return v
+
+
+def _cmd_init(args: argparse.Namespace) -> int:
+    from ..capture.manifest import parse_capture
+    from ..capture.manifest_init import init_manifest, write_manifest
+    from ..errors import CaptureError
+
+    out = check_output_file(args.output, suffixes=(".json",))
+    if out.exists() and not args.force:
+        raise CaptureError(f"{out}: exists; pass --force to replace it (it may hold your edits)")
+    res = init_manifest(args.folder, out, pattern=args.pattern, frames=args.frames, fps=args.fps,
+                        projection=args.projection, color_space=args.color_space, name=args.name,
+                        encoding=args.encoding, ev_offset=args.ev_offset, nd_stops=args.nd_stops,
+                        detect=not args.no_detect)
+    if not any(k in res.manifest["probe"] for k in ("encoding", "ev_offset", "nd_stops")):
+        parse_capture(res.manifest, out.absolute())  # what is written loads (checked before writing)
+    write_manifest(res.manifest, out)
+    if args.json:
+        print(json.dumps({"manifest": str(out), "sequence": res.sequence.as_dict(),
+                          "ball": None if res.ball is None else res.ball.as_dict(), "notes": list(res.notes)}))
+    else:
+        for note in res.notes:
+            print(f"  {note}")
+        print(f"wrote {out} (edit it, then: usdibl capture check {out})")
+    return 0
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from ..capture.ball import check_ball
+    from ..capture.frames import load_probe_frame
+    from ..capture.manifest import load_capture
+    from ..capture.overlay import overlay_image, write_overlay
+    from ..errors import CaptureError
+
+    capture = load_capture(args.capture)
+    mb = capture.probe.mirrorball
+    if mb is None:
+        raise CaptureError(f"{capture.path}: probe.projection is {capture.probe.projection}; capture check "
+                           f"looks at mirror balls")
+    out = None if args.output is None else check_output_file(args.output, suffixes=(".png",),
+                                                             inputs=capture.probe.images)
+    frames = capture.probe.frames
+    frame = frames[0] if args.frame is None else args.frame
+    if frame not in frames:
+        raise CaptureError(f"{capture.path}: frame {frame} is not in the capture ({frames[0]}..{frames[-1]})")
+    img, _, _ = load_probe_frame(capture, frames.index(frame))
+    check = check_ball(img, mb.center_px, mb.radius_px)
+    if out is not None:
+        f = check.fit
+        write_overlay(out, overlay_image(img, mb.center_px, mb.radius_px, distance_over_radius=mb.distance_over_radius,
+                                         mask_polar_deg=args.mask_polar,
+                                         fit=(f.center_px[0], f.center_px[1], f.radius_px)))
+    for w in check.warnings:
+        log.warning("%s frame %d: %s", capture.path, frame, w)
+    if args.json:
+        print(json.dumps({"capture": str(capture.path), "frame": frame, **check.as_dict(),
+                          "overlay": None if out is None else str(out)}))
+    else:
+        f = check.fit
+        print(f"frame {frame}: fitted ball centre ({f.center_px[0]:.2f}, {f.center_px[1]:.2f}) px, radius "
+              f"{f.radius_px:.2f} px (residual {f.residual_px:.3f} px, {f.inliers} rim points); manifest "
+              f"{'agrees' if check.ok else 'disagrees: ' + '; '.join(check.warnings)}")
+        if out is not None:
+            print(f"wrote {out}")
+    return EXIT_CHECK_FAILED if args.strict and not check.ok else 0
+
+
+def _add_init(sub: Any) -> None:
+    from ..capture.encodings import ENCODINGS
+
+    p = sub.add_parser("init", help="write a manifest for a folder of frames (finds the sequence and the ball)",
+                       description="Find the frame sequence under FOLDER (patterns, ranges, gaps), read fps, size and "
+                                   "colour from the headers, detect the mirror ball and write a manifest to edit.")
+    p.add_argument("folder", help="folder holding the frames (searched 2 levels down)")
+    p.add_argument("-o", "--output", required=True, help="manifest to write (.json)")
+    p.add_argument("--force", action="store_true", help="replace an existing manifest")
+    p.add_argument("--pattern", default=None, help="which sequence, as listed (e.g. probe/probe.####.exr); "
+                                                   "default the longest")
+    p.add_argument("--frames", type=_frame_range, default=None, metavar="A:B", help="frame range; default the "
+                                                                                    "longest complete run")
+    p.add_argument("--fps", type=_positive_float, default=None, help="frame rate; default from the headers")
+    p.add_argument("--projection", choices=["mirrorball", "latlong"], default=None,
+                   help="default: latlong for 2:1 frames, else mirrorball")
+    p.add_argument("--color-space", default=None, help="default from the headers (OpenColorIO name)")
+    p.add_argument("--name", default=None, help="capture name; default the folder's")
+    p.add_argument("--encoding", choices=list(ENCODINGS), default=None, help="camera encoding of the frames")
+    p.add_argument("--ev-offset", type=float, default=None, help="stops to raise the frames by")
+    p.add_argument("--nd-stops", type=float, default=None, help="ND filter in front of the lens, in stops")
+    p.add_argument("--no-detect", action="store_true", help="do not look for the ball")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_init)
+
+
+def _add_check(sub: Any) -> None:
+    p = sub.add_parser("check", help="compare the manifest's ball with the image; draw the overlay",
+                       description="Fit the ball in a frame, warn (with numbers) where the manifest disagrees, and "
+                                   "write an overlay PNG: circle, masked rim band and blind cone, exposure histogram.")
+    p.add_argument("capture", help="capture manifest (capture.json or its folder)")
+    p.add_argument("-o", "--output", default=None, help="overlay PNG to write")
+    p.add_argument("--frame", type=int, default=None, help="frame number; default the first")
+    p.add_argument("--mask-polar", type=float, default=160.0, help="rim band polar angle (deg); default 160")
+    p.add_argument("--strict", action="store_true", help=f"exit {EXIT_CHECK_FAILED} when the ball disagrees")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_check)
+
+
+def add_parsers(sub: Any) -> None:
+    """Add ``capture init`` and ``capture check`` to the ``usdibl`` sub-command parser."""
+    p = sub.add_parser("capture", help="the way in: manifest from a folder of frames, and its check",
+                       description="usdibl capture init FOLDER -o capture.json; usdibl capture check capture.json")
+    inner = p.add_subparsers(dest="capture_command", metavar="ACTION", required=True)
+    _add_init(inner)
+    _add_check(inner)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m usdibl.cli.capture ...``."""
+    from .app import run_standalone
+
+    return run_standalone(add_parsers, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
