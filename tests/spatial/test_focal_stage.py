@@ -359,3 +359,21 @@ def test_sweep_depth_map_finds_the_wall(tmp_path, capsys):
     rc = main(["focal-surface", str(vdb), "--plane", "0,1.5,-1", "0,0,1", "--size", "0.8", "--res", "64",
                "-o", str(tmp_path / "x.exr"), "--sweep", "3"])
     assert rc == 2 and "together" in capsys.readouterr().err
+
+
+def test_sweep_refines_the_minimum_to_the_parabola_vertex():
+    # focus (offset - 0.03)^2 + 1 sampled on 5 planes 0.1 m apart: the vertex is recovered exactly
+    # between planes; a minimum on the first plane is not refined; a pixel without data is NaN
+    from usdibl.spatial.focal_sweep import refine_minimum
+
+    offsets = (np.arange(5) - 2) * 0.1
+    var = np.full((5, 1, 3), np.inf, np.float32)
+    var[:, 0, 0] = (offsets - 0.03) ** 2 + 1.0
+    var[:, 0, 1] = (offsets + 0.25) ** 2 + 1.0
+    best = np.argmin(var, axis=0)
+    depth, have, v0 = refine_minimum(var, best, offsets, 0.1)
+    assert best[0].tolist() == [2, 0, 0] and have[0].tolist() == [True, True, False]
+    assert depth[0, 0] == pytest.approx(0.03, abs=1e-5)
+    assert depth[0, 1] == pytest.approx(-0.2, abs=1e-7)    # neighbours missing: the plane itself
+    assert np.isnan(depth[0, 2])
+    assert v0[0, 0] == pytest.approx(1.0009, abs=1e-6)
