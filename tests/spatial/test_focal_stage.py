@@ -227,7 +227,7 @@ def test_radiance_encoding_keeps_unit_radiometry(run, capture_dir, tmp_path):
 
 
 def test_normalized_light_texture_round_trip_and_edges():
-    from usdibl.usd.lux import normalized_light_texture
+    from usdibl.usd.lights_layer import normalized_light_texture
 
     rng = np.random.default_rng(4)
     tex = rng.uniform(0, 3e4, (5, 7, 3)).astype(np.float32)

@@ -49,9 +49,8 @@ import numpy as np
 from ..capture.frames import write_exr
 from ..capture.manifest import Capture
 from ..errors import CaptureError, FrameError, SettingsError, VolumeError
-# the encodings live with the lights writer; re-exported here under their old names
+# the encodings live with the lights writer (LIGHT_ENCODINGS re-exported here for the settings)
 from ..usd.lights_layer import LIGHT_ENCODINGS, encode_light_texture, light_prim_name, write_lights_layer
-from ..usd.lights_layer import light_texture_encoding  # noqa: F401 - the old name
 from ..usd.stage import Provenance, file_digest
 from ..usd.vol import FOCAL_VOLUME_PRIM, focal_volume_parameters, write_focal_volume_layer
 from .focal_volume import (
@@ -69,7 +68,7 @@ from .radiance_samples import RadianceSamples, radiance_samples
 
 __all__ = ["FocalSettings", "FocalResult", "FocalComputation", "GridPlan", "plan_grid", "panorama_width",
            "compute_focal", "write_focal_outputs", "focal_summary", "run_focal", "check_stage_inputs",
-           "encode_light_textures", "light_texture_encoding", "LIGHT_ENCODINGS",
+           "encode_light_textures", "LIGHT_ENCODINGS",
            "VOLUME_VDB", "VOLUME_LAYER", "LIGHTS_LAYER", "LIGHTS_DIR", "VOLUME_PRIM"]
 
 log = logging.getLogger(__name__)
@@ -108,8 +107,9 @@ class FocalSettings:
     light_encoding : {"normalized", "radiance"}
         RectLight textures: "normalized" (default) writes the radiance divided by its mean RGB
         and the mean in intensity x color (every consumer gets at least the mean radiance;
-        :func:`usdibl.usd.lux.normalized_light_texture`); "radiance" writes the radiance itself
-        with intensity 1, color 1 (consumers that drop RectLight textures get almost nothing).
+        :func:`usdibl.usd.lights_layer.normalized_light_texture`); "radiance" writes the
+        radiance itself with intensity 1, color 1 (consumers that drop RectLight textures get
+        almost nothing).
     """
 
     voxel_size: float | None = None

@@ -152,10 +152,6 @@ def encode_light_texture(texture: ArrayLike, encoding: str) -> tuple[np.ndarray,
     return normalized_light_texture(texture)
 
 
-#: The focal stage's old name of :func:`encode_light_texture`.
-light_texture_encoding = encode_light_texture
-
-
 def encode_light(light: "AreaLight", texture_file: str | os.PathLike, encoding: str,
                  texture: ArrayLike | None = None) -> tuple["AreaLight", np.ndarray]:
     """A RectLight ready for the writer, and the texture pixels to write to ``texture_file``.

@@ -20,7 +20,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, Vt
 from ..errors import StageError
 from .stage import validate_prim_path
 
-__all__ = ["DomeLightSpec", "define_dome_light", "author_unit_radiometry", "normalized_light_texture"]
+__all__ = ["DomeLightSpec", "define_dome_light", "author_unit_radiometry"]
 
 
 def author_unit_radiometry(light: UsdLux.LightAPI) -> None:
@@ -30,16 +30,6 @@ def author_unit_radiometry(light: UsdLux.LightAPI) -> None:
     light.CreateColorAttr(Gf.Vec3f(1.0, 1.0, 1.0))
     light.CreateNormalizeAttr(False)
     light.CreateEnableColorTemperatureAttr(False)
-
-
-def __getattr__(name: str):
-    """``normalized_light_texture`` moved to :mod:`usdibl.usd.lights_layer` (the lights writer owns
-    the encodings); still importable from here."""
-    if name == "normalized_light_texture":
-        from .lights_layer import normalized_light_texture
-
-        return normalized_light_texture
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
