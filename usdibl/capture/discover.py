@@ -197,7 +197,7 @@ def _padding(digits: Sequence[str]) -> int | None:
     widths = {len(d) for d in digits}
     if len(widths) == 1:
         return widths.pop()
-    for p in (min(widths), 0):
+    for p in (min(widths) if min(widths) > 1 else 0, 0):  # a padding of 1 is no padding
         if all(f"{int(d):0{p}d}" == d for d in digits):
             return p
     return None
