@@ -43,13 +43,14 @@ from ..errors import FrameError
 
 __all__ = ["BallFit", "BallCheck", "detect_ball", "check_ball", "edge_points", "fit_circle", "luminance",
            "COARSE_SIDE", "MIN_RADIUS_FRACTION", "RAYS", "PROFILE_STEP_PX", "EDGE_SMOOTHING_PX", "INLIER_PX",
-           "FIRST_BAND_PX", "SECOND_BAND_PX", "PEAK_FRACTION", "CENTROID_PX", "CENTRE_TOLERANCE_PX", "RADIUS_TOLERANCE_PX", "MIN_COVERAGE"]
+           "FIRST_BAND_PX", "SECOND_BAND_PX", "PEAK_FRACTION", "CENTROID_PX", "CENTRE_TOLERANCE_PX",
+           "RADIUS_TOLERANCE_PX", "MIN_COVERAGE"]
 
 log = logging.getLogger(__name__)
 
 #: Longest side of the coarse (Hough) image (px): the coarse circle only has to land within
-#: the first band (FIRST_BAND_PX at full size); 256 px keeps the Hough accumulator at a few
-#: tens of MB.
+#: the first band (FIRST_BAND_PX, or two coarse pixels, at full size); 128 px keeps the Hough
+#: accumulator at a few MB and the transform under a second.
 COARSE_SIDE = 128
 #: Smallest ball radius searched, as a fraction of the frame's short side: a ball filmed for
 #: lighting fills most of the frame; 0.1 still finds one a fifth of the frame across.

@@ -58,7 +58,8 @@ import numpy as np
 from ..errors import FrameError, SettingsError
 
 __all__ = ["MergeResult", "merge_brackets", "merge_files", "read_bracket", "bracket_exposure", "response_table",
-           "CLIP_LEVEL", "DARK_LEVEL", "WELL_EXPOSED", "GHOST_TOLERANCE", "RESPONSE_SAMPLES", "RECOVER_SAMPLES", "MAX_BRACKETS"]
+           "CLIP_LEVEL", "DARK_LEVEL", "WELL_EXPOSED", "GHOST_TOLERANCE", "RESPONSE_SAMPLES",
+           "RECOVER_SAMPLES", "MAX_BRACKETS"]
 
 log = logging.getLogger(__name__)
 

@@ -39,7 +39,8 @@ _OUTSIDE_DIM = 0.35
 
 
 def rim_mask(shape: tuple[int, int], center_px: tuple[float, float], radius_px: float,
-             distance_over_radius: float | None = None, mask_polar_deg: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+             distance_over_radius: float | None = None,
+             mask_polar_deg: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(inside the disc, masked by the rim band / blind cone) boolean (H, W) maps."""
     from ..capture.manifest import MirrorBall
     from ..probe.mirrorball import mirrorball_to_world, pixel_to_disc
