@@ -36,7 +36,7 @@ EXIT_INTERRUPTED = 130
 
 #: The command families, in the order ``usdibl --help`` lists them. The consumer packages
 #: (renderer, samples) are optional: a family whose module is missing is left out.
-FAMILIES = ("usdibl.cli.temporal", "usdibl.cli.focal", "usdibl.cli.spatial", "usdibl.cli.tools",
+FAMILIES = ("usdibl.cli.temporal", "usdibl.cli.focal", "usdibl.cli.spatial", "usdibl.cli.capture", "usdibl.cli.tools",
             "usdibl_hydra.cli", "usdibl_samples.cli")
 _OPTIONAL = ("usdibl_hydra.cli", "usdibl_samples.cli")
 
@@ -93,7 +93,7 @@ def build_parser(modules: Sequence[ModuleType] | None = None) -> argparse.Argume
 
 def _command_name(args: argparse.Namespace) -> str:
     name = str(getattr(args, "command", "") or "")
-    extra = getattr(args, "samples_command", None)
+    extra = getattr(args, "samples_command", None) or getattr(args, "capture_command", None)
     return f"{name} {extra}" if extra else name
 
 
