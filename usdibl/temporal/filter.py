@@ -12,6 +12,11 @@ At the first and last frames the taps that fall outside the sequence are dropped
 renormalised to sum to 1, so a constant sequence stays constant and nothing darkens at the
 ends.
 
+Causal kinds (``box-causal``, ``triangle-causal``, ``gaussian-causal``; ``--filter-causal``)
+keep only the taps k = -h..0 of the same kernel, renormalised: an output frame uses its own
+and past frames only (live use: nothing waits for later frames), at the price of a lag of
+:func:`filter_lag` frames (the weighted mean age of the taps; 0 for the symmetric kinds).
+
 References
 ----------
 Unger et al. (2013), section 3: rapid changes flicker; filter over 3-5 frames with a gaussian
@@ -21,9 +26,25 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["FILTER_KINDS", "filter_kernel", "window_weights", "check_filter"]
+__all__ = ["FILTER_KINDS", "CAUSAL_SUFFIX", "filter_kernel", "window_weights", "check_filter", "causal_kind",
+           "is_causal", "filter_lag"]
 
-FILTER_KINDS = ("none", "box", "triangle", "gaussian")
+#: Symmetric kinds (the ``--filter`` choices).
+SYMMETRIC_KINDS = ("none", "box", "triangle", "gaussian")
+#: A kind with this suffix keeps only the past half of its kernel (``--filter-causal``).
+CAUSAL_SUFFIX = "-causal"
+FILTER_KINDS = SYMMETRIC_KINDS + tuple(k + CAUSAL_SUFFIX for k in SYMMETRIC_KINDS[1:])
+
+
+def is_causal(kind: str) -> bool:
+    """Whether ``kind`` uses past frames only."""
+    return kind.endswith(CAUSAL_SUFFIX)
+
+
+def causal_kind(kind: str) -> str:
+    """The causal variant of a symmetric kind (``none`` stays ``none``: it is causal already)."""
+    check_filter(kind, 1)
+    return kind if kind == "none" or is_causal(kind) else kind + CAUSAL_SUFFIX
 
 
 def check_filter(kind: str, width: int) -> None:
@@ -35,20 +56,31 @@ def check_filter(kind: str, width: int) -> None:
 
 
 def filter_kernel(kind: str, width: int) -> np.ndarray:
-    """Normalised weights (N,) float64 of a kernel, centre at index N // 2."""
+    """Normalised weights (N,) float64 of a kernel, centre at index N // 2 (a causal kind's
+    future taps are 0)."""
     check_filter(kind, width)
     if kind == "none" or width == 1:
         return np.ones(1)
     h = (width - 1) // 2
     k = np.arange(-h, h + 1, dtype=np.float64)
-    if kind == "box":
+    base = kind[:-len(CAUSAL_SUFFIX)] if is_causal(kind) else kind
+    if base == "box":
         w = np.ones_like(k)
-    elif kind == "triangle":
+    elif base == "triangle":
         w = h + 1.0 - np.abs(k)
     else:
         sigma = (width - 1) / 4.0
         w = np.exp(-0.5 * (k / sigma) ** 2)
+    if is_causal(kind):
+        w = np.where(k <= 0, w, 0.0)
     return w / w.sum()
+
+
+def filter_lag(kind: str, width: int) -> float:
+    """Mean delay (frames) of a kernel: ``-sum_k w_k k`` (0 for a symmetric kernel)."""
+    kernel = filter_kernel(kind, width)
+    h = len(kernel) // 2
+    return float(-(kernel * np.arange(-h, h + 1)).sum()) + 0.0
 
 
 def window_weights(kind: str, width: int, index: int, count: int) -> dict[int, float]:
@@ -57,6 +89,7 @@ def window_weights(kind: str, width: int, index: int, count: int) -> dict[int, f
         raise IndexError(f"frame index {index} outside 0..{count - 1}")
     kernel = filter_kernel(kind, width)
     h = len(kernel) // 2
-    taps = {index + k: float(kernel[k + h]) for k in range(-h, h + 1) if 0 <= index + k < count}
+    taps = {index + k: float(kernel[k + h]) for k in range(-h, h + 1)
+            if 0 <= index + k < count and kernel[k + h] > 0}
     total = sum(taps.values())
     return {i: w / total for i, w in taps.items()}

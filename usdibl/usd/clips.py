@@ -18,9 +18,9 @@ layer the clips are anchored in is stronger than the clips and hides them at eve
 which is weaker than the clips.
 
 Each clip holds its chunk's samples plus one sample of the orient and SH at the next chunk's
-first frame (its time range ends there), so values between the last frame of a chunk and the
-first of the next interpolate exactly as in a single layer; asset values are held, so the
-texture needs no such sample.
+first frame (its time range ends there); as in a single layer, every orient and SH value is
+held until the next frame by a closing sample just before it (:func:`usdibl.usd.lux.held_times`),
+so between frames they agree with the texture (an asset, held by USD) at every time.
 
 The chunk folders themselves (completion markers, install, leftovers: no USD) are
 :mod:`usdibl.io.chunks`; their names stay importable here.
@@ -41,7 +41,7 @@ from ..errors import StageError
 from ..io.chunks import (CHUNKS_DIR, CLIP_NAME, MARKER_NAME, chunk_dir_name, install_chunk_dir, read_chunk_marker,
                          remove_stale_chunks, write_chunk_marker)
 from ..io.staging import atomic_output
-from .lux import DomeLightSpec, _quat, define_dome_light
+from .lux import DomeLightSpec, _quat, define_dome_light, held_times
 from .stage import Provenance, new_stage, save_stage
 from .temporal_layer import DOME_PATH
 from .validate import require_valid
@@ -103,15 +103,17 @@ def write_clip_layer(path: str | os.PathLike, samples: ClipSamples, provenance: 
     for t, p in zip(tt, samples.textures):
         tex.Set(Sdf.AssetPath(p), Usd.TimeCode(t))
     coeffs = prim.CreateAttribute("usdibl:sh:coefficients", _ATTR_TYPES["usdibl:sh:coefficients"], custom=False)
-    for t, c in zip(st, samples.sh):
-        c = np.asarray(c, dtype=np.float32)
+    sh = [np.asarray(c, dtype=np.float32) for c in samples.sh]
+    for t, c in zip(st, sh):
         if c.ndim != 2 or c.shape[1] != 3 or not np.all(np.isfinite(c)):
             raise StageError(f"{path}: SH at time {t} must be (K, 3) finite values, got {c.shape}")
-        coeffs.Set(Vt.Vec3fArray.FromNumpy(c), Usd.TimeCode(t))
+    for t, i in held_times(st):   # held until the next frame, like the texture
+        coeffs.Set(Vt.Vec3fArray.FromNumpy(sh[i]), Usd.TimeCode(t))
     if samples.rotations is not None:
         orient = prim.CreateAttribute("xformOp:orient", _ATTR_TYPES["xformOp:orient"], custom=False)
-        for t, r in zip(st, samples.rotations):
-            orient.Set(_quat(r), Usd.TimeCode(t))
+        quats = [_quat(r) for r in samples.rotations]
+        for t, i in held_times(st):
+            orient.Set(quats[i], Usd.TimeCode(t))
     return save_stage(stage, path)
 
 

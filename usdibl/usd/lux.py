@@ -20,7 +20,16 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, Vt
 from ..errors import StageError
 from .stage import validate_prim_path
 
-__all__ = ["DomeLightSpec", "define_dome_light", "author_unit_radiometry"]
+__all__ = ["DomeLightSpec", "define_dome_light", "author_unit_radiometry", "DistantLightSpec",
+           "define_distant_light", "held_times", "HOLD_FRACTION", "orient_towards"]
+
+#: Where a held value's closing sample sits: this fraction of the gap before the next time code
+#: (the sample at ``t_next - HOLD_FRACTION * (t_next - t)`` repeats the value of ``t``). USD
+#: interpolates between samples, so without it an orient or SH coefficient would drift between
+#: frames while the texture (an asset, always held) stays; a millionth of a frame is far below
+#: any motion-blur sub-sample (1/1000 frame at most in practice) and far above double rounding
+#: of time codes below 1e9.
+HOLD_FRACTION = 1e-6
 
 
 def author_unit_radiometry(light: UsdLux.LightAPI) -> None:
@@ -63,6 +72,24 @@ def _quat(rot: np.ndarray) -> Gf.Quatf:
     return Gf.Quatf(float(w), Gf.Vec3f(float(x), float(y), float(z)))
 
 
+def held_times(times: Sequence[float]) -> list[tuple[float, int]]:
+    """(time code, index of the value) pairs that hold each value until the next time code.
+
+    Each time ``t_i`` (ascending) gets its own value and, when a later time follows, a second
+    sample of the same value at ``t_{i+1} - HOLD_FRACTION * (t_{i+1} - t_i)``: at any time in
+    ``[t_i, t_{i+1})`` but that last millionth of the gap the attribute equals value i exactly.
+    """
+    ts = [float(t) for t in times]
+    out: list[tuple[float, int]] = []
+    for i, t in enumerate(ts):
+        out.append((t, i))
+        if i + 1 < len(ts):
+            closing = ts[i + 1] - HOLD_FRACTION * (ts[i + 1] - t)
+            if t < closing < ts[i + 1]:
+                out.append((closing, i))
+    return out
+
+
 def define_dome_light(stage: Usd.Stage, path: str, spec: DomeLightSpec) -> UsdLux.DomeLight_1:
     """Author a DomeLight_1 with time-sampled texture, rotation and SH (UsdIblProbeAPI)."""
     prim_path = validate_prim_path(path)
@@ -92,8 +119,8 @@ def define_dome_light(stage: Usd.Stage, path: str, spec: DomeLightSpec) -> UsdLu
         rot_times = sorted(spec.rotations)
         op.Set(_quat(spec.rotations[rot_times[0]]))
         if len(rot_times) > 1:
-            for t in rot_times:
-                op.Set(_quat(spec.rotations[t]), Usd.TimeCode(t))
+            for t, i in held_times(rot_times):
+                op.Set(_quat(spec.rotations[rot_times[i]]), Usd.TimeCode(t))
 
     prim = dome.GetPrim()
     Usd.ColorSpaceAPI.Apply(prim).CreateColorSpaceNameAttr(spec.working_colour_space)
@@ -108,8 +135,8 @@ def define_dome_light(stage: Usd.Stage, path: str, spec: DomeLightSpec) -> UsdLu
             raise StageError(f"{prim_path}: SH at time {t} must be ({expect}, 3) finite values, got {c.shape}")
     coeffs.Set(Vt.Vec3fArray.FromNumpy(first))
     if len(times) > 1:
-        for t in times:
-            coeffs.Set(Vt.Vec3fArray.FromNumpy(np.asarray(spec.sh[t], dtype=np.float32)), Usd.TimeCode(t))
+        for t, i in held_times(times):
+            coeffs.Set(Vt.Vec3fArray.FromNumpy(np.asarray(spec.sh[times[i]], dtype=np.float32)), Usd.TimeCode(t))
     prim.GetAttribute("usdibl:filter:kind").Set(spec.filter_kind)
     prim.GetAttribute("usdibl:filter:width").Set(int(spec.filter_width))
     prim.GetAttribute("usdibl:source:projection").Set(spec.source_projection)
@@ -117,3 +144,80 @@ def define_dome_light(stage: Usd.Stage, path: str, spec: DomeLightSpec) -> UsdLu
     prim.GetAttribute("usdibl:source:colorSpace").Set(spec.source_colour_space)
     prim.GetAttribute("usdibl:pixelPolicy:repairedCount").Set(int(spec.repaired_pixels))
     return dome
+
+
+@dataclass(frozen=True)
+class DistantLightSpec:
+    """A time-sampled distant light (one compact source tracked across frames).
+
+    One entry per time code (ascending): ``directions`` (F, 3) world unit vectors towards the
+    source, ``intensity`` (F,) the irradiance at normal incidence in luminance, ``colour``
+    (F, 3) with luminance 1 (intensity x colour: the irradiance per channel), ``angles_deg``
+    (F,) the angular diameter.
+    """
+
+    times: Sequence[float]
+    directions: np.ndarray
+    intensity: np.ndarray
+    colour: np.ndarray
+    angles_deg: np.ndarray
+    working_colour_space: str = "lin_rec709_scene"
+
+
+def orient_towards(direction: np.ndarray) -> np.ndarray:
+    """The rotation (3, 3) that turns +Z onto ``direction`` (a DistantLight shines along its
+    local -Z, so it then lights the scene from ``direction``); the shortest such rotation."""
+    from scipy.spatial.transform import Rotation
+
+    u = np.asarray(direction, dtype=np.float64)
+    u = u / np.linalg.norm(u)
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(z, u)
+    s, c = float(np.linalg.norm(axis)), float(z @ u)
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    return Rotation.from_rotvec(axis / s * np.arctan2(s, c)).as_matrix()
+
+
+def define_distant_light(stage: Usd.Stage, path: str, spec: DistantLightSpec) -> UsdLux.DistantLight:
+    """Author a DistantLight whose direction (``xformOp:orient``), intensity, colour and angle
+    are held from each time code to the next (:func:`held_times`).
+
+    ``inputs:normalize`` is true, so by the UsdLux convention the intensity x colour is the
+    illuminance (irradiance) at normal incidence whatever ``inputs:angle``; the default values
+    are the first time code's.
+
+    Raises
+    ------
+    StageError
+        The prim exists, the counts differ, or a value is not finite (or intensity < 0).
+    """
+    prim_path = validate_prim_path(path)
+    if stage.GetPrimAtPath(prim_path):
+        raise StageError(f"{prim_path}: a prim already exists there")
+    times = [float(t) for t in spec.times]
+    dirs = np.asarray(spec.directions, dtype=np.float64).reshape(-1, 3)
+    inten = np.asarray(spec.intensity, dtype=np.float64).reshape(-1)
+    colour = np.asarray(spec.colour, dtype=np.float64).reshape(-1, 3)
+    angles = np.asarray(spec.angles_deg, dtype=np.float64).reshape(-1)
+    if not times or not all(len(a) == len(times) for a in (dirs, inten, colour, angles)):
+        raise StageError(f"{prim_path}: a distant light needs one direction, intensity, colour and angle per time")
+    if not all(np.all(np.isfinite(a)) for a in (dirs, inten, colour, angles)) or np.any(inten < 0):
+        raise StageError(f"{prim_path}: distant light values must be finite (intensity >= 0)")
+    light = UsdLux.DistantLight.Define(stage, prim_path)
+    api = UsdLux.LightAPI(light)
+    api.CreateExposureAttr(0.0)
+    api.CreateNormalizeAttr(True)
+    api.CreateEnableColorTemperatureAttr(False)
+    attrs = [(UsdGeom.Xformable(light).AddOrientOp(UsdGeom.XformOp.PrecisionFloat),
+              [_quat(orient_towards(d)) for d in dirs]),
+             (api.CreateIntensityAttr(), [float(x) for x in inten]),
+             (api.CreateColorAttr(), [Gf.Vec3f(*(float(x) for x in c)) for c in colour]),
+             (light.CreateAngleAttr(), [float(a) for a in angles])]
+    for attr, values in attrs:
+        attr.Set(values[0])
+        if len(times) > 1:
+            for t, i in held_times(times):
+                attr.Set(values[i], Usd.TimeCode(t))
+    Usd.ColorSpaceAPI.Apply(light.GetPrim()).CreateColorSpaceNameAttr(spec.working_colour_space)
+    return light

@@ -1,4 +1,11 @@
-"""The temporal IBL layer: a DomeLight_1 whose texture, rotation and SH change every frame."""
+"""The temporal IBL layer: a DomeLight_1 whose texture, rotation and SH change every frame, and
+the compact sources taken out of it as DistantLights (one prim per tracked source).
+
+Timing: the texture is an asset (held by USD); the orient, the SH and every light attribute
+get a closing sample just before the next time code (:func:`usdibl.usd.lux.held_times`), so
+at any sub-frame time (motion blur, a faster shot rate) rotation, SH and lights are exactly
+those of the texture's frame.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -8,13 +15,16 @@ from typing import Mapping, Sequence
 import numpy as np
 from pxr import Usd, UsdGeom
 
-from .lux import DomeLightSpec, define_dome_light
+from .lux import DistantLightSpec, DomeLightSpec, define_distant_light, define_dome_light
 from .stage import Provenance, new_stage, save_stage
 from .validate import require_valid
 
-__all__ = ["TemporalLayer", "write_temporal_layer", "DOME_PATH"]
+__all__ = ["TemporalLayer", "write_temporal_layer", "DOME_PATH", "SOURCES_PATH", "define_source_lights",
+           "existing_frames"]
 
 DOME_PATH = "/World/Lighting/ProbeDome"
+#: Scope of the compact sources' lights (``Source_0``, ``Source_1``, ...).
+SOURCES_PATH = "/World/Lighting/Sources"
 
 
 @dataclass(frozen=True)
@@ -38,6 +48,36 @@ class TemporalLayer:
     source_colour_space: str = ""
     working_colour_space: str = "lin_rec709_scene"
     repaired_pixels: int = 0
+    #: tracked compact sources (:class:`usdibl.temporal.sources.SourceTrack`-like: name, times,
+    #: directions, intensity, colour, angles_deg); empty: none written
+    sources: Sequence = ()
+
+
+def define_source_lights(stage: Usd.Stage, tracks: Sequence, working_colour_space: str,
+                         scope: str = SOURCES_PATH) -> list:
+    """One DistantLight per tracked source under ``scope`` (nothing when there are none)."""
+    if not tracks:
+        return []
+    UsdGeom.Scope.Define(stage, scope)
+    return [define_distant_light(stage, f"{scope}/{t.name}",
+                                 DistantLightSpec(t.times, t.directions, t.intensity, t.colour, t.angles_deg,
+                                                  working_colour_space)) for t in tracks]
+
+
+def existing_frames(path: str | Path) -> str | None:
+    """The ``frames`` selection recorded in an existing temporal layer's provenance ("all" or
+    "A:B"), or None when there is no readable layer there."""
+    from pxr import Sdf
+
+    path = Path(path)
+    if not path.is_file():
+        return None
+    layer = Sdf.Layer.OpenAsAnonymous(str(path))
+    if layer is None:
+        return None
+    params = dict(layer.customLayerData).get("usdibl", {}).get("parameters", {})
+    frames = params.get("frames")
+    return None if frames is None else str(frames)
 
 
 def write_temporal_layer(path: str | Path, layer: TemporalLayer, provenance: Provenance) -> Path:
@@ -60,6 +100,7 @@ def write_temporal_layer(path: str | Path, layer: TemporalLayer, provenance: Pro
         source_colour_space=layer.source_colour_space, working_colour_space=layer.working_colour_space,
         repaired_pixels=layer.repaired_pixels)
     define_dome_light(stage, DOME_PATH, spec)
+    define_source_lights(stage, layer.sources, layer.working_colour_space)
     path = Path(path)
     save_stage(stage, path)
     require_valid(Usd.Stage.Open(str(path)), str(path))
