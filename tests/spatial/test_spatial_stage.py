@@ -130,7 +130,7 @@ def test_lights_opening_and_far_field_match_the_room(shared):
     rects = [UsdLux.RectLight(p) for p in stage.Traverse() if p.IsA(UsdLux.RectLight)]
     truth = _truth()
     assert len(rects) == 2
-    from usdibl.usd.geometry_layer import read_lights
+    from usdibl.usd.read import read_lights
 
     got = sorted(read_lights(root), key=lambda r: r["width"] * r["height"])
     for r in got:

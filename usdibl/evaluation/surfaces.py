@@ -87,7 +87,7 @@ def geometry_error(room, stage_path: str | os.PathLike, *, samples: int = 20000,
     """
     from scipy.spatial import cKDTree
 
-    from ..usd.geometry_layer import read_meshes
+    from ..usd.read import read_meshes
 
     rng = np.random.default_rng(seed)
     meshes = [m for m in read_meshes(stage_path) if m["reprojected"]]

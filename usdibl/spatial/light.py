@@ -162,11 +162,6 @@ class AreaLight:
         z = self._m[:3, 2]
         return -z / np.linalg.norm(z)
 
-    @property
-    def source(self) -> str:
-        """The old name of :attr:`provenance`."""
-        return self.provenance
-
     # -- geometry -----------------------------------------------------------------------------
     @property
     def corners(self) -> NDArray[np.float64]:
@@ -239,7 +234,7 @@ class AreaLight:
 
 
 def light_from_record(record: Mapping[str, Any]) -> AreaLight:
-    """An edited stage's light (a record of :func:`usdibl.usd.geometry_layer.read_lights`).
+    """An edited stage's light (a record of :func:`usdibl.usd.read.read_lights`).
 
     The radiance is the prim's scale (intensity x 2^exposure x color) times its texture's mean
     RGB (float32), or None for a light with default radiometry (the samples that hit it tell).

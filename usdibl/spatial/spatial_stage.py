@@ -747,7 +747,7 @@ def _write_lights(staging: Path, lights: Sequence[AreaLight], rep: Reprojection,
             if st["samples"] == 0:
                 log.warning("light %s: no radiance sample hits it and it has no radiance; written dark", light.name)
         rad = np.maximum(np.asarray(rad, dtype=np.float32), 0.0)
-        custom = {"source": light.source, "measured_radiance": st["measured_radiance"], "samples": st["samples"],
+        custom = {"source": light.provenance, "measured_radiance": st["measured_radiance"], "samples": st["samples"],
                   "seated_shift_m": light.stats.get("seated_shift_m", 0.0)}
         texture, scale = None, None
         if light.shape == "rect":
