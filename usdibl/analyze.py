@@ -10,7 +10,9 @@ and reports, each with the measured error it costs:
   integral, after extracting ``lights`` compact bright sources (added back exactly);
 - ``lights``: how many compact sources to extract, choosing the cheapest combination
   (cost (L + 1)^2 + 9 per light: a light costs about one order-2 SH set) that meets T; the
-  rest stay in the dome;
+  rest stay in the dome. Both are decided on the hardest frame (the frame-wise worst error),
+  so a light on for half the shot counts at full power; ``usdibl temporal --tolerance T``
+  applies exactly these (``--sources lights``, ``--sh-order sh_order``);
 - ``spatial_model_needed``: whether irradiance at the capture's probe positions differs from
   that of the position nearest their centroid by more than T (one dome would do otherwise).
 
@@ -45,7 +47,8 @@ from .sh.project import project_latlong
 __all__ = ["Analysis", "CaptureAnalysis", "analyze_capture", "analyze_capture_frames", "analyze_panoramas",
            "centre_position", "world_panorama_from_image", "cube_normals", "compact_sources",
            "cosine_matrix", "without_source",
-           "held_segments", "irradiance_brute_force", "choose_sh_and_lights", "LIGHT_COST", "world_panorama"]
+           "held_segments", "irradiance_brute_force", "choose_sh_and_lights", "choose_on_hardest_frame", "LIGHT_COST",
+           "world_panorama"]
 
 log = logging.getLogger(__name__)
 LIGHT_COST = 9
@@ -173,11 +176,11 @@ def without_source(lum: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def choose_sh_and_lights(lum: np.ndarray, normals: np.ndarray, tolerance: float, max_order: int = 8,
-                         sources: list[np.ndarray] | None = None) -> dict:
-    """The cheapest (lights k, SH order L) whose irradiance meets the tolerance on one map."""
+def _error_table(lum: np.ndarray, normals: np.ndarray, max_order: int,
+                 sources: list[np.ndarray]) -> list[list[float]]:
+    """``table[k][L]``: the irradiance error of SH order L after extracting the k brightest
+    ``sources`` (each added back exactly), k = 0..len(sources)."""
     truth = irradiance_brute_force(lum, normals)
-    sources = compact_sources(lum) if sources is None else sources
     cmat = cosine_matrix(lum.shape[1], normals)
     table = []
     residual = lum.copy()
@@ -194,6 +197,12 @@ def choose_sh_and_lights(lum: np.ndarray, normals: np.ndarray, tolerance: float,
             c = coeffs[: (order + 1) ** 2]
             errs.append(_rel_error(irradiance(c, normals) + exact, truth))
         table.append(errs)
+    return table
+
+
+def _cheapest(table: list[list[float]], tolerance: float, max_order: int) -> tuple[int, int, float]:
+    """(lights k, SH order L, error) of the cheapest entry of ``table`` meeting the tolerance
+    (cost (L + 1)^2 + LIGHT_COST k), or of the smallest error when none does."""
     best = None
     for k, errs in enumerate(table):
         for order, e in enumerate(errs):
@@ -205,10 +214,43 @@ def choose_sh_and_lights(lum: np.ndarray, normals: np.ndarray, tolerance: float,
     if best is None:  # nothing meets it: the best achievable
         k, order = min(((k, o) for k in range(len(table)) for o in range(max_order + 1)),
                        key=lambda ko: table[ko[0]][ko[1]])
-        best = (None, k, order, table[k][order])
-    _, k, order, err = best
+        return k, order, table[k][order]
+    return best[1], best[2], best[3]
+
+
+def choose_sh_and_lights(lum: np.ndarray, normals: np.ndarray, tolerance: float, max_order: int = 8,
+                         sources: list[np.ndarray] | None = None) -> dict:
+    """The cheapest (lights k, SH order L) whose irradiance meets the tolerance on one map."""
+    sources = compact_sources(lum) if sources is None else sources
+    table = _error_table(lum, normals, max_order, sources)
+    k, order, err = _cheapest(table, tolerance, max_order)
     return {"lights": k, "sh_order": order, "sh_error": err, "lights_error": table[k][max_order],
             "error_table": table, "sources_found": len(sources)}
+
+
+def choose_on_hardest_frame(lums: Sequence[np.ndarray], normals: np.ndarray, tolerance: float,
+                            max_order: int = 8) -> dict:
+    """The cheapest (lights k, SH order L) that meets the tolerance on EVERY frame.
+
+    Each frame's error table (k brightest of its own compact sources extracted, as the
+    temporal stage's ``--sources k`` does per frame) is computed; a frame with fewer than k
+    sources keeps its error at its count (there is nothing more to extract). The decision is
+    made on the frame-wise maximum of the tables, so a light on for part of the shot enters
+    at its full power; ``hardest_frame`` is the position whose error at the decision is largest.
+    """
+    tables = []
+    found = []
+    for lum in lums:
+        sources = compact_sources(lum)
+        found.append(len(sources))
+        tables.append(_error_table(lum, normals, max_order, sources))
+    rows = max(len(t) for t in tables)
+    padded = np.array([t + [t[-1]] * (rows - len(t)) for t in tables])   # (F, K + 1, L + 1)
+    worst = padded.max(axis=0)
+    k, order, err = _cheapest(worst.tolist(), tolerance, max_order)
+    hardest = int(np.argmax(padded[:, k, order]))
+    return {"lights": k, "sh_order": order, "sh_error": float(err), "lights_error": float(worst[k, max_order]),
+            "error_table": worst.tolist(), "sources_found": int(max(found)), "hardest_frame": hardest}
 
 
 def _load_frame(capture: Capture, index: int, shape) -> np.ndarray:
@@ -260,9 +302,8 @@ def analyze_panoramas(lums: Sequence[np.ndarray], frames: Sequence[int], positio
     positions = np.asarray(positions, dtype=np.float64)
     spread = float(np.ptp(positions, axis=0).max()) if len(positions) else 0.0
     segments, dome_err = held_segments(e, frames, tolerance)
-    # SH order and lights on the frame with the strongest compact sources (the hardest case)
-    mean_lum = np.mean(np.stack(lums), axis=0)
-    choice = choose_sh_and_lights(mean_lum, normals, tolerance, max_order)
+    # SH order and lights that meet the tolerance on every frame (decided on the hardest one)
+    choice = choose_on_hardest_frame(lums, normals, tolerance, max_order)
     # spatial: every position against the one nearest the centroid
     centre = centre_position(positions)
     if spread > 0 and len(positions) > 1:
@@ -279,6 +320,7 @@ def analyze_panoramas(lums: Sequence[np.ndarray], frames: Sequence[int], positio
         details={"normals": len(normals), "frames": len(frames), "position_spread_m": spread,
                  "centre_position": centre,   # the frame (position in ``frames``) nearest the centroid
                  "compact_sources_found": choice["sources_found"],
+                 "hardest_frame": int(frames[choice["hardest_frame"]]) if len(frames) else None,
                  "sh_error_by_order": [float(x) for x in choice["error_table"][choice["lights"]]]})
 
 

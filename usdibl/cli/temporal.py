@@ -45,14 +45,60 @@ def _temporal_memory(args: argparse.Namespace, frames: int) -> None:
                        f"textures", "--width/--filter-width/--workers")
 
 
+def _check_frames_update(output: str, frames: str | None) -> None:
+    """Refuse ``--frames A:B`` into an output holding other frames: the staged install replaces
+    the whole output, so the frames outside A:B would be deleted."""
+    from pathlib import Path
+
+    from ..errors import OutputError
+    from ..temporal.outputs import LAYER_NAME
+    from ..usd.temporal_layer import existing_frames
+
+    if frames is None:
+        return
+    held = existing_frames(Path(output) / LAYER_NAME)
+    if held is not None and held != frames:
+        raise OutputError(f"{output}: holds a temporal output of frames {held}; --frames {frames} would replace it "
+                          f"with those frames only (the others deleted). Write the range to a new folder, or "
+                          f"rerun the whole range into this one")
+
+
+def _run_options(args: argparse.Namespace, working_space: str) -> dict:
+    """run_temporal's keyword arguments of the issue-13 options, only those given (so a runner
+    without them still serves the plain options)."""
+    from ..temporal.sources import sources_transform
+
+    extra: dict = {}
+    transform = sources_transform(args.sources, working_space)
+    if transform is not None:
+        extra["frame_transform"] = transform
+    if args.start_frame is not None:
+        extra["start_frame"] = args.start_frame
+    return extra
+
+
+def _sources_arg(text: str) -> int | str:
+    """``--sources``: a number 0..8 or ``auto``."""
+    from ..temporal.sources import check_sources
+
+    try:
+        return check_sources(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _cmd_temporal(args: argparse.Namespace) -> int:
     from ..capture.manifest import load_capture
     from ..errors import SettingsError
     from ..temporal import TemporalSettings, run_temporal
+    from ..temporal.filter import causal_kind
+    from ..temporal.outputs import fps_note
 
     check_output_folder(args.output)
+    _check_frames_update(args.output, args.frames)
+    filter_kind = causal_kind(args.filter) if args.filter_causal else args.filter
     try:
-        settings = TemporalSettings(width=args.width, supersample=args.supersample, filter_kind=args.filter,
+        settings = TemporalSettings(width=args.width, supersample=args.supersample, filter_kind=filter_kind,
                                     filter_width=args.filter_width,
                                     sh_order=2 if args.sh_order is None else args.sh_order,
                                     pixel_policy=args.pixel_policy, working_space=args.working_space,
@@ -65,12 +111,14 @@ def _cmd_temporal(args: argparse.Namespace) -> int:
     result = run_temporal(capture, args.output, settings, frames=args.frames, workers=args.workers,
                           command=" ".join(["usdibl"] + sys.argv[1:]), show_progress=not args.quiet,
                           tolerance=args.tolerance, sh_order_given=args.sh_order is not None,
-                          scheduler=args.scheduler, chunk_frames=args.chunk_frames, fps_out=args.fps_out)
+                          scheduler=args.scheduler, chunk_frames=args.chunk_frames, fps_out=args.fps_out,
+                          **_run_options(args, settings.working_space))
     rep = result.pixel_report
+    note = fps_note(capture)
     print(f"wrote {result.layer} ({len(result.frames)} frames {result.frames[0]}..{result.frames[-1]}, "
           f"{settings.width}x{settings.width // 2} textures, SH order {settings.sh_order}, "
           f"{settings.filter_kind} filter width {settings.filter_width}; pixel policy repaired {rep.total} values; "
-          f"{result.wall_seconds:.2f} s)")
+          f"{result.wall_seconds:.2f} s{'; ' + note if note else ''})")
     return 0
 
 
@@ -142,6 +190,15 @@ def _add_temporal(sub: Any) -> None:
     p.add_argument("--filter", choices=["none", "box", "triangle", "gaussian"], default="gaussian",
                    help="temporal filter; default gaussian")
     p.add_argument("--filter-width", type=positive_int, default=5, help="odd number of frames; default 5")
+    p.add_argument("--filter-causal", action="store_true",
+                   help="past frames only (live use): the kernel's taps at and before each frame, renormalised; "
+                        "lags by usdibl.temporal.filter.filter_lag frames (gaussian 5: 0.50)")
+    p.add_argument("--sources", type=_sources_arg, default=None, metavar="N|auto",
+                   help="extract up to N compact sources (sun, lamps) per frame as DistantLights (auto: every "
+                        "one found, at most 8); the dome texture and SH hold the remainder")
+    p.add_argument("--start-frame", type=float, default=None, metavar="F",
+                   help="shot frame the capture's first frame lands on: time code = F + (frame - first) * "
+                        "rate (rate = --fps-out / capture fps, or 1)")
     p.add_argument("--sh-order", type=int_range(0, MAX_SH_ORDER), default=None,
                    help="highest SH band; default 2 (9 coefficients), or the lowest meeting --tolerance")
     p.add_argument("--tolerance", type=open_unit, default=None,

@@ -59,6 +59,8 @@ class _ClipLayout:
     up_axis: str
     meters_per_unit: float
     command: str
+    start: tuple[float, float] | None = None  # (capture frame, shot frame) of --start-frame
+    frame_transform: Any = None               # per-frame hook (--sources), picklable
 
 
 @dataclass(frozen=True)
@@ -101,12 +103,13 @@ def _clip_chunk_task(capture: Capture, settings: TemporalSettings, job: _ClipJob
     textures.mkdir(parents=True)
     try:
         outputs = list(job.indices) + ([job.overlap] if job.overlap is not None else [])
+        hook = {"frame_transform": layout.frame_transform} if layout.frame_transform is not None else {}
         produced = pipeline.process_chunk(capture, native_threads(settings, threads_by_host), outputs, textures,
-                                          None, None, job.windows)
+                                          None, None, job.windows, **hook)
         results = produced[:len(job.indices)]
         if job.overlap is not None:   # only its SH and orient are needed: the next chunk owns the texture
             (textures / produced[-1].texture).unlink(missing_ok=True)
-        tc = [time_code(capture.probe.frames[i], layout.fps, layout.fps_out) for i in outputs]
+        tc = [time_code(capture.probe.frames[i], layout.fps, layout.fps_out, layout.start) for i in outputs]
         rots = frame_rotations(capture)
         samples = clips.ClipSamples(
             texture_times=tc[:len(results)], textures=[f"./textures/{r.texture}" for r in results],
@@ -141,7 +144,7 @@ def _chunk_key(base: Mapping[str, Any], capture: Capture, plan: TemporalPlan, in
 
 
 def _jobs(capture: Capture, plan: TemporalPlan, chunk_frames: int, fps_out: float | None,
-          rotations: bool) -> list[_ClipJob]:
+          rotations: bool, keyed: Mapping[str, Any] | None = None) -> list[_ClipJob]:
     """The chunks of ``chunk_frames`` outputs, each with its overlap sample and key."""
     from .. import __version__
     from ..usd.stage import file_digest
@@ -151,7 +154,7 @@ def _jobs(capture: Capture, plan: TemporalPlan, chunk_frames: int, fps_out: floa
     base = {"usdibl": __version__, "manifest": file_digest(capture.path),
             "settings": {k: v for k, v in settings.as_dict().items() if k != "threads"},
             "fps": capture.fps, "fps_out": fps_out, "rotations": rotations, "up_axis": capture.up_axis,
-            "meters_per_unit": capture.meters_per_unit}
+            "meters_per_unit": capture.meters_per_unit, **(keyed or {})}
     jobs = []
     for k, g in enumerate(groups):
         overlap = groups[k + 1][0] if k + 1 < len(groups) else None
@@ -183,9 +186,14 @@ def _make_chunks(capture: Capture, staging: Staging, plan: TemporalPlan, executo
 
 
 def run_clips(capture: Capture, staging: Staging, plan: TemporalPlan, executor, frames: str | None, command: str,
-              show_progress: bool, chunk_frames: int, fps_out: float | None, extra: Mapping[str, Any]) -> Summary:
+              show_progress: bool, chunk_frames: int, fps_out: float | None, extra: Mapping[str, Any], *,
+              start_frame: float | None = None, frame_transform: Any = None) -> Summary:
     """Chunk folders (linked when complete in an earlier output, made otherwise), one serial
-    StitchClips, then the install of the whole output (root layer last)."""
+    StitchClips, then the install of the whole output (root layer last).
+
+    ``start_frame``: the shot frame the capture's first frame lands on (``--start-frame``);
+    ``frame_transform``: the per-frame hook of :func:`usdibl.temporal.pipeline.process_chunk`
+    (refused here for now with sources: the clips carry no lights; use a single layer)."""
     from ..capture.colour import canonical_name
     from ..usd import clips
     from ..usd.lux import DomeLightSpec
@@ -195,14 +203,20 @@ def run_clips(capture: Capture, staging: Staging, plan: TemporalPlan, executor, 
     rots = frame_rotations(capture)
     rotations = settings.texture_frame == "probe" and any(
         not np.allclose(rots[i], np.eye(3), atol=1e-12) for i in plan.indices)
-    jobs = _jobs(capture, plan, chunk_frames, fps_out, rotations)
+    if frame_transform is not None:
+        from ..errors import SettingsError
+
+        raise SettingsError("--sources with --chunk-frames: value clips do not carry the source lights yet; "
+                            "write one layer (no --chunk-frames)")
+    start = None if start_frame is None else (float(capture.probe.frames[0]), float(start_frame))
+    jobs = _jobs(capture, plan, chunk_frames, fps_out, rotations, {"start": list(start)} if start else None)
     layout = _ClipLayout(str(staging.path), tuple(str(p) for p in [staging.out, *staging.previous]), float(fps),
                          None if fps_out is None else float(fps_out), rotations, capture.up_axis,
-                         capture.meters_per_unit, command)
+                         capture.meters_per_unit, command, start)
     outcomes = _make_chunks(capture, staging, plan, executor, jobs, layout, show_progress)
     summary = Summary.join([o.summary for o in outcomes])
     first = summary.first
-    t0 = time_code(first.frame, fps, fps_out)
+    t0 = time_code(first.frame, fps, fps_out, start)
     dome = DomeLightSpec(
         textures={t0: f"./{chunk_dirs.CHUNKS_DIR}/{jobs[0].name}/textures/{first.texture}"},
         sh_order=settings.sh_order, sh={t0: first.sh}, rotations={t0: rots[plan.indices[0]]} if rotations else None,
@@ -211,14 +225,14 @@ def run_clips(capture: Capture, staging: Staging, plan: TemporalPlan, executor, 
         source_projection=capture.probe.projection, source_pattern=capture.probe.pattern,
         source_colour_space=canonical_name(capture.color_space), working_colour_space=settings.working_space,
         repaired_pixels=summary.report.total)
-    plan_t = replace(plan, decisions={**plan.decisions, **time_decisions(capture, fps_out),
+    plan_t = replace(plan, decisions={**plan.decisions, **time_decisions(capture, fps_out, start),
                                       "clips": {"chunks": len(jobs), "chunk_frames": chunk_frames}})
     prov = provenance(capture, plan_t, frames, executor.slots, command, summary, extra)
     clip_paths = [staging.path / chunk_dirs.CHUNKS_DIR / j.name / clips.CLIP_NAME for j in jobs]
     clips.stitch_clip_layers(
         staging.path / LAYER_NAME, clip_paths, dome,
-        fps=fps_out or fps, start=time_code(capture.probe.frames[plan.all_indices[0]], fps, fps_out),
-        end=time_code(capture.probe.frames[plan.all_indices[-1]], fps, fps_out), provenance=prov,
+        fps=fps_out or fps, start=time_code(capture.probe.frames[plan.all_indices[0]], fps, fps_out, start),
+        end=time_code(capture.probe.frames[plan.all_indices[-1]], fps, fps_out, start), provenance=prov,
         up_axis=capture.up_axis, meters_per_unit=capture.meters_per_unit)
     out = staging.install()
     clips.reload_layers([out / LAYER_NAME, *(out / name for name in CLIP_CLAIMS[:2]),

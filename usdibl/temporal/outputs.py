@@ -17,7 +17,7 @@ from ..capture.manifest import Capture
 from .pipeline import STAGES, FrameResult, TemporalSettings
 
 __all__ = ["LAYER_NAME", "TemporalPlan", "Summary", "time_code", "time_decisions", "provenance", "progress_bar",
-           "native_threads", "local_threads", "result_json", "result_from_json"]
+           "native_threads", "local_threads", "result_json", "result_from_json", "fps_note"]
 
 LAYER_NAME = "temporal.usda"
 
@@ -60,17 +60,40 @@ class Summary:
                    {k: float(sum(p.timings.get(k, 0.0) for p in parts)) for k in STAGES}, parts[0].first)
 
 
-def time_code(frame: float, fps: float, fps_out: float | None) -> float:
+def time_code(frame: float, fps: float, fps_out: float | None, start: tuple[float, float] | None = None) -> float:
     """Time code of a capture frame in a layer written at ``fps_out`` (the capture's when None).
 
     ``frame * fps_out / fps``: seconds are kept (time code / timeCodesPerSecond), which is what
     USD itself does to a sublayer of another rate. Multiplying first keeps integer results exact.
+    With ``start = (first, shot_frame)`` (``--start-frame``) the capture frame ``first`` lands
+    on shot frame ``shot_frame``: ``shot_frame + (frame - first) * fps_out / fps``.
     """
+    if start is not None:
+        first, shot = float(start[0]), float(start[1])
+        return shot + time_code(float(frame) - first, fps, fps_out)
     return float(frame) if fps_out is None else float(frame) * float(fps_out) / float(fps)
 
 
-def time_decisions(capture: Capture, fps_out: float | None) -> dict:
-    """The provenance's account of the output frame rate (empty at the capture's rate)."""
+def fps_note(capture: Capture) -> str:
+    """How the capture's frame rate was decided, for the run's summary line: empty when the
+    manifest gives ``fps``, else a note that the default was assumed (never silent)."""
+    import json
+
+    try:
+        given = "fps" in json.loads(capture.path.read_text(encoding="utf-8-sig"))
+    except (OSError, ValueError):
+        given = True   # the manifest parser read it a moment ago: nothing to add
+    return "" if given else f"{capture.fps:g} fps ASSUMED (the manifest gives no fps; write it as \"fps\")"
+
+
+def time_decisions(capture: Capture, fps_out: float | None, start: tuple[float, float] | None = None) -> dict:
+    """The provenance's account of the output frame rate and alignment (empty at the capture's
+    rate with no ``--start-frame``)."""
+    if start is not None:
+        rate = 1.0 if fps_out is None else float(fps_out) / float(capture.fps)
+        return {"time_codes": {"capture_fps": float(capture.fps), "fps_out": float(fps_out or capture.fps),
+                               "start": {"capture_frame": float(start[0]), "shot_frame": float(start[1])},
+                               "rule": f"time code = {start[1]:g} + (frame - {start[0]:g}) * {rate:g}"}}
     if fps_out is None:
         return {}
     return {"time_codes": {"capture_fps": float(capture.fps), "fps_out": float(fps_out),
@@ -120,12 +143,21 @@ def local_threads(settings: TemporalSettings, processes: int) -> TemporalSetting
 
 def result_json(r: FrameResult) -> dict:
     """A frame result as the chunk marker stores it."""
-    return {"frame": r.frame, "texture": r.texture, "sh": np.asarray(r.sh, dtype=np.float64).tolist(),
-            "report": r.report.as_dict(), "digest": r.digest, "valid_fraction": r.valid_fraction, "peak": r.peak}
+    d = {"frame": r.frame, "texture": r.texture, "sh": np.asarray(r.sh, dtype=np.float64).tolist(),
+         "report": r.report.as_dict(), "digest": r.digest, "valid_fraction": r.valid_fraction, "peak": r.peak}
+    sources = getattr(r, "extra", None) or ()
+    if sources:   # only with --sources (extra: the Sources found): other markers keep their bytes
+        d["sources"] = [s.as_dict() for s in sources]
+    return d
 
 
 def result_from_json(d: Mapping) -> FrameResult:
     """:func:`result_json` read back."""
-    return FrameResult(int(d["frame"]), str(d["texture"]), np.asarray(d["sh"], dtype=np.float64),
-                       PixelReport(**{k: int(v) for k, v in d["report"].items()}), str(d["digest"]),
-                       float(d["valid_fraction"]), float(d["peak"]), {})
+    result = FrameResult(int(d["frame"]), str(d["texture"]), np.asarray(d["sh"], dtype=np.float64),
+                         PixelReport(**{k: int(v) for k, v in d["report"].items()}), str(d["digest"]),
+                         float(d["valid_fraction"]), float(d["peak"]), {})
+    if d.get("sources") and hasattr(result, "extra"):
+        from .sources import Source
+
+        result = replace(result, extra=tuple(Source.from_dict(s) for s in d["sources"]))
+    return result

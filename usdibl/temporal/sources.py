@@ -35,6 +35,7 @@ intensity is its illuminance).
 """
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass
 from typing import Sequence
@@ -48,7 +49,8 @@ from ..errors import SettingsError
 from ..probe.latlong import latlong_directions, latlong_solid_angles
 
 __all__ = ["Source", "SourceTrack", "SOURCES_AUTO", "MAX_SOURCES", "MATCH_ANGLE_DEG", "check_sources",
-           "source_count", "split_sources", "source_tracks", "source_from_region"]
+           "source_count", "split_sources", "source_tracks", "source_from_region", "extract_frame",
+           "sources_transform", "layer_sources"]
 
 log = logging.getLogger(__name__)
 
@@ -118,6 +120,8 @@ class SourceTrack:
     directions: np.ndarray      # (F, 3) world, unit
     irradiance: np.ndarray      # (F, 3)
     angles_deg: np.ndarray      # (F,)
+    intensity: np.ndarray       # (F,) luminance of the irradiance (the light's intensity)
+    colour: np.ndarray          # (F, 3) irradiance / intensity (luminance 1; held while dark)
 
 
 def check_sources(value: int | str | None) -> int | str | None:
@@ -232,8 +236,24 @@ def _match(tracks: list[dict], world_dirs: Sequence[np.ndarray]) -> list[int]:
     return assigned
 
 
+def _intensity_colour(e: np.ndarray, lum_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Split irradiance (F, 3) into intensity (luminance) and a luminance-1 colour, the colour
+    held from the last lit frame (before the first: the first lit frame's)."""
+    inten = np.maximum(e @ lum_w, 0.0)
+    colour = np.ones_like(e)
+    lit = np.flatnonzero(inten > 0)
+    if len(lit):
+        last = e[lit[0]] / inten[lit[0]]
+        for f in range(len(e)):
+            if inten[f] > 0:
+                last = e[f] / inten[f]
+            colour[f] = last
+    return inten, colour
+
+
 def source_tracks(per_frame: Sequence[Sequence[Source]], times: Sequence[float],
-                  rotations: Sequence[np.ndarray] | None = None) -> list[SourceTrack]:
+                  rotations: Sequence[np.ndarray] | None = None,
+                  working_space: str = WORKING_SPACE) -> list[SourceTrack]:
     """Match each frame's sources to lights that persist across frames.
 
     Parameters
@@ -244,6 +264,8 @@ def source_tracks(per_frame: Sequence[Sequence[Source]], times: Sequence[float],
         The frames' time codes.
     rotations : sequence of (3, 3), optional
         world_from_texture per frame (the dome's rotation); None: textures are world-aligned.
+    working_space : str
+        Colour space whose luminance splits irradiance into intensity and colour.
 
     Returns
     -------
@@ -265,5 +287,33 @@ def source_tracks(per_frame: Sequence[Sequence[Source]], times: Sequence[float],
             t["angles"][f:] = sources[i].angle_deg
             t["e"][f] = sources[i].irradiance
             t["last_dir"] = world[i]
-    return [SourceTrack(f"Source_{k}", tuple(float(x) for x in times), t["dirs"], t["e"], t["angles"])
-            for k, t in enumerate(tracks)]
+    lum_w = np.asarray(luminance_weights(working_space), dtype=np.float64)
+    return [SourceTrack(f"Source_{k}", tuple(float(x) for x in times), t["dirs"], t["e"], t["angles"],
+                        *_intensity_colour(t["e"], lum_w)) for k, t in enumerate(tracks)]
+
+
+def extract_frame(latlong: np.ndarray, index: int, *, spec: int | str, working_space: str = WORKING_SPACE
+                  ) -> tuple[np.ndarray, tuple[Source, ...]]:
+    """The temporal pipeline's per-frame hook (``frame_transform``): :func:`split_sources` of
+    output ``index``'s filtered panorama; the remainder becomes the texture and the SH."""
+    remainder, found = split_sources(latlong, spec, working_space)
+    log.debug("frame position %d: %d compact source(s) extracted", index, len(found))
+    return remainder, found
+
+
+def sources_transform(spec: int | str | None, working_space: str = WORKING_SPACE):
+    """The picklable ``frame_transform`` for ``--sources spec`` (None for none or 0)."""
+    spec = check_sources(spec)
+    if spec is None or spec == 0:
+        return None
+    return functools.partial(extract_frame, spec=spec, working_space=working_space)
+
+
+def layer_sources(results: Sequence, times: Sequence[float], rotations: Sequence[np.ndarray] | None,
+                  working_space: str = WORKING_SPACE) -> list[SourceTrack]:
+    """The tracks the layer writes for frame results in time order (``FrameResult.extra``: the
+    sources :func:`extract_frame` found; empty when no frame carries any)."""
+    per_frame = [tuple(getattr(r, "extra", None) or ()) for r in results]
+    if not any(per_frame):
+        return []
+    return source_tracks(per_frame, times, rotations, working_space)
