@@ -32,10 +32,10 @@ import numpy as np
 import OpenImageIO as oiio
 
 from .._fs import atomic_output
-from ..errors import FrameError
+from ..errors import FrameError, SettingsError
 
 __all__ = ["read_image", "write_exr", "write_latlong_texture", "mip_chain", "one_line", "require_regular_file",
-           "INTEGER_FORMATS"]
+           "INTEGER_FORMATS", "TEXTURE_COMPRESSIONS", "ZIP_LEVELS", "configure_io_threads"]
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +46,13 @@ INTEGER_FORMATS = frozenset({oiio.UINT8, oiio.INT8, oiio.UINT16, oiio.INT16, oii
 # tiled texture's last compressed tile is at most a few hundred KiB, so a failure with less
 # free than this is the disk filling up, not another fault)
 _LOW_SPACE_BYTES = 1 << 20
+#: zlib levels a texture's ZIP compression may name (``zip:N``; plain ``zip`` is OpenEXR's
+#: default level, 4 in OpenEXR 3.x): 1 is fastest, 9 smallest.
+ZIP_LEVELS = tuple(range(1, 10))
+#: The lossless EXR compressions a lat-long texture may be written with (``usdibl bench
+#: temporal`` measures what each costs and saves). Half floats are never offered: radiance
+#: above 65504 (a sun) would overflow to infinity.
+TEXTURE_COMPRESSIONS = ("zip", *(f"zip:{n}" for n in ZIP_LEVELS), "zips", "piz", "rle", "none")
 _LAYOUTS = ("auto", "radiance", "stored")
 _STORED = "stored"  # _channel_picks' note: an unrecognised layout read as stored (layout "auto")
 _KIND = {stat.S_IFIFO: "a FIFO (named pipe)", stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device",
@@ -271,6 +278,22 @@ def mip_chain(image: np.ndarray) -> list[np.ndarray]:
     return levels
 
 
+def configure_io_threads(threads: int = 0) -> int:
+    """Size OpenImageIO's and OpenEXR's thread pools (``threads`` and ``exr_threads``) to
+    ``threads`` (0: this machine's CPUs); returns the count set.
+
+    OpenEXR (de)compresses the blocks of one image on its pool; with several worker
+    processes each should use its share of the cores, not all of them (the default), or the
+    processes oversubscribe the machine. The bytes written do not depend on it.
+    """
+    n = int(threads) or os.cpu_count() or 1
+    if oiio.get_int_attribute("exr_threads") != n:
+        oiio.attribute("exr_threads", n)
+    if oiio.get_int_attribute("threads") != n:
+        oiio.attribute("threads", n)
+    return n
+
+
 def write_latlong_texture(path: str | os.PathLike, image: np.ndarray, *, compression: str = "zip",
                           attributes: dict[str, str] | None = None, tile: int = 64) -> Path:
     """Write a lat-long radiance texture: float32 EXR, tiled, mip-mapped, lossless.
@@ -281,10 +304,20 @@ def write_latlong_texture(path: str | os.PathLike, image: np.ndarray, *, compres
     ``wrapmodes`` "periodic,clamp" for renderers' texture systems. About 2x faster than
     ``make_texture``, whose lat-long environment mode also rewrites level-0 pixels.
 
+    Parameters
+    ----------
+    compression : str
+        One of :data:`TEXTURE_COMPRESSIONS` (all lossless): ``zip`` (OpenEXR's default level)
+        or ``zip:1`` .. ``zip:9``, ``zips`` (on tiles the same blocks as ``zip``), ``piz``,
+        ``rle`` or ``none`` (uncompressed: about 4x faster to write, a few % larger on noisy
+        float radiance).
+
     Raises
     ------
     FrameError
         One line naming ``path`` and the cause (full disk, file-size limit, ...); nothing is left.
+    SettingsError
+        ``compression`` is not one of :data:`TEXTURE_COMPRESSIONS`.
 
     Notes
     -----
@@ -293,6 +326,8 @@ def write_latlong_texture(path: str | os.PathLike, image: np.ndarray, *, compres
     pool when a tile write fails (ENOSPC, EFBIG), while ``write_tiles`` returns the error. The
     bytes written are the same (tested), and it is slightly faster.
     """
+    if compression not in TEXTURE_COMPRESSIONS:
+        raise SettingsError(f"texture compression must be one of {', '.join(TEXTURE_COMPRESSIONS)}, got {compression!r}")
     img = np.ascontiguousarray(image, dtype=np.float32)
     if img.ndim == 2:
         img = img[..., None]

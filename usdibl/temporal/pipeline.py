@@ -22,9 +22,11 @@ from __future__ import annotations
 import logging
 import os
 import time
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -32,17 +34,25 @@ from ..capture.colour import WORKING_SPACE
 from ..capture.frames import PixelReport, check_ball_fits, load_probe_frame, write_latlong_texture
 from ..capture.manifest import Capture
 from ..errors import SettingsError
+from ..io.images import TEXTURE_COMPRESSIONS, configure_io_threads
 from ..probe.resample import DEFAULT_MASK_POLAR_DEG, resample_latlong, unwarp_mirrorball
 from ..sh.project import project_latlong
 from .filter import check_filter, window_weights
 
 __all__ = ["TemporalSettings", "FrameResult", "process_chunk", "frame_rotations", "texture_name", "STAGES",
-           "MAX_WIDTH", "MAX_FILTER_WIDTH", "panorama_bytes", "working_set_bytes", "check_memory"]
+           "MAX_WIDTH", "MAX_FILTER_WIDTH", "panorama_bytes", "working_set_bytes", "check_memory",
+           "TEXTURE_COMPRESSIONS", "DECODE_AHEAD", "ENCODE_BEHIND", "FrameReader", "FrameTransform"]
 
 log = logging.getLogger(__name__)
-STAGES = ("decode", "unwarp", "filter", "sh", "encode")
+STAGES = ("decode", "unwarp", "filter", "transform", "sh", "encode")
 TEXTURE_FRAMES = ("probe", "world")
-TEXTURE_COMPRESSIONS = ("zip", "zips", "piz", "rle", "none")
+#: Source frames decoded ahead of the one being resampled (frames). One is enough to overlap
+#: the decode of frame i+1 with the resampling of frame i (both take tens of ms); each more
+#: only absorbs jitter and holds another decoded frame (a 1700 px RGB float32 ball: 35 MB).
+DECODE_AHEAD = 1
+#: Textures waiting for, or in, the encoder thread (frames): one encodes frame i-1 while frame
+#: i is resampled; the loop waits beyond that, so at most this many extra panoramas are held.
+ENCODE_BEHIND = 1
 #: Largest lat-long width (texels). A 32768 x 16384 float32 RGB panorama is 6 GiB, beyond what
 #: any light-probe capture resolves (a 4k mirror ball holds about 8k x 4k of detail); wider
 #: requests are typing errors that would otherwise allocate until the machine swaps.
@@ -73,7 +83,7 @@ class TemporalSettings:
     mask_polar_deg: float = DEFAULT_MASK_POLAR_DEG
     texture_frame: str = "probe"   # "probe": textures in each frame's probe frame, dome rotated by the pose
     threads: int = 0               # native threads per process (0: all cores)
-    texture_compression: str = "zip"  # lossless EXR compression: zip, zips, piz, rle, none
+    texture_compression: str = "zip"  # lossless EXR compression: zip, zip:1..zip:9, zips, piz, rle, none
 
     def __post_init__(self) -> None:
         if isinstance(self.width, bool) or int(self.width) != self.width or self.width < 2 or self.width % 2:
@@ -93,8 +103,8 @@ class TemporalSettings:
         if not 0 <= self.sh_order <= 64:
             raise SettingsError(f"--sh-order must be in 0..64, got {self.sh_order}")
         if self.texture_compression not in TEXTURE_COMPRESSIONS:
-            raise SettingsError(f"--texture-compression must be one of {TEXTURE_COMPRESSIONS} (lossless), "
-                                f"got {self.texture_compression!r}")
+            raise SettingsError(f"--texture-compression must be one of {', '.join(TEXTURE_COMPRESSIONS)} "
+                                f"(lossless), got {self.texture_compression!r}")
         if self.texture_frame not in TEXTURE_FRAMES:
             raise SettingsError(f"--texture-frame must be one of {TEXTURE_FRAMES}, got {self.texture_frame!r}")
         if isinstance(self.threads, bool) or int(self.threads) != self.threads or self.threads < 0:
@@ -117,6 +127,7 @@ class FrameResult:
     valid_fraction: float             # measured (unmasked) share of the sphere, solid-angle weighted
     peak: float                       # largest texel value written
     timings: dict[str, float] = field(default_factory=dict)
+    extra: Any = None                 # what process_chunk's frame_transform returned for this frame
 
 
 def _gib(n: float) -> str:
@@ -170,10 +181,19 @@ def _decode(capture: Capture, index: int, settings: TemporalSettings, expected: 
     return load_probe_frame(capture, index, settings.pixel_policy, settings.working_space, expected)
 
 
+#: The frame decoder's signature: (capture, index, settings, expected (height, width) or None)
+#: -> (working-space pixels, pixel report, digest); :func:`load_probe_frame` by default.
+FrameReader = Callable[[Capture, int, TemporalSettings, "tuple[int, int] | None"], tuple]
+#: ``frame_transform(latlong, index) -> (latlong to write and project, extra)`` (see process_chunk).
+FrameTransform = Callable[[np.ndarray, int], tuple]
+
+
 def process_chunk(capture: Capture, settings: TemporalSettings, indices: Sequence[int], textures_dir: str | Path | None,
                   expected_shape: tuple[int, int] | None = None,
                   progress: Callable[[int], None] | None = None,
-                  windows: Mapping[int, Mapping[int, float]] | None = None) -> list[FrameResult]:
+                  windows: Mapping[int, Mapping[int, float]] | None = None, *,
+                  frame_transform: FrameTransform | None = None, overlap: bool = True,
+                  read_frame: FrameReader | None = None) -> list[FrameResult]:
     """Produce the output frames ``indices`` (positions in ``capture.probe.frames``).
 
     Reads each source frame within the filter window once, also beyond the chunk's borders,
@@ -182,86 +202,117 @@ def process_chunk(capture: Capture, settings: TemporalSettings, indices: Sequenc
     A decoded or unwarped frame is dropped as soon as no later output of the chunk needs it,
     so memory is bounded by the widest window. Pure apart from writing textures into
     ``textures_dir`` (each atomically).
+
+    Parameters
+    ----------
+    frame_transform : callable, optional
+        ``frame_transform(latlong, index) -> (latlong2, extra)``: applied to each output's
+        filtered panorama (H, W, 3) float32, in the texture's frame; ``latlong2`` is what is
+        written and projected to SH, ``extra`` (small, picklable) is kept as
+        :attr:`FrameResult.extra`. Must be picklable to run in worker processes.
+    overlap : bool
+        Decode the next source frames (:data:`DECODE_AHEAD`) and encode the previous textures
+        (:data:`ENCODE_BEHIND`) on two threads while this frame is resampled (OpenImageIO,
+        OpenEXR, hashlib and the native kernels release the GIL). The results and files are
+        the same as without (``False``: every step in turn, for profiling and tests).
+    read_frame : callable, optional
+        The frame decoder (:data:`FrameReader`); default :func:`load_probe_frame` with the
+        settings' pixel policy and working space (the bench passes frames held in memory).
+
+    Notes
+    -----
+    The operations and their order per output are those of the serial loop; only where they
+    run differs, so the textures and SH are bit-identical whatever ``overlap``.
     """
-    probe = capture.probe
-    n = len(probe.frames)
+    configure_io_threads(settings.threads)
+    taps = _all_taps(capture, settings, indices, windows)
+    with _Overlap(capture, settings, taps, expected_shape, read_frame or _decode, overlap) as work:
+        return _produce(capture, settings, indices, taps, textures_dir, progress, frame_transform, work)
+
+
+def _all_taps(capture: Capture, settings: TemporalSettings, indices: Sequence[int],
+              windows: Mapping[int, Mapping[int, float]] | None) -> list[Mapping[int, float]]:
+    n = len(capture.probe.frames)
+    windows = windows or {}
+    return [windows.get(t) or window_weights(settings.filter_kind, settings.filter_width, t, n) for t in indices]
+
+
+def _produce(capture: Capture, settings: TemporalSettings, indices: Sequence[int], all_taps, textures_dir,
+             progress, frame_transform, work: "_Overlap") -> list[FrameResult]:
+    """The per-output loop: filter the window's unwarped sources, transform, SH, hand the
+    texture to the encoder."""
     rotations = frame_rotations(capture)
     weight_w = _solid_angle_weights(settings.width)
-    decoded: dict[int, tuple[np.ndarray, PixelReport, str]] = {}
     unwarped: dict[tuple[int, bytes], tuple[np.ndarray, np.ndarray]] = {}
-    results = []
-    shape = expected_shape
-    windows = windows or {}
-    all_taps = [windows.get(t) or window_weights(settings.filter_kind, settings.filter_width, t, n) for t in indices]
     last_use: dict[int, int] = {}
     for pos, taps in enumerate(all_taps):
         for s in taps:
             last_use[s] = pos
+    results = []
     for pos, t in enumerate(indices):
         timings = dict.fromkeys(STAGES, 0.0)
-        taps = all_taps[pos]
-        own = None
         world_from_target = rotations[t] if settings.texture_frame == "probe" else np.eye(3)
-        acc = None
-        valid = None
-        for s, w in sorted(taps.items()):
-            source_from_target = rotations[s].T @ world_from_target
-            key = (s, np.round(source_from_target, 9).tobytes())
-            if key not in unwarped:
-                shape = _unwarp_source(capture, settings, s, source_from_target, key, decoded, unwarped, shape,
-                                       timings)
+        acc, valid, own = _filtered(capture, settings, t, pos, all_taps[pos], rotations, world_from_target,
+                                    unwarped, last_use, work, timings)
+        extra = None
+        if frame_transform is not None:
             t0 = time.perf_counter()
-            image, vmask = unwarped[key]
-            if len(taps) == 1:
-                acc, valid = image, vmask
-            elif acc is None:
-                acc = np.multiply(image, np.float32(w))
-                valid = np.multiply(vmask, np.float32(w))
-            else:
-                # a weighted sum of positive terms: float32 keeps ~1e-7 relative per term
-                acc += np.float32(w) * image
-                valid += np.float32(w) * vmask
-            timings["filter"] += time.perf_counter() - t0
-            if s == t:
-                own = decoded[s][1:]
-            if last_use[s] == pos:   # no later output of this chunk needs it
-                decoded.pop(s, None)
-                for k in [k for k in unwarped if k[0] == s]:
-                    del unwarped[k]
+            acc, extra = frame_transform(acc, t)
+            timings["transform"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         sh = project_latlong(acc, settings.sh_order)
         timings["sh"] = time.perf_counter() - t0
-        frame = probe.frames[t]
+        frame = capture.probe.frames[t]
         name = texture_name(frame)
-        t0 = time.perf_counter()
-        if textures_dir is not None:
-            write_latlong_texture(Path(textures_dir) / name, acc, compression=settings.texture_compression)
-        timings["encode"] = time.perf_counter() - t0
         if own is None:
             raise ValueError(f"frame {frame}: its own source frame is not in its filter window")
-        results.append(FrameResult(frame, name, sh, own[0], own[1],
-                                   float((valid * weight_w).sum() / (4 * np.pi)), float(acc.max(initial=0.0)), timings))
-        if progress is not None:
-            progress(1)
+        result = FrameResult(frame, name, sh, own[0], own[1], float((valid * weight_w).sum() / (4 * np.pi)),
+                             float(acc.max(initial=0.0)), timings, extra)
+        results.append(result)
+        work.encode(None if textures_dir is None else Path(textures_dir) / name, acc, settings, timings, progress)
+    work.finish()
     return results
 
 
-def _unwarp_source(capture: Capture, settings: TemporalSettings, s: int, source_from_target: np.ndarray,
-                   key: tuple, decoded: dict, unwarped: dict, shape: tuple[int, int] | None,
-                   timings: dict[str, float]) -> tuple[int, int] | None:
-    """Decode source frame ``s`` (once) and unwarp it into the target's frame (``unwarped[key]``);
-    returns the sequence's frame shape (set by the first frame decoded)."""
-    probe = capture.probe
-    if s not in decoded:
+def _filtered(capture: Capture, settings: TemporalSettings, t: int, pos: int, taps: Mapping[int, float],
+              rotations: np.ndarray, world_from_target: np.ndarray, unwarped: dict, last_use: dict,
+              work: "_Overlap", timings: dict) -> tuple[np.ndarray, np.ndarray, tuple | None]:
+    """Output ``t``'s weighted sum of its taps' unwarped sources, its validity, and its own
+    source's (pixel report, digest); drops what no later output of the chunk needs."""
+    acc = valid = own = None
+    for s, w in sorted(taps.items()):
+        source_from_target = rotations[s].T @ world_from_target
+        key = (s, np.round(source_from_target, 9).tobytes())
+        if key not in unwarped:
+            img = work.decoded(s, timings)[0]
+            t0 = time.perf_counter()
+            unwarped[key] = _unwarp(capture, settings, img, source_from_target)
+            timings["unwarp"] += time.perf_counter() - t0
         t0 = time.perf_counter()
-        decoded[s] = _decode(capture, s, settings, shape)
-        if shape is None:
-            shape = decoded[s][0].shape[:2]
-            if probe.projection == "mirrorball":
-                check_ball_fits(capture, shape)
-        timings["decode"] += time.perf_counter() - t0
-    t0 = time.perf_counter()
-    img = decoded[s][0]
+        image, vmask = unwarped[key]
+        if len(taps) == 1:
+            acc, valid = image, vmask
+        elif acc is None:
+            acc = np.multiply(image, np.float32(w))
+            valid = np.multiply(vmask, np.float32(w))
+        else:
+            # a weighted sum of positive terms: float32 keeps ~1e-7 relative per term
+            acc += np.float32(w) * image
+            valid += np.float32(w) * vmask
+        timings["filter"] += time.perf_counter() - t0
+        if s == t:
+            own = work.decoded(s, timings)[1:]
+        if last_use[s] == pos:   # no later output of this chunk needs it
+            work.drop(s)
+            for k in [k for k in unwarped if k[0] == s]:
+                del unwarped[k]
+    return acc, valid, own
+
+
+def _unwarp(capture: Capture, settings: TemporalSettings, img: np.ndarray,
+            source_from_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One decoded source frame resampled into the target's frame: (image, validity)."""
+    probe = capture.probe
     if probe.projection == "mirrorball":
         u = unwarp_mirrorball(img, probe.mirrorball, settings.width, source_from_target=source_from_target,
                               supersample=settings.supersample, mask_polar_deg=settings.mask_polar_deg,
@@ -269,9 +320,100 @@ def _unwarp_source(capture: Capture, settings: TemporalSettings, s: int, source_
     else:
         u = resample_latlong(img, settings.width, source_from_target=source_from_target,
                              supersample=settings.supersample, threads=settings.threads)
-    unwarped[key] = (u.image, u.valid)
-    timings["unwarp"] += time.perf_counter() - t0
-    return shape
+    return u.image, u.valid
+
+
+class _Overlap:
+    """The chunk's decoder and encoder: source frames decoded in the order the loop first
+    needs them, up to :data:`DECODE_AHEAD` ahead, on one thread; textures encoded on another,
+    at most :data:`ENCODE_BEHIND` behind. Serial (every call in turn, in this thread) when
+    ``threads`` is False. Errors surface where the serial loop would meet them."""
+
+    def __init__(self, capture: Capture, settings: TemporalSettings, all_taps, shape, read_frame: FrameReader,
+                 threads: bool):
+        self._capture, self._settings, self._read, self._shape = capture, settings, read_frame, shape
+        self._order = list(dict.fromkeys(s for taps in all_taps for s in sorted(taps)))
+        self._rank = {s: k for k, s in enumerate(self._order)}
+        self._submitted = 0
+        self._futures: dict[int, Future] = {}
+        self._held: dict[int, tuple] = {}
+        self._pending: deque = deque()
+        self._decoder = ThreadPoolExecutor(1, "usdibl-decode") if threads else None
+        self._encoder = ThreadPoolExecutor(1, "usdibl-encode") if threads else None
+
+    def __enter__(self) -> "_Overlap":
+        return self
+
+    def __exit__(self, kind, exc, tb) -> None:
+        # on an error: no more decodes; the textures already handed over are still written,
+        # as the serial loop would have written them before meeting the error
+        if self._decoder is not None:
+            self._decoder.shutdown(wait=True, cancel_futures=kind is not None)
+        if self._encoder is not None:
+            self._encoder.shutdown(wait=True)
+        self._held.clear()
+        self._futures.clear()
+
+    def _decode_task(self, s: int) -> tuple[tuple, float]:
+        t0 = time.perf_counter()
+        value = self._read(self._capture, s, self._settings, self._shape)
+        if self._shape is None:
+            self._shape = value[0].shape[:2]
+            if self._capture.probe.projection == "mirrorball":
+                check_ball_fits(self._capture, self._shape)
+        return value, time.perf_counter() - t0
+
+    def decoded(self, s: int, timings: dict[str, float]) -> tuple:
+        """Source frame ``s``'s (pixels, pixel report, digest), decoding it if not held."""
+        if s in self._held:
+            return self._held[s]
+        t0 = time.perf_counter()
+        if self._decoder is None:
+            value, seconds = self._decode_task(s)
+        else:
+            while self._submitted < len(self._order) and self._submitted <= self._rank[s] + DECODE_AHEAD:
+                k = self._order[self._submitted]
+                self._futures[k] = self._decoder.submit(self._decode_task, k)
+                self._submitted += 1
+            value, seconds = self._futures.pop(s).result()
+            timings["decode_wait"] = timings.get("decode_wait", 0.0) + time.perf_counter() - t0
+        timings["decode"] += seconds
+        self._held[s] = value
+        return value
+
+    def drop(self, s: int) -> None:
+        self._held.pop(s, None)
+
+    def _encode_task(self, path: Path | None, image: np.ndarray, compression: str, timings: dict) -> None:
+        t0 = time.perf_counter()
+        if path is not None:
+            write_latlong_texture(path, image, compression=compression)
+        timings["encode"] = time.perf_counter() - t0
+
+    def encode(self, path: Path | None, image: np.ndarray, settings: TemporalSettings, timings: dict,
+               progress: Callable[[int], None] | None) -> None:
+        """Write one texture (the encoder thread may still be writing the previous one)."""
+        if self._encoder is None:
+            self._encode_task(path, image, settings.texture_compression, timings)
+            self._done(None, progress)
+            return
+        self._pending.append((self._encoder.submit(self._encode_task, path, image, settings.texture_compression,
+                                                   timings), progress, timings))
+        while len(self._pending) > ENCODE_BEHIND:
+            self._done(*self._pending.popleft())
+
+    def _done(self, future: Future | None, progress, timings: dict | None = None) -> None:
+        if future is not None:
+            t0 = time.perf_counter()
+            future.result()
+            timings["encode_wait"] = timings.get("encode_wait", 0.0) + time.perf_counter() - t0
+        if progress is not None:
+            progress(1)
+
+    def finish(self) -> None:
+        """Wait for the textures still being written."""
+        while self._pending:
+            self._done(*self._pending.popleft())
 
 
 def _solid_angle_weights(width: int) -> np.ndarray:

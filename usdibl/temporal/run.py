@@ -25,11 +25,11 @@ from ..executor import make_executor, normalise_address
 from ..io.staging import Staging, staged_output
 from ..usd.stage import relative_asset_path
 from ..usd.temporal_layer import TemporalLayer, write_temporal_layer
-from . import pipeline
+import usdibl.temporal.pipeline as pipeline  # the module (tests patch process_chunk); not the package
 from .clip_run import CLIP_CLAIMS, run_clips
 from .outputs import (LAYER_NAME, Summary, TemporalPlan, local_threads, native_threads, progress_bar, provenance,
                       time_code, time_decisions)
-from .pipeline import FrameResult, TemporalSettings, check_memory, frame_rotations
+from .pipeline import FrameResult, FrameTransform, TemporalSettings, check_memory, frame_rotations
 
 __all__ = ["TemporalResult", "TemporalPlan", "LAYER_NAME", "run_temporal", "plan_outputs", "select_frames",
            "plan_chunks", "output_inputs"]
@@ -147,7 +147,7 @@ def run_temporal(capture: Capture, out_dir: str | Path, settings: TemporalSettin
                  frames: str | None = None, workers: int = 1, command: str = "usdibl temporal",
                  show_progress: bool = False, tolerance: float | None = None,
                  sh_order_given: bool = True, scheduler: Any = None, chunk_frames: int | None = None,
-                 fps_out: float | None = None) -> TemporalResult:
+                 fps_out: float | None = None, frame_transform: FrameTransform | None = None) -> TemporalResult:
     """Run the temporal stage and write ``OUT/temporal.usda`` and ``OUT/textures/``.
 
     With ``tolerance`` the capture is analysed first (:mod:`usdibl.analyze`): a sequence that
@@ -168,6 +168,9 @@ def run_temporal(capture: Capture, out_dir: str | Path, settings: TemporalSettin
     fps_out : float, optional
         Write the layer at this many time codes per second: the sample of capture frame f at
         time code ``f * fps_out / fps`` (seconds kept; docs/scaling.md).
+    frame_transform : callable, optional
+        Applied to each output's filtered panorama before its SH and texture (see
+        :func:`usdibl.temporal.pipeline.process_chunk`); single-layer mode.
 
     Returns
     -------
@@ -194,7 +197,8 @@ def run_temporal(capture: Capture, out_dir: str | Path, settings: TemporalSettin
             extra = _extra_params(executor, chunk_frames, fps_out) if scaled else {}
             if chunk_frames is None:
                 results = _run_single_layer(capture, staging, plan, executor, frames, command, show_progress,
-                                            fps_out, workers if not scaled else executor.slots, extra)
+                                            fps_out, workers if not scaled else executor.slots, extra,
+                                            frame_transform)
                 summary = Summary.of(results)
             else:
                 _check_plan_memory(plan, len(capture.probe.frames), executor, 1)
@@ -217,7 +221,7 @@ def _check_plan_memory(plan: TemporalPlan, n_frames: int, executor, processes: i
 
 
 def _chunk_results(capture: Capture, staging: Staging, plan: TemporalPlan, executor, textures: Path,
-                   show_progress: bool) -> list[FrameResult]:
+                   show_progress: bool, frame_transform: FrameTransform | None = None) -> list[FrameResult]:
     """The outputs' frame results, made on the executor (textures written into ``textures``)."""
     chunks = plan_chunks(plan.indices, executor.slots) if executor.slots > 1 else [list(plan.indices)]
     processes = executor.processes(len(chunks))
@@ -226,11 +230,11 @@ def _chunk_results(capture: Capture, staging: Staging, plan: TemporalPlan, execu
     try:
         if executor.kind == "local" and processes <= 1:
             return pipeline.process_chunk(capture, plan.settings, plan.indices, textures, progress=bar.update,
-                                          windows=plan.windows or None)
+                                          windows=plan.windows or None, frame_transform=frame_transform)
         settings = local_threads(plan.settings, processes) if executor.kind == "local" else plan.settings
         cap = executor.put(capture)
         args = [(cap, settings, c, str(textures), {i: plan.windows[i] for i in c if i in plan.windows} or None,
-                 executor.threads_by_host) for c in chunks]
+                 executor.threads_by_host, frame_transform) for c in chunks]
         parts = executor.map(_temporal_chunk_task, args, lambda i: bar.update(len(chunks[i])), name="temporal")
         return [r for part in parts for r in part]
     finally:
@@ -238,20 +242,21 @@ def _chunk_results(capture: Capture, staging: Staging, plan: TemporalPlan, execu
 
 
 def _temporal_chunk_task(capture: Capture, settings: TemporalSettings, indices: list[int], textures_dir: str,
-                         windows: dict | None, threads_by_host) -> list[FrameResult]:
+                         windows: dict | None, threads_by_host,
+                         frame_transform: FrameTransform | None = None) -> list[FrameResult]:
     """One chunk into one textures folder (the single-layer mode); runs on a worker."""
     return pipeline.process_chunk(capture, native_threads(settings, threads_by_host), indices, textures_dir,
-                                  None, None, windows)
+                                  None, None, windows, frame_transform=frame_transform)
 
 
 def _run_single_layer(capture: Capture, staging: Staging, plan: TemporalPlan, executor, frames: str | None,
                       command: str, show_progress: bool, fps_out: float | None, workers: int,
-                      extra: dict) -> list[FrameResult]:
+                      extra: dict, frame_transform: FrameTransform | None = None) -> list[FrameResult]:
     """Chunks on the executor into the staging folder, then one time-sampled layer."""
     settings = plan.settings
     textures = staging.path / "textures"
     textures.mkdir()
-    results = sorted(_chunk_results(capture, staging, plan, executor, textures, show_progress),
+    results = sorted(_chunk_results(capture, staging, plan, executor, textures, show_progress, frame_transform),
                      key=lambda r: r.frame)
     report = sum((r.report for r in results), PixelReport())
     rotations = frame_rotations(capture)
