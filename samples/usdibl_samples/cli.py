@@ -28,6 +28,10 @@ __all__ = ["add_parsers", "main", "USER_ERRORS", "estimate_request"]
 
 log = logging.getLogger(__name__)
 
+#: The name of the seeded room family (:mod:`usdibl_samples.room_family`) among the captures.
+FAMILY = "room-family"
+#: Probe positions of one family member (its 3 x 3 x 3 grid).
+FAMILY_PROBES = 27
 #: The exception types the ``samples`` commands raise for user errors.
 USER_ERRORS = (SampleError,)
 #: Defaults of the generators (usdibl_samples.captures), used to size a request: mirror-ball
@@ -73,14 +77,17 @@ def add_parsers(subparsers: Any) -> None:
     ls.set_defaults(func=_list)
 
     mk = sub.add_parser("make", help="write a sample capture (manifest, images, truth)")
-    mk.add_argument("name", choices=sorted(CAPTURES), help="which capture")
+    mk.add_argument("name", choices=sorted([*CAPTURES, FAMILY]), help="which capture")
     mk.add_argument("-o", "--output", required=True, help="output folder")
     mk.add_argument("--res", type=positive_int, help="mirror-ball size N (N x N, default 256), lat-long width W "
                     "(W x W/2, default 512) or camera width (height 3/4 of it, fx scaled; default 320)")
     mk.add_argument("--frames", type=positive_int, help="temporal: number of frames (default 10)")
     mk.add_argument("--grid", type=positive_int, help="spatial: N positions per axis (N^3, default 3)")
     mk.add_argument("--views", type=positive_int, help="cameras: number of views (default 16); spatial: add this many")
-    mk.add_argument("--seed", type=int, default=0, help="seed of all noise (default 0)")
+    mk.add_argument("--seed", type=int, default=0, help="seed of all noise (default 0); room-family: the first "
+                    "member's seed (0 is the sample room)")
+    mk.add_argument("--count", type=positive_int, help="room-family: number of members (default 1), seeds "
+                    "SEED .. SEED + COUNT - 1")
     mk.add_argument("--noise", type=float, default=0.0, metavar="GAIN",
                     help="photon shot noise: electrons per unit pixel value (0 = no noise)")
     mk.add_argument("--read-noise", type=float, default=0.0, metavar="E",
@@ -105,6 +112,7 @@ def add_parsers(subparsers: Any) -> None:
 def _list(args: argparse.Namespace) -> int:
     for name, (_, text) in CAPTURES.items():
         print(f"{name:10s} {text}")
+    print(f"{FAMILY:10s} seeded rooms with known truth (--seed N --count K; seed 0 is the sample room)")
     return 0
 
 
@@ -159,6 +167,11 @@ def _kwargs(args: argparse.Namespace, name: str) -> dict[str, Any]:
 def _images(args: argparse.Namespace, name: str) -> list[tuple[str, int, int, int]]:
     """``(what, count, pixels per image, supersamples per pixel)`` of every image kind asked for."""
     parts = []
+    if name == FAMILY:  # sized as lat-longs at the default width (mirror-ball members are smaller)
+        res = args.res or DEFAULT_LATLONG_RES
+        parts.append(("room-family probe frames", FAMILY_PROBES * (args.count or 1), res * (res // 2),
+                      (args.supersample or DEFAULT_SUPERSAMPLE["latlong"]) ** 2))
+        return parts
     if name in ("temporal", "room"):
         proj = args.projection or "mirrorball"
         res = args.res or (DEFAULT_MIRRORBALL_RES if proj == "mirrorball" else DEFAULT_LATLONG_RES)
@@ -204,12 +217,29 @@ def _check_request(args: argparse.Namespace, name: str) -> None:
                           f"more than the {format_bytes(free)} free on {out}'s disk; refused before rendering")
 
 
+def _family_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    kw: dict[str, Any] = {"seed": args.seed, "count": args.count or 1, "texels_per_m": args.texels_per_m,
+                          "progress": not args.quiet}
+    if args.res is not None:
+        kw["res"] = args.res
+    if args.supersample is not None:
+        kw["supersample"] = args.supersample
+    if args.views is not None:
+        kw["views"] = args.views
+    return kw
+
+
 def _make(args: argparse.Namespace) -> int:
-    func, _ = CAPTURES[args.name]
     _check_request(args, args.name)
     t0 = time.perf_counter()
     try:
-        result = func(args.output, **_kwargs(args, args.name))
+        if args.name == FAMILY:
+            from .room_family import room_family
+
+            result = room_family(args.output, **_family_kwargs(args))
+        else:
+            func, _ = CAPTURES[args.name]
+            result = func(args.output, **_kwargs(args, args.name))
     except SampleError:
         raise
     except (ValueError, FileNotFoundError, OSError) as exc:  # the generators' argument and file errors

@@ -582,7 +582,7 @@ def make_member(out_dir: str | os.PathLike, seed: int, *, res: int | None = None
     """
     from . import captures
     from .imageio import write_exr
-    from .render import camera_poses, render_latlong
+    from .render import render_latlong
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -593,7 +593,7 @@ def make_member(out_dir: str | os.PathLike, seed: int, *, res: int | None = None
     records, images = [], []
     if cap["frames"] and views:
         cw, ch, cf = camera_size
-        records, images = captures._camera_records(room, camera_poses(views, spec["probe"]["centre"]), int(cw),
+        records, images = captures._camera_records(room, captures.camera_poses(views, spec["probe"]["centre"]), int(cw),
                                                    int(ch), float(cf), None, None, None, 3, progress,
                                                    f"room {seed} cameras")
     wall_lum = spec.get("wall_luminance", _wall_luminance(1.0))

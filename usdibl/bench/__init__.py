@@ -53,7 +53,7 @@ def run_bench(suite: str, out_dir: Path, quick: bool = False) -> dict:
     SettingsError
         For an unknown suite name.
     """
-    suites = ("temporal", "render", "focal", "spatial", "tradeoff", "scale")
+    suites = ("temporal", "render", "focal", "spatial", "tradeoff", "scale", "spatial-family")
     names = ("temporal", "render", "focal") if suite == "all" else (suite,)
     results = {}
     for name in names:
@@ -69,6 +69,8 @@ def run_bench(suite: str, out_dir: Path, quick: bool = False) -> dict:
             from .spatial import bench_spatial as fn
         elif name == "scale":
             from .scale import bench_scale as fn
+        elif name == "spatial-family":
+            from .spatial_family import bench_spatial_family as fn
         else:
             raise SettingsError(f"unknown benchmark suite {name!r} (choose from {', '.join(suites)}, all)")
         results[name] = fn(out_dir, quick=quick)

@@ -1,0 +1,232 @@
+"""One room of the room family evaluated: lights found, light power unexplained, irradiance, far field.
+
+The measurements of issue 12 part 3, for one spatial run on one member of
+:mod:`usdibl_samples.room_family` (its truth in ``truth.json`` and the oracle rebuilt from it):
+
+- **light recall and precision** (:func:`match_lights`): a true light that carries at least
+  :data:`MIN_ENERGY_SHARE` of the light energy counts as found when an extracted light's
+  centre is within :data:`CENTRE_TOLERANCE_M`, its normal within :data:`NORMAL_TOLERANCE_DEG`,
+  its area within :data:`AREA_TOLERANCE` and its radiance (luminance) within
+  :data:`RADIANCE_TOLERANCE`; precision is the share of extracted lights that match a true light
+  of any energy;
+- **unmatched light power**: the share of the extracted lights' power (pi Y A) in lights that
+  match no true light;
+- **irradiance** at the member's test points (centre, near each light, corners, by each window,
+  over furniture) against the truth and against one probe at the grid centre
+  (:func:`usdibl.evaluation.irradiance.evaluate_irradiance`);
+- **far-field error** (:func:`far_field_error`): the stage's far-field texture against the true
+  far field over the directions seen through the windows from the grid centre.
+
+The extracted lights are read from the stage (``usdibl.usd.read.read_lights``), as a consumer
+sees them.
+
+References
+----------
+Unger, J. et al. (2013). Spatially varying image based lighting using HDR-video. Computers &
+Graphics 37(7), 923-934, sections 4.2 (light extraction) and 5 (the comparison with one probe).
+"""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ..capture.colour import WORKING_SPACE, luminance_weights
+from .irradiance import TARGET_ERROR, TARGET_RATIO, evaluate_irradiance
+
+__all__ = ["MIN_ENERGY_SHARE", "CENTRE_TOLERANCE_M", "NORMAL_TOLERANCE_DEG", "AREA_TOLERANCE",
+           "RADIANCE_TOLERANCE", "MAX_UNMATCHED_POWER", "extracted_lights", "match_lights", "far_field_error",
+           "single_probe_for_member", "evaluate_member", "member_targets"]
+
+#: a true light must carry at least this share of the light energy (the far field excluded) to count
+MIN_ENERGY_SHARE = 0.01
+#: an extracted light's centre must lie within this distance of the true light's (m)
+CENTRE_TOLERANCE_M = 0.05
+#: ... its emission direction within this angle of the true one (degrees; spheres have none)
+NORMAL_TOLERANCE_DEG = 10.0
+#: ... its area within this relative difference (|A / A_true - 1|)
+AREA_TOLERANCE = 0.25
+#: ... its luminance radiance within this relative difference (|Y / Y_true - 1|)
+RADIANCE_TOLERANCE = 0.15
+#: the issue's target: at most this share of the extracted light power may match no true light
+MAX_UNMATCHED_POWER = 0.05
+#: far-field comparison: lat-long width of the directions sampled from the grid centre
+_FAR_FIELD_WIDTH = 256
+
+
+def extracted_lights(stage: str | os.PathLike, working_space: str = WORKING_SPACE) -> list[dict[str, Any]]:
+    """The stage's area lights as plain records: name, shape, centre, normal, area, radiance, luminance, power."""
+    from ..spatial.light import light_from_record
+    from ..usd.read import read_lights
+
+    w = luminance_weights(working_space)
+    out = []
+    for rec in read_lights(stage):
+        light = light_from_record(rec)
+        rad = np.zeros(3) if light.radiance is None else np.asarray(light.radiance, dtype=np.float64)
+        y = float(rad @ w)
+        out.append({"name": light.name, "shape": light.shape, "centre": light.centre.tolist(),
+                    "normal": light.emission_direction.tolist(), "area": float(light.area),
+                    "radiance": rad.tolist(), "luminance": y, "power": float(np.pi * y * light.area)})
+    return out
+
+
+def _errors(true: Mapping[str, Any], ext: Mapping[str, Any]) -> dict[str, float]:
+    """How far an extracted light is from a true one, in the four quantities of the matching rule."""
+    d = float(np.linalg.norm(np.asarray(ext["centre"]) - np.asarray(true["centre"])))
+    if true["shape"] == "sphere" or ext["shape"] == "sphere" or true["normal"] is None:
+        angle = 0.0
+    else:
+        c = float(np.clip(np.dot(ext["normal"], true["normal"]), -1.0, 1.0))
+        angle = float(np.degrees(np.arccos(c)))
+    area = abs(ext["area"] / max(true["area"], 1e-12) - 1.0)
+    radiance = abs(ext["luminance"] / max(true["luminance"], 1e-12) - 1.0)
+    return {"centre_m": d, "normal_deg": angle, "area": area, "radiance": radiance}
+
+
+def _ok(e: Mapping[str, float]) -> bool:
+    return (e["centre_m"] <= CENTRE_TOLERANCE_M and e["normal_deg"] <= NORMAL_TOLERANCE_DEG
+            and e["area"] <= AREA_TOLERANCE and e["radiance"] <= RADIANCE_TOLERANCE)
+
+
+def match_lights(true: Sequence[Mapping[str, Any]], extracted: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Recall, precision and unmatched power of ``extracted`` lights against the ``true`` ones.
+
+    Returns
+    -------
+    dict
+        ``recall`` (found / true lights of >= 1 % energy; 1.0 when there are none), ``precision``
+        (matching / extracted; nan when none were extracted), ``unmatched_power_share``,
+        ``per_light`` (per true light: its share, found, and the errors of the nearest extracted
+        light), ``unmatched`` (extracted lights that match nothing, with their nearest true light).
+    """
+    per, matched_ext = [], set()
+    for t in true:
+        errs = [(_errors(t, e), j) for j, e in enumerate(extracted)]
+        found = [j for e, j in errs if _ok(e)]
+        matched_ext.update(found)
+        nearest = min(errs, key=lambda ej: ej[0]["centre_m"]) if errs else None
+        per.append({"name": t["name"], "shape": t["shape"], "energy_share": t["energy_share"],
+                    "counts": t["energy_share"] >= MIN_ENERGY_SHARE, "found": bool(found),
+                    "nearest": None if nearest is None else {"light": extracted[nearest[1]]["name"], **nearest[0]}})
+    counted = [p for p in per if p["counts"]]
+    total = sum(e["power"] for e in extracted)
+    unmatched = [e for j, e in enumerate(extracted) if j not in matched_ext]
+    near_true = []
+    for e in unmatched:
+        errs = [(_errors(t, e), t["name"]) for t in true]
+        n = min(errs, key=lambda x: x[0]["centre_m"]) if errs else None
+        near_true.append({"light": e["name"], "shape": e["shape"], "centre": e["centre"],
+                          "power_share": e["power"] / total if total > 0 else 0.0,
+                          "nearest_true": None if n is None else {"light": n[1], **n[0]}})
+    return {"recall": sum(p["found"] for p in counted) / len(counted) if counted else 1.0,
+            "precision": len(matched_ext) / len(extracted) if extracted else float("nan"),
+            "true_counted": len(counted), "extracted": len(extracted),
+            "unmatched_power_share": sum(e["power"] for e in unmatched) / total if total > 0 else 0.0,
+            "per_light": per, "unmatched": near_true}
+
+
+def far_field_error(room, stage_dir: str | os.PathLike, centre: Sequence[float],
+                    working_space: str = WORKING_SPACE) -> dict[str, Any] | None:
+    """The stage's far field (``textures/farfield.exr``) against the truth, through the windows.
+
+    Notes
+    -----
+    Directions on a lat-long grid from ``centre`` that leave the true room through a window are
+    kept; over them (solid-angle weighted) the relative error of the mean luminance, and the
+    median per-direction relative luminance error. None when no direction leaves the room (no
+    window) or the stage wrote no far-field texture.
+    """
+    from usdibl_samples.room import HIT_WINDOW, sample_latlong
+
+    from ..io.images import read_image
+    from ..probe.latlong import latlong_directions, latlong_solid_angles
+
+    tex = Path(stage_dir) / "textures" / "farfield.exr"
+    if not room.windows or not tex.is_file():
+        return None
+    w, h = _FAR_FIELD_WIDTH, _FAR_FIELD_WIDTH // 2
+    d = latlong_directions(w, h, np.float64).reshape(-1, 3)
+    sa = np.broadcast_to(latlong_solid_angles(w, h).reshape(h, -1), (h, w)).reshape(-1)
+    hit = room.trace(np.asarray(centre, dtype=np.float64)[None], d)
+    sel = hit.kind == HIT_WINDOW
+    if not sel.any():
+        return None
+    lw = luminance_weights(working_space)
+    y_true = sample_latlong(room.far_field.image, d[sel]) @ lw
+    y_stage = sample_latlong(read_image(tex), d[sel]) @ lw
+    wts = sa[sel]
+    mean_t, mean_s = float(wts @ y_true / wts.sum()), float(wts @ y_stage / wts.sum())
+    rel = np.abs(y_stage - y_true) / np.maximum(np.abs(y_true), 1e-9)
+    return {"directions": int(sel.sum()), "solid_angle_sr": float(wts.sum()), "truth_mean_Y": mean_t,
+            "stage_mean_Y": mean_s, "mean_error": abs(mean_s - mean_t) / max(mean_t, 1e-9),
+            "median_error": float(np.median(rel))}
+
+
+def single_probe_for_member(capture, member_dir: str | os.PathLike, truth: Mapping[str, Any],
+                            out_dir: str | os.PathLike) -> Path:
+    """The one-probe baseline at the grid centre: the capture's nearest panorama (lat-long), or the
+    member's noise-free ``reference/centre_latlong.exr`` at that probe (mirror-ball captures)."""
+    from ..usd.spatial_layer import write_single_probe_layer
+    from ..usd.stage import Provenance, file_digest, relative_asset_path
+    from .baselines import single_probe_stage
+
+    centre = truth["family"]["probe"]["centre"]
+    if capture.probe.projection == "latlong":
+        return single_probe_stage(capture, out_dir, centre=centre)
+    poses = np.asarray(capture.probe.world_from_probe(), dtype=np.float64)
+    k = int(np.argmin(np.linalg.norm(poses[:, :3, 3] - np.asarray(centre), axis=1)))
+    img = Path(member_dir) / truth["reference_latlong"]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "single_probe.usda"
+    prov = Provenance(command="usdibl bench spatial-family (single-probe baseline, reference lat-long)",
+                      parameters={"frame": int(capture.probe.frames[k]), "position": poses[k, :3, 3].tolist()},
+                      inputs={img.name: file_digest(img)})
+    pose = np.eye(4)
+    pose[:3, 3] = poses[k, :3, 3]
+    return write_single_probe_layer(path, relative_asset_path(img, path), pose, prov, up_axis=capture.up_axis,
+                                    meters_per_unit=capture.meters_per_unit)
+
+
+def member_targets(result: Mapping[str, Any]) -> dict[str, bool]:
+    """The issue's targets for one room: all lights found, unmatched power < 5 %, irradiance < 10 %
+    at every test point, at most a third of the single probe's error off centre."""
+    rows = result["irradiance"]["rows"]
+    return {"lights_found": result["lights"]["recall"] >= 1.0,
+            "unmatched_power": result["lights"]["unmatched_power_share"] < MAX_UNMATCHED_POWER,
+            "irradiance_error": all(r["spatial_error"] < TARGET_ERROR for r in rows),
+            "single_probe_ratio": all(r["ratio"] <= TARGET_RATIO for r in rows if r["off_centre"])}
+
+
+def evaluate_member(member_dir: str | os.PathLike, stage_dir: str | os.PathLike, work: str | os.PathLike, *,
+                    spp: int = 2048, width: int = 1024, threads: int | None = None,
+                    room: Any = None) -> dict[str, Any]:
+    """Lights, irradiance and far field of one spatial run (``stage_dir/spatial.usda``) on one member.
+
+    ``room`` is the member's oracle (default: rebuilt from its truth.json by
+    :func:`usdibl_samples.room_family.load_member`).
+    """
+    from usdibl_samples.room_family import load_member
+
+    from ..capture.manifest import load_capture
+
+    t0 = time.perf_counter()
+    oracle, truth = load_member(member_dir)
+    room = room or oracle
+    capture = load_capture(member_dir)
+    space = capture.color_space
+    stage = Path(stage_dir) / "spatial.usda"
+    lights = match_lights(truth["all_lights"], extracted_lights(stage, space))
+    single = single_probe_for_member(capture, member_dir, truth, work)
+    positions = {k: (tuple(v["position"]), v["what"]) for k, v in truth["test_points"].items()}
+    irr = evaluate_irradiance(room, stage, single, positions, spp=spp, width=width, threads=threads,
+                              working_space=space)
+    ff = far_field_error(room, stage_dir, truth["family"]["probe"]["centre"], space)
+    res = {"seed": truth["family"]["seed"], "classes": truth["family"]["classes"], "lights": lights,
+           "irradiance": irr, "far_field": ff, "evaluation_seconds": time.perf_counter() - t0}
+    res["targets"] = member_targets(res)
+    return res
