@@ -140,3 +140,25 @@ def test_spatial_with_tolerance_writes_one_dome_when_the_scene_needs_no_model(tm
     decisions = json.loads((out / "report.json").read_text())["decisions"]
     assert decisions["analysis"]["spatial_model_needed"] is False and decisions["model"].startswith("one dome")
     assert "one dome" in res.summary and res.lights == ()
+
+
+def test_light_on_for_half_the_shot_enters_at_full_power():
+    # a sky and, in frames 5-8 only, a 3 degree sun of 3e3: the decision must hold on the sunny
+    # frames (the mean of all frames, the sun at half power, would need no light at 5%)
+    from usdibl.analyze import analyze_panoramas
+
+    tol = 0.05
+    d = latlong_directions(128, 64, np.float64)
+    sun = np.array([0.4, 0.8, 0.45]) / np.linalg.norm([0.4, 0.8, 0.45])
+    sky = np.where(d[..., 1] > 0, 1.0, 0.3)
+    sunny = np.where(d @ sun > np.cos(np.radians(1.5)), 3e3, sky)
+    lums = [sky] * 4 + [sunny] * 4
+    frames = list(range(1, 9))
+    half = analyze_panoramas(lums, frames, np.zeros((8, 3)), tol)
+    on = analyze_panoramas(lums[4:], frames[4:], np.zeros((4, 3)), tol)
+    assert (half.lights, half.sh_order) == (on.lights, on.sh_order) == (1, 1)
+    assert on.errors["sh"] <= half.errors["sh"] <= tol   # the worst frame's error, within the tolerance
+    mean = choose_sh_and_lights(np.mean(np.stack(lums), axis=0), cube_normals(), tol)
+    assert (mean["lights"], mean["sh_order"]) == (0, 2)
+    sunny_err = choose_sh_and_lights(sunny, cube_normals(), tol)["error_table"][0][2]
+    assert sunny_err > tol   # what the mean's decision would have cost on a sunny frame

@@ -37,3 +37,14 @@ def test_constant_sequence_stays_constant():
 def test_bad_filters(kind, width):
     with pytest.raises(ValueError):
         filter_kernel(kind, width)
+
+
+def test_causal_kinds_are_valid_filters():
+    from usdibl.temporal.filter import FILTER_KINDS, filter_lag
+
+    for kind in ("box-causal", "triangle-causal", "gaussian-causal"):
+        assert kind in FILTER_KINDS
+        k = filter_kernel(kind, 5)
+        assert list(k[3:]) == [0.0, 0.0] and k.sum() == pytest.approx(1.0, abs=1e-15)
+        assert filter_lag(kind, 5) > 0
+    np.testing.assert_allclose(filter_kernel("triangle-causal", 5)[:3], np.array([1, 2, 3]) / 6)
