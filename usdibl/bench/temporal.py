@@ -1,29 +1,51 @@
-"""``usdibl bench temporal``: frames per second of the temporal stage, per step, against skylibs.
+"""``usdibl bench temporal``: the temporal stage's throughput against skylibs, per step, and
+the texture trade.
 
 A 1700 x 1700 orthographic mirror-ball sequence (the paper's frame size) is rendered once from
-the built-in panorama and written with a per-frame gain (flicker); the stage then turns it into
-1024 x 512 lat-longs plus SH, timed per step (decode / unwarp / filter / SH / encode). In the
-same process skylibs (``EnvironmentMap(ball, 'sphere').convertTo('latlong')``) does the same
-conversion; both are compared for time and for error against the true panorama.
+the built-in panorama and written with a per-frame gain (flicker); the stage turns it into
+1024 x 512 lat-longs plus SH. Measured in one run, so the ratios hold on a busy machine:
+
+- skylibs' bare conversion of the same ball (``EnvironmentMap(ball, 'sphere').convertTo``),
+  and usdibl's conversion alone (time and error against the true panorama);
+- the whole CLI per frame (``usdibl temporal`` as a subprocess, start-up included, ZIP and
+  uncompressed textures), and the stage in this process with the overlapped loop and the
+  serial one (same bytes);
+- frames per second excluding decode (the frames held in memory) with lossless textures;
+- a per-step profile (ms per frame and cores used, each step run alone);
+- the texture trade: ms per frame to encode and bytes per frame of each lossless compression.
 """
 from __future__ import annotations
 
 import json
 import logging
+import os
+import resource
+import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
-from ..capture.frames import read_image, write_exr
-from ..capture.manifest import MirrorBall, load_capture
+from ..capture.frames import load_probe_frame, read_image, write_exr
+from ..capture.manifest import Capture, MirrorBall, load_capture
+from ..io.images import write_latlong_texture
 from ..probe.resample import remap_table, resample_latlong, unwarp_mirrorball
-from ..temporal.pipeline import STAGES, TemporalSettings, process_chunk
+from ..sh.project import project_latlong
+from ..temporal.filter import window_weights
+from ..temporal.pipeline import TemporalSettings, process_chunk
 from ..temporal.run import run_temporal
 from . import machine, write_report
 
 log = logging.getLogger(__name__)
+
+#: The lossless texture compressions whose cost (encode ms) and saving (bytes) are measured.
+TRADE_COMPRESSIONS = ("zip", "zip:1", "zip:9", "zips", "piz", "rle", "none")
+#: Repetitions of each timed step (the median is reported: robust to other load on the machine).
+STEP_REPS = 5
 
 
 def _sample_panorama() -> np.ndarray:
@@ -70,6 +92,25 @@ def _conversion(ball: np.ndarray, mb: MirrorBall, width: int, truth: np.ndarray,
     return conv
 
 
+def _cpu_seconds() -> float:
+    """CPU seconds of this process, all threads (native ones included)."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def _timed(fn: Callable[[], object], reps: int = STEP_REPS) -> dict:
+    """Median wall ms of ``fn()`` over ``reps`` calls (after one warm call), and the cores it
+    used (CPU seconds over wall seconds, all calls)."""
+    fn()
+    walls = []
+    c0 = _cpu_seconds()
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        walls.append(time.perf_counter() - t0)
+    return {"ms": 1000 * float(np.median(walls)), "cores": (_cpu_seconds() - c0) / max(sum(walls), 1e-9)}
+
+
 def _write_sequence(folder: Path, ball: np.ndarray, size: int, n_frames: int) -> Path:
     """The ball with a per-frame gain (flicker) as an EXR sequence, and its capture manifest
     (``folder/capture.json``; outputs go beside ``folder``, never inside the capture)."""
@@ -84,30 +125,118 @@ def _write_sequence(folder: Path, ball: np.ndarray, size: int, n_frames: int) ->
     return folder / "capture.json"
 
 
+def _profile(capture: Capture, settings: TemporalSettings, tmp: Path) -> tuple[dict, dict]:
+    """Each step alone on frame 0 (ms per frame, cores used), and the texture trade (encode ms,
+    cores, bytes per frame for each of :data:`TRADE_COMPRESSIONS`)."""
+    mb = capture.probe.mirrorball
+    img = load_probe_frame(capture, 0, settings.pixel_policy, settings.working_space)[0]
+    u = unwarp_mirrorball(img, mb, settings.width, supersample=settings.supersample)
+    taps = sorted(window_weights(settings.filter_kind, settings.filter_width, 2, 5).items())
+
+    def filtered():
+        acc = np.multiply(u.image, np.float32(taps[0][1]))
+        for _, w in taps[1:]:
+            acc += np.float32(w) * u.image
+        return acc
+
+    steps = {
+        "decode (read, blake2b digest, pixel policy)": _timed(
+            lambda: load_probe_frame(capture, 0, settings.pixel_policy, settings.working_space)),
+        f"unwarp (sparse table, supersample {settings.supersample})": _timed(
+            lambda: unwarp_mirrorball(img, mb, settings.width, supersample=settings.supersample)),
+        f"filter ({len(taps)} taps)": _timed(filtered),
+        f"SH order {settings.sh_order} (float64 sums)": _timed(lambda: project_latlong(u.image, settings.sh_order)),
+    }
+    trade = {}
+    for comp in TRADE_COMPRESSIONS:
+        path = tmp / f"trade-{comp.replace(':', '')}.exr"
+        trade[comp] = {**_timed(lambda: write_latlong_texture(path, u.image, compression=comp)),
+                       "bytes": path.stat().st_size}
+    steps["encode, ZIP (default)"] = {k: trade["zip"][k] for k in ("ms", "cores")}
+    steps["encode, uncompressed"] = {k: trade["none"][k] for k in ("ms", "cores")}
+    return steps, trade
+
+
+def _in_memory_reader(capture: Capture, settings: TemporalSettings, n: int) -> Callable:
+    """A frame reader over the sequence decoded once beforehand (to time the stage without decode)."""
+    held = {i: load_probe_frame(capture, i, settings.pixel_policy, settings.working_space) for i in range(n)}
+    return lambda cap, index, s, expected: held[index]
+
+
+def _chunk_fps(capture: Capture, settings: TemporalSettings, n: int, out: Path, **kw) -> float:
+    """Frames per second of process_chunk over the whole sequence (textures into ``out``)."""
+    t0 = time.perf_counter()
+    process_chunk(capture, settings, list(range(n)), out, **kw)
+    return n / (time.perf_counter() - t0)
+
+
+def _cli_seconds(manifest: Path, out: Path, compression: str, frames: str | None = None) -> float | None:
+    """Wall seconds of ``usdibl temporal`` as a new process (start-up included); None: no CLI."""
+    exe = shutil.which("usdibl", path=str(Path(sys.executable).parent)) or shutil.which("usdibl")
+    if exe is None:
+        return None
+    args = [exe, "temporal", str(manifest), "-o", str(out), "--texture-compression", compression]
+    t0 = time.perf_counter()
+    subprocess.run(args + (["--frames", frames] if frames else []), check=True, capture_output=True)
+    return time.perf_counter() - t0
+
+
+def _cli_ms_per_frame(manifest: Path, tmp: Path, n: int, compression: str) -> tuple[float | None, float | None]:
+    """``usdibl temporal`` per frame: (all frames' wall over n, start-up included; the marginal
+    cost of a frame: (all frames - first frame alone) / (n - 1), start-up excluded)."""
+    whole = _cli_seconds(manifest, tmp / f"cli-{compression}", compression)
+    first = _cli_seconds(manifest, tmp / f"cli1-{compression}", compression, "1001:1001")
+    if whole is None or first is None:
+        return None, None
+    return 1000 * whole / n, 1000 * (whole - first) / (n - 1)
+
+
 def _stage(ball: np.ndarray, size: int, width: int, n_frames: int) -> dict:
-    """The whole stage on a flickering sequence, per step, with ZIP and uncompressed textures."""
+    """The stage on a flickering sequence: whole CLI, overlapped and serial loop, without
+    decode, per-step profile and texture trade."""
     with tempfile.TemporaryDirectory(prefix="usdibl-bench-") as tmp:
         tmp = Path(tmp)
-        capture = load_capture(_write_sequence(tmp / "capture", ball, size, n_frames))
-        stage = {}
+        manifest = _write_sequence(tmp / "capture", ball, size, n_frames)
+        capture = load_capture(manifest)
+        stage: dict = {"cli_ms_per_frame": {}, "cli_marginal_ms_per_frame": {}, "fps_overlapped": {}, "fps_serial": {},
+                       "fps_excluding_decode": {}, "fps_2_workers_wall": {}}
         for comp in ("zip", "none"):
             settings = TemporalSettings(width=width, texture_compression=comp)
             process_chunk(capture, settings, [0], tmp / "warm")       # warm caches (table, OCIO, imports)
-            t0 = time.perf_counter()
-            frames = process_chunk(capture, settings, list(range(n_frames)), tmp / f"tex-{comp}")
-            wall1 = time.perf_counter() - t0
-            per_step = {s: 1000 * sum(f.timings[s] for f in frames) / n_frames for s in STAGES}
-            no_decode = sum(v for k, v in per_step.items() if k != "decode")
+            stage["cli_ms_per_frame"][comp], stage["cli_marginal_ms_per_frame"][comp] = _cli_ms_per_frame(
+                manifest, tmp, n_frames, comp)
+            stage["fps_overlapped"][comp] = _chunk_fps(capture, settings, n_frames, tmp / f"ov-{comp}")
+            stage["fps_serial"][comp] = _chunk_fps(capture, settings, n_frames, tmp / f"se-{comp}", overlap=False)
+            reader = _in_memory_reader(capture, settings, n_frames)
+            stage["fps_excluding_decode"][comp] = _chunk_fps(capture, settings, n_frames, tmp / f"nd-{comp}",
+                                                             read_frame=reader)
+            del reader
             t0 = time.perf_counter()
             run_temporal(capture, tmp / f"out-{comp}", settings, workers=2)
-            stage[comp] = {"per_frame_ms": per_step, "fps_excluding_decode": 1000 / no_decode,
-                           "fps_including_decode": n_frames / wall1,
-                           "fps_2_workers_wall": n_frames / (time.perf_counter() - t0)}
+            stage["fps_2_workers_wall"][comp] = n_frames / (time.perf_counter() - t0)
+        stage["identical_overlapped_serial"] = all(
+            (tmp / f"ov-{c}" / p.name).read_bytes() == p.read_bytes() for c in ("zip", "none")
+            for p in sorted((tmp / f"se-{c}").iterdir()))
+        stage["steps"], stage["trade"] = _profile(capture, TemporalSettings(width=width), tmp)
     return stage
 
 
+def _skylibs_seconds(ball: np.ndarray, width: int, reps: int) -> float | None:
+    """Median seconds of skylibs' bare sphere-to-latlong conversion of ``ball`` (None: not installed)."""
+    try:
+        import envmap  # skylibs
+    except ImportError:
+        return None
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        envmap.EnvironmentMap(ball / np.float32(0.6), "sphere").convertTo("latlong", width // 2)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
 def bench_temporal(out_dir: Path, quick: bool = False) -> dict:
-    """Frames per second of the temporal stage per step, and the conversion against skylibs;
+    """The temporal stage against skylibs' conversion, per step, and the texture trade;
     writes ``temporal.json`` and ``temporal.md`` into ``out_dir`` (see the module notes)."""
     from usdibl_samples.environment import render_mirrorball
 
@@ -120,44 +249,72 @@ def bench_temporal(out_dir: Path, quick: bool = False) -> dict:
     log.info("rendered a %d px ball in %.1f s", size, time.perf_counter() - t0)
     mb = MirrorBall((size / 2, size / 2), size / 2, None, (0.6, 0.6, 0.6))
     truth = resample_latlong(pano, width, supersample=4).image
-    result: dict = {"machine": machine(), "ball_px": size, "latlong": [width, width // 2], "frames": n_frames}
+    result: dict = {"machine": machine(), "load_average_before": os.getloadavg()[0], "ball_px": size,
+                    "latlong": [width, width // 2], "frames": n_frames}
     result["conversion"] = conv = _conversion(ball, mb, width, truth, quick)
     result["stage"] = stage = _stage(ball, size, width, n_frames)
-    result["summary"] = {
-        "fps_excluding_decode_zip": round(stage["zip"]["fps_excluding_decode"], 1),
-        "fps_excluding_decode_uncompressed": round(stage["none"]["fps_excluding_decode"], 1),
-        "fps_2_workers_wall_zip": round(stage["zip"]["fps_2_workers_wall"], 1),
-        "fps_2_workers_wall_uncompressed": round(stage["none"]["fps_2_workers_wall"], 1),
-        "speedup_vs_skylibs": round(conv["speedup_vs_skylibs"], 1) if conv.get("skylibs_s") else None,
-    }
+    sky = _skylibs_seconds(ball, width, 3)             # again after the stage: the same load on both sides
+    if sky is not None and conv.get("skylibs_s"):
+        conv["skylibs_s"] = float(np.median([conv["skylibs_s"], sky]))
+    result["load_average_after"] = os.getloadavg()[0]
+    result["summary"] = _summary(conv, stage)
     write_report(out_dir, "temporal", result, _markdown(result))
     return result
 
 
+def _summary(conv: dict, stage: dict) -> dict:
+    sky_ms = 1000 * conv["skylibs_s"] if conv.get("skylibs_s") else None
+    cli, marginal = stage["cli_ms_per_frame"], stage["cli_marginal_ms_per_frame"]
+    return {
+        "cli_ms_per_frame": {k: round(v, 1) for k, v in cli.items() if v},
+        "cli_speedup_vs_skylibs": {k: round(sky_ms / v, 2) for k, v in cli.items() if v and sky_ms},
+        "cli_marginal_speedup_vs_skylibs": {k: round(sky_ms / v, 2) for k, v in marginal.items() if v and sky_ms},
+        "fps_excluding_decode": {k: round(v, 1) for k, v in stage["fps_excluding_decode"].items()},
+        "overlap_speedup": {k: round(stage["fps_overlapped"][k] / stage["fps_serial"][k], 2)
+                            for k in stage["fps_serial"]},
+        "conversion_speedup_vs_skylibs": round(conv["skylibs_s"] / conv["usdibl_apply_s"], 1)
+        if conv.get("skylibs_s") else None,
+    }
+
+
 def _markdown(r: dict) -> str:
-    c, s, m = r["conversion"], r["stage"], r["machine"]
+    c, s, m, sm = r["conversion"], r["stage"], r["machine"], r["summary"]
     lines = [f"# usdibl bench temporal\n",
-             f"Machine: {m['cpu']}, {m['cores']} cores, {m['memory_gib']} GiB; Python {m['python']}.\n",
-             f"{r['ball_px']} x {r['ball_px']} orthographic mirror ball to {r['latlong'][0]} x {r['latlong'][1]} "
-             f"lat-long, {r['frames']} frames, supersample 2, gaussian filter width 5, SH order 2.\n",
-             "## Per frame (one process, native kernels on all cores)\n",
-             "| step | ms / frame, ZIP textures | ms / frame, uncompressed textures |", "|---|---|---|"]
-    lines += [f"| {k} | {s['zip']['per_frame_ms'][k]:.1f} | {s['none']['per_frame_ms'][k]:.1f} |"
-              for k in s["zip"]["per_frame_ms"]]
-    for comp, label in (("zip", "ZIP"), ("none", "uncompressed")):
-        x = s[comp]
-        lines += ["", f"- {label} textures: **{x['fps_excluding_decode']:.1f}** frames/s excluding decode, "
-                  f"{x['fps_including_decode']:.1f} including decode (one process), "
-                  f"{x['fps_2_workers_wall']:.1f} wall with two worker processes (incl. decode and start-up)"]
+             f"Machine: {m['cpu']}, {m['cores']} cores, {m['memory_gib']} GiB; Python {m['python']}; load average "
+             f"{r['load_average_before']:.1f} before, {r['load_average_after']:.1f} after.\n",
+             f"{r['ball_px']} x {r['ball_px']} orthographic mirror ball (float32 ZIP EXR) to {r['latlong'][0]} x "
+             f"{r['latlong'][1]} lat-long, {r['frames']} frames, supersample 2, gaussian filter width 5, SH order 2.\n",
+             "## Whole stage per frame, against skylibs' bare conversion (same ball, same run)\n",
+             "| | ZIP textures (default) | uncompressed textures |", "|---|---:|---:|"]
+    sky = f"{1000 * c['skylibs_s']:.0f} ms" if c.get("skylibs_s") else "not installed"
+    cli, mar = s["cli_ms_per_frame"], s["cli_marginal_ms_per_frame"]
+    sp, msp = sm["cli_speedup_vs_skylibs"], sm["cli_marginal_speedup_vs_skylibs"]
+    lines += [f"| `usdibl temporal` (new process, start-up included) ms / frame | {cli['zip'] or 0:.0f} | "
+              f"{cli['none'] or 0:.0f} |",
+              f"| speed-up vs skylibs' conversion ({sky}) | {sp.get('zip', 0):.2f}x | {sp.get('none', 0):.2f}x |",
+              f"| `usdibl temporal` marginal ms / frame (start-up excluded) | {mar['zip'] or 0:.0f} | "
+              f"{mar['none'] or 0:.0f} |",
+              f"| speed-up vs skylibs' conversion, marginal | {msp.get('zip', 0):.2f}x | {msp.get('none', 0):.2f}x |"]
+    for key, label in (("fps_overlapped", "frames/s, overlapped loop (one process)"),
+                       ("fps_serial", "frames/s, serial loop (same bytes)"),
+                       ("fps_excluding_decode", "frames/s excluding decode (frames in memory)"),
+                       ("fps_2_workers_wall", "frames/s, two worker processes (wall)")):
+        lines.append(f"| {label} | {s[key]['zip']:.1f} | {s[key]['none']:.1f} |")
+    lines += ["", f"Overlapped and serial textures identical: {s['identical_overlapped_serial']}.", "",
+              "## Per step (each alone, frame 0; median of 5)\n", "| step | ms / frame | cores used |", "|---|---:|---:|"]
+    lines += [f"| {k} | {v['ms']:.1f} | {v['cores']:.2f} |" for k, v in s["steps"].items()]
+    lines += ["", "## The texture trade (all lossless, float32; half is never offered)\n",
+              "| compression | encode ms / frame | cores | bytes / frame | vs uncompressed |", "|---|---:|---:|---:|---:|"]
+    none = s["trade"]["none"]["bytes"]
+    lines += [f"| {k} | {v['ms']:.1f} | {v['cores']:.2f} | {v['bytes']:,} | {v['bytes'] / none:.1%} |"
+              for k, v in s["trade"].items()]
     lines += ["", "## The conversion alone, against skylibs (same ball, same process)\n",
               "| | seconds | mean abs error vs truth |", "|---|---|---|",
               f"| usdibl (table applied) | {c['usdibl_apply_s']:.4f} | {c['usdibl_rel_error']:.4f} |",
               f"| usdibl table build (once per geometry) | {c['usdibl_table_build_s']:.3f} | |"]
     if c.get("skylibs_s"):
-        lines += [f"| skylibs convertTo (bilinear, float64) | {c['skylibs_s']:.3f} | {c['skylibs_rel_error']:.4f} |", "",
-                  f"skylibs' output matches ours after: {c['skylibs_convention']}. Errors are mean absolute error "
-                  "over the mean, outside usdibl's masked rim band, against the panorama area-averaged to the "
-                  "output size.", "",
-                  f"Speed-up: **{c['speedup_vs_skylibs']:.0f}x** per frame "
-                  f"({c['speedup_vs_skylibs_incl_table_build']:.1f}x counting the one-off table build)."]
+        lines += [f"| skylibs convertTo (bilinear, float64) | {c['skylibs_s']:.3f} | {c['skylibs_rel_error']:.4f} |",
+                  "", f"skylibs' output matches ours after: {c['skylibs_convention']}. Errors are mean absolute "
+                  "error over the mean, outside usdibl's masked rim band, against the panorama area-averaged to the "
+                  "output size."]
     return "\n".join(lines) + "\n"
