@@ -9,18 +9,17 @@ import numpy as np
 import pytest
 
 import usdibl  # noqa: F401  (registers the schema plugin)
-from usdibl.bench.spatial import cached_run, small_capture
 from usdibl.spatial.geometry import (SOURCE_FOCAL, GeometryError, PointCloud, fit_geometry, focal_point_cloud,
                                      ransac_planes, rectangle_mesh, sfm_point_cloud, tonemap_for_features,
                                      user_geometry, validate_mesh)
 
 
 @pytest.fixture(scope="module")
-def shared(tmp_path_factory):
-    """The small spatial capture (3x3x3 256x128 panoramas, 12 frames) and one spatial run, shared."""
-    base = tmp_path_factory.getbasetemp() / "spatial_shared"
-    cap = small_capture(base / "capture", res=256, cameras=12)
-    return cap, cached_run(cap, base / "out")
+def shared(spatial_shared):
+    """The small spatial capture (3x3x3 256x128 panoramas, 12 frames) and one spatial run, shared
+    (tests/spatial/conftest.py)."""
+    cap, root, _ = spatial_shared
+    return cap, root
 
 
 def _room():

@@ -212,42 +212,6 @@ def _default(o: Any) -> Any:
     return str(o)
 
 
-# ---------------------------------------------------------------------------------------------
-# compatibility: tests/spatial/test_spatial_stage.py and test_geometry.py import these from here;
-# the fixtures now live in tests/spatial/conftest.py (spatial_shared, spatial_no_frames). Remove
-# these when those tests use the fixtures.
-
-
-def small_capture(out_dir: str | os.PathLike, *, res: int = 128, cameras: int = 8,
-                  camera_size: tuple[int, int, float] = (320, 240, 250.0)) -> Path:
-    """Deprecated here (a test fixture): a small spatial capture of the default room, made once."""
-    from usdibl_samples import captures
-
-    out = Path(out_dir)
-    if not (out / "capture.json").is_file():
-        captures.spatial(out, res=res, cameras=cameras, camera_size=camera_size)
-    return out
-
-
-def no_frames_capture(capture_dir: str | os.PathLike, out_dir: str | os.PathLike) -> Path:
-    """Deprecated here (a test fixture): the same capture without its ordinary frames, made once."""
-    out = Path(out_dir)
-    if not (out / "capture.json").is_file():
-        no_frames_copy(capture_dir, out)
-    return out
-
-
-def cached_run(capture_dir: str | os.PathLike, out_dir: str | os.PathLike, settings=None) -> Path:
-    """Deprecated here (a test fixture): ``run_spatial`` once into ``out_dir``; the root layer."""
-    from ..capture.manifest import load_capture
-    from ..spatial.spatial_stage import SpatialSettings, run_spatial
-
-    out = Path(out_dir)
-    if not (out / "spatial.usda").is_file():
-        run_spatial(load_capture(capture_dir), out, settings or SpatialSettings(analysis_tolerance=0.05))
-    return out / "spatial.usda"
-
-
 def _markdown(result: Mapping[str, Any], stages: Sequence[str]) -> str:
     ev = result["evaluation"]
     m = result["machine"]

@@ -35,18 +35,34 @@ from . import machine, write_report
 log = logging.getLogger(__name__)
 
 #: environment variable naming a folder of real HDR panoramas (courtyard, interior, sunset,
-#: studio .exr) the SH and PRT sweeps measure; without it they use the built-in panorama.
-#: ``make bench`` points it at the project's CC0 set.
+#: studio .exr) the SH and PRT sweeps measure instead of the bundled ones
+#: (:func:`usdibl_samples.panoramas.panorama_dir`).
 HDRI_ENV = "USDIBL_BENCH_HDRI"
 
 
 def hdri_folder() -> Path | None:
-    """The folder :data:`HDRI_ENV` names, or None (logged) when unset or not a folder."""
+    """The panoramas the SH and PRT sweeps measure.
+
+    The folder :data:`HDRI_ENV` names when it is set (None, logged, when that is not a folder),
+    else the bundled CC0 set of :mod:`usdibl_samples.panoramas`; None (logged) when neither is
+    there: the sweeps then measure the built-in panorama only.
+    """
     value = os.environ.get(HDRI_ENV)
-    if value and Path(value).is_dir():
-        return Path(value)
-    log.warning("%s %s: the SH and PRT sweeps measure the built-in panorama only", HDRI_ENV,
-                f"= {value!r} is not a folder" if value else "is not set")
+    if value:
+        if Path(value).is_dir():
+            return Path(value)
+        log.warning("%s = %r is not a folder: the SH and PRT sweeps measure the built-in panorama only",
+                    HDRI_ENV, value)
+        return None
+    try:
+        from usdibl_samples.panoramas import panorama_dir
+    except ImportError:
+        panorama_dir = None
+    folder = panorama_dir() if panorama_dir is not None else None
+    if folder is not None and folder.is_dir():
+        return folder
+    log.warning("%s is not set and the bundled panoramas (usdibl_samples) are not installed: the SH and PRT "
+                "sweeps measure the built-in panorama only", HDRI_ENV)
     return None
 
 

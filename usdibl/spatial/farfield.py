@@ -87,6 +87,7 @@ def far_field_dome(
     weights: ArrayLike | None = None,
     frames: ArrayLike | None = None,
     reject_k: float = 3.0,
+    luminance: ArrayLike | None = None,
 ) -> FarField:
     """The far-field dome from the samples that left the model.
 
@@ -101,6 +102,9 @@ def far_field_dome(
         masked. None or empty with escaped samples: no mask (an open scene).
     reject_k : float
         Robust rejection, as :func:`usdibl.spatial.reproject.robust_means`.
+    luminance : (3,) array_like, optional
+        Luminance weights of the working space (:func:`usdibl.capture.colour.luminance_weights`)
+        the robust rejection measures luminance with; default: of ``lin_rec709_scene``.
 
     Returns
     -------
@@ -128,7 +132,7 @@ def far_field_dome(
     j = np.clip(np.floor(v * h).astype(np.int64), 0, h - 1)
     keys = j * w + i
     wt = np.ones(len(d)) if weights is None else np.asarray(weights, dtype=np.float64)
-    r = robust_means(keys, rad, wt, w * h, reject_k=reject_k, groups=frames)
+    r = robust_means(keys, rad, wt, w * h, reject_k=reject_k, groups=frames, luminance=luminance)
     mean = r["mean"].reshape(h, w, 3)
     count = r["count"].reshape(h, w)
     observed = count > 0

@@ -106,6 +106,3 @@ __all__ = [
     "SOURCE_FOCAL",
     "FEATURE_DISPLAY",
 ]
-
-#: Old private name of :data:`ROOM_FACE_OF`, kept while :mod:`usdibl.spatial.reproject` imports it.
-_ROOM_FACE_OF = ROOM_FACE_OF

@@ -175,7 +175,7 @@ def extract_lights(volume: FocalVolume, samples: Any | None = None,
     weights : (3,) array_like, optional
         Luminance weights (R, G, B) of the voxel means and the rays: by default those the
         volume's luminance variance was accumulated with
-        (:data:`usdibl.spatial.focal_volume.LUMINANCE_WEIGHTS`); both must agree.
+        (:data:`usdibl.spatial.focal.kernel.KERNEL_LUMINANCE_WEIGHTS`); both must agree.
 
     Returns
     -------

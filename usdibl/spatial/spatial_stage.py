@@ -51,6 +51,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from ..capture.colour import luminance_weights
 from ..capture.manifest import Capture
 from ..errors import GeometryError, SettingsError, StageError
 from .farfield import FarField, far_field_dome
@@ -566,16 +567,18 @@ def reprojection_phase(capture: Capture, samples: RadianceSamples, geometry: Sce
     atlases = _atlases(geometry.meshes, texel, flag)
     timings["atlas"] = time.perf_counter() - t
 
+    luminance = luminance_weights(settings.working_space)
+
     def cast(atl: Sequence[MeshAtlas], lts: Sequence[AreaLight]) -> Reprojection:
         return reproject(atl, lts, samples.origins, samples.dirs, samples.radiance, samples.frame,
-                         reject_k=settings.reject_k, solid_angle=samples.solid_angle)
+                         reject_k=settings.reject_k, solid_angle=samples.solid_angle, luminance=luminance)
 
     rep, timings["reproject"] = _timed(cast, atlases, lights)
     t = time.perf_counter()
     openings = {} if edited else find_openings(geometry, atlases, rep.textures)
     emitters: list[AreaLight] = []
     if not lights and not edited:
-        emitters, _ = lights_from_textures(atlases, rep.textures)
+        emitters, _ = lights_from_textures(atlases, rep.textures, luminance=luminance)
         if emitters:
             decisions["lights_from_textures"] = (f"the focal stage found no light; {len(emitters)} emitter(s) "
                                                  "found on the reprojected textures")
@@ -596,7 +599,8 @@ def far_field_phase(samples: RadianceSamples, rep: Reprojection, geometry: Scene
     esc = rep.hits.kind == HIT_NONE
     openings = tuple(o for o in geometry.openings if "normal_out" in o)
     ff = far_field_dome(samples.dirs[esc], samples.radiance[esc], width=settings.far_field_width,
-                        openings=list(openings), frames=samples.frame[esc], reject_k=settings.reject_k)
+                        openings=list(openings), frames=samples.frame[esc], reject_k=settings.reject_k,
+                        luminance=luminance_weights(settings.working_space))
     return FarFieldPhase(ff, openings, time.perf_counter() - t)
 
 

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..focal_volume import LUMINANCE_WEIGHTS, FocalVolume
+from ..focal.kernel import KERNEL_LUMINANCE_WEIGHTS, FocalVolume
 
 __all__ = ["volume_weights", "voxel_luminance", "voxel_consistency", "luminance_threshold", "region_threshold"]
 
@@ -19,10 +19,10 @@ def volume_weights(weights: ArrayLike | None = None) -> NDArray[np.float64]:
     """The luminance weights (R, G, B) to use: ``weights``, or the focal volume's.
 
     The volume's luminance variance is accumulated by the native kernel with
-    :data:`usdibl.spatial.focal_volume.LUMINANCE_WEIGHTS`; the voxel and ray luminances that
-    are compared with it must use the same weights.
+    :data:`usdibl.spatial.focal.kernel.KERNEL_LUMINANCE_WEIGHTS`; the voxel and ray luminances
+    that are compared with it must use the same weights.
     """
-    return np.asarray(LUMINANCE_WEIGHTS if weights is None else weights, dtype=np.float64)
+    return np.asarray(KERNEL_LUMINANCE_WEIGHTS if weights is None else weights, dtype=np.float64)
 
 
 def voxel_luminance(volume: FocalVolume, weights: ArrayLike | None = None) -> NDArray[np.float64]:

@@ -7,7 +7,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..geometry import SceneGeometry, room_face_params
+from ..geometry import ROOM_FACE_OF, SceneGeometry, face_frame, room_face_params
 from .atlas import MeshAtlas
 from .gather import SurfaceTexture
 
@@ -55,9 +55,7 @@ def find_openings(geometry: SceneGeometry, atlases: Sequence[MeshAtlas], texture
         if st is None:
             continue
         bad = tex.spread[mask] > min_spread
-        from ..geometry import _ROOM_FACE_OF, face_frame  # noqa: PLC0415  (geometry.py's, not ours)
-
-        o, u, v = face_frame(geometry.room_min, geometry.room_max, _ROOM_FACE_OF[a.name], True)
+        o, u, v = face_frame(geometry.room_min, geometry.room_max, ROOM_FACE_OF[a.name], True)
         lu, lv = float(np.linalg.norm(u)), float(np.linalg.norm(v))
         nu, nv = max(2, int(math.ceil(lu / cell))), max(2, int(math.ceil(lv / cell)))
         iu = np.clip((st[:, 0] * nu).astype(int), 0, nu - 1)
