@@ -11,7 +11,7 @@ import pytest
 
 from usdibl.capture.frames import load_probe_frame
 from usdibl.capture.manifest import load_capture
-from usdibl.errors import FrameError, SettingsError
+from usdibl.errors import FrameError, OutputError, SettingsError
 from usdibl.io.images import TEXTURE_COMPRESSIONS, write_latlong_texture
 from usdibl.probe.resample import resample_latlong
 from usdibl.sh.project import project_latlong
@@ -152,3 +152,15 @@ def test_every_texture_compression_is_lossless(tmp_path, comp):
     assert img.max() > 65504                                                   # beyond half's range
     p = write_latlong_texture(tmp_path / "t.exr", img, compression=comp)
     np.testing.assert_array_equal(read_image(p), img)
+
+
+def test_a_frame_range_never_replaces_an_output_of_other_frames(cap, tmp_path):
+    out = tmp_path / "out"
+    run_temporal(cap, out, SETTINGS)
+    before = _tree(out)
+    with pytest.raises(OutputError, match="holds a temporal output of frames all; --frames 2:3"):
+        run_temporal(cap, out, SETTINGS, frames="2:3")
+    assert _tree(out) == before
+    part = tmp_path / "part"
+    assert run_temporal(cap, part, SETTINGS, frames="2:3").frames == (2, 3)
+    assert run_temporal(cap, part, SETTINGS, frames="2:3").frames == (2, 3)     # the same range: a rerun

@@ -18,18 +18,19 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..capture.colour import canonical_name
-from ..capture.frames import PixelReport
+from ..capture.frames import PixelReport, check_frames_exist
 from ..capture.manifest import Capture
-from ..errors import CaptureError, FrameError, SettingsError
+from ..errors import CaptureError, OutputError, SettingsError
 from ..executor import make_executor, normalise_address
 from ..io.staging import Staging, staged_output
 from ..usd.stage import relative_asset_path
-from ..usd.temporal_layer import TemporalLayer, write_temporal_layer
+from ..usd.temporal_layer import TemporalLayer, existing_frames, write_temporal_layer
 import usdibl.temporal.pipeline as pipeline  # the module (tests patch process_chunk); not the package
 from .clip_run import CLIP_CLAIMS, run_clips
 from .outputs import (LAYER_NAME, Summary, TemporalPlan, local_threads, native_threads, progress_bar, provenance,
                       time_code, time_decisions)
 from .pipeline import FrameResult, FrameTransform, TemporalSettings, check_memory, frame_rotations
+from .sources import layer_sources, sources_transform
 
 __all__ = ["TemporalResult", "TemporalPlan", "LAYER_NAME", "run_temporal", "plan_outputs", "select_frames",
            "plan_chunks", "output_inputs"]
@@ -74,11 +75,8 @@ def plan_chunks(indices: Sequence[int], workers: int, min_chunk: int = 8) -> lis
 
 
 def _check_inputs(capture: Capture, indices: Sequence[int], settings: TemporalSettings) -> None:
-    missing = [capture.probe.images[i] for i in sorted(_needed(indices, settings, len(capture.probe.frames)))
-               if not capture.probe.images[i].is_file()]
-    if missing:
-        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
-        raise FrameError(f"{missing[0]}: frame not found{more} (capture {capture.path})")
+    """FrameError naming the missing frames of the filter windows (one scandir per folder)."""
+    check_frames_exist(capture, sorted(_needed(indices, settings, len(capture.probe.frames))))
     canonical_name(capture.color_space)
 
 
@@ -147,15 +145,17 @@ def run_temporal(capture: Capture, out_dir: str | Path, settings: TemporalSettin
                  frames: str | None = None, workers: int = 1, command: str = "usdibl temporal",
                  show_progress: bool = False, tolerance: float | None = None,
                  sh_order_given: bool = True, scheduler: Any = None, chunk_frames: int | None = None,
-                 fps_out: float | None = None, frame_transform: FrameTransform | None = None) -> TemporalResult:
+                 fps_out: float | None = None, frame_transform: FrameTransform | None = None,
+                 sources: int | str | None = None, start_frame: float | None = None) -> TemporalResult:
     """Run the temporal stage and write ``OUT/temporal.usda`` and ``OUT/textures/``.
 
     With ``tolerance`` the capture is analysed first (:mod:`usdibl.analyze`): a sequence that
     does not change beyond it gets a static dome (one texture), or held segments (a texture and
     SH sample at each segment's first frame, which USD holds until the next); held textures are
     world-aligned so no interpolated rotation can disagree with them. Unless ``sh_order_given``,
-    the SH order is the lowest that meets the tolerance. The decision and its measured errors
-    go into the layer's provenance.
+    the SH order is the lowest that meets the tolerance, and unless ``sources`` is given, the
+    compact sources extracted are those the analysis reports (exactly what ``analyze`` says).
+    The decision and its measured errors go into the layer's provenance.
 
     Parameters
     ----------
@@ -170,7 +170,12 @@ def run_temporal(capture: Capture, out_dir: str | Path, settings: TemporalSettin
         time code ``f * fps_out / fps`` (seconds kept; docs/scaling.md).
     frame_transform : callable, optional
         Applied to each output's filtered panorama before its SH and texture (see
-        :func:`usdibl.temporal.pipeline.process_chunk`); single-layer mode.
+        :func:`usdibl.temporal.pipeline.process_chunk`).
+    sources : int or "auto", optional
+        Compact sources extracted per frame and written as lights
+        (:func:`usdibl.temporal.sources.sources_transform`), unless ``frame_transform`` is given.
+    start_frame : float, optional
+        The shot frame the capture's first frame lands on (``--start-frame``).
 
     Returns
     -------
@@ -181,7 +186,8 @@ def run_temporal(capture: Capture, out_dir: str | Path, settings: TemporalSettin
     Raises
     ------
     OutputError
-        Before any work: OUT is unusable (see :func:`usdibl.io.staging.check_output`) or locked.
+        Before any work: OUT is unusable (see :func:`usdibl.io.staging.check_output`) or locked,
+        or ``frames`` would replace an output holding other frames.
     """
     _check_scaling(scheduler, workers, chunk_frames, fps_out)
     scaled = scheduler is not None or chunk_frames is not None or fps_out is not None
@@ -189,28 +195,63 @@ def run_temporal(capture: Capture, out_dir: str | Path, settings: TemporalSettin
     claims = CLIP_CLAIMS if chunk_frames is not None else SINGLE_CLAIMS
     with staged_output(out_dir, stage="temporal", root=LAYER_NAME, claims=claims,
                        inputs=output_inputs(capture)) as staging:
+        select_frames(capture, frames)                # the selection's own errors first,
+        _check_frames_update(Path(out_dir), frames)   # then the output's, before any analysis or work
         plan = plan_outputs(capture, frames, settings, tolerance, sh_order_given)
+        if sources is None and tolerance is not None:
+            sources = plan.decisions.get("analysis", {}).get("lights") or None
+        transform = frame_transform or sources_transform(sources, plan.settings.working_space)
         executor = make_executor(scheduler, workers)
         try:
             if scaled:
                 log.info("temporal: %d outputs on %s", len(plan.indices), executor.description)
-            extra = _extra_params(executor, chunk_frames, fps_out) if scaled else {}
+            extra = {**(_extra_params(executor, chunk_frames, fps_out) if scaled else {}),
+                     **({"sources": sources} if sources is not None else {}),
+                     **({"start_frame": float(start_frame)} if start_frame is not None else {})}
+            start = None if start_frame is None else (float(capture.probe.frames[0]), float(start_frame))
             if chunk_frames is None:
-                results = _run_single_layer(capture, staging, plan, executor, frames, command, show_progress,
-                                            fps_out, workers if not scaled else executor.slots, extra,
-                                            frame_transform)
+                options = _LayerOptions(frames, command, show_progress, fps_out,
+                                        workers if not scaled else executor.slots, extra, transform, start)
+                results = _run_single_layer(capture, staging, plan, executor, options)
                 summary = Summary.of(results)
             else:
                 _check_plan_memory(plan, len(capture.probe.frames), executor, 1)
                 results = []
                 summary = run_clips(capture, staging, plan, executor, frames, command, show_progress,
-                                    int(chunk_frames), fps_out, extra)
+                                    int(chunk_frames), fps_out, extra, start_frame=start_frame,
+                                    frame_transform=transform)
         finally:
             executor.close()
     out = staging.out
     wall = time.perf_counter() - t_start
     log.info("temporal: %d frames in %.2f s -> %s", len(summary.frames), wall, out / LAYER_NAME)
     return TemporalResult(out / LAYER_NAME, summary.frames, tuple(results), summary.report, summary.timings, wall)
+
+
+def _check_frames_update(out: Path, frames: str | None) -> None:
+    """Refuse ``frames`` (``A:B``) into an output holding other frames: the staged install
+    replaces the whole output, so the frames outside A:B would be deleted."""
+    if frames is None:
+        return
+    held = existing_frames(out / LAYER_NAME)
+    if held is not None and held != frames:
+        raise OutputError(f"{out}: holds a temporal output of frames {held}; --frames {frames} would replace it "
+                          f"with those frames only (the others deleted). Write the range to a new folder, or "
+                          f"rerun the whole range into this one")
+
+
+@dataclass(frozen=True)
+class _LayerOptions:
+    """What the single-layer mode needs besides the plan."""
+
+    frames: str | None
+    command: str
+    show_progress: bool
+    fps_out: float | None
+    workers: int
+    extra: dict
+    frame_transform: FrameTransform | None
+    start: tuple[float, float] | None      # (capture frame, shot frame) of --start-frame
 
 
 def _check_plan_memory(plan: TemporalPlan, n_frames: int, executor, processes: int) -> None:
@@ -249,35 +290,36 @@ def _temporal_chunk_task(capture: Capture, settings: TemporalSettings, indices: 
                                   None, None, windows, frame_transform=frame_transform)
 
 
-def _run_single_layer(capture: Capture, staging: Staging, plan: TemporalPlan, executor, frames: str | None,
-                      command: str, show_progress: bool, fps_out: float | None, workers: int,
-                      extra: dict, frame_transform: FrameTransform | None = None) -> list[FrameResult]:
+def _run_single_layer(capture: Capture, staging: Staging, plan: TemporalPlan, executor,
+                      options: _LayerOptions) -> list[FrameResult]:
     """Chunks on the executor into the staging folder, then one time-sampled layer."""
     settings = plan.settings
     textures = staging.path / "textures"
     textures.mkdir()
-    results = sorted(_chunk_results(capture, staging, plan, executor, textures, show_progress, frame_transform),
-                     key=lambda r: r.frame)
+    results = sorted(_chunk_results(capture, staging, plan, executor, textures, options.show_progress,
+                                    options.frame_transform), key=lambda r: r.frame)
     report = sum((r.report for r in results), PixelReport())
     rotations = frame_rotations(capture)
     layer_path = staging.path / LAYER_NAME
     fps = capture.fps
 
     def tc(f: int) -> float:
-        return time_code(f, fps, fps_out)
+        return time_code(f, fps, options.fps_out, options.start)
 
+    held_rotations = [rotations[i] for i in plan.indices] if settings.texture_frame == "probe" else None
     layer = TemporalLayer(
-        frames=[tc(r.frame) for r in results], fps=fps_out or fps,
+        frames=[tc(r.frame) for r in results], fps=options.fps_out or fps,
         start=tc(capture.probe.frames[plan.all_indices[0]]), end=tc(capture.probe.frames[plan.all_indices[-1]]),
         textures=[relative_asset_path(textures / r.texture, layer_path) for r in results],
-        sh=[r.sh for r in results], sh_order=settings.sh_order,
-        rotations=[rotations[i] for i in plan.indices] if settings.texture_frame == "probe" else None,
+        sh=[r.sh for r in results], sh_order=settings.sh_order, rotations=held_rotations,
         up_axis=capture.up_axis, meters_per_unit=capture.meters_per_unit, filter_kind=settings.filter_kind,
         filter_width=settings.filter_width if settings.filter_kind != "none" else 1,
         source_projection=capture.probe.projection, source_pattern=capture.probe.pattern,
         source_colour_space=canonical_name(capture.color_space), working_colour_space=settings.working_space,
-        repaired_pixels=report.total)
-    plan_t = replace(plan, decisions={**plan.decisions, **time_decisions(capture, fps_out)})
-    prov = provenance(capture, plan_t, frames, workers, command, Summary.of(results), extra)
+        repaired_pixels=report.total,
+        sources=layer_sources(results, [tc(r.frame) for r in results], held_rotations, settings.working_space))
+    plan_t = replace(plan, decisions={**plan.decisions, **time_decisions(capture, options.fps_out, options.start)})
+    prov = provenance(capture, plan_t, options.frames, options.workers, options.command, Summary.of(results),
+                      options.extra)
     write_temporal_layer(layer_path, layer, prov)
     return results
