@@ -12,6 +12,10 @@ Per frame (Unger et al. 2013, section 3; method.md sections 2-3):
 4. project to SH (real, orthonormal, float64 sums);
 5. write the texture (float32 EXR, lossless, tiled, mip-mapped).
 
+The steps overlap: one thread decodes the next source frame and another encodes the previous
+texture while this one is resampled (:data:`DECODE_AHEAD`, :data:`ENCODE_BEHIND`); the same
+operations run in the same order per frame, so the output is the serial loop's, bit for bit.
+
 Memory is bounded by the filter window: decoded frames and unwarped panoramas are kept only
 while a later output frame needs them. Work is split into contiguous chunks of frames, each
 chunk reading the neighbours it needs beyond its borders, so chunks run anywhere (processes
