@@ -176,3 +176,33 @@ def test_family_evaluation_reports_every_measure(small_family):
 def test_family_meets_the_issue_targets(small_family):
     for s, ev in small_family.items():
         assert all(ev["targets"].values()), (s, ev["targets"])
+
+
+def test_cli_makes_a_family(tmp_path):
+    from usdibl_samples.cli import main
+
+    assert main(["samples", "make", "room-family", "-o", str(tmp_path / "f"), "--seed", "7", "--count", "1",
+                 "--res", "16", "--supersample", "1", "--quiet"]) == 0
+    index = json.loads((tmp_path / "f" / "family.json").read_text())
+    assert [m["seed"] for m in index["members"]] == [7] and "no_window" in index["members"][0]["classes"]
+    truth = json.loads((tmp_path / "f" / "room_0007" / "truth.json").read_text())
+    assert truth["family"] == rf.room_spec(7) and (tmp_path / "f" / "room_0007" / "capture.json").is_file()
+
+
+def test_family_report_names_every_room(small_family):
+    from usdibl.bench.spatial_family import room_failures, family_markdown, family_summary
+
+    records = [{"seed": s, "classes": rf.room_spec(s)["classes"], "timings": {"focal": 1.0}, "wall_seconds": 2.0,
+                "evaluation": ev, "failures": room_failures(ev, rf.room_spec(s))} for s, ev in small_family.items()]
+    records.append({"seed": 99, "classes": ["x"], "failed": "VolumeError: too big"})
+    summary = family_summary(records)
+    assert summary["rooms"] == 4 and summary["evaluated"] == 3 and summary["stage_failed"] == [99]
+    met = sum(all(ev["targets"].values()) for ev in small_family.values())
+    assert summary["all_targets_met"] == met
+    assert summary["distribution"]["recall"]["n"] == 3
+    md = family_markdown({"summary": summary, "sizes": {"latlong_res": 64, "mirrorball_res": 64, "views": 0,
+                                                        "spp": 256, "width": 128},
+                          "machine": {}, "quick": True, "seeds": [8, 7, 13, 99], "rooms": records}, ["focal"])
+    for s in (8, 7, 13, 99):
+        assert f"| {s} |" in md and f"- seed {s} (" in md
+    assert "VolumeError: too big" in md

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..errors import UsdiblError
 
-__all__ = ["bench_spatial_family", "family_sizes", "run_member", "family_summary", "family_markdown"]
+__all__ = ["bench_spatial_family", "family_sizes", "run_member", "room_failures", "family_summary", "family_markdown"]
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +66,7 @@ def run_member(seed: int, work: Path, sz: Mapping[str, Any], *, threads: int | N
     rec.update(timings=dict(r.timings), wall_seconds=r.wall_seconds, summary=r.summary)
     rec["evaluation"] = evaluate_member(member, out, work / f"eval_{seed:04d}", spp=sz["spp"], width=sz["width"],
                                         threads=threads)
-    rec["failures"] = _failures(rec["evaluation"], spec)
+    rec["failures"] = room_failures(rec["evaluation"], spec)
     return rec
 
 
@@ -75,7 +75,7 @@ def _inside(spec: Mapping[str, Any], p: Sequence[float]) -> bool:
     return bool(abs(p[0]) <= s[0] / 2 + 0.05 and -0.05 <= p[1] <= s[1] + 0.05 and abs(p[2]) <= s[2] / 2 + 0.05)
 
 
-def _failures(ev: Mapping[str, Any], spec: Mapping[str, Any]) -> list[str]:
+def room_failures(ev: Mapping[str, Any], spec: Mapping[str, Any]) -> list[str]:
     """Each missed target of a room as one sentence naming the light, point or far field."""
     out = []
     for p in ev["lights"]["per_light"]:
@@ -173,7 +173,8 @@ def _room_rows(records: Sequence[Mapping[str, Any]], stages: Sequence[str]) -> l
 def family_markdown(result: Mapping[str, Any], stages: Sequence[str]) -> str:
     """The report: sizes, the table per room, the distribution, the classes, the failures."""
     s, sz, m = result["summary"], result["sizes"], result["machine"]
-    lines = [f"# Spatial stage on the room family ({'quick' if result['quick'] else 'full'})", "",
+    label = "quick" if result["quick"] else "reduced sizes" if result.get("sizes_overridden") else "full sizes"
+    lines = [f"# Spatial stage on the room family ({label})", "",
              f"Machine: {m.get('cpu')}, {m.get('cores')} cores. {s['rooms']} rooms (seeds {result['seeds'][0]}-"
              f"{result['seeds'][-1]}), lat-long {sz['latlong_res']} px wide, mirror ball {sz['mirrorball_res']} px, "
              f"{sz['views']} ordinary frames where a room has them; irradiance {sz['spp']} paths, truth width "
@@ -226,7 +227,8 @@ def bench_spatial_family(out_dir: str | os.PathLike, quick: bool = False, *, cou
                 f.write(json.dumps(records[-1], default=_default) + "\n")
             log.info("spatial family: room %d in %.0f s", s, time.perf_counter() - t)
         result = {"machine": machine(), "quick": quick, "seeds": list(range(int(seed), int(seed) + n)),
-                  "sizes": {k: list(v) if isinstance(v, tuple) else v for k, v in sz.items()}, "rooms": records}
+                  "sizes": {k: list(v) if isinstance(v, tuple) else v for k, v in sz.items()},
+                  "sizes_overridden": bool(sizes), "rooms": records}
         result["summary"] = family_summary(records)
         write_report(Path(out_dir), "spatial-family", json.loads(json.dumps(result, default=_default)),
                      family_markdown(result, STAGES))
