@@ -41,7 +41,7 @@ from .family_scene import DiskLight, FamilyRoom, Shape, SphereLight, light_recor
 from .room import (DEFAULT_PATTERNS, LIGHT_OFFSET_M, AreaLight, Box, FarField, Rect, Room, Window, box_surfaces,
                    default_room, load_far_field, bake_texture, Surface)
 
-__all__ = ["room_spec", "build_room", "make_member", "room_family", "load_member", "test_points",
+__all__ = ["room_spec", "build_room", "make_member", "room_family", "load_member", "test_points", "probe_positions",
            "FAMILY_VERSION", "FAR_FIELD_KINDS"]
 
 log = logging.getLogger(__name__)
@@ -475,13 +475,18 @@ def test_points(room: FamilyRoom, spec: Mapping[str, Any]) -> dict[str, tuple[li
 # writing a member: capture, truth, the extra USD prims
 
 
-def _poses(probe: Mapping[str, Any]) -> list[NDArray[np.float64]]:
-    from .render import pose
-
+def probe_positions(probe: Mapping[str, Any]) -> NDArray[np.float64]:
+    """(N, 3) probe positions of a spec's grid, x fastest, then y, then z (as captures.spatial)."""
     c = np.asarray(probe["centre"], float)
     axes = [np.arange(n) - (n - 1) / 2 for n in probe["grid"]]
     sp = probe["spacing"]
-    return [pose(np.eye(3), c + [x * sp[0], y * sp[1], z * sp[2]]) for z in axes[2] for y in axes[1] for x in axes[0]]
+    return np.array([c + [x * sp[0], y * sp[1], z * sp[2]] for z in axes[2] for y in axes[1] for x in axes[0]])
+
+
+def _poses(probe: Mapping[str, Any]) -> list[NDArray[np.float64]]:
+    from .render import pose
+
+    return [pose(np.eye(3), p) for p in probe_positions(probe)]
 
 
 def _sensor(cap: Mapping[str, Any], wall_lum: float):

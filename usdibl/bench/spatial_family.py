@@ -78,13 +78,15 @@ def _inside(spec: Mapping[str, Any], p: Sequence[float]) -> bool:
 def room_failures(ev: Mapping[str, Any], spec: Mapping[str, Any]) -> list[str]:
     """Each missed target of a room as one sentence naming the light, point or far field."""
     out = []
+    reach = _probe_distances(spec)
     for p in ev["lights"]["per_light"]:
         if p["counts"] and not p["found"]:
             n = p["nearest"]
             why = ("nothing extracted" if n is None else
                    f"nearest extracted {n['light']} is {100 * n['centre_m']:.0f} cm off, normal {n['normal_deg']:.0f} deg, "
                    f"area {100 * n['area']:.0f} %, radiance {100 * n['radiance']:.0f} % off")
-            out.append(f"{p['shape']} {p['name']} ({100 * p['energy_share']:.0f} % of the energy) not found: {why}")
+            mount = f"{reach[p['name']][1]}, {reach[p['name']][0]:.1f} m from the nearest probe; " if p["name"] in reach else ""
+            out.append(f"{p['shape']} {p['name']} ({mount}{100 * p['energy_share']:.0f} % of the energy) not found: {why}")
     for u in ev["lights"]["unmatched"]:
         where = "outside the room" if not _inside(spec, u["centre"]) else "inside the room"
         n = u["nearest_true"]
@@ -99,6 +101,17 @@ def room_failures(ev: Mapping[str, Any], spec: Mapping[str, Any]) -> list[str]:
     if ff is not None and ff["mean_error"] >= 0.10:
         out.append(f"far field through the windows off by {100 * ff['mean_error']:.0f} % in mean luminance")
     return out
+
+
+def _probe_distances(spec: Mapping[str, Any]) -> dict[str, tuple[float, str]]:
+    """Light name -> (distance from its centre to the nearest probe (m), its mount)."""
+    if spec.get("sample_room"):
+        return {}
+    from usdibl_samples.room_family import probe_positions
+
+    p = probe_positions(spec["probe"])
+    return {l["name"]: (float(np.min(np.linalg.norm(p - np.asarray(l["centre"]), axis=1))), l["mount"])
+            for l in spec["lights"]}
 
 
 def _quantiles(values: Sequence[float]) -> dict[str, float]:
