@@ -170,25 +170,31 @@ def _chunk_fps(capture: Capture, settings: TemporalSettings, n: int, out: Path, 
     return n / (time.perf_counter() - t0)
 
 
-def _cli_seconds(manifest: Path, out: Path, compression: str, frames: str | None = None) -> float | None:
-    """Wall seconds of ``usdibl temporal`` as a new process (start-up included); None: no CLI."""
+def _children_cpu_seconds() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _cli_seconds(manifest: Path, out: Path, compression: str, frames: str | None = None) -> tuple[float, float]:
+    """Wall and CPU seconds of ``usdibl temporal`` as a new process (start-up included); NaN
+    where there is no console script."""
     exe = shutil.which("usdibl", path=str(Path(sys.executable).parent)) or shutil.which("usdibl")
     if exe is None:
-        return None
+        return float("nan"), float("nan")
     args = [exe, "temporal", str(manifest), "-o", str(out), "--texture-compression", compression]
-    t0 = time.perf_counter()
+    c0, t0 = _children_cpu_seconds(), time.perf_counter()
     subprocess.run(args + (["--frames", frames] if frames else []), check=True, capture_output=True)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, _children_cpu_seconds() - c0
 
 
-def _cli_ms_per_frame(manifest: Path, tmp: Path, n: int, compression: str) -> tuple[float | None, float | None]:
-    """``usdibl temporal`` per frame: (all frames' wall over n, start-up included; the marginal
-    cost of a frame: (all frames - first frame alone) / (n - 1), start-up excluded)."""
+def _cli_per_frame(manifest: Path, tmp: Path, n: int, compression: str) -> dict:
+    """``usdibl temporal`` per frame, wall and CPU ms: all frames over n (start-up included),
+    and the marginal cost of a frame, (all frames - first frame alone) / (n - 1)."""
     whole = _cli_seconds(manifest, tmp / f"cli-{compression}", compression)
     first = _cli_seconds(manifest, tmp / f"cli1-{compression}", compression, "1001:1001")
-    if whole is None or first is None:
-        return None, None
-    return 1000 * whole / n, 1000 * (whole - first) / (n - 1)
+    return {"wall_ms": 1000 * whole[0] / n, "cpu_ms": 1000 * whole[1] / n,
+            "marginal_wall_ms": 1000 * (whole[0] - first[0]) / (n - 1),
+            "marginal_cpu_ms": 1000 * (whole[1] - first[1]) / (n - 1)}
 
 
 def _stage(ball: np.ndarray, size: int, width: int, n_frames: int) -> dict:
@@ -198,13 +204,12 @@ def _stage(ball: np.ndarray, size: int, width: int, n_frames: int) -> dict:
         tmp = Path(tmp)
         manifest = _write_sequence(tmp / "capture", ball, size, n_frames)
         capture = load_capture(manifest)
-        stage: dict = {"cli_ms_per_frame": {}, "cli_marginal_ms_per_frame": {}, "fps_overlapped": {}, "fps_serial": {},
+        stage: dict = {"cli": {}, "fps_overlapped": {}, "fps_serial": {},
                        "fps_excluding_decode": {}, "fps_2_workers_wall": {}}
         for comp in ("zip", "none"):
             settings = TemporalSettings(width=width, texture_compression=comp)
             process_chunk(capture, settings, [0], tmp / "warm")       # warm caches (table, OCIO, imports)
-            stage["cli_ms_per_frame"][comp], stage["cli_marginal_ms_per_frame"][comp] = _cli_ms_per_frame(
-                manifest, tmp, n_frames, comp)
+            stage["cli"][comp] = _cli_per_frame(manifest, tmp, n_frames, comp)
             stage["fps_overlapped"][comp] = _chunk_fps(capture, settings, n_frames, tmp / f"ov-{comp}")
             stage["fps_serial"][comp] = _chunk_fps(capture, settings, n_frames, tmp / f"se-{comp}", overlap=False)
             reader = _in_memory_reader(capture, settings, n_frames)
@@ -221,18 +226,20 @@ def _stage(ball: np.ndarray, size: int, width: int, n_frames: int) -> dict:
     return stage
 
 
-def _skylibs_seconds(ball: np.ndarray, width: int, reps: int) -> float | None:
-    """Median seconds of skylibs' bare sphere-to-latlong conversion of ``ball`` (None: not installed)."""
+def _skylibs_seconds(ball: np.ndarray, width: int, reps: int) -> tuple[float, float] | None:
+    """Median wall seconds and mean CPU seconds of skylibs' bare sphere-to-latlong conversion of
+    ``ball`` (None: not installed)."""
     try:
         import envmap  # skylibs
     except ImportError:
         return None
     times = []
+    c0 = _cpu_seconds()
     for _ in range(reps):
         t0 = time.perf_counter()
         envmap.EnvironmentMap(ball / np.float32(0.6), "sphere").convertTo("latlong", width // 2)
         times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+    return float(np.median(times)), (_cpu_seconds() - c0) / reps
 
 
 def bench_temporal(out_dir: Path, quick: bool = False) -> dict:
@@ -255,7 +262,8 @@ def bench_temporal(out_dir: Path, quick: bool = False) -> dict:
     result["stage"] = stage = _stage(ball, size, width, n_frames)
     sky = _skylibs_seconds(ball, width, 3)             # again after the stage: the same load on both sides
     if sky is not None and conv.get("skylibs_s"):
-        conv["skylibs_s"] = float(np.median([conv["skylibs_s"], sky]))
+        conv["skylibs_s"] = float(np.median([conv["skylibs_s"], sky[0]]))
+        conv["skylibs_cpu_s"] = sky[1]
     result["load_average_after"] = os.getloadavg()[0]
     result["summary"] = _summary(conv, stage)
     write_report(out_dir, "temporal", result, _markdown(result))
@@ -263,12 +271,14 @@ def bench_temporal(out_dir: Path, quick: bool = False) -> dict:
 
 
 def _summary(conv: dict, stage: dict) -> dict:
-    sky_ms = 1000 * conv["skylibs_s"] if conv.get("skylibs_s") else None
-    cli, marginal = stage["cli_ms_per_frame"], stage["cli_marginal_ms_per_frame"]
+    sky = {"wall_ms": 1000 * conv["skylibs_s"], "cpu_ms": 1000 * conv["skylibs_cpu_s"]} \
+        if conv.get("skylibs_cpu_s") else None
+    cli = stage["cli"]
     return {
-        "cli_ms_per_frame": {k: round(v, 1) for k, v in cli.items() if v},
-        "cli_speedup_vs_skylibs": {k: round(sky_ms / v, 2) for k, v in cli.items() if v and sky_ms},
-        "cli_marginal_speedup_vs_skylibs": {k: round(sky_ms / v, 2) for k, v in marginal.items() if v and sky_ms},
+        "cli_ms_per_frame": {k: round(v["wall_ms"], 1) for k, v in cli.items()},
+        "cli_speedup_vs_skylibs": {
+            comp: {key: round(sky[key.replace("marginal_", "")] / v[key], 2) for key in v} for comp, v in cli.items()}
+        if sky else {},
         "fps_excluding_decode": {k: round(v, 1) for k, v in stage["fps_excluding_decode"].items()},
         "overlap_speedup": {k: round(stage["fps_overlapped"][k] / stage["fps_serial"][k], 2)
                             for k in stage["fps_serial"]},
@@ -286,15 +296,16 @@ def _markdown(r: dict) -> str:
              f"{r['latlong'][1]} lat-long, {r['frames']} frames, supersample 2, gaussian filter width 5, SH order 2.\n",
              "## Whole stage per frame, against skylibs' bare conversion (same ball, same run)\n",
              "| | ZIP textures (default) | uncompressed textures |", "|---|---:|---:|"]
-    sky = f"{1000 * c['skylibs_s']:.0f} ms" if c.get("skylibs_s") else "not installed"
-    cli, mar = s["cli_ms_per_frame"], s["cli_marginal_ms_per_frame"]
-    sp, msp = sm["cli_speedup_vs_skylibs"], sm["cli_marginal_speedup_vs_skylibs"]
-    lines += [f"| `usdibl temporal` (new process, start-up included) ms / frame | {cli['zip'] or 0:.0f} | "
-              f"{cli['none'] or 0:.0f} |",
-              f"| speed-up vs skylibs' conversion ({sky}) | {sp.get('zip', 0):.2f}x | {sp.get('none', 0):.2f}x |",
-              f"| `usdibl temporal` marginal ms / frame (start-up excluded) | {mar['zip'] or 0:.0f} | "
-              f"{mar['none'] or 0:.0f} |",
-              f"| speed-up vs skylibs' conversion, marginal | {msp.get('zip', 0):.2f}x | {msp.get('none', 0):.2f}x |"]
+    cli, sp = s["cli"], sm["cli_speedup_vs_skylibs"]
+    if c.get("skylibs_cpu_s"):
+        lines.append(f"| skylibs' conversion alone: wall ms / CPU ms | {1000 * c['skylibs_s']:.0f} / "
+                     f"{1000 * c['skylibs_cpu_s']:.0f} | |")
+    for key, label in (("wall_ms", "wall ms / frame, start-up included"), ("marginal_wall_ms", "wall ms / frame, "
+                       "marginal (start-up excluded)"), ("cpu_ms", "CPU ms / frame, start-up included"),
+                       ("marginal_cpu_ms", "CPU ms / frame, marginal")):
+        speed = [f" ({sp[k][key]:.2f}x skylibs)" if sp else "" for k in ("zip", "none")]
+        lines.append(f"| `usdibl temporal` {label} | {cli['zip'][key]:.0f}{speed[0]} | {cli['none'][key]:.0f}"
+                     f"{speed[1]} |")
     for key, label in (("fps_overlapped", "frames/s, overlapped loop (one process)"),
                        ("fps_serial", "frames/s, serial loop (same bytes)"),
                        ("fps_excluding_decode", "frames/s excluding decode (frames in memory)"),
