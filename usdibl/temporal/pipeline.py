@@ -253,11 +253,12 @@ def _produce(capture: Capture, settings: TemporalSettings, indices: Sequence[int
         for s in taps:
             last_use[s] = pos
     results = []
+    scratch: dict[str, np.ndarray] = {}
     for pos, t in enumerate(indices):
         timings = dict.fromkeys(STAGES, 0.0)
         world_from_target = rotations[t] if settings.texture_frame == "probe" else np.eye(3)
         acc, valid, own = _filtered(capture, settings, t, pos, all_taps[pos], rotations, world_from_target,
-                                    unwarped, last_use, work, timings)
+                                    unwarped, last_use, work, timings, scratch)
         extra = None
         if frame_transform is not None:
             t0 = time.perf_counter()
@@ -280,7 +281,7 @@ def _produce(capture: Capture, settings: TemporalSettings, indices: Sequence[int
 
 def _filtered(capture: Capture, settings: TemporalSettings, t: int, pos: int, taps: Mapping[int, float],
               rotations: np.ndarray, world_from_target: np.ndarray, unwarped: dict, last_use: dict,
-              work: "_Overlap", timings: dict) -> tuple[np.ndarray, np.ndarray, tuple | None]:
+              work: "_Overlap", timings: dict, scratch: dict) -> tuple[np.ndarray, np.ndarray, tuple | None]:
     """Output ``t``'s weighted sum of its taps' unwarped sources, its validity, and its own
     source's (pixel report, digest); drops what no later output of the chunk needs."""
     acc = valid = own = None
@@ -300,9 +301,10 @@ def _filtered(capture: Capture, settings: TemporalSettings, t: int, pos: int, ta
             acc = np.multiply(image, np.float32(w))
             valid = np.multiply(vmask, np.float32(w))
         else:
-            # a weighted sum of positive terms: float32 keeps ~1e-7 relative per term
-            acc += np.float32(w) * image
-            valid += np.float32(w) * vmask
+            # a weighted sum of positive terms: float32 keeps ~1e-7 relative per term; the
+            # products go through reused buffers (the same float32 operations, no new pages)
+            acc += np.multiply(image, np.float32(w), out=_scratch(scratch, "image", image))
+            valid += np.multiply(vmask, np.float32(w), out=_scratch(scratch, "valid", vmask))
         timings["filter"] += time.perf_counter() - t0
         if s == t:
             own = work.decoded(s, timings)[1:]
@@ -311,6 +313,14 @@ def _filtered(capture: Capture, settings: TemporalSettings, t: int, pos: int, ta
             for k in [k for k in unwarped if k[0] == s]:
                 del unwarped[k]
     return acc, valid, own
+
+
+def _scratch(buffers: dict[str, np.ndarray], name: str, like: np.ndarray) -> np.ndarray:
+    """A reused buffer shaped and typed as ``like`` (made on first use)."""
+    buf = buffers.get(name)
+    if buf is None or buf.shape != like.shape or buf.dtype != like.dtype:
+        buf = buffers[name] = np.empty_like(like)
+    return buf
 
 
 def _unwarp(capture: Capture, settings: TemporalSettings, img: np.ndarray,
