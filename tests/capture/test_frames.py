@@ -91,7 +91,7 @@ def test_texture_is_float32_tiled_mipmapped_lossless(tmp_path):
     assert levels == 8   # 128x64 down to 1x1
     np.testing.assert_array_equal(read_image(p), img)
     assert not list(tmp_path.glob(".t.*"))  # no temporary left behind
-    from usdibl._fs import default_file_mode
+    from usdibl.io.staging import default_file_mode
     assert os.stat(p).st_mode & 0o777 == default_file_mode()
 
 

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import VolumeError
+from ..resources import available_memory_bytes
 from ..spatial.focal_volume import (
     GridSpec,
     build_focal_volume,
@@ -277,14 +278,7 @@ def bench_focal(out_dir: Path, quick: bool = False) -> dict[str, Any]:
 
 
 def _avail_bytes() -> int:
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return 8 << 30
+    return available_memory_bytes()
 
 
 def _markdown(res: dict[str, Any]) -> str:

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from . import machine, write_report
+from .report import machine, write_report
 
 __all__ = ["bench_scale"]
 

@@ -180,7 +180,7 @@ def _bench(out: Path, work: Path, quick: bool) -> dict[str, Any]:
 
     from ..capture.manifest import load_capture
     from ..spatial.spatial_stage import STAGES
-    from . import machine, write_report
+    from .report import machine, write_report
 
     sz = _sizes(quick)
     t = time.perf_counter()

@@ -224,7 +224,7 @@ def bench_spatial_family(out_dir: str | os.PathLike, quick: bool = False, *, cou
     Each room's record is also appended to ``out_dir/spatial-family.rooms.jsonl`` as it is done.
     """
     from ..spatial.spatial_stage import STAGES
-    from . import machine, write_report
+    from .report import machine, write_report
 
     sz = {**family_sizes(quick), **dict(sizes or {})}
     n = int(count if count is not None else sz["count"])

@@ -38,7 +38,7 @@ from ..sh.project import project_latlong
 from ..temporal.filter import window_weights
 from ..temporal.pipeline import TemporalSettings, process_chunk
 from ..temporal.run import run_temporal
-from . import machine, write_report
+from .report import machine, write_report
 
 log = logging.getLogger(__name__)
 

@@ -30,7 +30,7 @@ from ..probe.resample import remap_table, resample_latlong
 from ..sh.irradiance import irradiance
 from ..sh.project import project_latlong
 from ..temporal import TemporalSettings, run_temporal
-from . import machine, write_report
+from .report import machine, write_report
 
 log = logging.getLogger(__name__)
 

@@ -16,10 +16,10 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 from typing import Callable
 
 from ..errors import SettingsError
+from ..resources import available_memory_bytes, usable_cpus
 
 __all__ = ["positive_int", "non_negative_int", "positive_float", "share", "open_unit", "int_range", "even_width",
            "parse_vec3", "parse_bounds", "parse_threshold", "available_memory", "format_bytes", "memory_check",
@@ -151,16 +151,8 @@ def parse_threshold(text: str) -> tuple[str, float]:
 
 
 def available_memory() -> int:
-    """Bytes one request may plan to use: :data:`MEMORY_SHARE` of MemAvailable (Linux), else
-    :data:`FALLBACK_MEMORY_BYTES`."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(MEMORY_SHARE * int(line.split()[1]) * 1024)
-    except (OSError, ValueError, IndexError):
-        pass
-    return FALLBACK_MEMORY_BYTES
+    """Bytes one request may plan to use: :data:`MEMORY_SHARE` of the available memory."""
+    return int(MEMORY_SHARE * available_memory_bytes())
 
 
 def format_bytes(n: float) -> str:
@@ -186,10 +178,7 @@ def memory_check(need: float, what: str, flag: str) -> None:
 
 def cpu_count() -> int:
     """CPUs this process may run on."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
+    return usable_cpus()
 
 
 def add_scheduler_arguments(p: argparse.ArgumentParser) -> None:

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-from .._fs import atomic_output
+from .staging import atomic_output
 from ..errors import FrameError, SettingsError
 
 __all__ = ["read_image", "write_exr", "write_latlong_texture", "mip_chain", "one_line", "require_regular_file",

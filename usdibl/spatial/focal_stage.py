@@ -49,6 +49,7 @@ import numpy as np
 from ..capture.frames import write_exr
 from ..capture.manifest import Capture
 from ..errors import CaptureError, FrameError, SettingsError, VolumeError
+from ..resources import available_memory_bytes
 # the encodings live with the lights writer (LIGHT_ENCODINGS re-exported here for the settings)
 from ..usd.lights_layer import LIGHT_ENCODINGS, encode_light_texture, light_prim_name, write_lights_layer
 from ..usd.stage import Provenance, file_digest
@@ -252,14 +253,7 @@ def panorama_width(capture: Capture) -> float:
 
 
 def _available_memory() -> int:
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return 8 << 30
+    return available_memory_bytes()
 
 
 def plan_grid(samples: RadianceSamples, width_px: float, settings: FocalSettings) -> GridPlan:

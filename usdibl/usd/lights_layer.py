@@ -52,7 +52,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
-from .._fs import atomic_output
+from ..io.staging import atomic_output
 from ..errors import StageError
 from .lux import author_unit_radiometry
 from .stage import Provenance, new_stage, relative_asset_path, save_stage, validate_prim_path

@@ -160,7 +160,7 @@ def _save_with_composition_arcs(stage: Usd.Stage, path: Path, sublayers: Sequenc
                                 payloads: Mapping[str, str] | None = None) -> Path:
     """Save a hygienic stage, then add sublayers and payloads at the Sdf level (no composition
     of relative paths against an anonymous layer), atomically."""
-    from .._fs import atomic_output
+    from ..io.staging import atomic_output
 
     for s in list(sublayers) + list((payloads or {}).values()):
         if not (s.startswith("./") or s.startswith("../")):

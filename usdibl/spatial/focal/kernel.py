@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any, Mapping
@@ -28,6 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ...errors import VolumeError
 from .grid import GridSpec, as_rays
+from ...resources import available_memory_bytes, usable_cpus
 
 __all__ = ["FocalVolume", "build_focal_volume", "estimate_focal_memory", "accumulate", "finalize",
            "default_threads", "native_core", "KERNEL_LUMINANCE_WEIGHTS", "DEFAULT_LOG_FLOOR"]
@@ -58,22 +58,12 @@ def native_core():
 
 def default_threads() -> int:
     """The CPUs this process may run on (its affinity mask), at least 1."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
+    return usable_cpus()
 
 
 def _available_memory() -> int:
-    """Bytes the kernel may use by default: a share of MemAvailable (Linux), else a fixed amount."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(MEMORY_SHARE * int(line.split()[1]) * 1024)
-    except OSError:
-        pass
-    return FALLBACK_MEMORY_BYTES
+    """Bytes the kernel may use by default: :data:`MEMORY_SHARE` of the available memory."""
+    return int(MEMORY_SHARE * available_memory_bytes())
 
 
 @dataclass(frozen=True, eq=False)

@@ -25,7 +25,7 @@ def write_surface_texture(path: str | os.PathLike, image: ArrayLike, *, channel_
     """
     import OpenImageIO as oiio
 
-    from ..._fs import atomic_output
+    from ...io.staging import atomic_output
     from ...errors import FrameError
 
     img = np.ascontiguousarray(np.asarray(image, dtype=np.float32))
