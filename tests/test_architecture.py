@@ -104,9 +104,11 @@ def _module_graph() -> dict[str, set[str]]:
     graph: dict[str, set[str]] = {m: set() for m in MODULES}
     for m, p in MODULES.items():
         for mod, names in _imports(m, p):
-            if mod in MODULES and mod != m:
+            submodules = {f"{mod}.{n}" for n in names if f"{mod}.{n}" in MODULES}
+            # `from pkg import submodule` needs the submodule, not what pkg/__init__ defines
+            if mod in MODULES and mod != m and len(submodules) < len(names or [None]):
                 graph[m].add(mod)
-            graph[m].update(f"{mod}.{n}" for n in names if f"{mod}.{n}" in MODULES and f"{mod}.{n}" != m)
+            graph[m].update(sm for sm in submodules if sm != m)
     return graph
 
 
@@ -163,7 +165,7 @@ def test_cycle_finder_finds_a_cycle():
 
 #: modules that compose algorithms and writers (runners), and the rooms above them
 COMPOSERS = ("usdibl.spatial.focal_stage", "usdibl.spatial.spatial_stage", "usdibl.temporal.run",
-             "usdibl.temporal.clip_run")
+             "usdibl.temporal.clip_run", "usdibl.temporal.outputs")
 ABOVE_USD = {"usd", "cli", "bench", "demo", "evaluation", "distributed"}
 
 
