@@ -33,8 +33,8 @@ images into ``out_dir`` (``spatial_side_by_side.png``). The measurements themsel
 
 References
 ----------
-Unger, J. et al. (2013). Spatially varying image based lighting using HDR-video. Computers &
-Graphics 37(7), 923-934, section 5 (the comparison with single-probe IBL, by eye).
+Unger, J., Kronander, J., Larsson, P., Gustavson, S., Ynnerman, A. (2013). Temporally and
+spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5 (the comparison with single-probe IBL, by eye).
 """
 from __future__ import annotations
 

@@ -15,8 +15,8 @@ Everything here reads stages through ``usdibl_hydra`` (the consumer) or ``usdibl
 
 References
 ----------
-Unger, J. et al. (2013). Spatially varying image based lighting using HDR-video. Computers &
-Graphics 37(7), 923-934, section 5.
+Unger, J., Kronander, J., Larsson, P., Gustavson, S., Ynnerman, A. (2013). Temporally and
+spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5.
 """
 from __future__ import annotations
 

@@ -7,8 +7,8 @@ sublayers the lighting under test (truth, spatial or single probe) and rendered 
 
 References
 ----------
-Unger, J. et al. (2013). Spatially varying image based lighting using HDR-video. Computers &
-Graphics 37(7), 923-934, section 5 (renders under spatially varying and single-probe IBL).
+Unger, J., Kronander, J., Larsson, P., Gustavson, S., Ynnerman, A. (2013). Temporally and
+spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5 (renders under spatially varying and single-probe IBL).
 """
 from __future__ import annotations
 

@@ -6,8 +6,8 @@ without its ordinary HDR frames (geometry then comes from the focal volume alone
 
 References
 ----------
-Unger, J. et al. (2013). Spatially varying image based lighting using HDR-video. Computers &
-Graphics 37(7), 923-934, section 5.
+Unger, J., Kronander, J., Larsson, P., Gustavson, S., Ynnerman, A. (2013). Temporally and
+spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5.
 """
 from __future__ import annotations
 

@@ -22,8 +22,9 @@ sees them.
 
 References
 ----------
-Unger, J. et al. (2013). Spatially varying image based lighting using HDR-video. Computers &
-Graphics 37(7), 923-934, sections 4.2 (light extraction) and 5 (the comparison with one probe).
+Unger, J., Kronander, J., Larsson, P., Gustavson, S., Ynnerman, A. (2013). Temporally and
+spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5 (light
+extraction and the comparison with one probe).
 """
 from __future__ import annotations
 

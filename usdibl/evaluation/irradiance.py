@@ -9,8 +9,8 @@ single-probe baseline (:func:`usdibl.evaluation.baselines.single_probe_stage`), 
 
 References
 ----------
-Unger, J. et al. (2013). Spatially varying image based lighting using HDR-video. Computers &
-Graphics 37(7), 923-934, section 5 (the comparison with single-probe IBL, by eye).
+Unger, J., Kronander, J., Larsson, P., Gustavson, S., Ynnerman, A. (2013). Temporally and
+spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5 (the comparison with single-probe IBL, by eye).
 """
 from __future__ import annotations
 

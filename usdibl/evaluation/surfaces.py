@@ -6,8 +6,8 @@ ceiling head-on through the stage and compares the radiance seen with the truth 
 
 References
 ----------
-Unger, J. et al. (2013). Spatially varying image based lighting using HDR-video. Computers &
-Graphics 37(7), 923-934, section 5 (scene geometry and its reprojected radiance).
+Unger, J., Kronander, J., Larsson, P., Gustavson, S., Ynnerman, A. (2013). Temporally and
+spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5 (scene geometry and its reprojected radiance).
 """
 from __future__ import annotations
 

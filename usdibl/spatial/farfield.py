@@ -1,6 +1,6 @@
 """The far field: a dome for the directions that leave the modelled room.
 
-Unger et al. (2013, section 4): rendering traces rays from the shaded point into the recovered
+Unger et al. (2013, section 5): rendering traces rays from the shaded point into the recovered
 model; where a ray leaves the model the far field answers. Here the far field is a lat-long
 dome built from the radiance samples that hit nothing (they left through an opening, a
 window), averaged per direction with the same robust means as the surface textures.
@@ -15,8 +15,8 @@ openings, a renderer only ever sees them through an opening.
 
 References
 ----------
-Unger, J. et al. (2013). Spatially varying image based lighting using HDR-video. Computers &
-Graphics 37(7), 923-934. Debevec, P. (1998). Rendering synthetic objects into real scenes
+Unger, J., Kronander, J., Larsson, P., Gustavson, S., Ynnerman, A. (2013). Temporally and
+spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5. Debevec, P. (1998). Rendering synthetic objects into real scenes
 (the distant scene as an environment).
 """
 from __future__ import annotations

@@ -51,8 +51,8 @@ References
 Amanatides, J., Woo, A. (1987). A fast voxel traversal algorithm for ray tracing.
 Eurographics '87, 3-10.
 
-Unger, J., Kronander, J., Larsson, P., Gustavson, S., Löw, J., Ynnerman, A. (2013). Spatially
-varying image based lighting using HDR-video. Computers & Graphics 37(7), 923-934.
+Unger, J., Kronander, J., Larsson, P., Gustavson, S., Ynnerman, A. (2013). Temporally and
+spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5.
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Scene geometry for spatial IBL: point clouds, RANSAC planes and boxes, remainder meshes.
 
-Unger et al. (2013, section 4) model the real scene from a dense point cloud (structure from
+Unger et al. (2013, section 5) model the real scene from a dense point cloud (structure from
 motion on ordinary HDR frames) refined by hand with focal surfaces, then reproject the radiance
 samples onto it. This module makes that model automatically, and only as detailed as the data
 requires:
@@ -56,8 +56,8 @@ down -Z with +Y up, so ``cam_from_world = (world_from_camera @ diag(1, -1, -1, 1
 
 References
 ----------
-Unger, J., Kronander, J., Larsson, P., Gustavson, S., Löw, J., Ynnerman, A. (2013). Spatially
-varying image based lighting using HDR-video. Computers & Graphics 37(7), 923-934.
+Unger, J., Kronander, J., Larsson, P., Gustavson, S., Ynnerman, A. (2013). Temporally and
+spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5.
 
 Schönberger, J. L., Frahm, J.-M. (2016). Structure-from-motion revisited. CVPR.
 

@@ -86,8 +86,8 @@ direction, towards the capture positions): ``world_from_light`` has columns (x_a
 
 References
 ----------
-Unger, J., Kronander, J., Larsson, P., Gustavson, S., Löw, J., Ynnerman, A. (2013). Spatially
-varying image based lighting using HDR-video. Computers & Graphics 37(7), 923-934.
+Unger, J., Kronander, J., Larsson, P., Gustavson, S., Ynnerman, A. (2013). Temporally and
+spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5.
 
 Tenenbaum, J. M. (1970). Accommodation in computer vision. PhD thesis, Stanford (gradient
 energy focus measure).

@@ -1,6 +1,6 @@
 """Radiance samples: every valid panorama pixel of a static capture as a ray (x_l, w_l, L_l).
 
-Unger et al. (2013), section 4.1: each pixel is a sample with the point where it was captured,
+Unger et al. (2013), section 5: each pixel is a sample with the point where it was captured,
 its direction and its RGB radiance. For a mirror ball the origin is the reflection point on
 the sphere (up to one ball radius of parallax from the centre; ``probe.mirrorball.radius_m``),
 not the centre; for a lat-long probe it is the probe position.

@@ -19,7 +19,7 @@ and past frames only (live use: nothing waits for later frames), at the price of
 
 References
 ----------
-Unger et al. (2013), section 3: rapid changes flicker; filter over 3-5 frames with a gaussian
+Unger et al. (2013), section 4: rapid changes flicker; filter over 3-5 frames with a gaussian
 or triangular kernel.
 """
 from __future__ import annotations

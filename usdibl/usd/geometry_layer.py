@@ -19,8 +19,8 @@ render) with ``primvars:displayColor`` (tone-mapped radiance), ``primvars:usdibl
 
 References
 ----------
-Pixar, UsdGeomMesh, UsdGeomPoints, UsdPreviewSurface specification. Unger, J. et al. (2013).
-Spatially varying image based lighting using HDR-video. Computers & Graphics 37(7).
+Pixar, UsdGeomMesh, UsdGeomPoints, UsdPreviewSurface specification. Unger, J., Kronander, J., Larsson, P., Gustavson, S., Ynnerman, A. (2013). Temporally and
+spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5.
 """
 from __future__ import annotations
 

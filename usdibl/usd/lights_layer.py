@@ -37,8 +37,8 @@ merged seeds) is JSON in the prim's customData ``usdibl:light``.
 
 References
 ----------
-Pixar, UsdLux schemas (RectLight, DiskLight, SphereLight). Unger, J. et al. (2013). Spatially
-varying image based lighting using HDR-video. Computers & Graphics 37(7).
+Pixar, UsdLux schemas (RectLight, DiskLight, SphereLight). Unger, J., Kronander, J., Larsson, P., Gustavson, S., Ynnerman, A. (2013). Temporally and
+spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5.
 """
 from __future__ import annotations
 

@@ -13,8 +13,8 @@ One .vdb is shared by all fields (method notes, section 4).
 
 References
 ----------
-Pixar, UsdVol schema (Volume, OpenVDBAsset). Unger, J. et al. (2013). Spatially varying image
-based lighting using HDR-video. Computers & Graphics 37(7).
+Pixar, UsdVol schema (Volume, OpenVDBAsset). Unger, J., Kronander, J., Larsson, P., Gustavson, S., Ynnerman, A. (2013). Temporally and
+spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5.
 """
 from __future__ import annotations
 

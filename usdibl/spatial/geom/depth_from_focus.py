@@ -7,8 +7,8 @@ ceiling).
 
 References
 ----------
-Unger, J., Kronander, J., Larsson, P., Gustavson, S., Löw, J., Ynnerman, A. (2013). Spatially
-varying image based lighting using HDR-video. Computers & Graphics 37(7), 923-934.
+Unger, J., Kronander, J., Larsson, P., Gustavson, S., Ynnerman, A. (2013). Temporally and
+spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5.
 """
 from __future__ import annotations
 
