@@ -24,6 +24,7 @@ from contextlib import contextmanager
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
 from .errors import UsdiblError
+from .resources import usable_cpus
 
 __all__ = ["SchedulerError", "CONNECT_TIMEOUT_S", "RETRIES", "normalise_address", "connect", "scheduler_client",
            "LocalExecutor", "DaskExecutor", "make_executor", "threads_here", "local_processes"]
@@ -129,7 +130,7 @@ def die_with_parent(parent: int) -> None:
 def local_processes(requested: int, tasks: int) -> int:
     """Worker processes for ``tasks`` tasks: ``requested``, at most the CPUs and the tasks (logged)."""
     requested = max(1, int(requested))
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    cpus = usable_cpus()
     n = max(1, min(requested, cpus, max(1, int(tasks))))
     if n < requested:
         log.info("--workers %d: using %d process%s (%d CPUs, %d task%s)", requested, n, "es" if n > 1 else "",

@@ -312,10 +312,12 @@ def _markdown(r: dict) -> str:
                        ("fps_2_workers_wall", "frames/s, two worker processes (wall)")):
         lines.append(f"| {label} | {s[key]['zip']:.1f} | {s[key]['none']:.1f} |")
     lines += ["", f"Overlapped and serial textures identical: {s['identical_overlapped_serial']}.", "",
-              "## Per step (each alone, frame 0; median of 5)\n", "| step | ms / frame | cores used |", "|---|---:|---:|"]
+              "## Per step (each alone, frame 0; median of 5)\n", "| step | ms / frame | cores used |",
+              "|---|---:|---:|"]
     lines += [f"| {k} | {v['ms']:.1f} | {v['cores']:.2f} |" for k, v in s["steps"].items()]
     lines += ["", "## The texture trade (all lossless, float32; half is never offered)\n",
-              "| compression | encode ms / frame | cores | bytes / frame | vs uncompressed |", "|---|---:|---:|---:|---:|"]
+              "| compression | encode ms / frame | cores | bytes / frame | vs uncompressed |",
+              "|---|---:|---:|---:|---:|"]
     none = s["trade"]["none"]["bytes"]
     lines += [f"| {k} | {v['ms']:.1f} | {v['cores']:.2f} | {v['bytes']:,} | {v['bytes'] / none:.1%} |"
               for k, v in s["trade"].items()]

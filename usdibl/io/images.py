@@ -327,7 +327,8 @@ def write_latlong_texture(path: str | os.PathLike, image: np.ndarray, *, compres
     bytes written are the same (tested), and it is slightly faster.
     """
     if compression not in TEXTURE_COMPRESSIONS:
-        raise SettingsError(f"texture compression must be one of {', '.join(TEXTURE_COMPRESSIONS)}, got {compression!r}")
+        raise SettingsError(f"texture compression must be one of {', '.join(TEXTURE_COMPRESSIONS)}, "
+                            f"got {compression!r}")
     img = np.ascontiguousarray(image, dtype=np.float32)
     if img.ndim == 2:
         img = img[..., None]

@@ -23,11 +23,11 @@ from ..capture.manifest import Capture
 from ..errors import CaptureError, OutputError, SettingsError
 from ..executor import make_executor, normalise_address
 from ..io.staging import Staging, staged_output
-from ..usd.stage import relative_asset_path
+from ..usd.stage import Provenance, file_digest, relative_asset_path
 from ..usd.temporal_layer import TemporalLayer, existing_frames, write_temporal_layer
 import usdibl.temporal.pipeline as pipeline  # the module (tests patch process_chunk); not the package
 from .clip_run import CLIP_CLAIMS, run_clips
-from .outputs import (LAYER_NAME, Summary, TemporalPlan, local_threads, native_threads, progress_bar, provenance,
+from .outputs import (LAYER_NAME, Summary, TemporalPlan, local_threads, native_threads, progress_bar, provenance_fields,
                       time_code, time_decisions)
 from .pipeline import FrameResult, FrameTransform, TemporalSettings, check_memory, frame_rotations
 from .sources import layer_sources, sources_transform
@@ -132,8 +132,19 @@ def _check_scaling(scheduler: Any, workers: int, chunk_frames: int | None, fps_o
         log.warning("--workers %d is ignored with --scheduler: the cluster's workers run the chunks", workers)
 
 
-def _extra_params(executor, chunk_frames: int | None, fps_out: float | None) -> dict:
-    extra: dict[str, Any] = {"executor": executor.kind}
+def _extra_params(executor, chunk_frames: int | None, fps_out: float | None, sources: int | str | None = None,
+                  start_frame: float | None = None, scaled: bool = True) -> dict:
+    """The provenance's run parameters beyond the settings: the scaling options (when
+    ``scaled``), the sources and the start frame (when given); none by default, so a plain
+    run's layer is byte-identical to before these options existed."""
+    extra: dict[str, Any] = {}
+    if sources is not None:
+        extra["sources"] = sources
+    if start_frame is not None:
+        extra["start_frame"] = float(start_frame)
+    if not scaled:
+        return extra
+    extra = {"executor": executor.kind, **extra}
     if chunk_frames is not None:
         extra["chunk_frames"] = chunk_frames
     if fps_out is not None:
@@ -205,27 +216,29 @@ def run_temporal(capture: Capture, out_dir: str | Path, settings: TemporalSettin
         try:
             if scaled:
                 log.info("temporal: %d outputs on %s", len(plan.indices), executor.description)
-            extra = {**(_extra_params(executor, chunk_frames, fps_out) if scaled else {}),
-                     **({"sources": sources} if sources is not None else {}),
-                     **({"start_frame": float(start_frame)} if start_frame is not None else {})}
+            extra = _extra_params(executor, chunk_frames, fps_out, sources, start_frame, scaled)
             start = None if start_frame is None else (float(capture.probe.frames[0]), float(start_frame))
-            if chunk_frames is None:
-                options = _LayerOptions(frames, command, show_progress, fps_out,
-                                        workers if not scaled else executor.slots, extra, transform, start)
-                results = _run_single_layer(capture, staging, plan, executor, options)
-                summary = Summary.of(results)
-            else:
-                _check_plan_memory(plan, len(capture.probe.frames), executor, 1)
-                results = []
-                summary = run_clips(capture, staging, plan, executor, frames, command, show_progress,
-                                    int(chunk_frames), fps_out, extra, start_frame=start_frame,
-                                    frame_transform=transform)
+            options = _LayerOptions(frames, command, show_progress, fps_out,
+                                    workers if not scaled else executor.slots, extra, transform, start)
+            results, summary = _run_mode(capture, staging, plan, executor, options, chunk_frames, start_frame)
         finally:
             executor.close()
     out = staging.out
     wall = time.perf_counter() - t_start
     log.info("temporal: %d frames in %.2f s -> %s", len(summary.frames), wall, out / LAYER_NAME)
     return TemporalResult(out / LAYER_NAME, summary.frames, tuple(results), summary.report, summary.timings, wall)
+
+
+def _run_mode(capture: Capture, staging: Staging, plan: TemporalPlan, executor, options: "_LayerOptions",
+              chunk_frames: int | None, start_frame: float | None) -> tuple[list[FrameResult], Summary]:
+    """One time-sampled layer, or value clips of ``chunk_frames`` frames: (results, summary)."""
+    if chunk_frames is None:
+        results = _run_single_layer(capture, staging, plan, executor, options)
+        return results, Summary.of(results)
+    _check_plan_memory(plan, len(capture.probe.frames), executor, 1)
+    return [], run_clips(capture, staging, plan, executor, options.frames, options.command, options.show_progress,
+                         int(chunk_frames), options.fps_out, options.extra, start_frame=start_frame,
+                         frame_transform=options.frame_transform)
 
 
 def _check_frames_update(out: Path, frames: str | None) -> None:
@@ -319,7 +332,7 @@ def _run_single_layer(capture: Capture, staging: Staging, plan: TemporalPlan, ex
         repaired_pixels=report.total,
         sources=layer_sources(results, [tc(r.frame) for r in results], held_rotations, settings.working_space))
     plan_t = replace(plan, decisions={**plan.decisions, **time_decisions(capture, options.fps_out, options.start)})
-    prov = provenance(capture, plan_t, options.frames, options.workers, options.command, Summary.of(results),
-                      options.extra)
+    prov = Provenance(**provenance_fields(capture, plan_t, options.frames, options.workers, options.command,
+                                          Summary.of(results), options.extra, file_digest(capture.path)))
     write_temporal_layer(layer_path, layer, prov)
     return results
