@@ -26,10 +26,10 @@ import numpy as np
 from ..capture.manifest import Capture
 from ..io import chunks as chunk_dirs
 from ..io.staging import Staging
-from . import pipeline
+import usdibl.temporal.pipeline as pipeline  # the module (tests patch process_chunk); not the package
 from .filter import window_weights
-from .outputs import (LAYER_NAME, Summary, TemporalPlan, local_threads, native_threads, progress_bar, provenance,
-                      result_from_json, result_json, time_code, time_decisions)
+from .outputs import (LAYER_NAME, Summary, TemporalPlan, local_threads, native_threads, progress_bar,
+                      provenance_fields, result_from_json, result_json, time_code, time_decisions)
 from .pipeline import TemporalSettings, frame_rotations
 
 __all__ = ["CLIP_CLAIMS", "run_clips"]
@@ -197,6 +197,7 @@ def run_clips(capture: Capture, staging: Staging, plan: TemporalPlan, executor, 
     from ..capture.colour import canonical_name
     from ..usd import clips
     from ..usd.lux import DomeLightSpec
+    from ..usd.stage import Provenance, file_digest
 
     settings = plan.settings
     fps = capture.fps
@@ -227,7 +228,8 @@ def run_clips(capture: Capture, staging: Staging, plan: TemporalPlan, executor, 
         repaired_pixels=summary.report.total)
     plan_t = replace(plan, decisions={**plan.decisions, **time_decisions(capture, fps_out, start),
                                       "clips": {"chunks": len(jobs), "chunk_frames": chunk_frames}})
-    prov = provenance(capture, plan_t, frames, executor.slots, command, summary, extra)
+    prov = Provenance(**provenance_fields(capture, plan_t, frames, executor.slots, command, summary, extra,
+                                          file_digest(capture.path)))
     clip_paths = [staging.path / chunk_dirs.CHUNKS_DIR / j.name / clips.CLIP_NAME for j in jobs]
     clips.stitch_clip_layers(
         staging.path / LAYER_NAME, clip_paths, dome,

@@ -16,7 +16,7 @@ from ..capture.frames import PixelReport
 from ..capture.manifest import Capture
 from .pipeline import STAGES, FrameResult, TemporalSettings
 
-__all__ = ["LAYER_NAME", "TemporalPlan", "Summary", "time_code", "time_decisions", "provenance", "progress_bar",
+__all__ = ["LAYER_NAME", "TemporalPlan", "Summary", "time_code", "time_decisions", "provenance_fields", "progress_bar",
            "native_threads", "local_threads", "result_json", "result_from_json", "fps_note"]
 
 LAYER_NAME = "temporal.usda"
@@ -102,17 +102,17 @@ def time_decisions(capture: Capture, fps_out: float | None, start: tuple[float, 
                                    f"{float(capture.fps):g} <= t"}}
 
 
-def provenance(capture: Capture, plan: TemporalPlan, frames: str | None, workers: int, command: str,
-               summary: Summary, extra: Mapping[str, Any]):
-    """The layer's provenance: settings, selection, workers (plus the scaling options in ``extra``)."""
-    from ..usd.stage import Provenance, file_digest
-
+def provenance_fields(capture: Capture, plan: TemporalPlan, frames: str | None, workers: int, command: str,
+                      summary: Summary, extra: Mapping[str, Any], manifest_digest: str) -> dict:
+    """The layer's provenance as ``usdibl.usd.stage.Provenance`` keyword arguments: settings,
+    selection, workers (plus the scaling options in ``extra``); ``manifest_digest`` is the
+    manifest file's digest (``usdibl.usd.stage.file_digest``, taken by the runner)."""
     report = summary.report
     frames_digest = hashlib.blake2b(summary.digests.encode(), digest_size=16).hexdigest()
-    return Provenance(
+    return dict(
         command=command,
         parameters={**plan.settings.as_dict(), "frames": frames or "all", "workers": workers, **extra},
-        inputs={"manifest": f"{capture.path.name} {file_digest(capture.path)}",
+        inputs={"manifest": f"{capture.path.name} {manifest_digest}",
                 "frames": f"{len(summary.frames)} frames blake2b:{frames_digest}"},
         decisions={**plan.decisions, "pixel_policy": {**report.as_dict(), "policy": plan.settings.pixel_policy},
                    "measured_fraction_min": summary.valid_min})
