@@ -2,7 +2,6 @@ import subprocess
 import sys
 
 import numpy as np
-import pytest
 
 from usdibl.cli import build_parser, main
 from usdibl_samples.environment import write_environment_capture

@@ -1,10 +1,9 @@
 """Two independent paths to the same radiance: what usdibl writes, read back by a renderer that
 reads only USD (usdibl_hydra), against the truth it came from."""
-import json
 
 import numpy as np
 import pytest
-from pxr import Gf, Sdf, Usd, UsdGeom
+from pxr import Usd, UsdGeom
 
 from usdibl.capture.frames import read_image
 from usdibl.capture.manifest import load_capture
@@ -38,8 +37,7 @@ def test_temporal_layer_seen_through_a_camera_matches_the_truth(tmp_path, hdri):
     pano = np.array(hdri("courtyard"))
     cap = write_environment_capture(pano, tmp_path / "cap", frames=range(1, 4), size=256, yaw_per_frame_deg=40.0,
                                     gains=[1.0, 2.0, 1.0], supersample=3)
-    res = run_temporal(load_capture(cap.manifest), tmp_path / "out",
-                       TemporalSettings(width=256, filter_kind="none"))
+    run_temporal(load_capture(cap.manifest), tmp_path / "out", TemporalSettings(width=256, filter_kind="none"))
     # a wrapper stage: the temporal layer sublayered, plus a camera looking along world +X
     wrapper = Usd.Stage.CreateNew(str(tmp_path / "out" / "shot.usda"))
     wrapper.GetRootLayer().subLayerPaths.append("./temporal.usda")

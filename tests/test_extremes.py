@@ -4,7 +4,7 @@ import pytest
 
 from usdibl.capture.frames import read_image
 from usdibl.capture.manifest import MirrorBall, load_capture
-from usdibl.probe.latlong import latlong_directions, latlong_solid_angles
+from usdibl.probe.latlong import latlong_solid_angles
 from usdibl.probe.mirrorball import mirrorball_to_world, pixel_to_disc
 from usdibl.probe.resample import resample_latlong, unwarp_mirrorball
 from usdibl.sh.project import project_latlong

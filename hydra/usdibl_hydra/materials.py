@@ -344,7 +344,6 @@ def material_from_usd(usd_material, time, note: Note) -> Material:
 
     Non-UsdPreviewSurface surfaces become the default grey Lambert (noted).
     """
-    from pxr import UsdShade
 
     path = str(usd_material.GetPath())
     shader, _, _ = usd_material.ComputeSurfaceSource()

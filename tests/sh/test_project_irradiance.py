@@ -1,5 +1,4 @@
 import numpy as np
-import pytest
 
 from usdibl.probe.latlong import latlong_directions, latlong_solid_angles
 from usdibl.sh.basis import sh_basis

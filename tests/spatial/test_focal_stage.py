@@ -13,7 +13,7 @@ from pxr import Gf, Usd, UsdGeom, UsdLux, UsdVol
 from usdibl.capture.frames import read_image, write_exr
 from usdibl.capture.manifest import load_capture
 from usdibl.cli.focal import main
-from usdibl.errors import FrameError, SettingsError, StageError, VolumeError
+from usdibl.errors import FrameError, SettingsError, StageError
 from usdibl.spatial.focal_stage import FocalSettings, run_focal
 from usdibl.spatial.focal_sweep import focal_sweep
 from usdibl.spatial.focal_volume import GridSpec, build_focal_volume, focal_surface_plane, read_focal_volume_vdb

@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 import usdibl  # noqa: F401
-from usdibl.errors import UsdiblError
 
 
 @pytest.fixture(scope="module")
@@ -188,7 +187,7 @@ def test_the_output_folder_can_be_moved(shared, tmp_path):
 
 
 def test_from_stage_reruns_on_edited_lights_and_geometry(shared, tmp_path):
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
+    from pxr import Gf, Usd, UsdGeom, UsdLux
 
     from usdibl.capture.manifest import load_capture
     from usdibl.spatial.spatial_stage import SpatialSettings, run_spatial

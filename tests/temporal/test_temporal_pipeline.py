@@ -1,7 +1,6 @@
 """End to end against ground truth: probe frames rendered from a known panorama."""
 import json
 import os
-import shutil
 
 import numpy as np
 import pytest
@@ -16,7 +15,7 @@ from usdibl.temporal import TemporalSettings, run_temporal
 from usdibl.temporal import pipeline as pipeline_mod
 from usdibl.temporal.filter import window_weights
 from usdibl.usd.validate import validate_stage
-from usdibl_samples.environment import render_latlong, write_environment_capture, yaw_matrix
+from usdibl_samples.environment import render_latlong, write_environment_capture
 
 W = 128
 GAINS = [1.0, 1.5, 0.8, 1.2, 1.0]

@@ -1,5 +1,4 @@
 """Timing that never drifts: held rotation/SH, shot alignment, causal filter, fps and --frames."""
-import argparse
 import json
 
 import numpy as np

@@ -289,7 +289,7 @@ def _summary(conv: dict, stage: dict) -> dict:
 
 def _markdown(r: dict) -> str:
     c, s, m, sm = r["conversion"], r["stage"], r["machine"], r["summary"]
-    lines = [f"# usdibl bench temporal\n",
+    lines = ["# usdibl bench temporal\n",
              f"Machine: {m['cpu']}, {m['cores']} cores, {m['memory_gib']} GiB; Python {m['python']}; load average "
              f"{r['load_average_before']:.1f} before, {r['load_average_after']:.1f} after.\n",
              f"{r['ball_px']} x {r['ball_px']} orthographic mirror ball (float32 ZIP EXR) to {r['latlong'][0]} x "

@@ -10,7 +10,6 @@ Reprojection is not measured: that stage does not exist yet.
 """
 from __future__ import annotations
 
-import json
 import logging
 import os
 import shutil
@@ -399,7 +398,6 @@ def bench_tradeoff(out_dir: Path, quick: bool = False, hdri_dir: Path | None = N
     u = result["unwarp"]
     _plot(out_dir / "tradeoff_unwarp.png", "Probe unwarp: error vs time per frame (table applied)", u, "apply_s",
           "error", lambda r: f"{r['width']}/s{r['supersample']}", "seconds per frame", "mean abs error / mean")
-    sh = [r for r in result["sh"] if r["map"] == "sunset" or r["map"] == list({x["map"] for x in result["sh"]})[0]]
     for name in sorted({r["map"] for r in result["sh"]}):
         rows = [r for r in result["sh"] if r["map"] == name]
         for r in rows:

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..probe.latlong import latlong_directions, latlong_solid_angles
-from .basis import sh_basis, sh_count, sh_degree_of
+from .basis import sh_basis, sh_degree_of
 
 __all__ = ["project_latlong", "reconstruct_latlong", "evaluate_sh", "latlong_projection_matrix"]
 

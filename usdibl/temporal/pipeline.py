@@ -1,6 +1,6 @@
 """Temporal IBL: one filtered lat-long panorama and its SH projection per captured frame.
 
-Per frame (Unger et al. 2013, section 3; method.md sections 2-3):
+Per frame (Unger et al. 2013, section 4; method.md sections 2-3):
 
 1. read the HDR frame (OpenImageIO), apply the pixel policy and count what it changed, and
    convert it to the working colour space (OpenColorIO);
