@@ -13,12 +13,13 @@ import PyOpenColorIO as ocio
 
 from ..errors import ColourError
 
-__all__ = ["builtin_config", "canonical_name", "convert", "luminance_weights", "WORKING_SPACE"]
+__all__ = ["builtin_config", "canonical_name", "colour_science_name", "convert", "luminance_weights",
+           "LINEAR_SCENE_SPACES", "WORKING_SPACE"]
 
 WORKING_SPACE = "lin_rec709_scene"
 _BUILTIN = "cg-config-latest"
-# colour-science names of the primaries behind OCIO's linear scene spaces
-_COLOUR_SCIENCE = {
+# colour-science names of the primaries behind OCIO's linear scene spaces (colour-interop id -> name)
+LINEAR_SCENE_SPACES = {
     "lin_rec709_scene": "ITU-R BT.709",
     "lin_ap1_scene": "ACEScg",
     "lin_ap0_scene": "ACES2065-1",
@@ -67,12 +68,18 @@ def convert(image: np.ndarray, src: str, dst: str = WORKING_SPACE) -> np.ndarray
     return flat.reshape(img.shape)
 
 
+def colour_science_name(space: str) -> str | None:
+    """The colour-science RGB colourspace behind a linear scene space (by OCIO name or
+    colour-interop id), or None for a space that is not one of :data:`LINEAR_SCENE_SPACES`."""
+    return LINEAR_SCENE_SPACES.get(canonical_name(space))
+
+
 @lru_cache(maxsize=16)
 def luminance_weights(space: str = WORKING_SPACE) -> np.ndarray:
     """Relative luminance weights (3,) of a linear RGB space: the Y row of its RGB-to-XYZ matrix."""
     import colour
 
-    key = _COLOUR_SCIENCE.get(canonical_name(space))
+    key = colour_science_name(space)
     if key is None:
         raise ColourError(f"no luminance weights for colour space {space!r}; use a linear scene space")
     w = np.asarray(colour.RGB_COLOURSPACES[key].matrix_RGB_to_XYZ[1], dtype=np.float64)

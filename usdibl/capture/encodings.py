@@ -58,15 +58,6 @@ ND_STOPS_RANGE = (0.0, 20.0)
 LOGC3_EXPOSURE_INDICES = (160, 200, 250, 320, 400, 500, 640, 800, 1000, 1280, 1600)
 # optical density per stop: a filter of density D passes 10^-D, i.e. D / log10(2) stops
 _DENSITY_PER_STOP = math.log10(2.0)
-# linear working spaces (colour-interop ids) -> colour-science RGB colourspace names
-_WORKING = {
-    "lin_rec709_scene": "ITU-R BT.709",
-    "lin_ap1_scene": "ACEScg",
-    "lin_ap0_scene": "ACES2065-1",
-    "lin_rec2020_scene": "ITU-R BT.2020",
-    "lin_p3d65_scene": "P3-D65",
-    "lin_adobergb_scene": "Adobe RGB (1998)",
-}
 
 
 @dataclass(frozen=True)
@@ -229,13 +220,12 @@ def encode(linear: np.ndarray, name: str, *, logc3_ei: int | None = None) -> np.
 def _colour_science_space(space: str) -> str:
     import colour
 
-    from .colour import canonical_name
+    from .colour import LINEAR_SCENE_SPACES, colour_science_name
 
-    cid = canonical_name(space)
-    name = _WORKING.get(cid)
+    name = colour_science_name(space)
     if name is None or name not in colour.RGB_COLOURSPACES:
         raise ColourError(f"colour space {space!r} is not a linear scene space a camera gamut can be converted to "
-                          f"(known: {', '.join(_WORKING)})")
+                          f"(known: {', '.join(LINEAR_SCENE_SPACES)})")
     return name
 
 
