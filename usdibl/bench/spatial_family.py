@@ -230,13 +230,15 @@ def bench_spatial_family(out_dir: str | os.PathLike, quick: bool = False, *, cou
     n = int(count if count is not None else sz["count"])
     work = Path(keep) if keep is not None else Path(tempfile.mkdtemp(prefix="usdibl-bench-family-"))
     work.mkdir(parents=True, exist_ok=True)
+    rooms_log = Path(out_dir) / "spatial-family.rooms.jsonl"
+    rooms_log.unlink(missing_ok=True)  # this run's rooms only
     try:
         records = []
         for s in range(int(seed), int(seed) + n):
             t = time.perf_counter()
             records.append(run_member(s, work, sz, threads=threads))
-            Path(out_dir).mkdir(parents=True, exist_ok=True)
-            with open(Path(out_dir) / "spatial-family.rooms.jsonl", "a", encoding="utf-8") as f:
+            rooms_log.parent.mkdir(parents=True, exist_ok=True)
+            with open(rooms_log, "a", encoding="utf-8") as f:
                 f.write(json.dumps(records[-1], default=_default) + "\n")
             log.info("spatial family: room %d in %.0f s", s, time.perf_counter() - t)
         result = {"machine": machine(), "quick": quick, "seeds": list(range(int(seed), int(seed) + n)),
