@@ -54,6 +54,8 @@ MANIFEST_ROWS = [
     ("dev-zero", lambda tmp: Path("/dev/zero"), ["/dev/zero", "is a character device, not a regular file"]),
     ("fifo", lambda tmp: _fifo(tmp / "capture.json"), ["capture.json", "is a FIFO (named pipe), not a regular file"]),
     ("folder-without-manifest", lambda tmp: tmp, ["capture.json", "manifest not found"]),
+    ("capture-json-is-a-directory", lambda tmp: ((tmp / "capture.json").mkdir(), tmp)[1],
+     ["capture.json", "is a directory, not a regular file"]),
     ("too-large", lambda tmp: _sparse(tmp / "capture.json", MANIFEST_MAX_BYTES + 1), ["larger than 64 MiB"]),
     ("latin-1", _text(json.dumps(_manifest(name="Café")).replace("\\u00e9", "é"), "latin-1"),
      ["not UTF-8", "byte 0xe9", "latin-1"]),

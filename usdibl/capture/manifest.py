@@ -67,7 +67,7 @@ PATH_MAX_BYTES = 4096
 # widest camera image side (pixels): beyond every sensor (150 MP is about 14 200 px wide)
 _MAX_CAMERA_SIDE = 1 << 16
 _KINDS = {stat.S_IFIFO: "a FIFO (named pipe)", stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device",
-          stat.S_IFSOCK: "a socket"}
+          stat.S_IFSOCK: "a socket", stat.S_IFDIR: "a directory"}
 _UTF8_BOM = b"\xef\xbb\xbf"
 _OTHER_BOMS = ((b"\xff\xfe\x00\x00", "UTF-32"), (b"\x00\x00\xfe\xff", "UTF-32"), (b"\xff\xfe", "UTF-16"),
                (b"\xfe\xff", "UTF-16"))
@@ -474,12 +474,20 @@ def _read_manifest_text(path: Path) -> str:
         raise CaptureError(f"{path}: manifest not found") from None
     except OSError as e:
         raise CaptureError(f"{path}: cannot read manifest ({e.strerror})") from None
+    try:  # fstat before fdopen: os.fdopen refuses a directory's descriptor with IsADirectoryError
+        st = os.fstat(fd)
+    except OSError as e:
+        os.close(fd)
+        raise CaptureError(f"{path}: cannot read manifest ({e.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        kind = _KINDS.get(stat.S_IFMT(st.st_mode), "a special file")
+        raise CaptureError(f"{path}: the manifest is {kind}, not a regular file; not read")
     with os.fdopen(fd, "rb") as f:
-        st = os.fstat(f.fileno())
-        if not stat.S_ISREG(st.st_mode):
-            kind = _KINDS.get(stat.S_IFMT(st.st_mode), "a special file")
-            raise CaptureError(f"{path}: the manifest is {kind}, not a regular file; not read")
-        data = f.read(MANIFEST_MAX_BYTES + 1)
+        try:
+            data = f.read(MANIFEST_MAX_BYTES + 1)
+        except OSError as e:
+            raise CaptureError(f"{path}: cannot read manifest ({e.strerror})") from None
     if len(data) > MANIFEST_MAX_BYTES:
         raise CaptureError(f"{path}: the manifest is larger than {MANIFEST_MAX_BYTES >> 20} MiB; not read")
     for bom, name in _OTHER_BOMS:
