@@ -13,6 +13,13 @@ Policy (explicit, counted, logged):
   upwards by about 0.4 sigma, so averaging stages (the focal volume) use this policy.
 - ``reject``: any such pixel raises :class:`~usdibl.errors.FrameError` naming the file.
 
+Values whose magnitude exceeds :data:`FINITE_BOUND` are finite float32 numbers but no radiance
+(they overflow the sums downstream): the policy treats them as non-finite (counted as ``huge``,
+repaired or rejected like Inf). A probe frame whose repaired (non-finite or huge) fraction of
+pixel-channels exceeds :data:`MAX_REPAIRED_FRACTION` is refused by :func:`load_probe_frame`
+under every policy: repairing it would invent most of the frame (an all-NaN frame would
+become a black dome).
+
 The counts of what was changed travel with the frame (:class:`PixelReport`) and are written to
 the layers' provenance, so nothing is repaired silently and nothing non-finite ever reaches a
 texture, an SH coefficient or a USD attribute.
@@ -33,11 +40,19 @@ from ..errors import FrameError, SettingsError
 from ..io.images import mip_chain, read_image, require_regular_file, write_exr, write_latlong_texture
 
 __all__ = ["PixelReport", "read_image", "apply_pixel_policy", "write_exr", "write_latlong_texture", "mip_chain",
-           "PIXEL_POLICIES",
+           "PIXEL_POLICIES", "FINITE_BOUND", "MAX_REPAIRED_FRACTION",
            "load_probe_frame", "check_ball_fits", "missing_frames", "check_frames_exist"]
 
 log = logging.getLogger(__name__)
 PIXEL_POLICIES = ("repair", "keep-negative", "reject")
+#: Largest magnitude a pixel value may have (scene-linear radiance, the capture's units): far
+#: above any real radiance (the sun is about 1.6e9 cd/m^2) and far enough below float32's
+#: maximum (3.4e38) that ball reflectance divisions, 1/r^2 and SH sums cannot overflow.
+FINITE_BOUND = 1e30
+#: Largest fraction (0..1) of a probe frame's pixel-channels the policy may repair (non-finite
+#: or beyond FINITE_BOUND) before the frame is refused: past half, the repaired frame is
+#: mostly invented from its few finite pixels.
+MAX_REPAIRED_FRACTION = 0.5
 
 
 @dataclass(frozen=True)
@@ -48,17 +63,27 @@ class PixelReport:
     pos_inf: int = 0
     neg_inf: int = 0
     negative: int = 0
+    huge: int = 0  #: finite values beyond FINITE_BOUND in magnitude (repaired like Inf)
 
     @property
     def total(self) -> int:
-        return self.nan + self.pos_inf + self.neg_inf + self.negative
+        return self.nan + self.pos_inf + self.neg_inf + self.negative + self.huge
+
+    @property
+    def repaired(self) -> int:
+        """Pixel-channels replaced from their neighbours (non-finite or huge)."""
+        return self.nan + self.pos_inf + self.neg_inf + self.huge
 
     def __add__(self, other: "PixelReport") -> "PixelReport":
         return PixelReport(self.nan + other.nan, self.pos_inf + other.pos_inf,
-                           self.neg_inf + other.neg_inf, self.negative + other.negative)
+                           self.neg_inf + other.neg_inf, self.negative + other.negative, self.huge + other.huge)
 
     def as_dict(self) -> dict[str, int]:
-        return {"nan": self.nan, "pos_inf": self.pos_inf, "neg_inf": self.neg_inf, "negative": self.negative}
+        """The counts; ``huge`` only when non-zero (provenance bytes of ordinary frames unchanged)."""
+        d = {"nan": self.nan, "pos_inf": self.pos_inf, "neg_inf": self.neg_inf, "negative": self.negative}
+        if self.huge:
+            d["huge"] = self.huge
+        return d
 
 
 def apply_pixel_policy(image: np.ndarray, policy: str = "repair",
@@ -71,21 +96,26 @@ def apply_pixel_policy(image: np.ndarray, policy: str = "repair",
     if policy not in PIXEL_POLICIES:
         raise SettingsError(f"pixel policy must be one of {PIXEL_POLICIES}, got {policy!r}")
     img = np.asarray(image, dtype=np.float32)
-    finite = np.isfinite(img)
+    if img.size == 0:
+        return img, PixelReport()
+    lo, hi = float(img.min()), float(img.max())  # NaN propagates: two passes, no bool arrays
+    if lo >= 0.0 and hi <= FINITE_BOUND:
+        return img, PixelReport()
+    finite = np.abs(img) <= FINITE_BOUND  # False for NaN, +-Inf and huge values
     all_finite = bool(finite.all())
     negative = (img < 0) if all_finite else (img < 0) & finite
     n_neg = int(np.count_nonzero(negative))
     if all_finite and n_neg == 0:
         return img, PixelReport()
-    report = PixelReport(
-        nan=int(np.count_nonzero(np.isnan(img))),
-        pos_inf=int(np.count_nonzero(np.isposinf(img))),
-        neg_inf=int(np.count_nonzero(np.isneginf(img))),
-        negative=n_neg,
-    )
+    nan = int(np.count_nonzero(np.isnan(img)))
+    pos_inf = int(np.count_nonzero(np.isposinf(img)))
+    neg_inf = int(np.count_nonzero(np.isneginf(img)))
+    huge = int(img.size - np.count_nonzero(finite)) - nan - pos_inf - neg_inf
+    report = PixelReport(nan=nan, pos_inf=pos_inf, neg_inf=neg_inf, negative=n_neg, huge=huge)
     if policy == "reject":
-        raise FrameError(f"{source}: {report.nan} NaN, {report.pos_inf} +Inf, {report.neg_inf} -Inf and "
-                         f"{report.negative} negative pixel values (pixel policy 'reject')")
+        raise FrameError(f"{source}: {report.nan} NaN, {report.pos_inf} +Inf, {report.neg_inf} -Inf, "
+                         f"{report.huge} beyond {FINITE_BOUND:g} and {report.negative} negative pixel values "
+                         f"(pixel policy 'reject')")
     out = img.copy()
     if not all_finite:
         bad = ~finite
@@ -98,8 +128,9 @@ def apply_pixel_policy(image: np.ndarray, policy: str = "repair",
         out[bad] = fill[bad].astype(np.float32)
     if policy == "repair":
         np.maximum(out, 0.0, out=out)
-    log.info("%s: repaired %d NaN, %d +Inf, %d -Inf; %s %d negative pixel values", source, report.nan,
-             report.pos_inf, report.neg_inf, "zeroed" if policy == "repair" else "kept", report.negative)
+    log.info("%s: repaired %d NaN, %d +Inf, %d -Inf, %d beyond %g; %s %d negative pixel values", source,
+             report.nan, report.pos_inf, report.neg_inf, report.huge, FINITE_BOUND,
+             "zeroed" if policy == "repair" else "kept", report.negative)
     return out, report
 
 
@@ -128,10 +159,19 @@ def load_probe_frame(capture, index: int, policy: str = "repair", working_space:
         raise FrameError(f"{path}: frame is {img.shape[1]}x{img.shape[0]} but the sequence is "
                          f"{expected[1]}x{expected[0]}")
     img, report = apply_pixel_policy(img, policy, str(path))
+    _refuse_mostly_repaired(report, img.size, path, capture.probe.frames[index])
     src_space = canonical_name(capture.color_space)
     if src_space != canonical_name(working_space):
         img = convert(img, src_space, working_space)
     return img, report, digest
+
+
+def _refuse_mostly_repaired(report: PixelReport, size: int, path: Path, frame: int) -> None:
+    """FrameError when the policy repaired more than MAX_REPAIRED_FRACTION of a frame."""
+    if size and report.repaired > MAX_REPAIRED_FRACTION * size:
+        raise FrameError(f"{path}: frame {frame} has {report.repaired} of {size} pixel values non-finite or beyond "
+                         f"{FINITE_BOUND:g} ({report.nan} NaN, {report.pos_inf} +Inf, {report.neg_inf} -Inf, "
+                         f"{report.huge} huge): more than {MAX_REPAIRED_FRACTION:.0%} to repair; not used")
 
 
 def missing_frames(capture, indices: Sequence[int] | None = None, show: int = 5) -> tuple[list[Path], int]:

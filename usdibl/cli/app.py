@@ -111,8 +111,13 @@ def run_parsed(args: argparse.Namespace, errors: tuple[type[BaseException], ...]
 
 
 def _configure_logging(verbose: int) -> None:
+    """Log records at WARNING and above (INFO with -v, DEBUG with -vv); Python warnings (numpy's
+    RuntimeWarnings and the like) become records of the ``py.warnings`` logger, shown only with
+    -v, so stderr holds nothing but usdibl's own lines and the one error line."""
     logging.basicConfig(level=logging.WARNING - 10 * min(int(verbose or 0), 2),
                         format="%(levelname)s %(name)s: %(message)s")
+    logging.captureWarnings(True)
+    logging.getLogger("py.warnings").setLevel(logging.NOTSET if verbose else logging.ERROR)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -34,6 +34,35 @@ CUBE_NORMALS = 26
 #: Float32 RGB texels a temporal worker keeps per frame of its filter window (bytes per texel):
 #: the unwarped texture (12) and its filtered copy (12).
 TEMPORAL_BYTES_PER_TEXEL = 24
+#: --mask-polar bounds (degrees from the camera axis): above 0 (some of the ball is kept) and at
+#: most 180 (the whole ball; a polar angle has no larger value).
+MASK_POLAR_RANGE = (0.0, 180.0)
+
+
+def _float_in(lo: float, hi: float, what: str, low_open: bool = False) -> Any:
+    """An argparse type: a finite number in [lo, hi] (``(lo, hi]`` with ``low_open``)."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (math.isfinite(v) and (v > lo if low_open else v >= lo) and v <= hi):
+            raise argparse.ArgumentTypeError(f"expected {what} in {'(' if low_open else '['}{lo:g}, {hi:g}], "
+                                             f"got {text!r}")
+        return v
+
+    parse.__name__ = f"number in [{lo:g}, {hi:g}]"
+    return parse
+
+
+def _fps_out(text: str) -> float:
+    """--fps-out: frames per second in the manifest's fps range (usdibl.capture.manifest.FPS_RANGE)."""
+    from ..capture.manifest import FPS_RANGE
+
+    return _float_in(*FPS_RANGE, "frames per second (the range of a manifest's fps)")(text)
+
+
+_mask_polar = _float_in(*MASK_POLAR_RANGE, "a polar angle in degrees", low_open=True)
 
 
 def _temporal_memory(args: argparse.Namespace, frames: int) -> None:
@@ -210,7 +239,7 @@ def _add_temporal(sub: Any) -> None:
                    help="NaN/Inf/negative pixels: repair (NaN/Inf from neighbours, negatives to 0; counted), "
                         "keep-negative, or reject; default repair")
     p.add_argument("--working-space", default="lin_rec709_scene", help="working colour space; default lin_rec709_scene")
-    p.add_argument("--mask-polar", type=float, default=160.0,
+    p.add_argument("--mask-polar", type=_mask_polar, default=160.0,
                    help="mirror ball: polar angle (deg) from the camera axis beyond which pixels are filled; default 160")
     p.add_argument("--texture-frame", choices=["probe", "world"], default="probe",
                    help="textures in each frame's probe frame with the dome rotated by the pose (default), "
@@ -223,7 +252,7 @@ def _add_temporal(sub: Any) -> None:
                    help="run the chunks on a Dask scheduler's workers (capture and OUT on shared storage)")
     p.add_argument("--chunk-frames", type=positive_int, default=None, metavar="N",
                    help="write each N frames as a value-clip layer, stitched into temporal.usda (resumable)")
-    p.add_argument("--fps-out", type=float, default=None, metavar="F",
+    p.add_argument("--fps-out", type=_fps_out, default=None, metavar="F",
                    help="write the layer at the shot's rate: time code = frame * F / capture fps, "
                         "timeCodesPerSecond F")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

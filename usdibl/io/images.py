@@ -55,6 +55,11 @@ ZIP_LEVELS = tuple(range(1, 10))
 TEXTURE_COMPRESSIONS = ("zip", *(f"zip:{n}" for n in ZIP_LEVELS), "zips", "piz", "rle", "none")
 _LAYOUTS = ("auto", "radiance", "stored")
 _STORED = "stored"  # _channel_picks' note: an unrecognised layout read as stored (layout "auto")
+_GREY = "grey RGB from Y"  # _channel_picks' note: a luminance-only (Y or Y, A) image read as grey
+#: Folders whose first grey frame was warned about (later ones log at INFO); bounded so a
+#: long-lived process reading many folders keeps warning without growing without end.
+_GREY_WARNED: set[str] = set()
+_GREY_WARNED_MAX = 1024
 _KIND = {stat.S_IFIFO: "a FIFO (named pipe)", stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device",
          stat.S_IFSOCK: "a socket", stat.S_IFDIR: "a folder"}
 
@@ -136,11 +141,25 @@ def read_image(path: str | os.PathLike, channels: int = 3, layout: str = "auto")
     if err:
         log.debug("%s: OpenImageIO reported: %s", path, one_line(err))
     arr = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, hi - lo)
-    if what:
+    if what.startswith(_GREY):
+        _log_grey(path, what)
+    elif what:
         log.info("%s: %s", path, what if what != _STORED else f"channels ({', '.join(spec.channelnames)}) are not "
                  "R, G, B or Y: read as stored (data, not radiance)")
     arr = _select(arr, [p - lo for p in picks], channels)
     return np.ascontiguousarray(_to_display_window(arr, spec, path))
+
+
+def _log_grey(path: str, what: str) -> None:
+    """A luminance-only frame read as grey: WARNING for the first such file of a folder (a
+    capture's frame sequence), INFO for the rest, so a sequence warns once, not per frame."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if folder in _GREY_WARNED:
+        log.info("%s: %s", path, what)
+        return
+    if len(_GREY_WARNED) < _GREY_WARNED_MAX:
+        _GREY_WARNED.add(folder)
+    log.warning("%s: %s", path, what)
 
 
 def _channel_picks(spec, path: str, channels: int, layout: str) -> tuple[list[int], str]:
@@ -173,7 +192,7 @@ def _channel_picks(spec, path: str, channels: int, layout: str) -> tuple[list[in
     dropped = [n for i, n in enumerate(names) if i not in picks]
     if picks == [0, 1, 2] and dropped in ([], ["A"]):
         return picks, ""
-    kept = "grey RGB from Y" if picks[0] == picks[1] else "RGB from channels " + ", ".join(names[p] for p in picks)
+    kept = _GREY if picks[0] == picks[1] else "RGB from channels " + ", ".join(names[p] for p in picks)
     return picks, kept + (f" (dropped {', '.join(dropped)})" if dropped else "")
 
 

@@ -35,23 +35,45 @@ BEHIND_RING_TEXELS = 2
 
 _EIGHT = np.ones((3, 3))   # 8-connectivity / one-texel dilation
 
+#: Below this length (unitless: axes are unit vectors) a fitted normal or in-plane axis is
+#: degenerate (a one-texel core has no principal axis; opposed normals cancel).
+DEGENERATE_AXIS = 1e-9
+
+
+def _in_plane_axis(q: NDArray, n: NDArray) -> tuple[NDArray, bool]:
+    """The principal in-plane axis of the points ``q`` (centred, in the plane of unit ``n``), and
+    whether it was degenerate (all points at one place): then any tangent of ``n`` serves, the
+    one from the world axis least aligned with ``n``."""
+    _, _, vt = np.linalg.svd(q, full_matrices=False)
+    ex = vt[0] - (vt[0] @ n) * n
+    norm = float(np.linalg.norm(ex))
+    if norm > DEGENERATE_AXIS:
+        return ex / norm, False
+    ex = np.cross(n, np.eye(3)[int(np.argmin(np.abs(n)))])
+    return ex / np.linalg.norm(ex), True
+
 
 def _emitter(a: MeshAtlas, tex: SurfaceTexture, region: NDArray, lum: NDArray, level: float, offset: float,
-             index: int) -> tuple[AreaLight, NDArray]:
-    """The rectangle light of one emissive region, and the texels it takes (the region grown by one)."""
+             index: int) -> tuple[AreaLight, NDArray] | None:
+    """The rectangle light of one emissive region, and the texels it takes (the region grown by one);
+    None (logged) where the region's normals cancel and it has no plane."""
     # the extent is where the emitter covers most of a texel: half its peak; the pixel
     # footprints of the samples blur its edges, but the power of the whole region is kept
     peak = float(np.percentile(lum[region], PEAK_PERCENTILE))
     core = region & (lum >= EXTENT_SHARE_OF_PEAK * peak)
     p = a.texel_world[core].astype(np.float64)
     n = a.texel_normal[core].astype(np.float64).mean(axis=0)
-    n /= np.linalg.norm(n)
+    n_len = float(np.linalg.norm(n))
+    if not n_len > DEGENERATE_AXIS:
+        log.warning("%s: emissive region %d skipped: its texels' normals cancel (no plane)", a.name, index)
+        return None
+    n /= n_len
     c = p.mean(axis=0)
     q = p - c
     q -= np.outer(q @ n, n)
-    _, _, vt = np.linalg.svd(q, full_matrices=False)
-    ex = vt[0] - (vt[0] @ n) * n
-    ex /= np.linalg.norm(ex)
+    ex, degenerate = _in_plane_axis(q, n)
+    if degenerate:
+        log.info("%s: emitter %d covers one texel: its axes are the surface's tangents", a.name, index)
     ey = np.cross(n, ex)
     su, sv = q @ ex, q @ ey
     u0, u1 = su.min() - 0.5 * a.texel_size, su.max() + 0.5 * a.texel_size
@@ -118,7 +140,10 @@ def lights_from_textures(atlases: Sequence[MeshAtlas], textures: Sequence[Surfac
             area = float(region.sum()) * a.texel_size ** 2
             if area < min_area:
                 continue
-            light, grown = _emitter(a, tex, region, lum, level, offset, len(lights))
+            found = _emitter(a, tex, region, lum, level, offset, len(lights))
+            if found is None:
+                continue
+            light, grown = found
             lights.append(light)
             cleared |= grown
         if cleared.any():
