@@ -70,6 +70,13 @@ def inputs(tmp_path_factory):
     (root / "a_file").write_text("not a folder\n")
     (root / "a_folder").mkdir()
     (root / "volume.vdb").write_bytes(b"not read: refused before")
+    owned = root / "owned"                 # an earlier focal output, as its ownership record says
+    (owned / "lights").mkdir(parents=True)
+    (owned / "lights" / "Light_1.exr").write_bytes(b"a texture lights.usda uses")
+    (owned / "lights.usda").write_text("#usda 1.0\n")
+    (owned / ".usdibl-output.json").write_text(json.dumps(
+        {"usdibl_output": 1, "stage": "focal", "root": "lights.usda",
+         "entries": {"lights": ["lights/Light_1.exr"], "lights.usda": None}}))
     ro = root / "readonly"
     ro.mkdir()
     os.chmod(ro, 0o555)
@@ -123,6 +130,23 @@ ROWS = [
     ("samples make --grid 1000", ["samples", "make", "spatial", "-o", "{out}", "--grid", "1000", "--quiet"],
      "--grid"),
     ("samples make --frames 0", ["samples", "make", "temporal", "-o", "{out}", "--frames", "0"], "--frames"),
+    # issue 16 review F2-F5: nothing is written into a capture, another run's output or inside one
+    ("samples make -o a capture", ["samples", "make", "temporal", "-o", "{root}/cap", "--quiet"], "{root}/cap"),
+    ("samples make -o an output", ["samples", "make", "temporal", "-o", "{root}/owned", "--quiet"],
+     "{root}/owned"),
+    ("samples make -o inside an output", ["samples", "make", "temporal", "-o", "{root}/owned/lights/x", "--quiet"],
+     "lies inside {root}/owned"),
+    ("demo -o a folder holding a capture", ["demo", "--quick", "-o", "{root}"], "{root}"),
+    ("demo -o an output", ["demo", "--quick", "-o", "{root}/owned"], "{root}/owned"),
+    ("temporal -o inside an output", ["temporal", "{cap}", "-o", "{root}/owned/lights"], "lies inside {root}/owned"),
+    ("focal -o inside an output", ["focal", "{cap}", "-o", "{root}/owned/new"], "lies inside {root}/owned"),
+    ("focal-surface -o an output's texture", ["focal-surface", "{root}/volume.vdb", "--plane", "0,0,0", "0,0,1",
+                                              "--size", "1", "--res", "8", "-o", "{root}/owned/lights/Light_1.exr"],
+     "{root}/owned/lights/Light_1.exr"),
+    ("render -o an output's texture", ["render", "{scene}", "-o", "{root}/owned/lights/Light_1.exr"],
+     "{root}/owned/lights/Light_1.exr"),
+    ("prt-bake -o an output's layer", ["prt-bake", "{scene}", "-o", "{root}/owned/lights.usda"],
+     "{root}/owned/lights.usda"),
 ]
 
 READ_ONLY_ROWS = [

@@ -24,7 +24,8 @@ import pytest
 from usdibl.capture.manifest import load_capture
 from usdibl.errors import OutputError, SettingsError
 from usdibl.executor import local_processes
-from usdibl.io.staging import RECORD_NAME, OutputLock, check_output, pid_alive, staged_output
+from usdibl.io.staging import (RECORD_NAME, OutputLock, check_file_not_in_output, check_output, check_own_folder,
+                               pid_alive, staged_output, write_folder_record)
 from usdibl.probe.resample import resample_latlong
 from usdibl.temporal import TemporalSettings, run_temporal
 from usdibl.temporal import pipeline as pipeline_mod
@@ -382,3 +383,131 @@ def test_memory_estimate_refuses_before_allocating(cap, tmp_path, monkeypatch):
     assert not (tmp_path / "out").exists() and not list(tmp_path.glob(".out*"))
     # the estimate counts the taps the sequence has (6 frames), not the nominal window
     assert pipeline_mod.check_memory(TemporalSettings(width=1024, filter_width=1001), 6) == 7 * 1024 * 512 * 16
+
+
+# ---------------------------------------------------------------------------------------------
+# review of issue 16 (F1-F5): folders without a record, corrupt records, outputs inside outputs
+
+
+def _earlier_output(cap, tmp_path) -> Path:
+    out = tmp_path / "out"
+    run_temporal(cap, out, SETTINGS, show_progress=False)
+    assert (out / RECORD_NAME).is_file() and any((out / "textures").iterdir())
+    return out
+
+
+@pytest.mark.parametrize("stage, root, folder", [("temporal", "temporal.usda", "textures"),
+                                                 ("focal", "lights.usda", "lights")], ids=["temporal", "focal"])
+def test_a_users_folder_holding_the_root_layer_but_no_record_is_never_adopted(tmp_path, stage, root, folder):
+    out = tmp_path / "user_out"
+    (out / folder).mkdir(parents=True)
+    (out / root).write_text("#usda 1.0\n")
+    (out / folder / "mine.exr").write_text("mine\n")
+    before = _tree(out)
+    with pytest.raises(OutputError, match=f"holds {folder}/ that usdibl did not record writing"):
+        check_output(out, stage=stage, claims=(root, folder))
+    assert _tree(out) == before
+
+
+def test_temporal_never_adopts_a_users_textures(cap, tmp_path, monkeypatch):
+    out = tmp_path / "user_out"
+    (out / "textures").mkdir(parents=True)
+    (out / "temporal.usda").write_text("#usda 1.0\n")
+    (out / "textures" / "mine.exr").write_text("mine\n")
+    before = _tree(out)
+    _no_work(monkeypatch)
+    with pytest.raises(OutputError, match="did not record writing"):
+        run_temporal(cap, out, SETTINGS, show_progress=False)
+    assert _tree(out) == before and (out / "textures" / "mine.exr").read_text() == "mine\n"
+
+
+@pytest.mark.parametrize("record", ["garbage{", "[]", '{"usdibl_output": 1, "stage": "temporal", "entries": 3}'],
+                         ids=["not-json", "a-list", "entries-not-a-table"])
+def test_a_corrupt_record_is_refused_and_nothing_changes(cap, tmp_path, monkeypatch, record):
+    out = _earlier_output(cap, tmp_path)
+    (out / RECORD_NAME).write_text(record)
+    before = _tree(out)
+    _no_work(monkeypatch)
+    with pytest.raises(OutputError, match="unreadable or not a usdibl ownership record"):
+        run_temporal(cap, out, SETTINGS, show_progress=False)
+    assert _tree(out) == before
+
+
+@pytest.mark.parametrize("sub", ["textures", "new", "textures/deeper"])
+def test_an_output_inside_an_earlier_output_is_refused(cap, tmp_path, monkeypatch, sub):
+    out = _earlier_output(cap, tmp_path)
+    before = _tree(out)
+    _no_work(monkeypatch)
+    with pytest.raises(OutputError, match=f"lies inside {re.escape(str(out.resolve()))}, the output of usdibl temporal"):
+        run_temporal(cap, out / sub, SETTINGS, show_progress=False)
+    assert _tree(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cap", "out"]    # no lock or staging left beside
+
+
+def test_a_file_output_into_a_recorded_entry_is_refused(cap, tmp_path):
+    from usdibl.cli.outputs import check_output_file
+
+    out = _earlier_output(cap, tmp_path)
+    texture = min((out / "textures").iterdir())
+    for target in (texture, out / "textures" / "new.exr", out / "temporal.usda", out / RECORD_NAME):
+        with pytest.raises(OutputError, match="written by usdibl temporal"):
+            check_output_file(target, suffixes=(".exr", ".usda", ".json"))
+    assert check_output_file(out / "render.exr") == out / "render.exr"    # a new name beside: nothing lost
+
+
+def test_a_folder_record_reserves_its_stage_slots_and_nothing_else(tmp_path):
+    out = tmp_path / "demo"
+    first = write_folder_record(out, stage="demo", entries=["capture", "temporal"], outputs={"temporal": "temporal"})
+    assert write_folder_record(out, stage="demo", entries=["temporal", "capture"],
+                               outputs={"temporal": "temporal"}).read_bytes() == first.read_bytes()
+    (out / "capture").mkdir()
+    assert check_own_folder(out, stage="demo") == out.resolve()               # its own earlier output
+    assert check_output(out / "temporal", stage="temporal") == (out / "temporal").resolve()
+    for where, stage in (("temporal", "focal"), ("capture", "temporal"), ("capture/x", "temporal"),
+                         ("other", "temporal")):
+        with pytest.raises(OutputError, match="lies inside"):
+            check_output(out / where, stage=stage)
+    with pytest.raises(OutputError, match="holds the output of usdibl demo"):
+        check_output(out, stage="temporal")
+    with pytest.raises(OutputError, match="holds the output of usdibl demo"):
+        check_own_folder(out, stage="samples make temporal")
+    with pytest.raises(OutputError, match="written by usdibl demo"):
+        check_file_not_in_output(out / "capture" / "capture.json")
+    (out / "temporal").mkdir()
+    (out / "temporal" / RECORD_NAME).write_text(json.dumps({"usdibl_output": 1, "stage": "temporal",
+                                                            "root": "temporal.usda", "entries": {}}))
+    check_file_not_in_output(out / "temporal" / "beside.exr")                # the slot's own record decides
+    with pytest.raises(OutputError, match="written by usdibl temporal"):
+        check_file_not_in_output(out / "temporal" / "temporal.usda")
+
+
+def test_samples_make_refuses_a_capture_or_output_and_reruns_into_its_own(cap, tmp_path, capsys):
+    from usdibl.cli.app import main
+
+    make = ["samples", "make", "temporal", "--res", "16", "--frames", "2", "--supersample", "1", "--quiet", "-o"]
+    earlier = _earlier_output(cap, tmp_path)
+    for target in (cap.root, earlier, earlier / "textures", tmp_path):
+        before = _tree(tmp_path)
+        assert main([*make, str(target)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and str(Path(target).resolve()) in err[0], err
+        assert _tree(tmp_path) == before
+    mine = tmp_path / "mine"
+    assert main([*make, str(mine)]) == 0
+    first = _tree(mine)
+    assert json.loads((mine / RECORD_NAME).read_text())["stage"] == "samples make temporal"
+    assert main([*make, str(mine)]) == 0 and _tree(mine) == first             # a rerun: same bytes
+    assert main(["samples", "make", "spatial", "--res", "16", "--grid", "1", "--quiet", "-o", str(mine)]) == 2
+    assert _tree(mine) == first
+
+
+def test_demo_refuses_a_folder_it_did_not_write(cap, tmp_path):
+    from usdibl.demo import run_demo
+
+    earlier = _earlier_output(cap, tmp_path)
+    for target, message in ((tmp_path, "holds no usdibl demo output"), (earlier, "holds the output of usdibl temporal"),
+                            (earlier / "textures", "lies inside")):
+        before = _tree(tmp_path)
+        with pytest.raises(OutputError, match=message):
+            run_demo(target, quick=True)
+        assert _tree(tmp_path) == before

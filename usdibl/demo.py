@@ -22,6 +22,12 @@ __all__ = ["run_demo", "sample_panorama_path"]
 
 log = logging.getLogger(__name__)
 
+#: The demo's sub-folders in OUT that hold a stage's output, and that stage (OUT's ownership
+#: record reserves them, so a rerun's stages may write there and nothing else may).
+DEMO_OUTPUTS = {"temporal": "temporal", "focal": "focal", "spatial": "spatial"}
+#: Every top-level name the demo writes in OUT (its ownership record lists them).
+DEMO_ENTRIES = ("capture", "room", *DEMO_OUTPUTS)
+
 
 def sample_panorama_path(name: str = "courtyard.exr") -> Path:
     """The built-in CC0 panorama (shipped in usdibl_samples)."""
@@ -101,7 +107,14 @@ def _spatial_demo(out: Path, room_cap, emit: Callable[[str], None]) -> None:
 def run_demo(out: Path, quick: bool = False, say: Callable[[str], None] | None = None) -> list[str]:
     """Run the demo into ``out``; returns its report lines (each also given to ``say``).
 
-    ``quick``: smaller captures, and the whole spatial stage is skipped.
+    ``quick``: smaller captures, and the whole spatial stage is skipped. OUT must be new, empty
+    or an earlier demo output (its ownership record says so), and must not lie inside another
+    run's output: the demo overwrites its captures in place.
+
+    Raises
+    ------
+    OutputError
+        Before any work, when OUT is not the demo's to write.
     """
     lines: list[str] = []
 
@@ -110,7 +123,11 @@ def run_demo(out: Path, quick: bool = False, say: Callable[[str], None] | None =
         if say is not None:
             say(text)
 
+    from .io.staging import check_own_folder, write_folder_record
+
     out = Path(out)
+    check_own_folder(out, stage="demo")
+    write_folder_record(out, stage="demo", entries=DEMO_ENTRIES, outputs=DEMO_OUTPUTS)
     _temporal_demo(out, quick, emit)
     room_cap = _focal_demo(out, quick, emit)
     if not quick:

@@ -14,6 +14,7 @@ imports the ``usdibl`` pipeline.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import sys
@@ -131,8 +132,42 @@ def _check_sublayer_cycle(Sdf: Any, root: str) -> None:
     walk(root, ())
 
 
+#: The ownership record a usdibl output folder holds (usdibl.io.staging.RECORD_NAME; read here
+#: as plain JSON: usdibl_hydra does not import usdibl).
+USDIBL_RECORD = ".usdibl-output.json"
+
+
+def _owned_by_usdibl(path: str) -> str | None:
+    """The record of a usdibl output whose recorded entries ``path`` would land in, or None.
+
+    Mirrors usdibl.io.staging.check_file_not_in_output: a folder above ``path`` holds a record
+    that is unreadable, or lists the name below it (or is that record); a sub-folder that a
+    folder record reserves for a stage (``outputs``) and that holds its own record is left to it.
+    """
+    folder = os.path.dirname(path)
+    while True:
+        record_path = os.path.join(folder, USDIBL_RECORD)
+        if os.path.lexists(record_path):
+            first = os.path.relpath(path, folder).split(os.sep)[0]
+            try:
+                with open(record_path, encoding="utf-8") as fh:
+                    record = json.load(fh)
+                entries, slots = record.get("entries"), record.get("outputs") or {}
+            except (OSError, ValueError, AttributeError):
+                return record_path
+            nested = first in slots and os.path.lexists(os.path.join(folder, first, USDIBL_RECORD))
+            claimed = not isinstance(entries, dict) or first in entries or first in (USDIBL_RECORD, record.get("root"))
+            if claimed and not (nested and path != os.path.join(folder, first)):
+                return record_path
+        parent = os.path.dirname(folder)
+        if parent == folder:
+            return None
+        folder = parent
+
+
 def _check_output(out: str, inputs: Iterable[str], suffixes: tuple[str, ...], flag: str = "-o") -> None:
-    """The output path: not a folder, the right suffix, none of the inputs, a writable folder."""
+    """The output path: not a folder, the right suffix, none of the inputs, a writable folder,
+    not inside what a usdibl output folder records (a texture its lights layer uses)."""
     path = os.path.abspath(out)
     if os.path.isdir(path):
         raise RenderError(f"{out}: is a folder ({flag} names the output file)")
@@ -148,6 +183,9 @@ def _check_output(out: str, inputs: Iterable[str], suffixes: tuple[str, ...], fl
         raise RenderError(f"output directory does not exist: {folder}")
     if not os.access(folder, os.W_OK | os.X_OK):
         raise RenderError(f"{out}: cannot write in {folder} (read-only) ({flag})")
+    owner = _owned_by_usdibl(os.path.join(os.path.realpath(folder), os.path.basename(path)))
+    if owner is not None:
+        raise RenderError(f"{out}: lies in a usdibl output ({owner} records it); choose another {flag}")
 
 
 def _claimed_orders(stage_path: str) -> list[tuple[str, int]]:

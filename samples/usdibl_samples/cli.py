@@ -19,6 +19,7 @@ from typing import Any, Sequence
 from usdibl.cli.args import available_memory, format_bytes, positive_int
 from usdibl.cli.outputs import check_output_folder, nearest_existing
 from usdibl.errors import UsdiblError
+from usdibl.io.staging import check_own_folder, write_folder_record
 
 from .captures import CAPTURES
 from .errors import SampleError
@@ -199,10 +200,19 @@ def estimate_request(args: argparse.Namespace, name: str) -> tuple[int, int]:
     return memory, written
 
 
+def _owner(name: str) -> str:
+    """What the ownership record of a ``samples make NAME`` output folder names as its writer."""
+    return f"samples make {name}"
+
+
 def _check_request(args: argparse.Namespace, name: str) -> None:
-    """Refuse a request whose images cannot be held in memory or written to the output's disk."""
+    """Refuse a request whose images cannot be held in memory or written to the output's disk,
+    or whose output folder is not new, empty or this sample's earlier output (a capture of the
+    user's, another sample, a stage's output, or a folder inside one: it is overwritten in place).
+    """
     try:
         out = check_output_folder(args.output)
+        check_own_folder(out, stage=_owner(name))
     except UsdiblError as e:
         raise SampleError(str(e)) from None
     memory, written = estimate_request(args, name)
@@ -232,6 +242,8 @@ def _family_kwargs(args: argparse.Namespace) -> dict[str, Any]:
 def _make(args: argparse.Namespace) -> int:
     _check_request(args, args.name)
     t0 = time.perf_counter()
+    out = Path(args.output)
+    write_folder_record(out, stage=_owner(args.name), entries=())      # claimed before anything is written
     try:
         if args.name == FAMILY:
             from .room_family import room_family
@@ -244,6 +256,7 @@ def _make(args: argparse.Namespace) -> int:
         raise
     except (ValueError, FileNotFoundError, OSError) as exc:  # the generators' argument and file errors
         raise SampleError(str(exc)) from None
+    write_folder_record(out, stage=_owner(args.name), entries=[p.name for p in out.iterdir()])
     paths = result if isinstance(result, list) else [result]
     for p in paths:
         print(p)

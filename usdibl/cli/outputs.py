@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Iterable
 
 from ..errors import OutputError
+from ..io.staging import check_file_not_in_output
 
 __all__ = ["check_output_folder", "check_output_file", "nearest_existing"]
 
@@ -59,7 +60,8 @@ def check_output_file(path: str | os.PathLike, *, flag: str = "-o", suffixes: tu
 
     Refused: a folder at ``path``; a name whose suffix is not one of ``suffixes`` (the writer
     would put OpenEXR bytes under a .png name); ``path`` equal to one of ``inputs``; a parent
-    folder that is missing or read-only.
+    folder that is missing or read-only; a path inside an entry that a usdibl output records
+    (:func:`usdibl.io.staging.check_file_not_in_output`: e.g. a texture its lights layer uses).
     """
     out = Path(path)
     if out.is_dir():
@@ -75,4 +77,5 @@ def check_output_file(path: str | os.PathLike, *, flag: str = "-o", suffixes: tu
         raise OutputError(f"{out}: the folder {parent} does not exist ({flag})")
     if not _writable(parent):
         raise OutputError(f"{out}: cannot write in {parent} (read-only) ({flag})")
+    check_file_not_in_output(out)
     return out

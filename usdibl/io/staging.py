@@ -4,8 +4,11 @@ Every stage writes its outputs the same way (:func:`staged_output`):
 
 1. **check** (:func:`check_output`, before any work): OUT must not be an existing file, must not
    contain or lie inside one of the run's inputs (the capture folder, a frame, a layer read with
-   ``--from-stage``), must not hold another stage's output, must be writable, and every entry the
-   stage may replace must have been written by this stage (the ownership record says so);
+   ``--from-stage``), must not hold another stage's output, must not lie inside another run's
+   output (a folder above it holding an ownership record, except a slot such a record reserves
+   for the stage), must be writable, and every entry the stage may replace must have been
+   written by this stage: the ownership record says so. A folder with no record is never
+   adopted (even one holding the stage's root layer), and an unreadable record is refused;
 2. **lock** (:class:`OutputLock`): ``.OUT.usdibl-lock`` beside OUT, held with ``flock`` and
    holding the holder's pid, host and start time; a second live run gets :class:`OutputError`
    "OUT is being written by pid N on HOST since T"; a lock left by a dead process is free (the
@@ -45,7 +48,8 @@ from typing import Iterable, Iterator, Mapping, Sequence
 from ..errors import OutputError
 
 __all__ = ["atomic_output", "default_file_mode", "STAGE_ROOTS", "RECORD_NAME", "check_output", "OutputLock",
-           "Staging", "staged_output", "pid_alive", "read_record"]
+           "Staging", "staged_output", "pid_alive", "read_record", "record_problem", "check_not_inside_output",
+           "check_file_not_in_output", "check_own_folder", "write_folder_record"]
 
 log = logging.getLogger(__name__)
 
@@ -116,6 +120,76 @@ def read_record(out: Path) -> dict | None:
     if not isinstance(data, dict) or data.get("usdibl_output") != _RECORD_VERSION:
         return None
     return data
+
+
+def _has_record(folder: Path) -> bool:
+    path = folder / RECORD_NAME
+    return path.exists() or path.is_symlink()
+
+
+def record_problem(out: Path) -> str | None:
+    """One line saying why OUT's ownership record cannot be trusted, or None (valid, or none)."""
+    out = Path(out)
+    if not _has_record(out):
+        return None
+    record = read_record(out)
+    if record is None or not isinstance(record.get("entries", {}), dict):
+        return (f"{out / RECORD_NAME}: unreadable or not a usdibl ownership record; move it away or choose "
+                f"another -o")
+    return None
+
+
+def _record_holders(path: Path) -> Iterator[tuple[Path, str]]:
+    """``(folder, first component of path below it)`` for every folder above ``path`` holding a record."""
+    for folder in path.parents:
+        if _has_record(folder):
+            yield folder, path.relative_to(folder).parts[0]
+
+
+def check_not_inside_output(out: str | os.PathLike, *, stage: str) -> None:
+    """Refuse an output folder that lies inside another run's output (a folder above it has a record).
+
+    The one exception is a slot a folder record reserves for this stage (the demo's
+    ``OUT/temporal`` for the temporal stage): its ``outputs`` maps the slot's name to the stage.
+
+    Raises
+    ------
+    OutputError
+        One line naming the folder whose record owns ``out``.
+    """
+    out = Path(out).resolve()
+    for folder, first in _record_holders(out):
+        record = read_record(folder)
+        slots = record.get("outputs", {}) if record is not None else {}
+        if isinstance(slots, dict) and slots.get(first) == stage and out == folder / first:
+            continue
+        owner = record.get("stage") if record is not None else "an unreadable record"
+        raise OutputError(f"{out}: lies inside {folder}, the output of usdibl {owner} ({folder / RECORD_NAME}); "
+                          f"choose another -o")
+
+
+def check_file_not_in_output(path: str | os.PathLike) -> None:
+    """Refuse an output file that would land in an entry some usdibl output records (or replace its
+    record), or below a folder whose record cannot be read.
+
+    Raises
+    ------
+    OutputError
+        One line naming the file and the output that owns it.
+    """
+    path = Path(path).absolute()
+    path = path.parent.resolve() / path.name
+    for folder, first in _record_holders(path):
+        record = read_record(folder)
+        entries = record.get("entries", {}) if record is not None else None
+        slots = record.get("outputs", {}) if record is not None else {}
+        if isinstance(slots, dict) and first in slots and _has_record(folder / first) and path != folder / first:
+            continue        # a slot holding a stage's output: that output's own record decides
+        if record is None or not isinstance(entries, dict) or first in entries or first == RECORD_NAME \
+                or first == record.get("root"):
+            owner = record.get("stage") if record is not None else "an unreadable record"
+            raise OutputError(f"{path}: lies in {folder / first}, written by usdibl {owner} "
+                              f"({folder / RECORD_NAME}); choose another -o")
 
 
 def _folder_stage(out: Path, record: dict | None) -> str | None:
@@ -201,20 +275,29 @@ def check_output(out: str | os.PathLike, *, stage: str, claims: Sequence[str] = 
     out = Path(out).resolve()
     _check_writable(out)
     _check_inputs(out, inputs)
+    check_not_inside_output(out, stage=stage)
     if not out.is_dir():
         return out
+    problem = record_problem(out)
+    if problem is not None:
+        raise OutputError(problem)
     record = read_record(out)
     owner = _folder_stage(out, record)
     if owner is not None and owner != stage:
         raise OutputError(f"{out}: holds the output of usdibl {owner} ({STAGE_ROOTS.get(owner, RECORD_NAME)}); "
                           f"write the {stage} output to another folder")
-    files = _recorded_files(record) if record is not None else None
-    for name in claims:
-        if not (out / name).exists() and not (out / name).is_symlink():
-            continue
-        if record is None and owner == stage:
-            continue      # an output of this stage from before ownership records: adopted
-        if files is None or name not in record.get("entries", {}):
+    present = [name for name in claims if (out / name).exists() or (out / name).is_symlink()]
+    if record is None and present and owner == stage:   # never adopted: only a record says usdibl wrote it
+        name = next((n for n in present if (out / n).is_dir()), present[0])   # a folder first: files at risk
+        shown = f"{name}/" if (out / name).is_dir() else name
+        raise OutputError(f"{out} holds {shown} that usdibl did not record writing; move it away or "
+                          f"choose another -o")
+    if record is None and present:
+        raise OutputError(f"{out / present[0]}: exists and was not written by usdibl {stage}; move it away or "
+                          f"choose another -o")
+    files = _recorded_files(record) if record is not None else []
+    for name in present:
+        if name not in record.get("entries", {}):
             raise OutputError(f"{out / name}: exists and was not written by usdibl {stage}; move it away or "
                               f"choose another -o")
         bad = _unrecorded(out, name, files)
@@ -222,6 +305,73 @@ def check_output(out: str | os.PathLike, *, stage: str, claims: Sequence[str] = 
             raise OutputError(f"{bad}: was not written by usdibl {stage} (not in {out / RECORD_NAME}); move it "
                               f"away or choose another -o")
     return out
+
+
+def check_own_folder(out: str | os.PathLike, *, stage: str) -> Path:
+    """Check that ``out`` may receive a whole-folder output of ``stage`` (the demo, a sample
+    capture) that overwrites its own earlier files in place; touches nothing.
+
+    Refused: an existing file; a folder inside another run's output; a non-empty folder without
+    a valid ownership record of ``stage`` (a capture, a user's folder, another stage's output).
+
+    Returns
+    -------
+    Path
+        ``out`` resolved.
+
+    Raises
+    ------
+    OutputError
+        One line naming the path and the problem.
+    """
+    out = Path(out).resolve()
+    _check_writable(out)
+    check_not_inside_output(out, stage=stage)
+    if not out.is_dir() or not any(out.iterdir()):
+        return out
+    problem = record_problem(out)
+    if problem is not None:
+        raise OutputError(problem)
+    record = read_record(out)
+    if record is None:
+        raise OutputError(f"{out}: is not empty and holds no usdibl {stage} output (no {RECORD_NAME}); choose an "
+                          f"empty or new folder for -o")
+    if record.get("stage") != stage:
+        raise OutputError(f"{out}: holds the output of usdibl {record.get('stage')}; write the {stage} output to "
+                          f"another folder")
+    return out
+
+
+def write_folder_record(out: str | os.PathLike, *, stage: str, entries: Iterable[str],
+                        outputs: Mapping[str, str] | None = None) -> Path:
+    """Write OUT's ownership record for a whole-folder output (see :func:`check_own_folder`).
+
+    Parameters
+    ----------
+    out : path
+        The output folder (created if missing).
+    stage : str
+        What wrote it (``"demo"``, ``"samples make temporal"``).
+    entries : iterable of str
+        The top-level names it writes.
+    outputs : mapping of str to str, optional
+        Sub-folders reserved for a stage's own output (name -> stage), allowed by
+        :func:`check_not_inside_output`.
+
+    Returns
+    -------
+    Path
+        The record's path. Its bytes depend only on the arguments (a rerun writes the same).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    data: dict = {"usdibl_output": _RECORD_VERSION, "stage": stage, "root": None,
+                  "entries": {name: None for name in sorted(set(entries)) if name != RECORD_NAME}}
+    if outputs:
+        data["outputs"] = {k: outputs[k] for k in sorted(outputs)}
+    with atomic_output(out / RECORD_NAME) as tmp:
+        Path(tmp).write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+    return out / RECORD_NAME
 
 
 def _recorded_files(record: Mapping) -> list[str]:
