@@ -27,7 +27,7 @@ import re
 import stat
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
@@ -347,20 +347,51 @@ def _resolve_images(root: Path, rel: Sequence[str]) -> tuple[Path, ...]:
     one ``os.scandir`` of its folder) is resolved on its own; other names are appended to
     their resolved folder. ``Path.resolve`` per frame took 89 s for a million frames.
     """
-    root_str = os.fspath(root)
-    folders: dict[str, tuple[Path, frozenset[str] | None]] = {}
+    folders: dict[str, tuple[Path, frozenset[str] | None, Callable[[str], Path]]] = {}
     out = []
     for r in rel:
-        head, name = os.path.split(r)
+        head, _, name = r.rpartition(os.sep)
         if name in ("", ".", ".."):
             out.append((root / r).resolve())
             continue
-        key = os.path.join(root_str, head)
-        if key not in folders:
-            folders[key] = (Path(key).resolve(), _symlinks(key))
-        folder, links = folders[key]
-        out.append((folder / name).resolve() if links is None or name in links else folder / name)
+        if not head and r.startswith(os.sep):  # "/x.exr": a file in the file system's root
+            head = os.sep
+        if head not in folders:
+            key = os.path.join(os.fspath(root), head)
+            folder = Path(key).resolve()
+            folders[head] = (folder, _symlinks(key), _child_maker(folder))
+        folder, links, child = folders[head]
+        out.append((folder / name).resolve() if links is None or name in links else child(name))
     return tuple(out)
+
+
+def _child_maker(folder: Path) -> Callable[[str], Path]:
+    """A function ``name -> folder / name`` for plain file names, 3-4x faster where pathlib allows.
+
+    ``folder / name`` parses ``name`` again and leaves the path's string to be built on first
+    use: for a million frames that is about 6 s here, and 4 s more for the first ``os.fspath``
+    (the missing-frame check). CPython <= 3.11's ``PurePath._from_parsed_parts`` builds the same
+    path from parts already parsed, with its string set; the fast form is checked against
+    ``folder / name`` first, and any other pathlib gets ``folder / name``.
+    """
+    prefix = str(folder) if str(folder).endswith(os.sep) else str(folder) + os.sep
+    try:
+        make = folder._from_parsed_parts  # type: ignore[attr-defined]
+        drv, root, parts = folder._drv, folder._root, list(folder._parts)  # type: ignore[attr-defined]
+    except AttributeError:
+        return lambda name: folder / name
+
+    def fast(name: str) -> Path:
+        p = make(drv, root, parts + [name])
+        p._str = prefix + name
+        return p
+
+    try:
+        probe, slow = fast("frame.exr"), folder / "frame.exr"
+        same = type(probe) is type(slow) and probe == slow and str(probe) == str(slow) and probe.parts == slow.parts
+    except (AttributeError, TypeError):
+        same = False
+    return fast if same else (lambda name: folder / name)
 
 
 def _symlinks(folder: str) -> frozenset[str] | None:

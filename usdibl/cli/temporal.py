@@ -137,6 +137,10 @@ def _cmd_temporal(args: argparse.Namespace) -> int:
         raise SettingsError(str(e)) from None
     capture = load_capture(args.capture)
     _temporal_memory(args, len(capture.probe.frames))
+    if args.frames is None:  # every frame is needed: report missing ones before any per-frame planning
+        from ..capture.frames import check_frames_exist
+
+        check_frames_exist(capture)
     result = run_temporal(capture, args.output, settings, frames=args.frames, workers=args.workers,
                           command=" ".join(["usdibl"] + sys.argv[1:]), show_progress=not args.quiet,
                           tolerance=args.tolerance, sh_order_given=args.sh_order is not None,
