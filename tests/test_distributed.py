@@ -88,7 +88,9 @@ def test_dask_equals_single_process(cluster, capture, reference, tmp_path):
     stage_a, stage_b = Usd.Stage.Open(str(res.layer)), Usd.Stage.Open(str(ref.layer))
     pa, pb = stage_a.GetPrimAtPath(DOME_PATH), stage_b.GetPrimAtPath(DOME_PATH)
     sh_a, sh_b = pa.GetAttribute("usdibl:sh:coefficients"), pb.GetAttribute("usdibl:sh:coefficients")
-    assert sh_a.GetTimeSamples() == sh_b.GetTimeSamples() == [float(f) for f in FRAMES]
+    # a sample at every frame, plus the hold just before the next one (usd.lux.held_times)
+    assert sh_a.GetTimeSamples() == sh_b.GetTimeSamples()
+    assert [t for t in sh_a.GetTimeSamples() if t == int(t)] == [float(f) for f in FRAMES]
     for f in FRAMES:
         assert np.array_equal(np.array(sh_a.Get(f)), np.array(sh_b.Get(f)))
         assert pa.GetAttribute("xformOp:orient").Get(f) == pb.GetAttribute("xformOp:orient").Get(f)

@@ -207,4 +207,6 @@ def test_cli_chunk_frames_and_fps_out(capture, tmp_path, capsys):
     layer = Sdf.Layer.FindOrOpen(str(out / "temporal.usda"))
     assert layer.timeCodesPerSecond == 24 and layer.customLayerData["usdibl"]["parameters"]["chunk_frames"] == 4
     assert sorted(p.name for p in (out / "chunks").iterdir()) == ["1001_1004", "1005_1008", "1009_1010"]
-    assert main(["temporal", str(capture.path), "-o", str(out), "--fps-out", "0", "-q"]) == 2
+    with pytest.raises(SystemExit) as refused:          # a flag out of range: argparse's one line, exit 2
+        main(["temporal", str(capture.path), "-o", str(out), "--fps-out", "0", "-q"])
+    assert refused.value.code == 2
