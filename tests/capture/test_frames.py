@@ -25,9 +25,9 @@ def test_pixel_policy_repairs_and_counts():
 
 def test_pixel_policy_keeps_highlights_and_clean_frames_untouched():
     img = np.full((4, 4, 3), 1e-6, np.float32)
-    img[1, 1] = 3e38  # near float32 max: never clipped
+    img[1, 1] = 1e29  # 1e29 nits (below FINITE_BOUND): a highlight is never clipped
     out, rep = apply_pixel_policy(img)
-    assert rep.total == 0 and out[1, 1, 0] == np.float32(3e38)
+    assert rep.total == 0 and out[1, 1, 0] == np.float32(1e29)
 
 
 def test_all_nan_frame_becomes_black_and_is_counted():

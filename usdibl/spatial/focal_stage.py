@@ -68,7 +68,7 @@ from .lights import LightExtraction, LightSettings, extract_lights
 from .radiance_samples import RadianceSamples, radiance_samples
 
 __all__ = ["FocalSettings", "FocalResult", "FocalComputation", "GridPlan", "plan_grid", "panorama_width",
-           "compute_focal", "write_focal_outputs", "focal_summary", "run_focal", "check_stage_inputs",
+           "compute_focal", "write_focal_outputs", "focal_summary", "focal_description", "run_focal", "check_stage_inputs",
            "encode_light_textures", "LIGHT_ENCODINGS",
            "VOLUME_VDB", "VOLUME_LAYER", "LIGHTS_LAYER", "LIGHTS_DIR", "VOLUME_PRIM"]
 
@@ -480,14 +480,21 @@ def write_focal_outputs(folder: Path, focal: FocalComputation, capture: Capture,
     return tuple(names)
 
 
-def focal_summary(out: Path, focal: FocalComputation, wall: float) -> str:
-    """The one line the focal stage reports (and the spatial stage records)."""
+def focal_description(focal: FocalComputation) -> str:
+    """What the focal computation found, in words: the same for the same inputs and settings (no
+    paths, no timings), so a layer that records it stays byte-identical on a rerun."""
     g = focal.plan.grid
     lights = focal.extraction.lights
     desc = "; ".join(f"{light_prim_name(i)} {x.describe()}" for i, x in enumerate(lights, start=1))
-    return (f"wrote {out} ({len(lights)} light(s){': ' + desc if desc else ''}; "
+    return (f"{len(lights)} light(s){': ' + desc if desc else ''}; "
             f"{len(focal.samples)} samples, {len(focal.volume)} voxels of {g.voxel_size:.4g} m in a "
-            f"{g.dims[0]}x{g.dims[1]}x{g.dims[2]} grid; {wall:.2f} s)")
+            f"{g.dims[0]}x{g.dims[1]}x{g.dims[2]} grid")
+
+
+def focal_summary(out: Path, focal: FocalComputation, wall: float) -> str:
+    """The one line the focal stage reports to the user (with its output and time; never written
+    into a layer: layers record :func:`focal_description`)."""
+    return f"wrote {out} ({focal_description(focal)}; {wall:.2f} s)"
 
 
 def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSettings = FocalSettings(), *,

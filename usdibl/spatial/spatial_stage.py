@@ -57,7 +57,7 @@ from ..errors import GeometryError, SettingsError, StageError
 from .farfield import FarField, far_field_dome
 from .focal_stage import (LIGHT_ENCODINGS, LIGHTS_DIR, LIGHTS_LAYER, VOLUME_LAYER, VOLUME_PRIM, VOLUME_VDB,
                           FocalComputation, FocalSettings, _available_memory, check_stage_inputs, compute_focal,
-                          focal_summary, write_focal_outputs)
+                          focal_description, write_focal_outputs)
 from .focal_volume import FocalVolume, read_focal_volume_vdb
 from .geometry import (PointCloud, SceneGeometry, SurfaceMesh, fit_geometry, focal_point_cloud, merge_point_clouds,
                        sfm_point_cloud, user_geometry, with_openings)
@@ -608,8 +608,8 @@ def far_field_phase(samples: RadianceSamples, rep: Reprojection, geometry: Scene
 # the layers (everything written, once, into the staging folder)
 
 
-def _publish_volume(staging: Path, capture: Capture, vol: VolumePhase, inputs: EditedInputs, command: str,
-                    samples_seconds: float) -> dict[str, Any]:
+def _publish_volume(staging: Path, capture: Capture, vol: VolumePhase, inputs: EditedInputs,
+                    command: str) -> dict[str, Any]:
     """volume.vdb, volume.usda, lights.usda and lights/ (the focal stage's outputs, or the edited
     stage's volume copied); returns the decisions to record."""
     if vol.focal is None:
@@ -618,9 +618,9 @@ def _publish_volume(staging: Path, capture: Capture, vol: VolumePhase, inputs: E
         if "points_layer" in inputs.refs:
             shutil.copyfile(inputs.refs["points_layer"], staging / POINTS_LAYER)
         return {}
-    _, seconds = _timed(write_focal_outputs, staging, vol.focal, capture, vol.focal_settings, command=command)
-    summary = focal_summary(staging, vol.focal, samples_seconds + vol.seconds + seconds)
-    return {"focal": {"summary": summary, "voxel_size": vol.focal.plan.grid.voxel_size,
+    write_focal_outputs(staging, vol.focal, capture, vol.focal_settings, command=command)
+    # recorded in the layers: what was found, never the staging path or the time (reruns stay byte-identical)
+    return {"focal": {"summary": focal_description(vol.focal), "voxel_size": vol.focal.plan.grid.voxel_size,
                       "volume_built": vol.focal.volume_built,
                       "lights": [x.describe() for x in vol.focal.extraction.lights]}}
 
@@ -700,7 +700,7 @@ def layers_phase(staging: Path, out: Path, capture: Capture, settings: SpatialSe
     from ..usd.stage import Provenance
 
     t = time.perf_counter()
-    decisions.update(_publish_volume(staging, capture, vol, inputs, command, timings.get("samples", 0.0)))
+    decisions.update(_publish_volume(staging, capture, vol, inputs, command))
     if pc is not None and pc.cloud is not None:
         _write_point_cloud(staging, capture, pc, settings, command)
     (staging / TEXTURES).mkdir(exist_ok=True)
