@@ -103,6 +103,7 @@ def test_analyze_refuses_an_all_nan_capture(capture_dir, tmp_path, capsys):
     cap = _copy(capture_dir, tmp_path / "cap")
     _fill_frames(cap, np.nan)
     rc = _run(["analyze", cap, "--width", "8"])
+    assert rc == 2
     _one_line(rc, capsys.readouterr().err, "frame 1001", "NaN")
 
 
