@@ -50,6 +50,13 @@ MAX_PRT_DIRS = 65536
 #: Rays the PRT bake traces per chunk of vertices (usdibl_hydra.prt works in chunks of about
 #: 2^17 rays, at least one vertex's ``--dirs``).
 PRT_CHUNK_RAYS = 1 << 17
+#: Most paths one render may plan to trace: 1e11 is about four days at the 322k paths/s one core
+#: measured (docs/bench/render.md); a larger request is refused with its estimate, not started.
+MAX_RENDER_PATHS = 1e11
+#: Paths per second and core used for that estimate (usdibl bench render, one thread).
+PATHS_PER_SECOND_PER_CORE = 3.2e5
+#: Most bounces: beyond a few hundred, Russian roulette has ended every path anyway.
+MAX_DEPTH = 1024
 #: Share of the available memory one request may plan to use (the usdibl CLI uses the same).
 MEMORY_SHARE = 0.8
 #: Memory assumed where /proc/meminfo cannot be read (bytes): 4 GiB.
@@ -234,8 +241,15 @@ def _check_render(args: argparse.Namespace) -> tuple[int, int]:
     res = parse_res(args.res)
     if args.spp < 1:
         raise RenderError(f"--spp must be >= 1, got {args.spp}")
-    if args.max_depth < 0:
-        raise RenderError(f"--max-depth must be >= 0, got {args.max_depth}")
+    if not 0 <= args.max_depth <= MAX_DEPTH:
+        raise RenderError(f"--max-depth must be in 0..{MAX_DEPTH}, got {args.max_depth}")
+    if args.time is not None and not math.isfinite(args.time):
+        raise RenderError(f"--time must be a finite time code, got {args.time}")
+    paths = float(res[0]) * res[1] * args.spp
+    if paths > MAX_RENDER_PATHS:
+        hours = paths / PATHS_PER_SECOND_PER_CORE / 3600.0
+        raise RenderError(f"--spp {args.spp} at {res[0]}x{res[1]}: {paths:.3g} paths, about {hours:.3g} core-hours "
+                          f"at {PATHS_PER_SECOND_PER_CORE:.3g} paths/s; refused above {MAX_RENDER_PATHS:.0e} paths")
     _check_output(args.output, _stage_files(args.stage), (".exr",))
     _check_memory(res[0] * res[1] * RENDER_BYTES_PER_PIXEL, f"a {res[0]}x{res[1]} image", "--res")
     if args.prt:

@@ -101,3 +101,20 @@ def test_render_and_bake_outputs_get_the_ordinary_file_mode(tmp_path, capsys):
         os.umask(old)
     assert stat.S_IMODE(os.stat(tmp_path / "img.exr").st_mode) == 0o640
     assert stat.S_IMODE(os.stat(tmp_path / "s.prt.usda").st_mode) == 0o640
+
+
+@pytest.mark.parametrize("flags, words", [
+    (["--spp", "1000000000000", "--res", "8x8"], ["--spp", "core-hours", "6.4e+13 paths"]),
+    (["--time", "nan", "--res", "8x8"], ["--time", "finite"]),
+    (["--max-depth", "100000000", "--res", "8x8"], ["--max-depth", "0..1024"]),
+], ids=["spp-time-estimate", "time-nan", "max-depth"])
+def test_render_requests_refused_before_rendering(tmp_path, flags, words):
+    stage = new_stage(tmp_path / "s.usda")
+    UsdLux.DomeLight.Define(stage, "/Dome")
+    add_camera(stage, "/Cam", (0, 0, 5), (0, 0, 0))
+    stage.Save()
+    args = _parser().parse_args(["render", str(tmp_path / "s.usda"), "-o", str(tmp_path / "x.exr"), *flags])
+    with pytest.raises(RenderError) as e:
+        args.func(args)
+    assert all(w in str(e.value) for w in words) and "\n" not in str(e.value)
+    assert not (tmp_path / "x.exr").exists()
