@@ -245,13 +245,14 @@ def _check_render(args: argparse.Namespace) -> tuple[int, int]:
         raise RenderError(f"--max-depth must be in 0..{MAX_DEPTH}, got {args.max_depth}")
     if args.time is not None and not math.isfinite(args.time):
         raise RenderError(f"--time must be a finite time code, got {args.time}")
+    _check_output(args.output, _stage_files(args.stage), (".exr",))
+    _check_memory(res[0] * res[1] * RENDER_BYTES_PER_PIXEL, f"a {res[0]}x{res[1]} image", "--res")
     paths = float(res[0]) * res[1] * args.spp
     if paths > MAX_RENDER_PATHS:
         hours = paths / PATHS_PER_SECOND_PER_CORE / 3600.0
-        raise RenderError(f"--spp {args.spp} at {res[0]}x{res[1]}: {paths:.3g} paths, about {hours:.3g} core-hours "
-                          f"at {PATHS_PER_SECOND_PER_CORE:.3g} paths/s; refused above {MAX_RENDER_PATHS:.0e} paths")
-    _check_output(args.output, _stage_files(args.stage), (".exr",))
-    _check_memory(res[0] * res[1] * RENDER_BYTES_PER_PIXEL, f"a {res[0]}x{res[1]} image", "--res")
+        raise RenderError(f"--spp {args.spp} at --res {res[0]}x{res[1]}: {paths:.3g} paths, about {hours:.3g} "
+                          f"core-hours at {PATHS_PER_SECOND_PER_CORE:.3g} paths/s; refused above "
+                          f"{MAX_RENDER_PATHS:.0e} paths")
     if args.prt:
         _check_prt_memory(_check_order(args.stage, None), 128)
     return res

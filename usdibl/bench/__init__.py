@@ -14,19 +14,34 @@ from pathlib import Path
 from ..errors import SettingsError
 from .report import machine, write_report
 
-__all__ = ["run_bench", "machine", "write_report"]
+__all__ = ["run_bench", "machine", "write_report", "SUITES", "ALL_SUITES"]
 
 
-def run_bench(suite: str, out_dir: Path, quick: bool = False) -> dict:
+#: every suite ``usdibl bench`` runs (``all`` runs :data:`ALL_SUITES`)
+SUITES = ("temporal", "render", "focal", "spatial", "tradeoff", "scale", "spatial-family")
+ALL_SUITES = ("temporal", "render", "focal")
+
+
+def run_bench(suite: str, out_dir: Path, quick: bool = False, *, family: int | None = None,
+              seed: int = 0) -> dict:
     """Run one suite (or ``all``) into ``out_dir``; its result, or all results with a summary.
+
+    ``family`` (with ``spatial`` or ``spatial-family``): the number of seeded rooms of the room
+    family to run, from ``seed`` on (:func:`usdibl.bench.spatial_family.bench_spatial_family`).
 
     Raises
     ------
     SettingsError
-        For an unknown suite name.
+        For an unknown suite name, or ``family`` with another suite.
     """
-    suites = ("temporal", "render", "focal", "spatial", "tradeoff", "scale", "spatial-family")
-    names = ("temporal", "render", "focal") if suite == "all" else (suite,)
+    suites = SUITES
+    if family is not None:
+        if suite not in ("spatial", "spatial-family"):
+            raise SettingsError(f"--family goes with the spatial suite, not {suite!r}")
+        from .spatial_family import bench_spatial_family
+
+        return bench_spatial_family(out_dir, quick=quick, count=family, seed=seed)
+    names = ALL_SUITES if suite == "all" else (suite,)
     results = {}
     for name in names:
         if name == "temporal":

@@ -7,6 +7,7 @@ import argparse
 import json
 from typing import Any
 
+from .args import int_range, positive_int
 from .outputs import check_output_folder
 
 __all__ = ["add_parsers"]
@@ -22,7 +23,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from ..bench import run_bench
 
-    result = run_bench(args.suite, check_output_folder(args.output), quick=args.quick)
+    result = run_bench(args.suite, check_output_folder(args.output), quick=args.quick, family=args.family,
+                       seed=args.seed)
     print(json.dumps(result.get("summary", {}), indent=2))
     return 0
 
@@ -45,9 +47,16 @@ def add_parsers(sub: Any) -> None:
 
     p = sub.add_parser("bench", help="speed and accuracy benchmarks (writes JSON and markdown)",
                        description="Measure speed against a baseline run in the same process.")
-    p.add_argument("suite", nargs="?", default="temporal", help="temporal, render, focal, or all")
+    from ..bench import ALL_SUITES, SUITES
+
+    p.add_argument("suite", nargs="?", default="temporal", choices=(*SUITES, "all"), metavar="SUITE",
+                   help=f"{', '.join(SUITES)}, or all ({', '.join(ALL_SUITES)}); default temporal")
     p.add_argument("-o", "--output", default="docs/bench", help="output folder; default docs/bench")
     p.add_argument("--quick", action="store_true", help="smaller sizes, fewer repeats")
+    p.add_argument("--family", type=positive_int, default=None, metavar="K",
+                   help="with spatial: run K seeded rooms of the room family (docs/spatial_family.md)")
+    p.add_argument("--seed", type=int_range(0, 2**31 - 1), default=0, metavar="N",
+                   help="with --family: the first room's seed (0: the sample room)")
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("info", help="versions and where the schema plugin is")
