@@ -35,7 +35,7 @@ from typing import Sequence
 import numpy as np
 from scipy import ndimage
 
-from .capture.colour import luminance_weights
+from .capture.colour import WORKING_SPACE, luminance_weights
 from .capture.frames import check_ball_fits, load_probe_frame
 from .capture.manifest import Capture
 from .errors import SettingsError
@@ -256,7 +256,7 @@ def choose_on_hardest_frame(lums: Sequence[np.ndarray], normals: np.ndarray, tol
 def _load_frame(capture: Capture, index: int, shape) -> np.ndarray:
     """Probe frame ``index`` as the analysis reads it: the repair pixel policy, the CG config's
     linear Rec.709 working space; ``shape`` (H, W) the sequence's, or None for the first."""
-    img, _, _ = load_probe_frame(capture, index, "repair", "lin_rec709_scene", shape)
+    img, _, _ = load_probe_frame(capture, index, "repair", WORKING_SPACE, shape)
     return img
 
 

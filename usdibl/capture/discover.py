@@ -33,6 +33,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from ..errors import CaptureError
+from .colour import LINEAR_SCENE_SPACES
 
 __all__ = ["FrameSequence", "HeaderInfo", "discover", "read_header", "parse_frame_name", "IMAGE_EXTENSIONS",
            "MAX_DEPTH", "MAX_HEADERS", "MAX_FILES", "CHROMATICITY_TOLERANCE"]
@@ -56,9 +57,6 @@ MAX_FILES = 2_000_000
 #: for the file to be taken as that space: the EXR attribute is float32 (1e-7) but writers
 #: round to 3 or 4 decimals.
 CHROMATICITY_TOLERANCE = 2e-3
-# linear spaces recognised from chromaticities: colour-interop id -> colour-science name
-_PRIMARIES = {"lin_rec709_scene": "ITU-R BT.709", "lin_ap0_scene": "ACES2065-1", "lin_ap1_scene": "ACEScg",
-              "lin_rec2020_scene": "ITU-R BT.2020", "lin_p3d65_scene": "P3-D65"}
 _NAME = re.compile(r"^(?P<prefix>.*?)(?P<digits>\d+)(?P<suffix>\D*)$")
 
 
@@ -372,7 +370,7 @@ def _match_chromaticities(chroma: Sequence[float]) -> str | None:
     import colour
 
     got = np.asarray(chroma, dtype=np.float64)
-    for cid, name in _PRIMARIES.items():
+    for cid, name in LINEAR_SCENE_SPACES.items():   # linear spaces recognised from chromaticities
         cs = colour.RGB_COLOURSPACES[name]
         want = np.concatenate([np.asarray(cs.primaries, dtype=np.float64).ravel(),
                                np.asarray(cs.whitepoint, dtype=np.float64)])

@@ -42,6 +42,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import ColourError, SettingsError
+from .colour import WORKING_SPACE
 
 __all__ = ["Encoding", "ENCODINGS", "encoding", "decode", "encode", "to_working_space", "normalise_exposure",
            "exposure_scale", "nd_density_to_stops", "EV_RANGE", "ND_STOPS_RANGE", "LOGC3_EXPOSURE_INDICES"]
@@ -179,7 +180,7 @@ def _curve(enc: Encoding, logc3_ei: int | None) -> tuple[Callable, Callable]:
     return partial(enc.decode, EI=logc3_ei), partial(enc.encode, EI=logc3_ei)
 
 
-def decode(values: np.ndarray, name: str, *, working_space: str | None = "lin_rec709_scene",
+def decode(values: np.ndarray, name: str, *, working_space: str | None = WORKING_SPACE,
            logc3_ei: int | None = None) -> np.ndarray:
     """Encoded values -> scene-linear float32, in ``working_space``.
 

@@ -37,7 +37,14 @@ import numpy as np
 from scipy.ndimage import uniform_filter
 
 from ..errors import FrameError, SettingsError
-from ..io.images import mip_chain, read_image, require_regular_file, write_exr, write_latlong_texture
+from ..io.images import (
+    mip_chain,
+    read_image,
+    require_regular_file,
+    write_exr,
+    write_latlong_texture,
+)
+from .colour import WORKING_SPACE
 
 __all__ = ["PixelReport", "read_image", "apply_pixel_policy", "write_exr", "write_latlong_texture", "mip_chain",
            "PIXEL_POLICIES", "FINITE_BOUND", "MAX_REPAIRED_FRACTION",
@@ -134,7 +141,7 @@ def apply_pixel_policy(image: np.ndarray, policy: str = "repair",
     return out, report
 
 
-def load_probe_frame(capture, index: int, policy: str = "repair", working_space: str = "lin_rec709_scene",
+def load_probe_frame(capture, index: int, policy: str = "repair", working_space: str = WORKING_SPACE,
                      expected: tuple[int, int] | None = None) -> tuple[np.ndarray, PixelReport, str]:
     """Read probe frame ``index`` of a capture: pixels in the working space, what the pixel
     policy changed, and a blake2b digest of the file's bytes.

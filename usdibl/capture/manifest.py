@@ -33,6 +33,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from ..errors import CaptureError
+from .colour import WORKING_SPACE
 
 __all__ = ["Capture", "Probe", "MirrorBall", "CameraFrame", "load_capture", "parse_capture",
            "frame_paths", "MANIFEST_VERSION", "MANIFEST_MAX_BYTES", "MAX_FRAMES", "DEFAULT_FPS", "FPS_RANGE",
@@ -267,7 +268,7 @@ def parse_capture(data: dict, path: Path) -> Capture:
     if up_axis not in ("Y", "Z"):
         raise ctx.fail("up_axis", f"must be 'Y' or 'Z', got {_short(up_axis)}")
     mpu = ctx.number(data, "meters_per_unit", "", *METERS_PER_UNIT_RANGE, default=1.0)
-    color_space = ctx.get(data, "color_space", "", str, required=False, default="lin_rec709_scene")
+    color_space = ctx.get(data, "color_space", "", str, required=False, default=WORKING_SPACE)
     fps = _fps(ctx, data)
     probe = _parse_probe(ctx, ctx.get(data, "probe", "", dict))
     cameras = _parse_cameras(ctx, data.get("cameras") or [])

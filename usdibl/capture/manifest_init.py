@@ -22,6 +22,7 @@ from typing import Any
 
 from ..errors import CaptureError
 from .ball import BallFit
+from .colour import WORKING_SPACE
 from .discover import FrameSequence, discover
 
 __all__ = ["InitResult", "init_manifest", "write_manifest", "LATLONG_ASPECT_TOLERANCE"]
@@ -128,7 +129,7 @@ def init_manifest(folder: str | os.PathLike, output: str | os.PathLike, *, patte
     proj = projection or ("latlong" if abs(h.width / h.height - 2.0) < LATLONG_ASPECT_TOLERANCE else "mirrorball")
     if projection is None:
         notes.append(f"projection {proj} (from the {h.width}x{h.height} frame's aspect)")
-    space = color_space or h.color_space or "lin_rec709_scene"
+    space = color_space or h.color_space or WORKING_SPACE
     rel = os.path.relpath(root.absolute() / seq.pattern, Path(output).absolute().parent)
     probe: dict[str, Any] = {"projection": proj, "images": rel.replace(os.sep, "/"), "frames": [first, last]}
     ball = None

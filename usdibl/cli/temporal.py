@@ -10,6 +10,7 @@ import math
 import sys
 from typing import Any
 
+from ..capture.colour import WORKING_SPACE
 from .args import even_width, int_range, memory_check, open_unit, positive_int
 from .outputs import check_output_folder
 
@@ -242,7 +243,7 @@ def _add_temporal(sub: Any) -> None:
     p.add_argument("--pixel-policy", choices=["repair", "keep-negative", "reject"], default="repair",
                    help="NaN/Inf/negative pixels: repair (NaN/Inf from neighbours, negatives to 0; counted), "
                         "keep-negative, or reject; default repair")
-    p.add_argument("--working-space", default="lin_rec709_scene", help="working colour space; default lin_rec709_scene")
+    p.add_argument("--working-space", default=WORKING_SPACE, help=f"working colour space; default {WORKING_SPACE}")
     p.add_argument("--mask-polar", type=_mask_polar, default=160.0,
                    help="mirror ball: polar angle (deg) from the camera axis beyond which pixels are filled; default 160")
     p.add_argument("--texture-frame", choices=["probe", "world"], default="probe",

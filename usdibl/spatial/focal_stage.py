@@ -46,14 +46,25 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..capture.colour import WORKING_SPACE
 from ..capture.frames import write_exr
 from ..capture.manifest import Capture
 from ..errors import CaptureError, FrameError, SettingsError, VolumeError
 from ..resources import available_memory_bytes
+
 # the encodings live with the lights writer (LIGHT_ENCODINGS re-exported here for the settings)
-from ..usd.lights_layer import LIGHT_ENCODINGS, encode_light_texture, light_prim_name, write_lights_layer
+from ..usd.lights_layer import (
+    LIGHT_ENCODINGS,
+    encode_light_texture,
+    light_prim_name,
+    write_lights_layer,
+)
 from ..usd.stage import Provenance, file_digest
-from ..usd.vol import FOCAL_VOLUME_PRIM, focal_volume_parameters, write_focal_volume_layer
+from ..usd.vol import (
+    FOCAL_VOLUME_PRIM,
+    focal_volume_parameters,
+    write_focal_volume_layer,
+)
 from .focal_volume import (
     FocalVolume,
     GridSpec,
@@ -121,7 +132,7 @@ class FocalSettings:
     threads: int | None = None
     max_bytes: int | None = None
     pixel_policy: str = "keep-negative"
-    working_space: str = "lin_rec709_scene"
+    working_space: str = WORKING_SPACE
     lights: LightSettings = field(default_factory=LightSettings)
     light_encoding: str = "normalized"
 

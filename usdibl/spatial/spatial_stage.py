@@ -51,21 +51,54 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from ..capture.colour import luminance_weights
+from ..capture.colour import WORKING_SPACE, luminance_weights
 from ..capture.manifest import Capture
 from ..errors import GeometryError, SettingsError, StageError
 from .farfield import FarField, far_field_dome
-from .focal_stage import (LIGHT_ENCODINGS, LIGHTS_DIR, LIGHTS_LAYER, VOLUME_LAYER, VOLUME_PRIM, VOLUME_VDB,
-                          FocalComputation, FocalSettings, _available_memory, check_stage_inputs, compute_focal,
-                          focal_description, write_focal_outputs)
+from .focal_stage import (
+    LIGHT_ENCODINGS,
+    LIGHTS_DIR,
+    LIGHTS_LAYER,
+    VOLUME_LAYER,
+    VOLUME_PRIM,
+    VOLUME_VDB,
+    FocalComputation,
+    FocalSettings,
+    _available_memory,
+    check_stage_inputs,
+    compute_focal,
+    focal_description,
+    write_focal_outputs,
+)
 from .focal_volume import FocalVolume, read_focal_volume_vdb
-from .geometry import (PointCloud, SceneGeometry, SurfaceMesh, fit_geometry, focal_point_cloud, merge_point_clouds,
-                       sfm_point_cloud, user_geometry, with_openings)
-from .radiance_samples import RadianceSamples, radiance_samples
+from .geometry import (
+    PointCloud,
+    SceneGeometry,
+    SurfaceMesh,
+    fit_geometry,
+    focal_point_cloud,
+    merge_point_clouds,
+    sfm_point_cloud,
+    user_geometry,
+    with_openings,
+)
 from .light import AreaLight, light_from_record
-from .reproject import (HIT_MESH, HIT_NONE, Caster, MeshAtlas, Reprojection, build_atlas, clear_lines_of_sight,
-                        find_openings, lights_from_textures, reproject, seat_lights, texel_size_from_footprint,
-                        write_surface_texture)
+from .radiance_samples import RadianceSamples, radiance_samples
+from .reproject import (
+    HIT_MESH,
+    HIT_NONE,
+    Caster,
+    MeshAtlas,
+    Reprojection,
+    build_atlas,
+    clear_lines_of_sight,
+    find_openings,
+    lights_from_textures,
+    reproject,
+    seat_lights,
+    texel_size_from_footprint,
+    write_surface_texture,
+)
 
 __all__ = ["SpatialSettings", "SpatialResult", "run_spatial", "ROOT_LAYER", "STAGES", "EditedInputs",
            "SamplesPhase", "VolumePhase", "LightsPhase", "PointCloudPhase", "GeometryPhase", "ReprojectionPhase",
@@ -162,7 +195,7 @@ class SpatialSettings:
     user_geometry_mode: str = "replace"
     reject_k: float = 3.0
     threads: int | None = None
-    working_space: str = "lin_rec709_scene"
+    working_space: str = WORKING_SPACE
     pixel_policy: str = "keep-negative"
     seed: int = 0
     light_encoding: str = "normalized"

@@ -33,9 +33,16 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
+from ..capture.colour import WORKING_SPACE
 from ..errors import StageError
 from .read import read_lights, read_meshes
-from .stage import Provenance, new_stage, relative_asset_path, save_stage, validate_prim_path
+from .stage import (
+    Provenance,
+    new_stage,
+    relative_asset_path,
+    save_stage,
+    validate_prim_path,
+)
 
 __all__ = ["TexturedMeshSpec", "GEOMETRY_PATH", "POINT_CLOUD_PRIM", "write_geometry_layer",
            "write_point_cloud_layer", "read_meshes", "read_lights", "define_radiance_material"]
@@ -122,7 +129,7 @@ def _check_mesh(spec: TexturedMeshSpec) -> tuple[np.ndarray, np.ndarray, np.ndar
 
 def write_geometry_layer(path: str | os.PathLike, meshes: Sequence[TexturedMeshSpec], provenance: Provenance, *,
                          up_axis: str = "Y", meters_per_unit: float = 1.0,
-                         color_space: str | None = "lin_rec709_scene", parent: str = GEOMETRY_PATH) -> Path:
+                         color_space: str | None = WORKING_SPACE, parent: str = GEOMETRY_PATH) -> Path:
     """Write the reprojected meshes and their emissive materials (usdc or usda), atomically.
 
     Parameters

@@ -52,10 +52,17 @@ import numpy as np
 from numpy.typing import ArrayLike
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
-from ..io.staging import atomic_output
+from ..capture.colour import WORKING_SPACE
 from ..errors import StageError
+from ..io.staging import atomic_output
 from .lux import author_unit_radiometry
-from .stage import Provenance, new_stage, relative_asset_path, save_stage, validate_prim_path
+from .stage import (
+    Provenance,
+    new_stage,
+    relative_asset_path,
+    save_stage,
+    validate_prim_path,
+)
 from .validate import require_valid
 
 if TYPE_CHECKING:
@@ -343,7 +350,7 @@ def write_lights_layer(
     *,
     up_axis: str = "Y",
     meters_per_unit: float = 1.0,
-    color_space: str | None = "lin_rec709_scene",
+    color_space: str | None = WORKING_SPACE,
     parent: str = EXTRACTED_LIGHTS_PATH,
 ) -> Path:
     """Write a validated lights layer atomically: ``parent/Light_<n>`` for the n-th light.

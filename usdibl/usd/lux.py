@@ -17,6 +17,7 @@ from typing import Mapping, Sequence
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, Vt
 
+from ..capture.colour import WORKING_SPACE
 from ..errors import StageError
 from .stage import validate_prim_path
 
@@ -59,7 +60,7 @@ class DomeLightSpec:
     source_projection: str = "latlong"
     source_pattern: str = ""
     source_colour_space: str = ""
-    working_colour_space: str = "lin_rec709_scene"
+    working_colour_space: str = WORKING_SPACE
     repaired_pixels: int = 0
     extra: Mapping[str, object] = field(default_factory=dict)
 
@@ -161,7 +162,7 @@ class DistantLightSpec:
     intensity: np.ndarray
     colour: np.ndarray
     angles_deg: np.ndarray
-    working_colour_space: str = "lin_rec709_scene"
+    working_colour_space: str = WORKING_SPACE
 
 
 def orient_towards(direction: np.ndarray) -> np.ndarray:

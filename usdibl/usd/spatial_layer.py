@@ -30,6 +30,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, Vt
 
+from ..capture.colour import WORKING_SPACE
 from ..errors import StageError
 from .lux import author_unit_radiometry
 from .stage import Provenance, new_stage, save_stage
@@ -111,7 +112,7 @@ def _dome(stage: Usd.Stage, path: str, texture: str) -> UsdLux.DomeLight_1:
 
 def write_farfield_layer(path: str | os.PathLike, texture: str, openings: Sequence[Mapping[str, Any]],
                          provenance: Provenance, *, confidence: str | None = None, up_axis: str = "Y",
-                         meters_per_unit: float = 1.0, color_space: str = "lin_rec709_scene",
+                         meters_per_unit: float = 1.0, color_space: str = WORKING_SPACE,
                          stats: Mapping[str, Any] | None = None) -> Path:
     """The far-field DomeLight_1 and one PortalLight per opening (transmitting into the room).
 

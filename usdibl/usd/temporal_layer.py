@@ -15,7 +15,13 @@ from typing import Sequence
 import numpy as np
 from pxr import Usd, UsdGeom
 
-from .lux import DistantLightSpec, DomeLightSpec, define_distant_light, define_dome_light
+from ..capture.colour import WORKING_SPACE
+from .lux import (
+    DistantLightSpec,
+    DomeLightSpec,
+    define_distant_light,
+    define_dome_light,
+)
 from .stage import Provenance, new_stage, save_stage
 from .validate import require_valid
 
@@ -46,7 +52,7 @@ class TemporalLayer:
     source_projection: str = "latlong"
     source_pattern: str = ""
     source_colour_space: str = ""
-    working_colour_space: str = "lin_rec709_scene"
+    working_colour_space: str = WORKING_SPACE
     repaired_pixels: int = 0
     #: tracked compact sources (:class:`usdibl.temporal.sources.SourceTrack`-like: name, times,
     #: directions, intensity, colour, angles_deg); empty: none written
