@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import VolumeError
-from ..resources import available_memory_bytes
+from ..resources import available_memory_bytes, usable_cpus
 from ..spatial.focal_volume import (
     GridSpec,
     build_focal_volume,
@@ -58,10 +58,7 @@ _MIB = float(1 << 20)
 def _machine() -> dict[str, Any]:
     from .. import _native
 
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cpus = os.cpu_count() or 1
+    cpus = usable_cpus()
     model = platform.processor()
     try:
         with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
