@@ -116,3 +116,23 @@ def read_image_level(path, level):
     px = inp.read_image(0, level, 0, 3, "float").reshape(spec.height, spec.width, 3)
     inp.close()
     return px
+
+
+def test_load_probe_frame_digest_choice(tmp_path):
+    import hashlib
+
+    from usdibl.capture.frames import load_probe_frame
+    from usdibl.capture.manifest import load_capture
+    from usdibl.errors import SettingsError
+    from usdibl_samples.environment import write_environment_capture
+
+    write_environment_capture(np.full((8, 16, 3), 0.5, np.float32), tmp_path / "cap", frames=range(1, 3), size=16,
+                              supersample=1)
+    cap = load_capture(tmp_path / "cap")
+    img, rep, dig = load_probe_frame(cap, 1)
+    want = "blake2b:" + hashlib.blake2b(cap.probe.images[1].read_bytes(), digest_size=16).hexdigest()
+    assert dig == want
+    img2, rep2, dig2 = load_probe_frame(cap, 1, digest="none")
+    assert dig2 == "none" and np.array_equal(img, img2) and rep == rep2
+    with pytest.raises(SettingsError, match="frame digest"):
+        load_probe_frame(cap, 1, digest="md5")

@@ -47,7 +47,7 @@ from ..io.images import (
 from .colour import WORKING_SPACE
 
 __all__ = ["PixelReport", "read_image", "apply_pixel_policy", "write_exr", "write_latlong_texture", "mip_chain",
-           "PIXEL_POLICIES", "FINITE_BOUND", "MAX_REPAIRED_FRACTION",
+           "PIXEL_POLICIES", "FINITE_BOUND", "MAX_REPAIRED_FRACTION", "FRAME_DIGESTS",
            "load_probe_frame", "check_ball_fits", "missing_frames", "check_frames_exist"]
 
 log = logging.getLogger(__name__)
@@ -141,26 +141,30 @@ def apply_pixel_policy(image: np.ndarray, policy: str = "repair",
     return out, report
 
 
+#: Digest choices of :func:`load_probe_frame`: a blake2b-128 of the file's bytes, or none
+#: (the bytes are not read twice; for callers that key frames by path and mtime instead).
+FRAME_DIGESTS = ("blake2b", "none")
+
+
 def load_probe_frame(capture, index: int, policy: str = "repair", working_space: str = WORKING_SPACE,
-                     expected: tuple[int, int] | None = None) -> tuple[np.ndarray, PixelReport, str]:
+                     expected: tuple[int, int] | None = None,
+                     digest: str = "blake2b") -> tuple[np.ndarray, PixelReport, str]:
     """Read probe frame ``index`` of a capture: pixels in the working space, what the pixel
-    policy changed, and a blake2b digest of the file's bytes.
+    policy changed, and a digest of the file's bytes.
+
+    ``digest`` is ``"blake2b"`` (default: ``"blake2b:<32 hex>"`` of the file's bytes) or
+    ``"none"`` (the bytes are not read for it; the string ``"none"`` is returned).
 
     Raises :class:`FrameError` naming the file if it is missing or unreadable, or if its size
-    differs from ``expected`` (height, width).
+    differs from ``expected`` (height, width); :class:`SettingsError` for an unknown ``digest``.
     """
     from .colour import canonical_name, convert
 
+    if digest not in FRAME_DIGESTS:
+        raise SettingsError(f"frame digest must be one of {FRAME_DIGESTS}, got {digest!r}")
     path = capture.probe.images[index]
     require_regular_file(path, f"frame {capture.probe.frames[index]}")
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise FrameError(f"{path}: frame {capture.probe.frames[index]} not found") from None
-    except OSError as e:
-        raise FrameError(f"{path}: cannot read frame {capture.probe.frames[index]} ({e.strerror})") from None
-    digest = "blake2b:" + hashlib.blake2b(data, digest_size=16).hexdigest()
-    del data
+    digest = _file_digest(path, capture.probe.frames[index]) if digest == "blake2b" else "none"
     img = read_image(path, layout="radiance")
     if expected is not None and img.shape[:2] != tuple(expected):
         raise FrameError(f"{path}: frame is {img.shape[1]}x{img.shape[0]} but the sequence is "
@@ -171,6 +175,17 @@ def load_probe_frame(capture, index: int, policy: str = "repair", working_space:
     if src_space != canonical_name(working_space):
         img = convert(img, src_space, working_space)
     return img, report, digest
+
+
+def _file_digest(path: Path, frame: int) -> str:
+    """``blake2b:<hex>`` (16-byte digest) of a frame file's bytes; FrameError naming it if unreadable."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise FrameError(f"{path}: frame {frame} not found") from None
+    except OSError as e:
+        raise FrameError(f"{path}: cannot read frame {frame} ({e.strerror})") from None
+    return "blake2b:" + hashlib.blake2b(data, digest_size=16).hexdigest()
 
 
 def _refuse_mostly_repaired(report: PixelReport, size: int, path: Path, frame: int) -> None:
