@@ -104,6 +104,8 @@ ROWS = [
     ("temporal --tolerance 1.5", ["temporal", "{cap}", "-o", "{out}", "--tolerance", "1.5"], "--tolerance"),
     ("spatial --tolerance 1", ["spatial", "{cap}", "-o", "{out}", "--tolerance", "1"], "--tolerance"),
     ("spatial --tolerance nan", ["spatial", "{cap}", "-o", "{out}", "--tolerance", "nan"], "--tolerance"),
+    ("capture check --mask-polar 0", ["capture", "check", "{cap}", "--mask-polar", "0"], "--mask-polar"),
+    ("capture check --mask-polar nan", ["capture", "check", "{cap}", "--mask-polar", "nan"], "--mask-polar"),
     ("analyze --max-order -1", ["analyze", "{cap}", "--max-order", "-1"], "--max-order"),
     ("analyze --max-order 10000", ["analyze", "{cap}", "--max-order", "10000"], "--max-order"),
     ("analyze --width 1", ["analyze", "{cap}", "--width", "1"], "--width"),

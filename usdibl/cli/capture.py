@@ -14,7 +14,9 @@ import logging
 import sys
 from typing import Any
 
+from ..probe.resample import DEFAULT_MASK_POLAR_DEG
 from .outputs import check_output_file
+from .temporal import _mask_polar  # the one --mask-polar type (same range as `usdibl temporal`)
 
 __all__ = ["add_parsers", "EXIT_CHECK_FAILED"]
 
@@ -142,7 +144,8 @@ def _add_check(sub: Any) -> None:
     p.add_argument("capture", help="capture manifest (capture.json or its folder)")
     p.add_argument("-o", "--output", default=None, help="overlay PNG to write")
     p.add_argument("--frame", type=int, default=None, help="frame number; default the first")
-    p.add_argument("--mask-polar", type=float, default=160.0, help="rim band polar angle (deg); default 160")
+    p.add_argument("--mask-polar", type=_mask_polar, default=DEFAULT_MASK_POLAR_DEG,
+                   help=f"rim band polar angle (deg, in (0, 180]); default {DEFAULT_MASK_POLAR_DEG:g}")
     p.add_argument("--strict", action="store_true", help=f"exit {EXIT_CHECK_FAILED} when the ball disagrees")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_check)
