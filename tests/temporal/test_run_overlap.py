@@ -164,3 +164,35 @@ def test_a_frame_range_never_replaces_an_output_of_other_frames(cap, tmp_path):
     part = tmp_path / "part"
     assert run_temporal(cap, part, SETTINGS, frames="2:3").frames == (2, 3)
     assert run_temporal(cap, part, SETTINGS, frames="2:3").frames == (2, 3)     # the same range: a rerun
+
+
+def test_digest_none_writes_the_same_textures_and_sh_and_says_so(cap, tmp_path):
+    """``digest="none"`` skips the blake2b read: the same pixels, SH and textures; the layer's
+    provenance records that the frames were not digested, and a default run names no digest
+    parameter (its layer is the one written before the option existed)."""
+    from pxr import Usd
+
+    a = run_temporal(cap, tmp_path / "b2", SETTINGS)
+    b = run_temporal(cap, tmp_path / "none", TemporalSettings(width=32, supersample=1, sh_order=2, digest="none"))
+    ta, tb = _tree(tmp_path / "b2"), _tree(tmp_path / "none")
+    assert {k: v for k, v in ta.items() if k.startswith("textures/")} == \
+           {k: v for k, v in tb.items() if k.startswith("textures/")}
+    assert [r.sh.tobytes() for r in a.results] == [r.sh.tobytes() for r in b.results]
+    assert all(r.digest.startswith("blake2b:") and len(r.digest) == 40 for r in a.results)
+    assert {r.digest for r in b.results} == {"none"}
+    text = {k: (tmp_path / k / "temporal.usda").read_text() for k in ("b2", "none")}
+    assert "9 frames blake2b:" in text["b2"] and "not digested (--digest none)" in text["none"]
+    assert "digest =" not in text["b2"] and 'string digest = "none"' in text["none"]
+    assert Usd.Stage.Open(str(tmp_path / "none" / "temporal.usda"))
+    with pytest.raises(SettingsError, match="--digest must be one of blake2b, none"):
+        TemporalSettings(digest="md5")
+
+
+def test_cli_summary_of_an_unfiltered_run_names_no_width(cap, tmp_path, capsys):
+    from usdibl.cli.app import main
+
+    assert main(["temporal", str(cap.path), "-o", str(tmp_path / "o"), "--width", "32", "--supersample", "1",
+                 "--filter", "none", "--digest", "none", "-q"]) == 0
+    line = capsys.readouterr().out
+    assert "no temporal filter;" in line and "filter width" not in line
+    assert "not digested" in (tmp_path / "o" / "temporal.usda").read_text()

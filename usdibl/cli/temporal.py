@@ -133,7 +133,7 @@ def _cmd_temporal(args: argparse.Namespace) -> int:
                                     sh_order=2 if args.sh_order is None else args.sh_order,
                                     pixel_policy=args.pixel_policy, working_space=args.working_space,
                                     mask_polar_deg=args.mask_polar, texture_frame=args.texture_frame,
-                                    texture_compression=args.texture_compression)
+                                    texture_compression=args.texture_compression, digest=args.digest)
     except ValueError as e:  # SettingsError is a ValueError; older settings classes raise the plain one
         raise SettingsError(str(e)) from None
     capture = load_capture(args.capture)
@@ -151,9 +151,16 @@ def _cmd_temporal(args: argparse.Namespace) -> int:
     note = fps_note(capture)
     print(f"wrote {result.layer} ({len(result.frames)} frames {result.frames[0]}..{result.frames[-1]}, "
           f"{settings.width}x{settings.width // 2} textures, SH order {settings.sh_order}, "
-          f"{settings.filter_kind} filter width {settings.filter_width}; pixel policy repaired {rep.total} values; "
+          f"{_filter_words(settings)}; pixel policy repaired {rep.total} values; "
           f"{result.wall_seconds:.2f} s{'; ' + note if note else ''})")
     return 0
+
+
+def _filter_words(settings: Any) -> str:
+    """The summary's filter: ``no temporal filter``, or ``KIND filter width N``."""
+    if settings.filter_kind == "none":
+        return "no temporal filter"
+    return f"{settings.filter_kind} filter width {settings.filter_width}"
 
 
 def jsonable(value: Any, path: str = "", nan_paths: list[str] | None = None) -> Any:
@@ -252,6 +259,9 @@ def _add_temporal(sub: Any) -> None:
     p.add_argument("--texture-compression", choices=["zip", "zips", "piz", "rle", "none"], default="zip",
                    help="lossless EXR compression of the textures; default zip (none is 4x faster to write, "
                         "1.6x larger)")
+    p.add_argument("--digest", choices=["blake2b", "none"], default="blake2b",
+                   help="source-frame digest in the provenance: blake2b of each frame file (default; reads "
+                        "the file twice, ~60 ms a 26 MB frame) or none (recorded as not digested)")
     # --- scaling (usdibl.distributed, docs/scaling.md) ---
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="run the chunks on a Dask scheduler's workers (capture and OUT on shared storage)")

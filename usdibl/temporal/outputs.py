@@ -109,11 +109,13 @@ def provenance_fields(capture: Capture, plan: TemporalPlan, frames: str | None, 
     manifest file's digest (``usdibl.usd.stage.file_digest``, taken by the runner)."""
     report = summary.report
     frames_digest = hashlib.blake2b(summary.digests.encode(), digest_size=16).hexdigest()
+    digested = plan.settings.digest != "none"
     return dict(
         command=command,
         parameters={**plan.settings.as_dict(), "frames": frames or "all", "workers": workers, **extra},
         inputs={"manifest": f"{capture.path.name} {manifest_digest}",
-                "frames": f"{len(summary.frames)} frames blake2b:{frames_digest}"},
+                "frames": f"{len(summary.frames)} frames blake2b:{frames_digest}" if digested
+                else f"{len(summary.frames)} frames, not digested (--digest none)"},
         decisions={**plan.decisions, "pixel_policy": {**report.as_dict(), "policy": plan.settings.pixel_policy},
                    "measured_fraction_min": summary.valid_min})
 

@@ -35,17 +35,19 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from ..capture.colour import WORKING_SPACE
-from ..capture.frames import PixelReport, check_ball_fits, load_probe_frame, write_latlong_texture
+from ..capture.frames import FRAME_DIGESTS, PixelReport, check_ball_fits, load_probe_frame, write_latlong_texture
 from ..capture.manifest import Capture
 from ..errors import SettingsError
 from ..io.images import TEXTURE_COMPRESSIONS, configure_io_threads
+from ..resources import usable_cpus
 from ..probe.resample import DEFAULT_MASK_POLAR_DEG, resample_latlong, unwarp_mirrorball
 from ..sh.project import project_latlong
 from .filter import check_filter, window_weights
 
 __all__ = ["TemporalSettings", "FrameResult", "process_chunk", "frame_rotations", "texture_name", "STAGES",
            "MAX_WIDTH", "MAX_FILTER_WIDTH", "panorama_bytes", "working_set_bytes", "check_memory",
-           "TEXTURE_COMPRESSIONS", "DECODE_AHEAD", "ENCODE_BEHIND", "FrameReader", "FrameTransform"]
+           "TEXTURE_COMPRESSIONS", "DECODE_AHEAD", "ENCODE_BEHIND", "FrameReader", "FrameTransform",
+           "FRAME_DIGESTS", "DEFAULT_DIGEST"]
 
 log = logging.getLogger(__name__)
 STAGES = ("decode", "unwarp", "filter", "transform", "sh", "encode")
@@ -71,6 +73,10 @@ _TEXEL_BYTES = 16
 #: Share of this machine's physical memory one process may plan to hold: the rest is for the
 #: decoded source frames, OpenImageIO's caches and the other processes.
 MEMORY_SHARE = 0.5
+#: The source-frame digest by default: blake2b-128 of each frame file's bytes (in the layer's
+#: provenance). ``none`` skips it (a 26 MB ZIP EXR: about 60 ms of one core per frame, the
+#: file read a second time); chunk reuse keys frames by size and mtime either way.
+DEFAULT_DIGEST = "blake2b"
 
 
 @dataclass(frozen=True)
@@ -88,6 +94,7 @@ class TemporalSettings:
     texture_frame: str = "probe"   # "probe": textures in each frame's probe frame, dome rotated by the pose
     threads: int = 0               # native threads per process (0: all cores)
     texture_compression: str = "zip"  # lossless EXR compression: zip, zip:1..zip:9, zips, piz, rle, none
+    digest: str = DEFAULT_DIGEST   # source-frame digest for the provenance: blake2b or none
 
     def __post_init__(self) -> None:
         if isinstance(self.width, bool) or int(self.width) != self.width or self.width < 2 or self.width % 2:
@@ -109,6 +116,8 @@ class TemporalSettings:
         if self.texture_compression not in TEXTURE_COMPRESSIONS:
             raise SettingsError(f"--texture-compression must be one of {', '.join(TEXTURE_COMPRESSIONS)} "
                                 f"(lossless), got {self.texture_compression!r}")
+        if self.digest not in FRAME_DIGESTS:
+            raise SettingsError(f"--digest must be one of {', '.join(FRAME_DIGESTS)}, got {self.digest!r}")
         if self.texture_frame not in TEXTURE_FRAMES:
             raise SettingsError(f"--texture-frame must be one of {TEXTURE_FRAMES}, got {self.texture_frame!r}")
         if isinstance(self.threads, bool) or int(self.threads) != self.threads or self.threads < 0:
@@ -116,7 +125,13 @@ class TemporalSettings:
         check_memory(self, 1)
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        """The settings as a dict; ``digest`` only when it is not :data:`DEFAULT_DIGEST` (the
+        provenance of a default run is byte-identical to before the option existed; its inputs
+        name the blake2b digest)."""
+        d = asdict(self)
+        if d["digest"] == DEFAULT_DIGEST:
+            del d["digest"]
+        return d
 
 
 @dataclass(frozen=True)
@@ -127,7 +142,7 @@ class FrameResult:
     texture: str                      # file name inside the textures folder
     sh: np.ndarray                    # (K, 3) float64, in the texture's frame
     report: PixelReport               # what the pixel policy changed in this frame's source
-    digest: str                       # blake2b of the source frame's bytes
+    digest: str                       # blake2b of the source frame's bytes ("none" with digest="none")
     valid_fraction: float             # measured (unmasked) share of the sphere, solid-angle weighted
     peak: float                       # largest texel value written
     timings: dict[str, float] = field(default_factory=dict)
@@ -182,7 +197,8 @@ def frame_rotations(capture: Capture) -> np.ndarray:
 
 
 def _decode(capture: Capture, index: int, settings: TemporalSettings, expected: tuple[int, int] | None):
-    return load_probe_frame(capture, index, settings.pixel_policy, settings.working_space, expected)
+    return load_probe_frame(capture, index, settings.pixel_policy, settings.working_space, expected,
+                            digest=settings.digest)
 
 
 #: The frame decoder's signature: (capture, index, settings, expected (height, width) or None)
@@ -228,7 +244,7 @@ def process_chunk(capture: Capture, settings: TemporalSettings, indices: Sequenc
     The operations and their order per output are those of the serial loop; only where they
     run differs, so the textures and SH are bit-identical whatever ``overlap``.
     """
-    configure_io_threads(settings.threads)
+    configure_io_threads(settings.threads or usable_cpus())
     taps = _all_taps(capture, settings, indices, windows)
     with _Overlap(capture, settings, taps, expected_shape, read_frame or _decode, overlap) as work:
         return _produce(capture, settings, indices, taps, textures_dir, progress, frame_transform, work)
