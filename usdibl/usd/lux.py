@@ -5,7 +5,9 @@ exposure 0, color (1, 1, 1), normalize false. Area lights (RectLight) by default
 unit-mean texture with the scale in intensity x color
 (:func:`usdibl.usd.lights_layer.normalized_light_texture`):
 exact where the texture is honoured, the mean radiance where a consumer drops it (Storm,
-Blender). DomeLight_1 with poleAxis "Y" and
+Blender). DomeLight_1 with poleAxis authored explicitly ("Y", or "Z" on a Z-up stage where
+the texture's pole is compensated: :func:`dome_orientation`) or, by choice, the plain
+DomeLight (always +Y pole in its local frame: the orientation goes in its xform), and
 ``inputs:texture:format`` "latlong" authored explicitly. Asset-valued time samples are held
 by USD, never interpolated, and a default value is authored too.
 """
@@ -22,7 +24,17 @@ from ..errors import StageError
 from .stage import validate_prim_path
 
 __all__ = ["DomeLightSpec", "define_dome_light", "author_unit_radiometry", "DistantLightSpec",
-           "define_distant_light", "held_times", "HOLD_FRACTION", "orient_towards"]
+           "define_distant_light", "held_times", "HOLD_FRACTION", "orient_towards", "DOME_SCHEMAS",
+           "DEFAULT_DOME_SCHEMA", "POLE_Z_FROM_Y", "dome_orientation", "define_dome_prim"]
+
+#: The dome schemas usdibl writes (``--dome-schema``): DomeLight_1 (USD 23.11 and later, with
+#: ``poleAxis``) and the plain DomeLight every older package reads (pole always its local +Y).
+DOME_SCHEMAS = ("DomeLight_1", "DomeLight")
+DEFAULT_DOME_SCHEMA = "DomeLight_1"
+#: Rotation +90 degrees about X: the lat-long's +Y pole onto +Z, +Z onto -Y. What UsdLux applies
+#: to a DomeLight_1 of poleAxis "Z" (its schema doc: latitude 0, longitude 0 then points to -Y),
+#: and the level orientation of a Y-up frame in a Z-up world.
+POLE_Z_FROM_Y = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 #: Where a held value's closing sample sits: this fraction of the gap before the next time code
 #: (the sample at ``t_next - HOLD_FRACTION * (t_next - t)`` repeats the value of ``t``). USD
@@ -91,8 +103,43 @@ def held_times(times: Sequence[float]) -> list[tuple[float, int]]:
     return out
 
 
-def define_dome_light(stage: Usd.Stage, path: str, spec: DomeLightSpec) -> UsdLux.DomeLight_1:
-    """Author a DomeLight_1 with time-sampled texture, rotation and SH (UsdIblProbeAPI)."""
+def dome_orientation(rotations: Sequence[np.ndarray], up_axis: str, schema: str) -> tuple[str | None, list[np.ndarray]]:
+    """(poleAxis token or None, xform rotations) that give each ``world_from_texture`` rotation.
+
+    A renderer orients a dome as ``xform @ pole`` with ``pole`` the identity for DomeLight and
+    for DomeLight_1 of poleAxis "Y", and :data:`POLE_Z_FROM_Y` for poleAxis "Z". On a Z-up stage
+    a DomeLight_1 gets poleAxis "Z" when any texture is not world-aligned (a probe-frame
+    texture whose +Y is the sky, for a level probe world_from_texture = POLE_Z_FROM_Y, so the
+    xform is then the identity) and "Y" when every texture is world-aligned (its pole is the
+    world's +Y: no rotation is right). The plain DomeLight has no poleAxis: its xform is the
+    rotation itself.
+    """
+    rots = [np.asarray(r, dtype=np.float64)[:3, :3] for r in rotations]
+    if schema == "DomeLight":
+        return None, rots
+    if schema != "DomeLight_1":
+        raise StageError(f"dome schema must be one of {', '.join(DOME_SCHEMAS)}, got {schema!r}")
+    if up_axis == "Z" and any(not np.allclose(r, np.eye(3), atol=1e-12) for r in rots):
+        return "Z", [r @ POLE_Z_FROM_Y.T for r in rots]
+    return "Y", rots
+
+
+def define_dome_prim(stage: Usd.Stage, path: str | Sdf.Path, schema: str, pole_axis: str | None):
+    """Define a DomeLight_1 (poleAxis authored) or a plain DomeLight, unit radiometry, lat-long."""
+    if schema not in DOME_SCHEMAS:
+        raise StageError(f"{path}: dome schema must be one of {', '.join(DOME_SCHEMAS)}, got {schema!r}")
+    dome = UsdLux.DomeLight_1.Define(stage, path) if schema == "DomeLight_1" else UsdLux.DomeLight.Define(stage, path)
+    author_unit_radiometry(UsdLux.LightAPI(dome))
+    dome.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
+    if schema == "DomeLight_1":
+        dome.CreatePoleAxisAttr(UsdLux.Tokens.Z if pole_axis == "Z" else UsdLux.Tokens.Y)
+    return dome
+
+
+def define_dome_light(stage: Usd.Stage, path: str, spec: DomeLightSpec,
+                      schema: str = DEFAULT_DOME_SCHEMA) -> UsdLux.DomeLight_1 | UsdLux.DomeLight:
+    """Author a dome (DomeLight_1 or DomeLight, ``schema``) with time-sampled texture, rotation
+    and SH (UsdIblProbeAPI), oriented for the stage's up axis (:func:`dome_orientation`)."""
     prim_path = validate_prim_path(path)
     if stage.GetPrimAtPath(prim_path):
         raise StageError(f"{prim_path}: a prim already exists there")
@@ -104,24 +151,21 @@ def define_dome_light(stage: Usd.Stage, path: str, spec: DomeLightSpec) -> UsdLu
     if sorted(spec.sh) != times:
         raise StageError(f"{prim_path}: SH time codes differ from the texture time codes")
 
-    dome = UsdLux.DomeLight_1.Define(stage, prim_path)
-    light = UsdLux.LightAPI(dome)
-    author_unit_radiometry(light)
-    dome.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
-    dome.CreatePoleAxisAttr(UsdLux.Tokens.Y)
+    rot_times = sorted(spec.rotations) if spec.rotations else []
+    pole, rots = dome_orientation([spec.rotations[t] for t in rot_times], UsdGeom.GetStageUpAxis(stage), schema)
+    dome = define_dome_prim(stage, prim_path, schema, pole)
     tex = dome.CreateTextureFileAttr()
     tex.Set(Sdf.AssetPath(spec.textures[times[0]]))
     if len(times) > 1:
         for t in times:
             tex.Set(Sdf.AssetPath(spec.textures[t]), Usd.TimeCode(t))
 
-    if spec.rotations:
+    if rots and not (pole == "Z" and all(np.allclose(r, np.eye(3), atol=1e-12) for r in rots)):
         op = UsdGeom.Xformable(dome).AddOrientOp(UsdGeom.XformOp.PrecisionFloat)
-        rot_times = sorted(spec.rotations)
-        op.Set(_quat(spec.rotations[rot_times[0]]))
+        op.Set(_quat(rots[0]))
         if len(rot_times) > 1:
             for t, i in held_times(rot_times):
-                op.Set(_quat(spec.rotations[rot_times[i]]), Usd.TimeCode(t))
+                op.Set(_quat(rots[i]), Usd.TimeCode(t))
 
     prim = dome.GetPrim()
     Usd.ColorSpaceAPI.Apply(prim).CreateColorSpaceNameAttr(spec.working_colour_space)

@@ -8,7 +8,8 @@ Layout (every layer: upAxis, metersPerUnit, defaultPrim, provenance in customLay
   probe positions (purpose guide), with ``primvars:usdibl:frame``; ``/World/Capture/Cameras/
   cam_NNNN``: a UsdGeomCamera per ordinary HDR frame (36 mm horizontal aperture, focal length
   fx x 36 / width, aperture offsets from the principal point);
-- ``farfield.usda``: ``/World/Lighting/FarField``, a DomeLight_1 (latlong, poleAxis Y, the
+- ``farfield.usda``: ``/World/Lighting/FarField``, a DomeLight_1 (latlong, poleAxis Y: the
+  far field is world-aligned; or the plain DomeLight with ``dome_schema``; the
   texture is the radiance: intensity 1, exposure 0, color 1, normalize false) with a
   PortalLight per opening under ``/World/Lighting/Portals``;
 - ``spatial.usda`` (the root): sublayers geometry, lights, far field, capture and volume
@@ -32,7 +33,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, Vt
 
 from ..capture.colour import WORKING_SPACE
 from ..errors import StageError
-from .lux import author_unit_radiometry
+from .lux import DEFAULT_DOME_SCHEMA, define_dome_prim, dome_orientation
 from .stage import Provenance, new_stage, save_stage
 
 __all__ = ["CameraSpec", "write_capture_layer", "write_farfield_layer", "write_root_layer",
@@ -101,20 +102,29 @@ def write_capture_layer(path: str | os.PathLike, probe_positions: np.ndarray, fr
     return save_stage(stage, path)
 
 
-def _dome(stage: Usd.Stage, path: str, texture: str) -> UsdLux.DomeLight_1:
-    dome = UsdLux.DomeLight_1.Define(stage, path)
-    author_unit_radiometry(UsdLux.LightAPI(dome))
+def _dome(stage: Usd.Stage, path: str, texture: str, schema: str = DEFAULT_DOME_SCHEMA,
+          world_from_texture: np.ndarray | None = None) -> UsdLux.DomeLight_1 | UsdLux.DomeLight:
+    """A dome of ``schema`` whose lat-long texture frame is ``world_from_texture`` (identity:
+    world-aligned), oriented for the stage's up axis (:func:`usdibl.usd.lux.dome_orientation`)."""
+    rot = np.eye(3) if world_from_texture is None else np.asarray(world_from_texture, dtype=np.float64)[:3, :3]
+    pole, (xform,) = dome_orientation([rot], UsdGeom.GetStageUpAxis(stage), schema)
+    dome = define_dome_prim(stage, path, schema, pole)
     dome.CreateTextureFileAttr(Sdf.AssetPath(texture))
-    dome.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
-    dome.CreatePoleAxisAttr(UsdLux.Tokens.Y)
+    if not np.allclose(xform, np.eye(3), atol=1e-9):
+        from scipy.spatial.transform import Rotation
+
+        x, y, z, w = Rotation.from_matrix(xform).as_quat()
+        UsdGeom.Xformable(dome).AddOrientOp(UsdGeom.XformOp.PrecisionFloat).Set(
+            Gf.Quatf(float(w), Gf.Vec3f(float(x), float(y), float(z))))
     return dome
 
 
 def write_farfield_layer(path: str | os.PathLike, texture: str, openings: Sequence[Mapping[str, Any]],
                          provenance: Provenance, *, confidence: str | None = None, up_axis: str = "Y",
                          meters_per_unit: float = 1.0, color_space: str = WORKING_SPACE,
-                         stats: Mapping[str, Any] | None = None) -> Path:
-    """The far-field DomeLight_1 and one PortalLight per opening (transmitting into the room).
+                         stats: Mapping[str, Any] | None = None, dome_schema: str = DEFAULT_DOME_SCHEMA) -> Path:
+    """The far-field dome (DomeLight_1, or DomeLight with ``dome_schema``; world-aligned) and
+    one PortalLight per opening (transmitting into the room).
 
     ``openings`` carry ``corners`` (4, 3) world (in order around the rectangle) and
     ``normal_out``; ``texture`` and ``confidence`` are anchored relative asset paths.
@@ -124,7 +134,7 @@ def write_farfield_layer(path: str | os.PathLike, texture: str, openings: Sequen
     path = Path(path)
     stage = new_stage(default_prim="World", provenance=provenance, up_axis=up_axis, meters_per_unit=meters_per_unit)
     UsdGeom.Xform.Define(stage, "/World/Lighting")
-    dome = _dome(stage, FAR_FIELD_PATH, texture)
+    dome = _dome(stage, FAR_FIELD_PATH, texture, dome_schema)
     prim = dome.GetPrim()
     Usd.ColorSpaceAPI.Apply(prim).CreateColorSpaceNameAttr(color_space)
     if confidence:
@@ -202,21 +212,16 @@ def write_root_layer(path: str | os.PathLike, sublayers: Sequence[str], provenan
 
 
 def write_single_probe_layer(path: str | os.PathLike, texture: str, world_from_probe: np.ndarray,
-                             provenance: Provenance, *, up_axis: str = "Y", meters_per_unit: float = 1.0) -> Path:
-    """Traditional IBL: one DomeLight_1 from one panorama.
+                             provenance: Provenance, *, up_axis: str = "Y", meters_per_unit: float = 1.0,
+                             dome_schema: str = DEFAULT_DOME_SCHEMA) -> Path:
+    """Traditional IBL: one dome (DomeLight_1, or DomeLight with ``dome_schema``) from one
+    panorama whose lat-long frame is ``world_from_probe``'s rotation.
 
     The spatial stage's root layer where the analysis finds no spatial model needed, and the
     evaluation's single-probe baseline.
     """
-    from scipy.spatial.transform import Rotation
-
     path = Path(path)
     stage = new_stage(default_prim="World", provenance=provenance, up_axis=up_axis, meters_per_unit=meters_per_unit)
     UsdGeom.Xform.Define(stage, "/World/Lighting")
-    dome = _dome(stage, "/World/Lighting/Probe", texture)
-    rot = np.asarray(world_from_probe, dtype=np.float64)[:3, :3]
-    if not np.allclose(rot, np.eye(3), atol=1e-9):
-        x, y, z, w = Rotation.from_matrix(rot).as_quat()
-        UsdGeom.Xformable(dome).AddOrientOp(UsdGeom.XformOp.PrecisionFloat).Set(
-            Gf.Quatf(float(w), Gf.Vec3f(float(x), float(y), float(z))))
+    _dome(stage, "/World/Lighting/Probe", texture, dome_schema, world_from_probe)
     return save_stage(stage, path)
