@@ -48,7 +48,7 @@ from .colour import WORKING_SPACE
 
 __all__ = ["PixelReport", "read_image", "apply_pixel_policy", "write_exr", "write_latlong_texture", "mip_chain",
            "PIXEL_POLICIES", "FINITE_BOUND", "MAX_REPAIRED_FRACTION", "FRAME_DIGESTS",
-           "load_probe_frame", "check_ball_fits", "missing_frames", "check_frames_exist"]
+           "load_probe_frame", "to_absolute", "check_ball_fits", "missing_frames", "check_frames_exist"]
 
 log = logging.getLogger(__name__)
 PIXEL_POLICIES = ("repair", "keep-negative", "reject")
@@ -152,6 +152,12 @@ def load_probe_frame(capture, index: int, policy: str = "repair", working_space:
     """Read probe frame ``index`` of a capture: pixels in the working space, what the pixel
     policy changed, and a digest of the file's bytes.
 
+    In order: the manifest's ``probe.encoding`` is decoded to scene-linear (in the camera's
+    gamut), the frame's :class:`~usdibl.capture.manifest.Exposure` (EV offset, ND stops,
+    white balance) is applied, then the pixel policy, then the conversion to
+    ``working_space`` (from the encoding's own gamut where it has one, else from the
+    manifest's ``color_space``). A linear frame with no exposure fields is read unchanged.
+
     ``digest`` is ``"blake2b"`` (default: ``"blake2b:<32 hex>"`` of the file's bytes) or
     ``"none"`` (the bytes are not read for it; the string ``"none"`` is returned).
 
@@ -169,12 +175,34 @@ def load_probe_frame(capture, index: int, policy: str = "repair", working_space:
     if expected is not None and img.shape[:2] != tuple(expected):
         raise FrameError(f"{path}: frame is {img.shape[1]}x{img.shape[0]} but the sequence is "
                          f"{expected[1]}x{expected[0]}")
+    img, gamut = to_absolute(img, capture.probe, capture.probe.frames[index])
     img, report = apply_pixel_policy(img, policy, str(path))
     _refuse_mostly_repaired(report, img.size, path, capture.probe.frames[index])
+    if gamut is not None:
+        from .encodings import to_working_space
+
+        return to_working_space(img, gamut, working_space).astype(np.float32), report, digest
     src_space = canonical_name(capture.color_space)
     if src_space != canonical_name(working_space):
         img = convert(img, src_space, working_space)
     return img, report, digest
+
+
+def to_absolute(img: np.ndarray, probe, frame: int) -> tuple[np.ndarray, str | None]:
+    """Decode ``probe.encoding`` and apply ``frame``'s exposure: (scene-linear float32 in the
+    camera gamut, that gamut's colour-science name or None for the manifest's ``color_space``).
+
+    The input is returned as it is for linear frames without exposure fields.
+    """
+    from .encodings import decode, encoding, normalise_exposure
+
+    enc = encoding(getattr(probe, "encoding", "linear"))
+    exposure = probe.exposure_of(frame) if hasattr(probe, "exposure_of") else None
+    if enc.name != "linear":
+        img = decode(img, enc.name, working_space=None, logc3_ei=probe.logc3_ei)
+    if exposure is not None and not exposure.is_identity:
+        img = normalise_exposure(img, exposure.ev_offset, exposure.nd_stops, exposure.white_balance)
+    return img, enc.gamut
 
 
 def _file_digest(path: Path, frame: int) -> str:

@@ -18,6 +18,7 @@ allocated. A manifest without ``fps`` gets :data:`DEFAULT_FPS`, with a logged wa
 """
 from __future__ import annotations
 
+import bisect
 import difflib
 import json
 import logging
@@ -34,8 +35,10 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from ..errors import CaptureError
 from .colour import WORKING_SPACE
+from .plate import Plate, parse_plate
 
-__all__ = ["Capture", "Probe", "MirrorBall", "CameraFrame", "load_capture", "parse_capture",
+__all__ = ["Capture", "Probe", "MirrorBall", "CameraFrame", "Exposure", "load_capture", "parse_capture",
+           "WHITE_BALANCE_RANGE",
            "frame_paths", "MANIFEST_VERSION", "MANIFEST_MAX_BYTES", "MAX_FRAMES", "DEFAULT_FPS", "FPS_RANGE",
            "METERS_PER_UNIT_RANGE", "NAME_MAX_BYTES"]
 
@@ -74,8 +77,10 @@ _OTHER_BOMS = ((b"\xff\xfe\x00\x00", "UTF-32"), (b"\x00\x00\xfe\xff", "UTF-32"),
                (b"\xfe\xff", "UTF-16"))
 # the keys each manifest object may hold (others are warned about, with the closest of these)
 _KEYS = {
-    "": ("usdibl_capture", "name", "up_axis", "meters_per_unit", "color_space", "fps", "probe", "cameras"),
-    "probe.": ("projection", "images", "frames", "mirrorball", "poses"),
+    "": ("usdibl_capture", "name", "up_axis", "meters_per_unit", "color_space", "fps", "probe", "cameras", "plate"),
+    "probe.": ("projection", "images", "frames", "mirrorball", "poses", "encoding", "logc3_ei", "ev_offset", "nd_stops",
+               "white_balance", "exposures", "mask"),
+    "probe.exposures[].": ("frame", "ev_offset", "nd_stops", "white_balance"),
     "probe.mirrorball.": ("center_px", "radius_px", "distance_over_radius", "reflectance", "radius_m"),
     "probe.poses[].": ("frame", "world_from_probe"),
     "cameras[].": ("image", "width", "height", "fx", "fy", "cx", "cy", "world_from_camera"),
@@ -93,6 +98,25 @@ class MirrorBall:
     radius_m: float | None = None
 
 
+# accepted white-balance gains (per channel): 1/64 to 64, six stops between channels either way;
+# beyond that a gain is a typo (or a 0 that would erase a channel), not a camera's white balance
+WHITE_BALANCE_RANGE = (1.0 / 64.0, 64.0)
+
+
+@dataclass(frozen=True)
+class Exposure:
+    """How a probe frame is brought to absolute units (applied after decoding, before the
+    colour conversion): ``pixels x 2^(ev_offset + nd_stops) x white_balance``."""
+
+    ev_offset: float = 0.0                                  # stops the frame is raised by
+    nd_stops: float = 0.0                                   # ND filter in front of the lens (stops)
+    white_balance: tuple[float, float, float] | None = None  # per-channel gains, camera RGB
+
+    @property
+    def is_identity(self) -> bool:
+        return self.ev_offset == 0.0 and self.nd_stops == 0.0 and self.white_balance in (None, (1.0, 1.0, 1.0))
+
+
 @dataclass(frozen=True)
 class Probe:
     projection: str
@@ -102,6 +126,19 @@ class Probe:
     mirrorball: MirrorBall | None
     pose_frames: tuple[int, ...] = ()
     pose_matrices: tuple[tuple[tuple[float, ...], ...], ...] = ()
+    encoding: str = "linear"          # canonical name in capture.encodings.ENCODINGS
+    logc3_ei: int | None = None       # LogC3 exposure index (None: the curve's 800)
+    exposure: Exposure = Exposure()   # every frame's, unless overridden in exposure_frames
+    exposure_frames: tuple[int, ...] = ()        # frames with their own Exposure (increasing)
+    exposure_overrides: tuple[Exposure, ...] = ()
+    mask: Path | None = None          # hold-out matte (absolute path): white pixels carry no radiance
+
+    def exposure_of(self, frame: int) -> Exposure:
+        """The :class:`Exposure` of ``frame``: its override in ``probe.exposures`` or the probe's."""
+        i = bisect.bisect_left(self.exposure_frames, frame)
+        if i < len(self.exposure_frames) and self.exposure_frames[i] == frame:
+            return self.exposure_overrides[i]
+        return self.exposure
 
     def world_from_probe(self, frames: Sequence[int] | None = None) -> np.ndarray:
         """(F, 4, 4) float64 world_from_probe per frame: slerp / lerp between given poses."""
@@ -144,6 +181,7 @@ class Capture:
     fps: float
     probe: Probe
     cameras: tuple[CameraFrame, ...] = field(default_factory=tuple)
+    plate: Plate | None = None        # the tracked plate camera (capture.plate), if any
 
     @property
     def root(self) -> Path:
@@ -272,7 +310,8 @@ def parse_capture(data: dict, path: Path) -> Capture:
     fps = _fps(ctx, data)
     probe = _parse_probe(ctx, ctx.get(data, "probe", "", dict))
     cameras = _parse_cameras(ctx, data.get("cameras") or [])
-    return Capture(path.resolve(), name, up_axis, float(mpu), color_space, float(fps), probe, tuple(cameras))
+    plate = None if data.get("plate") is None else parse_plate(data["plate"], path)
+    return Capture(path.resolve(), name, up_axis, float(mpu), color_space, float(fps), probe, tuple(cameras), plate=plate)
 
 
 def _fps(ctx: _Ctx, data: dict) -> float:
@@ -297,7 +336,74 @@ def _parse_probe(ctx: _Ctx, p: dict) -> Probe:
     if projection == "mirrorball":
         mb = _parse_mirrorball(ctx, ctx.get(p, "mirrorball", "probe.", dict))
     pose_frames, pose_mats = _parse_poses(ctx, p.get("poses") or [])
-    return Probe(projection, image_paths, tuple(frames), pattern, mb, tuple(pose_frames), tuple(pose_mats))
+    enc, ei = _parse_encoding(ctx, p)
+    exposure = _parse_exposure(ctx, p, "probe.", Exposure())
+    ex_frames, ex_overrides = _parse_exposure_frames(ctx, p.get("exposures") or [], exposure, frames)
+    mask = ctx.get(p, "mask", "probe.", str, required=False)
+    if mask is not None:
+        _check_names(ctx, [mask], "probe.mask")
+        mask = (ctx.path.parent / mask).resolve()
+    return Probe(projection, image_paths, tuple(frames), pattern, mb, tuple(pose_frames), tuple(pose_mats),
+                 enc, ei, exposure, ex_frames, ex_overrides, mask)
+
+
+def _parse_encoding(ctx: _Ctx, p: dict) -> tuple[str, int | None]:
+    """``probe.encoding`` (canonical name; unknown ones listed) and ``probe.logc3_ei``."""
+    from ..errors import SettingsError
+    from .encodings import LOGC3_EXPOSURE_INDICES, encoding
+
+    name = ctx.get(p, "encoding", "probe.", str, required=False, default="linear")
+    try:
+        enc = encoding(name)
+    except SettingsError as e:
+        raise ctx.fail("probe.encoding", str(e)) from None
+    ei = ctx.get(p, "logc3_ei", "probe.", int, required=False)
+    if ei is not None and enc.name != "arri_logc3":
+        raise ctx.fail("probe.logc3_ei", f"applies to encoding arri_logc3 only, not {enc.name}")
+    if ei is not None and ei not in LOGC3_EXPOSURE_INDICES:
+        raise ctx.fail("probe.logc3_ei", f"must be one of {', '.join(map(str, LOGC3_EXPOSURE_INDICES))} (the exposure "
+                                         f"indices ARRI publishes LogC3 for), got {_short(ei)}")
+    return enc.name, ei
+
+
+def _parse_exposure(ctx: _Ctx, obj: dict, where: str, base: Exposure) -> Exposure:
+    """``ev_offset``, ``nd_stops`` and ``white_balance`` of ``obj`` (missing ones from ``base``)."""
+    from .encodings import EV_RANGE, ND_STOPS_RANGE
+
+    ev = ctx.number(obj, "ev_offset", where, *EV_RANGE, default=base.ev_offset)
+    nd = ctx.number(obj, "nd_stops", where, *ND_STOPS_RANGE, default=base.nd_stops)
+    wb = obj.get("white_balance")
+    if wb is None:
+        return Exposure(float(ev), float(nd), base.white_balance)
+    lo, hi = WHITE_BALANCE_RANGE
+    if (not isinstance(wb, list) or len(wb) != 3
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and lo <= v <= hi
+                       for v in wb)):
+        raise ctx.fail(f"{where}white_balance", f"must be three gains [r, g, b] in [{lo:g}, {hi:g}], got {_short(wb)}")
+    return Exposure(float(ev), float(nd), tuple(float(v) for v in wb))
+
+
+def _parse_exposure_frames(ctx: _Ctx, entries: Any, base: Exposure,
+                           frames: Sequence[int]) -> tuple[tuple[int, ...], tuple[Exposure, ...]]:
+    """``probe.exposures``: per-frame overrides ``{frame, ev_offset?, nd_stops?, white_balance?}``."""
+    if not isinstance(entries, list):
+        raise ctx.fail("probe.exposures", "must be a list of {frame, ev_offset, nd_stops, white_balance}")
+    first, last = (frames[0], frames[-1]) if frames else (0, -1)
+    have = set(frames) if len(frames) != last - first + 1 else None
+    out: dict[int, Exposure] = {}
+    for i, e in enumerate(entries):
+        where = f"probe.exposures[{i}]."
+        if not isinstance(e, dict):
+            raise ctx.fail(f"probe.exposures[{i}]", "must be an object {frame, ev_offset, nd_stops, white_balance}")
+        ctx.known(e, where, "probe.exposures[].")
+        f = ctx.get(e, "frame", where, int)
+        if not first <= f <= last or (have is not None and f not in have):
+            raise ctx.fail(f"{where}frame", f"frame {_short(f)} is not one of the probe's frames ({first}..{last})")
+        if f in out:
+            raise ctx.fail(f"{where}frame", f"frame {f} is listed twice")
+        out[f] = _parse_exposure(ctx, e, where, base)
+    keys = sorted(out)
+    return tuple(keys), tuple(out[k] for k in keys)
 
 
 def _probe_images(ctx: _Ctx, p: dict) -> tuple[list[str], list[int], str]:
