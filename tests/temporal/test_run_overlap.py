@@ -196,3 +196,15 @@ def test_cli_summary_of_an_unfiltered_run_names_no_width(cap, tmp_path, capsys):
     line = capsys.readouterr().out
     assert "no temporal filter;" in line and "filter width" not in line
     assert "not digested" in (tmp_path / "o" / "temporal.usda").read_text()
+
+
+def test_later_settings_are_checked_and_listed_only_when_not_default():
+    from usdibl.temporal.pipeline import LATER_DEFAULTS
+
+    plain = TemporalSettings().as_dict()
+    assert not set(LATER_DEFAULTS) & set(plain)                  # a default run's provenance is unchanged
+    odd = TemporalSettings(digest="none", dome_schema="DomeLight", texture_format="tx").as_dict()
+    assert (odd["digest"], odd["dome_schema"], odd["texture_format"]) == ("none", "DomeLight", "tx")
+    for field, flag in (("dome_schema", "--dome-schema"), ("texture_format", "--texture-format")):
+        with pytest.raises(SettingsError, match=flag):
+            TemporalSettings(**{field: "bogus"})

@@ -47,7 +47,7 @@ from .filter import check_filter, window_weights
 __all__ = ["TemporalSettings", "FrameResult", "process_chunk", "frame_rotations", "texture_name", "STAGES",
            "MAX_WIDTH", "MAX_FILTER_WIDTH", "panorama_bytes", "working_set_bytes", "check_memory",
            "TEXTURE_COMPRESSIONS", "DECODE_AHEAD", "ENCODE_BEHIND", "FrameReader", "FrameTransform",
-           "FRAME_DIGESTS", "DEFAULT_DIGEST"]
+           "FRAME_DIGESTS", "DEFAULT_DIGEST", "DOME_SCHEMAS", "TEXTURE_FORMATS", "LATER_DEFAULTS"]
 
 log = logging.getLogger(__name__)
 STAGES = ("decode", "unwarp", "filter", "transform", "sh", "encode")
@@ -77,6 +77,14 @@ MEMORY_SHARE = 0.5
 #: provenance). ``none`` skips it (a 26 MB ZIP EXR: about 60 ms of one core per frame, the
 #: file read a second time); chunk reuse keys frames by size and mtime either way.
 DEFAULT_DIGEST = "blake2b"
+#: Dome light schemas the layer may author (issue 14): the paper-era ``DomeLight_1`` (with
+#: ``poleAxis``) or the plain ``DomeLight``.
+DOME_SCHEMAS = ("DomeLight_1", "DomeLight")
+#: Texture files the layer may reference: the EXR, or a ``.tx`` (maketx) beside each EXR.
+TEXTURE_FORMATS = ("exr", "tx")
+#: Settings added after the layer format was fixed, with their defaults: :meth:`TemporalSettings.as_dict`
+#: lists them only when set otherwise, so a default run's provenance (and layer) is byte-identical.
+LATER_DEFAULTS = {"digest": DEFAULT_DIGEST, "dome_schema": DOME_SCHEMAS[0], "texture_format": TEXTURE_FORMATS[0]}
 
 
 @dataclass(frozen=True)
@@ -95,6 +103,8 @@ class TemporalSettings:
     threads: int = 0               # native threads per process (0: all cores)
     texture_compression: str = "zip"  # lossless EXR compression: zip, zip:1..zip:9, zips, piz, rle, none
     digest: str = DEFAULT_DIGEST   # source-frame digest for the provenance: blake2b or none
+    dome_schema: str = DOME_SCHEMAS[0]       # DomeLight_1 or DomeLight
+    texture_format: str = TEXTURE_FORMATS[0]  # exr, or tx beside each exr
 
     def __post_init__(self) -> None:
         if isinstance(self.width, bool) or int(self.width) != self.width or self.width < 2 or self.width % 2:
@@ -118,6 +128,11 @@ class TemporalSettings:
                                 f"(lossless), got {self.texture_compression!r}")
         if self.digest not in FRAME_DIGESTS:
             raise SettingsError(f"--digest must be one of {', '.join(FRAME_DIGESTS)}, got {self.digest!r}")
+        if self.dome_schema not in DOME_SCHEMAS:
+            raise SettingsError(f"--dome-schema must be one of {', '.join(DOME_SCHEMAS)}, got {self.dome_schema!r}")
+        if self.texture_format not in TEXTURE_FORMATS:
+            raise SettingsError(f"--texture-format must be one of {', '.join(TEXTURE_FORMATS)}, "
+                                f"got {self.texture_format!r}")
         if self.texture_frame not in TEXTURE_FRAMES:
             raise SettingsError(f"--texture-frame must be one of {TEXTURE_FRAMES}, got {self.texture_frame!r}")
         if isinstance(self.threads, bool) or int(self.threads) != self.threads or self.threads < 0:
@@ -125,13 +140,10 @@ class TemporalSettings:
         check_memory(self, 1)
 
     def as_dict(self) -> dict:
-        """The settings as a dict; ``digest`` only when it is not :data:`DEFAULT_DIGEST` (the
-        provenance of a default run is byte-identical to before the option existed; its inputs
-        name the blake2b digest)."""
-        d = asdict(self)
-        if d["digest"] == DEFAULT_DIGEST:
-            del d["digest"]
-        return d
+        """The settings as a dict; those of :data:`LATER_DEFAULTS` only when not at their
+        default (a default run's provenance is byte-identical to before they existed; its
+        inputs name the blake2b digest)."""
+        return {k: v for k, v in asdict(self).items() if k not in LATER_DEFAULTS or v != LATER_DEFAULTS[k]}
 
 
 @dataclass(frozen=True)
