@@ -39,7 +39,7 @@ from .sampling import (DiscreteDistribution, concentric_disk, dot, normalize,
 from .sh import latlong_directions
 
 __all__ = ["Light", "DomeLight", "RectLight", "DiskLight", "SphereLight", "PointLight",
-           "DistantLight", "latlong_lookup_index"]
+           "DistantLight", "Portal", "PortalDome", "latlong_lookup_index"]
 
 _LUM = np.array([0.2126, 0.7152, 0.0722])
 
@@ -404,3 +404,99 @@ class DistantLight(Light):
         li = np.where(inside[:, None], self.radiance_scale, 0.0)
         pdf = np.where(inside, 1.0 / (2.0 * math.pi * self.one_minus_cos), 0.0)
         return li, pdf
+
+
+class Portal:
+    """A UsdLuxPortalLight: a ``width`` x ``height`` rectangle in its local XY plane, centred on
+    its origin, through which a dome's light passes along local -Z (into the room).
+
+    Parameters
+    ----------
+    world_from_light : (4, 4)
+        The portal's local-to-world transform.
+    width, height : float
+        ``inputs:width`` and ``inputs:height`` (UsdLux defaults 1).
+    """
+
+    def __init__(self, path: str, world_from_light: np.ndarray, width: float, height: float) -> None:
+        m = np.asarray(world_from_light, dtype=np.float64)
+        lin = m[:3, :3]
+        self.path = path
+        self.center = m[:3, 3].copy()
+        self.ex = lin @ np.array([float(width), 0.0, 0.0])
+        self.ey = lin @ np.array([0.0, float(height), 0.0])
+        nrm = np.cross(self.ex, self.ey)
+        self.area = float(np.linalg.norm(nrm))
+        into = lin @ np.array([0.0, 0.0, -1.0])
+        self.n_in = normalize(nrm[None])[0] * (1.0 if nrm @ into >= 0 else -1.0) if self.area > 0 else into
+        g = np.array([[self.ex @ self.ex, self.ex @ self.ey], [self.ex @ self.ey, self.ey @ self.ey]])
+        self.gram_inv = np.linalg.inv(g) if abs(np.linalg.det(g)) > 0 else np.zeros((2, 2))
+
+    def crossing(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(through, t)``: whether rays from the room side ``o`` along ``d`` leave through the
+        rectangle (against ``n_in``), and the distance to it (inf where not)."""
+        side = (o - self.center) @ self.n_in
+        denom = d @ self.n_in
+        safe = np.where(np.abs(denom) > 1e-12, denom, -1.0)
+        t = -side / safe
+        q = o + t[:, None] * d - self.center
+        ab = np.stack([q @ self.ex, q @ self.ey], axis=1) @ self.gram_inv.T
+        inside = np.all(np.abs(ab) <= 0.5, axis=1)
+        through = (side > 0.0) & (denom < -1e-12) & (t > 0.0) & inside & (self.area > 0)
+        return through, np.where(through, t, np.inf)
+
+
+class PortalDome(Light):
+    """A dome light seen only through its portals (UsdLuxDomeLight ``portals``).
+
+    UsdLux defines a portal as the opening through which the dome's light enters: light from
+    the dome reaches a point only along directions that pass through one of the portal
+    rectangles, travelling along the portal's -Z (this is also how RenderMan's and Karma's
+    portals behave). Rendering is then both restricted and guided: next-event estimation
+    samples a point uniformly on the portals' total area, converted to solid angle
+    (``pdf = d^2 / (A_total |cos|)`` summed over the portals the direction crosses), instead of
+    the whole sphere, most of which the room's walls block. Where the portals cover the only
+    openings of a closed room the image is that of the plain dome, with less noise.
+
+    Parameters
+    ----------
+    dome : DomeLight
+        The dome whose radiance the portals let in.
+    portals : list of Portal
+    """
+
+    is_infinite = True
+
+    def __init__(self, dome: DomeLight, portals: list[Portal]) -> None:
+        super().__init__(dome.path)
+        self.dome = dome
+        self.portals = [p for p in portals if p.area > 0]
+        self.total_area = float(sum(p.area for p in self.portals))
+        self.cdf = np.cumsum([p.area for p in self.portals]) / max(self.total_area, 1e-300)
+
+    def pdf(self, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """Solid-angle pdf of :meth:`sample_li` for rays from ``o`` along unit ``d``."""
+        out = np.zeros(o.shape[0])
+        for p in self.portals:
+            through, t = p.crossing(o, d)
+            cos = np.abs(d @ p.n_in)
+            out += np.where(through, t * t / (self.total_area * np.maximum(cos, 1e-12)), 0.0)
+        return out
+
+    def sample_li(self, p: np.ndarray, u: np.ndarray):
+        n = p.shape[0]
+        if not self.portals:
+            return np.zeros((n, 3)), np.full(n, np.inf), np.zeros((n, 3)), np.zeros(n)
+        k = np.minimum(np.searchsorted(self.cdf, u[:, 0] * self.cdf[-1], side="right"), len(self.portals) - 1)
+        centers = np.array([q.center for q in self.portals])[k]
+        ex = np.array([q.ex for q in self.portals])[k]
+        ey = np.array([q.ey for q in self.portals])[k]
+        target = centers + (u[:, 1:2] - 0.5) * ex + (u[:, 2:3] - 0.5) * ey
+        wi = normalize(target - p)
+        pdf = self.pdf(p, wi)
+        li = np.where((pdf > 0.0)[:, None], self.dome.radiance(wi), 0.0)
+        return wi, np.full(n, np.inf), li, pdf
+
+    def emission_hit(self, o: np.ndarray, d: np.ndarray, t_max: np.ndarray):
+        pdf = self.pdf(o, d)
+        return np.where((pdf > 0.0)[:, None], self.dome.radiance(d), 0.0), pdf

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import RenderError
-from .lights import (DiskLight, DistantLight, DomeLight, Light, PointLight, RectLight,
+from .lights import (DiskLight, DistantLight, DomeLight, Light, PointLight, Portal, PortalDome, RectLight,
                      SphereLight)
 from .materials import Material, asset_path, default_material, material_from_usd
 from .sampling import normalize
@@ -346,7 +346,10 @@ class Scene:
         self._xf = UsdGeom.XformCache(self.time)
         self._geo = _GeometryBuilder()
         self._spheres: list[tuple[str, np.ndarray, float, int]] = []
+        self._portals: dict[str, Portal] = {}
+        self._dome_portals: list[tuple[DomeLight, list[str]]] = []
         self._traverse(stage)
+        self._apply_portals()
         self._finalize()
 
     # ------------------------------------------------------------------ notes
@@ -716,6 +719,11 @@ class Scene:
         world = _matrix(self._xf.GetLocalToWorldTransform(prim))
         if prim.HasAPI(UsdLux.ShapingAPI):
             self.note(path, "ShapingAPI (cone / focus / IES) is ignored")
+        if tname == "PortalLight":
+            pl = UsdLux.PortalLight(prim)
+            w, h = pl.GetWidthAttr().Get(t), pl.GetHeightAttr().Get(t)
+            self._portals[path] = Portal(path, world, float(1.0 if w is None else w), float(1.0 if h is None else h))
+            return
         if tname not in ("DomeLight", "DomeLight_1", "RectLight", "DiskLight", "SphereLight",
                          "DistantLight"):
             self.note(path, f"unsupported light type '{tname or 'LightAPI'}'")
@@ -753,9 +761,35 @@ class Scene:
         return light_texture(prim, attr, self.time, self.note)
 
     def _dome(self, prim, tname: str, world: np.ndarray, scale: np.ndarray) -> None:
+        from pxr import UsdLux
+
         light = read_dome(prim, self.time, world, self.up_axis, self.note)
         self.lights.append(light)
         self.domes.append(light)
+        rel = UsdLux.DomeLight_1(prim).GetPortalsRel() if prim.IsA(UsdLux.DomeLight_1) else \
+            UsdLux.DomeLight(prim).GetPortalsRel()
+        targets = [str(t) for t in rel.GetTargets()] if rel else []
+        if targets:
+            self._dome_portals.append((light, targets))
+
+    def _apply_portals(self) -> None:
+        """Replace each dome that names portals by a :class:`PortalDome` (path tracing; PRT
+        keeps the plain dome's SH, which has no notion of openings: noted)."""
+        used: set[str] = set()
+        for dome, targets in self._dome_portals:
+            found = [self._portals[t] for t in targets if t in self._portals]
+            for t in targets:
+                if t not in self._portals:
+                    self.note(dome.path, f"portal {t} is not a PortalLight of this stage (ignored)")
+            if not found:
+                continue
+            used.update(p.path for p in found)
+            self.lights[self.lights.index(dome)] = PortalDome(dome, found)
+            if dome.sh_coefficients is not None:
+                self.note(dome.path, "PRT shading uses the whole dome's SH; its portals apply to path tracing only")
+        for path in self._portals:
+            if path not in used:
+                self.note(path, "PortalLight that no DomeLight's portals relationship names (ignored)")
 
     # ---------------------------------------------------------------- finalize
     def _finalize(self) -> None:

@@ -1,0 +1,121 @@
+"""Progress of long work, reported through a callback so the algorithms know nothing of bars.
+
+A stage takes a ``progress`` callable (``step(n=1)``: ``n`` more units done) and calls it; the
+runner that owns the terminal makes one with :func:`progress` and passes it down::
+
+    with progress(len(frames), "temporal", unit="frame") as step:
+        for f in frames:
+            ...
+            step(1)
+
+Where the report goes (decided once per process by :func:`configure`, which the CLI calls with
+``-q``; otherwise by what stderr is):
+
+* stderr a terminal: a tqdm bar on stderr, removed when the work ends;
+* stderr not a terminal (a farm log, CI, a pipe): one line per step on stderr,
+  ``usdibl NAME: 3/10 frame (30%) 1.2 s``, at most :data:`LINE_STEPS` lines per task (every
+  step when there are fewer), so a log of a million frames stays readable;
+* quiet (``-q``), or ``enabled=False``: nothing; the callback still counts.
+
+Nothing here writes to stdout: that belongs to the command's summary (``--json``).
+"""
+from __future__ import annotations
+
+import sys
+import time
+from contextlib import contextmanager
+from typing import Callable, Iterator, TextIO
+
+__all__ = ["Step", "progress", "configure", "is_quiet", "LINE_STEPS", "null_step"]
+
+#: A progress callback: ``step(n)`` says ``n`` more units of the task are done.
+Step = Callable[[int], None]
+#: Most lines the line form writes per task (about one per 5%): enough to see a farm job move,
+#: few enough that the log of a long task is not mostly progress.
+LINE_STEPS = 20
+
+_state = {"quiet": False}
+
+
+def configure(*, quiet: bool) -> None:
+    """Set, for this process, whether progress is reported at all (the CLI's ``-q``)."""
+    _state["quiet"] = bool(quiet)
+
+
+def is_quiet() -> bool:
+    """Whether :func:`configure` turned progress off."""
+    return bool(_state["quiet"])
+
+
+def null_step(n: int = 1) -> None:
+    """A callback that ignores its argument (for callers that want no report)."""
+
+
+def _line_step(total: int | None, name: str, unit: str, stream: TextIO) -> tuple[Step, Callable[[], None]]:
+    """The line-per-step form: the callback and the closing function."""
+    done = [0, 0, 0]  # units done, last reported bucket, units done at the last report
+    t0 = time.perf_counter()
+    every = max(1, -(-(total or 0) // LINE_STEPS))  # ceil: at most LINE_STEPS lines
+
+    def report() -> None:
+        frac = f" ({100.0 * done[0] / total:.0f}%)" if total else ""
+        of = f"/{total}" if total else ""
+        stream.write(f"usdibl {name}: {done[0]}{of} {unit}{frac} {time.perf_counter() - t0:.1f} s\n")
+        stream.flush()
+        done[2] = done[0]
+
+    def step(n: int = 1) -> None:
+        done[0] += int(n)
+        bucket = done[0] // every
+        if bucket != done[1]:
+            done[1] = bucket
+            report()
+
+    def close() -> None:
+        if done[0] != done[2]:
+            report()  # the last units, when they fell inside a bucket already reported
+
+    return step, close
+
+
+@contextmanager
+def progress(total: int | None, name: str, *, unit: str = "step", enabled: bool = True,
+             stream: TextIO | None = None) -> Iterator[Step]:
+    """A progress callback for ``total`` units of work named ``name`` (see the module notes).
+
+    Parameters
+    ----------
+    total : int or None
+        Units the task will take (None: unknown; the report shows the count only).
+    name : str
+        The task, as the report names it (``temporal``, ``render``).
+    unit : str
+        What one unit is (``frame``, ``tile``).
+    enabled : bool
+        False: no report (the caller's own quiet flag).
+    stream : file, optional
+        Where the report goes; default ``sys.stderr`` (read at call time).
+
+    Yields
+    ------
+    Step
+        ``step(n=1)``; call it as units finish (from one thread).
+    """
+    out = sys.stderr if stream is None else stream
+    if not enabled or is_quiet():
+        yield null_step
+        return
+    if getattr(out, "isatty", lambda: False)():
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, desc=name, unit=unit, file=out, leave=False)
+        try:
+            yield lambda n=1: bar.update(n)
+        finally:
+            bar.close()
+        return
+    step, close = _line_step(total, name, unit, out)
+    try:
+        yield step
+    finally:
+        close()
