@@ -26,6 +26,7 @@ import logging
 import os
 import resource
 import stat
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,8 @@ from .staging import atomic_output
 from ..errors import FrameError, SettingsError
 
 __all__ = ["read_image", "write_exr", "write_latlong_texture", "mip_chain", "one_line", "require_regular_file",
-           "INTEGER_FORMATS", "TEXTURE_COMPRESSIONS", "ZIP_LEVELS", "configure_io_threads"]
+           "INTEGER_FORMATS", "TEXTURE_COMPRESSIONS", "ZIP_LEVELS", "configure_io_threads", "chromaticities",
+           "latlong_attributes", "LATLONG_CONVENTION"]
 
 log = logging.getLogger(__name__)
 
@@ -313,15 +315,58 @@ def configure_io_threads(threads: int = 0) -> int:
     return n
 
 
+@lru_cache(maxsize=16)
+def chromaticities(space: str) -> tuple[float, ...] | None:
+    """OpenEXR ``chromaticities`` (red, green, blue, white x y: 8 floats) of a linear scene
+    space (colour-science's primaries and white point), or None for a space not in
+    :data:`usdibl.capture.colour.LINEAR_SCENE_SPACES`."""
+    import colour
+
+    from ..capture.colour import colour_science_name
+
+    name = colour_science_name(space)
+    if name is None:
+        return None
+    cs = colour.RGB_COLOURSPACES[name]
+    return tuple(float(v) for v in np.concatenate([np.asarray(cs.primaries).reshape(-1), np.asarray(cs.whitepoint)]))
+
+
+#: The lat-long convention of usdibl's textures, written into their headers (method.md section 2).
+LATLONG_CONVENTION = "latlong, texel centres at ((i+0.5)/W, (j+0.5)/H), top row +Y, centre column +Z"
+
+
+def latlong_attributes(colour_space: str | None = None) -> dict:
+    """The header of a lat-long radiance texture: ``textureformat`` "Plain Texture", the
+    convention as ``usdibl:latlong`` (:data:`LATLONG_CONVENTION`) and the ``chromaticities``
+    of ``colour_space`` (default: the working space) where it is a known linear space.
+
+    Not OpenEXR's ``envmap`` latlong: that convention puts the first and last pixel rows on the
+    poles (OpenEXR's envmap definition), and OpenImageIO reads such a file with
+    ``oiio:sampleborder`` 1, so its texture system would look every texel-centred texel up
+    shifted (0.34 texel at row 10 of 64, measured); the ``--texture-format tx`` file is the
+    environment-map form (maketx resamples to that convention and marks it).
+    """
+    from ..capture.colour import WORKING_SPACE
+
+    attrs: dict = {"textureformat": "Plain Texture", "usdibl:latlong": LATLONG_CONVENTION}
+    chroma = chromaticities(colour_space or WORKING_SPACE)
+    if chroma is not None:
+        attrs["chromaticities"] = chroma
+    return attrs
+
+
 def write_latlong_texture(path: str | os.PathLike, image: np.ndarray, *, compression: str = "zip",
-                          attributes: dict[str, str] | None = None, tile: int = 64) -> Path:
+                          attributes: dict[str, str] | None = None, tile: int = 64,
+                          colour_space: str | None = None) -> Path:
     """Write a lat-long radiance texture: float32 EXR, tiled, mip-mapped, lossless.
 
     Level 0 is the exact input; the mip levels are 2x2 box means in float32 (OpenEXR
     round-down sizes), so no value is clipped or rounded to half. Written through
     OpenImageIO's ImageOutput (OpenEXR compresses the tiles of a level in parallel), with
     ``wrapmodes`` "periodic,clamp" for renderers' texture systems. About 2x faster than
-    ``make_texture``, whose lat-long environment mode also rewrites level-0 pixels.
+    ``make_texture``, whose lat-long environment mode also rewrites level-0 pixels. The header
+    states the lat-long convention and the chromaticities of ``colour_space`` (default the
+    working space): :func:`latlong_attributes`; ``attributes`` are added after them.
 
     Parameters
     ----------
@@ -352,6 +397,7 @@ def write_latlong_texture(path: str | os.PathLike, image: np.ndarray, *, compres
     if img.ndim == 2:
         img = img[..., None]
     path = Path(path)
+    header = {**latlong_attributes(colour_space), **(attributes or {})}
     with atomic_output(path) as tmp:
         out = oiio.ImageOutput.create(tmp)
         if out is None:
@@ -362,10 +408,12 @@ def write_latlong_texture(path: str | os.PathLike, image: np.ndarray, *, compres
             spec.tile_height = tile
             spec.attribute("compression", compression)
             spec.attribute("wrapmodes", "periodic,clamp")
-            spec.attribute("textureformat", "Plain Texture")
             spec.attribute("DateTime", "")  # no timestamp: a rerun writes the same bytes
-            for k, v in (attributes or {}).items():
-                spec.attribute(k, v)
+            for k, v in header.items():
+                if k == "chromaticities":
+                    spec.attribute(k, oiio.TypeDesc("float[8]"), v)
+                else:
+                    spec.attribute(k, v)
             mode = "Create" if level == 0 else "AppendMIPLevel"
             if (not out.open(tmp, spec, mode)
                     or not out.write_tiles(0, data.shape[1], 0, data.shape[0], 0, 1, data)):

@@ -17,6 +17,7 @@ from pxr import Usd, UsdGeom
 
 from ..capture.colour import WORKING_SPACE
 from .lux import (
+    DEFAULT_DOME_SCHEMA,
     DistantLightSpec,
     DomeLightSpec,
     define_distant_light,
@@ -57,6 +58,11 @@ class TemporalLayer:
     #: tracked compact sources (:class:`usdibl.temporal.sources.SourceTrack`-like: name, times,
     #: directions, intensity, colour, angles_deg); empty: none written
     sources: Sequence = ()
+    #: ``--dome-schema``: DomeLight_1 (poleAxis) or the plain DomeLight (usdibl.usd.lux.DOME_SCHEMAS)
+    dome_schema: str = DEFAULT_DOME_SCHEMA
+    #: ``--texture-format``: "exr" (the textures as written) or "tx" (a maketx texture beside each
+    #: EXR, which the layer then points at: usdibl.io.tx.make_tx_textures)
+    texture_format: str = "exr"
 
 
 def define_source_lights(stage: Usd.Stage, tracks: Sequence, working_colour_space: str,
@@ -99,13 +105,18 @@ def write_temporal_layer(path: str | Path, layer: TemporalLayer, provenance: Pro
         rots = [np.asarray(r, dtype=np.float64) for r in layer.rotations]
         if any(not np.allclose(r, np.eye(3), atol=1e-12) for r in rots):
             rotations = dict(zip(frames, rots))
+    textures = list(layer.textures)
+    if layer.texture_format != "exr":
+        from ..io.tx import make_tx_textures
+
+        textures = make_tx_textures(textures, Path(path).parent, layer.texture_format)
     spec = DomeLightSpec(
-        textures=dict(zip(frames, layer.textures)), sh_order=layer.sh_order, sh=dict(zip(frames, layer.sh)),
+        textures=dict(zip(frames, textures)), sh_order=layer.sh_order, sh=dict(zip(frames, layer.sh)),
         rotations=rotations, filter_kind=layer.filter_kind, filter_width=layer.filter_width,
         source_projection=layer.source_projection, source_pattern=layer.source_pattern,
         source_colour_space=layer.source_colour_space, working_colour_space=layer.working_colour_space,
         repaired_pixels=layer.repaired_pixels)
-    define_dome_light(stage, DOME_PATH, spec)
+    define_dome_light(stage, DOME_PATH, spec, layer.dome_schema)
     define_source_lights(stage, layer.sources, layer.working_colour_space)
     path = Path(path)
     save_stage(stage, path)
