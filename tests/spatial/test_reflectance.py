@@ -1,0 +1,129 @@
+"""Reflectance estimation (usdibl.spatial.reflectance): rho = pi L / E against known E."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import usdibl  # noqa: F401
+from usdibl.spatial.geometry import SurfaceMesh, rectangle_mesh
+from usdibl.spatial.light import AreaLight
+from usdibl.spatial.reflectance import FLAG_ABOVE_ONE, CONFIDENCE_CHANNELS, estimate_reflectance
+from usdibl.spatial.reproject import build_atlas
+
+#: the closed test box: x, z in [-1, 1], y in [0, 2]
+LO, HI = np.array([-1.0, 0.0, -1.0]), np.array([1.0, 2.0, 1.0])
+LIGHT_HALF = 0.25  # the ceiling light is 0.5 x 0.5 m, at the ceiling's centre, emitting down
+
+
+def box_meshes(lo=LO, hi=HI) -> list[SurfaceMesh]:
+    """The six faces of a box, wound so their normals point inside."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    w, h, d = x1 - x0, y1 - y0, z1 - z0
+    faces = {"floor": ((x0, y0, z1), (w, 0, 0), (0, 0, -d)), "ceiling": ((x0, y1, z0), (w, 0, 0), (0, 0, d)),
+             "wall_nx": ((x0, y0, z1), (0, 0, -d), (0, h, 0)), "wall_px": ((x1, y0, z0), (0, 0, d), (0, h, 0)),
+             "wall_nz": ((x0, y0, z0), (w, 0, 0), (0, h, 0)), "wall_pz": ((x1, y0, z1), (-w, 0, 0), (0, h, 0))}
+    out = []
+    for name, (o, u, v) in faces.items():
+        p, f = rectangle_mesh(o, u, v)
+        out.append(SurfaceMesh(name, p, f))
+    return out
+
+
+def ceiling_light(radiance: float, y: float = 1.998) -> AreaLight:
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = [1, 0, 0], [0, 0, -1], [0, 1, 0], [0, y, 0]
+    return AreaLight(name="L", world_from_light=m, width=2 * LIGHT_HALF, height=2 * LIGHT_HALF,
+                     radiance=np.full(3, radiance, np.float32))
+
+
+def _corner_factor(a, b, h):
+    """View factor from a point to a parallel rectangle a x b with one corner above it (signed a, b)."""
+    A, B = np.abs(a) / h, np.abs(b) / h
+    sa, sb = np.sqrt(1 + A * A), np.sqrt(1 + B * B)
+    f = (A / sa * np.arctan(B / sa) + B / sb * np.arctan(A / sb)) / (2 * np.pi)
+    return np.sign(a) * np.sign(b) * f
+
+
+def rect_view_factor(px, pz, h):
+    """View factor from floor points (px, pz) up to the centred ceiling light at height h."""
+    x0, x1, z0, z1 = -LIGHT_HALF - px, LIGHT_HALF - px, -LIGHT_HALF - pz, LIGHT_HALF - pz
+    return (_corner_factor(x1, z1, h) - _corner_factor(x0, z1, h) - _corner_factor(x1, z0, h)
+            + _corner_factor(x0, z0, h))
+
+
+def test_closed_uniform_box_under_one_light_has_the_analytic_irradiance_and_albedo():
+    """Walls of radiance L0 all round and a light of radiance Ll: on the floor E = pi L0 (1 - F) +
+    pi Ll F (F the point-to-light view factor, exact); a floor of albedo 0.4 gives rho 0.4."""
+    L0, Ll, rho_true = 1.0, 25.0, 0.4
+    atlases = [build_atlas(m, 0.1) for m in box_meshes()]
+    light = ceiling_light(Ll)
+    floor = next(i for i, a in enumerate(atlases) if a.name == "floor")
+    fa = atlases[floor]
+    idx = np.nonzero(fa.chart)
+    pts = fa.texel_world[idx].astype(np.float64)
+    F = rect_view_factor(pts[:, 0], pts[:, 2], 1.998)
+    e_true = np.pi * L0 * (1 - F) + np.pi * Ll * F
+    rads = [np.full((a.height, a.width, 3), L0, np.float32) for a in atlases]
+    rads[floor][idx] = (rho_true * e_true / np.pi)[:, None]
+    res = estimate_reflectance(atlases, rads, [light], viewpoints=[[0.0, 1.0, 0.0]], seed=3)
+    tx = res.textures[floor]
+    e = tx.irradiance[idx].astype(np.float64).mean(axis=1)
+    rel = np.abs(e / e_true - 1)
+    assert np.median(rel) < 0.01 and rel.max() < 0.05, (np.median(rel), rel.max())
+    rho = tx.reflectance[idx].astype(np.float64)
+    assert abs(np.median(rho) - rho_true) < 0.004 and np.abs(rho - rho_true).max() < 0.03
+    # the floor is in range; the ceiling's texels behind the light are hidden, not out of range;
+    # a wall radiating 3 pi x what a white wall would cannot be passive: counted and flagged
+    assert tx.stats["out_of_range"] == 0
+    ceiling = res.stats["meshes"]["ceiling"]
+    assert ceiling["hidden"] == pytest.approx((2 * LIGHT_HALF / 0.1) ** 2, rel=0.3) and ceiling["unlit"] == 0
+    wall = next(i for i, a in enumerate(atlases) if a.name == "wall_px")
+    rads[wall] = rads[wall] * 3 * np.pi
+    res2 = estimate_reflectance(atlases, rads, [light], viewpoints=[[0.0, 1.0, 0.0]], seed=3)
+    wt = res2.textures[wall]
+    assert res2.stats["above_one"] == wt.stats["texels"] == int(atlases[wall].chart.sum())
+    assert np.all(wt.flags[atlases[wall].chart] & FLAG_ABOVE_ONE) and wt.reflectance.max() <= 1.0
+    assert wt.confidence().shape == (*wt.flags.shape, len(CONFIDENCE_CHANNELS))
+
+
+def test_a_dark_box_sees_only_the_light_and_the_far_field_through_an_opening():
+    """Black walls: E is the light alone (pi Ll F); with the ceiling removed the uniform far field
+    L_f adds pi L_f (1 - F_light) ... measured against the open-top analytic value on the floor."""
+    Ll, Lf = 25.0, 2.0
+    meshes = [m for m in box_meshes() if m.name != "ceiling"]
+    atlases = [build_atlas(m, 0.2) for m in meshes]
+    light = ceiling_light(Ll)
+    rads = [np.zeros((a.height, a.width, 3), np.float32) for a in atlases]
+    fa = atlases[0]
+    idx = np.nonzero(fa.chart)
+    pts = fa.texel_world[idx].astype(np.float64)
+    F_light = rect_view_factor(pts[:, 0], pts[:, 2], 1.998)
+
+    def f_square(px, pz, half, h):   # the 2 x 2 m open top at height h
+        x0, x1, z0, z1 = -half - px, half - px, -half - pz, half - pz
+        return (_corner_factor(x1, z1, h) - _corner_factor(x0, z1, h) - _corner_factor(x1, z0, h)
+                + _corner_factor(x0, z0, h))
+    F_top = f_square(pts[:, 0], pts[:, 2], 1.0, 2.0)
+    ff = np.full((32, 64, 3), Lf, np.float32)
+    # the light hides a little more of the sky than F_light (it is 2 mm lower): negligible here
+    e_true = np.pi * Ll * F_light + np.pi * Lf * (F_top - F_light)
+    errs = {}
+    for k in (8, 16):   # a 20% opening is the hemisphere estimator's hard case: noise ~ 1 / k
+        res = estimate_reflectance(atlases, rads, [light], far_field=ff, viewpoints=[[0.0, 1.0, 0.0]], seed=5,
+                                   hemisphere=k)
+        tx = res.textures[0]
+        rel = np.abs(tx.irradiance[idx].astype(np.float64).mean(axis=1) / e_true - 1)
+        errs[k] = np.median(rel)
+        # the reported relative std is an honest (upper-bound) error bar
+        assert np.median(rel) < 1.5 * np.median(tx.irradiance_rel_std[idx])
+    assert errs[16] < 0.025 and errs[16] < 0.7 * errs[8], errs
+    # black walls and floor: reflectance 0, none flagged
+    assert res.stats["out_of_range"] == 0 and res.textures[0].reflectance.max() == 0.0
+
+
+def test_bad_inputs_are_refused():
+    atlases = [build_atlas(box_meshes()[0], 0.2)]
+    with pytest.raises(ValueError, match="does not match"):
+        estimate_reflectance(atlases, [np.zeros((3, 3, 3), np.float32)], [])
+    with pytest.raises(ValueError, match="no atlas"):
+        estimate_reflectance([], [], [])
