@@ -130,3 +130,49 @@ def test_temporal_of_logc3_frames_is_in_absolute_units(tmp_path):
     tex = read_image(tmp_path / "out" / "textures" / "probe.0002.exr")
     rel = np.abs(tex.reshape(-1, 3).mean(axis=0) / world - 1.0)
     assert rel.max() < 1e-3, rel  # measured 2.1e-6 (worst texel, 16 x 8, seedless constant world)
+
+
+@pytest.mark.parametrize("header,is_float,want", [
+    ("ARRI LogC3 (EI800)", True, "arri_logc3"), ("S-Log3 S-Gamut3.Cine", True, "sony_slog3"),
+    ("Log3G10 REDWideGamutRGB", False, "red_log3g10"), ("CanonLog3 CinemaGamut D55", True, "canon_log3"),
+    ("Rec.2100-PQ - Display", False, "pq"), ("Rec.2100-HLG - Display", False, "hlg"),
+    ("ACEScg", True, "linear"), (None, True, "linear"), (None, False, "srgb")])
+def test_guess_encoding(header, is_float, want):
+    from usdibl.capture.encodings import guess_encoding
+
+    assert guess_encoding(header, is_float)[0] == want
+
+
+def test_capture_init_writes_the_encoding_it_guessed(tmp_path):
+    import OpenImageIO as oiio
+
+    from usdibl.capture.manifest_init import init_manifest
+
+    truth = _truth(11, (8, 16))
+    (tmp_path / "shot").mkdir()
+    for f in (1, 2):
+        spec = oiio.ImageSpec(16, 8, 3, oiio.FLOAT)
+        spec.attribute("colorInteropID", "ARRI LogC3 (EI800)")  # what OpenImageIO 3 writes for oiio:ColorSpace
+        out = oiio.ImageOutput.create(str(tmp_path / "shot" / f"p.{f:04d}.exr"))
+        out.open(str(tmp_path / "shot" / f"p.{f:04d}.exr"), spec)
+        out.write_image(_recorded(truth, "arri_logc3", None, 0, 0, None))
+        out.close()
+    res = init_manifest(tmp_path / "shot", tmp_path / "capture.json", projection="latlong", fps=24)
+    assert res.manifest["probe"]["encoding"] == "arri_logc3"
+    assert any("probe.encoding arri_logc3" in n for n in res.notes)
+    res.manifest["color_space"] = WS
+    (tmp_path / "capture.json").write_text(json.dumps(res.manifest))
+    img = load_probe_frame(load_capture(tmp_path / "capture.json"), 1)[0]
+    assert np.abs(img / truth - 1.0).max() < 3e-4
+
+
+def test_srgb_frames_in_a_display_space_are_decoded_once(tmp_path):
+    from usdibl.capture.encodings import decode
+
+    code = np.linspace(0.05, 1.0, 8 * 16 * 3, dtype=np.float32).reshape(8, 16, 3)
+    path = _capture(tmp_path, [code], {"encoding": "srgb"})
+    data = json.loads(path.read_text())
+    data["color_space"] = "srgb_rec709_scene"
+    path.write_text(json.dumps(data))
+    img = load_probe_frame(load_capture(path), 0)[0]
+    assert np.abs(img - decode(code, "srgb")).max() < 1e-6

@@ -45,7 +45,7 @@ from ..errors import ColourError, SettingsError
 from .colour import WORKING_SPACE
 
 __all__ = ["Encoding", "ENCODINGS", "encoding", "decode", "encode", "to_working_space", "normalise_exposure",
-           "exposure_scale", "nd_density_to_stops", "EV_RANGE", "ND_STOPS_RANGE", "LOGC3_EXPOSURE_INDICES"]
+           "exposure_scale", "nd_density_to_stops", "guess_encoding", "EV_RANGE", "ND_STOPS_RANGE", "LOGC3_EXPOSURE_INDICES"]
 
 log = logging.getLogger(__name__)
 
@@ -276,3 +276,30 @@ def normalise_exposure(image: np.ndarray, ev_offset: float = 0.0, nd_stops: floa
     if img.ndim == 0 or img.shape[-1] != 3:
         return (img * scale[0]).astype(np.float32)
     return (img * scale).astype(np.float32)
+
+
+# substrings of a header's colour-space name (lower case, spaces, dashes, dots and underscores
+# removed) that name an encoding, most specific first: OpenColorIO's studio config calls them
+# "ARRI LogC3 (EI800)", "S-Log3 S-Gamut3", "Log3G10 REDWideGamutRGB", "CanonLog3 CinemaGamut D55",
+# "Rec.2100-PQ - Display", "Rec.2100-HLG - Display"
+_HEADER_HINTS = (("logc4", "arri_logc4"), ("logc3", "arri_logc3"), ("logc", "arri_logc3"), ("slog3", "sony_slog3"),
+                 ("log3g10", "red_log3g10"), ("canonlog3", "canon_log3"), ("canonlog2", "canon_log2"),
+                 ("clog3", "canon_log3"), ("clog2", "canon_log2"), ("canonlog", "canon_log"), ("st2084", "pq"),
+                 ("2100pq", "pq"), ("2100hlg", "hlg"), ("hlg", "hlg"), ("srgb", "srgb"))
+
+
+def guess_encoding(header_colour_space: str | None, is_float: bool) -> tuple[str, str]:
+    """The encoding a frame's header suggests, and why: ``(name, reason)``.
+
+    A colour-space name in the header (``oiio:ColorSpace``) that names a camera curve wins
+    ("ARRI LogC3 (EI800)" -> ``arri_logc3``); otherwise float pixels are ``linear`` and integer
+    pixels ``srgb`` (display-referred, the JPEG/TIFF default).
+    """
+    if header_colour_space:
+        k = _key(header_colour_space).replace("(", "").replace(")", "")
+        for hint, name in _HEADER_HINTS:
+            if hint in k:
+                return name, f"from the header's colour space {header_colour_space!r}"
+    if is_float:
+        return "linear", "assumed: float pixels without a camera curve in the header"
+    return "srgb", "assumed: integer pixels without a camera curve in the header (display-referred)"

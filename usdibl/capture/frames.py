@@ -176,6 +176,8 @@ def load_probe_frame(capture, index: int, policy: str = "repair", working_space:
         raise FrameError(f"{path}: frame is {img.shape[1]}x{img.shape[0]} but the sequence is "
                          f"{expected[1]}x{expected[0]}")
     img, gamut = to_absolute(img, capture.probe, capture.probe.frames[index])
+    if gamut is None and getattr(capture.probe, "encoding", "linear") != "linear":
+        gamut = _display_primaries(capture.color_space)
     img, report = apply_pixel_policy(img, policy, str(path))
     _refuse_mostly_repaired(report, img.size, path, capture.probe.frames[index])
     if gamut is not None:
@@ -203,6 +205,15 @@ def to_absolute(img: np.ndarray, probe, frame: int) -> tuple[np.ndarray, str | N
     if exposure is not None and not exposure.is_identity:
         img = normalise_exposure(img, exposure.ev_offset, exposure.nd_stops, exposure.white_balance)
     return img, enc.gamut
+
+
+def _display_primaries(color_space: str) -> str | None:
+    """The colour-science gamut of a frame whose curve (``srgb``) the encoding already undid:
+    None where ``color_space`` is linear (converted by OpenColorIO as usual), else the sRGB
+    primaries (a display space such as srgb_rec709_scene would apply the curve twice)."""
+    from .colour import colour_science_name
+
+    return None if colour_science_name(color_space) is not None else "ITU-R BT.709"
 
 
 def _file_digest(path: Path, frame: int) -> str:

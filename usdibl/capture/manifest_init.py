@@ -8,8 +8,9 @@ what it found and guessed in :class:`InitResult` (``notes``). A sequence with ga
 written for its longest gap-free run (the others are named in the notes); ``frames=(a, b)``
 chooses the range instead. :func:`write_manifest` writes it atomically.
 
-Optional fields the manifest parser is being taught (``probe.encoding``, ``probe.ev_offset``,
-``probe.nd_stops``) are written only when given.
+``probe.encoding`` is always written: the one given, else the one the header suggests
+(:func:`usdibl.capture.encodings.guess_encoding`, named in the notes); ``probe.ev_offset`` and
+``probe.nd_stops`` are written only when given.
 """
 from __future__ import annotations
 
@@ -123,7 +124,12 @@ def init_manifest(folder: str | os.PathLike, output: str | os.PathLike, *, patte
     h = seq.header
     if h is None:
         raise CaptureError(f"{seq.paths[0]}: no readable header in the sequence ({'; '.join(seq.mismatched[:2])})")
-    if not h.is_float and encoding is None:
+    if encoding is None:
+        from .encodings import guess_encoding
+
+        encoding, why = guess_encoding(_header_colour_space(seq.paths[0]), h.is_float)
+        notes.append(f"probe.encoding {encoding} ({why})")
+    if not h.is_float and encoding in ("srgb", "linear"):
         notes.append(f"{h.pixel_type} pixels are display-encoded, not radiance: merge brackets "
                      f"(usdibl.capture.brackets) or set probe.encoding")
     proj = projection or ("latlong" if abs(h.width / h.height - 2.0) < LATLONG_ASPECT_TOLERANCE else "mirrorball")
@@ -153,6 +159,21 @@ def init_manifest(folder: str | os.PathLike, output: str | os.PathLike, *, patte
         del manifest["fps"]
         notes.append("no frame rate in the headers: add fps (the loader assumes 25 and warns)")
     return InitResult(manifest, seq, ball, tuple(notes))
+
+
+def _header_colour_space(path: Path) -> str | None:
+    """The header's colour-space name as written (``oiio:ColorSpace``, OpenEXR's ``colorInteropID``), or None."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(os.fspath(path))
+    if inp is None:
+        oiio.geterror()
+        return None
+    try:
+        value = inp.spec().getattribute("oiio:ColorSpace") or inp.spec().getattribute("colorInteropID")
+    finally:
+        inp.close()
+    return str(value) if value else None
 
 
 def write_manifest(manifest: dict, path: str | os.PathLike) -> Path:
