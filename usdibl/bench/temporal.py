@@ -11,11 +11,15 @@ the built-in panorama and written with a per-frame gain (flicker); the stage tur
   uncompressed textures), and the stage in this process with the overlapped loop and the
   serial one (same bytes);
 - frames per second excluding decode (the frames held in memory) with lossless textures;
-- a per-step profile (ms per frame and cores used, each step run alone);
-- the texture trade: ms per frame to encode and bytes per frame of each lossless compression.
+- a per-step profile (ms per frame and cores used, each step run alone), the decode split
+  into OpenImageIO's read on one thread and on all, the blake2b digest and the pixel policy;
+- the texture trade: ms per frame to encode and bytes per frame of each lossless compression;
+- the issue's targets (:data:`TARGET_SPEEDUP`, :data:`TARGET_FPS`), each with its budget and
+  whether it was met, and the decode floor against the per-frame budget.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -30,10 +34,11 @@ from typing import Callable
 
 import numpy as np
 
-from ..capture.frames import load_probe_frame, read_image, write_exr
+from ..capture.frames import apply_pixel_policy, load_probe_frame, read_image, write_exr
 from ..capture.manifest import Capture, MirrorBall, load_capture
-from ..io.images import write_latlong_texture
+from ..io.images import configure_io_threads, write_latlong_texture
 from ..probe.resample import remap_table, resample_latlong, unwarp_mirrorball
+from ..resources import usable_cpus
 from ..sh.project import project_latlong
 from ..temporal.filter import window_weights
 from ..temporal.pipeline import TemporalSettings, process_chunk
@@ -46,6 +51,15 @@ log = logging.getLogger(__name__)
 TRADE_COMPRESSIONS = ("zip", "zip:1", "zip:9", "zips", "piz", "rle", "none")
 #: Repetitions of each timed step (the median is reported: robust to other load on the machine).
 STEP_REPS = 5
+#: Issue 13's targets: the whole CLI per frame this many times faster than skylibs' bare
+#: conversion of the same frame, and this many frames per second excluding decode with
+#: lossless textures.
+TARGET_SPEEDUP = 2.5
+TARGET_FPS = 10.0
+#: The CLI runs measured: (label, texture compression, frame digest). The first is the default;
+#: the last the fastest lossless configuration.
+CLI_RUNS = (("zip", "zip", "blake2b"), ("none", "none", "blake2b"), ("none, --digest none", "none", "none"))
+_CLI_COMPRESSION = {label: comp for label, comp, _ in CLI_RUNS}
 
 
 def _sample_panorama() -> np.ndarray:
@@ -139,14 +153,13 @@ def _profile(capture: Capture, settings: TemporalSettings, tmp: Path) -> tuple[d
             acc += np.float32(w) * u.image
         return acc
 
-    steps = {
-        "decode (read, blake2b digest, pixel policy)": _timed(
-            lambda: load_probe_frame(capture, 0, settings.pixel_policy, settings.working_space)),
+    steps = _decode_steps(capture, settings)
+    steps.update({
         f"unwarp (sparse table, supersample {settings.supersample})": _timed(
             lambda: unwarp_mirrorball(img, mb, settings.width, supersample=settings.supersample)),
         f"filter ({len(taps)} taps)": _timed(filtered),
         f"SH order {settings.sh_order} (float64 sums)": _timed(lambda: project_latlong(u.image, settings.sh_order)),
-    }
+    })
     trade = {}
     for comp in TRADE_COMPRESSIONS:
         path = tmp / f"trade-{comp.replace(':', '')}.exr"
@@ -155,6 +168,30 @@ def _profile(capture: Capture, settings: TemporalSettings, tmp: Path) -> tuple[d
     steps["encode, ZIP (default)"] = {k: trade["zip"][k] for k in ("ms", "cores")}
     steps["encode, uncompressed"] = {k: trade["none"][k] for k in ("ms", "cores")}
     return steps, trade
+
+
+def _decode_steps(capture: Capture, settings: TemporalSettings) -> dict:
+    """The decode of frame 0 in parts: OpenImageIO's read on one thread and on all usable
+    CPUs (the floor of any decode), the blake2b digest of the file, the pixel policy, and the
+    whole load_probe_frame with and without the digest."""
+    path = capture.probe.images[0]
+    cores = usable_cpus()
+    steps = {}
+    try:
+        for n in sorted({1, cores}):
+            configure_io_threads(n)
+            steps[f"read (OpenImageIO, {n} thread{'s' if n > 1 else ''})"] = _timed(
+                lambda: read_image(path, layout="radiance"))
+    finally:
+        configure_io_threads(cores)
+    raw = read_image(path, layout="radiance")
+    steps["digest (blake2b of the file's bytes)"] = _timed(
+        lambda: hashlib.blake2b(path.read_bytes(), digest_size=16).hexdigest())
+    steps[f"pixel policy ({settings.pixel_policy})"] = _timed(lambda: apply_pixel_policy(raw, settings.pixel_policy))
+    for digest in ("blake2b", "none"):
+        steps[f"decode, whole (load_probe_frame, digest {digest})"] = _timed(
+            lambda: load_probe_frame(capture, 0, settings.pixel_policy, settings.working_space, digest=digest))
+    return steps
 
 
 def _in_memory_reader(capture: Capture, settings: TemporalSettings, n: int) -> Callable:
@@ -175,23 +212,25 @@ def _children_cpu_seconds() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def _cli_seconds(manifest: Path, out: Path, compression: str, frames: str | None = None) -> tuple[float, float]:
+def _cli_seconds(manifest: Path, out: Path, compression: str, frames: str | None = None,
+                 digest: str = "blake2b") -> tuple[float, float]:
     """Wall and CPU seconds of ``usdibl temporal`` as a new process (start-up included); NaN
     where there is no console script."""
     exe = shutil.which("usdibl", path=str(Path(sys.executable).parent)) or shutil.which("usdibl")
     if exe is None:
         return float("nan"), float("nan")
-    args = [exe, "temporal", str(manifest), "-o", str(out), "--texture-compression", compression]
+    args = [exe, "temporal", str(manifest), "-o", str(out), "--texture-compression", compression, "--digest", digest]
     c0, t0 = _children_cpu_seconds(), time.perf_counter()
     subprocess.run(args + (["--frames", frames] if frames else []), check=True, capture_output=True)
     return time.perf_counter() - t0, _children_cpu_seconds() - c0
 
 
-def _cli_per_frame(manifest: Path, tmp: Path, n: int, compression: str) -> dict:
+def _cli_per_frame(manifest: Path, tmp: Path, n: int, compression: str, digest: str = "blake2b") -> dict:
     """``usdibl temporal`` per frame, wall and CPU ms: all frames over n (start-up included),
     and the marginal cost of a frame, (all frames - first frame alone) / (n - 1)."""
-    whole = _cli_seconds(manifest, tmp / f"cli-{compression}", compression)
-    first = _cli_seconds(manifest, tmp / f"cli1-{compression}", compression, "1001:1001")
+    tag = f"{compression}-{digest}"
+    whole = _cli_seconds(manifest, tmp / f"cli-{tag}", compression, digest=digest)
+    first = _cli_seconds(manifest, tmp / f"cli1-{tag}", compression, "1001:1001", digest)
     return {"wall_ms": 1000 * whole[0] / n, "cpu_ms": 1000 * whole[1] / n,
             "marginal_wall_ms": 1000 * (whole[0] - first[0]) / (n - 1),
             "marginal_cpu_ms": 1000 * (whole[1] - first[1]) / (n - 1)}
@@ -209,7 +248,6 @@ def _stage(ball: np.ndarray, size: int, width: int, n_frames: int) -> dict:
         for comp in ("zip", "none"):
             settings = TemporalSettings(width=width, texture_compression=comp)
             process_chunk(capture, settings, [0], tmp / "warm")       # warm caches (table, OCIO, imports)
-            stage["cli"][comp] = _cli_per_frame(manifest, tmp, n_frames, comp)
             stage["fps_overlapped"][comp] = _chunk_fps(capture, settings, n_frames, tmp / f"ov-{comp}")
             stage["fps_serial"][comp] = _chunk_fps(capture, settings, n_frames, tmp / f"se-{comp}", overlap=False)
             reader = _in_memory_reader(capture, settings, n_frames)
@@ -219,6 +257,8 @@ def _stage(ball: np.ndarray, size: int, width: int, n_frames: int) -> dict:
             t0 = time.perf_counter()
             run_temporal(capture, tmp / f"out-{comp}", settings, workers=2)
             stage["fps_2_workers_wall"][comp] = n_frames / (time.perf_counter() - t0)
+        for label, comp, digest in CLI_RUNS:
+            stage["cli"][label] = _cli_per_frame(manifest, tmp, n_frames, comp, digest)
         stage["identical_overlapped_serial"] = all(
             (tmp / f"ov-{c}" / p.name).read_bytes() == p.read_bytes() for c in ("zip", "none")
             for p in sorted((tmp / f"se-{c}").iterdir()))
@@ -284,7 +324,47 @@ def _summary(conv: dict, stage: dict) -> dict:
                             for k in stage["fps_serial"]},
         "conversion_speedup_vs_skylibs": round(conv["skylibs_s"] / conv["usdibl_apply_s"], 1)
         if conv.get("skylibs_s") else None,
+        "targets": _targets(sky, stage),
     }
+
+
+def _targets(sky: dict | None, stage: dict) -> dict:
+    """Issue 13's targets against what was measured: the per-frame budget (skylibs' wall ms over
+    :data:`TARGET_SPEEDUP`), the best CLI configuration, and the decode floor (OpenImageIO's
+    read alone on all usable CPUs, no digest, no policy) as a share of the budget."""
+    fps = stage["fps_excluding_decode"]
+    out: dict = {"fps_excluding_decode_target": TARGET_FPS,
+                 "fps_excluding_decode_met": {k: bool(v >= TARGET_FPS) for k, v in fps.items()}}
+    reads = {k: v["ms"] for k, v in stage["steps"].items() if k.startswith("read (OpenImageIO")}
+    floor = min(reads.values()) if reads else None
+    if sky is None:
+        return out
+    budget = sky["wall_ms"] / TARGET_SPEEDUP
+    best = min(stage["cli"], key=lambda k: stage["cli"][k]["marginal_wall_ms"])
+    out.update({"speedup_target": TARGET_SPEEDUP, "budget_wall_ms_per_frame": round(budget, 1),
+                "best_cli": best, "best_cli_wall_ms": round(stage["cli"][best]["wall_ms"], 1),
+                "best_cli_marginal_wall_ms": round(stage["cli"][best]["marginal_wall_ms"], 1),
+                "speedup_met": bool(stage["cli"][best]["wall_ms"] <= budget),
+                "decode_floor_ms": None if floor is None else round(floor, 1),
+                "decode_floor_over_budget": None if floor is None else round(floor / budget, 2)})
+    return out
+
+
+def _targets_markdown(t: dict) -> list[str]:
+    lines = ["", "## Issue 13's targets\n"]
+    met = ", ".join(f"{k}: {'met' if v else 'not met'}" for k, v in t["fps_excluding_decode_met"].items())
+    lines.append(f"- at least {t['fps_excluding_decode_target']:g} frames/s excluding decode, lossless textures: "
+                 f"{met}.")
+    if "budget_wall_ms_per_frame" in t:
+        lines.append(f"- whole CLI per frame at least {t['speedup_target']:g}x faster than skylibs' conversion, i.e. "
+                     f"at most {t['budget_wall_ms_per_frame']:.0f} ms a frame: {'met' if t['speedup_met'] else 'not met'}"
+                     f"; the fastest lossless configuration ({t['best_cli']}) takes {t['best_cli_wall_ms']:.0f} ms "
+                     f"a frame ({t['best_cli_marginal_wall_ms']:.0f} ms marginal).")
+        if t.get("decode_floor_ms") is not None:
+            lines.append(f"- decode floor: OpenImageIO's read of one frame alone, on all usable cores, takes "
+                         f"{t['decode_floor_ms']:.0f} ms, {t['decode_floor_over_budget']:.2f}x that budget"
+                         f"{' (the target is out of reach of any pipeline that reads the frames)' if t['decode_floor_over_budget'] > 1 else ''}.")
+    return lines
 
 
 def _markdown(r: dict) -> str:
@@ -294,23 +374,24 @@ def _markdown(r: dict) -> str:
              f"{r['load_average_before']:.1f} before, {r['load_average_after']:.1f} after.\n",
              f"{r['ball_px']} x {r['ball_px']} orthographic mirror ball (float32 ZIP EXR) to {r['latlong'][0]} x "
              f"{r['latlong'][1]} lat-long, {r['frames']} frames, supersample 2, gaussian filter width 5, SH order 2.\n",
-             "## Whole stage per frame, against skylibs' bare conversion (same ball, same run)\n",
-             "| | ZIP textures (default) | uncompressed textures |", "|---|---:|---:|"]
+             "## Whole stage per frame, against skylibs' bare conversion (same ball, same run)\n"]
     cli, sp = s["cli"], sm["cli_speedup_vs_skylibs"]
+    labels = list(cli)
+    lines += ["| | " + " | ".join(f"textures {k}" for k in labels) + " |", "|---|" + "---:|" * len(labels)]
     if c.get("skylibs_cpu_s"):
         lines.append(f"| skylibs' conversion alone: wall ms / CPU ms | {1000 * c['skylibs_s']:.0f} / "
-                     f"{1000 * c['skylibs_cpu_s']:.0f} | |")
+                     f"{1000 * c['skylibs_cpu_s']:.0f} |" + " |" * (len(labels) - 1))
     for key, label in (("wall_ms", "wall ms / frame, start-up included"), ("marginal_wall_ms", "wall ms / frame, "
                        "marginal (start-up excluded)"), ("cpu_ms", "CPU ms / frame, start-up included"),
                        ("marginal_cpu_ms", "CPU ms / frame, marginal")):
-        speed = [f" ({sp[k][key]:.2f}x skylibs)" if sp else "" for k in ("zip", "none")]
-        lines.append(f"| `usdibl temporal` {label} | {cli['zip'][key]:.0f}{speed[0]} | {cli['none'][key]:.0f}"
-                     f"{speed[1]} |")
+        cells = [f"{cli[k][key]:.0f}" + (f" ({sp[k][key]:.2f}x skylibs)" if sp else "") for k in labels]
+        lines.append(f"| `usdibl temporal` {label} | " + " | ".join(cells) + " |")
     for key, label in (("fps_overlapped", "frames/s, overlapped loop (one process)"),
                        ("fps_serial", "frames/s, serial loop (same bytes)"),
                        ("fps_excluding_decode", "frames/s excluding decode (frames in memory)"),
                        ("fps_2_workers_wall", "frames/s, two worker processes (wall)")):
-        lines.append(f"| {label} | {s[key]['zip']:.1f} | {s[key]['none']:.1f} |")
+        cells = [f"{s[key][k]:.1f}" if k in s[key] else f"(as {_CLI_COMPRESSION[k]})" for k in labels]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
     lines += ["", f"Overlapped and serial textures identical: {s['identical_overlapped_serial']}.", "",
               "## Per step (each alone, frame 0; median of 5)\n", "| step | ms / frame | cores used |",
               "|---|---:|---:|"]
@@ -321,6 +402,7 @@ def _markdown(r: dict) -> str:
     none = s["trade"]["none"]["bytes"]
     lines += [f"| {k} | {v['ms']:.1f} | {v['cores']:.2f} | {v['bytes']:,} | {v['bytes'] / none:.1%} |"
               for k, v in s["trade"].items()]
+    lines += _targets_markdown(sm["targets"])
     lines += ["", "## The conversion alone, against skylibs (same ball, same process)\n",
               "| | seconds | mean abs error vs truth |", "|---|---|---|",
               f"| usdibl (table applied) | {c['usdibl_apply_s']:.4f} | {c['usdibl_rel_error']:.4f} |",
