@@ -426,20 +426,21 @@ class _Overlap:
     def drop(self, s: int) -> None:
         self._held.pop(s, None)
 
-    def _encode_task(self, path: Path | None, image: np.ndarray, compression: str, timings: dict) -> None:
+    def _encode_task(self, path: Path | None, image: np.ndarray, settings: TemporalSettings, timings: dict) -> None:
         t0 = time.perf_counter()
-        if path is not None:
-            write_latlong_texture(path, image, compression=compression)
+        if path is not None:   # the header names the working space's chromaticities
+            write_latlong_texture(path, image, compression=settings.texture_compression,
+                                  colour_space=settings.working_space)
         timings["encode"] = time.perf_counter() - t0
 
     def encode(self, path: Path | None, image: np.ndarray, settings: TemporalSettings, timings: dict,
                progress: Callable[[int], None] | None) -> None:
         """Write one texture (the encoder thread may still be writing the previous one)."""
         if self._encoder is None:
-            self._encode_task(path, image, settings.texture_compression, timings)
+            self._encode_task(path, image, settings, timings)
             self._done(None, progress)
             return
-        self._pending.append((self._encoder.submit(self._encode_task, path, image, settings.texture_compression,
+        self._pending.append((self._encoder.submit(self._encode_task, path, image, settings,
                                                    timings), progress, timings))
         while len(self._pending) > ENCODE_BEHIND:
             self._done(*self._pending.popleft())
