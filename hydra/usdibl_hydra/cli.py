@@ -258,30 +258,46 @@ def _check_render(args: argparse.Namespace) -> tuple[int, int]:
     return res
 
 
-def _progress_bar() -> tuple[Any, Any]:
-    """A tqdm bar on stderr (or None) and the ``progress(done, total)`` callback feeding it."""
-    try:
+#: Most progress lines a render writes when stderr is not a terminal (one per 5%; the same
+#: figure as usdibl.progress.LINE_STEPS, which this package does not import).
+PROGRESS_LINES = 20
+
+
+def _progress_bar(quiet: bool = False) -> tuple[Any, Any]:
+    """The report of a render's tiles on stderr and the ``progress(done, total)`` callback:
+    a tqdm bar on a terminal, at most :data:`PROGRESS_LINES` lines otherwise (a farm log),
+    nothing when ``quiet``. Returns ``(closer or None, callback)``."""
+    if quiet:
+        return None, lambda done, total: None
+    if sys.stderr.isatty():
         from tqdm import tqdm
 
         bar = tqdm(total=None, unit="tile", desc="render", file=sys.stderr, leave=False)
-    except ImportError:  # pragma: no cover - tqdm is a dependency
-        bar = None
 
-    def progress(done: int, total: int) -> None:
-        if bar is not None:
+        def progress(done: int, total: int) -> None:
             if bar.total != total:
                 bar.total = total
             bar.n = done
             bar.refresh()
 
-    return bar, progress
+        return bar, progress
+    last = [-1]
+
+    def lines(done: int, total: int) -> None:
+        bucket = done * PROGRESS_LINES // max(total, 1)
+        if bucket != last[0]:
+            last[0] = bucket
+            print(f"usdibl render: {done}/{total} tile ({100.0 * done / max(total, 1):.0f}%)", file=sys.stderr,
+                  flush=True)
+
+    return None, lines
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
     from .pathtracer import render, write_exr
 
     res = _check_render(args)
-    bar, progress = _progress_bar()
+    bar, progress = _progress_bar(bool(getattr(args, "quiet", False)))
     try:
         result = render(args.stage, camera=args.camera, time=args.time, spp=args.spp, res=res,
                         seed=args.seed, max_depth=args.max_depth, threads=args.threads,
@@ -295,6 +311,11 @@ def _cmd_render(args: argparse.Namespace) -> int:
           f"{stats['seconds']:.2f} s, {stats['paths_per_second']:.0f} paths/s)")
     for line in result.skipped:
         print(f"skipped: {line}")
+    # the summary ``usdibl render --json`` prints (the usdibl CLI's observability contract)
+    args.json_summary = {"output": os.path.abspath(args.output), "width": res[0], "height": res[1],
+                         "spp": args.spp, "camera": result.camera, "time": result.time,
+                         "seconds": stats["seconds"], "paths_per_second": stats["paths_per_second"],
+                         "skipped": list(result.skipped)}
     return 0
 
 

@@ -31,7 +31,18 @@ from .materials import Material, asset_path, default_material, material_from_usd
 from .sampling import normalize
 from .textures import load_image, rgb_of
 
-__all__ = ["Scene", "Camera", "Hit", "load_scene", "resolve_time", "clear_scene_cache"]
+__all__ = ["Scene", "Camera", "Hit", "load_scene", "resolve_time", "clear_scene_cache", "DEFAULT_CAMERA"]
+
+#: The camera name a render reports (and its workers are given) when the stage has none.
+DEFAULT_CAMERA = "<default view>"
+#: Direction from the scene's centre to the default camera (Y up; the Z-up form swaps Y and Z):
+#: right, above and in front, a three-quarter view that shows two walls and the floor of a room.
+DEFAULT_VIEW_DIRECTION = np.array([0.6, 0.5, 1.0])
+#: Default camera: a 36 mm square aperture behind a 35 mm lens (54 degrees across, a common
+#: establishing-shot lens); for domes only, 12 mm (113 degrees, most of the probe's view ahead).
+DEFAULT_APERTURE_MM, DEFAULT_FOCAL_MM, DEFAULT_DOME_FOCAL_MM = 36.0, 35.0, 12.0
+#: The bounding sphere fills 1 / margin of the narrower image edge.
+DEFAULT_FRAMING_MARGIN = 1.15
 
 _LOG = logging.getLogger(__name__)
 
@@ -848,15 +859,59 @@ class Scene:
 
     # ----------------------------------------------------------------- queries
     def camera(self, path: str | None) -> Camera:
-        """The camera at ``path`` (or the first camera); raises :class:`RenderError`."""
+        """The camera at ``path`` (or the first camera, or with none in the stage the
+        :meth:`default_camera`); raises :class:`RenderError` for a path that is not a camera."""
+        if path == DEFAULT_CAMERA or (path is None and not self.cameras):
+            return self.default_camera()
         if path is None:
-            if not self.cameras:
-                raise RenderError(f"no UsdGeomCamera in stage {self.stage_path}")
             return next(iter(self.cameras.values()))
         if path not in self.cameras:
             raise RenderError(f"camera prim not found (or not a UsdGeomCamera): {path} "
                               f"in {self.stage_path}")
         return self.cameras[path]
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """World bounds ``(lo, hi)`` of the geometry, the spheres and the area lights' centres
+        (None for a stage of infinite lights only)."""
+        pts = [self.vertex_p]
+        if len(self.sphere_radius):
+            r = (self.sphere_radius * np.max(np.linalg.norm(self.sphere_world[:, :3, :3], axis=1), axis=1))[:, None]
+            pts += [self.sphere_world[:, :3, 3] - r, self.sphere_world[:, :3, 3] + r]
+        pts += [np.asarray(lt.center, float)[None] for lt in self.lights if getattr(lt, "center", None) is not None]
+        allp = np.concatenate([p.reshape(-1, 3) for p in pts])
+        return None if allp.shape[0] == 0 else (allp.min(axis=0), allp.max(axis=0))
+
+    def default_camera(self) -> Camera:
+        """The view ``render`` uses when the stage has no camera (logged as a warning).
+
+        A stage with geometry or area lights: a perspective camera outside their bounds, seen
+        from the front, above and to the right along :data:`DEFAULT_VIEW_DIRECTION` (in the
+        stage's up axis), framing the bounding sphere with :data:`DEFAULT_FRAMING_MARGIN`. A
+        stage of domes and distant lights only: a wide camera at the origin, looking along the
+        horizon (-Z on a Y-up stage, +Y on a Z-up one), the view a probe had.
+        """
+        up = np.array([0.0, 0.0, 1.0]) if self.up_axis == "Z" else np.array([0.0, 1.0, 0.0])
+        b = self.bounds()
+        if b is None:
+            fwd = np.array([0.0, 1.0, 0.0]) if self.up_axis == "Z" else np.array([0.0, 0.0, -1.0])
+            eye, focal, what = np.zeros(3), DEFAULT_DOME_FOCAL_MM, "from the origin along the horizon (no geometry)"
+        else:
+            centre, radius = 0.5 * (b[0] + b[1]), max(0.5 * float(np.linalg.norm(b[1] - b[0])), 1e-3)
+            v = DEFAULT_VIEW_DIRECTION if self.up_axis != "Z" else DEFAULT_VIEW_DIRECTION[[0, 2, 1]] * [1, -1, 1]
+            v = v / np.linalg.norm(v)
+            half = math.atan(0.5 * DEFAULT_APERTURE_MM / DEFAULT_FOCAL_MM)
+            eye = centre + v * radius * DEFAULT_FRAMING_MARGIN / math.sin(half)
+            fwd, focal = -v, DEFAULT_FOCAL_MM
+            what = f"framing the bounds {np.round(b[0], 3).tolist()} .. {np.round(b[1], 3).tolist()} from outside"
+        z = -fwd / np.linalg.norm(fwd)
+        x = np.cross(up, z)
+        x = x / np.linalg.norm(x)
+        m = np.eye(4)
+        m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, np.cross(z, x), z, eye
+        _LOG.warning("no UsdGeomCamera in %s: rendering from a default view at %s, %s", self.stage_path,
+                     np.round(eye, 3).tolist(), what)
+        return Camera(path=DEFAULT_CAMERA, world_from_camera=m, projection="perspective", focal_length=focal,
+                      h_aperture=DEFAULT_APERTURE_MM, v_aperture=DEFAULT_APERTURE_MM, h_offset=0.0, v_offset=0.0)
 
     def _sphere_t(self, o: np.ndarray, d: np.ndarray, k: int) -> np.ndarray:
         """Nearest positive ray parameter to analytic sphere ``k`` (inf on miss)."""

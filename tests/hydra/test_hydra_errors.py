@@ -27,10 +27,12 @@ def test_missing_camera_names_path(tmp_path):
         render(tmp_path / "s.usda", camera="/World/NoSuchCam", spp=1, res=(4, 4))
 
 
-def test_no_camera_in_stage(tmp_path):
+def test_no_camera_in_stage_renders_the_default_view(tmp_path, caplog):
     _basic(tmp_path, camera=False).Save()
-    with pytest.raises(RenderError, match="no UsdGeomCamera"):
-        render(tmp_path / "s.usda", spp=1, res=(4, 4))
+    with caplog.at_level(logging.WARNING, logger="usdibl_hydra"):
+        result = render(tmp_path / "s.usda", spp=1, res=(4, 4))
+    assert result.camera == "<default view>"
+    assert any("no UsdGeomCamera" in r.getMessage() and "default view" in r.getMessage() for r in caplog.records)
 
 
 def test_missing_stage_and_bad_args(tmp_path):

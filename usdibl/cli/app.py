@@ -11,13 +11,30 @@ Exit codes, decided by the exception's type (never its name):
   are joined into one;
 * 130: interrupted (Ctrl-C), one line;
 * anything else is a bug and shows its traceback.
+
+The observability contract, the same for every command (:func:`add_common_flags`):
+
+* ``-v`` / ``-vv`` (more logging), ``-q`` (errors only, no progress) and ``--json`` are accepted
+  before the command and after it (``usdibl -v temporal ...`` = ``usdibl temporal ... -v``);
+* progress goes to stderr (:mod:`usdibl.progress`: a bar on a terminal, a line per step in a
+  log), never to stdout;
+* ``--json``: stdout holds one JSON object and nothing else (:data:`JSON_KEYS`). A command with
+  its own ``--json`` (``analyze``, ``capture init``, ``info``) prints its own object; for every
+  other one the summary lines it would print are collected and wrapped, with the command's
+  structured summary where it sets ``args.json_summary``. Errors still go to stderr as one line
+  and the object says ``"ok": false`` with the message;
+* ``usdibl --version``, and ``usdibl info`` for the versions of everything underneath.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import io
+import json
 import logging
 import sys
+import time
 from types import ModuleType
 from typing import Any, Callable, NoReturn, Sequence
 
@@ -25,7 +42,7 @@ from .. import __version__
 from ..errors import UsdiblError
 
 __all__ = ["OneLineParser", "build_parser", "main", "run_standalone", "user_error_types", "one_line",
-           "FAMILIES", "EXIT_USER_ERROR", "EXIT_INTERRUPTED"]
+           "add_common_flags", "FAMILIES", "EXIT_USER_ERROR", "EXIT_INTERRUPTED", "JSON_KEYS"]
 
 log = logging.getLogger("usdibl")
 
@@ -39,6 +56,12 @@ EXIT_INTERRUPTED = 130
 FAMILIES = ("usdibl.cli.temporal", "usdibl.cli.focal", "usdibl.cli.spatial", "usdibl.cli.capture", "usdibl.cli.tools",
             "usdibl_hydra.cli", "usdibl_samples.cli")
 _OPTIONAL = ("usdibl_hydra.cli", "usdibl_samples.cli")
+#: The keys of the object ``--json`` prints for a command without its own JSON form:
+#: ``command`` (e.g. "temporal", "capture check"), ``ok`` (exit code 0), ``exit_code``,
+#: ``seconds`` (wall time of the command), ``summary`` (the command's structured summary, or the
+#: JSON it printed, or null), ``messages`` (the summary lines it would have printed) and
+#: ``error`` (the one-line message of a user error, or null).
+JSON_KEYS = ("command", "ok", "exit_code", "seconds", "summary", "messages", "error")
 
 
 def one_line(message: object) -> str:
@@ -84,11 +107,68 @@ def build_parser(modules: Sequence[ModuleType] | None = None) -> argparse.Argume
     parser = OneLineParser(prog="usdibl", description=(
         "Temporally and spatially varying image based lighting from HDR-video light probes, as OpenUSD layers."))
     parser.add_argument("--version", action="version", version=f"usdibl {__version__}")
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
+    _add_top_flags(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for mod in _families() if modules is None else modules:
         mod.add_parsers(sub)
+    add_common_flags(parser)
     return parser
+
+
+def _add_top_flags(parser: argparse.ArgumentParser) -> None:
+    """``-v``, ``-q`` and ``--json`` before the command (their own dests, merged after parsing:
+    a sub-command's defaults would otherwise overwrite what was given before it)."""
+    parser.add_argument("-v", "--verbose", dest="top_verbose", action="count", default=0,
+                        help="more logging (-vv for debug); also accepted after the command")
+    parser.add_argument("-q", "--quiet", dest="top_quiet", action="store_true",
+                        help="errors only, no progress; also accepted after the command")
+    parser.add_argument("--json", dest="top_json", action="store_true",
+                        help="print the command's summary as one JSON object on stdout (nothing else there)")
+
+
+def _subcommand_parsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    """Every parser below ``parser`` that runs a command (the leaves of the sub-command tree)."""
+    found: list[argparse.ArgumentParser] = []
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]  # noqa: SLF001
+    for action in subs:
+        for child in dict.fromkeys(action.choices.values()):  # aliases map to the same parser
+            inner = _subcommand_parsers(child)
+            found.extend(inner or [child])
+    return found
+
+
+def add_common_flags(parser: argparse.ArgumentParser) -> None:
+    """Give every sub-command of ``parser`` ``-v``, ``-q`` and ``--json`` where it has none.
+
+    A flag a command defines itself is kept (``temporal -q``, ``samples make --quiet``,
+    ``analyze --json``); the added ones default to "not given" (argparse.SUPPRESS), so the value
+    given before the command survives. A command whose ``--json`` is added here is marked
+    ``json_wrapped``: :func:`main` prints its object for it.
+    """
+    for p in _subcommand_parsers(parser):
+        taken = p._option_string_actions  # noqa: SLF001 - argparse has no public lookup
+        free = [o for o in ("-v", "--verbose") if o not in taken]
+        if free:
+            p.add_argument(*free, dest="verbose", action="count", default=argparse.SUPPRESS,
+                           help="more logging (-vv for debug)")
+        free = [o for o in ("-q", "--quiet") if o not in taken]
+        if free:
+            dest = taken["--quiet"].dest if "--quiet" in taken else taken["-q"].dest if "-q" in taken else "quiet"
+            p.add_argument(*free, dest=dest, action="store_true", default=argparse.SUPPRESS,
+                           help="errors only, no progress")
+        if "--json" not in taken:
+            p.add_argument("--json", dest="json", action="store_true", default=argparse.SUPPRESS,
+                           help="print the summary as one JSON object on stdout (usdibl.cli.app.JSON_KEYS)")
+            p.set_defaults(json_wrapped=True)
+
+
+def merge_common_flags(args: argparse.Namespace) -> argparse.Namespace:
+    """``args.verbose``, ``args.quiet`` and ``args.json`` from the flags given before and after
+    the command (counts add, switches or)."""
+    args.verbose = int(getattr(args, "top_verbose", 0) or 0) + int(getattr(args, "verbose", 0) or 0)
+    args.quiet = bool(getattr(args, "top_quiet", False) or getattr(args, "quiet", False))
+    args.json = bool(getattr(args, "top_json", False) or getattr(args, "json", False))
+    return args
 
 
 def _command_name(args: argparse.Namespace) -> str:
@@ -97,44 +177,97 @@ def _command_name(args: argparse.Namespace) -> str:
     return f"{name} {extra}" if extra else name
 
 
-def run_parsed(args: argparse.Namespace, errors: tuple[type[BaseException], ...]) -> int:
-    """Run ``args.func(args)`` and map what it raises to an exit code (see the module notes)."""
-    name = _command_name(args)
+def _run_command(args: argparse.Namespace, errors: tuple[type[BaseException], ...]) -> tuple[int, str | None]:
+    """``args.func(args)``: its exit code and, for a user error, the one-line message."""
     try:
-        return int(args.func(args) or 0)
+        return int(args.func(args) or 0), None
     except errors as e:
-        print(f"usdibl {name}: error: {one_line(e)}", file=sys.stderr)
-        return EXIT_USER_ERROR
+        return EXIT_USER_ERROR, one_line(e)
     except KeyboardInterrupt:
+        return EXIT_INTERRUPTED, "interrupted"
+
+
+def run_parsed(args: argparse.Namespace, errors: tuple[type[BaseException], ...]) -> int:
+    """Run ``args.func(args)`` and map what it raises to an exit code (see the module notes).
+
+    With ``--json`` on a command marked ``json_wrapped`` what it prints is collected and printed
+    as one JSON object (:data:`JSON_KEYS`)."""
+    name = _command_name(args)
+    if not (getattr(args, "json", False) and getattr(args, "json_wrapped", False)):
+        rc, message = _run_command(args, errors)
+        _report_error(name, rc, message)
+        return rc
+    buffer = io.StringIO()
+    t0 = time.perf_counter()
+    with contextlib.redirect_stdout(buffer):
+        rc, message = _run_command(args, errors)
+    _report_error(name, rc, message)
+    printed = buffer.getvalue()
+    summary = getattr(args, "json_summary", None)
+    if summary is None:
+        with contextlib.suppress(ValueError):
+            summary = json.loads(printed) if printed.strip() else None
+    from .temporal import jsonable
+
+    out = {"command": name, "ok": rc == 0, "exit_code": rc, "seconds": round(time.perf_counter() - t0, 3),
+           "summary": jsonable(summary), "messages": [ln for ln in printed.splitlines() if ln.strip()],
+           "error": message if rc else None}
+    print(json.dumps(out, default=str, allow_nan=False))
+    return rc
+
+
+def _report_error(name: str, rc: int, message: str | None) -> None:
+    if message is None:
+        return
+    if rc == EXIT_INTERRUPTED:
         print(f"usdibl {name}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    else:
+        print(f"usdibl {name}: error: {message}", file=sys.stderr)
 
 
-def _configure_logging(verbose: int) -> None:
-    """Log records at WARNING and above (INFO with -v, DEBUG with -vv); Python warnings (numpy's
-    RuntimeWarnings and the like) become records of the ``py.warnings`` logger, shown only with
-    -v, so stderr holds nothing but usdibl's own lines and the one error line."""
-    logging.basicConfig(level=logging.WARNING - 10 * min(int(verbose or 0), 2),
-                        format="%(levelname)s %(name)s: %(message)s")
+def _configure_logging(verbose: int, quiet: bool = False) -> None:
+    """Log records at WARNING and above (INFO with -v, DEBUG with -vv, ERROR only with -q);
+    Python warnings (numpy's RuntimeWarnings and the like) become records of the ``py.warnings``
+    logger, shown only with -v, so stderr holds nothing but usdibl's own lines and the one error
+    line. ``-q`` also turns progress off (:func:`usdibl.progress.configure`)."""
+    from ..progress import configure
+
+    level = logging.ERROR if quiet and not verbose else logging.WARNING - 10 * min(int(verbose or 0), 2)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     logging.captureWarnings(True)
     logging.getLogger("py.warnings").setLevel(logging.NOTSET if verbose else logging.ERROR)
+    configure(quiet=quiet)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``usdibl`` console script."""
     modules = _families()
     parser = build_parser(modules)
-    args = parser.parse_args(argv)
-    _configure_logging(args.verbose)
-    return run_parsed(args, user_error_types(modules))
+    args = merge_common_flags(parser.parse_args(argv))
+    _configure_logging(args.verbose, args.quiet)
+    try:
+        return run_parsed(args, user_error_types(modules))
+    finally:
+        _quiet_off()
 
 
 def run_standalone(add_parsers: Callable[[Any], None], argv: Sequence[str] | None,
                    errors: tuple[type[BaseException], ...] = (UsdiblError,)) -> int:
     """A one-family program (``python -m usdibl.cli.focal ...``) with the same error mapping."""
     parser = OneLineParser(prog="usdibl")
-    parser.add_argument("-v", "--verbose", action="count", default=0)
+    _add_top_flags(parser)
     add_parsers(parser.add_subparsers(dest="command", metavar="COMMAND", required=True))
-    args = parser.parse_args(argv)
-    _configure_logging(args.verbose)
-    return run_parsed(args, errors)
+    add_common_flags(parser)
+    args = merge_common_flags(parser.parse_args(argv))
+    _configure_logging(args.verbose, args.quiet)
+    try:
+        return run_parsed(args, errors)
+    finally:
+        _quiet_off()
+
+
+def _quiet_off() -> None:
+    """Progress on again once a command is done (``main`` called in-process, twice)."""
+    from ..progress import configure
+
+    configure(quiet=False)

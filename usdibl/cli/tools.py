@@ -29,13 +29,6 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_info(args: argparse.Namespace) -> int:
-    from .. import __version__, _native, schema_plugin_dir
-
-    print(f"usdibl {__version__}; OpenVDB {_native.openvdb_version}; schemas {schema_plugin_dir()}")
-    return 0
-
-
 def add_parsers(sub: Any) -> None:
     """Add ``demo``, ``bench`` and ``info`` to the ``usdibl`` sub-command parser."""
     p = sub.add_parser("demo", help="run the main job on the built-in sample data",
@@ -59,5 +52,6 @@ def add_parsers(sub: Any) -> None:
                    help="with --family: the first room's seed (0: the sample room)")
     p.set_defaults(func=_cmd_bench)
 
-    p = sub.add_parser("info", help="versions and where the schema plugin is")
-    p.set_defaults(func=_cmd_info)
+    from .info import add_parsers as add_info
+
+    add_info(sub)
