@@ -133,7 +133,11 @@ def _cmd_temporal(args: argparse.Namespace) -> int:
                                     sh_order=2 if args.sh_order is None else args.sh_order,
                                     pixel_policy=args.pixel_policy, working_space=args.working_space,
                                     mask_polar_deg=args.mask_polar, texture_frame=args.texture_frame,
-                                    texture_compression=args.texture_compression, digest=args.digest)
+                                    texture_compression=args.texture_compression, digest=args.digest,
+                                    dome_schema=args.dome_schema, texture_format=args.texture_format)
+        if args.chunk_frames is not None and (args.dome_schema, args.texture_format) != ("DomeLight_1", "exr"):
+            raise ValueError("--chunk-frames writes DomeLight_1 and EXR textures only (value clips); drop "
+                             "--dome-schema DomeLight / --texture-format tx, or --chunk-frames")
     except ValueError as e:  # SettingsError is a ValueError; older settings classes raise the plain one
         raise SettingsError(str(e)) from None
     capture = load_capture(args.capture)
@@ -259,6 +263,14 @@ def _add_temporal(sub: Any) -> None:
     p.add_argument("--texture-compression", choices=["zip", "zips", "piz", "rle", "none"], default="zip",
                    help="lossless EXR compression of the textures; default zip (none is 4x faster to write, "
                         "1.6x larger)")
+    p.add_argument("--dome-schema", choices=["DomeLight_1", "DomeLight"], default="DomeLight_1",
+                   help="DomeLight_1 (USD 23.11+: poleAxis authored, 'Z' on a Z-up stage) or the plain DomeLight "
+                        "for older packages (its pole is always its local +Y; the orientation goes in its xform); "
+                        "both light the same (docs/method.md section 4); default DomeLight_1")
+    p.add_argument("--texture-format", choices=["exr", "tx"], default="exr",
+                   help="exr: the float32 tiled, mip-mapped lat-long EXRs; tx: also a maketx texture beside each "
+                        "(lat-long environment map, periodic/clamp wrap, float32) and the layer points at the .tx; "
+                        "default exr")
     p.add_argument("--digest", choices=["blake2b", "none"], default="blake2b",
                    help="source-frame digest in the provenance: blake2b of each frame file (default; reads "
                         "the file twice, ~60 ms a 26 MB frame) or none (recorded as not digested)")

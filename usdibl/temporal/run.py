@@ -24,6 +24,7 @@ from ..errors import CaptureError, OutputError, SettingsError
 from ..executor import make_executor, normalise_address
 from ..io.staging import Staging, staged_output
 from ..usd.stage import Provenance, file_digest, relative_asset_path
+from ..usd.camera import capture_prims
 from ..usd.temporal_layer import TemporalLayer, existing_frames, write_temporal_layer
 import usdibl.temporal.pipeline as pipeline  # the module (tests patch process_chunk); not the package
 from .clip_run import CLIP_CLAIMS, run_clips
@@ -329,8 +330,10 @@ def _run_single_layer(capture: Capture, staging: Staging, plan: TemporalPlan, ex
         filter_width=settings.filter_width if settings.filter_kind != "none" else 1,
         source_projection=capture.probe.projection, source_pattern=capture.probe.pattern,
         source_colour_space=canonical_name(capture.color_space), working_colour_space=settings.working_space,
-        repaired_pixels=report.total,
-        sources=layer_sources(results, [tc(r.frame) for r in results], held_rotations, settings.working_space))
+        repaired_pixels=report.total, dome_schema=settings.dome_schema, texture_format=settings.texture_format,
+        sources=layer_sources(results, [tc(r.frame) for r in results], held_rotations, settings.working_space),
+        capture_prims=capture_prims(capture, [capture.probe.frames[i] for i in plan.all_indices], tc,
+                                    staging.out / LAYER_NAME))
     plan_t = replace(plan, decisions={**plan.decisions, **time_decisions(capture, options.fps_out, options.start)})
     prov = Provenance(**provenance_fields(capture, plan_t, options.frames, options.workers, options.command,
                                           Summary.of(results), options.extra, file_digest(capture.path)))
