@@ -2,6 +2,7 @@
 through the camera read back from USD (Gf.Camera frustum) land where the manifest's intrinsics
 put them, at plate frames on fractional time codes; the probe path's samples are the poses."""
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +44,9 @@ def _capture(tmp_path: Path, *, mpu: float = 1.0, zoom: bool = False, **plate_kw
                       "mirrorball": {"center_px": [64, 64], "radius_px": 60, "radius_m": 0.04}},
             "plate": plate}
     (tmp_path / "capture.json").write_text(json.dumps(data))
+    (tmp_path / "plate").mkdir(exist_ok=True)
+    for f in range(1001, 1007):
+        (tmp_path / "plate" / f"plate.{f}.exr").write_bytes(b"")
     return load_capture(tmp_path / "capture.json")
 
 
@@ -165,3 +169,40 @@ def test_bad_inputs_are_refused(tmp_path):
                                                         "frames": [1, 2]}}
     (tmp_path / "capture.json").write_text(json.dumps(data))
     assert capture_prims(load_capture(tmp_path / "capture.json"), [1, 2], float, tmp_path / "t.usda") is None
+
+
+def test_temporal_run_writes_the_plate_camera_and_probe_path_on_the_dome_time_codes(tmp_path, caplog):
+    """End to end: ``run_temporal`` with --fps-out 24 --start-frame 1001 puts each plate frame at
+    the time code of the probe frame it was exposed at, in the same rule as the dome's samples."""
+    from usdibl.temporal.pipeline import TemporalSettings
+    from usdibl.temporal.run import run_temporal
+    from usdibl.usd.temporal_layer import DOME_PATH
+    from usdibl_samples.environment import write_environment_capture
+
+    pano = np.ones((16, 32, 3), np.float32)
+    env = write_environment_capture(pano, tmp_path / "cap", frames=range(1, 4), size=32, supersample=1,
+                                    yaw_per_frame_deg=30.0)
+    data = json.loads(env.manifest.read_text())
+    data["plate"] = {"images": "plate/plate.####.exr", "frames": [101, 103], "time_offset_frames": -99.5,
+                     "resolution": [64, 36], "focal_length_mm": 35.0, "sensor_mm": [36.0, 20.25],
+                     "poses": [{"frame": 101, "world_from_camera": _pose([0, 0, 0], [0, 1.5, 3.0])}]}
+    env.manifest.write_text(json.dumps(data))
+    (tmp_path / "cap" / "plate").mkdir()
+    for f in (101, 102):       # 103 missing: no plate image at its time code, and a warning
+        (tmp_path / "cap" / "plate" / f"plate.{f:04d}.exr").write_bytes(b"")
+    with caplog.at_level(logging.WARNING):
+        res = run_temporal(load_capture(env.manifest), tmp_path / "out", TemporalSettings(width=16, filter_kind="none"),
+                           fps_out=24.0, start_frame=1001.0)
+    assert "1 of 3 plate frames not found (plate.0103.exr)" in caplog.text
+    stage = Usd.Stage.Open(str(res.layer))
+    dome_times = stage.GetPrimAtPath(DOME_PATH).GetAttribute("inputs:texture:file").GetTimeSamples()
+    assert dome_times == pytest.approx([1001.0, 1001.96, 1002.92])
+    cam = stage.GetPrimAtPath(PLATE_CAMERA_PATH)
+    translate = UsdGeom.Xformable(cam).GetOrderedXformOps()[0].GetAttr()
+    # plate 101 exposed at probe frame 1.5: 1001 + 0.5 * 24 / 25
+    assert translate.GetTimeSamples() == pytest.approx([1001.48, 1002.44, 1003.40])
+    image = UsdGeom.BackPlateAPI(cam, "plate").GetImageAttr().Get(1002.44)
+    assert image.path == "../cap/plate/plate.0102.exr"
+    assert UsdGeom.BackPlateAPI(cam, "plate").GetImageAttr().Get(1003.40).path == ""
+    probe_times = UsdGeom.Xformable(stage.GetPrimAtPath(PROBE_PATH)).GetOrderedXformOps()[1].GetAttr().GetTimeSamples()
+    assert probe_times == pytest.approx(dome_times)

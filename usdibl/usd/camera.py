@@ -36,6 +36,7 @@
 """
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -49,6 +50,8 @@ from .stage import relative_asset_path, validate_prim_path
 __all__ = ["PlateCameraSpec", "ProbePathSpec", "CapturePrims", "define_plate_camera", "define_probe_path",
            "define_capture_prims", "capture_prims", "PLATE_CAMERA_PATH", "PROBE_PATH", "PROBE_CURVE_PATH",
            "tenths_of_unit", "DEFAULT_CLIPPING_M"]
+
+log = logging.getLogger(__name__)
 
 PLATE_CAMERA_PATH = "/World/Capture/PlateCamera"
 PROBE_PATH = "/World/Capture/Probe"
@@ -193,16 +196,16 @@ def _plate_attributes(prim: Usd.Prim, spec: PlateCameraSpec, times: Sequence[flo
     frame_attr = _custom(prim, "usdibl:plate:frame", Sdf.ValueTypeNames.Int, int(spec.plate_frames[0]))
     for t, f in zip(times, spec.plate_frames):
         frame_attr.Set(int(f), Usd.TimeCode(t))
-    if not spec.images:
+    if spec.pattern:
+        _custom(prim, "usdibl:plate:pattern", Sdf.ValueTypeNames.String, spec.pattern)
+    if not any(spec.images):
         return
     if len(spec.images) != len(times):
         raise StageError(f"{prim.GetPath()}: {len(spec.images)} plate images for {len(times)} time codes")
     plate = UsdGeom.BackPlateAPI.Apply(prim, "plate")
-    image = plate.CreateImageAttr(Sdf.AssetPath(spec.images[0]))
+    image = plate.CreateImageAttr(Sdf.AssetPath(next(a for a in spec.images if a)))
     for t, asset in zip(times, spec.images):
         image.Set(Sdf.AssetPath(asset), Usd.TimeCode(t))
-    if spec.pattern:
-        _custom(prim, "usdibl:plate:pattern", Sdf.ValueTypeNames.String, spec.pattern)
 
 
 def define_probe_path(stage: Usd.Stage, spec: ProbePathSpec, path: str = PROBE_PATH,
@@ -267,7 +270,7 @@ def capture_prims(capture, probe_frames: Sequence[int], time_code: Callable[[flo
             sensor_mm=plate.lens.sensor_mm, principal_point_offset_mm=plate.lens.principal_point_offset_mm,
             resolution=plate.resolution, clipping_range=plate.clipping_range,
             distortion_model=plate.lens.distortion_model, distortion=plate.lens.distortion,
-            images=[relative_asset_path(p, layer_path) for p in plate.images], pattern=_pattern(plate, layer_path),
+            images=_plate_assets(plate.images, layer_path), pattern=_pattern(plate, layer_path),
             time_offset_frames=plate.time_offset_frames, fps=plate.fps)
     path_spec = None
     probe = capture.probe
@@ -279,6 +282,17 @@ def capture_prims(capture, probe_frames: Sequence[int], time_code: Callable[[flo
     if plate_spec is None and path_spec is None:
         return None
     return CapturePrims(plate_spec, path_spec)
+
+
+def _plate_assets(images: Sequence[Path], layer_path: str | Path) -> list[str]:
+    """Anchored relative asset paths of the plate frames; "" (no plate at that time) for a
+    frame that does not exist, logged with a count (a layer must resolve every asset it names)."""
+    out = [relative_asset_path(p, layer_path) if Path(p).is_file() else "" for p in images]
+    missing = [Path(p).name for p, a in zip(images, out) if not a]
+    if missing:
+        log.warning("plate: %d of %d plate frames not found (%s%s); those time codes get no plate image",
+                    len(missing), len(out), ", ".join(missing[:3]), ", ..." if len(missing) > 3 else "")
+    return out
 
 
 def _pattern(plate, layer_path: str | Path) -> str:

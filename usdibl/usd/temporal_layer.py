@@ -23,6 +23,7 @@ from .lux import (
     define_distant_light,
     define_dome_light,
 )
+from .camera import CapturePrims, define_capture_prims
 from .stage import Provenance, new_stage, save_stage
 from .validate import require_valid
 
@@ -58,6 +59,8 @@ class TemporalLayer:
     #: tracked compact sources (:class:`usdibl.temporal.sources.SourceTrack`-like: name, times,
     #: directions, intensity, colour, angles_deg); empty: none written
     sources: Sequence = ()
+    #: the plate camera and the probe path (:func:`usdibl.usd.camera.capture_prims`); None: neither
+    capture_prims: CapturePrims | None = None
     #: ``--dome-schema``: DomeLight_1 (poleAxis) or the plain DomeLight (usdibl.usd.lux.DOME_SCHEMAS)
     dome_schema: str = DEFAULT_DOME_SCHEMA
     #: ``--texture-format``: "exr" (the textures as written) or "tx" (a maketx texture beside each
@@ -118,6 +121,7 @@ def write_temporal_layer(path: str | Path, layer: TemporalLayer, provenance: Pro
         repaired_pixels=layer.repaired_pixels)
     define_dome_light(stage, DOME_PATH, spec, layer.dome_schema)
     define_source_lights(stage, layer.sources, layer.working_colour_space)
+    define_capture_prims(stage, layer.capture_prims)
     path = Path(path)
     save_stage(stage, path)
     require_valid(Usd.Stage.Open(str(path)), str(path))
