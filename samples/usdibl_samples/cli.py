@@ -31,6 +31,8 @@ log = logging.getLogger(__name__)
 
 #: The name of the seeded room family (:mod:`usdibl_samples.room_family`) among the captures.
 FAMILY = "room-family"
+#: The lit room (:mod:`usdibl_samples.lit_room`): known albedos, radiance path traced by usdibl_hydra.
+LIT_ROOM = "lit-room"
 #: Probe positions of one family member (its 3 x 3 x 3 grid).
 FAMILY_PROBES = 27
 #: The exception types the ``samples`` commands raise for user errors.
@@ -78,7 +80,7 @@ def add_parsers(subparsers: Any) -> None:
     ls.set_defaults(func=_list)
 
     mk = sub.add_parser("make", help="write a sample capture (manifest, images, truth)")
-    mk.add_argument("name", choices=sorted([*CAPTURES, FAMILY]), help="which capture")
+    mk.add_argument("name", choices=sorted([*CAPTURES, FAMILY, LIT_ROOM]), help="which capture")
     mk.add_argument("-o", "--output", required=True, help="output folder")
     mk.add_argument("--res", type=positive_int, help="mirror-ball size N (N x N, default 256), lat-long width W "
                     "(W x W/2, default 512) or camera width (height 3/4 of it, fx scaled; default 320)")
@@ -249,6 +251,11 @@ def _make(args: argparse.Namespace) -> int:
             from .room_family import room_family
 
             result = room_family(args.output, **_family_kwargs(args))
+        elif args.name == LIT_ROOM:
+            from .lit_room import lit_room
+
+            result = lit_room(args.output, seed=args.seed, **({"res": args.res} if args.res else {}),
+                              **({"grid": (args.grid,) * 3} if args.grid else {}))
         else:
             func, _ = CAPTURES[args.name]
             result = func(args.output, **_kwargs(args, args.name))

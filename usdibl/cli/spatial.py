@@ -33,7 +33,7 @@ def _cmd_spatial(args: argparse.Namespace) -> int:
                                voxel_size=args.voxel_size, max_distance=args.max_distance,
                                far_field_width=args.far_field_width, use_frames=not args.no_frames,
                                user_geometry=args.user_geometry, user_geometry_mode=args.user_geometry_mode,
-                               threads=args.threads, light_encoding=args.light_encoding)
+                               threads=args.threads, light_encoding=args.light_encoding, surfaces=args.surfaces)
     capture = load_capture(args.capture)
     result = run_spatial(capture, args.output, settings, from_stage=args.from_stage,
                          command=" ".join(["usdibl"] + list(sys.argv[1:])), scheduler=args.scheduler,
@@ -81,6 +81,10 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--threads", type=positive_int, default=None, help="worker threads; default all CPUs")
     add_scheduler_arguments(p)
     add_light_encoding_argument(p)
+    p.add_argument("--surfaces", choices=["emissive", "reflectance", "both"], default="emissive",
+                   help="mesh materials: the captured radiance as emission (default), the diffuse reflectance "
+                        "estimated as pi L / E (lit by the lights and far field, so CG objects shadow the set), "
+                        "or both in a 'surfaces' variant set")
     p.set_defaults(func=_cmd_spatial)
 
 

@@ -70,11 +70,14 @@ from .light import AreaLight
 from .reprojection.atlas import MeshAtlas
 from .reprojection.caster import HIT_LIGHT, HIT_MESH, HIT_NONE, Caster
 
-__all__ = ["ReflectanceTexture", "ReflectanceResult", "estimate_reflectance", "gather_irradiance",
+__all__ = ["SURFACE_MODES", "ReflectanceTexture", "ReflectanceResult", "estimate_reflectance", "gather_irradiance",
            "HEMISPHERE_STRATA", "LIGHT_STRATA", "RAY_OFFSET", "TEXEL_CHUNK", "CONFIDENCE_CHANNELS"]
 
 log = logging.getLogger(__name__)
 
+#: What the spatial stage's mesh materials hold (``--surfaces``): the emitted radiance (today's
+#: emissive surfaces), the estimated reflectance, or both (a USD variant set switching them).
+SURFACE_MODES = ("emissive", "reflectance", "both")
 #: Hemisphere directions per texel: HEMISPHERE_STRATA^2 (8^2 = 64: indirect light is smooth,
 #: and the stratified estimate's noise at 64 rays is a few percent in a room, measured in
 #: tests/spatial/test_reflectance.py).

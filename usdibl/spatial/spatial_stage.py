@@ -71,6 +71,7 @@ from .focal_stage import (
     write_focal_outputs,
 )
 from .focal_volume import FocalVolume, read_focal_volume_vdb
+from .reflectance import SURFACE_MODES, ReflectanceResult, estimate_reflectance
 from .geometry import (
     PointCloud,
     SceneGeometry,
@@ -84,6 +85,7 @@ from .geometry import (
 )
 from .light import AreaLight, light_from_record
 from .radiance_samples import RadianceSamples, radiance_samples
+from .reprojection.openings import detect_openings, far_source_lights
 from .reproject import (
     HIT_MESH,
     HIT_NONE,
@@ -92,7 +94,6 @@ from .reproject import (
     Reprojection,
     build_atlas,
     clear_lines_of_sight,
-    find_openings,
     lights_from_textures,
     reproject,
     seat_lights,
@@ -170,6 +171,9 @@ class SpatialSettings:
         Per-texel outlier threshold (robust standard deviations).
     light_encoding : {"normalized", "radiance"}
         RectLight textures (see :class:`usdibl.spatial.focal_stage.FocalSettings`).
+    surfaces : {"emissive", "reflectance", "both"}
+        The meshes' materials: emitted radiance, the reflectance estimated by
+        :mod:`usdibl.spatial.reflectance`, or both in a ``surfaces`` variant set.
     analysis_tolerance : float, optional
         In (0, 1). Run :func:`usdibl.analyze.analyze_capture` first; when one dome reproduces
         every position's irradiance within it (and no geometry was given), ``spatial.usda`` is
@@ -199,8 +203,11 @@ class SpatialSettings:
     pixel_policy: str = "keep-negative"
     seed: int = 0
     light_encoding: str = "normalized"
+    surfaces: str = "emissive"
 
     def __post_init__(self) -> None:
+        if self.surfaces not in SURFACE_MODES:
+            raise SettingsError(f"--surfaces must be one of {', '.join(SURFACE_MODES)}, got {self.surfaces!r}")
         if self.texel_size is not None and not (math.isfinite(self.texel_size) and self.texel_size > 0):
             raise SettingsError(f"--texel-size must be a positive length in metres, got {self.texel_size!r}")
         if int(self.stride) < 1:
@@ -608,7 +615,11 @@ def reprojection_phase(capture: Capture, samples: RadianceSamples, geometry: Sce
 
     rep, timings["reproject"] = _timed(cast, atlases, lights)
     t = time.perf_counter()
-    openings = {} if edited else find_openings(geometry, atlases, rep.textures)
+    found = None if edited else detect_openings(geometry, atlases, rep.textures, samples=samples, hits=rep.hits,
+                                                luminance=luminance)
+    openings = found.openings if found is not None else {}
+    if found is not None and found.unsure:
+        decisions["unsure_openings"] = list(found.unsure)
     emitters: list[AreaLight] = []
     if not lights and not edited:
         emitters, _ = lights_from_textures(atlases, rep.textures, luminance=luminance)
@@ -619,6 +630,11 @@ def reprojection_phase(capture: Capture, samples: RadianceSamples, geometry: Sce
         geometry = with_openings(geometry, openings)
         lights = list(lights) + emitters
         atlases = _atlases(geometry.meshes, texel, flag)
+        rep = cast(atlases, lights)
+    far = far_source_lights(lights, atlases, samples, rep.hits) if openings else []
+    if far:  # parallel rays through an opening: the far field's, never a local light's
+        decisions["far_sources"] = [{**f, "light": lights[f["index"]].name} for f in far]
+        lights = [lt for i, lt in enumerate(lights) if i not in {f["index"] for f in far}]
         rep = cast(atlases, lights)
     timings["openings"] = time.perf_counter() - t
     return ReprojectionPhase(geometry, tuple(lights), tuple(atlases), rep, texel, tuple(emitters), decisions,
@@ -635,6 +651,30 @@ def far_field_phase(samples: RadianceSamples, rep: Reprojection, geometry: Scene
                         openings=list(openings), frames=samples.frame[esc], reject_k=settings.reject_k,
                         luminance=luminance_weights(settings.working_space))
     return FarFieldPhase(ff, openings, time.perf_counter() - t)
+
+
+@dataclass(frozen=True)
+class ReflectancePhase:
+    """Every mesh's estimated reflectance (:mod:`usdibl.spatial.reflectance`)."""
+
+    reflectance: ReflectanceResult
+    seconds: float
+
+
+def reflectance_phase(capture: Capture, rp: ReprojectionPhase, ffp: FarFieldPhase,
+                      settings: SpatialSettings) -> ReflectancePhase:
+    """rho = pi L / E on every texel: L the reprojected textures, E traced from the lights (their
+    radiance, else the samples' measurement), the far field and the other meshes' radiance."""
+    t = time.perf_counter()
+    lights = [lt if lt.radiance is not None else replace(lt, radiance=np.asarray(st["measured_radiance"], np.float32))
+              for lt, st in zip(rp.lights, rp.reprojection.light_stats)]
+    tex = rp.reprojection.textures
+    ff = ffp.far_field
+    res = estimate_reflectance(rp.atlases, [t_.radiance for t_ in tex], lights,
+                               variance=[t_.variance for t_ in tex], count=[t_.count for t_ in tex],
+                               far_field=ff.image, far_field_mask=ff.mask, viewpoints=_probe_positions(capture),
+                               seed=settings.seed, luminance=luminance_weights(settings.working_space))
+    return ReflectancePhase(res, time.perf_counter() - t)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -672,12 +712,14 @@ def _write_point_cloud(staging: Path, capture: Capture, pc: PointCloudPhase, set
 
 
 def _write_meshes(staging: Path, capture: Capture, rp: ReprojectionPhase, settings: SpatialSettings,
-                  prov) -> dict[str, Any]:
-    """Each mesh's radiance and confidence textures and geometry.usdc; returns the texture report."""
+                  prov, rfp: ReflectancePhase | None = None) -> dict[str, Any]:
+    """Each mesh's radiance and confidence textures (and reflectance ones) and geometry.usdc;
+    returns the texture report."""
     from ..usd.geometry_layer import TexturedMeshSpec, write_geometry_layer
 
     tex_dir = staging / TEXTURES
     specs, tex_report = [], {}
+    refl = {r.name: r for r in rfp.reflectance.textures} if rfp is not None else {}
     for a, tx in zip(rp.atlases, rp.reprojection.textures):
         write_surface_texture(tex_dir / f"{a.name}.exr", tx.radiance)
         write_surface_texture(tex_dir / f"{a.name}.confidence.exr", tx.confidence(),
@@ -688,9 +730,24 @@ def _write_meshes(staging: Path, capture: Capture, rp: ReprojectionPhase, settin
                                       int(tx.stats.get("samples", 0)), a.kind,
                                       _json_safe({**dict(tx.stats), **{k: v for k, v in mesh_stats.items()}})))
         tex_report[a.name] = _json_safe(tx.stats)
+        if a.name in refl:
+            specs[-1] = _with_reflectance(tex_dir, specs[-1], refl[a.name])
     write_geometry_layer(staging / GEOMETRY_LAYER, specs, prov, up_axis=capture.up_axis,
-                         meters_per_unit=capture.meters_per_unit, color_space=settings.working_space)
+                         meters_per_unit=capture.meters_per_unit, color_space=settings.working_space,
+                         surfaces=settings.surfaces if refl else "emissive")
     return tex_report
+
+
+def _with_reflectance(tex_dir: Path, spec, rt) -> Any:
+    """The mesh spec with its reflectance and reflectance-confidence textures (written here)."""
+    from .reflectance import CONFIDENCE_CHANNELS
+
+    write_surface_texture(tex_dir / f"{spec.name}.reflectance.exr", rt.reflectance)
+    write_surface_texture(tex_dir / f"{spec.name}.reflectance_confidence.exr", rt.confidence(),
+                          channel_names=CONFIDENCE_CHANNELS)
+    return replace(spec, reflectance=f"./{TEXTURES}/{spec.name}.reflectance.exr",
+                   reflectance_confidence=f"./{TEXTURES}/{spec.name}.reflectance_confidence.exr",
+                   reflectance_stats=_json_safe(rt.stats))
 
 
 def _write_far_field_and_capture(staging: Path, capture: Capture, ffp: FarFieldPhase, settings: SpatialSettings,
@@ -724,7 +781,7 @@ def _inputs_record(capture: Capture, settings: SpatialSettings, edited: Path | N
 def layers_phase(staging: Path, out: Path, capture: Capture, settings: SpatialSettings, command: str,
                  inputs: EditedInputs, vol: VolumePhase, pc: PointCloudPhase | None, rp: ReprojectionPhase,
                  ffp: FarFieldPhase, decisions: dict[str, Any], report: dict[str, Any],
-                 timings: dict[str, float]) -> dict[str, Any]:
+                 timings: dict[str, float], rfp: ReflectancePhase | None = None) -> dict[str, Any]:
     """Write every layer, texture and report.json into ``staging`` (the root last, validated as
     ``out``'s); ``decisions``, ``report`` and ``timings`` are completed in place. Returns the
     per-mesh texture report."""
@@ -739,7 +796,7 @@ def layers_phase(staging: Path, out: Path, capture: Capture, settings: SpatialSe
     (staging / TEXTURES).mkdir(exist_ok=True)
     rec = _inputs_record(capture, settings, inputs.edited)
     prov = Provenance(command=command, parameters=settings.as_dict(), inputs=rec, decisions=_json_safe(decisions))
-    report["textures"] = tex_report = _write_meshes(staging, capture, rp, settings, prov)
+    report["textures"] = tex_report = _write_meshes(staging, capture, rp, settings, prov, rfp)
     _write_far_field_and_capture(staging, capture, ffp, settings, prov)
     # the lights layer: the focal stage's, unless lights changed (edited stage, emitters)
     if inputs.edited is not None or rp.emitters or decisions.get("lights_seated"):
@@ -942,8 +999,11 @@ def _run_phases(staging: Path, out: Path, capture: Capture, settings: SpatialSet
     ffp = far_field_phase(samples, rp.reprojection, rp.geometry, settings)
     report["far_field"] = _json_safe(ffp.far_field.stats)
     timings["far_field"] = ffp.seconds
+    rfp = reflectance_phase(capture, rp, ffp, settings) if settings.surfaces != "emissive" else None
+    if rfp is not None:
+        report["reflectance"], timings["reflectance"] = _json_safe(rfp.reflectance.stats), rfp.seconds
     tex_report = layers_phase(staging, out, capture, settings, command, inputs, vol, pc, rp, ffp, decisions,
-                              report, timings)
+                              report, timings, rfp)
     install()
     wall = time.perf_counter() - t_start
     rep, geometry = rp.reprojection, rp.geometry

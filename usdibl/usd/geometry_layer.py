@@ -13,6 +13,16 @@ is the *string* "st"), as in the method notes, section 4: the texture is the out
 radiance in nits. ``UsdIblReprojectedSurfaceAPI`` records the texel size, the number of
 samples that landed on the mesh and the confidence texture.
 
+**Surfaces** (``surfaces``): ``emissive`` (the default, as above), ``reflectance`` (each mesh
+bound to ``/World/Geometry/ReflectanceMaterials/<name>``: a Lambertian UsdPreviewSurface whose
+``diffuseColor`` is the estimated albedo texture, :mod:`usdibl.spatial.reflectance`, black
+emission and no specular lobe, so any path tracer lit by the lights and far field computes the
+bounce itself and CG objects shadow the set) or ``both``: the group carries a variant set
+``surfaces`` with variants ``emissive`` and ``reflectance`` that switch every mesh's material
+binding (selection ``emissive``; a TD switches it in usdview or a DCC). Each mesh then also
+carries ``usdibl:reflectance:confidenceFile`` (asset) and ``usdibl:reflectance`` customData (its
+out-of-range counts).
+
 The point cloud is a UsdGeomPoints (purpose ``guide``: it is evidence, not something to
 render) with ``primvars:displayColor`` (tone-mapped radiance), ``primvars:usdibl:radiance``
 (nits), ``primvars:usdibl:source`` (0 SfM, 1 focal volume) and ``primvars:usdibl:error``.
@@ -35,6 +45,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
 from ..capture.colour import WORKING_SPACE
 from ..errors import StageError
+from ..spatial.reflectance import SURFACE_MODES
 from .read import read_lights, read_meshes
 from .stage import (
     Provenance,
@@ -45,10 +56,15 @@ from .stage import (
 )
 
 __all__ = ["TexturedMeshSpec", "GEOMETRY_PATH", "POINT_CLOUD_PRIM", "write_geometry_layer",
-           "write_point_cloud_layer", "read_meshes", "read_lights", "define_radiance_material"]
+           "write_point_cloud_layer", "read_meshes", "read_lights", "define_radiance_material",
+           "define_reflectance_material", "SURFACE_MODES", "SURFACES_VARIANT_SET", "REFLECTANCE_MATERIALS"]
 
 GEOMETRY_PATH = "/World/Geometry"
 POINT_CLOUD_PRIM = "PointCloud"
+#: The variant set on the geometry group that switches the materials (``surfaces`` = both).
+SURFACES_VARIANT_SET = "surfaces"
+#: The scope, beside ``Materials``, holding the reflectance materials.
+REFLECTANCE_MATERIALS = "ReflectanceMaterials"
 
 
 @dataclass(frozen=True)
@@ -71,6 +87,9 @@ class TexturedMeshSpec:
     sample_count: int = 0
     kind: str = "room"
     custom: Mapping[str, Any] = field(default_factory=dict)
+    reflectance: str | None = None
+    reflectance_confidence: str | None = None
+    reflectance_stats: Mapping[str, Any] = field(default_factory=dict)
 
 
 def _asset(path: str | os.PathLike, layer_path: str | os.PathLike) -> str:
@@ -112,6 +131,37 @@ def define_radiance_material(stage: Usd.Stage, path: Sdf.Path, texture: str) -> 
     return mat
 
 
+def define_reflectance_material(stage: Usd.Stage, path: Sdf.Path, texture: str) -> UsdShade.Material:
+    """A Lambertian UsdPreviewSurface whose diffuseColor is the albedo texture (no emission, no
+    specular lobe: specular workflow with black specularColor, and ior 1, roughness 1, metallic 0
+    for consumers that ignore that workflow)."""
+    mat = UsdShade.Material.Define(stage, path)
+    reader = UsdShade.Shader.Define(stage, path.AppendChild("StReader"))
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+    reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    tex = UsdShade.Shader.Define(stage, path.AppendChild("Reflectance"))
+    tex.CreateIdAttr("UsdUVTexture")
+    tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(texture))
+    tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
+    tex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("clamp")
+    tex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
+    tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+    tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    pbr = UsdShade.Shader.Define(stage, path.AppendChild("PreviewSurface"))
+    pbr.CreateIdAttr("UsdPreviewSurface")
+    pbr.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.ConnectableAPI(), "rgb")
+    pbr.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    pbr.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+    pbr.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    pbr.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(1.0)
+    pbr.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+    pbr.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
+    pbr.CreateOutput("surface", Sdf.ValueTypeNames.Token)
+    mat.CreateSurfaceOutput().ConnectToSource(pbr.ConnectableAPI(), "surface")
+    return mat
+
+
 def _check_mesh(spec: TexturedMeshSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if not Sdf.Path.IsValidIdentifier(spec.name):
         raise StageError(f"mesh name {spec.name!r} is not a valid USD identifier")
@@ -129,8 +179,9 @@ def _check_mesh(spec: TexturedMeshSpec) -> tuple[np.ndarray, np.ndarray, np.ndar
 
 def write_geometry_layer(path: str | os.PathLike, meshes: Sequence[TexturedMeshSpec], provenance: Provenance, *,
                          up_axis: str = "Y", meters_per_unit: float = 1.0,
-                         color_space: str | None = WORKING_SPACE, parent: str = GEOMETRY_PATH) -> Path:
-    """Write the reprojected meshes and their emissive materials (usdc or usda), atomically.
+                         color_space: str | None = WORKING_SPACE, parent: str = GEOMETRY_PATH,
+                         surfaces: str = "emissive") -> Path:
+    """Write the reprojected meshes and their materials (usdc or usda), atomically.
 
     Parameters
     ----------
@@ -140,16 +191,22 @@ def write_geometry_layer(path: str | os.PathLike, meshes: Sequence[TexturedMeshS
     provenance : Provenance
     parent : str
         Group under ``/World`` holding the meshes (and ``Materials``).
+    surfaces : {"emissive", "reflectance", "both"}
+        Which materials the meshes get (module notes); reflectance needs every spec's
+        ``reflectance`` texture.
 
     Raises
     ------
     StageError
-        A bad mesh (names it) or a parent outside /World.
+        A bad mesh (names it), a parent outside /World, an unknown ``surfaces`` or a mesh
+        without its reflectance texture where one is needed.
     """
     path = Path(path)
     group = validate_prim_path(parent)
     if not str(group).startswith("/World/"):
         raise StageError(f"{group}: the geometry group must lie under /World")
+    if surfaces not in SURFACE_MODES:
+        raise StageError(f"surfaces must be one of {', '.join(SURFACE_MODES)}, got {surfaces!r}")
     stage = new_stage(default_prim="World", provenance=provenance, up_axis=up_axis,
                       meters_per_unit=meters_per_unit)
     for p in group.GetPrefixes()[1:]:
@@ -157,39 +214,85 @@ def write_geometry_layer(path: str | os.PathLike, meshes: Sequence[TexturedMeshS
     gprim = stage.GetPrimAtPath(group)
     if color_space:
         Usd.ColorSpaceAPI.Apply(gprim).CreateColorSpaceNameAttr(color_space)
-    mats = group.AppendChild("Materials")
-    UsdGeom.Scope.Define(stage, mats)
+    UsdGeom.Scope.Define(stage, group.AppendChild("Materials"))
+    if surfaces != "emissive":
+        UsdGeom.Scope.Define(stage, group.AppendChild(REFLECTANCE_MATERIALS))
     names: set[str] = set()
+    bindings: dict[str, list[tuple[Usd.Prim, UsdShade.Material]]] = {"emissive": [], "reflectance": []}
     for spec in meshes:
-        pts, faces, st = _check_mesh(spec)
-        if spec.name in names or spec.name == "Materials":
+        if spec.name in names or spec.name in ("Materials", REFLECTANCE_MATERIALS):
             raise StageError(f"mesh name {spec.name!r} is used twice")
         names.add(spec.name)
-        mat = define_radiance_material(stage, mats.AppendChild(spec.name), _asset(spec.texture, path))
-        mesh = UsdGeom.Mesh.Define(stage, group.AppendChild(spec.name))
-        mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
-        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, np.int32)))
-        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.astype(np.int32).reshape(-1)))
-        mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-        mesh.CreateDoubleSidedAttr(True)
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
-        pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
-                                                     UsdGeom.Tokens.vertex)
-        pv.Set(Vt.Vec2fArray.FromNumpy(st.astype(np.float32)))
-        prim = mesh.GetPrim()
-        UsdShade.MaterialBindingAPI.Apply(prim).Bind(mat)
-        if not prim.ApplyAPI("UsdIblReprojectedSurfaceAPI"):
-            raise StageError(f"{prim.GetPath()}: UsdIblReprojectedSurfaceAPI is not registered "
-                             "(import usdibl before opening stages)")
-        prim.GetAttribute("usdibl:surface:texelSize").Set(float(spec.texel_size))
-        prim.GetAttribute("usdibl:surface:sampleCount").Set(int(spec.sample_count))
-        if spec.confidence:
-            prim.GetAttribute("usdibl:surface:confidenceFile").Set(Sdf.AssetPath(_asset(spec.confidence, path)))
-        prim.SetCustomDataByKey("usdibl:kind", str(spec.kind))
-        if spec.custom:
-            prim.SetCustomDataByKey("usdibl:surface", json.dumps(dict(spec.custom), sort_keys=True, default=str))
+        prim = _define_mesh(stage, group, spec, path)
+        if surfaces != "reflectance":
+            mat = define_radiance_material(stage, group.AppendChild("Materials").AppendChild(spec.name),
+                                           _asset(spec.texture, path))
+            bindings["emissive"].append((prim, mat))
+        if surfaces != "emissive":
+            bindings["reflectance"].append((prim, _reflectance_material(stage, group, spec, path, prim)))
+    _bind(gprim, bindings, surfaces)
     return save_stage(stage, path)
+
+
+def _reflectance_material(stage: Usd.Stage, group: Sdf.Path, spec: TexturedMeshSpec, path: Path,
+                          prim: Usd.Prim) -> UsdShade.Material:
+    """The mesh's reflectance material; its confidence file and counts on the mesh."""
+    if not spec.reflectance:
+        raise StageError(f"mesh {spec.name}: no reflectance texture for the reflectance surfaces")
+    mat = define_reflectance_material(stage, group.AppendChild(REFLECTANCE_MATERIALS).AppendChild(spec.name),
+                                      _asset(spec.reflectance, path))
+    if spec.reflectance_confidence:
+        prim.CreateAttribute("usdibl:reflectance:confidenceFile", Sdf.ValueTypeNames.Asset, custom=True).Set(
+            Sdf.AssetPath(_asset(spec.reflectance_confidence, path)))
+    if spec.reflectance_stats:
+        prim.SetCustomDataByKey("usdibl:reflectance", json.dumps(dict(spec.reflectance_stats), sort_keys=True,
+                                                                 default=str))
+    return mat
+
+
+def _bind(gprim: Usd.Prim, bindings: Mapping[str, Sequence[tuple[Usd.Prim, UsdShade.Material]]],
+          surfaces: str) -> None:
+    """Bind each mesh's material: directly, or in the group's ``surfaces`` variants (both)."""
+    if surfaces != "both":
+        for prim, mat in bindings[surfaces]:
+            UsdShade.MaterialBindingAPI.Apply(prim).Bind(mat)
+        return
+    vset = gprim.GetVariantSets().AddVariantSet(SURFACES_VARIANT_SET)
+    for mode in ("emissive", "reflectance"):
+        vset.AddVariant(mode)
+        vset.SetVariantSelection(mode)
+        with vset.GetVariantEditContext():
+            for prim, mat in bindings[mode]:
+                UsdShade.MaterialBindingAPI.Apply(prim).Bind(mat)
+    vset.SetVariantSelection("emissive")
+
+
+def _define_mesh(stage: Usd.Stage, group: Sdf.Path, spec: TexturedMeshSpec, path: Path) -> Usd.Prim:
+    """The UsdGeomMesh with its st primvar and UsdIblReprojectedSurfaceAPI (no binding)."""
+    pts, faces, st = _check_mesh(spec)
+    mesh = UsdGeom.Mesh.Define(stage, group.AppendChild(spec.name))
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.astype(np.int32).reshape(-1)))
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    mesh.CreateDoubleSidedAttr(True)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
+    pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                 UsdGeom.Tokens.vertex)
+    pv.Set(Vt.Vec2fArray.FromNumpy(st.astype(np.float32)))
+    prim = mesh.GetPrim()
+    if not prim.ApplyAPI("UsdIblReprojectedSurfaceAPI"):
+        raise StageError(f"{prim.GetPath()}: UsdIblReprojectedSurfaceAPI is not registered "
+                         "(import usdibl before opening stages)")
+    prim.GetAttribute("usdibl:surface:texelSize").Set(float(spec.texel_size))
+    prim.GetAttribute("usdibl:surface:sampleCount").Set(int(spec.sample_count))
+    if spec.confidence:
+        prim.GetAttribute("usdibl:surface:confidenceFile").Set(Sdf.AssetPath(_asset(spec.confidence, path)))
+    prim.SetCustomDataByKey("usdibl:kind", str(spec.kind))
+    if spec.custom:
+        prim.SetCustomDataByKey("usdibl:surface", json.dumps(dict(spec.custom), sort_keys=True, default=str))
+    return prim
 
 
 def write_point_cloud_layer(path: str | os.PathLike, points: np.ndarray, radiance: np.ndarray, source: np.ndarray,
