@@ -8,7 +8,12 @@ and everything is installed at once, so OUT shows either the previous output or 
 never chunks of one with the layer of the other.
 
 The driver keeps a summary per chunk, not per-frame results (they stay in each chunk's
-``done.json``), so its memory hardly grows with the sequence.
+``done.json``), so its memory hardly grows with the sequence. With ``--sources`` it keeps, in
+addition, each frame's compact sources (a few numbers per source; also in ``done.json``, so a
+reused chunk gives them back): once every chunk is done they are tracked over the whole shot
+(:func:`usdibl.temporal.sources.source_tracks`, one prim per light across all chunks) and the
+lights are authored in the root layer, time-sampled and held like the dome; the clips carry the
+remainder's textures and SH.
 """
 from __future__ import annotations
 
@@ -31,6 +36,7 @@ from .filter import window_weights
 from .outputs import (LAYER_NAME, Summary, TemporalPlan, local_threads, native_threads, progress_bar,
                       provenance_fields, result_from_json, result_json, time_code, time_decisions)
 from .pipeline import TemporalSettings, frame_rotations
+from .sources import source_tracks
 
 __all__ = ["CLIP_CLAIMS", "run_clips"]
 
@@ -68,6 +74,14 @@ class _ChunkOutcome:
     name: str
     summary: Summary
     reused: bool
+    sources: tuple = ()                       # per own frame, in frame order: its Sources (--sources only)
+
+
+def _frame_sources(results: Sequence, wanted: bool) -> tuple:
+    """Each result's sources (``FrameResult.extra``) in frame order; () unless ``wanted``."""
+    if not wanted:
+        return ()
+    return tuple(tuple(getattr(r, "extra", None) or ()) for r in sorted(results, key=lambda r: r.frame))
 
 
 def _taps(plan: TemporalPlan, n: int, index: int) -> Mapping[int, float]:
@@ -82,7 +96,9 @@ def _reuse(job: _ClipJob, layout: _ClipLayout, final: Path) -> _ChunkOutcome | N
         marker = chunk_dirs.read_chunk_marker(candidate, job.key)
         if marker is not None:
             chunk_dirs.link_chunk_dir(candidate, final)
-            return _ChunkOutcome(job.name, Summary.of([result_from_json(d) for d in marker["results"]]), True)
+            results = [result_from_json(d) for d in marker["results"]]
+            return _ChunkOutcome(job.name, Summary.of(results), True,
+                                 _frame_sources(results, layout.frame_transform is not None))
     return None
 
 
@@ -124,7 +140,8 @@ def _clip_chunk_task(capture: Capture, settings: TemporalSettings, job: _ClipJob
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise
-    return _ChunkOutcome(job.name, Summary.of(results), False)
+    return _ChunkOutcome(job.name, Summary.of(results), False,
+                         _frame_sources(results, layout.frame_transform is not None))
 
 
 def _chunk_key(base: Mapping[str, Any], capture: Capture, plan: TemporalPlan, indices: Sequence[int],
@@ -185,6 +202,26 @@ def _make_chunks(capture: Capture, staging: Staging, plan: TemporalPlan, executo
     return outcomes
 
 
+def _transform_key(transform: Any) -> str:
+    """What identifies a frame hook in a chunk key: its function and (partial) keywords."""
+    func = getattr(transform, "func", transform)
+    keywords = getattr(transform, "keywords", {}) or {}
+    return f"{getattr(func, '__module__', '')}.{getattr(func, '__qualname__', repr(func))}" \
+           f"{sorted((k, repr(v)) for k, v in keywords.items())}"
+
+
+def _clip_sources(capture: Capture, plan: TemporalPlan, outcomes: Sequence[_ChunkOutcome], fps_out: float | None,
+                  start: tuple[float, float] | None) -> list:
+    """The compact sources of every output frame, tracked over all chunks (one per light)."""
+    per_frame = [f for o in outcomes for f in o.sources]
+    if not any(per_frame):
+        return []
+    times = [time_code(capture.probe.frames[i], capture.fps, fps_out, start) for i in plan.indices]
+    rots = frame_rotations(capture)
+    world = [rots[i] for i in plan.indices] if plan.settings.texture_frame == "probe" else None
+    return source_tracks(per_frame, times, world, plan.settings.working_space)
+
+
 def run_clips(capture: Capture, staging: Staging, plan: TemporalPlan, executor, frames: str | None, command: str,
               show_progress: bool, chunk_frames: int, fps_out: float | None, extra: Mapping[str, Any], *,
               start_frame: float | None = None, frame_transform: Any = None) -> Summary:
@@ -193,7 +230,8 @@ def run_clips(capture: Capture, staging: Staging, plan: TemporalPlan, executor, 
 
     ``start_frame``: the shot frame the capture's first frame lands on (``--start-frame``);
     ``frame_transform``: the per-frame hook of :func:`usdibl.temporal.pipeline.process_chunk`
-    (refused here for now with sources: the clips carry no lights; use a single layer)."""
+    (``--sources``: the sources it returns are tracked over all chunks and written as lights
+    in the root layer; see the module notes)."""
     from ..capture.colour import canonical_name
     from ..usd import clips
     from ..usd.lux import DomeLightSpec
@@ -204,16 +242,13 @@ def run_clips(capture: Capture, staging: Staging, plan: TemporalPlan, executor, 
     rots = frame_rotations(capture)
     rotations = settings.texture_frame == "probe" and any(
         not np.allclose(rots[i], np.eye(3), atol=1e-12) for i in plan.indices)
-    if frame_transform is not None:
-        from ..errors import SettingsError
-
-        raise SettingsError("--sources with --chunk-frames: value clips do not carry the source lights yet; "
-                            "write one layer (no --chunk-frames)")
     start = None if start_frame is None else (float(capture.probe.frames[0]), float(start_frame))
-    jobs = _jobs(capture, plan, chunk_frames, fps_out, rotations, {"start": list(start)} if start else None)
+    keyed = {**({"start": list(start)} if start else {}),
+             **({"transform": _transform_key(frame_transform)} if frame_transform is not None else {})}
+    jobs = _jobs(capture, plan, chunk_frames, fps_out, rotations, keyed or None)
     layout = _ClipLayout(str(staging.path), tuple(str(p) for p in [staging.out, *staging.previous]), float(fps),
                          None if fps_out is None else float(fps_out), rotations, capture.up_axis,
-                         capture.meters_per_unit, command, start)
+                         capture.meters_per_unit, command, start, frame_transform)
     outcomes = _make_chunks(capture, staging, plan, executor, jobs, layout, show_progress)
     summary = Summary.join([o.summary for o in outcomes])
     first = summary.first
@@ -235,7 +270,8 @@ def run_clips(capture: Capture, staging: Staging, plan: TemporalPlan, executor, 
         staging.path / LAYER_NAME, clip_paths, dome,
         fps=fps_out or fps, start=time_code(capture.probe.frames[plan.all_indices[0]], fps, fps_out, start),
         end=time_code(capture.probe.frames[plan.all_indices[-1]], fps, fps_out, start), provenance=prov,
-        up_axis=capture.up_axis, meters_per_unit=capture.meters_per_unit)
+        up_axis=capture.up_axis, meters_per_unit=capture.meters_per_unit,
+        sources=_clip_sources(capture, plan, outcomes, fps_out, start) if frame_transform is not None else ())
     out = staging.install()
     clips.reload_layers([out / LAYER_NAME, *(out / name for name in CLIP_CLAIMS[:2]),
                          *(out / chunk_dirs.CHUNKS_DIR / j.name / clips.CLIP_NAME for j in jobs)])
