@@ -1,6 +1,6 @@
 """``usdibl info``: what is installed underneath, and the machine, for a bug report or a farm log.
 
-Each version is read from the library itself where it says (``pxr.Usd.GetVersion``,
+Each version is read from the library itself where it says (``pxr.Usd.GetVersion`` through :mod:`usdibl.usd.version`,
 ``OpenImageIO.VERSION_STRING``, ``PyOpenColorIO.GetVersion``, the native core's OpenVDB, the
 Embree library embreex bundles, asked through its C API), else from the installed package's
 metadata; a library that cannot be imported is listed as ``null`` with the reason, never a
@@ -26,10 +26,9 @@ _RTC_DEVICE_PROPERTY_VERSION = 0
 
 
 def _usd() -> str:
-    from pxr import Usd
+    from ..usd.version import usd_version
 
-    major, minor, patch = Usd.GetVersion()  # (0, 26, 11): release 26.11
-    return f"{minor}.{patch:02d}" if major == 0 else f"{major}.{minor}.{patch}"
+    return usd_version()
 
 
 def _oiio() -> str:
