@@ -23,13 +23,15 @@ from ..errors import FrameError, SettingsError
 from .images import one_line
 from .staging import atomic_output
 
-__all__ = ["TEXTURE_FORMATS", "TX_DATETIME", "TX_TILE", "make_tx", "make_tx_textures", "tx_name"]
+__all__ = ["TEXTURE_FORMATS", "TX_DATETIME", "TX_LATLONG", "TX_TILE", "make_tx", "make_tx_textures", "tx_name"]
 
 #: ``--texture-format`` values: the lat-long EXRs as written, or a maketx texture beside each.
 TEXTURE_FORMATS = ("exr", "tx")
 #: The header time of every .tx: fixed (maketx otherwise takes the source's modification time,
 #: and a rerun would differ in that field alone); the Unix epoch, as reproducible builds use.
 TX_DATETIME = "1970:01:01 00:00:00"
+#: The .tx's lat-long convention (its ``usdibl:latlong``, replacing the source EXR's).
+TX_LATLONG = "OpenEXR envmap latlong: first and last pixel rows on the poles (maketx), top +Y, centre column +Z"
 #: Tile edge (texels): maketx's default, and the EXR textures' own (usdibl.io.images).
 TX_TILE = 64
 
@@ -60,6 +62,7 @@ def make_tx(source: str | os.PathLike, target: str | os.PathLike) -> Path:
     config.attribute("wrapmodes", "periodic,clamp")
     config.attribute("compression", "zip")
     config.attribute("DateTime", TX_DATETIME)
+    config.attribute("usdibl:latlong", TX_LATLONG)
     with atomic_output(target) as tmp:
         if not oiio.ImageBufAlgo.make_texture(oiio.MakeTxEnvLatl, buf, str(tmp), config):
             raise FrameError(f"{target}: maketx failed ({one_line(oiio.geterror())})")

@@ -1,0 +1,48 @@
+"""usdibl temporal --texture-format tx --dome-schema DomeLight: the layer points at the .tx
+textures written beside the EXRs, reruns write the same bytes, and the clip mode refuses."""
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+from pxr import Usd
+
+from usdibl.cli import main
+from usdibl.usd.temporal_layer import DOME_PATH
+from usdibl_samples.environment import write_environment_capture
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory, hdri):
+    d = tmp_path_factory.mktemp("txcap")
+    return write_environment_capture(np.array(hdri("courtyard")), d / "cap", frames=range(1, 3), size=96,
+                                     yaw_per_frame_deg=20.0, supersample=2)
+
+
+def _run(capture, out, *extra):
+    return main(["temporal", str(capture.manifest), "-o", str(out), "--width", "32", "--filter", "none", "-q",
+                 *extra])
+
+
+def _digests(folder):
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.glob("*.tx"))}
+
+
+def test_tx_textures_and_plain_dome_light(capture, tmp_path):
+    assert _run(capture, tmp_path / "a", "--texture-format", "tx", "--dome-schema", "DomeLight") == 0
+    stage = Usd.Stage.Open(str(tmp_path / "a" / "temporal.usda"))
+    prim = stage.GetPrimAtPath(DOME_PATH)
+    assert prim.GetTypeName() == "DomeLight" and not prim.HasAttribute("poleAxis")
+    tex = prim.GetAttribute("inputs:texture:file")
+    for t in (1.0, 2.0):
+        asset = tex.Get(Usd.TimeCode(t))
+        assert asset.path.endswith(".tx") and asset.resolvedPath, asset
+    assert len(_digests(tmp_path / "a" / "textures")) == 2
+    assert _run(capture, tmp_path / "b", "--texture-format", "tx", "--dome-schema", "DomeLight") == 0
+    assert _digests(tmp_path / "a" / "textures") == _digests(tmp_path / "b" / "textures")
+
+
+def test_clip_mode_refuses_the_new_formats(capture, tmp_path, capsys):
+    assert _run(capture, tmp_path / "c", "--texture-format", "tx", "--chunk-frames", "1") != 0
+    assert "--chunk-frames" in capsys.readouterr().err
