@@ -68,8 +68,11 @@ def _define_camera(stage: Usd.Stage, path: Sdf.Path, c: CameraSpec) -> UsdGeom.C
     cam.CreateFocalLengthAttr(focal)
     cam.CreateHorizontalApertureAttr(aperture)
     cam.CreateVerticalApertureAttr(float(c.height) / float(c.fy) * focal)
-    cam.CreateHorizontalApertureOffsetAttr((float(c.cx) - 0.5 * c.width) / float(c.fx) * focal)
-    cam.CreateVerticalApertureOffsetAttr(-(float(c.cy) - 0.5 * c.height) / float(c.fy) * focal)
+    # USD's aperture offsets move the film window: the optical axis lands at MINUS the offset, so
+    # a principal point right of centre (cx > W/2) is a negative horizontal offset, one below the
+    # centre (cy > H/2, image y down) a positive vertical one (as usdibl.usd.camera)
+    cam.CreateHorizontalApertureOffsetAttr(-(float(c.cx) - 0.5 * c.width) / float(c.fx) * focal)
+    cam.CreateVerticalApertureOffsetAttr((float(c.cy) - 0.5 * c.height) / float(c.fy) * focal)
     cam.CreateClippingRangeAttr(Gf.Vec2f(0.01, 100.0))
     return cam
 
