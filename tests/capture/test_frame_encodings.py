@@ -176,3 +176,18 @@ def test_srgb_frames_in_a_display_space_are_decoded_once(tmp_path):
     path.write_text(json.dumps(data))
     img = load_probe_frame(load_capture(path), 0)[0]
     assert np.abs(img - decode(code, "srgb")).max() < 1e-6
+
+
+def test_encoding_names_match_the_table_and_need_no_colour_science(tmp_path):
+    import subprocess
+    import sys
+
+    from usdibl.capture.encodings import ENCODING_NAMES, _all
+
+    assert ENCODING_NAMES == tuple(_all())
+    path = _capture(tmp_path, [_truth()], {"encoding": "ARRI LogC3", "logc3_ei": 800})
+    code = ("import sys; from usdibl.capture.manifest import load_capture; from usdibl.cli import build_parser; "
+            f"build_parser(); c = load_capture({str(path)!r}); assert c.probe.encoding == 'arri_logc3'; "
+            "print('colour' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert out.stdout.strip() == "False", out.stderr[-2000:]

@@ -104,3 +104,19 @@ def test_unreadable_manifests(tmp_path):
     p.write_text("[]")
     with pytest.raises(CaptureError, match="JSON object"):
         load_capture(p)
+
+
+def test_untracked_probe_is_level_in_a_z_up_world(tmp_path):
+    from usdibl.capture.manifest import Z_UP_FROM_PROBE
+
+    d = _base()
+    d["probe"].pop("poses", None)
+    d["up_axis"] = "Z"
+    w = load_capture(_write(tmp_path, d)).probe.world_from_probe()
+    assert np.allclose(w, Z_UP_FROM_PROBE)
+    assert np.allclose(w[0, :3, :3] @ [0, 1, 0], [0, 0, 1]) and np.allclose(w[0, :3, :3] @ [0, 0, 1], [0, -1, 0])
+    d["up_axis"] = "Y"
+    assert np.allclose(load_capture(_write(tmp_path, d)).probe.world_from_probe(), np.eye(4))
+    d["up_axis"] = "Z"
+    d["probe"]["poses"] = [{"frame": 1001, "world_from_probe": np.eye(4).tolist()}]
+    assert np.allclose(load_capture(_write(tmp_path, d)).probe.world_from_probe(), np.eye(4))  # tracked: as given

@@ -45,7 +45,7 @@ from ..errors import ColourError, SettingsError
 from .colour import WORKING_SPACE
 
 __all__ = ["Encoding", "ENCODINGS", "encoding", "decode", "encode", "to_working_space", "normalise_exposure",
-           "exposure_scale", "nd_density_to_stops", "guess_encoding", "EV_RANGE", "ND_STOPS_RANGE", "LOGC3_EXPOSURE_INDICES"]
+           "exposure_scale", "nd_density_to_stops", "guess_encoding", "ENCODING_NAMES", "canonical_encoding", "EV_RANGE", "ND_STOPS_RANGE", "LOGC3_EXPOSURE_INDICES"]
 
 log = logging.getLogger(__name__)
 
@@ -143,17 +143,17 @@ class _Names:
     """The encodings' names (a lazy view: colour-science is imported on first use)."""
 
     def __iter__(self):
-        return iter(_all())
+        return iter(ENCODING_NAMES)
 
     def __contains__(self, name: object) -> bool:
         try:
-            encoding(str(name))
+            canonical_encoding(str(name))
         except SettingsError:
             return False
         return True
 
     def __repr__(self) -> str:
-        return repr(tuple(_all()))
+        return repr(ENCODING_NAMES)
 
 
 #: The encodings by name: linear, srgb, arri_logc3, arri_logc4, sony_slog3, red_log3g10,
@@ -161,15 +161,26 @@ class _Names:
 ENCODINGS = _Names()
 
 
-def encoding(name: str) -> Encoding:
-    """The :class:`Encoding` called ``name`` (or an alias), or SettingsError listing the known."""
-    table = _all()
-    by_key = {_key(k): k for k in table}
+#: The encodings' names, without importing colour-science (the table is built on first decode;
+#: a test checks the two agree): what argparse choices and the manifest parser list.
+ENCODING_NAMES = ("linear", "srgb", "arri_logc3", "arri_logc4", "sony_slog3", "red_log3g10", "canon_log",
+                  "canon_log2", "canon_log3", "pq", "hlg")
+
+
+def canonical_encoding(name: str) -> str:
+    """The :data:`ENCODING_NAMES` entry ``name`` (or an alias) stands for, or SettingsError
+    listing the known; imports nothing (manifests and the CLI check names this way)."""
+    by_key = {_key(k): k for k in ENCODING_NAMES}
     k = _key(name)
     hit = by_key.get(k) or _ALIASES.get(k) or _ALIASES.get(k.replace("arri", "").replace("sony", ""))
     if hit is None:
-        raise SettingsError(f"unknown encoding {name!r}; known: {', '.join(table)}")
-    return table[hit]
+        raise SettingsError(f"unknown encoding {name!r}; known: {', '.join(ENCODING_NAMES)}")
+    return hit
+
+
+def encoding(name: str) -> Encoding:
+    """The :class:`Encoding` called ``name`` (or an alias), or SettingsError listing the known."""
+    return _all()[canonical_encoding(name)]
 
 
 def _curve(enc: Encoding, logc3_ei: int | None) -> tuple[Callable, Callable]:

@@ -108,6 +108,8 @@ def apply_pixel_policy(image: np.ndarray, policy: str = "repair",
     lo, hi = float(img.min()), float(img.max())  # NaN propagates: two passes, no bool arrays
     if lo >= 0.0 and hi <= FINITE_BOUND:
         return img, PixelReport()
+    if lo >= -FINITE_BOUND and hi <= FINITE_BOUND:  # all finite, some negative: one pass (H1's bench: 98 -> 15 ms)
+        return _negatives_only(img, policy, source)
     finite = np.abs(img) <= FINITE_BOUND  # False for NaN, +-Inf and huge values
     all_finite = bool(finite.all())
     negative = (img < 0) if all_finite else (img < 0) & finite
@@ -144,6 +146,19 @@ def apply_pixel_policy(image: np.ndarray, policy: str = "repair",
 #: Digest choices of :func:`load_probe_frame`: a blake2b-128 of the file's bytes, or none
 #: (the bytes are not read twice; for callers that key frames by path and mtime instead).
 FRAME_DIGESTS = ("blake2b", "none")
+
+
+def _negatives_only(img: np.ndarray, policy: str, source: str) -> tuple[np.ndarray, PixelReport]:
+    """The policy for a finite frame whose only flaw is negative values (no repair pass)."""
+    n_neg = int(np.count_nonzero(img < 0))
+    report = PixelReport(negative=n_neg)
+    if policy == "reject":
+        raise FrameError(f"{source}: 0 NaN, 0 +Inf, 0 -Inf, 0 beyond {FINITE_BOUND:g} and {n_neg} negative pixel values "
+                         f"(pixel policy 'reject')")
+    out = np.maximum(img, np.float32(0.0)) if policy == "repair" else img.copy()
+    log.info("%s: repaired 0 NaN, 0 +Inf, 0 -Inf, 0 beyond %g; %s %d negative pixel values", source, FINITE_BOUND,
+             "zeroed" if policy == "repair" else "kept", n_neg)
+    return out, report
 
 
 def load_probe_frame(capture, index: int, policy: str = "repair", working_space: str = WORKING_SPACE,
@@ -198,13 +213,15 @@ def to_absolute(img: np.ndarray, probe, frame: int) -> tuple[np.ndarray, str | N
     """
     from .encodings import decode, encoding, normalise_exposure
 
-    enc = encoding(getattr(probe, "encoding", "linear"))
+    name = getattr(probe, "encoding", "linear")
+    gamut = None
+    if name != "linear":  # colour-science is imported only for encoded frames
+        gamut = encoding(name).gamut
+        img = decode(img, name, working_space=None, logc3_ei=probe.logc3_ei)
     exposure = probe.exposure_of(frame) if hasattr(probe, "exposure_of") else None
-    if enc.name != "linear":
-        img = decode(img, enc.name, working_space=None, logc3_ei=probe.logc3_ei)
     if exposure is not None and not exposure.is_identity:
         img = normalise_exposure(img, exposure.ev_offset, exposure.nd_stops, exposure.white_balance)
-    return img, enc.gamut
+    return img, gamut
 
 
 def _display_primaries(color_space: str) -> str | None:

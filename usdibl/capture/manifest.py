@@ -38,7 +38,7 @@ from .colour import WORKING_SPACE
 from .plate import Plate, parse_plate
 
 __all__ = ["Capture", "Probe", "MirrorBall", "CameraFrame", "Exposure", "load_capture", "parse_capture",
-           "WHITE_BALANCE_RANGE",
+           "WHITE_BALANCE_RANGE", "Z_UP_FROM_PROBE",
            "frame_paths", "MANIFEST_VERSION", "MANIFEST_MAX_BYTES", "MAX_FRAMES", "DEFAULT_FPS", "FPS_RANGE",
            "METERS_PER_UNIT_RANGE", "NAME_MAX_BYTES"]
 
@@ -98,6 +98,11 @@ class MirrorBall:
     radius_m: float | None = None
 
 
+# world_from_probe of an untracked probe in a Z-up capture: +90 degrees about X (probe +Y, the
+# image's up -> world +Z; probe +Z, towards the camera -> world -Y)
+Z_UP_FROM_PROBE = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+Z_UP_FROM_PROBE.setflags(write=False)
+
 # accepted white-balance gains (per channel): 1/64 to 64, six stops between channels either way;
 # beyond that a gain is a typo (or a 0 that would erase a channel), not a camera's white balance
 WHITE_BALANCE_RANGE = (1.0 / 64.0, 64.0)
@@ -132,6 +137,7 @@ class Probe:
     exposure_frames: tuple[int, ...] = ()        # frames with their own Exposure (increasing)
     exposure_overrides: tuple[Exposure, ...] = ()
     mask: Path | None = None          # hold-out matte (absolute path): white pixels carry no radiance
+    up_axis: str = "Y"                # the capture's: an untracked probe is level in that world
 
     def exposure_of(self, frame: int) -> Exposure:
         """The :class:`Exposure` of ``frame``: its override in ``probe.exposures`` or the probe's."""
@@ -141,10 +147,17 @@ class Probe:
         return self.exposure
 
     def world_from_probe(self, frames: Sequence[int] | None = None) -> np.ndarray:
-        """(F, 4, 4) float64 world_from_probe per frame: slerp / lerp between given poses."""
+        """(F, 4, 4) float64 world_from_probe per frame: slerp / lerp between given poses.
+
+        Without poses the probe is level in the capture's world: identity for ``up_axis`` Y,
+        :data:`Z_UP_FROM_PROBE` for Z (the image's up, probe +Y, is world +Z). Given poses
+        are in the capture's world already and are used as they are.
+        """
         frames = np.asarray(self.frames if frames is None else frames, dtype=np.float64)
         out = np.tile(np.eye(4), (len(frames), 1, 1))
         if not self.pose_frames:
+            if self.up_axis == "Z":
+                out[:] = Z_UP_FROM_PROBE
             return out
         pf = np.asarray(self.pose_frames, dtype=np.float64)
         mats = np.asarray(self.pose_matrices, dtype=np.float64)
@@ -308,7 +321,7 @@ def parse_capture(data: dict, path: Path) -> Capture:
     mpu = ctx.number(data, "meters_per_unit", "", *METERS_PER_UNIT_RANGE, default=1.0)
     color_space = ctx.get(data, "color_space", "", str, required=False, default=WORKING_SPACE)
     fps = _fps(ctx, data)
-    probe = _parse_probe(ctx, ctx.get(data, "probe", "", dict))
+    probe = _parse_probe(ctx, ctx.get(data, "probe", "", dict), up_axis)
     cameras = _parse_cameras(ctx, data.get("cameras") or [])
     plate = None if data.get("plate") is None else parse_plate(data["plate"], path)
     return Capture(path.resolve(), name, up_axis, float(mpu), color_space, float(fps), probe, tuple(cameras), plate=plate)
@@ -325,7 +338,7 @@ def _fps(ctx: _Ctx, data: dict) -> float:
     return ctx.number(data, "fps", "", *FPS_RANGE, default=DEFAULT_FPS)
 
 
-def _parse_probe(ctx: _Ctx, p: dict) -> Probe:
+def _parse_probe(ctx: _Ctx, p: dict, up_axis: str = "Y") -> Probe:
     ctx.known(p, "probe.")
     projection = ctx.get(p, "projection", "probe.", str)
     if projection not in _PROJECTIONS:
@@ -344,26 +357,26 @@ def _parse_probe(ctx: _Ctx, p: dict) -> Probe:
         _check_names(ctx, [mask], "probe.mask")
         mask = (ctx.path.parent / mask).resolve()
     return Probe(projection, image_paths, tuple(frames), pattern, mb, tuple(pose_frames), tuple(pose_mats),
-                 enc, ei, exposure, ex_frames, ex_overrides, mask)
+                 enc, ei, exposure, ex_frames, ex_overrides, mask, up_axis)
 
 
 def _parse_encoding(ctx: _Ctx, p: dict) -> tuple[str, int | None]:
     """``probe.encoding`` (canonical name; unknown ones listed) and ``probe.logc3_ei``."""
     from ..errors import SettingsError
-    from .encodings import LOGC3_EXPOSURE_INDICES, encoding
+    from .encodings import LOGC3_EXPOSURE_INDICES, canonical_encoding
 
     name = ctx.get(p, "encoding", "probe.", str, required=False, default="linear")
     try:
-        enc = encoding(name)
+        enc = canonical_encoding(name)
     except SettingsError as e:
         raise ctx.fail("probe.encoding", str(e)) from None
     ei = ctx.get(p, "logc3_ei", "probe.", int, required=False)
-    if ei is not None and enc.name != "arri_logc3":
-        raise ctx.fail("probe.logc3_ei", f"applies to encoding arri_logc3 only, not {enc.name}")
+    if ei is not None and enc != "arri_logc3":
+        raise ctx.fail("probe.logc3_ei", f"applies to encoding arri_logc3 only, not {enc}")
     if ei is not None and ei not in LOGC3_EXPOSURE_INDICES:
         raise ctx.fail("probe.logc3_ei", f"must be one of {', '.join(map(str, LOGC3_EXPOSURE_INDICES))} (the exposure "
                                          f"indices ARRI publishes LogC3 for), got {_short(ei)}")
-    return enc.name, ei
+    return enc, ei
 
 
 def _parse_exposure(ctx: _Ctx, obj: dict, where: str, base: Exposure) -> Exposure:
