@@ -81,3 +81,37 @@ def test_z_up_capture_lights_like_the_y_up_one(runs):
     # Monte Carlo on each side (hemisphere sampling is not rotation-equivariant): seeds 1-5, worst
     # normal 1.0-2.0% apart, mean 0.25-0.34%
     np.testing.assert_allclose(e_z, e_y, rtol=0.04)
+
+
+def test_untracked_z_up_capture_has_the_sky_up(tmp_path, hdri):
+    """No poses: the probe is level in its capture's world (Rx(90) in a Z-up one), for probe-frame
+    and world-aligned textures alike; without it the sky lay on the horizon."""
+    from usdibl_hydra import radiance_along
+
+    pano = np.array(hdri("sunset"))
+    cap = write_environment_capture(pano, tmp_path / "cap_y", frames=range(1, 2), size=96, supersample=2,
+                                    poses=False)
+    shutil.copytree(tmp_path / "cap_y", tmp_path / "cap_z")
+    m = json.loads((tmp_path / "cap_z" / "capture.json").read_text())
+    m["up_axis"] = "Z"
+    (tmp_path / "cap_z" / "capture.json").write_text(json.dumps(m))
+    d = np.random.default_rng(9).standard_normal((2000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    layers = {}
+    for frame in ("probe", "world"):
+        s = TemporalSettings(width=W, supersample=1, filter_kind="none", texture_frame=frame)
+        for up, manifest in (("Y", cap.manifest), ("Z", tmp_path / "cap_z" / "capture.json")):
+            layers[frame, up] = run_temporal(load_capture(manifest), tmp_path / f"{frame}_{up}", s).layer
+        rad_y = radiance_along(layers[frame, "Y"], np.zeros_like(d), d, time=1.0, spp=1, max_depth=1)
+        rad_z = radiance_along(layers[frame, "Z"], np.zeros_like(d), d @ C.T, time=1.0, spp=1, max_depth=1)
+        rad_unmapped = radiance_along(layers[frame, "Z"], np.zeros_like(d), d, time=1.0, spp=1, max_depth=1)
+        err = float(np.abs(rad_z - rad_y).sum() / np.abs(rad_y).sum())
+        # probe frame: the same texture, texel-exact; world-aligned: the Z-up texture is resampled
+        # through the 90 degree turn (64 px, the sunset's sun): measured 7.4% L1, 0 for the probe frame
+        assert err < (1e-6 if frame == "probe" else 0.12), (frame, err)
+        # the old behaviour repeated the Y-up numbers in the Z-up stage (sky along world +Y, on the
+        # horizon): that reads 0 here; measured 110% L1
+        assert float(np.abs(rad_unmapped - rad_y).sum() / np.abs(rad_y).sum()) > 0.5
+    stage = Usd.Stage.Open(str(layers["probe", "Z"]))
+    prim = stage.GetPrimAtPath(DOME_PATH)
+    assert UsdLux.DomeLight_1(prim).GetPoleAxisAttr().Get() == "Z" and not UsdGeom.Xformable(prim).GetOrderedXformOps()
