@@ -14,6 +14,12 @@ boundary at the same azimuth, blended linearly towards the boundary ring's mean 
 direction approaches -Z: continuous at the boundary, single-valued at the pole, and it
 neither invents highlights nor leaves a black hole. ``valid`` reports the measured fraction
 of each texel so callers can exclude or down-weight the fill.
+
+Hold-out masks (``keep``, the share of each source pixel that is environment: 0 on the
+photographer, the stand, the camera's reflection): the source is resampled premultiplied by
+``keep`` and divided by the resampled ``keep``, so masked pixels carry no radiance; ``valid``
+is multiplied by the resampled ``keep``, and texels with less than :data:`MIN_KEEP` of their
+footprint kept are filled from the texels around them (:func:`usdibl.probe.fill.fill_holes`).
 """
 from __future__ import annotations
 
@@ -24,11 +30,17 @@ import numpy as np
 
 from .. import _native
 from ..capture.manifest import MirrorBall
+from .fill import fill_holes
 from .mirrorball import blind_cone_half_angle
 
-__all__ = ["Unwarped", "unwarp_mirrorball", "resample_latlong", "remap_table", "mask_polar_for", "DEFAULT_MASK_POLAR_DEG"]
+__all__ = ["Unwarped", "unwarp_mirrorball", "resample_latlong", "remap_table", "mask_polar_for", "DEFAULT_MASK_POLAR_DEG",
+           "MIN_KEEP"]
 
 DEFAULT_MASK_POLAR_DEG = 160.0
+#: Kept share of a texel's footprint below which the texel is a hole of the hold-out mask and
+#: filled: at 5 % the ratio resample(L keep) / resample(keep) amplifies the bilinear leakage of
+#: the masked neighbours (weight up to 1 - keep) twentyfold.
+MIN_KEEP = 0.05
 
 
 @dataclass(frozen=True)
@@ -78,7 +90,7 @@ def remap_table(src_shape: tuple[int, int], width: int, *, source_from_target=np
 
 def unwarp_mirrorball(image: np.ndarray, ball: MirrorBall, width: int, *, source_from_target=np.eye(3),
                       supersample: int = 2, mask_polar_deg: float = DEFAULT_MASK_POLAR_DEG,
-                      divide_reflectance: bool = True, threads: int = 0) -> Unwarped:
+                      divide_reflectance: bool = True, threads: int = 0, keep: np.ndarray | None = None) -> Unwarped:
     """Unwarp a mirror-ball image (H, W, 3) into a ``width`` x ``width/2`` lat-long.
 
     Parameters
@@ -95,26 +107,45 @@ def unwarp_mirrorball(image: np.ndarray, ball: MirrorBall, width: int, *, source
         Sub-samples per texel and axis (S x S per texel).
     mask_polar_deg : float
         Polar angle from the probe's +Z beyond which the ball is not trusted (rim band).
+    keep : ndarray (H, W), optional
+        Hold-out mask as the environment's share of each pixel (1 - the capture's mask).
     """
     img = np.ascontiguousarray(image, dtype=np.float32)
     table = remap_table(img.shape[:2], width, source_from_target=source_from_target, ball=ball,
                         supersample=supersample, mask_polar_deg=mask_polar_deg, threads=threads)
-    out = table.apply(img, threads)
+    out, valid = _apply(table, img, keep, threads)
     if divide_reflectance:
         out *= (1.0 / np.asarray(ball.reflectance, dtype=np.float32))
-    return Unwarped(out, table.valid)
+    return Unwarped(out, valid)
+
+
+def _apply(table, img: np.ndarray, keep: np.ndarray | None, threads: int) -> tuple[np.ndarray, np.ndarray]:
+    """The table applied to ``img`` and its validity; with ``keep``, masked pixels excluded."""
+    if keep is None:
+        return table.apply(img, threads), table.valid
+    k = np.asarray(keep, dtype=np.float32)
+    if k.shape != img.shape[:2]:
+        raise ValueError(f"keep mask is {k.shape[1]}x{k.shape[0]} but the image is {img.shape[1]}x{img.shape[0]}")
+    num = table.apply(np.ascontiguousarray(img * k[..., None]), threads)
+    den = table.apply(np.ascontiguousarray(np.repeat(k[..., None], 3, axis=2)), threads)[..., 0]
+    kept = den > MIN_KEEP
+    out = num / np.where(kept, den, np.float32(1.0))[..., None]
+    if not kept.all():
+        out = fill_holes(out, kept.astype(np.float32))
+    valid = (table.valid * np.clip(den, 0.0, 1.0)).astype(np.float32)
+    return out.astype(np.float32, copy=False), valid
 
 
 def resample_latlong(image: np.ndarray, width: int, *, source_from_target=np.eye(3), supersample: int | None = None,
-                     threads: int = 0) -> Unwarped:
+                     threads: int = 0, keep: np.ndarray | None = None) -> Unwarped:
     """Resample (and rotate) a lat-long into a ``width`` x ``width/2`` lat-long.
 
     ``supersample`` defaults to the source-to-output size ratio (at least 2), so a large
-    panorama is area-averaged rather than decimated.
+    panorama is area-averaged rather than decimated. ``keep``: as for :func:`unwarp_mirrorball`.
     """
     img = np.ascontiguousarray(image, dtype=np.float32)
     if supersample is None:
         supersample = int(min(16, max(2, int(np.ceil(img.shape[1] / max(1, width))))))
     table = remap_table(img.shape[:2], width, source_from_target=source_from_target, supersample=supersample,
                         threads=threads)
-    return Unwarped(table.apply(img, threads), table.valid)
+    return Unwarped(*_apply(table, img, keep, threads))
