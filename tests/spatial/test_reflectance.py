@@ -127,3 +127,91 @@ def test_bad_inputs_are_refused():
         estimate_reflectance(atlases, [np.zeros((3, 3, 3), np.float32)], [])
     with pytest.raises(ValueError, match="no atlas"):
         estimate_reflectance([], [], [])
+
+
+# ---------------------------------------------------------------------------------------------
+# the lit room (usdibl_samples.lit_room): albedos known, radiance path traced by usdibl_hydra
+
+#: the lit-room capture the tests share: 8 lat-long probes, 64 x 32, 16 paths per pixel (~8 s)
+LIT_RES, LIT_SPP = 64, 16
+
+
+def lit_capture(base) -> "Path":
+    """The shared lit-room capture under the session's base temp (made once, reused)."""
+    from usdibl_samples.lit_room import lit_room
+
+    out = base / "lit_room_capture"
+    if not (out / "capture.json").is_file():
+        lit_room(out, res=LIT_RES, spp=LIT_SPP, seed=0)
+    return out
+
+
+def truth_lights():
+    from usdibl_samples.lit_room import default_lit_room
+
+    out = []
+    for lt in default_lit_room().lights:
+        m = np.eye(4)
+        m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = [1, 0, 0], [0, 0, -1], [0, 1, 0], lt.centre
+        out.append(AreaLight(name=lt.name, world_from_light=m, width=lt.width, height=lt.height,
+                             radiance=np.asarray(lt.radiance, np.float32)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def lit_reprojection(tmp_path_factory):
+    """(capture, reprojection phase) of the lit room on its true meshes with its true lights:
+    the reflectance step alone, whatever the light extraction makes of the room."""
+    from usdibl.capture.manifest import load_capture
+    from usdibl.spatial import spatial_stage as ss
+
+    cap_dir = lit_capture(tmp_path_factory.getbasetemp())
+    cap = load_capture(cap_dir)
+    st = ss.SpatialSettings(user_geometry=str(cap_dir / "truth.usda"))
+    inputs = ss.read_inputs(st, None)
+    sp = ss.samples_phase(cap, st)
+    vol = ss.volume_phase(cap, sp.samples, st, inputs)
+    gp = ss.geometry_phase(cap, None, vol.volume, st, inputs)
+    rp = ss.reprojection_phase(cap, sp.samples, gp.geometry, truth_lights(), st, edited=True)
+    return cap, rp
+
+
+def texel_albedo_errors(atlases, textures):
+    """Per mesh: signed relative error (channel mean) of rho on its unflagged texels vs the truth."""
+    from usdibl_samples.lit_room import albedo_at, default_lit_room
+
+    room = default_lit_room()
+    out = {}
+    for a, t in zip(atlases, textures):
+        s = room.surface(a.name)
+        ok = a.chart & (t.flags == 0)
+        x = a.texel_world[ok].astype(np.float64)
+        along = (x - np.asarray(s.origin)) @ np.asarray(s.u) / np.dot(s.u, s.u)
+        out[a.name] = (t.reflectance[ok] / albedo_at(s, along) - 1).mean(axis=1)
+    return out
+
+
+def test_lit_room_reflectance_on_the_walls_is_within_five_percent(lit_reprojection):
+    """Issue 15's target: median reflectance error on the walls under 5% (with interreflection,
+    which one gather over the measured radiance accounts for); out-of-range texels reported."""
+    from usdibl.spatial.reflectance import HALO_TEXELS
+
+    cap, rp = lit_reprojection
+    tex = rp.reprojection.textures
+    res = estimate_reflectance(rp.atlases, [t.radiance for t in tex], truth_lights(),
+                               variance=[t.variance for t in tex], count=[t.count for t in tex],
+                               viewpoints=cap.probe.world_from_probe()[:, :3, 3],
+                               halo_margin=HALO_TEXELS * rp.texel)
+    errs = texel_albedo_errors(rp.atlases, res.textures)
+    walls = np.concatenate([errs[n] for n in ("wall_nx", "wall_px", "wall_nz", "wall_pz")])
+    everything = np.concatenate(list(errs.values()))
+    # measured (64 x 32 panoramas, 16 paths/px, 2-3 samples per 11.8 cm texel): walls 4.4%, all 4.7%
+    assert np.median(np.abs(walls)) < 0.05, {k: float(np.median(np.abs(v))) for k, v in errs.items()}
+    assert np.median(np.abs(everything)) < 0.06
+    # no systematic error (measured within 1.4% on every surface): the gather is complete
+    for name, e in errs.items():
+        assert abs(np.median(e)) < 0.025, (name, float(np.median(e)))
+    # the out-of-range texels are counted (noise pushes a few bright texels over 1) and few
+    assert 0 <= res.stats["out_of_range"] < 0.03 * res.stats["texels"]
+    # the halo (surface within a texel of a light) is only on the ceiling the lights hang from
+    assert res.stats["meshes"]["ceiling"]["halo"] == res.stats["halo"] > 0

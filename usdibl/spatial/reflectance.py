@@ -41,6 +41,12 @@ textured onto the wall as radiance), a surface in the wrong place (E traced from
 point) or a non-Lambertian surface seen at a highlight. Such texels are clamped to [0, 1],
 counted per mesh and flagged in the confidence texture; callers should read the counts.
 
+**Halos.** Panorama pixels that straddle a light's edge carry light onto the surface around it
+(the reprojection cannot split a pixel): on the lit room sample the ceiling texels within one
+texel of a light held 13.6x their true radiance, and read as incoming light they biased every
+wall's rho by -2..-5%. Surface within ``halo_margin`` of a light is therefore read at its mesh's
+median radiance outside the halos, and its own rho is the mesh's median (flagged).
+
 **Normals.** A texel's hemisphere is on the side of its geometric normal that faces the
 centroid of ``viewpoints`` (the probe positions): the reprojected meshes are double-sided and
 only the side the probes saw has measured radiance.
@@ -70,7 +76,7 @@ from .light import AreaLight
 from .reprojection.atlas import MeshAtlas
 from .reprojection.caster import HIT_LIGHT, HIT_MESH, HIT_NONE, Caster
 
-__all__ = ["SURFACE_MODES", "ReflectanceTexture", "ReflectanceResult", "estimate_reflectance", "gather_irradiance",
+__all__ = ["SURFACE_MODES", "HALO_TEXELS", "light_distance", "ReflectanceTexture", "ReflectanceResult", "estimate_reflectance", "gather_irradiance",
            "HEMISPHERE_STRATA", "LIGHT_STRATA", "RAY_OFFSET", "TEXEL_CHUNK", "CONFIDENCE_CHANNELS"]
 
 log = logging.getLogger(__name__)
@@ -88,12 +94,17 @@ LIGHT_STRATA = 4
 #: Ray origin offset along the normal (scene units): 1 mm, far above float32 rounding at room
 #: scale (about 1e-7 m per metre) and far below any texel.
 RAY_OFFSET = 1e-3
+#: Halo margin of the spatial stage, in texels (``halo_margin`` = HALO_TEXELS x the texel size):
+#: on the lit room (64-wide panoramas, 11.8 cm texels) the ceiling texels within one texel of a
+#: light's edge held 13.6x the true radiance (pixels straddling the edge), those 1-2 texels away
+#: 1.00x; with the margin the walls' median rho bias fell from -2..-5% to within 1.4%.
+HALO_TEXELS = 1.0
 #: Texels per Embree batch (about 64 x 2^12 = 262k hemisphere rays at a time).
 TEXEL_CHUNK = 1 << 12
 #: Channel names of :meth:`ReflectanceTexture.confidence` (alphabetical, as OpenEXR stores them).
 CONFIDENCE_CHANNELS = ("flags", "irradiance", "irradiance_rel_std", "radiance_rel_std", "reflectance_rel_std")
 #: flag bits of the confidence texture's ``flags`` channel
-FLAG_ABOVE_ONE, FLAG_NEGATIVE, FLAG_UNLIT, FLAG_HIDDEN = 1, 2, 4, 8
+FLAG_ABOVE_ONE, FLAG_NEGATIVE, FLAG_UNLIT, FLAG_HIDDEN, FLAG_HALO = 1, 2, 4, 8, 16
 #: A texel whose hemisphere rays meet a light more often than this is behind the light (the
 #: ceiling under a panel): nobody sees it, its rho is not estimated (0, flagged FLAG_HIDDEN) and
 #: it is not counted out of range.
@@ -192,6 +203,27 @@ def _far_field_lookup(far_field: NDArray | None, mask: NDArray | None, dirs: NDA
     return val
 
 
+def light_distance(lights: Sequence[AreaLight], points: ArrayLike) -> NDArray[np.float64]:
+    """Distance (N,) from each point to the nearest light's shape (rect, disk or sphere); inf
+    without lights."""
+    x = np.asarray(points, np.float64).reshape(-1, 3)
+    best = np.full(len(x), np.inf)
+    for light in lights:
+        m = np.asarray(light.world_from_light, np.float64)
+        if light.shape == "sphere":
+            d = np.maximum(np.linalg.norm(x - m[:3, 3], axis=1) - light.radius, 0.0)
+        else:
+            loc = (x - m[:3, 3]) @ np.linalg.inv(m[:3, :3]).T
+            if light.shape == "rect":
+                plane = np.hypot(np.maximum(np.abs(loc[:, 0]) - 0.5 * light.width, 0.0),
+                                 np.maximum(np.abs(loc[:, 1]) - 0.5 * light.height, 0.0))
+            else:
+                plane = np.maximum(np.hypot(loc[:, 0], loc[:, 1]) - light.radius, 0.0)
+            d = np.hypot(plane, loc[:, 2])
+        best = np.minimum(best, d)
+    return best
+
+
 def _light_points(light: AreaLight, u: NDArray, v: NDArray) -> tuple[NDArray, NDArray]:
     """World points (N, M, 3) on a light and their emitting normals (N, M, 3)."""
     m = np.asarray(light.world_from_light, np.float64)
@@ -238,9 +270,12 @@ def _direct(caster: Caster, x: NDArray, n: NDArray, lights: Sequence[AreaLight],
 
 
 def _indirect(caster: Caster, x: NDArray, n: NDArray, atlases: Sequence[MeshAtlas], radiance: Sequence[NDArray],
-              far_field: NDArray | None, mask: NDArray | None, k: int,
-              rng: np.random.Generator) -> tuple[NDArray, NDArray]:
-    """E_indirect (N, 3) from the measured radiance of the meshes and the far field, and its variance."""
+              far_field: NDArray | None, mask: NDArray | None, k: int, rng: np.random.Generator,
+              lights: Sequence[AreaLight] = (), halo_margin: float = 0.0,
+              halo_fill: NDArray | None = None) -> tuple[NDArray, NDArray, NDArray]:
+    """E_indirect (N, 3) from the measured radiance of the meshes and the far field, its
+    variance, and the share of rays that met a light; mesh hits within ``halo_margin`` of a
+    light read ``halo_fill[mesh]`` instead of the texture."""
     u, v = _strata(k, len(x), rng)
     r, phi = np.sqrt(u), 2 * np.pi * v
     lx, ly, lz = r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0.0, 1 - u))
@@ -252,6 +287,11 @@ def _indirect(caster: Caster, x: NDArray, n: NDArray, atlases: Sequence[MeshAtla
     li = np.zeros((len(d), 3))
     on = hits.kind == HIT_MESH
     li[on] = _texture_lookup(atlases, radiance, hits.target[on], hits.tri[on], hits.bary[on])
+    if halo_margin > 0 and lights and halo_fill is not None:
+        hit = np.nonzero(on)[0]
+        p = o[hit] + hits.distance[hit, None].astype(np.float64) * d[hit]
+        near = light_distance(lights, p) < halo_margin
+        li[hit[near]] = halo_fill[hits.target[hit[near]]]
     esc = hits.kind == HIT_NONE
     li[esc] = _far_field_lookup(far_field, mask, d[esc])
     li = li.reshape(len(x), k * k, 3)
@@ -265,19 +305,22 @@ def gather_irradiance(caster: Caster, points: ArrayLike, normals: ArrayLike, atl
                       radiance: Sequence[NDArray], lights: Sequence[AreaLight], *,
                       far_field: NDArray | None = None, far_field_mask: NDArray | None = None,
                       hemisphere: int = HEMISPHERE_STRATA, light_samples: int = LIGHT_STRATA,
-                      rng: np.random.Generator | None = None
+                      rng: np.random.Generator | None = None, halo_margin: float = 0.0,
+                      halo_fill: NDArray | None = None
                       ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Irradiance (N, 3) float64 at points with unit normals, its variance (N,) (channel mean)
     and the share of hemisphere rays that met a light (N,) (1 for a texel behind a light).
 
     ``caster`` holds the atlases' meshes and ``lights`` (in that order); ``radiance`` is each
-    atlas's (H, W, 3) texture. See the module notes for the estimator.
+    atlas's (H, W, 3) texture; ``halo_margin`` and ``halo_fill`` (M, 3) as in
+    :func:`estimate_reflectance`. See the module notes for the estimator.
     """
     rng = rng if rng is not None else np.random.default_rng(0)
     x = np.asarray(points, np.float64).reshape(-1, 3)
     n = np.asarray(normals, np.float64).reshape(-1, 3)
     e_d, v_d = _direct(caster, x, n, lights, int(light_samples), rng)
-    e_i, v_i, behind = _indirect(caster, x, n, atlases, radiance, far_field, far_field_mask, int(hemisphere), rng)
+    e_i, v_i, behind = _indirect(caster, x, n, atlases, radiance, far_field, far_field_mask, int(hemisphere), rng,
+                                 lights, halo_margin, halo_fill)
     return e_d + e_i, v_d + v_i, behind
 
 
@@ -296,9 +339,10 @@ def _oriented(x: NDArray, n: NDArray, viewpoints: NDArray | None) -> tuple[NDArr
 
 
 def _mesh_reflectance(atlas: MeshAtlas, rad: NDArray, var_l: NDArray | None, count: NDArray | None,
-                      e: NDArray, var_e: NDArray, behind: NDArray, idx: tuple[NDArray, NDArray],
+                      e: NDArray, var_e: NDArray, behind: NDArray, halo: NDArray, idx: tuple[NDArray, NDArray],
                       luminance: NDArray) -> ReflectanceTexture:
-    """rho = pi L / E on one atlas's chart texels, clamped and flagged."""
+    """rho = pi L / E on one atlas's chart texels, clamped and flagged (halo texels: the mesh's
+    median in-range rho)."""
     h, w = atlas.height, atlas.width
     L = rad[idx].astype(np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -306,13 +350,16 @@ def _mesh_reflectance(atlas: MeshAtlas, rad: NDArray, var_l: NDArray | None, cou
     e_lum = e @ luminance
     l_lum = L @ luminance
     hidden = behind > HIDDEN_SHARE
+    halo = halo & ~hidden
     rho[hidden] = 0.0
-    unlit = (e_lum <= 0) & (l_lum > 0) & ~hidden
-    above = np.any(rho > 1, axis=1)
-    neg = np.any(rho < 0, axis=1)
+    unlit = (e_lum <= 0) & (l_lum > 0) & ~hidden & ~halo
+    above = np.any(rho > 1, axis=1) & ~halo
+    neg = np.any(rho < 0, axis=1) & ~halo
+    good = ~(hidden | halo | unlit | above | neg)
+    rho[halo] = np.median(rho[good], axis=0) if good.any() else 0.0
     flags = np.zeros((h, w), np.uint8)
     flags[idx] = (above * FLAG_ABOVE_ONE + neg * FLAG_NEGATIVE + unlit * FLAG_UNLIT
-                  + hidden * FLAG_HIDDEN).astype(np.uint8)
+                  + hidden * FLAG_HIDDEN + halo * FLAG_HALO).astype(np.uint8)
     with np.errstate(divide="ignore", invalid="ignore"):
         e_rel = np.where(e_lum > 0, np.sqrt(var_e) / e_lum, np.inf)
         l_var = var_l[idx] / np.maximum(count[idx], 1) if var_l is not None and count is not None else 0.0
@@ -326,9 +373,10 @@ def _mesh_reflectance(atlas: MeshAtlas, rad: NDArray, var_l: NDArray | None, cou
     irr[idx] = e
     n = len(L)
     stats = {"texels": int(n), "above_one": int(above.sum()), "negative": int(neg.sum()), "unlit": int(unlit.sum()),
-             "hidden": int(hidden.sum()), "out_of_range": int((above | neg | unlit).sum()),
+             "hidden": int(hidden.sum()), "halo": int(halo.sum()), "out_of_range": int((above | neg | unlit).sum()),
              "median_reflectance": np.median(np.clip(rho, 0, 1), axis=0).tolist() if n else [0.0, 0.0, 0.0],
-             "median_irradiance_rel_std": float(np.median(e_rel[np.isfinite(e_rel)])) if n else 0.0}
+             "median_irradiance_rel_std": float(np.median(e_rel[np.isfinite(e_rel)])) if np.isfinite(e_rel).any()
+             else 0.0}
     return ReflectanceTexture(atlas.name, refl, irr, out["e_rel"], out["l_rel"], out["r_rel"], flags, stats)
 
 
@@ -337,7 +385,7 @@ def estimate_reflectance(atlases: Sequence[MeshAtlas], radiance: Sequence[ArrayL
                          count: Sequence[ArrayLike | None] | None = None,
                          far_field: ArrayLike | None = None, far_field_mask: ArrayLike | None = None,
                          viewpoints: ArrayLike | None = None, hemisphere: int = HEMISPHERE_STRATA,
-                         light_samples: int = LIGHT_STRATA, seed: int = 0,
+                         light_samples: int = LIGHT_STRATA, seed: int = 0, halo_margin: float = 0.0,
                          luminance: ArrayLike | None = None) -> ReflectanceResult:
     """Per-texel diffuse reflectance rho = pi L / E of every atlas (see the module notes).
 
@@ -359,6 +407,11 @@ def estimate_reflectance(atlases: Sequence[MeshAtlas], radiance: Sequence[ArrayL
         Strata per axis of the hemisphere and of each light's area.
     seed : int
         Seeds ``default_rng([seed, mesh index, chunk])``.
+    halo_margin : float
+        Surface within this distance of a light (scene units) is its halo: panorama pixels that
+        straddle the light's edge put light on the texels around it (module notes). Rays that
+        meet it read the mesh's median radiance outside the halos; its own texels get the mesh's
+        median rho (flagged FLAG_HALO, not counted out of range). 0: no halo handling.
     luminance : (3,), optional
         Luminance weights (default the working space's).
 
@@ -366,7 +419,7 @@ def estimate_reflectance(atlases: Sequence[MeshAtlas], radiance: Sequence[ArrayL
     -------
     ReflectanceResult
         Textures in the atlases' layout; ``stats``: texels, out-of-range counts (above one,
-        negative, unlit), per mesh and in total.
+        negative, unlit), hidden and halo texels, per mesh and in total.
 
     Raises
     ------
@@ -380,28 +433,33 @@ def estimate_reflectance(atlases: Sequence[MeshAtlas], radiance: Sequence[ArrayL
     for a, r in zip(atlases, rads, strict=True):
         if r.shape != (a.height, a.width, 3):
             raise ValueError(f"mesh {a.name}: radiance texture {r.shape} does not match its {a.height}x{a.width} atlas")
-    ff = None if far_field is None else np.asarray(far_field, np.float32)
-    mask = None if far_field_mask is None else np.asarray(far_field_mask, np.float32)
+    kw = {"far_field": None if far_field is None else np.asarray(far_field, np.float32),
+          "far_field_mask": None if far_field_mask is None else np.asarray(far_field_mask, np.float32),
+          "hemisphere": hemisphere, "light_samples": light_samples, "halo_margin": float(halo_margin)}
     vp = None if viewpoints is None else np.asarray(viewpoints, np.float64)
+    halos = [light_distance(lights, a.texel_world[a.chart]) < halo_margin for a in atlases]
+    kw["halo_fill"] = np.stack([np.median(r[a.chart][~hl], axis=0) if (~hl).any() else np.zeros(3)
+                                for a, r, hl in zip(atlases, rads, halos)]).astype(np.float64)
     caster = Caster(atlases, lights)
     textures = []
     for mi, a in enumerate(atlases):
         idx = np.nonzero(a.chart)
-        x = a.texel_world[idx].astype(np.float64)
-        x, n = _oriented(x, a.texel_normal[idx].astype(np.float64), vp)
-        e = np.zeros((len(x), 3))
-        var_e, behind = np.zeros(len(x)), np.zeros(len(x))
+        x, n = _oriented(a.texel_world[idx].astype(np.float64), a.texel_normal[idx].astype(np.float64), vp)
+        e, var_e, behind = np.zeros((len(x), 3)), np.zeros(len(x)), np.zeros(len(x))
         for ci, s in enumerate(range(0, len(x), TEXEL_CHUNK)):
             sl = slice(s, s + TEXEL_CHUNK)
-            e[sl], var_e[sl], behind[sl] = gather_irradiance(caster, x[sl], n[sl], atlases, rads, lights, far_field=ff,
-                                                 far_field_mask=mask, hemisphere=hemisphere,
-                                                 light_samples=light_samples,
-                                                 rng=np.random.default_rng([int(seed), mi, ci]))
+            e[sl], var_e[sl], behind[sl] = gather_irradiance(caster, x[sl], n[sl], atlases, rads, lights,
+                                                             rng=np.random.default_rng([int(seed), mi, ci]), **kw)
         var_l = None if variance is None or variance[mi] is None else np.asarray(variance[mi], np.float64)
         cnt = None if count is None or count[mi] is None else np.asarray(count[mi], np.float64)
-        textures.append(_mesh_reflectance(a, rads[mi], var_l, cnt, e, var_e, behind, idx, lum))
+        textures.append(_mesh_reflectance(a, rads[mi], var_l, cnt, e, var_e, behind, halos[mi], idx, lum))
+    return _result(textures, lights, hemisphere, light_samples)
+
+
+def _result(textures: Sequence[ReflectanceTexture], lights: Sequence[AreaLight], hemisphere: int,
+            light_samples: int) -> ReflectanceResult:
     totals = {k: int(sum(t.stats[k] for t in textures)) for k in ("texels", "above_one", "negative", "unlit",
-                                                                 "hidden", "out_of_range")}
+                                                                 "hidden", "halo", "out_of_range")}
     if totals["out_of_range"]:
         log.warning("reflectance: %d of %d texels out of [0, 1] (above one %d, negative %d, unlit %d): an "
                     "unmodelled light or a wrong surface; clamped and flagged", totals["out_of_range"],

@@ -55,6 +55,7 @@ from ..capture.colour import WORKING_SPACE, luminance_weights
 from ..capture.manifest import Capture
 from ..errors import GeometryError, SettingsError, StageError
 from .farfield import FarField, far_field_dome
+from .focal.reach import FALLBACK_M, room_reach
 from .focal_stage import (
     LIGHT_ENCODINGS,
     LIGHTS_DIR,
@@ -71,7 +72,7 @@ from .focal_stage import (
     write_focal_outputs,
 )
 from .focal_volume import FocalVolume, read_focal_volume_vdb
-from .reflectance import SURFACE_MODES, ReflectanceResult, estimate_reflectance
+from .reflectance import HALO_TEXELS, SURFACE_MODES, ReflectanceResult, estimate_reflectance
 from .geometry import (
     PointCloud,
     SceneGeometry,
@@ -84,6 +85,7 @@ from .geometry import (
     with_openings,
 )
 from .light import AreaLight, light_from_record
+from .lights import LightSettings
 from .radiance_samples import RadianceSamples, radiance_samples
 from .reprojection.openings import detect_openings, far_source_lights
 from .reproject import (
@@ -119,7 +121,7 @@ TEXTURES = "textures"
 STAGES = ("focal", "samples", "point_cloud", "geometry", "atlas", "reproject", "openings", "far_field", "write")
 #: Top-level names the spatial stage writes in OUT besides the root layer (its claims on OUT).
 OUTPUT_NAMES = (CAPTURE_LAYER, GEOMETRY_LAYER, POINTS_LAYER, FARFIELD_LAYER, REPORT, TEXTURES, VOLUME_VDB,
-                VOLUME_LAYER, LIGHTS_LAYER, LIGHTS_DIR)
+                VOLUME_LAYER, LIGHTS_LAYER, LIGHTS_DIR, "preview.png")
 
 #: Texel edge (m) of the coarse atlases that seat the lights on their surfaces and measure the
 #: samples' footprint: a quarter metre charts a room in milliseconds and is still finer than
@@ -155,8 +157,14 @@ class SpatialSettings:
         Use every stride-th panorama pixel in each axis (focal volume and reprojection).
     tolerance : float
         Geometry tolerance (m): RANSAC inlier distance, box explanation, simplification.
-    voxel_size, max_distance : float
+    voxel_size : float, optional
         Focal volume (see :class:`usdibl.spatial.focal_stage.FocalSettings`).
+    max_distance : float, optional
+        How far along each ray the focal volume reaches (metres); default None: from the data,
+        out to where the bright rays meet (:func:`usdibl.spatial.focal.reach.room_reach`).
+    lights : LightSettings
+        Light extraction (threshold or its method, user seeds; see
+        :class:`usdibl.spatial.lights.LightSettings`).
     far_field_width : int
         Width of the far-field dome (even, >= 8, and its estimated memory,
         :data:`FAR_FIELD_BYTES_PER_TEXEL` per texel, within half the available memory).
@@ -191,7 +199,8 @@ class SpatialSettings:
     tolerance: float = 0.05
     analysis_tolerance: float | None = None   # usdibl.analyze: model only what the scene requires
     voxel_size: float | None = None
-    max_distance: float = 3.0
+    max_distance: float | None = None
+    lights: LightSettings = field(default_factory=LightSettings)
     far_field_width: int = 256
     focal_rays: int = 40000
     use_frames: bool = True
@@ -234,7 +243,7 @@ class SpatialSettings:
                                 "available memory); give a smaller width")
 
     def as_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
+        return {**self.__dict__, "lights": self.lights.as_dict()}
 
 
 @dataclass(frozen=True)
@@ -461,7 +470,8 @@ def _check_given_meshes(meshes: Sequence[SurfaceMesh], settings: SpatialSettings
 
 
 def _focal_settings(settings: SpatialSettings) -> FocalSettings:
-    return FocalSettings(voxel_size=settings.voxel_size, max_distance=settings.max_distance, stride=settings.stride,
+    return FocalSettings(voxel_size=settings.voxel_size, max_distance=settings.max_distance or FALLBACK_M,
+                         lights=settings.lights, stride=settings.stride,
                          threads=settings.threads, pixel_policy=settings.pixel_policy,
                          working_space=settings.working_space, light_encoding=settings.light_encoding)
 
@@ -486,8 +496,15 @@ def volume_phase(capture: Capture, samples: RadianceSamples, settings: SpatialSe
     """
     t = time.perf_counter()
     if inputs.edited is None:
-        fs = _focal_settings(settings)
+        fs, reach = _focal_settings(settings), None
+        if settings.max_distance is None:   # the reach from the data: where the bright rays meet
+            reach = room_reach(samples.origins, samples.dirs, samples.radiance @ luminance_weights(settings.working_space),
+                               samples.solid_angle)
+            fs = replace(fs, bounds=reach.bounds)
         focal = compute_focal(capture, fs, samples=samples, scheduler=scheduler, frames_per_task=frames_per_task)
+        if reach is not None:
+            focal.plan.decisions["bounds_from"] = f"focal reach: {reach.method}"   # type: ignore[index]
+            focal.plan.decisions["reach"] = _json_safe(reach.as_dict())          # type: ignore[index]
         return VolumePhase(focal.volume, focal, fs, time.perf_counter() - t)
     if "volume_vdb" not in inputs.refs or "volume_layer" not in inputs.refs:
         raise StageError(f"{inputs.edited}: the edited stage references no focal volume (volume.usda / .vdb); "
@@ -673,7 +690,8 @@ def reflectance_phase(capture: Capture, rp: ReprojectionPhase, ffp: FarFieldPhas
     res = estimate_reflectance(rp.atlases, [t_.radiance for t_ in tex], lights,
                                variance=[t_.variance for t_ in tex], count=[t_.count for t_ in tex],
                                far_field=ff.image, far_field_mask=ff.mask, viewpoints=_probe_positions(capture),
-                               seed=settings.seed, luminance=luminance_weights(settings.working_space))
+                               seed=settings.seed, halo_margin=HALO_TEXELS * rp.texel,
+                               luminance=luminance_weights(settings.working_space))
     return ReflectancePhase(res, time.perf_counter() - t)
 
 
@@ -817,6 +835,9 @@ def layers_phase(staging: Path, out: Path, capture: Capture, settings: SpatialSe
     report["timings"] = timings
     (staging / REPORT).write_text(json.dumps(_json_safe(report), indent=1, sort_keys=True) + "\n")
     shutil.rmtree(staging / ".sfm", ignore_errors=True)
+    from ..preview import PREVIEW_NAME, write_spatial_preview  # OUT/preview.png: lights, far field, volume slice
+
+    write_spatial_preview(staging / PREVIEW_NAME, staging, vol.volume, capture.up_axis, settings.working_space)
     return tex_report
 
 
