@@ -115,3 +115,18 @@ def test_untracked_z_up_capture_has_the_sky_up(tmp_path, hdri):
     stage = Usd.Stage.Open(str(layers["probe", "Z"]))
     prim = stage.GetPrimAtPath(DOME_PATH)
     assert UsdLux.DomeLight_1(prim).GetPoleAxisAttr().Get() == "Z" and not UsdGeom.Xformable(prim).GetOrderedXformOps()
+
+
+def test_value_clips_of_a_z_up_capture_light_like_its_single_layer(runs, tmp_path):
+    """--chunk-frames: the clip layers carry the orient samples, the root the pole (Y there)."""
+    from usdibl_hydra import radiance_along
+
+    manifest = runs["Z"].parent.parent / "cap_z" / "capture.json"
+    settings = TemporalSettings(width=W, supersample=1, filter_kind="none", sh_order=2)
+    clipped = run_temporal(load_capture(manifest), tmp_path / "clips", settings, chunk_frames=1).layer
+    d = np.random.default_rng(11).standard_normal((2000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    for t in (1.0, 2.0):
+        a = radiance_along(runs["Z"], np.zeros_like(d), d, time=t, spp=1, max_depth=1)
+        b = radiance_along(clipped, np.zeros_like(d), d, time=t, spp=1, max_depth=1)
+        assert np.mean(np.all(np.isclose(a, b, rtol=1e-5), axis=1)) > 0.99, t

@@ -156,7 +156,8 @@ def _root_layer(name: str, dome: DomeLightSpec, dome_path: str, clip_info: dict,
                       meters_per_unit=meters_per_unit, time_codes_per_second=fps,
                       start_time_code=float(start), end_time_code=float(end))
     UsdGeom.Scope.Define(stage, str(Sdf.Path(dome_path).GetParentPath()))
-    define_dome_light(stage, dome_path, dome)
+    # the clip layers author the orient samples as world_from_texture itself: the pole stays "Y"
+    define_dome_light(stage, dome_path, dome, pole_axis="Y")
     define_source_lights(stage, sources, dome.working_colour_space)
     # edited as a plain layer: a stage would try to compose the relative paths from memory
     layer = Sdf.Layer.CreateAnonymous(name)

@@ -103,7 +103,8 @@ def held_times(times: Sequence[float]) -> list[tuple[float, int]]:
     return out
 
 
-def dome_orientation(rotations: Sequence[np.ndarray], up_axis: str, schema: str) -> tuple[str | None, list[np.ndarray]]:
+def dome_orientation(rotations: Sequence[np.ndarray], up_axis: str, schema: str,
+                     pole_axis: str | None = None) -> tuple[str | None, list[np.ndarray]]:
     """(poleAxis token or None, xform rotations) that give each ``world_from_texture`` rotation.
 
     A renderer orients a dome as ``xform @ pole`` with ``pole`` the identity for DomeLight and
@@ -112,14 +113,18 @@ def dome_orientation(rotations: Sequence[np.ndarray], up_axis: str, schema: str)
     texture whose +Y is the sky, for a level probe world_from_texture = POLE_Z_FROM_Y, so the
     xform is then the identity) and "Y" when every texture is world-aligned (its pole is the
     world's +Y: no rotation is right). The plain DomeLight has no poleAxis: its xform is the
-    rotation itself.
+    rotation itself. ``pole_axis`` ("Y" or "Z") imposes the pole instead (value clips, whose
+    orient samples are authored elsewhere, use "Y": the orient is world_from_texture itself).
     """
     rots = [np.asarray(r, dtype=np.float64)[:3, :3] for r in rotations]
     if schema == "DomeLight":
         return None, rots
     if schema != "DomeLight_1":
         raise StageError(f"dome schema must be one of {', '.join(DOME_SCHEMAS)}, got {schema!r}")
-    if up_axis == "Z" and any(not np.allclose(r, np.eye(3), atol=1e-12) for r in rots):
+    if pole_axis not in (None, "Y", "Z"):
+        raise StageError(f"poleAxis must be 'Y' or 'Z', got {pole_axis!r}")
+    if pole_axis == "Z" or (pole_axis is None and up_axis == "Z"
+                            and any(not np.allclose(r, np.eye(3), atol=1e-12) for r in rots)):
         return "Z", [r @ POLE_Z_FROM_Y.T for r in rots]
     return "Y", rots
 
@@ -136,10 +141,11 @@ def define_dome_prim(stage: Usd.Stage, path: str | Sdf.Path, schema: str, pole_a
     return dome
 
 
-def define_dome_light(stage: Usd.Stage, path: str, spec: DomeLightSpec,
-                      schema: str = DEFAULT_DOME_SCHEMA) -> UsdLux.DomeLight_1 | UsdLux.DomeLight:
+def define_dome_light(stage: Usd.Stage, path: str, spec: DomeLightSpec, schema: str = DEFAULT_DOME_SCHEMA, *,
+                      pole_axis: str | None = None) -> UsdLux.DomeLight_1 | UsdLux.DomeLight:
     """Author a dome (DomeLight_1 or DomeLight, ``schema``) with time-sampled texture, rotation
-    and SH (UsdIblProbeAPI), oriented for the stage's up axis (:func:`dome_orientation`)."""
+    and SH (UsdIblProbeAPI), oriented for the stage's up axis (:func:`dome_orientation`;
+    ``pole_axis`` imposes the DomeLight_1 pole)."""
     prim_path = validate_prim_path(path)
     if stage.GetPrimAtPath(prim_path):
         raise StageError(f"{prim_path}: a prim already exists there")
@@ -152,7 +158,8 @@ def define_dome_light(stage: Usd.Stage, path: str, spec: DomeLightSpec,
         raise StageError(f"{prim_path}: SH time codes differ from the texture time codes")
 
     rot_times = sorted(spec.rotations) if spec.rotations else []
-    pole, rots = dome_orientation([spec.rotations[t] for t in rot_times], UsdGeom.GetStageUpAxis(stage), schema)
+    pole, rots = dome_orientation([spec.rotations[t] for t in rot_times], UsdGeom.GetStageUpAxis(stage), schema,
+                                  pole_axis)
     dome = define_dome_prim(stage, prim_path, schema, pole)
     tex = dome.CreateTextureFileAttr()
     tex.Set(Sdf.AssetPath(spec.textures[times[0]]))
