@@ -172,3 +172,31 @@ def test_focal_layers_are_the_same_bytes_in_another_folder(tmp_path_factory):
     for k in a:
         assert a[k] == b[k], k
         assert str(root).encode() not in a[k], k
+
+
+def test_the_command_table_names_the_family_of_every_command():
+    """usdibl COMMAND imports only COMMANDS[COMMAND]: the table must match what each family registers."""
+    import argparse
+    import importlib
+
+    from usdibl.cli.app import COMMANDS, FAMILIES
+
+    registered = {}
+    for name in FAMILIES:
+        try:
+            mod = importlib.import_module(name)
+        except ImportError:
+            continue
+        parser = argparse.ArgumentParser()
+        mod.add_parsers(parser.add_subparsers())
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        registered.update({cmd: name for cmd in sub.choices})
+    assert registered == COMMANDS
+
+
+def test_a_command_starts_with_its_family_only():
+    code = ("import sys; from usdibl.cli.app import main; main(['info', '--json']); "
+            "print('samples' if 'usdibl_samples.cli' in sys.modules else 'alone', file=sys.stderr)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stderr.strip().splitlines()[-1] == "alone", out.stderr
+    assert json.loads(out.stdout)["versions"]["usdibl"]

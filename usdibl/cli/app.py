@@ -56,6 +56,14 @@ EXIT_INTERRUPTED = 130
 FAMILIES = ("usdibl.cli.temporal", "usdibl.cli.focal", "usdibl.cli.spatial", "usdibl.cli.capture", "usdibl.cli.tools",
             "usdibl_hydra.cli", "usdibl_samples.cli")
 _OPTIONAL = ("usdibl_hydra.cli", "usdibl_samples.cli")
+#: Which family module registers each command, so ``usdibl COMMAND ...`` imports that module only
+#: (all of them for ``--help`` or an unknown name): importing every family costs ~0.6 s of every
+#: start-up (usdibl_samples pulls scipy). tests/test_cli_observability.py checks it against the parsers.
+COMMANDS = {"temporal": "usdibl.cli.temporal", "analyze": "usdibl.cli.temporal", "focal": "usdibl.cli.focal",
+            "focal-surface": "usdibl.cli.focal", "spatial": "usdibl.cli.spatial", "capture": "usdibl.cli.capture",
+            "demo": "usdibl.cli.tools", "bench": "usdibl.cli.tools", "info": "usdibl.cli.tools",
+            "preview": "usdibl.cli.tools", "render": "usdibl_hydra.cli", "prt-bake": "usdibl_hydra.cli",
+            "samples": "usdibl_samples.cli"}
 #: The keys of the object ``--json`` prints for a command without its own JSON form:
 #: ``command`` (e.g. "temporal", "capture check"), ``ok`` (exit code 0), ``exit_code``,
 #: ``seconds`` (wall time of the command), ``summary`` (the command's structured summary, or the
@@ -80,6 +88,21 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:  # noqa: D102 - argparse's signature
         self.exit(EXIT_USER_ERROR, f"{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n")
+
+
+def _command_families(argv: Sequence[str] | None) -> list[ModuleType]:
+    """The family module of ``argv``'s command alone when it is known and installed, else all."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    first = next((a for a in args if not a.startswith("-")), None)
+    name = COMMANDS.get(first or "")
+    if name is not None and "-h" not in args[:args.index(first)] and "--help" not in args[:args.index(first)]:
+        try:
+            return [importlib.import_module(name)]
+        except ImportError as e:
+            if name not in _OPTIONAL:
+                raise
+            log.debug("%s not available: %s", name, e)
+    return _families()
 
 
 def _families() -> list[ModuleType]:
@@ -241,7 +264,7 @@ def _configure_logging(verbose: int, quiet: bool = False) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``usdibl`` console script."""
-    modules = _families()
+    modules = _command_families(argv)
     parser = build_parser(modules)
     args = merge_common_flags(parser.parse_args(argv))
     _configure_logging(args.verbose, args.quiet)

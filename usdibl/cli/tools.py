@@ -1,5 +1,6 @@
-"""``usdibl demo``, ``usdibl bench`` and ``usdibl info``: the built-in sample run, the
-benchmarks and what is installed.
+"""``usdibl demo``, ``usdibl bench``, ``usdibl info`` and ``usdibl preview``: the built-in
+sample run, the benchmarks, what is installed (:mod:`.info`) and the contact sheet of a stage
+(:mod:`.preview`).
 """
 from __future__ import annotations
 
@@ -53,5 +54,7 @@ def add_parsers(sub: Any) -> None:
     p.set_defaults(func=_cmd_bench)
 
     from .info import add_parsers as add_info
+    from .preview import add_parsers as add_preview
 
     add_info(sub)
+    add_preview(sub)

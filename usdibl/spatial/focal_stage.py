@@ -488,6 +488,10 @@ def write_focal_outputs(folder: Path, focal: FocalComputation, capture: Capture,
         specs.append(_light_spec(light, tex, scale))
     write_lights_layer(folder / LIGHTS_LAYER, specs, prov, up_axis=capture.up_axis,
                        meters_per_unit=capture.meters_per_unit, color_space=settings.working_space)
+    from ..preview import PREVIEW_NAME, write_focal_preview  # OUT/preview.png: the lights and the volume slice
+
+    write_focal_preview(folder / PREVIEW_NAME, [t[0] for t in focal.light_textures if t is not None], focal.volume,
+                        capture.up_axis, settings.working_space)
     return tuple(names)
 
 
@@ -556,7 +560,8 @@ def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSetti
 
     t_start = time.perf_counter()
     out = check_stage_inputs(capture, out_dir)
-    with staged_output(out, stage="focal", root=LIGHTS_LAYER, claims=(VOLUME_VDB, VOLUME_LAYER, LIGHTS_DIR),
+    with staged_output(out, stage="focal", root=LIGHTS_LAYER,
+                       claims=(VOLUME_VDB, VOLUME_LAYER, LIGHTS_DIR, "preview.png"),
                        inputs=[capture.path.parent, *capture.probe.images]) as st:
         focal = compute_focal(capture, settings, scheduler=scheduler, frames_per_task=frames_per_task,
                               slab_voxels=slab_voxels)
