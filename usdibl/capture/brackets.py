@@ -17,6 +17,16 @@ The camera response (encoded value -> linear) is one of:
   (the curve is normalised to 1 at white);
 - an (N, 3) array: the response table itself.
 
+Camera raw (DNG, CR2/CR3, NEF, ARW, RAF, ORF, RW2, ...: :data:`RAW_EXTENSIONS`) is read with
+rawpy (LibRaw) for a linear response (:func:`read_raw`): demosaiced (AHD), no gamma
+(``gamma=(1, 1)``), no histogram auto-brightening (``no_auto_bright``), highlights clipped
+(a saturated channel stays at 1 and is counted), the camera's as-shot white balance or the
+gains given, linear Rec.709/sRGB primaries (``lin_rec709_scene``), the sensor's orientation
+(``user_flip=0``: a ball's calibration is in sensor pixels), 16 bits; 1.0 is the sensor's
+white level above its black level (times the white-balance gain, normalised by LibRaw to
+at least 1 per channel). The exposure comes from the raw's own metadata (shutter, aperture,
+ISO). Raw brackets merge with the ``"linear"`` response.
+
 Exposures are relative exposures ``t * (ISO / 100) / N^2`` (seconds at f/1 and ISO 100):
 from the files' EXIF (ExposureTime, FNumber, ISO; :func:`bracket_exposure`) or given. The
 merged radiance is in encoded-linear units per unit exposure; :mod:`usdibl.capture.encodings`'
@@ -57,7 +67,8 @@ import numpy as np
 
 from ..errors import FrameError, SettingsError
 
-__all__ = ["MergeResult", "merge_brackets", "merge_files", "read_bracket", "bracket_exposure", "response_table",
+__all__ = ["MergeResult", "merge_brackets", "merge_files", "read_bracket", "read_raw", "bracket_exposure",
+           "response_table", "RAW_EXTENSIONS",
            "CLIP_LEVEL", "DARK_LEVEL", "WELL_EXPOSED", "GHOST_TOLERANCE", "RESPONSE_SAMPLES",
            "RECOVER_SAMPLES", "MAX_BRACKETS"]
 
@@ -86,6 +97,20 @@ RESPONSE_SAMPLES = 4096
 RECOVER_SAMPLES = 200
 #: Most brackets one merge takes: 64 is beyond any camera's bracketing (9 is common).
 MAX_BRACKETS = 64
+#: File name endings read as camera raw through rawpy (LibRaw's common formats); other files
+#: go through OpenImageIO.
+RAW_EXTENSIONS = frozenset({".dng", ".cr2", ".cr3", ".crw", ".nef", ".nrw", ".arw", ".srf", ".sr2", ".raf", ".orf",
+                            ".rw2", ".pef", ".srw", ".3fr", ".fff", ".iiq", ".erf", ".kdc", ".mos", ".mrw", ".x3f",
+                            ".rwl", ".raw"})
+#: LibRaw's 16-bit output full scale (the white level after black subtraction and white balance).
+_RAW_FULL_SCALE = 65535.0
+#: Raw value (any channel, 1 = white level) from which a demosaiced pixel is taken as clipped
+#: in every channel: demosaicing (AHD) interpolates each channel from its neighbours' colour
+#: differences, so a neighbour's clipped green bends this pixel's red (measured 3 % at a green
+#: of 0.995 on a synthetic DNG). Such pixels are set to 1 so the merge gives them no weight.
+RAW_NEAR_CLIP = 0.98
+#: Pixels around a near-clipped one that demosaicing reaches (AHD's 5x5 support): 2.
+RAW_CLIP_DILATION = 2
 _GAMMA = re.compile(r"^\s*gamma\s*[:=]?\s*([0-9.]+)\s*$", re.IGNORECASE)
 _ISO_REFERENCE = 100.0
 
@@ -181,6 +206,68 @@ def read_bracket(path: str | os.PathLike) -> tuple[np.ndarray, float | None]:
     h = read_header(path)
     exp = None if h.exposure_time is None else bracket_exposure(h.exposure_time, h.f_number, h.iso, os.fspath(path))
     return np.ascontiguousarray(img[..., :3]), exp
+
+
+def read_raw(path: str | os.PathLike, white_balance: str | Sequence[float] = "camera"
+             ) -> tuple[np.ndarray, float | None]:
+    """A camera raw frame as linear (H, W, 3) float32 in [0, 1] and its exposure (None without
+    a shutter time in its metadata); see the module notes for the LibRaw parameters.
+
+    ``white_balance``: ``"camera"`` (as shot), ``"daylight"`` (the camera's daylight
+    multipliers) or three or four gains (R, G, B[, G2]) applied to the raw channels.
+    Raises :class:`FrameError` naming the file if LibRaw cannot read it.
+    """
+    import rawpy
+
+    from ..io.images import require_regular_file
+
+    require_regular_file(path, "raw frame")
+    kw = _raw_white_balance(white_balance)
+    try:
+        with rawpy.imread(os.fspath(path)) as raw:
+            rgb = raw.postprocess(gamma=(1, 1), no_auto_bright=True, output_bps=16, user_flip=0,
+                                  output_color=rawpy.ColorSpace.sRGB, demosaic_algorithm=rawpy.DemosaicAlgorithm.AHD,
+                                  highlight_mode=rawpy.HighlightMode.Clip, **kw)
+            other = raw.other
+    except (rawpy.LibRawError, OSError, ValueError) as e:
+        raise FrameError(f"{os.fspath(path)}: cannot read camera raw ({type(e).__name__}: {e})") from None
+    img = (np.asarray(rgb, dtype=np.float32) / np.float32(_RAW_FULL_SCALE))[..., :3]
+    shutter = float(other.shutter_speed or 0.0)
+    exp = None
+    if shutter > 0 and math.isfinite(shutter):
+        exp = bracket_exposure(shutter, float(other.aperture or 0.0) or None, float(other.iso_speed or 0.0) or None,
+                               os.fspath(path))
+    return np.ascontiguousarray(img), exp
+
+
+def _saturate_near_clip(img: np.ndarray) -> np.ndarray:
+    """A raw bracket with every pixel within RAW_CLIP_DILATION of a channel at RAW_NEAR_CLIP
+    or above set to 1 in all channels (saturated: no weight in the merge, counted as clipped)."""
+    from scipy.ndimage import binary_dilation
+
+    near = np.any(img >= RAW_NEAR_CLIP, axis=2)
+    if not near.any():
+        return img
+    near = binary_dilation(near, structure=np.ones((3, 3), bool), iterations=RAW_CLIP_DILATION)
+    out = img.copy()
+    out[near] = 1.0
+    return out
+
+
+def _raw_white_balance(white_balance: str | Sequence[float]) -> dict:
+    """rawpy postprocess arguments for a white-balance choice (SettingsError for a bad one)."""
+    if isinstance(white_balance, str):
+        if white_balance == "camera":
+            return {"use_camera_wb": True}
+        if white_balance == "daylight":
+            return {"use_camera_wb": False, "use_auto_wb": False}
+        raise SettingsError(f"raw white balance must be 'camera', 'daylight' or 3-4 gains, got {white_balance!r}")
+    gains = [float(g) for g in white_balance]
+    if len(gains) not in (3, 4) or not all(math.isfinite(g) and g > 0 for g in gains):
+        raise SettingsError(f"raw white-balance gains must be 3 or 4 positive numbers, got {list(white_balance)}")
+    if len(gains) == 3:
+        gains.append(gains[1])
+    return {"use_camera_wb": False, "use_auto_wb": False, "user_wb": gains}
 
 
 def _check_inputs(images: Sequence[np.ndarray], exposures: Sequence[float]) -> tuple[list[np.ndarray], np.ndarray]:
@@ -294,9 +381,25 @@ def _recover_response(imgs: list[np.ndarray], exp: np.ndarray) -> np.ndarray:
 
 
 def merge_files(paths: Sequence[str | os.PathLike], exposures: Sequence[float] | None = None,
-                response: str | np.ndarray = "srgb") -> MergeResult:
-    """Read brackets (JPEG, PNG, TIFF, ...) and merge them; exposures from EXIF when not given."""
-    read = [read_bracket(p) for p in paths]
+                response: str | np.ndarray | None = None, white_balance: str | Sequence[float] = "camera") -> MergeResult:
+    """Read brackets (JPEG, PNG, TIFF, ... or camera raw) and merge them; exposures from EXIF
+    (raw: its metadata) when not given.
+
+    ``response`` defaults to ``"linear"`` for camera raw and ``"srgb"`` otherwise; raw with
+    any other response, or raw mixed with other files, is a SettingsError. ``white_balance``
+    is for raw brackets (:func:`read_raw`).
+    """
+    is_raw = [Path(p).suffix.lower() in RAW_EXTENSIONS for p in paths]
+    if any(is_raw) and not all(is_raw):
+        raise SettingsError(f"brackets mix camera raw and other files ({os.fspath(paths[is_raw.index(False)])}): "
+                            f"merge one kind")
+    if response is None:
+        response = "linear" if any(is_raw) else "srgb"
+    elif any(is_raw) and not (isinstance(response, str) and response == "linear"):
+        raise SettingsError(f"camera raw is linear (LibRaw, no gamma): its response is 'linear', not {response!r}")
+    read = [read_raw(p, white_balance) if raw else read_bracket(p) for p, raw in zip(paths, is_raw)]
+    if any(is_raw) and len(read) > 1:
+        read = [(_saturate_near_clip(img), e) for img, e in read]
     if exposures is None:
         missing = [os.fspath(p) for p, (_, e) in zip(paths, read) if e is None]
         if missing:
