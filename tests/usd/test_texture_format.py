@@ -46,3 +46,26 @@ def test_tx_textures_and_plain_dome_light(capture, tmp_path):
 def test_clip_mode_refuses_the_new_formats(capture, tmp_path, capsys):
     assert _run(capture, tmp_path / "c", "--texture-format", "tx", "--chunk-frames", "1") != 0
     assert "--chunk-frames" in capsys.readouterr().err
+
+
+def test_value_clips_carry_the_schema_and_the_tx_textures(capture, tmp_path):
+    from usdibl.capture.manifest import load_capture
+    from usdibl.temporal import TemporalSettings, run_temporal
+    from usdibl_hydra import radiance_along
+
+    s = TemporalSettings(width=32, supersample=1, filter_kind="none", dome_schema="DomeLight", texture_format="tx")
+    single = run_temporal(load_capture(capture.manifest), tmp_path / "single", s).layer
+    clipped = run_temporal(load_capture(capture.manifest), tmp_path / "clips", s, chunk_frames=1).layer
+    stage = Usd.Stage.Open(str(clipped))
+    prim = stage.GetPrimAtPath(DOME_PATH)
+    assert prim.GetTypeName() == "DomeLight"
+    for t in (1.0, 2.0):
+        asset = prim.GetAttribute("inputs:texture:file").Get(Usd.TimeCode(t))
+        assert asset.path.endswith(".tx") and asset.resolvedPath, asset
+    d = np.random.default_rng(5).standard_normal((1000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    for t in (1.0, 2.0):
+        a = radiance_along(single, np.zeros_like(d), d, time=t, spp=1, max_depth=1)
+        b = radiance_along(clipped, np.zeros_like(d), d, time=t, spp=1, max_depth=1)
+        assert np.mean(np.all(np.isclose(a, b, rtol=1e-5), axis=1)) > 0.99, t
+        assert a.std() > 0.1 * a.mean() > 0   # the .tx was read (a missing texture is a constant dome)

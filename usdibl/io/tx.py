@@ -69,11 +69,13 @@ def make_tx(source: str | os.PathLike, target: str | os.PathLike) -> Path:
     return target
 
 
-def make_tx_textures(textures: Sequence[str], folder: str | os.PathLike, texture_format: str) -> list[str]:
+def make_tx_textures(textures: Sequence[str], folder: str | os.PathLike, texture_format: str, *,
+                     write: bool = True) -> list[str]:
     """The asset paths a layer should point at for ``texture_format``, writing each .tx.
 
     ``textures`` are anchored relative paths against ``folder`` (the layer's folder); a texture
-    repeated (held frames) is converted once; the chromaticities travel in the header.
+    repeated (held frames) is converted once; the chromaticities travel in the header. With
+    ``write`` false only the names are returned (the files are another step's).
     """
     if texture_format not in TEXTURE_FORMATS:
         raise SettingsError(f"--texture-format must be one of {', '.join(TEXTURE_FORMATS)}, got {texture_format!r}")
@@ -84,5 +86,6 @@ def make_tx_textures(textures: Sequence[str], folder: str | os.PathLike, texture
     for t in textures:
         if t not in done:
             done[t] = tx_name(t)
-            make_tx(folder / t, folder / done[t])
+            if write:
+                make_tx(folder / t, folder / done[t])
     return [done[t] for t in textures]

@@ -31,6 +31,7 @@ import numpy as np
 from ..capture.manifest import Capture
 from ..io import chunks as chunk_dirs
 from ..io.staging import Staging
+from ..io.tx import make_tx_textures
 import usdibl.temporal.pipeline as pipeline  # the module (tests patch process_chunk); not the package
 from .filter import window_weights
 from .outputs import (LAYER_NAME, Summary, TemporalPlan, local_threads, native_threads, progress_bar,
@@ -128,7 +129,8 @@ def _clip_chunk_task(capture: Capture, settings: TemporalSettings, job: _ClipJob
         tc = [time_code(capture.probe.frames[i], layout.fps, layout.fps_out, layout.start) for i in outputs]
         rots = frame_rotations(capture)
         samples = clips.ClipSamples(
-            texture_times=tc[:len(results)], textures=[f"./textures/{r.texture}" for r in results],
+            texture_times=tc[:len(results)],
+            textures=make_tx_textures([f"./textures/{r.texture}" for r in results], partial, settings.texture_format),
             sh_times=tc, sh=[r.sh for r in produced],
             rotations=[rots[i] for i in outputs] if layout.rotations else None,
             fps=layout.fps_out or layout.fps, up_axis=layout.up_axis, meters_per_unit=layout.meters_per_unit)
@@ -254,7 +256,8 @@ def run_clips(capture: Capture, staging: Staging, plan: TemporalPlan, executor, 
     first = summary.first
     t0 = time_code(first.frame, fps, fps_out, start)
     dome = DomeLightSpec(
-        textures={t0: f"./{chunk_dirs.CHUNKS_DIR}/{jobs[0].name}/textures/{first.texture}"},
+        textures={t0: make_tx_textures([f"./{chunk_dirs.CHUNKS_DIR}/{jobs[0].name}/textures/{first.texture}"],
+                                       staging.path, settings.texture_format, write=False)[0]},
         sh_order=settings.sh_order, sh={t0: first.sh}, rotations={t0: rots[plan.indices[0]]} if rotations else None,
         filter_kind=settings.filter_kind,
         filter_width=settings.filter_width if settings.filter_kind != "none" else 1,
@@ -270,7 +273,7 @@ def run_clips(capture: Capture, staging: Staging, plan: TemporalPlan, executor, 
         staging.path / LAYER_NAME, clip_paths, dome,
         fps=fps_out or fps, start=time_code(capture.probe.frames[plan.all_indices[0]], fps, fps_out, start),
         end=time_code(capture.probe.frames[plan.all_indices[-1]], fps, fps_out, start), provenance=prov,
-        up_axis=capture.up_axis, meters_per_unit=capture.meters_per_unit,
+        up_axis=capture.up_axis, meters_per_unit=capture.meters_per_unit, dome_schema=settings.dome_schema,
         sources=_clip_sources(capture, plan, outcomes, fps_out, start) if frame_transform is not None else ())
     out = staging.install()
     clips.reload_layers([out / LAYER_NAME, *(out / name for name in CLIP_CLAIMS[:2]),
