@@ -191,3 +191,12 @@ def test_encoding_names_match_the_table_and_need_no_colour_science(tmp_path):
             "print('colour' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert out.stdout.strip() == "False", out.stderr[-2000:]
+
+
+def test_logc3_black_stored_as_float32_is_not_counted_as_negative(tmp_path):
+    black = np.float32(encode(np.zeros(3), "arri_logc3")[0])          # 0.0928..., decodes to about -1.6e-10
+    frame = np.full((8, 16, 3), black, np.float32)
+    frame[0, 0] = np.float32(encode(np.full(3, -1e-3), "arri_logc3")[0])  # real sensor noise stays counted
+    cap = load_capture(_capture(tmp_path, [frame], {"encoding": "arri_logc3"}))
+    img, report, _ = load_probe_frame(cap, 0)
+    assert report.negative == 3 and np.all(img == 0)

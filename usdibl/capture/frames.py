@@ -60,6 +60,11 @@ FINITE_BOUND = 1e30
 #: or beyond FINITE_BOUND) before the frame is refused: past half, the repaired frame is
 #: mostly invented from its few finite pixels.
 MAX_REPAIRED_FRACTION = 0.5
+#: Decoded values in (-DECODE_BLACK_SNAP, 0) are the float32 rounding of a curve's black code
+#: (LogC3's 0.0928 stored as float32 decodes to -1.6e-10), not sensor noise: they are set to 0
+#: before the pixel policy counts negatives. 1e-6 scene-linear is 17 stops below 18 % grey,
+#: beneath any camera's noise floor (and 1e-6 cd/m^2 for PQ).
+DECODE_BLACK_SNAP = 1e-6
 
 
 @dataclass(frozen=True)
@@ -218,6 +223,7 @@ def to_absolute(img: np.ndarray, probe, frame: int) -> tuple[np.ndarray, str | N
     if name != "linear":  # colour-science is imported only for encoded frames
         gamut = encoding(name).gamut
         img = decode(img, name, working_space=None, logc3_ei=probe.logc3_ei)
+        img[(img < 0) & (img > -DECODE_BLACK_SNAP)] = 0.0
     exposure = probe.exposure_of(frame) if hasattr(probe, "exposure_of") else None
     if exposure is not None and not exposure.is_identity:
         img = normalise_exposure(img, exposure.ev_offset, exposure.nd_stops, exposure.white_balance)
