@@ -81,3 +81,23 @@ def test_preview_refuses_what_it_cannot_draw(tmp_path, capsys):
     assert main(["preview", str(tmp_path / "e.usda"), "-o", str(tmp_path / "x.exr")]) == 2
     assert "must end in .png" in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists()
+
+
+def test_a_room_with_probes_is_seen_from_where_they_stood(tmp_path, capsys):
+    stage = Usd.Stage.Open(str(_room_stage(tmp_path)))
+    pts = UsdGeom.Points.Define(stage, "/World/Capture/Probes")
+    pts.CreatePointsAttr([(0.5, 1.0, 0.5), (-0.5, 1.0, -0.5)])
+    UsdGeom.Imageable(pts).CreatePurposeAttr(UsdGeom.Tokens.guide)
+    stage.GetRootLayer().Save()
+    before = (tmp_path / "room.usda").read_bytes()
+    assert main(["preview", str(tmp_path / "room.usda"), "-o", str(tmp_path / "s.png"), "--spp", "1", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)["summary"]
+    assert s["render"]["view"] == "probes"
+    assert (tmp_path / "room.usda").read_bytes() == before            # the stage is not touched
+    from usdibl.usd.preview_read import write_view_layer
+
+    layer = write_view_layer(tmp_path / "room.usda", tmp_path / "v.usda", (0.0, 1.0, 0.0), (0.0, 0.0, -1.0))
+    view = Usd.Stage.Open(layer)
+    cam = UsdGeom.Camera(view.GetPrimAtPath("/PreviewCamera"))
+    m = cam.ComputeLocalToWorldTransform(Usd.TimeCode.Default())
+    assert np.allclose(m.ExtractTranslation(), (0, 1, 0)) and np.allclose(m.TransformDir(Gf.Vec3d(0, 0, -1)), (0, 0, -1))

@@ -9,7 +9,8 @@ Rows, top to bottom, for what the stage has:
    with its own exposure, beside it the focal volume's slice through its brightest voxel
    (the ``.vdb`` the stage's UsdVol references);
 3. the reconstructed room, rendered by usdibl_hydra from the stage's first camera or, with
-   none, its default view (outside the bounds, three-quarter, see
+   none, from where the capture's probes stood (a spatial output's /World/Capture/Probes;
+   level, wide), or else the renderer's default view (outside the bounds, three-quarter, see
    :meth:`usdibl_hydra.scene.Scene.default_camera`).
 
 STAGE may be a USD file or a usdibl output folder (its ``spatial.usda``, or else its
@@ -38,6 +39,9 @@ FOLDER_LAYERS = (("spatial.usda",), ("temporal.usda", "lights.usda", "volume.usd
 #: bench render: 3.2e5 paths/s per core), enough to recognise walls, furniture and light.
 RENDER_RES = (192, 128)
 RENDER_SPP = 16
+#: Lens of the view from the probes (36 mm aperture): 12 mm, 113 degrees across, most of a
+#: room's far wall, floor and ceiling in one image.
+INSIDE_FOCAL_MM = 12.0
 #: Edge (pixels) of the swatch drawn for a light without a texture.
 SWATCH = 32
 
@@ -68,13 +72,36 @@ def _light_tile(light: dict[str, Any]) -> np.ndarray:
     return np.broadcast_to(scale, shape).astype(np.float32)
 
 
-def _render(layer: Path, spp: int, res: tuple[int, int]) -> np.ndarray | None:
+def _render(layer: Path, spp: int, res: tuple[int, int], probes: list,
+            up_axis: str) -> tuple[np.ndarray, str] | None:
+    """The room through the stage's first camera; with none, from inside where the probes
+    stood (their centroid, looking level along -Z, or +Y on a Z-up stage: the room as the
+    probe saw it), else the renderer's default view from outside."""
+    import tempfile
+
     try:
         from usdibl_hydra import render
     except ImportError:  # the renderer is an optional package
         log.warning("preview: usdibl_hydra is not installed; the room is not rendered")
         return None
-    return render(str(layer), spp=spp, res=res, max_depth=3).image
+    from ..usd.preview_read import write_view_layer
+
+    with tempfile.TemporaryDirectory(prefix="usdibl-preview-") as tmp:
+        target, view = str(layer), "camera"
+        if not _has_camera(layer):
+            view = "default"
+            if probes:
+                forward = (0.0, 1.0, 0.0) if up_axis == "Z" else (0.0, 0.0, -1.0)
+                target = write_view_layer(layer, Path(tmp) / "view.usda", np.mean(np.asarray(probes), axis=0),
+                                          forward, up_axis, focal_mm=INSIDE_FOCAL_MM)
+                view = "probes"
+        return render(target, spp=spp, res=res, max_depth=3).image, view
+
+
+def _has_camera(layer: Path) -> bool:
+    from ..usd.preview_read import has_camera
+
+    return has_camera(layer)
 
 
 def preview_stage(stage: str, *, render_room: bool = True, spp: int = RENDER_SPP,
@@ -104,10 +131,10 @@ def preview_stage(stage: str, *, render_room: bool = True, spp: int = RENDER_SPP
         if tiles:
             rows.append(lights_sheet(tiles))
         if render_room and rec["geometry"] and shown["render"] is None:
-            image = _render(layer, spp, res)
-            if image is not None:
-                rows.append(row([to_display(image)], res[1]))
-                shown["render"] = {"layer": str(layer), "spp": spp, "res": list(res)}
+            done = _render(layer, spp, res, rec["probes"], rec["up_axis"])
+            if done is not None:
+                rows.append(row([to_display(done[0])], res[1]))
+                shown["render"] = {"layer": str(layer), "spp": spp, "res": list(res), "view": done[1]}
     if volume is not None:
         rows.append(lights_sheet([], volume=volume))
     if not rows:

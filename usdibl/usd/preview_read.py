@@ -15,7 +15,10 @@ from pxr import Usd, UsdGeom, UsdLux, UsdVol
 from ..errors import StageError
 from .read import read_lights, referenced_files
 
-__all__ = ["read_preview_inputs", "dome_frames"]
+__all__ = ["read_preview_inputs", "dome_frames", "write_view_layer", "has_camera", "PROBES_PRIM"]
+
+#: Where the spatial stage's capture layer keeps the probe positions (a guide UsdGeomPoints).
+PROBES_PRIM = "/World/Capture/Probes"
 
 
 def _open(path: str | os.PathLike) -> Usd.Stage:
@@ -74,4 +77,43 @@ def read_preview_inputs(path: str | os.PathLike) -> dict[str, Any]:
                           and img.ComputePurpose() in (UsdGeom.Tokens.default_, UsdGeom.Tokens.render))
     vdb = referenced_files(path).get("volume_vdb")
     return {"domes": domes, "lights": read_lights(path), "volume_vdb": None if vdb is None else str(vdb),
-            "geometry": gprims, "up_axis": str(UsdGeom.GetStageUpAxis(stage))}
+            "geometry": gprims, "up_axis": str(UsdGeom.GetStageUpAxis(stage)), "probes": _probes(stage)}
+
+
+def _probes(stage: Usd.Stage) -> list[tuple[float, float, float]]:
+    """World positions of the capture's probes (:data:`PROBES_PRIM`), or none."""
+    prim = stage.GetPrimAtPath(PROBES_PRIM)
+    if not prim or not prim.IsA(UsdGeom.Points):
+        return []
+    pts = UsdGeom.Points(prim).GetPointsAttr().Get() or []
+    m = UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default())
+    return [tuple(float(c) for c in m.Transform(p)) for p in pts]
+
+
+def write_view_layer(stage_path: str | os.PathLike, layer_path: str | os.PathLike, eye, forward,
+                     up_axis: str = "Y", focal_mm: float = 12.0, aperture_mm: float = 36.0) -> str:
+    """A layer that sublayers ``stage_path`` and adds the camera ``/PreviewCamera`` at ``eye``
+    looking along ``forward`` (level, the stage's up kept up); returns its path. The stage
+    itself is not touched."""
+    from pxr import Gf, Sdf
+
+    layer = Sdf.Layer.CreateNew(str(layer_path))
+    layer.subLayerPaths.append(os.path.abspath(stage_path))
+    stage = Usd.Stage.Open(layer)
+    UsdGeom.SetStageUpAxis(stage, up_axis)
+    cam = UsdGeom.Camera.Define(stage, "/PreviewCamera")
+    up = Gf.Vec3d(0, 0, 1) if up_axis == "Z" else Gf.Vec3d(0, 1, 0)
+    eye_v = Gf.Vec3d(*[float(c) for c in eye])
+    view = Gf.Matrix4d().SetLookAt(eye_v, eye_v + Gf.Vec3d(*[float(c) for c in forward]), up)
+    cam.AddTransformOp().Set(view.GetInverse())
+    cam.CreateFocalLengthAttr(float(focal_mm))
+    cam.CreateHorizontalApertureAttr(float(aperture_mm))
+    cam.CreateVerticalApertureAttr(float(aperture_mm))
+    layer.Save()
+    return str(layer_path)
+
+
+def has_camera(path: str | os.PathLike) -> bool:
+    """Whether the composed stage holds a UsdGeomCamera."""
+    stage = _open(path)  # held: a traversal of a stage already released is invalid
+    return any(p.IsA(UsdGeom.Camera) for p in stage.Traverse())
