@@ -100,4 +100,5 @@ def test_a_room_with_probes_is_seen_from_where_they_stood(tmp_path, capsys):
     view = Usd.Stage.Open(layer)
     cam = UsdGeom.Camera(view.GetPrimAtPath("/PreviewCamera"))
     m = cam.ComputeLocalToWorldTransform(Usd.TimeCode.Default())
-    assert np.allclose(m.ExtractTranslation(), (0, 1, 0)) and np.allclose(m.TransformDir(Gf.Vec3d(0, 0, -1)), (0, 0, -1))
+    assert np.allclose(m.ExtractTranslation(), (0, 1, 0))
+    assert np.allclose(m.TransformDir(Gf.Vec3d(0, 0, -1)), (0, 0, -1))

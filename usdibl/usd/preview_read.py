@@ -58,7 +58,8 @@ def read_preview_inputs(path: str | os.PathLike) -> dict[str, Any]:
     dict
         ``domes``: per dome light ``{"prim", "frames": [(time, file), ...]}``; ``lights``: the
         area lights (see :func:`usdibl.usd.read.read_lights`); ``volume_vdb``: the focal
-        volume's file or None; ``geometry``: the number of visible gprims to render (not UsdVol volumes, not guides or proxies); ``up_axis``.
+        volume's file or None; ``geometry``: the number of visible gprims to render (not UsdVol
+        volumes, not guides or proxies); ``up_axis``; ``probes``: the capture's probe positions.
 
     Raises
     ------
