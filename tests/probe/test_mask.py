@@ -119,3 +119,67 @@ def test_merge_views_without_axes_is_the_valid_weighted_mean():
     assert np.allclose(merge_views([a, b]).image, 2.0)
     with pytest.raises(ValueError, match="at least one"):
         merge_views([])
+
+
+def _write_png(path, grey: np.ndarray) -> None:
+    import OpenImageIO as oiio
+
+    out = oiio.ImageOutput.create(str(path))
+    out.open(str(path), oiio.ImageSpec(grey.shape[1], grey.shape[0], 1, oiio.UINT8))
+    out.write_image(np.round(np.clip(grey, 0, 1) * 255).astype(np.uint8)[..., None])
+    out.close()
+
+
+def test_second_view_manifest_form_merges_like_the_library(tmp_path, courtyard_small, scene):
+    """probe.second_view (images, mirrorball, probe_from_view, mask) through unwarp_frame gives
+    the same merge as merge_two_views on the views unwarped by hand."""
+    import json
+
+    from usdibl.capture.manifest import load_capture
+    from usdibl.io.images import write_exr
+    from usdibl.probe.views import unwarp_frame
+
+    gt, views, _ = scene
+    truth = np.array(courtyard_small)
+    for name, yaw in (("a", 0.0), ("b", 90.0)):
+        m = yaw_matrix(yaw)
+        (tmp_path / name).mkdir()
+        write_exr(tmp_path / name / "v.0001.exr", render_mirrorball(_painted(truth, m), SIZE, world_from_probe=m,
+                                                                     supersample=2))
+        _write_png(tmp_path / f"mask_{name}.png", 1.0 - _keep(m))
+    ball = {"center_px": [SIZE / 2, SIZE / 2], "radius_px": SIZE / 2, "reflectance": [1, 1, 1]}
+    probe = {"projection": "mirrorball", "images": "a/v.####.exr", "frames": [1, 1], "mirrorball": ball,
+             "mask": "mask_a.png", "second_view": {"images": "b/v.####.exr", "mirrorball": ball, "mask": "mask_b.png",
+                                                   "probe_from_view": yaw_matrix(90.0).tolist()}}
+    (tmp_path / "capture.json").write_text(json.dumps({"usdibl_capture": 1, "fps": 25, "probe": probe}))
+    cap = load_capture(tmp_path / "capture.json")
+    assert cap.probe.second_view.images[0] == (tmp_path / "b/v.0001.exr").resolve()
+    got = unwarp_frame(cap, 0, WIDTH)                       # target: view a's probe frame = the world here
+    want = merge_two_views(views["a"][0], views["b"][0], views["a"][2], views["b"][2])
+    assert np.abs(got.image - want.image).max() < 1e-5 and np.array_equal(got.valid, want.valid)
+    d = latlong_directions(WIDTH, dtype=np.float64)
+    photographer = d @ [0.0, 0.0, 1.0] > np.cos(np.radians(PHOTOGRAPHER_DEG))
+    assert _err(got.image, gt, photographer) < 0.13
+
+
+@pytest.mark.parametrize("second,field", [
+    ({"images": "b/v.####.exr", "mirrorball": {"center_px": [1, 1], "radius_px": 0}, "probe_from_view": np.eye(4)},
+     "probe.second_view.mirrorball.radius_px"),
+    ({"images": ["b.exr"], "mirrorball": {"center_px": [1, 1], "radius_px": 1}, "probe_from_view": np.eye(4)},
+     "probe.second_view.images"),
+    ({"images": "b/v.####.exr", "mirrorball": {"center_px": [1, 1], "radius_px": 1}, "probe_from_view": np.ones((4, 4))},
+     "probe.second_view.probe_from_view"),
+    ({"images": "b/v.####.exr", "mirrorball": {"center_px": [1, 1], "radius_px": 1}}, "probe.second_view.probe_from_view"),
+])
+def test_second_view_errors_name_the_field(tmp_path, second, field):
+    import json
+
+    from usdibl.capture.manifest import load_capture
+    from usdibl.errors import CaptureError
+
+    second = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in second.items()}
+    probe = {"projection": "mirrorball", "images": "a/v.####.exr", "frames": [1, 2],
+             "mirrorball": {"center_px": [1, 1], "radius_px": 1}, "second_view": second}
+    (tmp_path / "capture.json").write_text(json.dumps({"usdibl_capture": 1, "fps": 25, "probe": probe}))
+    with pytest.raises(CaptureError, match=f"'{field}'"):
+        load_capture(tmp_path / "capture.json")

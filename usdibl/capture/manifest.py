@@ -37,7 +37,7 @@ from ..errors import CaptureError
 from .colour import WORKING_SPACE
 from .plate import Plate, parse_plate
 
-__all__ = ["Capture", "Probe", "MirrorBall", "CameraFrame", "Exposure", "load_capture", "parse_capture",
+__all__ = ["Capture", "Probe", "MirrorBall", "CameraFrame", "Exposure", "SecondView", "load_capture", "parse_capture",
            "WHITE_BALANCE_RANGE", "Z_UP_FROM_PROBE",
            "frame_paths", "MANIFEST_VERSION", "MANIFEST_MAX_BYTES", "MAX_FRAMES", "DEFAULT_FPS", "FPS_RANGE",
            "METERS_PER_UNIT_RANGE", "NAME_MAX_BYTES"]
@@ -79,8 +79,9 @@ _OTHER_BOMS = ((b"\xff\xfe\x00\x00", "UTF-32"), (b"\x00\x00\xfe\xff", "UTF-32"),
 _KEYS = {
     "": ("usdibl_capture", "name", "up_axis", "meters_per_unit", "color_space", "fps", "probe", "cameras", "plate"),
     "probe.": ("projection", "images", "frames", "mirrorball", "poses", "encoding", "logc3_ei", "ev_offset", "nd_stops",
-               "white_balance", "exposures", "mask"),
+               "white_balance", "exposures", "mask", "second_view"),
     "probe.exposures[].": ("frame", "ev_offset", "nd_stops", "white_balance"),
+    "probe.second_view.": ("images", "mirrorball", "probe_from_view", "mask"),
     "probe.mirrorball.": ("center_px", "radius_px", "distance_over_radius", "reflectance", "radius_m"),
     "probe.poses[].": ("frame", "world_from_probe"),
     "cameras[].": ("image", "width", "height", "fx", "fy", "cx", "cy", "world_from_camera"),
@@ -123,6 +124,17 @@ class Exposure:
 
 
 @dataclass(frozen=True)
+class SecondView:
+    """A second mirror-ball view of every probe frame (the classic two-ball merge: the same
+    ball filmed from about 90 degrees away, or a second ball beside it)."""
+
+    images: tuple[Path, ...]                              # one absolute path per probe frame
+    mirrorball: MirrorBall
+    probe_from_view: tuple[tuple[float, ...], ...]        # 4x4: this view's probe frame -> the first's
+    mask: Path | None = None                              # its own hold-out matte
+
+
+@dataclass(frozen=True)
 class Probe:
     projection: str
     images: tuple[Path, ...]          # one absolute path per frame
@@ -138,6 +150,7 @@ class Probe:
     exposure_overrides: tuple[Exposure, ...] = ()
     mask: Path | None = None          # hold-out matte (absolute path): white pixels carry no radiance
     up_axis: str = "Y"                # the capture's: an untracked probe is level in that world
+    second_view: SecondView | None = None
 
     def exposure_of(self, frame: int) -> Exposure:
         """The :class:`Exposure` of ``frame``: its override in ``probe.exposures`` or the probe's."""
@@ -352,12 +365,45 @@ def _parse_probe(ctx: _Ctx, p: dict, up_axis: str = "Y") -> Probe:
     enc, ei = _parse_encoding(ctx, p)
     exposure = _parse_exposure(ctx, p, "probe.", Exposure())
     ex_frames, ex_overrides = _parse_exposure_frames(ctx, p.get("exposures") or [], exposure, frames)
-    mask = ctx.get(p, "mask", "probe.", str, required=False)
-    if mask is not None:
-        _check_names(ctx, [mask], "probe.mask")
-        mask = (ctx.path.parent / mask).resolve()
+    mask = _mask_path(ctx, p, "probe.")
+    second = _parse_second_view(ctx, p.get("second_view"), frames, projection)
     return Probe(projection, image_paths, tuple(frames), pattern, mb, tuple(pose_frames), tuple(pose_mats),
-                 enc, ei, exposure, ex_frames, ex_overrides, mask, up_axis)
+                 enc, ei, exposure, ex_frames, ex_overrides, mask, up_axis, second)
+
+
+def _mask_path(ctx: _Ctx, obj: dict, where: str) -> Path | None:
+    """The absolute path of an optional ``mask`` field (names checked; existence at first use)."""
+    mask = ctx.get(obj, "mask", where, str, required=False)
+    if mask is None:
+        return None
+    _check_names(ctx, [mask], f"{where}mask")
+    return (ctx.path.parent / mask).resolve()
+
+
+def _parse_second_view(ctx: _Ctx, sv: Any, frames: Sequence[int], projection: str) -> SecondView | None:
+    """``probe.second_view``: ``{images, mirrorball, probe_from_view, mask?}``, one image per probe frame."""
+    if sv is None:
+        return None
+    where = "probe.second_view."
+    if not isinstance(sv, dict):
+        raise ctx.fail("probe.second_view", "must be an object {images, mirrorball, probe_from_view, mask}")
+    if projection != "mirrorball":
+        raise ctx.fail("probe.second_view", f"needs projection mirrorball, not {projection}")
+    ctx.known(sv, where, "probe.second_view.")
+    images = ctx.get(sv, "images", where, (str, list))
+    if isinstance(images, list):
+        if len(images) != len(frames) or not all(isinstance(v, str) and v for v in images):
+            raise ctx.fail(f"{where}images", f"must list {len(frames)} image paths (one per probe frame)")
+        rel = list(images)
+    else:
+        try:
+            rel = frame_paths(images, frames)
+        except (ValueError, TypeError) as e:
+            raise ctx.fail(f"{where}images", str(e)) from None
+    _check_names(ctx, rel if isinstance(images, list) else [rel[0], rel[-1]], f"{where}images")
+    mb = _parse_mirrorball(ctx, ctx.get(sv, "mirrorball", where, dict), f"{where}mirrorball.")
+    mat = ctx.matrix(ctx.get(sv, "probe_from_view", where, list), f"{where}probe_from_view")
+    return SecondView(_resolve_images(ctx.path.parent, rel), mb, mat, _mask_path(ctx, sv, where))
 
 
 def _parse_encoding(ctx: _Ctx, p: dict) -> tuple[str, int | None]:
@@ -525,27 +571,27 @@ def _symlinks(folder: str) -> frozenset[str] | None:
         return None
 
 
-def _parse_mirrorball(ctx: _Ctx, m: dict) -> MirrorBall:
-    ctx.known(m, "probe.mirrorball.")
-    c = ctx.get(m, "center_px", "probe.mirrorball.", list)
+def _parse_mirrorball(ctx: _Ctx, m: dict, where: str = "probe.mirrorball.") -> MirrorBall:
+    ctx.known(m, where, "probe.mirrorball.")
+    c = ctx.get(m, "center_px", where, list)
     if len(c) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
                               for v in c):
-        raise ctx.fail("probe.mirrorball.center_px", f"must be [x, y] finite numbers in pixels, got {_short(c)}")
-    radius = ctx.get(m, "radius_px", "probe.mirrorball.", float)
+        raise ctx.fail(f"{where}center_px", f"must be [x, y] finite numbers in pixels, got {_short(c)}")
+    radius = ctx.get(m, "radius_px", where, float)
     if not radius > 0:
-        raise ctx.fail("probe.mirrorball.radius_px", f"must be > 0, got {radius}")
-    dor = ctx.get(m, "distance_over_radius", "probe.mirrorball.", float, required=False)
+        raise ctx.fail(f"{where}radius_px", f"must be > 0, got {radius}")
+    dor = ctx.get(m, "distance_over_radius", where, float, required=False)
     if dor is not None and not dor > 1.0:
-        raise ctx.fail("probe.mirrorball.distance_over_radius", f"must be > 1 or null (orthographic), got {dor}")
+        raise ctx.fail(f"{where}distance_over_radius", f"must be > 1 or null (orthographic), got {dor}")
     refl = m.get("reflectance", [1.0, 1.0, 1.0])
     if isinstance(refl, (int, float)) and not isinstance(refl, bool):
         refl = [refl] * 3
     if (not isinstance(refl, list) or len(refl) != 3
             or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1 for v in refl)):
-        raise ctx.fail("probe.mirrorball.reflectance", f"must be three numbers in (0, 1], got {_short(refl)}")
-    radius_m = ctx.get(m, "radius_m", "probe.mirrorball.", float, required=False)
+        raise ctx.fail(f"{where}reflectance", f"must be three numbers in (0, 1], got {_short(refl)}")
+    radius_m = ctx.get(m, "radius_m", where, float, required=False)
     if radius_m is not None and not radius_m > 0:
-        raise ctx.fail("probe.mirrorball.radius_m", f"must be > 0, got {radius_m}")
+        raise ctx.fail(f"{where}radius_m", f"must be > 0, got {radius_m}")
     return MirrorBall((float(c[0]), float(c[1])), float(radius), dor, tuple(float(v) for v in refl), radius_m)
 
 
