@@ -139,7 +139,9 @@ def test_progress_lines_when_not_a_terminal_and_silence_when_quiet():
 
 
 def _layers(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*.usd*"))}
+    """The layers and the preview PNG of an output folder, by relative path."""
+    files = sorted([*folder.rglob("*.usd*"), *folder.glob("preview.png")])
+    return {str(p.relative_to(folder)): p.read_bytes() for p in files}
 
 
 def test_temporal_layers_are_the_same_bytes_in_another_folder_and_time(tmp_path):
@@ -168,7 +170,7 @@ def test_focal_layers_are_the_same_bytes_in_another_folder(tmp_path_factory):
     for name in ("a", "b"):
         assert main(["focal", str(cap / "c"), "-o", str(root / name), "--stride", "2", "--threads", "2", "-q"]) == 0
     a, b = _layers(root / "a"), _layers(root / "b")
-    assert {"lights.usda", "volume.usda"} <= set(a) and a.keys() == b.keys()
+    assert {"lights.usda", "volume.usda", "preview.png"} <= set(a) and a.keys() == b.keys()
     for k in a:
         assert a[k] == b[k], k
         assert str(root).encode() not in a[k], k
@@ -200,3 +202,20 @@ def test_a_command_starts_with_its_family_only():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stderr.strip().splitlines()[-1] == "alone", out.stderr
     assert json.loads(out.stdout)["versions"]["usdibl"]
+
+
+def test_the_bench_suites_are_listed_once():
+    """bench.SUITES is the one list: argparse offers exactly it (and all) and the README names every suite."""
+    import re
+
+    from usdibl.bench import ALL_SUITES, SUITES
+
+    parser = build_parser()
+    bench = next(p for p in _subcommand_parsers(parser) if p.prog == "usdibl bench")
+    suite = next(a for a in bench._actions if a.dest == "suite")
+    assert tuple(suite.choices) == (*SUITES, "all")
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    listed = re.search(r"`usdibl bench SUITE` \(([^)]*)\)", readme.replace("\n", " ")).group(1)
+    named = [w.strip(" ,") for w in listed.split(", or all:")[0].split(",")]
+    assert named == list(SUITES), named
+    assert listed.split(", or all:")[1].strip() == ", ".join(ALL_SUITES)
