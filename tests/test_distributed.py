@@ -28,7 +28,7 @@ from usdibl.usd.temporal_layer import DOME_PATH  # noqa: E402
 from usdibl_samples.environment import write_environment_capture  # noqa: E402
 
 W = 32
-SETTINGS = TemporalSettings(width=W, supersample=2)
+SETTINGS = TemporalSettings(width=W, supersample=2, filter_width=5)   # windows of +-2 frames cross the chunk borders
 FRAMES = range(1001, 1013)
 # a flicker: frames 1004 and 1005 are 4x brighter than their neighbours
 GAINS = [1.0, 1.2, 0.9, 4.0, 4.0, 1.0, 1.1, 1.0, 1.0, 0.8, 1.3, 1.0]

@@ -379,7 +379,7 @@ def test_memory_estimate_refuses_before_allocating(cap, tmp_path, monkeypatch):
     monkeypatch.setattr(pipeline_mod, "_physical_memory", lambda: 2**30)       # a 1 GiB machine
     # 4096 x 2048 texels x 16 bytes = 128 MiB a panorama; 5 taps + the accumulator = 768 MiB > 512 MiB
     with pytest.raises(SettingsError, match=r"--width 4096 / --filter-width 5: needs about 0\.75 GiB \(5 panorama"):
-        run_temporal(cap, tmp_path / "out", TemporalSettings(width=4096, supersample=1))
+        run_temporal(cap, tmp_path / "out", TemporalSettings(width=4096, supersample=1, filter_width=5))
     assert not (tmp_path / "out").exists() and not list(tmp_path.glob(".out*"))
     # the estimate counts the taps the sequence has (6 frames), not the nominal window
     assert pipeline_mod.check_memory(TemporalSettings(width=1024, filter_width=1001), 6) == 7 * 1024 * 512 * 16

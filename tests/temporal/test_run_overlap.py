@@ -1,5 +1,6 @@
 """The overlapped per-frame loop (decode ahead, encode behind on threads) against the serial one:
 the same bytes, bounded memory, errors where the serial loop meets them, the frame hook."""
+import dataclasses
 import functools
 import hashlib
 import threading
@@ -19,7 +20,7 @@ from usdibl.temporal import TemporalSettings, run_temporal
 from usdibl.temporal import pipeline as pipeline_mod
 from usdibl_samples.environment import write_environment_capture
 
-SETTINGS = TemporalSettings(width=32, supersample=1, sh_order=2)
+SETTINGS = TemporalSettings(width=32, supersample=1, sh_order=2, filter_width=5)
 
 
 @pytest.fixture(scope="module")
@@ -173,7 +174,7 @@ def test_digest_none_writes_the_same_textures_and_sh_and_says_so(cap, tmp_path):
     from pxr import Usd
 
     a = run_temporal(cap, tmp_path / "b2", SETTINGS)
-    b = run_temporal(cap, tmp_path / "none", TemporalSettings(width=32, supersample=1, sh_order=2, digest="none"))
+    b = run_temporal(cap, tmp_path / "none", dataclasses.replace(SETTINGS, digest="none"))
     ta, tb = _tree(tmp_path / "b2"), _tree(tmp_path / "none")
     assert {k: v for k, v in ta.items() if k.startswith("textures/")} == \
            {k: v for k, v in tb.items() if k.startswith("textures/")}

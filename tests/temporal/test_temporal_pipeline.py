@@ -45,7 +45,8 @@ def pano(hdri):
 def rotating_ortho(tmp_path_factory, pano):
     d = tmp_path_factory.mktemp("ortho")
     cap = write_environment_capture(pano, d / "cap", size=192, yaw_per_frame_deg=YAW, gains=GAINS, supersample=3)
-    res = run_temporal(load_capture(cap.manifest), d / "out", TemporalSettings(width=W))
+    # a 5-frame window (wider than the default 3): every frame's neighbours +-2 yaw steps away
+    res = run_temporal(load_capture(cap.manifest), d / "out", TemporalSettings(width=W, filter_width=5))
     return cap, res, d / "out"
 
 
@@ -145,7 +146,7 @@ def test_workers_and_chunks_give_identical_results(tmp_path, pano):
     cap = write_environment_capture(pano, tmp_path / "cap", frames=range(1, 11), size=96, yaw_per_frame_deg=5.0,
                                     gains=np.linspace(1, 2, 10), supersample=2)
     capture = load_capture(cap.manifest)
-    s = TemporalSettings(width=64)
+    s = TemporalSettings(width=64, filter_width=5)
     one = run_temporal(capture, tmp_path / "one", s, workers=1)
     two = run_temporal(capture, tmp_path / "two", s, workers=2)
     for a, b in zip(one.results, two.results):

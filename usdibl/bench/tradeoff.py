@@ -4,7 +4,8 @@ Pareto front marked.
 
 Knobs: probe unwarp (lat-long width x supersampling), SH order (1..8, with and without
 extracting compact bright sources first, with and without a Hann window), the temporal filter
-(kind x width: flicker against lag), the focal volume (voxel size x ray stride against
+(kind x width, the causal kinds with their lag: flicker against lag; and the default decided
+over a seeded family of signals, :mod:`usdibl.bench.filter_family`), the focal volume (voxel size x ray stride against
 light-position error, when the lights stage is installed) and the renderer (spp; PRT order).
 Reprojection is not measured: that stage does not exist yet.
 """
@@ -29,6 +30,8 @@ from ..probe.resample import remap_table, resample_latlong
 from ..sh.irradiance import irradiance
 from ..sh.project import project_latlong
 from ..temporal import TemporalSettings, run_temporal
+from ..temporal.filter import filter_lag
+from . import filter_family
 from .report import machine, write_report
 
 log = logging.getLogger(__name__)
@@ -223,6 +226,7 @@ def sweep_filter(quick: bool) -> list[dict]:
             write_exr(p, (img * (1 + 0.1 * rng.standard_normal(img.shape))).astype(np.float32))
         capture = load_capture(cap.manifest)
         kinds = [("none", 1)] + [(k, w) for k in ("box", "triangle", "gaussian") for w in ((3, 5) if quick else (3, 5, 7, 9))]
+        kinds += [(f"{k}-causal", w) for k in ("box", "gaussian") for w in (3, 5)]   # live use: past frames only
         up = np.array([[0.0, 1.0, 0.0]])
         w = luminance_weights(capture.color_space)
         for kind, width in kinds:
@@ -240,7 +244,8 @@ def sweep_filter(quick: bool) -> list[dict]:
             # centred filters also lead: the response starts before the step (pre-echo)
             lead10 = float(step - (np.argmax(frac[step - 5:] >= 0.1) + (step - 5)))
             rows.append({"kind": kind, "width": width, "flicker": flicker, "lag50_frames": lag50,
-                         "lag90_frames": lag90, "lead10_frames": lead10, "seconds": wall})
+                         "lag90_frames": lag90, "lead10_frames": lead10, "seconds": wall,
+                         "mean_lag_frames": round(filter_lag(kind, width), 9) + 0.0})
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return rows
@@ -378,6 +383,7 @@ def bench_tradeoff(out_dir: Path, quick: bool = False, hdri_dir: Path | None = N
     result["unwarp"] = sweep_unwarp(quick)
     result["sh"] = sweep_sh(quick, hdri_dir)
     result["filter"] = sweep_filter(quick)
+    result["filter_family"] = filter_family.run_family(quick)
     result["focal"] = sweep_focal(quick)
     try:
         result["prt"] = sweep_prt(quick, hdri_dir)
@@ -408,7 +414,8 @@ def bench_tradeoff(out_dir: Path, quick: bool = False, hdri_dir: Path | None = N
     f = result["filter"]
     _plot(out_dir / "tradeoff_filter.png", "Temporal filter: flicker vs lag (frames to 90% of a step)",
           [dict(r, lag=max(r["lag90_frames"], 0.1)) for r in f], "lag", "flicker",
-          lambda r: f"{r['kind'][:3]}{r['width']}", "lag to 90% of a step (frames)", "flicker (frame-to-frame std)",
+          lambda r: f"{r['kind'][:3]}{'c' if r['kind'].endswith('-causal') else ''}{r['width']}",
+          "lag to 90% of a step (frames)", "flicker (frame-to-frame std)",
           logx=False)
     summary = _summary(result)
     result["summary"] = summary
@@ -428,6 +435,9 @@ def _summary(r: dict) -> dict:
     if g5 and none:
         out["gaussian5_flicker_reduction"] = none[0]["flicker"] / g5[0]["flicker"]
         out["gaussian5_lag90_frames"] = g5[0]["lag90_frames"]
+    if "filter_family" in r:
+        out["filter_family_choice"] = r["filter_family"]["choice"]
+        out["filter_default_is_choice"] = r["filter_family"]["default_is_choice"]
     return out
 
 
@@ -463,12 +473,16 @@ def _markdown(r: dict) -> str:
           "40 frames of a static scene with 10% per-pixel sensor noise and 3% exposure flicker, a light switched "
           "on at frame 20 (x1.5). Flicker: std of the frame-to-frame change of irradiance on an upward normal over "
           "its mean, static part. Lag: frames after the step until the irradiance has made 50% / 90% of it; "
-          "lead: frames before the step at which it has already made 10% (centred filters see the future).\n",
-          "| filter | width | flicker | lag 50% | lag 90% | lead 10% |", "|---|---|---|---|---|---|"]
+          "lead: frames before the step at which it has already made 10% (centred filters see the future); "
+          "mean lag: the kernel's mean delay (usdibl.temporal.filter.filter_lag; causal kinds only).\n",
+          "| filter | width | flicker | lag 50% | lag 90% | lead 10% | mean lag |", "|---|---|---|---|---|---|---|"]
     for x in r["filter"]:
         L.append(f"| {x['kind']} | {x['width']} | {x['flicker']:.4f} | {x['lag50_frames']:+.0f} | "
-                 f"{x['lag90_frames']:+.0f} | {x['lead10_frames']:+.0f} |")
-    L += ["", "![filter](tradeoff_filter.png)", "", "## Focal volume\n"]
+                 f"{x['lag90_frames']:+.0f} | {x['lead10_frames']:+.0f} | {x.get('mean_lag_frames', 0.0):.2f} |")
+    L += ["", "![filter](tradeoff_filter.png)", ""]
+    if "filter_family" in r:
+        L += ["### The default, over a seeded family of signals\n", *filter_family.markdown(r["filter_family"]), ""]
+    L += ["## Focal volume\n"]
     if isinstance(r["focal"], str):
         L.append(r["focal"])
     else:

@@ -135,9 +135,6 @@ def _cmd_temporal(args: argparse.Namespace) -> int:
                                     mask_polar_deg=args.mask_polar, texture_frame=args.texture_frame,
                                     texture_compression=args.texture_compression, digest=args.digest,
                                     dome_schema=args.dome_schema, texture_format=args.texture_format)
-        if args.chunk_frames is not None and (args.dome_schema, args.texture_format) != ("DomeLight_1", "exr"):
-            raise ValueError("--chunk-frames writes DomeLight_1 and EXR textures only (value clips); drop "
-                             "--dome-schema DomeLight / --texture-format tx, or --chunk-frames")
     except ValueError as e:  # SettingsError is a ValueError; older settings classes raise the plain one
         raise SettingsError(str(e)) from None
     capture = load_capture(args.capture)
@@ -233,11 +230,13 @@ def _add_temporal(sub: Any) -> None:
                    help="lat-long width W (height W/2); default 1024")
     p.add_argument("--supersample", type=positive_int, default=2, help="sub-samples per texel and axis; default 2")
     p.add_argument("--filter", choices=["none", "box", "triangle", "gaussian"], default="gaussian",
-                   help="temporal filter; default gaussian")
-    p.add_argument("--filter-width", type=positive_int, default=5, help="odd number of frames; default 5")
+                   help="temporal filter; default gaussian over 3 frames: the lowest mean error over a seeded "
+                        "family of real changes and 0.3-6%% noise (docs/bench/filter_family.md); none is better "
+                        "below ~1%% noise, wider kernels above ~5%%")
+    p.add_argument("--filter-width", type=positive_int, default=3, help="odd number of frames; default 3")
     p.add_argument("--filter-causal", action="store_true",
                    help="past frames only (live use): the kernel's taps at and before each frame, renormalised; "
-                        "lags by usdibl.temporal.filter.filter_lag frames (gaussian 5: 0.50)")
+                        "lags by usdibl.temporal.filter.filter_lag frames (gaussian 3: 0.12, gaussian 5: 0.50)")
     p.add_argument("--sources", type=_sources_arg, default=None, metavar="N|auto",
                    help="extract up to N compact sources (sun, lamps) per frame as DistantLights (auto: every "
                         "one found, at most 8); the dome texture and SH hold the remainder")
@@ -266,11 +265,12 @@ def _add_temporal(sub: Any) -> None:
     p.add_argument("--dome-schema", choices=["DomeLight_1", "DomeLight"], default="DomeLight_1",
                    help="DomeLight_1 (USD 23.11+: poleAxis authored, 'Z' on a Z-up stage) or the plain DomeLight "
                         "for older packages (its pole is always its local +Y; the orientation goes in its xform); "
-                        "both light the same (docs/method.md section 4); default DomeLight_1")
+                        "both light the same (docs/method.md section 4.1); default DomeLight_1")
     p.add_argument("--texture-format", choices=["exr", "tx"], default="exr",
                    help="exr: the float32 tiled, mip-mapped lat-long EXRs; tx: also a maketx texture beside each "
-                        "(lat-long environment map, periodic/clamp wrap, float32) and the layer points at the .tx; "
-                        "default exr")
+                        "(lat-long environment map, periodic/clamp wrap, float32) and the layer points at the .tx, "
+                        "for renderers reading through OpenImageIO's texture system (texel-centre readers such as "
+                        "usdibl_hydra should get exr: docs/method.md 4.1); default exr")
     p.add_argument("--digest", choices=["blake2b", "none"], default="blake2b",
                    help="source-frame digest in the provenance: blake2b of each frame file (default; reads "
                         "the file twice, ~60 ms a 26 MB frame) or none (recorded as not digested)")

@@ -17,6 +17,13 @@ keep only the taps k = -h..0 of the same kernel, renormalised: an output frame u
 and past frames only (live use: nothing waits for later frames), at the price of a lag of
 :func:`filter_lag` frames (the weighted mean age of the taps; 0 for the symmetric kinds).
 
+Default: ``gaussian`` over 3 frames (:data:`DEFAULT_FILTER`; weights 0.107, 0.787, 0.107).
+Chosen over a seeded family of 1000 irradiance signals (steps, real flicker, ramps, probe
+motion; 0.3..6% per-frame noise; ``usdibl.bench.filter_family``, docs/bench/filter_family.md):
+it has the lowest mean relative error against the true lighting, and a worst case about half
+the 5-frame gaussian's, which smooths real fast flicker (a 1.0 -> 1.4 flicker came out 1.02 ->
+1.22). Below about 1% noise no filter (``none``) is better still; above about 5%, wider kernels.
+
 References
 ----------
 Unger et al. (2013), section 4: rapid changes flicker; filter over 3-5 frames with a gaussian
@@ -26,7 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["FILTER_KINDS", "CAUSAL_SUFFIX", "filter_kernel", "window_weights", "check_filter", "causal_kind",
+__all__ = ["FILTER_KINDS", "CAUSAL_SUFFIX", "DEFAULT_FILTER", "filter_kernel", "window_weights", "check_filter", "causal_kind",
            "is_causal", "filter_lag"]
 
 #: Symmetric kinds (the ``--filter`` choices).
@@ -34,6 +41,9 @@ SYMMETRIC_KINDS = ("none", "box", "triangle", "gaussian")
 #: A kind with this suffix keeps only the past half of its kernel (``--filter-causal``).
 CAUSAL_SUFFIX = "-causal"
 FILTER_KINDS = SYMMETRIC_KINDS + tuple(k + CAUSAL_SUFFIX for k in SYMMETRIC_KINDS[1:])
+#: The default (kind, width): the lowest mean error over usdibl.bench.filter_family's seeded
+#: family (see the module notes; tests/bench/test_filter_family.py checks it stays the choice).
+DEFAULT_FILTER = ("gaussian", 3)
 
 
 def is_causal(kind: str) -> bool:

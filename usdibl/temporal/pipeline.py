@@ -40,9 +40,11 @@ from ..capture.manifest import Capture
 from ..errors import SettingsError
 from ..io.images import TEXTURE_COMPRESSIONS, configure_io_threads
 from ..resources import usable_cpus
+from ..capture.mask import probe_keep
+from ..probe.mask import fill_unmeasured
 from ..probe.resample import DEFAULT_MASK_POLAR_DEG, resample_latlong, unwarp_mirrorball
 from ..sh.project import project_latlong
-from .filter import check_filter, window_weights
+from .filter import DEFAULT_FILTER, check_filter, window_weights
 
 __all__ = ["TemporalSettings", "FrameResult", "process_chunk", "frame_rotations", "texture_name", "STAGES",
            "MAX_WIDTH", "MAX_FILTER_WIDTH", "panorama_bytes", "working_set_bytes", "check_memory",
@@ -93,8 +95,8 @@ class TemporalSettings:
 
     width: int = 1024
     supersample: int = 2
-    filter_kind: str = "gaussian"
-    filter_width: int = 5
+    filter_kind: str = DEFAULT_FILTER[0]   # gaussian over 3 frames: usdibl.temporal.filter notes
+    filter_width: int = DEFAULT_FILTER[1]
     sh_order: int = 2
     pixel_policy: str = "repair"
     working_space: str = WORKING_SPACE
@@ -340,6 +342,8 @@ def _filtered(capture: Capture, settings: TemporalSettings, t: int, pos: int, ta
             work.drop(s)
             for k in [k for k in unwarped if k[0] == s]:
                 del unwarped[k]
+    if getattr(capture.probe, "mask", None) is not None:  # masked texels from the window's frames that saw them, else filled
+        acc = fill_unmeasured(acc, valid)
     return acc, valid, own
 
 
@@ -355,13 +359,16 @@ def _unwarp(capture: Capture, settings: TemporalSettings, img: np.ndarray,
             source_from_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One decoded source frame resampled into the target's frame: (image, validity)."""
     probe = capture.probe
+    keep = probe_keep(capture, img.shape[:2])  # probe.mask: None without one
     if probe.projection == "mirrorball":
         u = unwarp_mirrorball(img, probe.mirrorball, settings.width, source_from_target=source_from_target,
                               supersample=settings.supersample, mask_polar_deg=settings.mask_polar_deg,
-                              threads=settings.threads)
+                              threads=settings.threads, keep=keep)
     else:
         u = resample_latlong(img, settings.width, source_from_target=source_from_target,
-                             supersample=settings.supersample, threads=settings.threads)
+                             supersample=settings.supersample, threads=settings.threads, keep=keep)
+    if keep is not None:  # premultiplied: the window sums what each frame measured (_filtered divides)
+        return u.image * u.valid[..., None], u.valid
     return u.image, u.valid
 
 
