@@ -143,7 +143,8 @@ def run_family(quick: bool = False, seed: int = SEED) -> dict:
 def markdown(r: dict) -> list[str]:
     """The study as markdown lines (a section of the trade-off report, or its own page)."""
     lines = [f"{r['signals']} seeded irradiance signals (seed {r['seed']}) of {r['frames']} frames: real changes "
-             f"({', '.join(r['classes'])}) in equal shares, measured with {', '.join(f'{x:.1%}' for x in r['noise_levels'])}"
+             f"({', '.join(r['classes'])}) in equal shares, measured with "
+             f"{', '.join(f'{x:.1%}' for x in r['noise_levels'])}"
              " per-frame noise; error: relative RMS against the true signal over all frames (edges included); "
              "regret: error over the best filter's on the same signal; lag: the kernel's mean delay in frames "
              "(causal kinds only).\n",

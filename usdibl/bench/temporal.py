@@ -40,7 +40,7 @@ from ..io.images import configure_io_threads, write_latlong_texture
 from ..probe.resample import remap_table, resample_latlong, unwarp_mirrorball
 from ..resources import usable_cpus
 from ..sh.project import project_latlong
-from ..temporal.filter import window_weights
+from ..temporal.filter import DEFAULT_FILTER, window_weights
 from ..temporal.pipeline import TemporalSettings, process_chunk
 from ..temporal.run import run_temporal
 from .report import machine, write_report
@@ -350,6 +350,9 @@ def _targets(sky: dict | None, stage: dict) -> dict:
     return out
 
 
+_OUT_OF_REACH = " (the target is out of reach of any pipeline that reads the frames)"
+
+
 def _targets_markdown(t: dict) -> list[str]:
     lines = ["", "## Issue 13's targets\n"]
     met = ", ".join(f"{k}: {'met' if v else 'not met'}" for k, v in t["fps_excluding_decode_met"].items())
@@ -357,13 +360,14 @@ def _targets_markdown(t: dict) -> list[str]:
                  f"{met}.")
     if "budget_wall_ms_per_frame" in t:
         lines.append(f"- whole CLI per frame at least {t['speedup_target']:g}x faster than skylibs' conversion, i.e. "
-                     f"at most {t['budget_wall_ms_per_frame']:.0f} ms a frame: {'met' if t['speedup_met'] else 'not met'}"
+                     f"at most {t['budget_wall_ms_per_frame']:.0f} ms a frame: "
+                     f"{'met' if t['speedup_met'] else 'not met'}"
                      f"; the fastest lossless configuration ({t['best_cli']}) takes {t['best_cli_wall_ms']:.0f} ms "
                      f"a frame ({t['best_cli_marginal_wall_ms']:.0f} ms marginal).")
         if t.get("decode_floor_ms") is not None:
             lines.append(f"- decode floor: OpenImageIO's read of one frame alone, on all usable cores, takes "
                          f"{t['decode_floor_ms']:.0f} ms, {t['decode_floor_over_budget']:.2f}x that budget"
-                         f"{' (the target is out of reach of any pipeline that reads the frames)' if t['decode_floor_over_budget'] > 1 else ''}.")
+                         f"{_OUT_OF_REACH if t['decode_floor_over_budget'] > 1 else ''}.")
     return lines
 
 
@@ -373,7 +377,8 @@ def _markdown(r: dict) -> str:
              f"Machine: {m['cpu']}, {m['cores']} cores, {m['memory_gib']} GiB; Python {m['python']}; load average "
              f"{r['load_average_before']:.1f} before, {r['load_average_after']:.1f} after.\n",
              f"{r['ball_px']} x {r['ball_px']} orthographic mirror ball (float32 ZIP EXR) to {r['latlong'][0]} x "
-             f"{r['latlong'][1]} lat-long, {r['frames']} frames, supersample 2, gaussian filter width 5, SH order 2.\n",
+             f"{r['latlong'][1]} lat-long, {r['frames']} frames, supersample 2, {DEFAULT_FILTER[0]} filter width "
+             f"{DEFAULT_FILTER[1]} (the default), SH order 2.\n",
              "## Whole stage per frame, against skylibs' bare conversion (same ball, same run)\n"]
     cli, sp = s["cli"], sm["cli_speedup_vs_skylibs"]
     labels = list(cli)

@@ -33,7 +33,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["FILTER_KINDS", "CAUSAL_SUFFIX", "DEFAULT_FILTER", "filter_kernel", "window_weights", "check_filter", "causal_kind",
+__all__ = ["FILTER_KINDS", "CAUSAL_SUFFIX", "DEFAULT_FILTER", "filter_kernel", "window_weights", "check_filter",
+           "causal_kind",
            "is_causal", "filter_lag"]
 
 #: Symmetric kinds (the ``--filter`` choices).
