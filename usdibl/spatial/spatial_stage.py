@@ -87,7 +87,7 @@ from .geometry import (
 from .light import AreaLight, light_from_record
 from .lights import LightSettings
 from .radiance_samples import RadianceSamples, radiance_samples
-from .reprojection.openings import detect_openings, far_source_lights
+from .reprojection.openings import detect_openings, far_source_lights, unsure_summary
 from .reproject import (
     HIT_MESH,
     HIT_NONE,
@@ -115,6 +115,8 @@ CAPTURE_LAYER = "capture.usda"
 GEOMETRY_LAYER = "geometry.usdc"
 POINTS_LAYER = "pointcloud.usdc"
 FARFIELD_LAYER = "farfield.usda"
+#: an extracted light's custom facts that a rewritten lights layer keeps (usdibl.usd.lights_layer)
+CARRIED_LIGHT_FLAGS = ("unsure", "unsure_reason", "threshold_provenance")
 REPORT = "report.json"
 TEXTURES = "textures"
 #: timed steps, in order
@@ -763,13 +765,17 @@ def _with_reflectance(tex_dir: Path, spec, rt) -> Any:
     write_surface_texture(tex_dir / f"{spec.name}.reflectance.exr", rt.reflectance)
     write_surface_texture(tex_dir / f"{spec.name}.reflectance_confidence.exr", rt.confidence(),
                           channel_names=CONFIDENCE_CHANNELS)
+    emission = None
+    if rt.emission is not None and np.any(rt.emission > 0):   # a light nobody modelled, kept as emission
+        write_surface_texture(tex_dir / f"{spec.name}.residual_emission.exr", rt.emission)
+        emission = f"./{TEXTURES}/{spec.name}.residual_emission.exr"
     return replace(spec, reflectance=f"./{TEXTURES}/{spec.name}.reflectance.exr",
                    reflectance_confidence=f"./{TEXTURES}/{spec.name}.reflectance_confidence.exr",
-                   reflectance_stats=_json_safe(rt.stats))
+                   reflectance_stats=_json_safe(rt.stats), reflectance_emission=emission)
 
 
 def _write_far_field_and_capture(staging: Path, capture: Capture, ffp: FarFieldPhase, settings: SpatialSettings,
-                                 prov) -> None:
+                                 prov, unsure: Sequence[Mapping[str, Any]] = ()) -> None:
     from ..usd.spatial_layer import write_capture_layer, write_farfield_layer
 
     ff = ffp.far_field
@@ -779,7 +785,7 @@ def _write_far_field_and_capture(staging: Path, capture: Capture, ffp: FarFieldP
     write_farfield_layer(staging / FARFIELD_LAYER, f"./{TEXTURES}/farfield.exr", list(ffp.openings), prov,
                          confidence=f"./{TEXTURES}/farfield.confidence.exr", up_axis=capture.up_axis,
                          meters_per_unit=capture.meters_per_unit, color_space=settings.working_space,
-                         stats=_json_safe(ff.stats))
+                         stats=_json_safe(ff.stats), unsure=_json_safe(list(unsure)))
     write_capture_layer(staging / CAPTURE_LAYER, _probe_positions(capture), capture.probe.frames,
                         _camera_specs(capture), prov, up_axis=capture.up_axis,
                         meters_per_unit=capture.meters_per_unit)
@@ -815,9 +821,9 @@ def layers_phase(staging: Path, out: Path, capture: Capture, settings: SpatialSe
     rec = _inputs_record(capture, settings, inputs.edited)
     prov = Provenance(command=command, parameters=settings.as_dict(), inputs=rec, decisions=_json_safe(decisions))
     report["textures"] = tex_report = _write_meshes(staging, capture, rp, settings, prov, rfp)
-    _write_far_field_and_capture(staging, capture, ffp, settings, prov)
-    # the lights layer: the focal stage's, unless lights changed (edited stage, emitters)
-    if inputs.edited is not None or rp.emitters or decisions.get("lights_seated"):
+    _write_far_field_and_capture(staging, capture, ffp, settings, prov, decisions.get("unsure_openings", ()))
+    # the lights layer: the focal stage's, unless lights changed (edited stage, emitters, far sources)
+    if inputs.edited is not None or rp.emitters or decisions.get("lights_seated") or decisions.get("far_sources"):
         _write_lights(staging, rp.lights, rp.reprojection, prov, capture, settings)
     sublayers = [f"./{GEOMETRY_LAYER}", f"./{LIGHTS_LAYER}", f"./{FARFIELD_LAYER}", f"./{CAPTURE_LAYER}",
                  f"./{VOLUME_LAYER}"]
@@ -863,7 +869,8 @@ def _write_lights(staging: Path, lights: Sequence[AreaLight], rep: Reprojection,
                 log.warning("light %s: no radiance sample hits it and it has no radiance; written dark", light.name)
         rad = np.maximum(np.asarray(rad, dtype=np.float32), 0.0)
         custom = {"source": light.provenance, "measured_radiance": st["measured_radiance"], "samples": st["samples"],
-                  "seated_shift_m": light.stats.get("seated_shift_m", 0.0)}
+                  "seated_shift_m": light.stats.get("seated_shift_m", 0.0),
+                  **{k: v for k, v in dict(light.custom or {}).items() if k in CARRIED_LIGHT_FLAGS}}
         texture, scale = None, None
         if light.shape == "rect":
             texture, scale = _rect_light_texture(d, i, light, rad, settings)
@@ -1031,7 +1038,8 @@ def _run_phases(staging: Path, out: Path, capture: Capture, settings: SpatialSet
     summary = (f"wrote {out / ROOT_LAYER} ({len(geometry.meshes)} meshes, {len(rp.lights)} light(s), "
                f"{len(geometry.openings)} opening(s), texel {rp.texel * 100:.1f} cm, {len(samples)} samples "
                f"({rep.stats['on_meshes']} on meshes, {rep.stats['on_lights']} on lights, {rep.stats['escaped']} "
-               f"to the far field); {wall:.1f} s)")
+               f"to the far field); {wall:.1f} s)"
+               + unsure_summary(decisions.get("unsure_openings", ()), decisions.get("far_sources", ()), rp.lights))
     log.info("spatial: %s", summary)
     return SpatialResult(out, out / ROOT_LAYER, geometry, tuple(rp.lights), tex_report, _json_safe(ffp.far_field.stats),
                          _json_safe(report), timings, wall, summary)

@@ -56,6 +56,7 @@ from ..capture.colour import WORKING_SPACE
 from ..errors import StageError
 from ..io.staging import atomic_output
 from .lux import author_unit_radiometry
+from .unsure import author_unsure
 from .stage import (
     Provenance,
     new_stage,
@@ -70,7 +71,7 @@ if TYPE_CHECKING:
 
 __all__ = ["EXTRACTED_LIGHTS_PATH", "define_extracted_light", "write_lights_layer",
            "light_prim_name", "LIGHT_ENCODINGS", "normalized_light_texture", "encode_light_texture",
-           "encode_light"]
+           "encode_light", "threshold_provenance_words"]
 
 #: Where the extracted lights live.
 EXTRACTED_LIGHTS_PATH = "/World/Lighting/Extracted"
@@ -290,6 +291,37 @@ def _author_extraction_facts(prim: Usd.Prim, spec: "AreaLight", seed: Gf.Vec3f, 
             raise StageError(f"{where}: could not author {name}")
     if spec.custom:
         prim.SetCustomDataByKey("usdibl:light", json.dumps(dict(spec.custom), sort_keys=True, default=str))
+    _author_flags(prim, dict(spec.custom or {}), where)
+
+
+def threshold_provenance_words(choice: Any) -> str:
+    """One line from an extraction's ``threshold_choice`` (method, value in nits, statistics)."""
+    if not choice:
+        return ""
+    if not isinstance(choice, dict):
+        return str(choice)
+    stats = choice.get("statistics") or {}
+    parts = [f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in sorted(stats.items())
+             if isinstance(v, (int, float, str))]
+    value = choice.get("value")
+    head = f"{choice.get('method', 'unknown')}: {value:.4g} nits" if isinstance(value, (int, float)) else str(
+        choice.get("method", "unknown"))
+    return head + (f" ({', '.join(parts)})" if parts else "")
+
+
+def _author_flags(prim: Usd.Prim, custom: dict, where: str) -> None:
+    """The threshold's provenance and the unsure flags the extraction left in ``custom``
+    (``threshold_provenance``: words; ``unsure``: tokens; ``unsure_reason``: one string per
+    token, or one for all)."""
+    words = custom.get("threshold_provenance")
+    if words:
+        if not prim.GetAttribute("usdibl:light:thresholdProvenance").Set(str(words)):
+            raise StageError(f"{where}: could not author usdibl:light:thresholdProvenance")
+    flags = [str(f) for f in (custom.get("unsure") or ())]
+    if flags:
+        why = custom.get("unsure_reason") or ""
+        reasons = [str(r) for r in why] if isinstance(why, (list, tuple)) else [str(why)] * len(flags)
+        author_unsure(prim, flags, reasons)
 
 
 def define_extracted_light(stage: Usd.Stage, prim_path: str | Sdf.Path, spec: "AreaLight", *,

@@ -125,9 +125,13 @@ def _dome(stage: Usd.Stage, path: str, texture: str, schema: str = DEFAULT_DOME_
 def write_farfield_layer(path: str | os.PathLike, texture: str, openings: Sequence[Mapping[str, Any]],
                          provenance: Provenance, *, confidence: str | None = None, up_axis: str = "Y",
                          meters_per_unit: float = 1.0, color_space: str = WORKING_SPACE,
-                         stats: Mapping[str, Any] | None = None, dome_schema: str = DEFAULT_DOME_SCHEMA) -> Path:
+                         stats: Mapping[str, Any] | None = None, dome_schema: str = DEFAULT_DOME_SCHEMA,
+                         unsure: Sequence[Mapping[str, Any]] = ()) -> Path:
     """The far-field dome (DomeLight_1, or DomeLight with ``dome_schema``; world-aligned) and
     one PortalLight per opening (transmitting into the room).
+
+    ``unsure``: regions the stage could not decide (``kind`` token, ``reason``), flagged on the
+    dome with ``UsdIblUnsureAPI`` (:mod:`usdibl.usd.unsure`).
 
     ``openings`` carry ``corners`` (4, 3) world (in order around the rectangle) and
     ``normal_out``; ``texture`` and ``confidence`` are anchored relative asset paths.
@@ -145,6 +149,10 @@ def write_farfield_layer(path: str | os.PathLike, texture: str, openings: Sequen
                              custom=True).Set(Sdf.AssetPath(confidence))
     if stats:
         prim.SetCustomDataByKey("usdibl:farField", json.dumps(dict(stats), sort_keys=True, default=str))
+    if unsure:
+        from .unsure import author_unsure
+
+        author_unsure(prim, [str(u["kind"]) for u in unsure], [str(u["reason"]) for u in unsure])
     portals = []
     if openings:
         UsdGeom.Xform.Define(stage, "/World/Lighting/Portals")

@@ -2,7 +2,7 @@
 
 :func:`summarize_dome_stage` reads a time-sampled probe dome (texture and SH time samples, its
 schemas, the stage's time codes per second) and :func:`summarize_layer` a root layer's
-sublayers; both run UsdValidation on the composed stage.
+sublayers and the prims it flags unsure (issue 12); both run UsdValidation on the composed stage.
 """
 from __future__ import annotations
 
@@ -13,9 +13,10 @@ from pathlib import Path
 from pxr import Usd
 
 from ..errors import StageError
+from .unsure import unsure_prims
 from .validate import validate_stage
 
-__all__ = ["DomeSummary", "LayerSummary", "summarize_dome_stage", "summarize_layer"]
+__all__ = ["DomeSummary", "LayerSummary", "summarize_dome_stage", "summarize_layer", "unsure_lines"]
 
 
 @dataclass(frozen=True)
@@ -35,11 +36,13 @@ class DomeSummary:
 
 @dataclass(frozen=True)
 class LayerSummary:
-    """A root layer: its sublayers' file names (strongest first); validation counts."""
+    """A root layer: its sublayers' file names (strongest first); validation counts; one line
+    per prim the stage flagged unsure (``UsdIblUnsureAPI``: path, flags, reason)."""
 
     sublayers: tuple[str, ...]
     errors: int
     warnings: int
+    unsure: tuple[str, ...] = ()
 
 
 def _open(path: str | os.PathLike) -> Usd.Stage:
@@ -80,4 +83,10 @@ def summarize_layer(path: str | os.PathLike) -> LayerSummary:
     """The root layer at ``path``: its sublayers and the composed stage's validation counts."""
     stage = _open(path)
     errors, warnings = _counts(stage)
-    return LayerSummary(tuple(Path(p).name for p in stage.GetRootLayer().subLayerPaths), errors, warnings)
+    return LayerSummary(tuple(Path(p).name for p in stage.GetRootLayer().subLayerPaths), errors, warnings,
+                        unsure_lines(stage))
+
+
+def unsure_lines(stage: Usd.Stage) -> tuple[str, ...]:
+    """"<prim>: unsure <flag>[, <flag>]: <reason>" for every prim flagged with UsdIblUnsureAPI."""
+    return tuple(f"{path}: unsure {', '.join(flags)}: {reason}" for path, flags, reason in unsure_prims(stage))

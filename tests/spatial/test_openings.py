@@ -1,0 +1,99 @@
+"""Openings by parallax (issue 12 part 2): a window is found whatever is behind it (a sunlit
+courtyard, a uniform overcast sky, a night scene), a wall without one is left closed, and a
+bright light hung in front of a wall is not taken for a window. Samples are exact radiance
+from the room family's oracle along every lat-long direction of a 3 x 3 x 3 probe grid, cast
+against the true room box (so what is measured is the detection, not the geometry fit)."""
+from __future__ import annotations
+
+import copy
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from usdibl.probe.latlong import latlong_directions
+from usdibl.spatial.geom.meshes import FACE_DIRS, room_face_mesh
+from usdibl.spatial.geometry import SceneGeometry
+from usdibl.spatial.reprojection.atlas import build_atlas
+from usdibl.spatial.reprojection.caster import Caster
+from usdibl.spatial.reprojection.openings import detect_openings, direction_footprint, far_source_lights
+from usdibl_samples import room_family as rf
+
+W = 64  #: probe lat-long width of the synthetic captures
+SEED = 3  #: a 4.5 x 3.5 x 4.7 m room with one 2.1 x 1.5 m window on wall_xpos (overcast)
+ST_TOL = 0.06  #: found rectangle within 6 % of the face (about 0.2 - 0.3 m) of the true one
+
+
+def _capture(spec):
+    room = rf.build_room(spec, texels_per_m=16.0)
+    d = latlong_directions(W, W // 2, np.float64).reshape(-1, 3)
+    probes = rf.probe_positions(spec["probe"])
+    o = np.repeat(probes, len(d), axis=0)
+    dirs = np.tile(d, (len(probes), 1))
+    rad = room.radiance(o, dirs)
+    s = np.asarray(spec["size"], float)
+    lo, hi = np.array([-s[0] / 2, 0.0, -s[2] / 2]), np.array([s[0] / 2, s[1], s[2] / 2])
+    meshes = tuple(room_face_mesh(lo, hi, np.eye(3), f, [], {}) for f in FACE_DIRS)
+    geom = SceneGeometry(meshes, room_min=lo, room_max=hi)
+    atlases = [build_atlas(m, 0.1) for m in meshes]
+    samples = SimpleNamespace(origins=o, dirs=dirs, radiance=rad, frame=np.repeat(np.arange(len(probes)), len(d)))
+    return geom, atlases, samples, Caster(atlases, []).cast(o, dirs)
+
+
+def _true_st(spec):
+    (w,) = spec["windows"]
+    length = spec["size"][2] if w["wall"] in ("wall_xneg", "wall_xpos") else spec["size"][0]
+    h = spec["size"][1]
+    return w["wall"], np.array([(w["along"] - w["width"] / 2) / length, (w["along"] + w["width"] / 2) / length,
+                                w["bottom"] / h, (w["bottom"] + w["height"]) / h])
+
+
+def _spec(kind):
+    spec = copy.deepcopy(rf.room_spec(SEED))
+    wall = spec["windows"][0]["wall"]
+    if kind == "courtyard":
+        spec["far_field"] = {"kind": "courtyard", "panorama": "courtyard"}
+    elif kind == "night":
+        spec["far_field"] = {"kind": "night", "panorama": "sunset", "scale": rf.NIGHT_SCALE}
+    elif kind == "sun":
+        n_out = {"wall_xpos": [1.0, 0, 0], "wall_xneg": [-1.0, 0, 0], "wall_zpos": [0, 0, 1.0],
+                 "wall_zneg": [0, 0, -1.0]}[wall]
+        d = np.asarray(n_out) * np.cos(np.radians(30)) + np.array([0, np.sin(np.radians(30)), 0])
+        spec["far_field"] = {"kind": "sun", "panorama": "courtyard",
+                             "sun": {"direction": d.tolist(), "radius_deg": rf.SUN_RADIUS_DEG,
+                                     "radiance": [5e4, 4.8e4, 4.4e4], "through": "window_0"}}
+    return spec
+
+
+@pytest.mark.parametrize("kind", ["overcast", "courtyard", "sun", "night"])
+def test_window_found_whatever_is_behind_it(kind):
+    spec = _spec(kind)
+    geom, atlases, samples, hits = _capture(spec)
+    found = detect_openings(geom, atlases, [], samples=samples, hits=hits)
+    wall, st = _true_st(spec)
+    assert list(found.openings) == [wall], (kind, found.openings, found.stats)
+    (got,) = found.openings[wall]
+    assert np.abs(np.asarray(got) - st).max() < ST_TOL, (kind, got, st)
+
+
+def test_no_window_no_opening():
+    spec = copy.deepcopy(rf.room_spec(SEED))
+    spec["windows"] = []
+    geom, atlases, samples, hits = _capture(spec)
+    found = detect_openings(geom, atlases, [], samples=samples, hits=hits)
+    assert found.openings == {} and found.unsure == ()
+
+
+def test_parallel_rays_have_a_small_direction_footprint():
+    rng = np.random.default_rng(1)
+    probes = rng.uniform(-1, 1, size=(27, 3))
+    sun = np.array([0.5, 0.6, -0.62]) / np.linalg.norm([0.5, 0.6, -0.62])
+    par = np.repeat(sun[None], 27 * 20, axis=0) + rng.normal(scale=0.005, size=(540, 3))
+    light = np.array([0.0, 2.0, 0.0]) + rng.uniform(-0.1, 0.1, size=(540, 3))  # a 20 cm lamp 1-3 m away
+    near = light - np.repeat(probes, 20, axis=0)
+    frames = np.repeat(np.arange(27), 20)
+    assert direction_footprint(par, frames) < 2.0 < direction_footprint(near, frames)
+
+
+def test_no_light_no_far_source():
+    assert far_source_lights([], [], None, None) == []
