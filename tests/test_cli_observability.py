@@ -219,3 +219,18 @@ def test_the_bench_suites_are_listed_once():
     named = [w.strip(" ,") for w in listed.split(", or all:")[0].split(",")]
     assert named == list(SUITES), named
     assert listed.split(", or all:")[1].strip() == ", ".join(ALL_SUITES)
+
+
+def test_temporal_progress_is_a_line_per_step_in_a_log_and_silent_with_q(tmp_path):
+    from usdibl_samples.environment import write_environment_capture
+
+    cap = write_environment_capture(np.ones((16, 32, 3), np.float32), tmp_path / "cap", frames=range(1, 4), size=32,
+                                    supersample=1)
+    run = [sys.executable, "-m", "usdibl.cli", "temporal", str(cap.manifest), "--width", "16", "-o"]
+    loud = subprocess.run([*run, str(tmp_path / "a")], capture_output=True, text=True, timeout=120)
+    assert loud.returncode == 0, loud.stderr
+    lines = [ln for ln in loud.stderr.splitlines() if ln.startswith("usdibl temporal: ")]
+    assert lines and lines[-1].startswith("usdibl temporal: 3/3 frame (100%)"), loud.stderr
+    assert "usdibl temporal:" not in loud.stdout                      # stdout: the summary only
+    quiet = subprocess.run([*run, str(tmp_path / "b"), "-q"], capture_output=True, text=True, timeout=120)
+    assert quiet.returncode == 0 and quiet.stderr == "", quiet.stderr

@@ -22,11 +22,12 @@ Nothing here writes to stdout: that belongs to the command's summary (``--json``
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from contextlib import contextmanager
 from typing import Callable, Iterator, TextIO
 
-__all__ = ["Step", "progress", "configure", "is_quiet", "LINE_STEPS", "null_step"]
+__all__ = ["Step", "Report", "progress", "open_progress", "configure", "is_quiet", "LINE_STEPS", "null_step"]
 
 #: A progress callback: ``step(n)`` says ``n`` more units of the task are done.
 Step = Callable[[int], None]
@@ -78,6 +79,41 @@ def _line_step(total: int | None, name: str, unit: str, stream: TextIO) -> tuple
     return step, close
 
 
+class Report:
+    """An open progress report: ``update(n)`` as units finish (from any thread), ``close()``
+    at the end (idempotent). Made by :func:`open_progress`; the tqdm-like face of
+    :func:`progress` for runners that hand ``update`` to an executor's callbacks."""
+
+    def __init__(self, step: Step, close: Callable[[], None]) -> None:
+        self._step, self._close, self._lock, self._closed = step, close, threading.Lock(), False
+
+    def update(self, n: int = 1) -> None:
+        with self._lock:
+            if not self._closed:
+                self._step(n)
+
+    def close(self) -> None:
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                self._close()
+
+
+def open_progress(total: int | None, name: str, *, unit: str = "step", enabled: bool = True,
+                  stream: TextIO | None = None) -> Report:
+    """A :class:`Report` for ``total`` units of ``name`` (where it goes: see the module notes)."""
+    out = sys.stderr if stream is None else stream
+    if not enabled or is_quiet():
+        return Report(null_step, lambda: None)
+    if getattr(out, "isatty", lambda: False)():
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, desc=name, unit=unit, file=out, leave=False)
+        return Report(lambda n=1: bar.update(n), bar.close)
+    step, close = _line_step(total, name, unit, out)
+    return Report(step, close)
+
+
 @contextmanager
 def progress(total: int | None, name: str, *, unit: str = "step", enabled: bool = True,
              stream: TextIO | None = None) -> Iterator[Step]:
@@ -99,23 +135,10 @@ def progress(total: int | None, name: str, *, unit: str = "step", enabled: bool 
     Yields
     ------
     Step
-        ``step(n=1)``; call it as units finish (from one thread).
+        ``step(n=1)``; call it as units finish.
     """
-    out = sys.stderr if stream is None else stream
-    if not enabled or is_quiet():
-        yield null_step
-        return
-    if getattr(out, "isatty", lambda: False)():
-        from tqdm import tqdm
-
-        bar = tqdm(total=total, desc=name, unit=unit, file=out, leave=False)
-        try:
-            yield lambda n=1: bar.update(n)
-        finally:
-            bar.close()
-        return
-    step, close = _line_step(total, name, unit, out)
+    report = open_progress(total, name, unit=unit, enabled=enabled, stream=stream)
     try:
-        yield step
+        yield report.update
     finally:
-        close()
+        report.close()

@@ -121,10 +121,11 @@ def provenance_fields(capture: Capture, plan: TemporalPlan, frames: str | None, 
 
 
 def progress_bar(total: int, show: bool):
-    """A tqdm bar on a terminal when ``show`` (never in logs or CI)."""
-    from tqdm import tqdm
+    """The frames' progress when ``show`` (usdibl.progress: a bar on a terminal, a line per step
+    in a log, nothing with -q): an object with ``update(n)`` and ``close()``."""
+    from ..progress import open_progress
 
-    return tqdm(total=total, unit="frame", desc="temporal", disable=None if show else True, leave=False)
+    return open_progress(total, "temporal", unit="frame", enabled=show)
 
 
 def native_threads(settings: TemporalSettings, threads_by_host: Mapping[str, int] | None) -> TemporalSettings:
