@@ -1,5 +1,5 @@
 """usdibl temporal --texture-format tx --dome-schema DomeLight: the layer points at the .tx
-textures written beside the EXRs, reruns write the same bytes, and the clip mode refuses."""
+textures written beside the EXRs, reruns write the same bytes, value clips carry both."""
 from __future__ import annotations
 
 import hashlib
@@ -43,9 +43,13 @@ def test_tx_textures_and_plain_dome_light(capture, tmp_path):
     assert _digests(tmp_path / "a" / "textures") == _digests(tmp_path / "b" / "textures")
 
 
-def test_clip_mode_refuses_the_new_formats(capture, tmp_path, capsys):
-    assert _run(capture, tmp_path / "c", "--texture-format", "tx", "--chunk-frames", "1") != 0
-    assert "--chunk-frames" in capsys.readouterr().err
+def test_cli_value_clips_with_tx(capture, tmp_path):
+    assert _run(capture, tmp_path / "c", "--texture-format", "tx", "--dome-schema", "DomeLight",
+                "--chunk-frames", "1") == 0
+    stage = Usd.Stage.Open(str(tmp_path / "c" / "temporal.usda"))
+    prim = stage.GetPrimAtPath(DOME_PATH)
+    assert prim.GetTypeName() == "DomeLight"
+    assert prim.GetAttribute("inputs:texture:file").Get(Usd.TimeCode(2.0)).path.endswith(".tx")
 
 
 def test_value_clips_carry_the_schema_and_the_tx_textures(capture, tmp_path):
