@@ -99,7 +99,9 @@ def room_failures(ev: Mapping[str, Any], spec: Mapping[str, Any]) -> list[str]:
                        f"(single probe {100 * r['single_error']:.0f} %)")
     ff = ev["far_field"]
     if ff is not None and ff["mean_error"] >= 0.10:
-        out.append(f"far field through the windows off by {100 * ff['mean_error']:.0f} % in mean luminance")
+        walls = ff.get("error_over_walls")
+        out.append(f"far field through the windows off by {100 * ff['mean_error']:.0f} % in mean luminance"
+                   + ("" if walls is None else f" ({100 * walls:.1f} % of the wall luminance)"))
     return out
 
 

@@ -131,15 +131,18 @@ def match_lights(true: Sequence[Mapping[str, Any]], extracted: Sequence[Mapping[
 
 
 def far_field_error(room, stage_dir: str | os.PathLike, centre: Sequence[float],
-                    working_space: str = WORKING_SPACE) -> dict[str, Any] | None:
+                    working_space: str = WORKING_SPACE, reference_y: float | None = None) -> dict[str, Any] | None:
     """The stage's far field (``textures/farfield.exr``) against the truth, through the windows.
 
     Notes
     -----
     Directions on a lat-long grid from ``centre`` that leave the true room through a window are
     kept; over them (solid-angle weighted) the relative error of the mean luminance, and the
-    median per-direction relative luminance error. None when no direction leaves the room (no
-    window) or the stage wrote no far-field texture.
+    median per-direction relative luminance error. With ``reference_y`` (the room's wall
+    luminance) also ``error_over_walls``: the mean's error in units of it, the scale that says
+    whether a dark far field (night: the truth is about 1e-3 of the walls, under the sensor
+    noise) is dark enough for the lighting, where the relative error cannot. None when no
+    direction leaves the room (no window) or the stage wrote no far-field texture.
     """
     from usdibl_samples.room import HIT_WINDOW, sample_latlong
 
@@ -164,7 +167,8 @@ def far_field_error(room, stage_dir: str | os.PathLike, centre: Sequence[float],
     rel = np.abs(y_stage - y_true) / np.maximum(np.abs(y_true), 1e-9)
     return {"directions": int(sel.sum()), "solid_angle_sr": float(wts.sum()), "truth_mean_Y": mean_t,
             "stage_mean_Y": mean_s, "mean_error": abs(mean_s - mean_t) / max(mean_t, 1e-9),
-            "median_error": float(np.median(rel))}
+            "median_error": float(np.median(rel)),
+            "error_over_walls": None if not reference_y else abs(mean_s - mean_t) / float(reference_y)}
 
 
 def single_probe_for_member(capture, member_dir: str | os.PathLike, truth: Mapping[str, Any],
@@ -226,7 +230,8 @@ def evaluate_member(member_dir: str | os.PathLike, stage_dir: str | os.PathLike,
     positions = {k: (tuple(v["position"]), v["what"]) for k, v in truth["test_points"].items()}
     irr = evaluate_irradiance(room, stage, single, positions, spp=spp, width=width, threads=threads,
                               working_space=space)
-    ff = far_field_error(room, stage_dir, truth["family"]["probe"]["centre"], space)
+    ff = far_field_error(room, stage_dir, truth["family"]["probe"]["centre"], space,
+                         reference_y=truth["family"].get("wall_luminance"))
     res = {"seed": truth["family"]["seed"], "classes": truth["family"]["classes"], "lights": lights,
            "irradiance": irr, "far_field": ff, "evaluation_seconds": time.perf_counter() - t0}
     res["targets"] = member_targets(res)

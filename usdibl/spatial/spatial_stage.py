@@ -609,7 +609,7 @@ def _seat_and_size(capture: Capture, samples: RadianceSamples, geometry: SceneGe
 
 def reprojection_phase(capture: Capture, samples: RadianceSamples, geometry: SceneGeometry,
                        lights: Sequence[AreaLight], settings: SpatialSettings, *,
-                       edited: bool = False) -> ReprojectionPhase:
+                       edited: bool = False, far_rays: Any = None) -> ReprojectionPhase:
     """Lights seated, texel size, atlases; every sample reprojected; openings and emitters
     found (not for an edited stage), and the reprojection redone on the final model.
 
@@ -635,7 +635,7 @@ def reprojection_phase(capture: Capture, samples: RadianceSamples, geometry: Sce
     rep, timings["reproject"] = _timed(cast, atlases, lights)
     t = time.perf_counter()
     found = None if edited else detect_openings(geometry, atlases, rep.textures, samples=samples, hits=rep.hits,
-                                                luminance=luminance)
+                                                luminance=luminance, far_rays=far_rays)
     openings = found.openings if found is not None else {}
     if found is not None and found.unsure:
         decisions["unsure_openings"] = list(found.unsure)
@@ -1018,7 +1018,8 @@ def _run_phases(staging: Path, out: Path, capture: Capture, settings: SpatialSet
     gp = geometry_phase(capture, pc.cloud if pc is not None else None, vol.volume, settings, inputs)
     report["geometry"] = _json_safe(gp.geometry.stats)
     timings["geometry"] = gp.seconds
-    rp = reprojection_phase(capture, samples, gp.geometry, lp.lights, settings, edited=inputs.edited is not None)
+    rp = reprojection_phase(capture, samples, gp.geometry, lp.lights, settings, edited=inputs.edited is not None,
+                            far_rays=getattr(getattr(vol.focal, "extraction", None), "far_field", None))
     decisions.update(rp.decisions)
     timings.update(rp.timings)
     report["reprojection"] = _json_safe(rp.reprojection.stats)

@@ -83,6 +83,10 @@ DARK_SHARE = 0.001
 #: seen in directions next to the seed's are predicted too (a uniform sky needs no detail).
 GROW_DOME_WIDTH = 32
 
+#: An unsure region is far when at least this share (median over its cells) of its samples are
+#: rays the light extraction found converging nowhere (half: most of what is seen there).
+FAR_RAY_SHARE = 0.5
+
 #: Most growth steps (cells) from a far region: 30 cells of 10 cm, a 3 m pane.
 MAX_GROW_STEPS = 30
 
@@ -172,10 +176,11 @@ class _Face:
     ly: NDArray
     dbin: NDArray
     cbin: NDArray  # coarse direction bin (GROW_DOME_WIDTH)
+    far: NDArray  # the extraction's far-field rays (bright, converging on nothing in the room)
 
 
 def _face_samples(geometry: SceneGeometry, name: str, index: int, hits: Hits, origins: NDArray, dirs: NDArray,
-                  ly: NDArray, probe: NDArray, cell: float, width: int) -> _Face | None:
+                  ly: NDArray, probe: NDArray, cell: float, width: int, far: NDArray) -> _Face | None:
     sel = (hits.kind == HIT_MESH) & (hits.target == index)
     if sel.sum() < MIN_JUDGED_TEXELS:
         return None
@@ -189,7 +194,7 @@ def _face_samples(geometry: SceneGeometry, name: str, index: int, hits: Hits, or
     iu = np.clip((st[:, 0] * nu).astype(np.int64), 0, nu - 1)
     iv = np.clip((st[:, 1] * nv).astype(np.int64), 0, nv - 1)
     return _Face(name, nu, nv, lu / nu, lv / nv, iv * nu + iu, probe[sel], ly[sel], _dir_bins(dirs[sel], width),
-                 _dir_bins(dirs[sel], GROW_DOME_WIDTH))
+                 _dir_bins(dirs[sel], GROW_DOME_WIDTH), far[sel])
 
 
 def _cell_median(keys: NDArray, values: NDArray, n_keys: int, min_count: int) -> NDArray:
@@ -248,9 +253,10 @@ def _regions(grid: NDArray, face: _Face, min_area: float, min_fill: float) -> li
     return holes
 
 
-def _classify(cand: NDArray, ratio: NDArray) -> tuple[NDArray, NDArray]:
+def _classify(cand: NDArray, ratio: NDArray, far_share: NDArray) -> tuple[NDArray, NDArray]:
     """Far and unsure regions: connected groups (3 x 3 closing) of candidate cells whose ratio is
-    under UNSURE_RATIO, far when their median ratio is under FAR_RATIO, else unsure."""
+    under UNSURE_RATIO, far when their median ratio is under FAR_RATIO or when most of their
+    samples are rays the light extraction found converging nowhere (``far_share``), else unsure."""
     from scipy import ndimage
 
     with np.errstate(invalid="ignore"):
@@ -262,7 +268,7 @@ def _classify(cand: NDArray, ratio: NDArray) -> tuple[NDArray, NDArray]:
         if cells.sum() < MIN_SEED_CELLS:
             continue
         log.debug("region of %d cells: median ratio %.3f", int(cells.sum()), float(np.median(ratio[cells])))
-        if float(np.median(ratio[cells])) < FAR_RATIO:
+        if float(np.median(ratio[cells])) < FAR_RATIO or float(np.median(far_share[cells])) >= FAR_RAY_SHARE:
             far |= cells
         else:
             unsure |= cells
@@ -288,7 +294,10 @@ def _judge_face(face: _Face, n_probes: int, *, min_spread: float, min_probes: in
     dsd = _cell_median(face.ck[cs][ok], per[ok], ncell, 1)
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = dsd / sd_c
-    far, unsure_cells = _classify(cand.reshape(face.nv, face.nu), ratio.reshape(face.nv, face.nu))
+    far_share = np.bincount(face.ck, face.far.astype(np.float64), minlength=ncell) / np.maximum(
+        np.bincount(face.ck, minlength=ncell), 1)
+    shape = (face.nv, face.nu)
+    far, unsure_cells = _classify(cand.reshape(shape), ratio.reshape(shape), far_share.reshape(shape))
     grown = _grow(face, far, judged.reshape(face.nv, face.nu), width)
     holes = _regions(grown, face, min_area, min_fill)
     unsure = []
@@ -307,7 +316,7 @@ def detect_openings(geometry: SceneGeometry, atlases: Sequence[MeshAtlas], textu
                     samples: Any = None, hits: Hits | None = None, luminance: ArrayLike | None = None,
                     min_spread: float = 0.45, min_probes: int = 3, min_area: float = 0.1, cell: float = 0.1,
                     min_fill: float = 0.6, dir_width: int = DIR_WIDTH,
-                    faces: Sequence[str] = OPENING_FACES) -> OpeningsResult:
+                    faces: Sequence[str] = OPENING_FACES, far_rays: ArrayLike | None = None) -> OpeningsResult:
     """Openings in the room faces by parallax (see the module notes), with the unsure regions.
 
     Parameters
@@ -327,6 +336,10 @@ def detect_openings(geometry: SceneGeometry, atlases: Sequence[MeshAtlas], textu
         ``min_fill`` of its rectangle.
     faces : sequence of str
         Room faces searched (default :data:`OPENING_FACES`, the walls).
+    far_rays : array_like of int, optional
+        Indices of the samples the light extraction found bright and converging on nothing in
+        the room (``LightExtraction.far_field``): a region that is unsure by parallax but made
+        mostly of them is far.
     """
     if samples is None or hits is None or geometry.room_min is None:
         return OpeningsResult(find_openings(geometry, atlases, textures, min_spread=min_spread, min_probes=min_probes,
@@ -340,13 +353,16 @@ def detect_openings(geometry: SceneGeometry, atlases: Sequence[MeshAtlas], textu
     dirs = np.asarray(samples.dirs, dtype=np.float64)
     probe = np.asarray(samples.frame, dtype=np.int64)
     n_probes = int(probe.max()) + 1 if len(probe) else 1
+    far = np.zeros(len(y), bool)
+    if far_rays is not None and len(far_rays):
+        far[np.asarray(far_rays, dtype=np.int64)] = True
     out: dict[str, list[tuple[float, float, float, float]]] = {}
     unsure: list[Mapping[str, Any]] = []
     stats: dict[str, Any] = {"method": "parallax", "dark_floor": DARK_SHARE * ref}
     for i, a in enumerate(atlases):
         if a.kind != "room" or a.name not in ROOM_FACE_OF or a.name not in faces:
             continue
-        face = _face_samples(geometry, a.name, i, hits, origins, dirs, ly, probe, cell, dir_width)
+        face = _face_samples(geometry, a.name, i, hits, origins, dirs, ly, probe, cell, dir_width, far)
         if face is None:
             continue
         holes, uns, st = _judge_face(face, n_probes, min_spread=min_spread, min_probes=min_probes, min_area=min_area,
