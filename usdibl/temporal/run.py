@@ -38,7 +38,7 @@ __all__ = ["TemporalResult", "TemporalPlan", "LAYER_NAME", "run_temporal", "plan
 
 log = logging.getLogger(__name__)
 #: What a single-layer run writes into OUT besides the root layer.
-SINGLE_CLAIMS = ("textures",)
+SINGLE_CLAIMS = ("textures", "preview.png")
 
 
 @dataclass(frozen=True)
@@ -338,4 +338,7 @@ def _run_single_layer(capture: Capture, staging: Staging, plan: TemporalPlan, ex
     prov = Provenance(**provenance_fields(capture, plan_t, options.frames, options.workers, options.command,
                                           Summary.of(results), options.extra, file_digest(capture.path)))
     write_temporal_layer(layer_path, layer, prov)
+    from ..preview import PREVIEW_NAME, write_temporal_preview   # OUT/preview.png: first, middle, last dome
+
+    write_temporal_preview(staging.path / PREVIEW_NAME, [textures / r.texture for r in results], settings.working_space)
     return results
