@@ -12,6 +12,7 @@ import argparse
 import ctypes
 import importlib
 import importlib.metadata
+import importlib.util
 import json
 import os
 import platform
@@ -73,9 +74,11 @@ def _embree() -> str:
 
 
 def _package(dist: str, module: str | None = None) -> Callable[[], str]:
+    """The installed distribution's version, once its module is found on the path (found, not
+    imported: colour-science takes over a second to import, with matplotlib)."""
     def read() -> str:
-        if module is not None:
-            importlib.import_module(module)  # installed and importable, not only listed
+        if module is not None and importlib.util.find_spec(module) is None:
+            raise ImportError(f"no module named {module!r} (the {dist} distribution is listed but not importable)")
         return importlib.metadata.version(dist)
 
     return read
