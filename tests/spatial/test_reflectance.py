@@ -215,3 +215,107 @@ def test_lit_room_reflectance_on_the_walls_is_within_five_percent(lit_reprojecti
     assert 0 <= res.stats["out_of_range"] < 0.03 * res.stats["texels"]
     # the halo (surface within a texel of a light) is only on the ceiling the lights hang from
     assert res.stats["meshes"]["ceiling"]["halo"] == res.stats["halo"] > 0
+
+
+@pytest.fixture(scope="module")
+def lit_spatial_both(tmp_path_factory):
+    """``run_spatial --surfaces both --user-geometry truth.usda`` on the lit room (lights extracted)."""
+    from usdibl.capture.manifest import load_capture
+    from usdibl.spatial.spatial_stage import SpatialSettings, run_spatial
+
+    cap_dir = lit_capture(tmp_path_factory.getbasetemp())
+    out = tmp_path_factory.mktemp("lit_spatial") / "out"
+    res = run_spatial(load_capture(cap_dir), out, SpatialSettings(user_geometry=str(cap_dir / "truth.usda"),
+                                                                  surfaces="both"))
+    return cap_dir, out, res
+
+
+def _bound(stage, prim_path):
+    from pxr import UsdShade
+
+    mat, _ = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath(prim_path)).ComputeBoundMaterial()
+    return mat
+
+
+def test_surfaces_both_is_a_variant_set_that_switches_every_material(lit_spatial_both):
+    from pxr import Usd, UsdShade
+
+    _, out, res = lit_spatial_both
+    stage = Usd.Stage.Open(str(out / "spatial.usda"))
+    vset = stage.GetPrimAtPath("/World/Geometry").GetVariantSets().GetVariantSet("surfaces")
+    assert vset.GetVariantNames() == ["emissive", "reflectance"] and vset.GetVariantSelection() == "emissive"
+    meshes = [m.name for m in res.geometry.meshes]
+    assert sorted(meshes) == ["ceiling", "floor", "wall_nx", "wall_nz", "wall_px", "wall_pz"]
+    for name in meshes:
+        assert _bound(stage, f"/World/Geometry/{name}").GetPath() == f"/World/Geometry/Materials/{name}"
+    vset.SetVariantSelection("reflectance")
+    report = res.report["reflectance"]
+    for name in meshes:
+        mat = _bound(stage, f"/World/Geometry/{name}")
+        assert mat.GetPath() == f"/World/Geometry/ReflectanceMaterials/{name}"
+        pbr = UsdShade.Shader(stage.GetPrimAtPath(mat.GetPath().AppendChild("PreviewSurface")))
+        src = pbr.GetInput("diffuseColor").GetConnectedSources()[0][0].source
+        f = UsdShade.Shader(src.GetPrim()).GetInput("file").Get()
+        assert f.path == f"./textures/{name}.reflectance.exr" and (out / "textures" / f"{name}.reflectance.exr").is_file()
+        em = pbr.GetInput("emissiveColor")
+        if em.HasConnectedSource():   # a light the extraction missed stays as residual emission
+            ef = UsdShade.Shader(em.GetConnectedSources()[0][0].source.GetPrim()).GetInput("file").Get()
+            assert ef.path == f"./textures/{name}.residual_emission.exr" and (out / ef.path).is_file()
+            assert report["meshes"][name]["out_of_range"] > 0 and report["meshes"][name]["residual_emission_share"] > 0
+        else:
+            assert tuple(em.Get()) == (0, 0, 0)
+        prim = stage.GetPrimAtPath(f"/World/Geometry/{name}")
+        conf = prim.GetAttribute("usdibl:reflectance:confidenceFile").Get()
+        assert (out / conf.path).is_file()
+        import json
+        counts = json.loads(prim.GetCustomDataByKey("usdibl:reflectance"))
+        assert counts["out_of_range"] == report["meshes"][name]["out_of_range"]
+    assert report["out_of_range"] == sum(m["out_of_range"] for m in report["meshes"].values())
+
+
+def test_the_whole_spatial_stage_recovers_the_lit_rooms_albedos(lit_spatial_both):
+    """Through the extracted lights (the pipeline as a user runs it): each constant-albedo
+    surface's median rho within 5% of the truth per channel. A light the extraction misses is
+    an emitting patch the second pass samples as a light (measured: within 1.5% everywhere with
+    one of the two lights missed; the missed one's texels are out of range and emit)."""
+    from usdibl_samples.lit_room import default_lit_room
+
+    _, _, res = lit_spatial_both
+    meshes = res.report["reflectance"]["meshes"]
+    for s in default_lit_room().surfaces:
+        if not s.stripes:
+            got = np.asarray(meshes[s.name]["median_reflectance"])
+            assert np.all(np.abs(got / np.asarray(s.albedo) - 1) < 0.05), (s.name, got.tolist(), s.albedo)
+
+
+def test_a_render_of_the_reflectance_surfaces_reproduces_the_captured_walls(lit_spatial_both, tmp_path):
+    """usdibl_hydra renders the reflectance variant (lit by the extracted lights, the bounce
+    computed by the renderer) from a probe position: the walls' radiance matches the capture."""
+    from usdibl.capture.frames import read_image
+    from usdibl_hydra import radiance_along
+    from usdibl_samples.lit_room import latlong_dirs
+
+    cap_dir, out, _ = lit_spatial_both
+    view = tmp_path / "reflectance_view.usda"
+    view.write_text('#usda 1.0\n(\n    subLayers = [@%s@]\n)\nover "World"\n{\n    over "Geometry" (\n'
+                    '        variants = {\n            string surfaces = "reflectance"\n        }\n    )\n    {\n'
+                    '    }\n}\n' % (out / "spatial.usda").as_posix())
+    captured = read_image(cap_dir / "probe" / "probe.1001.exr").astype(np.float64)
+    h, w = captured.shape[:2]
+    d = latlong_dirs(w, 1).reshape(-1, 3)
+    o = np.broadcast_to([-0.5, 0.8, -0.5], d.shape)   # probe 1001 (the grid's first position)
+    rendered = radiance_along(str(view), o, d, spp=64, max_depth=12, seed=1).reshape(h, w, 3)
+    lum_c, lum_r = captured.mean(axis=2), rendered.mean(axis=2)
+    # the walls and floor: below the top third of the panorama (the ceiling, its lights and their
+    # rims, where even the emissive variant renders 7% over the capture: the extracted light's
+    # shape against the capture's pixel footprints)
+    walls = np.zeros_like(lum_c, dtype=bool)
+    walls[h // 3:] = True
+    walls &= lum_c < 5.0
+    ratio = lum_r[walls].sum() / lum_c[walls].sum()
+    per_pixel = np.median(np.abs(lum_r[walls] / lum_c[walls] - 1))
+    print(f"reflectance render / capture on the walls: total {ratio:.4f}, median per pixel {per_pixel:.4f}")
+    # measured (one light extracted, the other kept as residual emission): total 0.9955 (the
+    # emissive variant 0.9985); per pixel 21%: the 16-path capture's noise and the render's
+    # emissive patch, which a path tracer finds only by BSDF sampling
+    assert abs(ratio - 1) < 0.03 and per_pixel < 0.3, (ratio, per_pixel)

@@ -99,8 +99,19 @@ RAY_OFFSET = 1e-3
 #: light's edge held 13.6x the true radiance (pixels straddling the edge), those 1-2 texels away
 #: 1.00x; with the margin the walls' median rho bias fell from -2..-5% to within 1.4%.
 HALO_TEXELS = 1.0
-#: Texels per Embree batch (about 64 x 2^12 = 262k hemisphere rays at a time).
-TEXEL_CHUNK = 1 << 12
+#: Texels per Embree batch (about 64 x 2^10 = 65k hemisphere rays at a time).
+TEXEL_CHUNK = 1 << 10
+#: A texel whose first-pass rho exceeds this is an emitter the lights do not model (a practical
+#: the extraction missed): the second pass samples it as a light. 1.5, not 1: the Monte Carlo
+#: noise of white surfaces (rho near 1, a few percent) never reaches it, while a missed light
+#: (rho of 10-100) always does.
+EMITTER_RHO = 1.5
+#: Emitting texels nearer than this many texels to a receiver stay in its hemisphere gather
+#: (a texel-sized emitter sampled as a light next to its receiver is a 1/d^2 spike).
+EMITTER_NEAR_TEXELS = 2.0
+#: Most emitting texels sampled per receiver in the second pass (a uniform subset, reweighted):
+#: 256 x TEXEL_CHUNK = 262k shadow rays per batch.
+MAX_EMITTER_RAYS = 256
 #: Channel names of :meth:`ReflectanceTexture.confidence` (alphabetical, as OpenEXR stores them).
 CONFIDENCE_CHANNELS = ("flags", "irradiance", "irradiance_rel_std", "radiance_rel_std", "reflectance_rel_std")
 #: flag bits of the confidence texture's ``flags`` channel
@@ -118,7 +129,9 @@ class ReflectanceTexture:
     ``reflectance`` (H, W, 3) float32 in [0, 1] (clamped); ``irradiance`` (H, W, 3) float32;
     ``irradiance_rel_std``, ``radiance_rel_std``, ``reflectance_rel_std`` (H, W) float32;
     ``flags`` (H, W) uint8 (FLAG_* bits); ``stats`` counts (texels, out of range by cause,
-    median reflectance).
+    median reflectance); ``emission`` (H, W, 3) float32 the residual emission L - rho E / pi of
+    the texels above one or unlit (a light nobody modelled: kept as emission, so a render of the
+    reflectance surfaces still sees it), 0 elsewhere.
     """
 
     name: str
@@ -129,6 +142,7 @@ class ReflectanceTexture:
     reflectance_rel_std: NDArray[np.float32]
     flags: NDArray[np.uint8]
     stats: Mapping[str, Any] = field(default_factory=dict)
+    emission: NDArray[np.float32] | None = None
 
     def confidence(self) -> NDArray[np.float32]:
         """(H, W, 5) in :data:`CONFIDENCE_CHANNELS` order."""
@@ -176,7 +190,7 @@ def _concentric(u: NDArray, v: NDArray) -> tuple[NDArray, NDArray]:
 def _texture_lookup(atlases: Sequence[MeshAtlas], radiance: Sequence[NDArray], target: NDArray, tri: NDArray,
                     bary: NDArray) -> NDArray[np.float64]:
     """Radiance (N, 3) of the nearest texel at mesh hits (target mesh, triangle, barycentrics)."""
-    out = np.zeros((len(target), 3))
+    out = np.zeros((len(target), radiance[0].shape[-1] if len(radiance) else 3))
     for m in np.unique(target):
         sel = np.nonzero(target == m)[0]
         a, tex = atlases[int(m)], radiance[int(m)]
@@ -272,7 +286,8 @@ def _direct(caster: Caster, x: NDArray, n: NDArray, lights: Sequence[AreaLight],
 def _indirect(caster: Caster, x: NDArray, n: NDArray, atlases: Sequence[MeshAtlas], radiance: Sequence[NDArray],
               far_field: NDArray | None, mask: NDArray | None, k: int, rng: np.random.Generator,
               lights: Sequence[AreaLight] = (), halo_margin: float = 0.0,
-              halo_fill: NDArray | None = None) -> tuple[NDArray, NDArray, NDArray]:
+              halo_fill: NDArray | None = None,
+              emitters: Mapping[str, Any] | None = None) -> tuple[NDArray, NDArray, NDArray]:
     """E_indirect (N, 3) from the measured radiance of the meshes and the far field, its
     variance, and the share of rays that met a light; mesh hits within ``halo_margin`` of a
     light read ``halo_fill[mesh]`` instead of the texture."""
@@ -287,6 +302,10 @@ def _indirect(caster: Caster, x: NDArray, n: NDArray, atlases: Sequence[MeshAtla
     li = np.zeros((len(d), 3))
     on = hits.kind == HIT_MESH
     li[on] = _texture_lookup(atlases, radiance, hits.target[on], hits.tri[on], hits.bary[on])
+    if emitters is not None:   # emitting texels beyond the near field are sampled as lights instead
+        hit = np.nonzero(on)[0]
+        em = _texture_lookup(atlases, emitters["masks"], hits.target[hit], hits.tri[hit], hits.bary[hit])[:, 0] > 0
+        li[hit[em & (hits.distance[hit] > emitters["near"])]] = 0.0
     if halo_margin > 0 and lights and halo_fill is not None:
         hit = np.nonzero(on)[0]
         p = o[hit] + hits.distance[hit, None].astype(np.float64) * d[hit]
@@ -301,26 +320,56 @@ def _indirect(caster: Caster, x: NDArray, n: NDArray, atlases: Sequence[MeshAtla
     return e, var, behind
 
 
+def _texel_emitters(caster: Caster, x: NDArray, n: NDArray, emitters: Mapping[str, Any],
+                    rng: np.random.Generator) -> tuple[NDArray, NDArray]:
+    """E (N, 3) from emitting texels (points, normals, radiance, area) beyond ``near``, one shadow
+    ray each to a jittered point of the texel (at most MAX_EMITTER_RAYS emitters per point, a
+    uniform subset, reweighted), and its variance. Nearer emitters stay in the hemisphere."""
+    ep, en, er, ea = (emitters[k] for k in ("points", "normals", "radiance", "area"))
+    m = len(ep)
+    pick = np.arange(m) if m <= MAX_EMITTER_RAYS else rng.choice(m, MAX_EMITTER_RAYS, replace=False)
+    scale = m / len(pick)
+    t, b = _frame(en[pick])
+    side = np.sqrt(ea[pick])[None, :, None]
+    ju, jv = rng.random((len(x), len(pick), 1)) - 0.5, rng.random((len(x), len(pick), 1)) - 0.5
+    d = ep[pick][None] + side * (ju * t[None] + jv * b[None]) - x[:, None]
+    dist = np.linalg.norm(d, axis=-1)
+    w = d / np.maximum(dist, 1e-300)[..., None]
+    cos_x = np.einsum("nmi,ni->nm", w, n)
+    cos_e = -np.einsum("nmi,mi->nm", w, en[pick])
+    ok = (cos_x > 0) & (cos_e > 0) & (dist > emitters["near"])
+    hits = caster.cast(np.repeat(x + RAY_OFFSET * n, len(pick), axis=0), w.reshape(-1, 3))
+    ok &= ~((hits.kind == HIT_MESH) & (hits.distance < dist.reshape(-1) - 2 * RAY_OFFSET - 1e-3)).reshape(ok.shape)
+    g = np.where(ok, cos_x * cos_e / np.maximum(dist, 1e-300) ** 2, 0.0) * ea[pick][None] * scale
+    e = g @ er[pick]
+    var = (g * er[pick].mean(axis=1)[None]).var(axis=1) * len(pick)
+    return e, var
+
+
 def gather_irradiance(caster: Caster, points: ArrayLike, normals: ArrayLike, atlases: Sequence[MeshAtlas],
                       radiance: Sequence[NDArray], lights: Sequence[AreaLight], *,
                       far_field: NDArray | None = None, far_field_mask: NDArray | None = None,
                       hemisphere: int = HEMISPHERE_STRATA, light_samples: int = LIGHT_STRATA,
                       rng: np.random.Generator | None = None, halo_margin: float = 0.0,
-                      halo_fill: NDArray | None = None
+                      halo_fill: NDArray | None = None, emitters: Mapping[str, Any] | None = None
                       ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Irradiance (N, 3) float64 at points with unit normals, its variance (N,) (channel mean)
     and the share of hemisphere rays that met a light (N,) (1 for a texel behind a light).
 
     ``caster`` holds the atlases' meshes and ``lights`` (in that order); ``radiance`` is each
     atlas's (H, W, 3) texture; ``halo_margin`` and ``halo_fill`` (M, 3) as in
-    :func:`estimate_reflectance`. See the module notes for the estimator.
+    :func:`estimate_reflectance`; ``emitters`` (``points``, ``normals``, ``radiance``, ``area``)
+    texels sampled as lights (their texels should read 0 in ``radiance``). See the module notes.
     """
     rng = rng if rng is not None else np.random.default_rng(0)
     x = np.asarray(points, np.float64).reshape(-1, 3)
     n = np.asarray(normals, np.float64).reshape(-1, 3)
     e_d, v_d = _direct(caster, x, n, lights, int(light_samples), rng)
     e_i, v_i, behind = _indirect(caster, x, n, atlases, radiance, far_field, far_field_mask, int(hemisphere), rng,
-                                 lights, halo_margin, halo_fill)
+                                 lights, halo_margin, halo_fill, emitters)
+    if emitters is not None and len(emitters["points"]):
+        e_t, v_t = _texel_emitters(caster, x, n, emitters, rng)
+        e_d, v_d = e_d + e_t, v_d + v_t
     return e_d + e_i, v_d + v_i, behind
 
 
@@ -371,13 +420,17 @@ def _mesh_reflectance(atlas: MeshAtlas, rad: NDArray, var_l: NDArray | None, cou
     refl[idx] = np.clip(rho, 0.0, 1.0)
     irr = np.zeros((h, w, 3), np.float32)
     irr[idx] = e
+    emit = np.zeros((h, w, 3), np.float32)
+    residual = (above | unlit)[:, None] * np.maximum(L - np.clip(rho, 0.0, 1.0) * e / np.pi, 0.0)
+    emit[idx] = residual
     n = len(L)
     stats = {"texels": int(n), "above_one": int(above.sum()), "negative": int(neg.sum()), "unlit": int(unlit.sum()),
              "hidden": int(hidden.sum()), "halo": int(halo.sum()), "out_of_range": int((above | neg | unlit).sum()),
              "median_reflectance": np.median(np.clip(rho, 0, 1), axis=0).tolist() if n else [0.0, 0.0, 0.0],
              "median_irradiance_rel_std": float(np.median(e_rel[np.isfinite(e_rel)])) if np.isfinite(e_rel).any()
              else 0.0}
-    return ReflectanceTexture(atlas.name, refl, irr, out["e_rel"], out["l_rel"], out["r_rel"], flags, stats)
+    stats["residual_emission_share"] = float((residual @ luminance).sum() / max(float(l_lum.sum()), 1e-300))
+    return ReflectanceTexture(atlas.name, refl, irr, out["e_rel"], out["l_rel"], out["r_rel"], flags, stats, emit)
 
 
 def estimate_reflectance(atlases: Sequence[MeshAtlas], radiance: Sequence[ArrayLike], lights: Sequence[AreaLight], *,
@@ -441,23 +494,58 @@ def estimate_reflectance(atlases: Sequence[MeshAtlas], radiance: Sequence[ArrayL
     kw["halo_fill"] = np.stack([np.median(r[a.chart][~hl], axis=0) if (~hl).any() else np.zeros(3)
                                 for a, r, hl in zip(atlases, rads, halos)]).astype(np.float64)
     caster = Caster(atlases, lights)
-    textures = []
-    for mi, a in enumerate(atlases):
-        idx = np.nonzero(a.chart)
-        x, n = _oriented(a.texel_world[idx].astype(np.float64), a.texel_normal[idx].astype(np.float64), vp)
-        e, var_e, behind = np.zeros((len(x), 3)), np.zeros(len(x)), np.zeros(len(x))
-        for ci, s in enumerate(range(0, len(x), TEXEL_CHUNK)):
-            sl = slice(s, s + TEXEL_CHUNK)
-            e[sl], var_e[sl], behind[sl] = gather_irradiance(caster, x[sl], n[sl], atlases, rads, lights,
-                                                             rng=np.random.default_rng([int(seed), mi, ci]), **kw)
-        var_l = None if variance is None or variance[mi] is None else np.asarray(variance[mi], np.float64)
-        cnt = None if count is None or count[mi] is None else np.asarray(count[mi], np.float64)
-        textures.append(_mesh_reflectance(a, rads[mi], var_l, cnt, e, var_e, behind, halos[mi], idx, lum))
-    return _result(textures, lights, hemisphere, light_samples)
+    var_l = [None if variance is None or variance[i] is None else np.asarray(variance[i], np.float64)
+             for i in range(len(atlases))]
+    cnt = [None if count is None or count[i] is None else np.asarray(count[i], np.float64)
+           for i in range(len(atlases))]
+    normals = [_oriented(a.texel_world[a.chart].astype(np.float64), a.texel_normal[a.chart].astype(np.float64), vp)
+               for a in atlases]
+
+    def one_pass(lookup: Sequence[NDArray], emitters: Mapping[str, Any] | None) -> list[ReflectanceTexture]:
+        textures = []
+        for mi, a in enumerate(atlases):
+            x, n = normals[mi]
+            e, var_e, behind = np.zeros((len(x), 3)), np.zeros(len(x)), np.zeros(len(x))
+            for ci, s in enumerate(range(0, len(x), TEXEL_CHUNK)):
+                sl = slice(s, s + TEXEL_CHUNK)
+                e[sl], var_e[sl], behind[sl] = gather_irradiance(
+                    caster, x[sl], n[sl], atlases, lookup, lights, rng=np.random.default_rng([int(seed), mi, ci]),
+                    emitters=emitters, **kw)
+            textures.append(_mesh_reflectance(a, rads[mi], var_l[mi], cnt[mi], e, var_e, behind, halos[mi],
+                                              np.nonzero(a.chart), lum))
+        return textures
+
+    textures = one_pass(rads, None)
+    emitters = _emitter_texels(atlases, rads, textures, normals)
+    if len(emitters["points"]):   # the second pass: unmodelled emitters sampled as lights
+        textures = one_pass(rads, emitters)
+    return _result(textures, lights, hemisphere, light_samples, len(emitters["points"]))
+
+
+def _emitter_texels(atlases: Sequence[MeshAtlas], rads: Sequence[NDArray], textures: Sequence[ReflectanceTexture],
+                    normals: Sequence[tuple[NDArray, NDArray]]) -> dict[str, Any]:
+    """Texels that emit (rho above EMITTER_RHO, or unlit, in the first pass): points, normals,
+    radiance, area, a (H, W, 1) mask per atlas (the hemisphere must not count them twice) and
+    the near-field distance within which the hemisphere keeps them."""
+    pts, nrm, rad, area, masks = [], [], [], [], []
+    for a, r, t, (x, n) in zip(atlases, rads, textures, normals):
+        L, e = r[a.chart].astype(np.float64).mean(axis=1), t.irradiance[a.chart].astype(np.float64).mean(axis=1)
+        em = (L > 0) & (np.pi * L > EMITTER_RHO * e) & ((t.flags[a.chart] & (FLAG_HIDDEN | FLAG_HALO)) == 0)
+        pts.append(x[em])
+        nrm.append(n[em])
+        rad.append(r[a.chart][em].astype(np.float64))
+        area.append(np.full(int(em.sum()), a.texel_size ** 2))
+        z = np.zeros((a.height, a.width, 1), np.float32)
+        rows, cols = np.nonzero(a.chart)
+        z[rows[em], cols[em]] = 1.0
+        masks.append(z)
+    return {"points": np.concatenate(pts), "normals": np.concatenate(nrm), "radiance": np.concatenate(rad),
+            "area": np.concatenate(area), "masks": masks,
+            "near": EMITTER_NEAR_TEXELS * max(a.texel_size for a in atlases)}
 
 
 def _result(textures: Sequence[ReflectanceTexture], lights: Sequence[AreaLight], hemisphere: int,
-            light_samples: int) -> ReflectanceResult:
+            light_samples: int, emitter_texels: int = 0) -> ReflectanceResult:
     totals = {k: int(sum(t.stats[k] for t in textures)) for k in ("texels", "above_one", "negative", "unlit",
                                                                  "hidden", "halo", "out_of_range")}
     if totals["out_of_range"]:
@@ -465,5 +553,6 @@ def _result(textures: Sequence[ReflectanceTexture], lights: Sequence[AreaLight],
                     "unmodelled light or a wrong surface; clamped and flagged", totals["out_of_range"],
                     totals["texels"], totals["above_one"], totals["negative"], totals["unlit"])
     stats = {**totals, "meshes": {t.name: dict(t.stats) for t in textures}, "hemisphere_rays": hemisphere ** 2,
-             "light_samples": light_samples ** 2, "lights": len(lights)}
+             "light_samples": light_samples ** 2, "lights": len(lights), "emitter_texels": int(emitter_texels),
+             "passes": 2 if emitter_texels else 1}
     return ReflectanceResult(tuple(textures), stats)

@@ -85,6 +85,7 @@ from .geometry import (
     with_openings,
 )
 from .light import AreaLight, light_from_record
+from .light_extraction.room import lights_inside_room
 from .lights import LightSettings
 from .radiance_samples import RadianceSamples, radiance_samples
 from .reprojection.openings import detect_openings, far_source_lights, unsure_summary
@@ -1018,7 +1019,12 @@ def _run_phases(staging: Path, out: Path, capture: Capture, settings: SpatialSet
     gp = geometry_phase(capture, pc.cloud if pc is not None else None, vol.volume, settings, inputs)
     report["geometry"] = _json_safe(gp.geometry.stats)
     timings["geometry"] = gp.seconds
-    rp = reprojection_phase(capture, samples, gp.geometry, lp.lights, settings, edited=inputs.edited is not None,
+    g = gp.geometry   # no extracted light outside the reconstructed room (an edited stage's are the user's)
+    room_lights, dropped = (lights_inside_room(lp.lights, g.world_from_room, g.room_min, g.room_max)
+                            if inputs.edited is None else (list(lp.lights), []))
+    if dropped:
+        decisions["lights_outside_room"] = dropped
+    rp = reprojection_phase(capture, samples, gp.geometry, room_lights, settings, edited=inputs.edited is not None,
                             far_rays=getattr(getattr(vol.focal, "extraction", None), "far_field", None))
     decisions.update(rp.decisions)
     timings.update(rp.timings)

@@ -17,7 +17,8 @@ samples that landed on the mesh and the confidence texture.
 bound to ``/World/Geometry/ReflectanceMaterials/<name>``: a Lambertian UsdPreviewSurface whose
 ``diffuseColor`` is the estimated albedo texture, :mod:`usdibl.spatial.reflectance`, black
 emission and no specular lobe, so any path tracer lit by the lights and far field computes the
-bounce itself and CG objects shadow the set) or ``both``: the group carries a variant set
+bounce itself and CG objects shadow the set; texels whose radiance no modelled light explains
+keep that residual as ``emissiveColor`` from a texture) or ``both``: the group carries a variant set
 ``surfaces`` with variants ``emissive`` and ``reflectance`` that switch every mesh's material
 binding (selection ``emissive``; a TD switches it in usdview or a DCC). Each mesh then also
 carries ``usdibl:reflectance:confidenceFile`` (asset) and ``usdibl:reflectance`` customData (its
@@ -90,6 +91,7 @@ class TexturedMeshSpec:
     reflectance: str | None = None
     reflectance_confidence: str | None = None
     reflectance_stats: Mapping[str, Any] = field(default_factory=dict)
+    reflectance_emission: str | None = None
 
 
 def _asset(path: str | os.PathLike, layer_path: str | os.PathLike) -> str:
@@ -131,10 +133,12 @@ def define_radiance_material(stage: Usd.Stage, path: Sdf.Path, texture: str) -> 
     return mat
 
 
-def define_reflectance_material(stage: Usd.Stage, path: Sdf.Path, texture: str) -> UsdShade.Material:
-    """A Lambertian UsdPreviewSurface whose diffuseColor is the albedo texture (no emission, no
-    specular lobe: specular workflow with black specularColor, and ior 1, roughness 1, metallic 0
-    for consumers that ignore that workflow)."""
+def define_reflectance_material(stage: Usd.Stage, path: Sdf.Path, texture: str,
+                                emission: str | None = None) -> UsdShade.Material:
+    """A Lambertian UsdPreviewSurface whose diffuseColor is the albedo texture (no specular lobe:
+    specular workflow with black specularColor, and ior 1, roughness 1, metallic 0 for consumers
+    that ignore that workflow); emissiveColor black, or the residual-emission texture (texels
+    whose radiance no modelled light explains) when ``emission`` is given."""
     mat = UsdShade.Material.Define(stage, path)
     reader = UsdShade.Shader.Define(stage, path.AppendChild("StReader"))
     reader.CreateIdAttr("UsdPrimvarReader_float2")
@@ -151,7 +155,19 @@ def define_reflectance_material(stage: Usd.Stage, path: Sdf.Path, texture: str) 
     pbr = UsdShade.Shader.Define(stage, path.AppendChild("PreviewSurface"))
     pbr.CreateIdAttr("UsdPreviewSurface")
     pbr.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.ConnectableAPI(), "rgb")
-    pbr.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    emissive = pbr.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f)
+    if emission is None:
+        emissive.Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    else:
+        etex = UsdShade.Shader.Define(stage, path.AppendChild("ResidualEmission"))
+        etex.CreateIdAttr("UsdUVTexture")
+        etex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(emission))
+        etex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
+        etex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("clamp")
+        etex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
+        etex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+        etex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+        emissive.ConnectToSource(etex.ConnectableAPI(), "rgb")
     pbr.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
     pbr.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
     pbr.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(1.0)
@@ -240,7 +256,8 @@ def _reflectance_material(stage: Usd.Stage, group: Sdf.Path, spec: TexturedMeshS
     if not spec.reflectance:
         raise StageError(f"mesh {spec.name}: no reflectance texture for the reflectance surfaces")
     mat = define_reflectance_material(stage, group.AppendChild(REFLECTANCE_MATERIALS).AppendChild(spec.name),
-                                      _asset(spec.reflectance, path))
+                                      _asset(spec.reflectance, path),
+                                      _asset(spec.reflectance_emission, path) if spec.reflectance_emission else None)
     if spec.reflectance_confidence:
         prim.CreateAttribute("usdibl:reflectance:confidenceFile", Sdf.ValueTypeNames.Asset, custom=True).Set(
             Sdf.AssetPath(_asset(spec.reflectance_confidence, path)))
