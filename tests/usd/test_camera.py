@@ -171,9 +171,11 @@ def test_bad_inputs_are_refused(tmp_path):
     assert capture_prims(load_capture(tmp_path / "capture.json"), [1, 2], float, tmp_path / "t.usda") is None
 
 
-def test_temporal_run_writes_the_plate_camera_and_probe_path_on_the_dome_time_codes(tmp_path, caplog):
+@pytest.mark.parametrize("chunk_frames", [None, 2])
+def test_temporal_run_writes_the_plate_camera_and_probe_path_on_the_dome_time_codes(tmp_path, caplog, chunk_frames):
     """End to end: ``run_temporal`` with --fps-out 24 --start-frame 1001 puts each plate frame at
-    the time code of the probe frame it was exposed at, in the same rule as the dome's samples."""
+    the time code of the probe frame it was exposed at, in the same rule as the dome's samples;
+    one time-sampled layer or value clips (``--chunk-frames 2``: the prims are in the root)."""
     from usdibl.temporal.pipeline import TemporalSettings
     from usdibl.temporal.run import run_temporal
     from usdibl.usd.temporal_layer import DOME_PATH
@@ -192,11 +194,12 @@ def test_temporal_run_writes_the_plate_camera_and_probe_path_on_the_dome_time_co
         (tmp_path / "cap" / "plate" / f"plate.{f:04d}.exr").write_bytes(b"")
     with caplog.at_level(logging.WARNING):
         res = run_temporal(load_capture(env.manifest), tmp_path / "out", TemporalSettings(width=16, filter_kind="none"),
-                           fps_out=24.0, start_frame=1001.0)
+                           fps_out=24.0, start_frame=1001.0, chunk_frames=chunk_frames)
     assert "1 of 3 plate frames not found (plate.0103.exr)" in caplog.text
     stage = Usd.Stage.Open(str(res.layer))
     dome_times = stage.GetPrimAtPath(DOME_PATH).GetAttribute("inputs:texture:file").GetTimeSamples()
-    assert dome_times == pytest.approx([1001.0, 1001.96, 1002.92])
+    frames_at = [1001.0, 1001.96, 1002.92]          # capture frames 1..3 at 24/25 from 1001
+    assert all(min(abs(t - f) for t in dome_times) < 1e-9 for f in frames_at)   # (clips add boundary samples)
     cam = stage.GetPrimAtPath(PLATE_CAMERA_PATH)
     translate = UsdGeom.Xformable(cam).GetOrderedXformOps()[0].GetAttr()
     # plate 101 exposed at probe frame 1.5: 1001 + 0.5 * 24 / 25
@@ -205,4 +208,4 @@ def test_temporal_run_writes_the_plate_camera_and_probe_path_on_the_dome_time_co
     assert image.path == "../cap/plate/plate.0102.exr"
     assert UsdGeom.BackPlateAPI(cam, "plate").GetImageAttr().Get(1003.40).path == ""
     probe_times = UsdGeom.Xformable(stage.GetPrimAtPath(PROBE_PATH)).GetOrderedXformOps()[1].GetAttr().GetTimeSamples()
-    assert probe_times == pytest.approx(dome_times)
+    assert probe_times == pytest.approx(frames_at)

@@ -237,6 +237,7 @@ def run_clips(capture: Capture, staging: Staging, plan: TemporalPlan, executor, 
     from ..capture.colour import canonical_name
     from ..usd import clips
     from ..usd.lux import DomeLightSpec
+    from ..usd.camera import capture_prims
     from ..usd.stage import Provenance, file_digest
 
     settings = plan.settings
@@ -274,7 +275,9 @@ def run_clips(capture: Capture, staging: Staging, plan: TemporalPlan, executor, 
         fps=fps_out or fps, start=time_code(capture.probe.frames[plan.all_indices[0]], fps, fps_out, start),
         end=time_code(capture.probe.frames[plan.all_indices[-1]], fps, fps_out, start), provenance=prov,
         up_axis=capture.up_axis, meters_per_unit=capture.meters_per_unit, dome_schema=settings.dome_schema,
-        sources=_clip_sources(capture, plan, outcomes, fps_out, start) if frame_transform is not None else ())
+        sources=_clip_sources(capture, plan, outcomes, fps_out, start) if frame_transform is not None else (),
+        capture_prims=capture_prims(capture, [capture.probe.frames[i] for i in plan.all_indices],
+                                    lambda f: time_code(f, fps, fps_out, start), staging.out / LAYER_NAME))
     out = staging.install()
     clips.reload_layers([out / LAYER_NAME, *(out / name for name in CLIP_CLAIMS[:2]),
                          *(out / chunk_dirs.CHUNKS_DIR / j.name / clips.CLIP_NAME for j in jobs)])

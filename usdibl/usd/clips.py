@@ -41,6 +41,7 @@ from ..errors import StageError
 from ..io.chunks import (CHUNKS_DIR, CLIP_NAME, MARKER_NAME, chunk_dir_name, install_chunk_dir, read_chunk_marker,
                          remove_stale_chunks, write_chunk_marker)
 from ..io.staging import atomic_output
+from .camera import define_capture_prims
 from .lux import DEFAULT_DOME_SCHEMA, DomeLightSpec, _quat, define_dome_light, held_times
 from .stage import Provenance, new_stage, save_stage
 from .temporal_layer import DOME_PATH, define_source_lights
@@ -150,7 +151,7 @@ def _export(layer: Sdf.Layer, path: Path) -> None:
 def _root_layer(name: str, dome: DomeLightSpec, dome_path: str, clip_info: dict, topology: str, *, fps: float,
                 start: float, end: float, provenance: Provenance, up_axis: str,
                 meters_per_unit: float, sources: Sequence = (),
-                dome_schema: str = DEFAULT_DOME_SCHEMA) -> tuple[Sdf.Layer, dict]:
+                dome_schema: str = DEFAULT_DOME_SCHEMA, capture_prims=None) -> tuple[Sdf.Layer, dict]:
     """The root: everything but the clip-driven attributes, whose defaults are returned; the
     compact sources' lights (tracks over all chunks, not clip-driven) are authored here."""
     stage = new_stage(default_prim="World", provenance=provenance, up_axis=up_axis,
@@ -160,6 +161,7 @@ def _root_layer(name: str, dome: DomeLightSpec, dome_path: str, clip_info: dict,
     # the clip layers author the orient samples as world_from_texture itself: the pole stays "Y"
     define_dome_light(stage, dome_path, dome, dome_schema, pole_axis="Y")
     define_source_lights(stage, sources, dome.working_colour_space)
+    define_capture_prims(stage, capture_prims)   # plate camera, probe path (usd.camera; not clip-driven)
     # edited as a plain layer: a stage would try to compose the relative paths from memory
     layer = Sdf.Layer.CreateAnonymous(name)
     layer.TransferContent(stage.GetRootLayer())
@@ -179,7 +181,7 @@ def _root_layer(name: str, dome: DomeLightSpec, dome_path: str, clip_info: dict,
 def stitch_clip_layers(root_path: str | os.PathLike, clip_paths: Sequence[str | os.PathLike], dome: DomeLightSpec, *,
                        fps: float, start: float, end: float, provenance: Provenance, up_axis: str = "Y",
                        meters_per_unit: float = 1.0, dome_path: str = DOME_PATH, sources: Sequence = (),
-                       dome_schema: str = DEFAULT_DOME_SCHEMA) -> Path:
+                       dome_schema: str = DEFAULT_DOME_SCHEMA, capture_prims=None) -> Path:
     """Stitch clip layers into the root layer (serial, once all clips exist).
 
     ``UsdUtils.StitchClips`` writes the clip metadata, the topology and the manifest; the root
@@ -224,7 +226,8 @@ def stitch_clip_layers(root_path: str | os.PathLike, clip_paths: Sequence[str | 
 
         layer, defaults = _root_layer(f"{stem}{ext}", dome, dome_path, clip_info, f"./{final_topology.name}",
                                       fps=fps, start=start, end=end, provenance=provenance, up_axis=up_axis,
-                                      meters_per_unit=meters_per_unit, sources=sources, dome_schema=dome_schema)
+                                      meters_per_unit=meters_per_unit, sources=sources, dome_schema=dome_schema,
+                                      capture_prims=capture_prims)
 
         # the topology: the defaults of the clip-driven attributes (weaker than the clips)
         topology = Sdf.Layer.FindOrOpen(str(tmp_topology))
