@@ -183,3 +183,15 @@ def test_second_view_errors_name_the_field(tmp_path, second, field):
     (tmp_path / "capture.json").write_text(json.dumps({"usdibl_capture": 1, "fps": 25, "probe": probe}))
     with pytest.raises(CaptureError, match=f"'{field}'"):
         load_capture(tmp_path / "capture.json")
+
+
+def test_latlong_probe_keep_mask():
+    src = np.full((32, 64, 3), 0.7, np.float32)
+    src[20:, 10:20] = 50.0                                   # a stand in a lat-long probe
+    keep = np.ones((32, 64), np.float32)
+    keep[19:, 9:21] = 0.0
+    u = resample_latlong(src, 32, keep=keep)
+    assert np.abs(u.image - 0.7).max() < 1e-5
+    hidden = float(1.0 - (u.valid * latlong_solid_angles(32)).sum() / (4 * np.pi))
+    want = float(1.0 - (keep * latlong_solid_angles(64, 32)).sum() / (4 * np.pi))
+    assert abs(hidden - want) < 0.01, (hidden, want)
