@@ -155,7 +155,7 @@ def test_temporal_layers_are_the_same_bytes_in_another_folder_and_time(tmp_path)
     for name in ("a", "b"):
         assert main(["temporal", str(cap.manifest), "-o", str(tmp_path / name), "--width", "16", "-q"]) == 0
     a, b = _layers(tmp_path / "a"), _layers(tmp_path / "b")
-    assert a and a.keys() == b.keys()
+    assert {"temporal.usda", "preview.png"} <= set(a) and a.keys() == b.keys()
     for k in a:
         assert a[k] == b[k], k
         assert str(tmp_path).encode() not in a[k], k
