@@ -41,6 +41,17 @@ textured onto the wall as radiance), a surface in the wrong place (E traced from
 point) or a non-Lambertian surface seen at a highlight. Such texels are clamped to [0, 1],
 counted per mesh and flagged in the confidence texture; callers should read the counts.
 
+**Unmodelled emitters (a second pass).** A light the extraction missed is, to the model, a
+patch of surface whose radiance no modelled light explains: its first-pass rho is far above
+one (:data:`EMITTER_RHO`). Its light still reaches the other texels through the hemisphere
+gather, but a small bright patch met by a few of 64 rays makes their E noisy and, in the median,
+low. So when such texels exist a second pass samples them explicitly as texel-sized emitters
+(one jittered shadow ray each, beyond :data:`EMITTER_NEAR_TEXELS`) and leaves them out of the
+hemisphere: the one-gather argument above still holds, only the estimator changes. Their
+residual emission L - rho E / pi (rho clamped) is returned, so a render of the reflectance
+surfaces keeps the missed light as emission. On the lit room with one of its two lights
+missed, every surface's median rho came within 1.5% of the truth.
+
 **Halos.** Panorama pixels that straddle a light's edge carry light onto the surface around it
 (the reprojection cannot split a pixel): on the lit room sample the ceiling texels within one
 texel of a light held 13.6x their true radiance, and read as incoming light they biased every
