@@ -97,3 +97,26 @@ def test_parallel_rays_have_a_small_direction_footprint():
 
 def test_no_light_no_far_source():
     assert far_source_lights([], [], None, None) == []
+
+
+def test_a_mirror_panel_is_not_a_window():
+    """The window's rectangle made a mirror (reflectance 0.6) onto the room: what it shows moves with
+    the probe like the room it reflects (a virtual image a few metres behind the wall), not like
+    the far field, so it is not cut (at most flagged unsure)."""
+    spec = copy.deepcopy(rf.room_spec(SEED))
+    wall, st = _true_st(spec)
+    spec["windows"] = []
+    geom, atlases, samples, hits = _capture(spec)
+    room = rf.build_room(spec, texels_per_m=16.0)
+    k = [a.name for a in atlases].index(wall)
+    on = (hits.kind == 0) & (hits.target == k)
+    p = samples.origins[on] + samples.dirs[on] * hits.distance[on, None]
+    s, t = (p[:, 2] + spec["size"][2] / 2) / spec["size"][2], p[:, 1] / spec["size"][1]
+    inside = (s > st[0]) & (s < st[1]) & (t > st[2]) & (t < st[3])
+    n = np.array([-1.0, 0.0, 0.0])  # wall_xpos, facing into the room
+    d = samples.dirs[on][inside]
+    refl = d - 2.0 * (d @ n)[:, None] * n
+    idx = np.nonzero(on)[0][inside]
+    samples.radiance[idx] = 0.6 * room.radiance(p[inside] + 1e-4 * n, refl)
+    found = detect_openings(geom, atlases, [], samples=samples, hits=hits)
+    assert wall not in found.openings, (found.openings, found.stats)

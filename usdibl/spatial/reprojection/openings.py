@@ -100,8 +100,10 @@ MIN_DIR_PROBES = 3
 #: the parallax of a misfitted corner or edge, not a hole).
 MIN_OPENING_SIDE = 0.3
 
-#: A far region must hold this many far cells before it grows (4 cells of 10 cm: 0.04 m^2).
-MIN_SEED_CELLS = 4
+#: A far region must hold this many far cells before it grows (10 cells of 10 cm: 0.1 m^2, the
+#: smallest opening; a smaller direction-consistent patch inside a mirror panel grew into a
+#: 0.4 x 0.5 m "window" in the test with 4).
+MIN_SEED_CELLS = 10
 
 #: The faces searched for openings by default: the walls. The ceiling holds the lights, whose
 #: parallax against it (hanging lamps, a light slightly off the fitted plane) is the main
