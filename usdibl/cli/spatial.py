@@ -12,8 +12,8 @@ import argparse
 import sys
 from typing import Any, Sequence
 
-from .args import (add_light_encoding_argument, add_scheduler_arguments, even_width, open_unit, positive_float,
-                   positive_int)
+from .args import (add_light_encoding_argument, add_scheduler_arguments, even_width, open_unit, parse_threshold,
+                   parse_vec3, positive_float, positive_int)
 from .outputs import check_output_folder
 
 __all__ = ["add_parsers", "main", "MAX_FAR_FIELD_WIDTH"]
@@ -23,13 +23,28 @@ __all__ = ["add_parsers", "main", "MAX_FAR_FIELD_WIDTH"]
 MAX_FAR_FIELD_WIDTH = 16384
 
 
+def _light_settings(args: argparse.Namespace) -> Any:
+    """``--threshold`` (a factor on the voxel-luminance percentile, or ``Lnits``) and ``--seed``
+    override the light extraction's automatic threshold and seeds."""
+    from ..spatial.lights import LightSettings
+
+    kw: dict = {}
+    if args.threshold is not None:
+        kind, value = parse_threshold(args.threshold)
+        kw.update({"threshold": value} if kind == "absolute" else {"threshold_factor": value,
+                                                                  "threshold_method": "percentile"})
+    if args.seed:
+        kw["seeds"] = tuple(parse_vec3(s, "--seed") for s in args.seed)
+    return LightSettings(**kw)
+
+
 def _cmd_spatial(args: argparse.Namespace) -> int:
     from ..capture.manifest import load_capture
     from ..spatial.spatial_stage import SpatialSettings, run_spatial
 
     check_output_folder(args.output)
     settings = SpatialSettings(texel_size=args.texel_size, stride=args.stride, tolerance=args.geometry_tolerance,
-                               analysis_tolerance=args.tolerance,
+                               analysis_tolerance=args.tolerance, lights=_light_settings(args),
                                voxel_size=args.voxel_size, max_distance=args.max_distance,
                                far_field_width=args.far_field_width, use_frames=not args.no_frames,
                                user_geometry=args.user_geometry, user_geometry_mode=args.user_geometry_mode,
@@ -74,8 +89,16 @@ def add_parsers(sub: Any) -> None:
                    help="ignore the ordinary HDR frames: geometry from the focal volume alone")
     p.add_argument("--voxel-size", type=positive_float, default=None, metavar="M",
                    help="focal-volume voxel edge in metres; default the pixel footprint at 2 m")
-    p.add_argument("--max-distance", type=positive_float, default=3.0, metavar="M",
-                   help="how far along each ray the focal volume reaches; default 3")
+    p.add_argument("--max-distance", type=positive_float, default=None, metavar="M",
+                   help="how far along each ray the focal volume reaches; default from the data: every ray's first "
+                        "3 m and out to where the bright rays meet (the lights), at most 12 m from the capture")
+    p.add_argument("--threshold", default=None,
+                   help="light threshold: a luminance in nits (e.g. 500nits) or a factor on the 90th percentile of "
+                        "voxel luminance (e.g. 100); default chosen from the data (energy-weighted Otsu split and "
+                        "the gap between walls and lights in log luminance), recorded in the provenance")
+    p.add_argument("--seed", action="append", default=[], metavar="X,Y,Z",
+                   help="a light seed in world space (repeatable; --seed=-1.2,2.9,-0.6 for a leading minus); "
+                        "replaces the automatic seeds")
     p.add_argument("--far-field-width", type=even_width(8, MAX_FAR_FIELD_WIDTH), default=256, metavar="W",
                    help="far-field dome width (height W/2); default 256")
     p.add_argument("--threads", type=positive_int, default=None, help="worker threads; default all CPUs")

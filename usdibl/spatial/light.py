@@ -72,7 +72,9 @@ class AreaLight:
     name : str
         Prim name (``Light_<n>``) or a descriptive name (texture emitters).
     flags : tuple of str
-        ``point-like``, ``border``, ``window-limited``, ``few-samples``, ``volume-only``.
+        ``point-like``, ``border``, ``window-limited``, ``few-samples``, ``volume-only``,
+        ``merged`` (coplanar fragments joined into one light), ``plane-facing-view`` (the plane
+        search was degenerate; the plane faces the mean view).
     residuals : mapping
         Fit residual of every shape tried.
     stats : mapping

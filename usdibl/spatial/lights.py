@@ -11,9 +11,11 @@ Pipeline (per region, brightest seed first)
 Each step is a module of :mod:`usdibl.spatial.light_extraction` (named after it below), with its
 tuning numbers as named constants there; :func:`extract_lights` runs them in order.
 
-1. **Threshold** (``threshold``) ``tau = threshold_factor * percentile(Y_voxel, threshold_percentile)`` of the
-   luminance of the voxel means (``threshold`` overrides it in nits), with the weights the
-   volume was built with (``weights``).
+1. **Threshold** (``threshold``): tau chosen per scene from the data (``threshold_method``
+   "auto": an energy-weighted Otsu split and the pixel gap between walls and lights in log
+   luminance of the radiance samples, or of the voxels without samples); "percentile" is the
+   old ``threshold_factor * percentile(Y_voxel, threshold_percentile)``; ``threshold``
+   overrides both in nits. How it was chosen is ``stats["threshold_choice"]``.
 2. **Seeds** (``seeds``): 26-neighbourhood local maxima of voxel luminance above ``tau`` that are
    *photo-consistent* (coefficient of variation of the crossing rays' luminance at most
    ``max_cv``, at least ``min_count`` rays): a voxel on an emitter is crossed by rays that all
@@ -65,6 +67,12 @@ tuning numbers as named constants there; :func:`extract_lights` runs them in ord
    neighbours as "not this light"), then fitted brightest first; a light claims the rays it
    explains, so a later seed in the same cone cannot fit it again, and a candidate whose plane
    and footprint overlap an accepted light is merged into it (its seed is recorded).
+9. **Where it is** (``converge``, ``room``, ``merge``): a light whose rays do not converge on it
+   (parallel rays: the sun, a bright sky through an opening; the regression of the rays'
+   directions on their origins) is not a light: its rays are returned as the far field's
+   (``LightExtraction.far_field``); a light outside ``room_bounds`` is dropped; coplanar rect
+   fragments that touch are joined into one light. A disk that faces the capture positions and
+   is explained nearly as well by a sphere is a sphere (``shape.prefer_sphere``).
 
 Degenerate regions
 ------------------
@@ -106,14 +114,15 @@ from numpy.typing import ArrayLike, NDArray
 from ..errors import VolumeError
 from .focal_volume import FocalVolume
 from .light_extraction.crop import CROP_PAD_VOXELS, Crop, crop_bounds
-from .light_extraction.energy import accept_lights, volume_only_shares
+from .light_extraction.energy import FAR_FIELD_CLAIM, accept_lights, volume_only_shares
+from .light_extraction.merge import merge_fragments
 from .light_extraction.pca import region_pca
 from .light_extraction.rays import SampleSet
 from .light_extraction.regions import grow_regions
 from .light_extraction.seeds import find_seeds
 from .light_extraction.settings import SHAPES, LightExtraction, LightSettings, SkippedRegion
 from .light_extraction.texture import texel_to_light_local
-from .light_extraction.threshold import (luminance_threshold, region_threshold, volume_weights, voxel_consistency,
+from .light_extraction.threshold import (choose_threshold, luminance_threshold, volume_weights, voxel_consistency,
                                          voxel_luminance)
 
 __all__ = [
@@ -204,24 +213,33 @@ def extract_lights(volume: FocalVolume, samples: Any | None = None,
         return LightExtraction((), (), float(settings.threshold or 0.0), {"voxels": 0, "seeds": 0, "regions": 0})
     w = volume_weights(weights)
     y_all = voxel_luminance(volume, w)                                     # 1. threshold
-    tau = region_threshold(y_all, settings)
-    stats: dict[str, Any] = {"voxels": len(volume), "threshold": tau}
+    smp = _sample_set(samples, w)
+    tau, choice = choose_threshold(y_all, settings, smp)
+    stats: dict[str, Any] = {"voxels": len(volume), "threshold": tau, "threshold_choice": choice}
+    log.info("light threshold %.4g nits (%s)", tau, choice["method"])
     crop = _window(volume, y_all, tau, settings)
     if crop is None:
-        return LightExtraction((), (), tau, {**stats, "seeds": 0, "regions": 0})
-    smp = _sample_set(samples, w)
+        return LightExtraction((), (), tau, {**stats, "seeds": 0, "regions": 0},
+                               None if smp is None else np.zeros(0, np.int64))
     skipped: list[SkippedRegion] = []
     seeds = find_seeds(crop, tau, settings, skipped)                       # 2. seeds
     stats["seeds"] = len(seeds)
     candidates = grow_regions(crop, seeds, tau, settings, skipped)         # 3. regions, 4. PCA
     accepted = accept_lights(crop, candidates, smp, settings, skipped)     # 5.-7. fits, 8. energy
+    accepted, joined = merge_fragments(accepted, crop.h, w, settings.texture_max_res)   # one light, not fragments
     if smp is None:
         accepted = volume_only_shares(accepted, settings, skipped, w)
+    stats["merged_fragments"] = joined
     lights = sorted(accepted, key=lambda x: (-x.energy_share, tuple(np.round(x.centre, 9))))
-    stats.update({"regions": len(candidates), "lights": len(lights), "skipped": len(skipped)})
+    stats.update({"regions": len(candidates), "lights": len(lights), "skipped": len(skipped),
+                  "outside_room": sum(s.reason.startswith("outside the room") for s in skipped),
+                  "far_field_regions": sum(s.reason.startswith("far field") for s in skipped)})
+    far = None
     if smp is not None:
-        stats["samples"] = len(smp)
-        stats["captured_energy"] = smp.total_energy
+        far = np.flatnonzero(smp.claimed == FAR_FIELD_CLAIM).astype(np.int64)
+        stats.update({"samples": len(smp), "captured_energy": smp.total_energy, "far_field_rays": int(far.size),
+                      "far_field_energy_share": float(smp.energy[far].sum() / smp.total_energy)
+                      if smp.total_energy > 0 else 0.0})
     log.info("extracted %d light(s) from %d region(s) (threshold %.4g nits, %d seeds)", len(lights),
              len(candidates), tau, len(seeds))
-    return LightExtraction(tuple(lights), tuple(skipped), tau, stats)
+    return LightExtraction(tuple(lights), tuple(skipped), tau, stats, far)

@@ -4,8 +4,10 @@ A light carries the share of the captured energy (sum over all samples of lumina
 angle) of the rays that hit it; lights below ``min_energy_share`` are skipped. Regions are
 fitted brightest first; a light claims the rays it explains, so a later seed in the same cone
 cannot fit it again, and a candidate whose plane and footprint overlap an accepted light is
-merged into it (its seed is recorded). Without samples the share is of the candidates' total
-luminance x projected area.
+merged into it (its seed is recorded). A light whose rays do not converge on it (parallel: the
+sun, a sky through an opening; :mod:`.converge`) is not a light: its rays are the far field's
+(``claimed`` -1); a light outside the room's box is dropped. Without samples the share is of
+the candidates' total luminance x projected area.
 """
 from __future__ import annotations
 
@@ -15,17 +17,19 @@ from dataclasses import replace
 from typing import Sequence
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from ..light import AreaLight
+from .converge import MIN_CONVERGENCE, convergence
 from .crop import Crop
 from .fit import fit_candidate
 from .rays import SampleSet
 from .regions import Candidate
+from .room import ROOM_TOLERANCE_M, outside_room
 from .settings import LightSettings, SkippedRegion
 from .threshold import volume_weights
 
-__all__ = ["duplicate_of", "power_proxy", "accept_lights", "volume_only_shares"]
+__all__ = ["duplicate_of", "power_proxy", "accept_lights", "volume_only_shares", "FAR_FIELD_CLAIM"]
 
 log = logging.getLogger("usdibl.spatial.lights")
 
@@ -34,6 +38,9 @@ log = logging.getLogger("usdibl.spatial.lights")
 #: cone differs by a few degrees and a voxel at most).
 DUPLICATE_NORMAL_DEG = 20.0
 DUPLICATE_PLANE_VOXELS = 2
+
+#: ``SampleSet.claimed`` of a ray that belongs to the far field (bright, converging nowhere).
+FAR_FIELD_CLAIM = -1
 
 
 def duplicate_of(light: AreaLight, accepted: Sequence[AreaLight], h: float) -> int | None:
@@ -64,6 +71,33 @@ def power_proxy(x: AreaLight, weights: ArrayLike | None = None) -> float:
     y = float(np.asarray(x.radiance) @ volume_weights(weights))
     projected = math.pi * x.radius ** 2 if x.shape in ("disk", "sphere") else x.width * x.height
     return max(y, 0.0) * projected
+
+
+def _where_it_is(light: AreaLight, cand: Candidate, ray_idx: NDArray | None, smp: SampleSet | None,
+                 settings: LightSettings, skipped: list[SkippedRegion]) -> dict | None:
+    """Whether a fitted light is where a lamp can be: its rays converge on it (else they are far
+    field: marked -1 in ``smp.claimed``) and it lies inside the room: its convergence record (empty
+    without samples), or None when rejected (recorded in ``skipped``)."""
+    seed_t = tuple(float(x) for x in cand.seed_world)
+    where = np.round(cand.seed_world, 3).tolist()
+    n_vox = int(cand.loc.shape[0])
+    conv: dict = {}
+    if ray_idx is not None and smp is not None and len(ray_idx):
+        conv = convergence(smp.o[ray_idx], smp.d[ray_idx], light.centre)
+        if not conv["converges"]:
+            smp.claimed[ray_idx] = FAR_FIELD_CLAIM
+            reason = (f"far field: its {len(ray_idx)} rays do not converge in the room (k x distance "
+                      f"{conv['ratio']:.2f} < {MIN_CONVERGENCE:g}; parallel rays: a distant source)")
+            skipped.append(SkippedRegion(seed_t, reason, light.energy_share, n_vox))
+            log.info("region %d at %s: %s", cand.region_id, where, reason)
+            return None
+    out = outside_room(light, settings.room_bounds)
+    if out > ROOM_TOLERANCE_M:
+        reason = f"outside the room: its centre is {out:.2f} m beyond the room's bounds"
+        skipped.append(SkippedRegion(seed_t, reason, light.energy_share, n_vox))
+        log.info("region %d at %s: %s; dropped", cand.region_id, where, reason)
+        return None
+    return conv
 
 
 def _judge(light: AreaLight, cand: Candidate, accepted: list[AreaLight], smp: SampleSet | None,
@@ -109,6 +143,11 @@ def accept_lights(crop: Crop, candidates: Sequence[Candidate], smp: SampleSet | 
             log.info("region %d at %s (%d voxels): %s; skipped", cand.region_id, where, n_vox, result)
             continue
         light, ray_idx = result
+        if light.fit_residual < settings.max_residual:
+            conv = _where_it_is(light, cand, ray_idx, smp, settings, skipped)
+            if conv is None:
+                continue
+            light = replace(light, stats={**light.stats, "convergence": conv})
         if not _judge(light, cand, accepted, smp, settings, crop.h, skipped):
             continue
         if ray_idx is not None and smp is not None:

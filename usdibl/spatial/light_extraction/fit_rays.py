@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -20,12 +20,13 @@ from numpy.typing import NDArray
 from ..light import AreaLight
 from .crop import Crop
 from .make import make_light
-from .plane import (EDGE_OFFSET_VOXELS, EDGE_TILT_STEP, FINE_OFFSET_VOXELS, FINE_TILT_STEP, WINDOW_ATTEMPTS,
-                    WINDOW_GROWTH, WINDOW_REACH, inconsistency, nelder_mead_plane, optimise_plane, window_radius)
+from .plane import (EDGE_OFFSET_VOXELS, EDGE_TILT_STEP, FINE_OFFSET_VOXELS, FINE_TILT_STEP, OFFSET_SCAN_SPAN,
+                    OFFSET_SCAN_STEPS, WINDOW_ATTEMPTS, WINDOW_GROWTH, WINDOW_REACH, inconsistency, nelder_mead_plane,
+                    optimise_plane, window_radius)
 from .rays import RaySet, SampleSet, subsample_rays
 from .regions import Candidate
 from .settings import LightSettings
-from .shape import choose_shape, fit_to_world, rays_inside, shape_fits
+from .shape import choose_shape, fit_to_world, prefer_sphere, rays_inside, shape_fits
 from .texture import FOOTPRINT_MIN_COS, MIN_INTERIOR_SAMPLES, texture_from_rays
 from .vectors import normalised, outline, perp_frame, sphere_frame
 
@@ -37,6 +38,19 @@ log = logging.getLogger("usdibl.spatial.lights")
 #: say nothing about which side it is on (a 2 x 2 supersampled pixel is exactly half bright for
 #: a quarter pixel), so the fits leave them out.
 EDGE_BAND = 0.05
+
+#: Rays brighter than OVER_BRIGHT x the seed's luminance belong to another, far brighter source
+#: seen past the region (the sun through a window next to a lamp: 20 - 200 x the lamps in the
+#: family); they are neither bright nor dark for this region's fits (8: a lamp's own hot spot
+#: stays within a few times its seed voxel's mean).
+OVER_BRIGHT = 8.0
+
+#: A plane whose normal is more than 70 degrees from the bright rays' mean direction is a
+#: degenerate optimum of the agreement (hits spread along a grazing plane fill one cell each, so
+#: every cell "agrees"): no emitter is seen edge-on from every capture position. Such a fit is
+#: replaced by the plane facing the mean view at its best offset (flag ``plane-facing-view``;
+#: lamps far from a small probe grid, where the rays' parallax is a few degrees).
+GRAZING_PLANE_COS = math.cos(math.radians(70.0))
 
 #: Fewest unclaimed bright rays near a region for a fit (3: a sphere's centre needs three lines).
 MIN_BRIGHT_RAYS = 3
@@ -76,6 +90,14 @@ class _Search:
     flags: list[str]
 
 
+def _facing_plane(cost, m: NDArray, c0: NDArray, radius: float) -> tuple[NDArray, NDArray]:
+    """The plane facing the mean view ``m`` at the offset (along it) of least cost."""
+    u, v = perp_frame(m)
+    offs = np.linspace(-OFFSET_SCAN_SPAN * radius, OFFSET_SCAN_SPAN * radius, OFFSET_SCAN_STEPS)
+    best = min(offs, key=lambda o: cost(c0 + o * m, m, u, v))
+    return c0 + best * m, m
+
+
 def _search_window(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSettings, flags: list[str]
                    ) -> _Search | str:
     """Plane and shapes in a window that grows while the fitted light reaches its rim."""
@@ -85,8 +107,9 @@ def _search_window(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightS
     bright_thr = settings.bright_relative * cand.seed_y
     for attempt in range(WINDOW_ATTEMPTS):
         rays = smp.near(c0, radius)
-        bright = rays.y >= bright_thr
-        clear = np.abs(rays.y / cand.seed_y - settings.bright_relative) > EDGE_BAND
+        over = rays.y > OVER_BRIGHT * cand.seed_y      # another, far brighter source (the sun) passing by
+        bright = (rays.y >= bright_thr) & ~over
+        clear = (np.abs(rays.y / cand.seed_y - settings.bright_relative) > EDGE_BAND) & ~over
         nb = int(bright.sum())
         if nb < MIN_BRIGHT_RAYS:
             return (f"{nb} unclaimed bright ray(s) pass within {radius:.3f} m of the region "
@@ -104,6 +127,9 @@ def _search_window(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightS
 
         p0, n, _ = optimise_plane(coarse, starts, c0, radius, h)
         p0, n, _ = nelder_mead_plane(fine, n, p0, radius, FINE_TILT_STEP, FINE_OFFSET_VOXELS * h)
+        if abs(float(np.dot(n, mean_dir))) < GRAZING_PLANE_COS:
+            p0, n = _facing_plane(fine, mean_dir, c0, radius)
+            flags = flags + ["plane-facing-view"]
         if float(np.mean(rays.d[bright] @ n)) > 0:
             n = -n     # emission towards the capture positions: bright rays arrive against n
         fits, residuals, ab, br = shape_fits(rays, bright, clear, p0, n, radius, settings)
@@ -199,4 +225,17 @@ def fit_with_rays(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSe
         return search
     if search.best != "sphere":
         _refine_on_edges(search, smp, crop.h, settings)
-    return _emitter(crop, cand, smp, settings, search)
+    facing = _facing_deg(search)
+    search.best = prefer_sphere(search.best, search.residuals, facing)
+    out = _emitter(crop, cand, smp, settings, search)
+    if isinstance(out, str):
+        return out
+    light, idx = out
+    return replace(light, stats={**light.stats, "facing_deg": facing}), idx
+
+
+def _facing_deg(s: _Search) -> float:
+    """Angle (degrees) between the fitted plane's normal and the bright rays' mean direction
+    (reversed): a disk fitted to a ball faces the capture positions (about 0)."""
+    m = -normalised(s.rays.d[s.bright].mean(axis=0))
+    return float(np.degrees(np.arccos(np.clip(abs(float(np.dot(m, s.n))), -1.0, 1.0))))

@@ -22,10 +22,16 @@ log = logging.getLogger("usdibl.spatial.lights")
 #: Edge of the local-maximum window, voxels (3: the 26-neighbourhood).
 MAXIMUM_WINDOW = 3
 
+#: Seeds crossed by at least this many rays are grown first (8: the earlier ``min_count``, which
+#: a lamp near the probes meets; sparsely seen seeds, down to ``min_count``, come after them, so
+#: they cannot use up ``max_regions`` before the near lamps are grown).
+WELL_SEEN_COUNT = 8
+
 
 def auto_seeds(crop: Crop, tau: float, settings: LightSettings) -> NDArray:
-    """Local maxima (26-neighbourhood, ties included) at or above tau that are photo-consistent,
-    brightest first (ties by flat index)."""
+    """Local maxima (26-neighbourhood, ties included) at or above tau that are photo-consistent:
+    those crossed by at least :data:`WELL_SEEN_COUNT` rays first, then the sparsely seen ones (a
+    lamp far from the probes), each brightest first (ties by flat index)."""
     mx = ndimage.maximum_filter(crop.y, size=MAXIMUM_WINDOW, mode="constant", cval=0.0)
     ok = ((crop.y >= mx) & (crop.y >= tau) & (crop.y > 0) & (crop.q >= min_consistency(settings.max_cv))
           & (crop.count >= settings.min_count))
@@ -33,7 +39,8 @@ def auto_seeds(crop: Crop, tau: float, settings: LightSettings) -> NDArray:
     if loc.shape[0] == 0:
         return loc
     vals = crop.y[tuple(loc.T)]
-    order = np.lexsort((np.ravel_multi_index(tuple(loc.T), crop.shape), -vals))
+    sparse = crop.count[tuple(loc.T)] < WELL_SEEN_COUNT
+    order = np.lexsort((np.ravel_multi_index(tuple(loc.T), crop.shape), -vals, sparse))
     return loc[order]
 
 

@@ -18,6 +18,11 @@ __all__ = ["SHAPES", "LightSettings", "SkippedRegion", "LightExtraction"]
 #: Light shapes the extraction may choose, in tie-break order.
 SHAPES = LIGHT_SHAPES
 
+#: The percentile rule's defaults (the sample room's: a light is two orders of magnitude above
+#: what 90 % of its volume holds); other values select ``threshold_method="percentile"``.
+DEFAULT_FACTOR = 100.0
+DEFAULT_PERCENTILE = 90.0
+
 
 @dataclass(frozen=True)
 class LightSettings:
@@ -25,12 +30,15 @@ class LightSettings:
 
     Attributes
     ----------
+    threshold_method : {"auto", "percentile"}
+        How the seed / region threshold tau is chosen: "auto" (default) from the scene's data
+        (:func:`usdibl.spatial.light_extraction.threshold.auto_threshold`); "percentile":
+        ``tau = threshold_factor * percentile(voxel luminance, threshold_percentile)``. Giving
+        a factor or percentile other than the defaults selects "percentile".
     threshold_factor, threshold_percentile : float
-        Seed / region threshold ``tau = factor * percentile(voxel luminance)`` (default 100 x
-        the 90th percentile: a light is two orders of magnitude above what most of the volume
-        holds).
+        The percentile rule (100 x the 90th percentile: the sample room's numbers).
     threshold : float, optional
-        Absolute luminance threshold in nits; overrides the two above.
+        Absolute luminance threshold in nits; overrides the method.
     region_relative : float
         Region growing keeps voxels >= ``max(tau, region_relative * Y_seed)``.
     bright_relative : float
@@ -39,7 +47,9 @@ class LightSettings:
     max_cv : float
         Largest coefficient of variation of a seed voxel's rays (photo-consistency).
     min_count : int
-        Fewest rays crossing a seed voxel.
+        Fewest rays crossing a seed voxel (3: the fewest whose variance says anything; a lamp 6 m
+        from the probes is crossed by 1 - 10 rays per voxel at a 512-wide panorama's footprint at
+        2 m; the ray fits, their convergence and the energy share judge the rest).
     min_energy_share : float
         Keep a light only if it carries at least this share of the captured energy.
     max_residual : float
@@ -59,15 +69,20 @@ class LightSettings:
         Stop after this many regions (brightest first).
     max_rays : int
         Rays used by the plane search per light (deterministic subsample; the fits use all).
+    room_bounds : ((3,), (3,)), optional
+        The reconstructed room's box (metres): a light whose centre lies outside it (by more
+        than :data:`usdibl.spatial.light_extraction.room.ROOM_TOLERANCE_M`) is dropped and
+        counted.
     """
 
+    threshold_method: str = "auto"
     threshold_factor: float = 100.0
     threshold_percentile: float = 90.0
     threshold: float | None = None
     region_relative: float = 0.5
     bright_relative: float = 0.5
     max_cv: float = 0.25
-    min_count: int = 8
+    min_count: int = 3
     min_energy_share: float = 0.01
     max_residual: float = 0.5
     seeds: tuple[tuple[float, float, float], ...] = ()
@@ -77,6 +92,7 @@ class LightSettings:
     texture_samples_per_texel: float = 8.0
     max_regions: int = 32
     max_rays: int = 40000
+    room_bounds: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
 
     def __post_init__(self) -> None:
         def positive(name: str, v: float, allow_zero: bool = False) -> None:
@@ -85,6 +101,19 @@ class LightSettings:
                                   f"got {v!r}")
 
         positive("threshold_factor", float(self.threshold_factor))
+        if self.threshold_method not in ("auto", "percentile"):
+            raise VolumeError(f"light settings: threshold_method must be 'auto' or 'percentile', got "
+                              f"{self.threshold_method!r}")
+        if self.threshold_method == "auto" and (float(self.threshold_factor) != DEFAULT_FACTOR
+                                                or float(self.threshold_percentile) != DEFAULT_PERCENTILE):
+            object.__setattr__(self, "threshold_method", "percentile")
+        if self.room_bounds is not None:
+            lo, hi = (tuple(float(c) for c in b) for b in self.room_bounds)
+            if len(lo) != 3 or len(hi) != 3 or not all(math.isfinite(c) for c in lo + hi) or any(
+                    b <= a for a, b in zip(lo, hi)):
+                raise VolumeError(f"light settings: room_bounds must be two finite corners, min < max, got "
+                                  f"{self.room_bounds!r}")
+            object.__setattr__(self, "room_bounds", (lo, hi))
         if not 0 <= float(self.threshold_percentile) <= 100:
             raise VolumeError(f"light settings: threshold_percentile must be in [0, 100], "
                               f"got {self.threshold_percentile!r}")
@@ -110,7 +139,8 @@ class LightSettings:
         object.__setattr__(self, "shapes", shapes)
 
     def as_dict(self) -> dict[str, Any]:
-        return {k: (list(map(list, v)) if k == "seeds" else list(v) if isinstance(v, tuple) else v)
+        return {k: (list(map(list, v)) if k in ("seeds", "room_bounds") and v is not None
+                    else list(v) if isinstance(v, tuple) else v)
                 for k, v in self.__dict__.items()}
 
 
@@ -131,14 +161,24 @@ class SkippedRegion:
 @dataclass(frozen=True)
 class LightExtraction:
     """What :func:`usdibl.spatial.lights.extract_lights` found: lights (by energy, descending), what it skipped, and
-    the threshold it used."""
+    the threshold it used (``stats["threshold_choice"]``: how it was chosen). ``far_field``: sorted int64
+    indices of the radiance samples that are bright (>= the threshold) but converge on no light in the
+    room (the sun, a bright sky through an opening): they belong to the far field (None without samples)."""
 
     lights: tuple[AreaLight, ...]
     skipped: tuple[SkippedRegion, ...]
     threshold: float
     stats: Mapping[str, Any] = field(default_factory=dict)
+    far_field: Any = None
+
+    @property
+    def threshold_choice(self) -> dict[str, Any]:
+        """How the threshold was chosen: ``{"method", "value", "statistics"}`` (for provenance)."""
+        return dict(self.stats.get("threshold_choice", {"method": "given", "value": self.threshold,
+                                                         "statistics": {}}))
 
     def as_dict(self) -> dict[str, Any]:
         return {"threshold": self.threshold, "lights": [x.as_dict() for x in self.lights],
-                "skipped": [s.as_dict() for s in self.skipped], "stats": dict(self.stats)}
+                "skipped": [s.as_dict() for s in self.skipped], "stats": dict(self.stats),
+                "far_field_rays": 0 if self.far_field is None else int(len(self.far_field))}
 

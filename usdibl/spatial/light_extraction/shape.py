@@ -17,7 +17,7 @@ from .rays import RaySet, line_distance, plane_hits
 from .settings import SHAPES, LightSettings
 from .vectors import canonical_axes, perp_frame
 
-__all__ = ["Fit2D", "best_threshold", "fit_rect_2d", "fit_disk_2d", "planar_fits", "choose_shape", "fit_to_world",
+__all__ = ["Fit2D", "prefer_sphere", "best_threshold", "fit_rect_2d", "fit_disk_2d", "planar_fits", "choose_shape", "fit_to_world",
            "sphere_fit_rays", "rays_inside", "shape_fits"]
 
 #: Rotation search of the rectangle: coarse steps of 3 degrees over 90, then 0.25 degree steps
@@ -44,6 +44,12 @@ SPHERE_MIN_RAYS = 3
 #: Largest condition number of the sphere centre's normal equations (1e8: parallel rays have
 #: no nearest point; beyond this the centre is noise).
 SPHERE_MAX_CONDITION = 1e8
+
+#: A disk fitted facing the capture positions (its normal within FACING_DEG of the mean view)
+#: is a sphere when the sphere's residual is at most SPHERE_RESIDUAL_RATIO x the disk's (the
+#: family's balls: 1.5 - 3.2 x; its disks, flush or on walls: 3.8 - 18 x, and seen obliquely).
+FACING_DEG = 15.0
+SPHERE_RESIDUAL_RATIO = 3.5
 
 #: Smallest |cos| of a ray that hits the fitted light (1e-3: only rays in the light's plane are
 #: left out; the plane search's :data:`usdibl.spatial.light_extraction.rays.GRAZING_COS` is stricter).
@@ -185,6 +191,19 @@ def planar_fits(ab: NDArray, bright: NDArray, settings: LightSettings) -> dict[s
 def choose_shape(fits: Mapping[str, Any], residuals: Mapping[str, float]) -> str:
     """The shape with the smallest residual; exact ties in :data:`SHAPES` order."""
     return min(fits, key=lambda k: (residuals[k], SHAPES.index(k)))
+
+
+def prefer_sphere(best: str, residuals: Mapping[str, float], facing_deg: float) -> str:
+    """A disk that faces the capture positions and is explained nearly as well by a sphere is a
+    sphere: seen from one side a ball and a disk facing the viewer cast the same bright rays, and
+    only the oblique views separate them (a little). The disk is kept where the sphere's residual
+    exceeds :data:`SPHERE_RESIDUAL_RATIO` x the disk's, or the disk is turned more than
+    :data:`FACING_DEG` from the mean view (a disk on a ceiling or wall seen obliquely)."""
+    if best != "disk" or "sphere" not in residuals:
+        return best
+    if facing_deg <= FACING_DEG and residuals["sphere"] <= SPHERE_RESIDUAL_RATIO * residuals["disk"]:
+        return "sphere"
+    return best
 
 
 def fit_to_world(fit: Fit2D, p0: NDArray, u: NDArray, v: NDArray, n: NDArray

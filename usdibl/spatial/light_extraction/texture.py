@@ -90,9 +90,12 @@ def texture_from_rays(rays: RaySet, sel: NDArray, t: NDArray, lx: NDArray, ly: N
     y = rays.y[sel[inside]]
     ref = neighbourhood_median(group_median(k, y, th * tw).reshape(th, tw)).reshape(-1)[k]
     keep = (np.abs(y - ref) <= TEXEL_OUTLIER_SHARE * np.abs(ref)) | ~np.isfinite(ref)
+    if not keep.any():          # no texel has a majority (a few scattered rays): keep them all
+        keep[:] = True
     k, rgb = k[keep], rgb[keep]
     cnt = np.bincount(k, minlength=th * tw).reshape(th, tw)
-    img = np.stack([np.bincount(k, rgb[:, c], minlength=th * tw) for c in range(3)], axis=-1).reshape(th, tw, 3)
+    img = np.stack([np.bincount(k, rgb[:, c], minlength=th * tw) for c in range(3)],
+                   axis=-1).reshape(th, tw, 3).astype(np.float64)
     filled = cnt > 0
     img[filled] /= cnt[filled, None]
     if not filled.all():

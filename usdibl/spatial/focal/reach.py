@@ -1,0 +1,182 @@
+"""How far the focal volume must reach: out to where the bright rays of the capture meet.
+
+The focal volume used to reach a fixed ``max_distance`` (3 m) along every ray, the sample
+room's size: in a 7 - 10 m set the lamps lie 3 - 6 m from the probe grid and were never in the
+volume. :func:`room_reach` lets the data say how far: the rays of a local light converge on it
+from every capture position, so pairs of bright rays (at or above the scene's automatic light
+threshold, :func:`usdibl.spatial.light_extraction.threshold.auto_threshold`) from different
+positions that nearly meet (:func:`_pair_points`) mark where the lights are; parallel rays (the
+sun, a sky through a window) meet nowhere and add nothing. The grid holds
+
+- every ray's first ``base_m`` (3 m, as before: the surfaces around the capture), and
+- the dense meeting points (cells of :data:`CELL_M` holding :data:`CELL_MIN_POINTS`), plus
+  :data:`MARGIN_M`,
+
+capped at ``cap_m`` from the capture's centre. The fine grid's memory budget stays with
+:func:`usdibl.spatial.focal_stage.plan_grid` (it coarsens the voxel to fit and says so; the
+kernel refuses a grid over its limit with its own message).
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ...errors import VolumeError
+from .grid import as_rays, bounds_from_rays
+
+__all__ = ["RoomReach", "room_reach", "REACH_CAP_M", "FALLBACK_M"]
+
+log = logging.getLogger(__name__)
+
+#: Farthest reach from the capture's centre, metres (12: the family's rooms are at most 10 m
+#: across; a larger set gives --max-distance or --bounds).
+REACH_CAP_M = 12.0
+#: The reach every ray gets (metres): the old fixed ``max_distance``, the surfaces around the
+#: capture; also the whole reach when the bright rays meet nowhere.
+FALLBACK_M = 3.0
+#: Bright rays paired (2000: 4 M pairs in blocks; a light seen by a few hundred bright rays from
+#: several positions gives hundreds of meeting points).
+PAIR_RAYS = 2000
+#: Rows of one block of pairs (300 x 3000 pairs of float64 triples: about 100 MiB at once).
+PAIR_BLOCK = 300
+#: Two rays meet when their directions differ by at least this (2 degrees: parallel rays have no
+#: meeting point; the sun's disc spans 0.5 degree, the family's 1.5) ...
+MIN_PAIR_DEG = 2.0
+#: ... and they pass within MISS_M + MISS_SLOPE x depth of each other (5 cm plus 1 %: a pixel
+#: of a 512-wide panorama spans 1.2 % of its depth).
+MISS_M = 0.05
+MISS_SLOPE = 0.01
+#: Fewest meeting points for them to set the reach.
+MIN_POINTS = 50
+#: Meeting points count where they are dense: in cells of CELL_M holding at least
+#: CELL_MIN_POINTS of them (a light's rays meet on it again and again; chance meetings of sky or
+#: wall-edge rays scatter).
+CELL_M = 0.25
+CELL_MIN_POINTS = 20
+#: Margin around the meeting points, metres (0.5: the largest lights are 1.5 m, and the point
+#: where two rays meet may be anywhere on the light).
+MARGIN_M = 0.5
+
+
+@dataclass(frozen=True)
+class RoomReach:
+    """The grid bounds for a capture and where they came from.
+
+    Attributes
+    ----------
+    bounds : ((3,), (3,))
+        Grid bounds (min, max), metres: the room grown by the margin, probes inside.
+    room_bounds : ((3,), (3,))
+        Where the bright rays meet (the lights' range), metres; without meeting points the
+        bounds themselves.
+    method : str
+        How the bounds were found.
+    statistics : mapping
+        The bright-ray threshold and its statistics, rays paired, meeting points, cap.
+    """
+
+    bounds: tuple[tuple[float, float, float], tuple[float, float, float]]
+    room_bounds: tuple[tuple[float, float, float], tuple[float, float, float]]
+    method: str
+    statistics: Mapping[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"bounds": [list(self.bounds[0]), list(self.bounds[1])],
+                "room_bounds": [list(self.room_bounds[0]), list(self.room_bounds[1])],
+                "method": self.method, "statistics": dict(self.statistics)}
+
+
+def _subsample(n: int, limit: int) -> NDArray[np.int64]:
+    return np.arange(n) if n <= limit else np.linspace(0, n - 1, limit).astype(np.int64)
+
+
+def _pair_points(o: NDArray, d: NDArray, g: NDArray, cap: float) -> NDArray:
+    """Where pairs of rays from different capture positions nearly meet: (K, 3) midpoints of
+    the closest approach of pairs at least :data:`MIN_PAIR_DEG` apart, in front of both origins
+    and within ``cap``, missing each other by at most ``MISS_M + MISS_SLOPE x depth``."""
+    out = []
+    sin2 = math.sin(math.radians(MIN_PAIR_DEG)) ** 2
+    for s0 in range(0, len(o), PAIR_BLOCK):
+        oi, di, gi = o[s0:s0 + PAIR_BLOCK, None, :], d[s0:s0 + PAIR_BLOCK, None, :], g[s0:s0 + PAIR_BLOCK, None]
+        w0 = oi - o[None]
+        b = np.sum(di * d[None], axis=2)
+        den = 1.0 - b * b
+        dd = np.sum(di * w0, axis=2)
+        e = np.sum(d[None] * w0, axis=2)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            si = (b * e - dd) / den
+            tj = (e - b * dd) / den
+        ok = (gi != g[None]) & (den >= sin2) & (si > 0) & (tj > 0) & (si <= cap) & (tj <= cap)
+        pi = oi + si[..., None] * di
+        pj = o[None] + tj[..., None] * d[None]
+        miss = np.linalg.norm(pi - pj, axis=2)
+        ok &= miss <= MISS_M + MISS_SLOPE * np.maximum(si, tj)
+        out.append(0.5 * (pi[ok] + pj[ok]))
+    return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+def room_reach(origins: ArrayLike, dirs: ArrayLike, luminance: ArrayLike, solid_angle: ArrayLike, *,
+               cap_m: float = REACH_CAP_M, base_m: float = FALLBACK_M) -> RoomReach:
+    """Grid bounds that hold every local light the bright rays converge on (module notes).
+
+    Parameters
+    ----------
+    origins, dirs : (N, 3) array_like
+        The capture's rays.
+    luminance, solid_angle : (N,) array_like
+        Their luminance (nits) and solid angle (sr): the bright rays are those at or above
+        :func:`usdibl.spatial.light_extraction.threshold.auto_threshold`.
+    cap_m : float
+        Farthest reach from the capture positions' centre, metres.
+    base_m : float
+        The reach every ray gets in any case (the surfaces around the capture), metres.
+
+    Raises
+    ------
+    VolumeError
+        No valid ray, or a non-positive cap.
+    """
+    from ..light_extraction.threshold import auto_threshold
+
+    if not (math.isfinite(float(cap_m)) and cap_m > 0 and math.isfinite(float(base_m)) and base_m > 0):
+        raise VolumeError(f"room reach: cap_m and base_m must be finite and > 0, got {cap_m!r}, {base_m!r}")
+    o, d = as_rays(origins, dirs)
+    o = o.astype(np.float64)
+    d = d.astype(np.float64)
+    y = np.asarray(luminance, dtype=np.float64).reshape(-1)
+    ok = np.isfinite(o).all(axis=1) & np.isfinite(d).all(axis=1) & np.isfinite(y) & (np.linalg.norm(d, axis=1) > 0)
+    if not ok.any():
+        raise VolumeError("room reach: no valid ray (all are non-finite or zero)")
+    lo, hi = bounds_from_rays(o[ok], d[ok], max_distance=float(base_m))
+    tau, tstats = auto_threshold(y[ok], np.asarray(solid_angle, dtype=np.float64).reshape(-1)[ok])
+    bright = np.flatnonzero(ok & (y >= tau)) if tau > 0 else np.zeros(0, np.int64)
+    bright = bright[_subsample(bright.size, PAIR_RAYS)]
+    ob, db = o[bright], d[bright] / np.linalg.norm(d[bright], axis=1, keepdims=True)
+    _, g = np.unique(np.round(ob, 4), axis=0, return_inverse=True)
+    centre = o[ok].mean(axis=0)
+    pts = _pair_points(ob, db, g.reshape(-1), float(cap_m))
+    stats: dict[str, Any] = {"threshold": tau, "bright_rays": int(bright.size), "meeting_points": int(len(pts)),
+                             "cap_m": float(cap_m), "base_m": float(base_m), "threshold_statistics": tstats}
+    base = (tuple(lo.tolist()), tuple(hi.tolist()))
+    if len(pts) < MIN_POINTS:
+        return RoomReach(base, base, f"rays within {base_m:g} m (bright rays meet nowhere)", stats)
+    cells, inv, cnt = np.unique(np.floor(pts / CELL_M).astype(np.int64), axis=0, return_inverse=True,
+                                return_counts=True)
+    dense = pts[cnt[inv.reshape(-1)] >= CELL_MIN_POINTS]
+    stats["dense_cells"] = int(np.count_nonzero(cnt >= CELL_MIN_POINTS))
+    if len(dense) == 0:
+        return RoomReach(base, base, f"rays within {base_m:g} m (bright rays meet nowhere densely)", stats)
+    plo, phi = dense.min(axis=0), dense.max(axis=0)
+    glo = np.maximum(np.minimum(lo, plo - MARGIN_M), centre - cap_m)
+    ghi = np.minimum(np.maximum(hi, phi + MARGIN_M), centre + cap_m)
+    stats["lights_bounds"] = [plo.tolist(), phi.tolist()]
+    log.info("focal reach: bright rays meet within %s .. %s m (%d meeting points); grid %s .. %s m",
+             np.round(plo, 2).tolist(), np.round(phi, 2).tolist(), len(pts), np.round(glo, 2).tolist(),
+             np.round(ghi, 2).tolist())
+    return RoomReach((tuple(glo.tolist()), tuple(ghi.tolist())), (tuple(plo.tolist()), tuple(phi.tolist())),
+                     f"rays within {base_m:g} m and where the bright rays meet", stats)
