@@ -87,6 +87,10 @@ GROW_DOME_WIDTH = 32
 #: rays the light extraction found converging nowhere (half: most of what is seen there).
 FAR_RAY_SHARE = 0.5
 
+#: An edge row or column of an opening with under this share of its cells inside the pane
+#: (inconsistent across probes, or predicted by the far field) is wall and is trimmed (half).
+TRIM_SHARE = 0.5
+
 #: Most growth steps (cells) from a far region: 30 cells of 10 cm, a 3 m pane.
 MAX_GROW_STEPS = 30
 
@@ -211,15 +215,16 @@ def _cell_median(keys: NDArray, values: NDArray, n_keys: int, min_count: int) ->
     return med
 
 
-def _grow(face: _Face, far: NDArray, judged: NDArray, width: int) -> NDArray:
-    """``far`` (nv, nu) grown into the neighbouring cells the far field of its samples predicts."""
+def _grow(face: _Face, far: NDArray, judged: NDArray, width: int) -> tuple[NDArray, NDArray]:
+    """``far`` (nv, nu) grown into the neighbouring cells the far field of its samples predicts;
+    also the predicted cells."""
     from scipy import ndimage
 
     nb = GROW_DOME_WIDTH * (GROW_DOME_WIDTH // 2)
     region = far.ravel().copy()
     in_far = region[face.ck]
     if not in_far.any():
-        return far
+        return far, far
     cb = face.cbin
     cnt = np.bincount(cb[in_far], minlength=nb)
     dome = np.bincount(cb[in_far], face.ly[in_far], minlength=nb) / np.maximum(cnt, 1)
@@ -233,10 +238,25 @@ def _grow(face: _Face, far: NDArray, judged: NDArray, width: int) -> NDArray:
         if (nxt == grid).all():
             break
         grid = nxt
-    return grid
+    return grid, pred
 
 
-def _regions(grid: NDArray, face: _Face, min_area: float, min_fill: float) -> list[tuple[float, float, float, float]]:
+def _trim(tj: slice, si: slice, inside: NDArray) -> tuple[slice, slice]:
+    """The rectangle (rows ``tj``, columns ``si``) shrunk while an edge row or column has under
+    TRIM_SHARE of its cells ``inside`` (wall next to the pane, taken in by the closing)."""
+    t0, t1, s0, s1 = tj.start, tj.stop, si.start, si.stop
+    while t1 - t0 > 2 and s1 - s0 > 2:
+        edges = {"t0": inside[t0, s0:s1].mean(), "t1": inside[t1 - 1, s0:s1].mean(),
+                 "s0": inside[t0:t1, s0].mean(), "s1": inside[t0:t1, s1 - 1].mean()}
+        worst = min(edges, key=edges.get)
+        if edges[worst] >= TRIM_SHARE:
+            break
+        t0, t1, s0, s1 = t0 + (worst == "t0"), t1 - (worst == "t1"), s0 + (worst == "s0"), s1 - (worst == "s1")
+    return slice(t0, t1), slice(s0, s1)
+
+
+def _regions(grid: NDArray, face: _Face, min_area: float, min_fill: float,
+             inside: NDArray | None = None) -> list[tuple[float, float, float, float]]:
     from scipy import ndimage
 
     grid = ndimage.binary_closing(grid, structure=np.ones((3, 3)))
@@ -246,7 +266,7 @@ def _regions(grid: NDArray, face: _Face, min_area: float, min_fill: float) -> li
         if sl is None:
             continue
         region = lab[sl] == k
-        tj, si = sl
+        tj, si = sl if inside is None else _trim(*sl, inside)
         if float(region.sum()) * face.cu * face.cv < min_area or region.mean() < min_fill:
             continue
         if min((si.stop - si.start) * face.cu, (tj.stop - tj.start) * face.cv) < MIN_OPENING_SIDE:
@@ -300,8 +320,10 @@ def _judge_face(face: _Face, n_probes: int, *, min_spread: float, min_probes: in
         np.bincount(face.ck, minlength=ncell), 1)
     shape = (face.nv, face.nu)
     far, unsure_cells = _classify(cand.reshape(shape), ratio.reshape(shape), far_share.reshape(shape))
-    grown = _grow(face, far, judged.reshape(face.nv, face.nu), width)
-    holes = _regions(grown, face, min_area, min_fill)
+    grown, pred = _grow(face, far, judged.reshape(shape), width)
+    with np.errstate(invalid="ignore"):
+        pane = pred | (cand & (ratio < UNSURE_RATIO)).reshape(shape)
+    holes = _regions(grown, face, min_area, min_fill, inside=pane)
     unsure = []
     for st in _regions(unsure_cells & ~grown, face, min_area, min_fill):
         area = (st[1] - st[0]) * (st[3] - st[2]) * ncell * face.cu * face.cv
