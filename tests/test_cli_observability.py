@@ -56,8 +56,9 @@ def test_version_and_info_list_the_real_versions(capsys):
 
     from usdibl import __version__, _native
 
-    out = subprocess.run([sys.executable, "-m", "usdibl.cli", "--version"], capture_output=True, text=True)
-    assert out.returncode == 0 and out.stdout.strip() == f"usdibl {__version__}"
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0 and capsys.readouterr().out.strip() == f"usdibl {__version__}"
     assert main(["info", "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     v = info["versions"]
@@ -221,16 +222,17 @@ def test_the_bench_suites_are_listed_once():
     assert listed.split(", or all:")[1].strip() == ", ".join(ALL_SUITES)
 
 
-def test_temporal_progress_is_a_line_per_step_in_a_log_and_silent_with_q(tmp_path):
+def test_temporal_progress_is_a_line_per_step_in_a_log_and_silent_with_q(tmp_path, capsys):
     from usdibl_samples.environment import write_environment_capture
 
     cap = write_environment_capture(np.ones((16, 32, 3), np.float32), tmp_path / "cap", frames=range(1, 4), size=32,
                                     supersample=1)
-    run = [sys.executable, "-m", "usdibl.cli", "temporal", str(cap.manifest), "--width", "16", "-o"]
-    loud = subprocess.run([*run, str(tmp_path / "a")], capture_output=True, text=True, timeout=120)
-    assert loud.returncode == 0, loud.stderr
-    lines = [ln for ln in loud.stderr.splitlines() if ln.startswith("usdibl temporal: ")]
-    assert lines and lines[-1].startswith("usdibl temporal: 3/3 frame (100%)"), loud.stderr
-    assert "usdibl temporal:" not in loud.stdout                      # stdout: the summary only
-    quiet = subprocess.run([*run, str(tmp_path / "b"), "-q"], capture_output=True, text=True, timeout=120)
-    assert quiet.returncode == 0 and quiet.stderr == "", quiet.stderr
+    run = ["temporal", str(cap.manifest), "--width", "16", "-o"]
+    capsys.readouterr()
+    assert main([*run, str(tmp_path / "a")]) == 0          # stderr here is not a terminal: the line form
+    loud = capsys.readouterr()
+    lines = [ln for ln in loud.err.splitlines() if ln.startswith("usdibl temporal: ")]
+    assert lines and lines[-1].startswith("usdibl temporal: 3/3 frame (100%)"), loud.err
+    assert "usdibl temporal:" not in loud.out                      # stdout: the summary only
+    assert main([*run, str(tmp_path / "b"), "-q"]) == 0
+    assert capsys.readouterr().err == ""
