@@ -145,3 +145,42 @@ def test_dome_orientation_rules():
 
     with pytest.raises(StageError, match="dome schema"):
         dome_orientation([r], "Y", "DomeLight_2")
+
+
+@pytest.mark.parametrize("up_axis", ["Y", "Z"])
+def test_spatial_far_field_and_single_probe_domes_of_both_schemas(texture, up_axis):
+    from usdibl.usd.spatial_layer import write_farfield_layer, write_single_probe_layer
+    from usdibl_hydra import radiance_along
+
+    folder, img = texture
+    pose = np.eye(4)
+    pose[:3, :3] = (C if up_axis == "Z" else np.eye(3)) @ Rotation.from_rotvec([0.0, 0.9, 0.0]).as_matrix()
+    d = _dirs(2000, 4)
+    got = {}
+    for schema in ("DomeLight_1", "DomeLight"):
+        ff = write_farfield_layer(folder / f"ff_{up_axis}_{schema}.usda", "./textures/sky.exr", [],
+                                  Provenance(command="t"), up_axis=up_axis, dome_schema=schema)
+        sp = write_single_probe_layer(folder / f"sp_{up_axis}_{schema}.usda", "./textures/sky.exr", pose,
+                                      Provenance(command="t"), up_axis=up_axis, dome_schema=schema)
+        stage = Usd.Stage.Open(str(sp))
+        assert stage.GetPrimAtPath("/World/Lighting/Probe").GetTypeName() == schema
+        got[schema] = [radiance_along(p, np.zeros_like(d), d, spp=1, max_depth=1) for p in (ff, sp)]
+    for a, b in zip(got["DomeLight_1"], got["DomeLight"]):
+        assert np.mean(np.all(np.isclose(a, b, rtol=1e-6), axis=1)) > 0.99
+    # the far field is world-aligned: its texture's +Y is world +Y whatever the up axis
+    far_err = float(np.mean(np.abs(got["DomeLight"][0] / _radiance(d) - 1)))
+    assert far_err < 0.03, far_err   # nearest 64 x 32 texel vs the analytic sky: measured 2.6%
+    # the single probe turns its texture by the pose: the texture's +Y (sky) is the stage's up
+    up = np.array([[0.0, 0.0, 1.0]]) if up_axis == "Z" else np.array([[0.0, 1.0, 0.0]])
+    sky = radiance_along(folder / f"sp_{up_axis}_DomeLight.usda", np.zeros((1, 3)), up, spp=1, max_depth=1)
+    np.testing.assert_allclose(sky[0], _radiance(np.array([0.0, 1.0, 0.0])), rtol=0.05)
+
+
+def test_spatial_settings_take_the_dome_schema():
+    from usdibl.errors import SettingsError
+    from usdibl.spatial.spatial_stage import SpatialSettings
+
+    assert "dome_schema" not in SpatialSettings().as_dict()   # default layers record nothing new
+    assert SpatialSettings(dome_schema="DomeLight").as_dict()["dome_schema"] == "DomeLight"
+    with pytest.raises(SettingsError, match="--dome-schema"):
+        SpatialSettings(dome_schema="Dome")

@@ -216,8 +216,11 @@ class SpatialSettings:
     seed: int = 0
     light_encoding: str = "normalized"
     surfaces: str = "emissive"
+    dome_schema: str = "DomeLight_1"   # --dome-schema: DomeLight_1 or DomeLight (docs/method.md 4.1)
 
     def __post_init__(self) -> None:
+        if self.dome_schema not in ("DomeLight_1", "DomeLight"):
+            raise SettingsError(f"--dome-schema must be DomeLight_1 or DomeLight, got {self.dome_schema!r}")
         if self.surfaces not in SURFACE_MODES:
             raise SettingsError(f"--surfaces must be one of {', '.join(SURFACE_MODES)}, got {self.surfaces!r}")
         if self.texel_size is not None and not (math.isfinite(self.texel_size) and self.texel_size > 0):
@@ -246,7 +249,10 @@ class SpatialSettings:
                                 "available memory); give a smaller width")
 
     def as_dict(self) -> dict[str, Any]:
-        return {**self.__dict__, "lights": self.lights.as_dict()}
+        d = {**self.__dict__, "lights": self.lights.as_dict()}
+        if d["dome_schema"] == "DomeLight_1":   # recorded only when chosen: default layers unchanged
+            del d["dome_schema"]
+        return d
 
 
 @dataclass(frozen=True)
@@ -786,7 +792,7 @@ def _write_far_field_and_capture(staging: Path, capture: Capture, ffp: FarFieldP
     write_farfield_layer(staging / FARFIELD_LAYER, f"./{TEXTURES}/farfield.exr", list(ffp.openings), prov,
                          confidence=f"./{TEXTURES}/farfield.confidence.exr", up_axis=capture.up_axis,
                          meters_per_unit=capture.meters_per_unit, color_space=settings.working_space,
-                         stats=_json_safe(ff.stats), unsure=_json_safe(list(unsure)))
+                         stats=_json_safe(ff.stats), unsure=_json_safe(list(unsure)), dome_schema=settings.dome_schema)
     write_capture_layer(staging / CAPTURE_LAYER, _probe_positions(capture), capture.probe.frames,
                         _camera_specs(capture), prov, up_axis=capture.up_axis,
                         meters_per_unit=capture.meters_per_unit)
@@ -1081,7 +1087,7 @@ def _write_single_dome(capture: Capture, out: Path, settings: SpatialSettings, a
                           inputs=_inputs_record(capture, settings, None), decisions=_json_safe(decisions))
         root = staging / ROOT_LAYER
         write_single_probe_layer(root, f"./{TEXTURES}/dome.exr", np.eye(4), prov, up_axis=capture.up_axis,
-                                 meters_per_unit=capture.meters_per_unit)
+                                 meters_per_unit=capture.meters_per_unit, dome_schema=settings.dome_schema)
         require_valid_layer(root, str(out / ROOT_LAYER))
         report["decisions"] = _json_safe(decisions)
         report["timings"] = {"total": time.perf_counter() - t_start}
