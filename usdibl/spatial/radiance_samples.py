@@ -20,6 +20,7 @@ import numpy as np
 from ..capture.colour import WORKING_SPACE, luminance_weights
 from ..capture.frames import PixelReport, check_ball_fits, load_probe_frame
 from ..capture.manifest import Capture
+from ..capture.mask import probe_keep
 from ..errors import SettingsError
 from ..probe.latlong import latlong_directions, latlong_solid_angles
 from ..probe.mirrorball import mirrorball_origins, mirrorball_solid_angle, mirrorball_to_world, pixel_to_disc
@@ -30,6 +31,9 @@ __all__ = ["RadianceSamples", "radiance_samples", "concatenate_samples", "RIM_IN
 #: A mirror-ball pixel is a sample only if its centre lies this far inside the ball's silhouette,
 #: pixels: the rim pixel mixes ball and background, and the silhouette is known to about a pixel.
 RIM_INSET_PX = 1.5
+#: A pixel whose keep value (1 - probe.mask) is below this is held out: a half-covered pixel
+#: mixes the photographer into the radiance, so only pixels at least half clear give rays.
+MASK_KEEP_MIN = 0.5
 
 
 @dataclass(frozen=True)
@@ -70,6 +74,10 @@ def _frame_samples(capture: Capture, index: int, img: np.ndarray, world_from_pro
     rows = np.arange(stride // 2, h, stride)
     cols = np.arange(stride // 2, w, stride)
     cc, rr = np.meshgrid(cols, rows)
+    keep_map = probe_keep(capture, (h, w))  # probe.mask: the hold-out matte (None without one)
+    if keep_map is not None:  # a masked pixel (photographer, stand) carries no ray
+        kept = keep_map[rr, cc] >= MASK_KEEP_MIN
+        rr, cc = rr[kept], cc[kept]
     if probe.projection == "mirrorball":
         mb = probe.mirrorball
         x, y = pixel_to_disc(cc, rr, mb.center_px, mb.radius_px)
