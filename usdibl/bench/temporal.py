@@ -200,10 +200,14 @@ def _in_memory_reader(capture: Capture, settings: TemporalSettings, n: int) -> C
     return lambda cap, index, s, expected: held[index]
 
 
-def _chunk_fps(capture: Capture, settings: TemporalSettings, n: int, out: Path, **kw) -> float:
-    """Frames per second of process_chunk over the whole sequence (textures into ``out``)."""
-    t0 = time.perf_counter()
+def _chunk_fps(capture: Capture, settings: TemporalSettings, n: int, out: Path, cpu: dict | None = None,
+               key: str = "", **kw) -> float:
+    """Frames per second of process_chunk over the whole sequence (textures into ``out``); the
+    CPU ms per frame (all threads) into ``cpu[key]`` when given."""
+    t0, c0 = time.perf_counter(), _cpu_seconds()
     process_chunk(capture, settings, list(range(n)), out, **kw)
+    if cpu is not None:
+        cpu[key] = 1000 * (_cpu_seconds() - c0) / n
     return n / (time.perf_counter() - t0)
 
 
@@ -244,7 +248,7 @@ def _stage(ball: np.ndarray, size: int, width: int, n_frames: int) -> dict:
         manifest = _write_sequence(tmp / "capture", ball, size, n_frames)
         capture = load_capture(manifest)
         stage: dict = {"cli": {}, "fps_overlapped": {}, "fps_serial": {},
-                       "fps_excluding_decode": {}, "fps_2_workers_wall": {}}
+                       "fps_excluding_decode": {}, "fps_2_workers_wall": {}, "cpu_ms_excluding_decode": {}}
         for comp in ("zip", "none"):
             settings = TemporalSettings(width=width, texture_compression=comp)
             process_chunk(capture, settings, [0], tmp / "warm")       # warm caches (table, OCIO, imports)
@@ -252,7 +256,7 @@ def _stage(ball: np.ndarray, size: int, width: int, n_frames: int) -> dict:
             stage["fps_serial"][comp] = _chunk_fps(capture, settings, n_frames, tmp / f"se-{comp}", overlap=False)
             reader = _in_memory_reader(capture, settings, n_frames)
             stage["fps_excluding_decode"][comp] = _chunk_fps(capture, settings, n_frames, tmp / f"nd-{comp}",
-                                                             read_frame=reader)
+                                                             stage["cpu_ms_excluding_decode"], comp, read_frame=reader)
             del reader
             t0 = time.perf_counter()
             run_temporal(capture, tmp / f"out-{comp}", settings, workers=2)
@@ -332,13 +336,23 @@ def _targets(sky: dict | None, stage: dict) -> dict:
     """Issue 13's targets against what was measured: the per-frame budget (skylibs' wall ms over
     :data:`TARGET_SPEEDUP`), the best CLI configuration, and the decode floor (OpenImageIO's
     read alone on all usable CPUs, no digest, no policy) as a share of the budget."""
-    fps = stage["fps_excluding_decode"]
+    fps, cores = stage["fps_excluding_decode"], usable_cpus()
     out: dict = {"fps_excluding_decode_target": TARGET_FPS,
-                 "fps_excluding_decode_met": {k: bool(v >= TARGET_FPS) for k, v in fps.items()}}
-    reads = {k: v["ms"] for k, v in stage["steps"].items() if k.startswith("read (OpenImageIO")}
-    floor = min(reads.values()) if reads else None
+                 "fps_excluding_decode_met": {k: bool(v >= TARGET_FPS) for k, v in fps.items()},
+                 # load-robust: the rate if every usable core ran the loop's CPU work (an idle machine)
+                 "fps_excluding_decode_cpu_limit": {k: round(1000 * cores / v, 1)
+                                                    for k, v in stage.get("cpu_ms_excluding_decode", {}).items()}}
+    reads = {k: v for k, v in stage["steps"].items() if k.startswith("read (OpenImageIO")}
+    floor = min(v["ms"] for v in reads.values()) if reads else None
+    one = reads.get("read (OpenImageIO, 1 thread)")
     if sky is None:
         return out
+    if one is not None:   # CPU ms of one read, spread over every core: the decode's floor on an idle machine
+        ideal = one["ms"] * one["cores"] / cores
+        out.update({"decode_cpu_ms": round(one["ms"] * one["cores"], 1), "cores": cores,
+                    "budget_idle_ms_per_frame": round(sky["cpu_ms"] / TARGET_SPEEDUP, 1),
+                    "decode_floor_idle_ms": round(ideal, 1),
+                    "decode_floor_idle_over_budget": round(ideal / (sky["cpu_ms"] / TARGET_SPEEDUP), 2)})
     budget = sky["wall_ms"] / TARGET_SPEEDUP
     best = min(stage["cli"], key=lambda k: stage["cli"][k]["marginal_wall_ms"])
     out.update({"speedup_target": TARGET_SPEEDUP, "budget_wall_ms_per_frame": round(budget, 1),
@@ -368,6 +382,15 @@ def _targets_markdown(t: dict) -> list[str]:
             lines.append(f"- decode floor: OpenImageIO's read of one frame alone, on all usable cores, takes "
                          f"{t['decode_floor_ms']:.0f} ms, {t['decode_floor_over_budget']:.2f}x that budget"
                          f"{_OUT_OF_REACH if t['decode_floor_over_budget'] > 1 else ''}.")
+    if "decode_floor_idle_ms" in t:
+        lines.append(f"- the same on an idle machine (load-robust, from CPU time: skylibs runs on one core, so its "
+                     f"CPU ms is its idle wall ms): budget {t['budget_idle_ms_per_frame']:.0f} ms a frame; one read "
+                     f"costs {t['decode_cpu_ms']:.0f} CPU ms, at best {t['decode_floor_idle_ms']:.0f} ms on "
+                     f"{t['cores']} cores, {t['decode_floor_idle_over_budget']:.2f}x the budget"
+                     f"{_OUT_OF_REACH if t['decode_floor_idle_over_budget'] > 1 else ''}.")
+    if t.get("fps_excluding_decode_cpu_limit"):
+        lines.append("- frames/s excluding decode if the loop's CPU work used every core (idle machine): "
+                     + ", ".join(f"{k}: {v:g}" for k, v in t["fps_excluding_decode_cpu_limit"].items()) + ".")
     return lines
 
 
