@@ -184,3 +184,22 @@ def test_spatial_settings_take_the_dome_schema():
     assert SpatialSettings(dome_schema="DomeLight").as_dict()["dome_schema"] == "DomeLight"
     with pytest.raises(SettingsError, match="--dome-schema"):
         SpatialSettings(dome_schema="Dome")
+
+
+def test_spatial_cli_passes_the_dome_schema(tmp_path, monkeypatch):
+    import usdibl.spatial.spatial_stage as spatial_stage
+    from usdibl.cli import main
+    from usdibl_samples.environment import write_environment_capture
+
+    cap = write_environment_capture(np.ones((8, 16, 3), np.float32), tmp_path / "cap", frames=range(1, 2), size=16,
+                                    supersample=1)
+    seen = {}
+
+    def fake_run(capture, out, settings, **kw):
+        seen["schema"] = settings.dome_schema
+        raise SystemExit(0)
+
+    monkeypatch.setattr(spatial_stage, "run_spatial", fake_run)
+    with pytest.raises(SystemExit):
+        main(["spatial", str(cap.manifest), "-o", str(tmp_path / "out"), "--dome-schema", "DomeLight"])
+    assert seen["schema"] == "DomeLight"

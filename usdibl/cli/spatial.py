@@ -48,7 +48,8 @@ def _cmd_spatial(args: argparse.Namespace) -> int:
                                voxel_size=args.voxel_size, max_distance=args.max_distance,
                                far_field_width=args.far_field_width, use_frames=not args.no_frames,
                                user_geometry=args.user_geometry, user_geometry_mode=args.user_geometry_mode,
-                               threads=args.threads, light_encoding=args.light_encoding, surfaces=args.surfaces)
+                               threads=args.threads, light_encoding=args.light_encoding, surfaces=args.surfaces,
+                               dome_schema=args.dome_schema)
     capture = load_capture(args.capture)
     result = run_spatial(capture, args.output, settings, from_stage=args.from_stage,
                          command=" ".join(["usdibl"] + list(sys.argv[1:])), scheduler=args.scheduler,
@@ -101,6 +102,9 @@ def add_parsers(sub: Any) -> None:
                         "replaces the automatic seeds")
     p.add_argument("--far-field-width", type=even_width(8, MAX_FAR_FIELD_WIDTH), default=256, metavar="W",
                    help="far-field dome width (height W/2); default 256")
+    p.add_argument("--dome-schema", choices=["DomeLight_1", "DomeLight"], default="DomeLight_1",
+                   help="the far-field / single-probe dome: DomeLight_1 (USD 23.11+, poleAxis authored) or the "
+                        "plain DomeLight for older packages; both light the same (docs/method.md 4.1)")
     p.add_argument("--threads", type=positive_int, default=None, help="worker threads; default all CPUs")
     add_scheduler_arguments(p)
     add_light_encoding_argument(p)
