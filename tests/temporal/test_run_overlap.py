@@ -209,3 +209,19 @@ def test_later_settings_are_checked_and_listed_only_when_not_default():
     for field, flag in (("dome_schema", "--dome-schema"), ("texture_format", "--texture-format")):
         with pytest.raises(SettingsError, match=flag):
             TemporalSettings(**{field: "bogus"})
+
+
+def test_decode_threads_are_the_usable_cpus(cap, tmp_path):
+    """OpenEXR decodes (and encodes) a frame's blocks on every usable core: the decode thread
+    takes both cores while the resampling thread waits on it."""
+    import OpenImageIO as oiio
+
+    from usdibl.io.images import configure_io_threads
+    from usdibl.resources import usable_cpus
+
+    configure_io_threads(1)
+    pipeline_mod.process_chunk(cap, SETTINGS, [0], None)
+    assert oiio.get_int_attribute("exr_threads") == usable_cpus() == oiio.get_int_attribute("threads")
+    pipeline_mod.process_chunk(cap, dataclasses.replace(SETTINGS, threads=1), [0], None)
+    assert oiio.get_int_attribute("exr_threads") == 1                    # an explicit share is kept
+    configure_io_threads(usable_cpus())
