@@ -1,0 +1,352 @@
+"""Per-light tracking over a probe video: each extracted light's intensity and colour per frame.
+
+For every light (:class:`usdibl.spatial.light.AreaLight`) and every frame of a temporal capture
+(lat-long frames in the probe's frame, ``world_from_probe`` per frame):
+
+1. *Projection.* The candidate pixels are those within the light's bounding cone seen from the
+   probe position (plus :data:`CONE_MARGIN_PX` pixels). Each candidate pixel is covered by
+   :data:`SUBPIXELS` x :data:`SUBPIXELS` sub-pixel rays through the probe model (lat-long:
+   :func:`usdibl.probe.latlong.latlong_to_world`, rotated to world); a pixel counts when every
+   sub-ray hits the emitting side of the light's shape shrunk by :data:`EDGE_INSET` (so an
+   extracted light a few centimetres off still sees only its own pixels, no ceiling).
+2. *Occlusion.* With an ``occluded`` callable (rays against the reconstructed geometry, e.g.
+   Embree) a pixel whose centre ray is blocked before the light is dropped. Without one the
+   result says ``occlusion_tested = False``.
+3. *Robust mean.* Per pixel the luminance ratio of the frame's radiance over the light's static
+   radiance (its texture at the hit points where it has one, else its mean radiance); pixels
+   further than :data:`ROBUST_MADS` scaled MADs from the median are rejected; over the rest the
+   RGB sums (float64) give the ratio per channel: ``scale`` = its Rec.709 luminance ratio and
+   ``colour`` = ratio / scale.
+4. *Hidden frames.* A frame with fewer than :data:`MIN_PIXELS` covered pixels is not measured:
+   its scale and colour are linearly interpolated between the nearest measured frames (held at
+   the ends) and flagged. A light never seen keeps scale 1 and colour 1 and is flagged
+   ``never-visible``.
+5. *Model only what the scene requires.* A light whose scale and colour stay within
+   :data:`VARY_TOLERANCE` of their medians over the video gets ``varies = False``: the writer
+   authors no time samples for it.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import CaptureError
+from ..probe.latlong import latlong_to_world
+from .light import AreaLight
+from .light_extraction.texture import local_to_texel
+
+__all__ = ["LightTrack", "TrackingResult", "track_lights_in_frames", "VARY_TOLERANCE", "EDGE_INSET",
+           "SUBPIXELS", "MIN_PIXELS", "ROBUST_MADS", "CONE_MARGIN_PX", "REC709_LUMA"]
+
+#: A light varies when its scale or a colour-ratio channel leaves its median over the video by
+#: more than this (relative). 1 %: the issue's tolerance example, a third of its 3 % tracking
+#: target, and about 0.014 stop, below what a TD would see in a render.
+VARY_TOLERANCE = 0.01
+#: Fraction of each half-extent (rect) or of the radius (disk, sphere) trimmed off the light's
+#: shape before testing coverage: 0.15 keeps a pixel only where a light misplaced by 15 % of
+#: its half-size (a few centimetres for a 0.3-1 m panel) still covers it.
+EDGE_INSET = 0.15
+#: Sub-pixel rays per axis that must all hit the (inset) light for a pixel to count.
+SUBPIXELS = 3
+#: Covered pixels below which a frame does not measure the light (2: one pixel is one noisy
+#: sample, and a single pixel cannot be told from a hot wall texel by the robust mean).
+MIN_PIXELS = 2
+#: Pixels whose luminance ratio lies further than this many scaled MADs (1.4826 MAD = sigma for
+#: Gaussian noise) from the median are rejected: 3 sigma keeps 99.7 % of Gaussian pixels.
+ROBUST_MADS = 3.0
+#: Extra pixels around the light's bounding cone among which the candidates are searched.
+CONE_MARGIN_PX = 2.0
+#: Rec.709 luminance weights (the working space's; the intensity scale is a luminance ratio).
+REC709_LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+#: ``occluded(origins (N, 3), directions (N, 3) unit, distances (N,)) -> (N,) bool``: True where
+#: the ray is blocked before the given distance.
+Occluder = Callable[[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]], NDArray[np.bool_]]
+
+
+@dataclass(frozen=True)
+class LightTrack:
+    """One light's measurement over the video.
+
+    Attributes
+    ----------
+    name : str
+    scale : (F,) float64
+        Intensity scale per frame (luminance ratio to the static radiance).
+    colour : (F, 3) float64
+        Colour ratio per frame (per-channel ratio / scale).
+    pixels : (F,) int
+        Covered pixels that entered the robust mean.
+    measured : (F,) bool
+        False where the frame did not see the light (values interpolated).
+    varies : bool
+        Whether the change exceeds the tolerance (time samples needed).
+    max_change : float
+        Largest relative deviation of scale or colour from their medians.
+    flags : tuple of str
+        ``never-visible``, ``hidden-frames``.
+    """
+
+    name: str
+    scale: NDArray[np.float64]
+    colour: NDArray[np.float64]
+    pixels: NDArray[np.int64]
+    measured: NDArray[np.bool_]
+    varies: bool
+    max_change: float
+    flags: tuple[str, ...] = ()
+
+    @property
+    def hidden_frames(self) -> NDArray[np.int64]:
+        """Indices of the frames whose values are interpolated."""
+        return np.flatnonzero(~self.measured)
+
+
+@dataclass(frozen=True)
+class TrackingResult:
+    """Every light's track, in the order of the lights given."""
+
+    tracks: tuple[LightTrack, ...]
+    frames: tuple[int, ...]
+    tolerance: float
+    occlusion_tested: bool
+    decisions: dict = field(default_factory=dict)
+
+    @property
+    def varying(self) -> list[str]:
+        """Names of the lights that need time samples."""
+        return [t.name for t in self.tracks if t.varies]
+
+    def as_dict(self) -> dict:
+        """JSON-able summary (per light: flags, varies, change, hidden frames)."""
+        return {"frames": [int(f) for f in self.frames], "tolerance": self.tolerance,
+                "occlusion_tested": self.occlusion_tested, "decisions": dict(self.decisions),
+                "lights": {t.name: {"varies": t.varies, "max_change": t.max_change, "flags": list(t.flags),
+                                    "hidden_frames": [int(self.frames[i]) for i in t.hidden_frames],
+                                    "scale_range": [float(t.scale.min()), float(t.scale.max())]}
+                           for t in self.tracks}}
+
+
+# --------------------------------------------------------------------------------------------
+# geometry of one light against rays
+
+
+def _light_hits(light: AreaLight, o: NDArray[np.float64], d: NDArray[np.float64], inset: float
+                ) -> tuple[NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64]]:
+    """(hit, distance, local xy) of rays from ``o`` (3,) along ``d`` (N, 3) on the emitting side.
+
+    ``local xy`` (N, 2): the hit point in the light's local X / Y (m; sphere: zeros).
+    """
+    m = np.asarray(light.world_from_light, np.float64)
+    c = m[:3, 3]
+    n = d.shape[0]
+    if light.shape == "sphere":
+        r = light.radius * (1.0 - inset)
+        oc = o - c
+        b = d @ oc
+        disc = b * b - (oc @ oc - r * r)
+        t = -b - np.sqrt(np.maximum(disc, 0.0))
+        return (disc > 0) & (t > 0), t, np.zeros((n, 2))
+    x, y, z = m[:3, 0], m[:3, 1], m[:3, 2]
+    zn = z / np.linalg.norm(z)
+    denom = d @ zn
+    # the light emits along local -Z: a ray that sees its emitting side travels along +Z
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = ((c - o) @ zn) / denom
+        p = o + t[:, None] * d - c
+    lx, ly = p @ (x / (x @ x)), p @ (y / (y @ y))
+    front = (denom > 0) & (t > 0)
+    if light.shape == "rect":
+        inside = (np.abs(lx) <= 0.5 * light.width * (1.0 - inset)) & (np.abs(ly) <= 0.5 * light.height * (1.0 - inset))
+    else:
+        inside = lx * lx + ly * ly <= (light.radius * (1.0 - inset)) ** 2
+    xy = np.nan_to_num(np.stack([lx, ly], axis=1))
+    return front & inside & np.isfinite(t), t, xy
+
+
+def _bounding_radius(light: AreaLight) -> float:
+    if light.shape == "rect":
+        return 0.5 * math.hypot(light.width, light.height)
+    return float(light.radius)
+
+
+def _reference(light: AreaLight, xy: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Static radiance (N, 3) at local hit points: the texture's texel there, or the mean."""
+    tex = None if light.texture is None else np.asarray(light.texture, np.float64)
+    if light.shape == "rect" and tex is not None and tex.ndim == 3 and tex.shape[0] * tex.shape[1] > 1:
+        row, col = local_to_texel(xy[:, 0], xy[:, 1], tex.shape[0], tex.shape[1], light.width, light.height)
+        return tex[row, col, :3]
+    if light.radiance is not None:
+        return np.broadcast_to(np.asarray(light.radiance, np.float64)[:3], (xy.shape[0], 3))
+    if tex is not None and tex.size:
+        return np.broadcast_to(tex.reshape(-1, tex.shape[-1])[:, :3].mean(axis=0), (xy.shape[0], 3))
+    raise CaptureError(f"light {light.name}: no static radiance to track against")
+
+
+# --------------------------------------------------------------------------------------------
+# one light in one frame
+
+
+def _candidates(light: AreaLight, origin: NDArray[np.float64], world_dirs: NDArray[np.float64],
+                pixel_rad: float) -> NDArray[np.int64]:
+    """Flat indices of the pixels inside the light's bounding cone (plus a margin)."""
+    to = light.centre - origin
+    dist = float(np.linalg.norm(to))
+    r = _bounding_radius(light)
+    if dist <= r:
+        return np.arange(world_dirs.shape[0])
+    half = math.asin(min(1.0, r / dist)) + CONE_MARGIN_PX * pixel_rad
+    return np.flatnonzero(world_dirs @ (to / dist) >= math.cos(min(half, math.pi)))
+
+
+def _subpixel_dirs(idx: NDArray[np.int64], width: int, height: int, rot: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(N, S*S, 3) world directions of the sub-pixel rays of flat pixel indices ``idx``."""
+    row, col = np.divmod(idx, width)
+    k = (np.arange(SUBPIXELS) + 0.5) / SUBPIXELS
+    u = (col[:, None, None] + k[None, None, :]) / width
+    v = (row[:, None, None] + k[None, :, None]) / height
+    u, v = np.broadcast_arrays(u, v)
+    d = latlong_to_world(u, v).reshape(idx.size, -1, 3)
+    return d @ rot.T
+
+
+def _robust_ratio(pix: NDArray[np.float64], ref: NDArray[np.float64]) -> tuple[NDArray[np.float64], int]:
+    """((scale, r, g, b colour ratio) (4,), pixels kept) of frame radiance over static radiance.
+
+    scale = Y(sum frame) / Y(sum static) over the kept pixels; colour = the per-channel ratio
+    of the sums / scale (so Y(static x colour) = Y(static)).
+    """
+    ok = np.isfinite(pix).all(axis=1) & ((ref @ REC709_LUMA) > 0)
+    pix, ref = pix[ok], ref[ok]
+    if pix.shape[0] == 0:
+        return np.ones(4), 0
+    y = (pix @ REC709_LUMA) / (ref @ REC709_LUMA)
+    med = float(np.median(y))
+    mad = 1.4826 * float(np.median(np.abs(y - med)))
+    keep = np.abs(y - med) <= max(ROBUST_MADS * mad, 1e-9 * max(abs(med), 1.0))
+    num = pix[keep].sum(axis=0, dtype=np.float64)
+    den = ref[keep].sum(axis=0, dtype=np.float64)
+    scale = float(num @ REC709_LUMA) / float(den @ REC709_LUMA)
+    ratio = np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+    colour = ratio / scale if scale > 0 else np.ones(3)
+    return np.concatenate([[scale], colour]), int(keep.sum())
+
+
+def _measure(light: AreaLight, image: NDArray, world_from_probe: NDArray[np.float64], world_dirs: NDArray,
+             occluded: Occluder | None) -> tuple[NDArray[np.float64], int]:
+    """((scale, colour RGB), pixels) of one light in one lat-long frame (pixels 0: not seen)."""
+    h, w = image.shape[:2]
+    rot, origin = world_from_probe[:3, :3], world_from_probe[:3, 3]
+    cand = _candidates(light, origin, world_dirs, math.pi / h)
+    if cand.size == 0:
+        return np.ones(4), 0
+    sub = _subpixel_dirs(cand, w, h, rot)
+    hit, dist, xy = _light_hits(light, origin, sub.reshape(-1, 3), EDGE_INSET)
+    full = hit.reshape(cand.size, -1).all(axis=1)
+    if occluded is not None and full.any():
+        centre = world_dirs[cand[full]]
+        h_c, t_c, _ = _light_hits(light, origin, centre, 0.0)
+        blocked = np.asarray(occluded(np.broadcast_to(origin, centre.shape), centre, t_c), bool) | ~h_c
+        full[np.flatnonzero(full)[blocked]] = False
+    if full.sum() < MIN_PIXELS:
+        return np.ones(4), 0
+    pix = np.asarray(image, np.float64).reshape(-1, image.shape[-1])[cand[full], :3]
+    ref = _reference(light, xy.reshape(cand.size, -1, 2)[full].reshape(-1, 2)).reshape(int(full.sum()), -1, 3)
+    ratio, kept = _robust_ratio(pix, ref.mean(axis=1))
+    return ratio, kept if kept >= MIN_PIXELS else 0
+
+
+# --------------------------------------------------------------------------------------------
+# every light over the video
+
+
+def _fill_hidden(values: NDArray[np.float64], measured: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """Linear interpolation over the unmeasured frames (held at the ends); all hidden: unchanged."""
+    if measured.all() or not measured.any():
+        return values
+    k = np.arange(values.shape[0], dtype=np.float64)
+    out = values.copy()
+    for c in range(values.shape[1]):
+        out[~measured, c] = np.interp(k[~measured], k[measured], values[measured, c])
+    return out
+
+
+def _finish(name: str, ratio: NDArray[np.float64], pixels: NDArray[np.int64], tolerance: float) -> LightTrack:
+    """Scale, colour, interpolation, flags and the varies decision of one light."""
+    measured = pixels > 0
+    flags: list[str] = []
+    if not measured.any():
+        flags.append("never-visible")
+        ratio = np.ones_like(ratio)
+    elif not measured.all():
+        flags.append("hidden-frames")
+    ratio = _fill_hidden(ratio, measured)
+    scale, colour = ratio[:, 0].copy(), ratio[:, 1:].copy()
+    s_med = float(np.median(scale))
+    change = float(np.max(np.abs(scale - s_med)) / max(abs(s_med), 1e-12)) if scale.size else 0.0
+    c_med = np.median(colour, axis=0)
+    change = max(change, float(np.max(np.abs(colour - c_med) / np.maximum(np.abs(c_med), 1e-12)))
+                 if colour.size else 0.0)
+    return LightTrack(name=name, scale=scale, colour=colour, pixels=pixels, measured=measured,
+                      varies=bool(change > tolerance and measured.any()), max_change=change, flags=tuple(flags))
+
+
+def track_lights_in_frames(lights: Sequence[AreaLight], images: Sequence[NDArray], world_from_probe: NDArray,
+                           frames: Sequence[int] | None = None, *, occluded: Occluder | None = None,
+                           tolerance: float = VARY_TOLERANCE) -> TrackingResult:
+    """Track every light's intensity scale and colour ratio through lat-long probe frames.
+
+    Parameters
+    ----------
+    lights : sequence of AreaLight
+        The static lights (their ``radiance`` or ``texture`` is the reference).
+    images : sequence of (H, W, 3) arrays
+        Lat-long frames (W = 2 H) in the probe's frame, linear radiance in the lights' units
+        (any sequence: a lazy loader is read once per frame).
+    world_from_probe : (F, 4, 4)
+        Each frame's pose in the lights' world frame.
+    frames : sequence of int, optional
+        Frame numbers (default 0 .. F - 1), kept in the result.
+    occluded : callable, optional
+        Rays against the reconstructed geometry (:data:`Occluder`); None: not tested.
+    tolerance : float
+        Relative change below which a light gets no time samples.
+
+    Returns
+    -------
+    TrackingResult
+
+    Raises
+    ------
+    CaptureError
+        Frames and poses disagree in count, a frame is not a lat-long (W = 2 H), or a light has
+        no static radiance.
+    """
+    poses = np.asarray(world_from_probe, np.float64).reshape(-1, 4, 4)
+    n = len(images)
+    if poses.shape[0] != n:
+        raise CaptureError(f"temporal capture: {n} probe frames but {poses.shape[0]} poses")
+    frame_numbers = tuple(range(n)) if frames is None else tuple(int(f) for f in frames)
+    ratios = np.ones((len(lights), n, 4))  # scale, colour RGB
+    pixels = np.zeros((len(lights), n), np.int64)
+    dirs_cache: dict[tuple[int, int], NDArray[np.float64]] = {}
+    for k in range(n):
+        img = np.asarray(images[k])
+        h, w = img.shape[:2]
+        if img.ndim != 3 or w != 2 * h:
+            raise CaptureError(f"temporal frame {frame_numbers[k]}: {img.shape} is not a lat-long (W = 2 H) RGB image")
+        if (h, w) not in dirs_cache:
+            row, col = np.divmod(np.arange(h * w), w)
+            dirs_cache[(h, w)] = latlong_to_world((col + 0.5) / w, (row + 0.5) / h)
+        world_dirs = dirs_cache[(h, w)] @ poses[k, :3, :3].T
+        for j, light in enumerate(lights):
+            ratios[j, k], pixels[j, k] = _measure(light, img, poses[k], world_dirs, occluded)
+    tracks = tuple(_finish(l.name or f"Light_{j + 1}", ratios[j], pixels[j], tolerance) for j, l in enumerate(lights))
+    return TrackingResult(tracks=tracks, frames=frame_numbers, tolerance=float(tolerance),
+                          occlusion_tested=occluded is not None,
+                          decisions={"edge_inset": EDGE_INSET, "subpixels": SUBPIXELS, "min_pixels": MIN_PIXELS,
+                                     "robust_mads": ROBUST_MADS})
