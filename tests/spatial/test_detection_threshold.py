@@ -78,3 +78,26 @@ def test_choose_threshold_records_how():
     assert LightSettings(threshold_factor=30.0).threshold_method == "percentile"
     tau, ch = choose_threshold(yv, LightSettings(), None)        # volume only: voxel luminances
     assert 0.5 < tau < 80.0 and ch["source"] == "voxel luminance"
+
+
+def test_the_choice_in_words_and_on_the_lights():
+    from dataclasses import replace
+
+    from usdibl.spatial.light import AreaLight
+    from usdibl.spatial.light_extraction.threshold import describe_choice
+    from usdibl.spatial.lights import _annotated
+
+    y, sa, _ = scene(50.0)
+    tau, ch = choose_threshold(np.full(10, 0.5), LightSettings(), _Samples(y, sa))
+    words = describe_choice(ch)
+    assert words.startswith("auto") and f"{tau:.4g} nits" in words and "gap" in words
+    assert "percentile" in describe_choice(choose_threshold(np.ones(5), LightSettings(threshold_method="percentile"))[1])
+    ok = AreaLight(shape="disk", radius=0.1, radiance=np.ones(3), residuals={"disk": 0.02, "sphere": 0.2},
+                   fit_residual=0.02, stats={"convergence": {"ratio": 0.9}})
+    a = _annotated(ok, words)
+    assert a.custom["threshold_provenance"] == words and "unsure" not in a.custom
+    doubt = replace(ok, residuals={"disk": 0.02, "sphere": 0.03}, fit_residual=0.35,
+                    stats={"convergence": {"ratio": 0.2}})
+    b = _annotated(doubt, words)
+    assert b.custom["unsure"] == ["light_or_bright_wall", "sphere_or_disk", "light_or_far_source"]
+    assert "65%" in b.custom["unsure_reason"]

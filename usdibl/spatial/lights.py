@@ -106,6 +106,7 @@ Journal 7(4), 308-313.
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -113,6 +114,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import VolumeError
 from .focal_volume import FocalVolume
+from .light import AreaLight
+from .light_extraction.converge import MIN_CONVERGENCE
 from .light_extraction.crop import CROP_PAD_VOXELS, Crop, crop_bounds
 from .light_extraction.energy import FAR_FIELD_CLAIM, accept_lights, volume_only_shares
 from .light_extraction.merge import merge_fragments
@@ -122,8 +125,8 @@ from .light_extraction.regions import grow_regions
 from .light_extraction.seeds import find_seeds
 from .light_extraction.settings import SHAPES, LightExtraction, LightSettings, SkippedRegion
 from .light_extraction.texture import texel_to_light_local
-from .light_extraction.threshold import (choose_threshold, luminance_threshold, volume_weights, voxel_consistency,
-                                         voxel_luminance)
+from .light_extraction.threshold import (choose_threshold, describe_choice, luminance_threshold, volume_weights,
+                                         voxel_consistency, voxel_luminance)
 
 __all__ = [
     "LightSettings",
@@ -165,6 +168,36 @@ def _sample_set(samples: Any | None, weights: NDArray) -> SampleSet | None:
     """The samples prepared once, or None (none given, or none at all)."""
     smp = SampleSet(samples, weights) if samples is not None else None
     return None if smp is None or len(smp) == 0 else smp
+
+
+#: A light is flagged unsure ("light_or_bright_wall") when its shape explains less than 70 % of
+#: its bright rays (residual >= 0.3: the accepted limit is 0.5).
+UNSURE_RESIDUAL = 0.3
+
+
+def _annotated(x: AreaLight, provenance: str) -> AreaLight:
+    """The light with ``custom`` threshold provenance and, where the fit is doubtful, ``unsure``
+    tokens and their reasons (the lights writer puts them on the prim)."""
+    unsure, why = [], []
+    if x.fit_residual >= UNSURE_RESIDUAL:
+        unsure.append("light_or_bright_wall")
+        why.append(f"its {x.shape} explains only {1 - x.fit_residual:.0%} of its bright rays")
+    if "plane-facing-view" in x.flags:
+        unsure.append("position_uncertain")
+        why.append("the rays' parallax does not fix its plane (it faces the mean view)")
+    r = x.residuals
+    if x.shape in ("disk", "sphere") and {"disk", "sphere"} <= set(r) and max(r["disk"], r["sphere"]) <= 2 * min(
+            r["disk"], r["sphere"]):
+        unsure.append("sphere_or_disk")
+        why.append(f"disk and sphere explain its rays alike (residuals {r['disk']:.3f}, {r['sphere']:.3f})")
+    conv = x.stats.get("convergence") or {}
+    if conv.get("ratio") is not None and conv["ratio"] < 2 * MIN_CONVERGENCE:
+        unsure.append("light_or_far_source")
+        why.append(f"its rays barely converge (k x distance {conv['ratio']:.2f})")
+    custom = {**x.custom, "threshold_provenance": provenance}
+    if unsure:
+        custom.update({"unsure": unsure, "unsure_reason": "; ".join(why)})
+    return replace(x, custom=custom)
 
 
 def extract_lights(volume: FocalVolume, samples: Any | None = None,
@@ -230,7 +263,8 @@ def extract_lights(volume: FocalVolume, samples: Any | None = None,
     if smp is None:
         accepted = volume_only_shares(accepted, settings, skipped, w)
     stats["merged_fragments"] = joined
-    lights = sorted(accepted, key=lambda x: (-x.energy_share, tuple(np.round(x.centre, 9))))
+    lights = sorted((_annotated(x, describe_choice(choice)) for x in accepted),
+                    key=lambda x: (-x.energy_share, tuple(np.round(x.centre, 9))))
     stats.update({"regions": len(candidates), "lights": len(lights), "skipped": len(skipped),
                   "outside_room": sum(s.reason.startswith("outside the room") for s in skipped),
                   "far_field_regions": sum(s.reason.startswith("far field") for s in skipped)})

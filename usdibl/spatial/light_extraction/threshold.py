@@ -8,7 +8,7 @@ built with (its kernel's, by default). :func:`choose_threshold` records how tau 
 """
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..focal.kernel import KERNEL_LUMINANCE_WEIGHTS, FocalVolume
 
 __all__ = ["volume_weights", "voxel_luminance", "voxel_consistency", "luminance_threshold", "region_threshold",
-           "auto_threshold", "choose_threshold", "THRESHOLD_METHODS"]
+           "auto_threshold", "choose_threshold", "describe_choice", "THRESHOLD_METHODS"]
 
 
 def volume_weights(weights: ArrayLike | None = None) -> NDArray[np.float64]:
@@ -177,3 +177,16 @@ def choose_threshold(y_voxels: NDArray, settings: Any, samples: Any | None = Non
         return tau, {"method": "percentile (auto found no split)", "value": tau, "statistics": st}
     return tau, {"method": "auto: energy-weighted Otsu split and pixel gap in log luminance", "value": tau,
                  "source": source, "statistics": st}
+
+
+def describe_choice(choice: Mapping[str, Any]) -> str:
+    """One line: how the threshold was chosen (for the layer's provenance)."""
+    st = choice.get("statistics", {})
+    line = f"{choice.get('method', '?')}: {float(choice.get('value', 0.0)):.4g} nits"
+    if "otsu" in st:
+        gap = st.get("gap")
+        line += (f" (walls ~{st['wall_median']:.3g}, lights ~{st['light_class_mean']:.3g}, Otsu {st['otsu']:.3g}"
+                 + (f", gap {gap[0]:.3g}-{gap[1]:.3g}" if gap else ", no gap") + f"; {choice.get('source', '')})")
+    elif "factor" in st:
+        line += f" ({st['factor']:g} x the {st['percentile']:g}th percentile of voxel luminance)"
+    return line
