@@ -108,8 +108,8 @@ def preview_stage(stage: str, *, render_room: bool = True, spp: int = RENDER_SPP
                   res: tuple[int, int] = RENDER_RES) -> tuple[np.ndarray, dict[str, Any]]:
     """The contact sheet of ``stage`` (display RGB in [0, 1]) and what it shows."""
     from ..errors import StageError
-    from ..io.images import read_image
     from ..preview import lights_sheet, row, stack, temporal_sheet, to_display, volume_tile
+    from ..preview.stages import read_tiles
     from ..usd.preview_read import read_preview_inputs
 
     rows, shown = [], {"layers": [], "dome_frames": [], "lights": [], "volume": None, "render": None}
@@ -119,7 +119,7 @@ def preview_stage(stage: str, *, render_room: bool = True, spp: int = RENDER_SPP
         shown["layers"].append(str(layer))
         for dome in rec["domes"]:
             if dome["frames"]:
-                rows.append(temporal_sheet([read_image(f) for _, f in dome["frames"]]))
+                rows.append(temporal_sheet(read_tiles([f for _, f in dome["frames"]])))
                 shown["dome_frames"].append({"prim": dome["prim"], "times": [t for t, _ in dome["frames"]]})
         tiles = [_light_tile(x) for x in rec["lights"]]
         shown["lights"] += [x["prim"] for x in rec["lights"]]

@@ -20,13 +20,11 @@ def fit(image: np.ndarray, width: int, height: int) -> np.ndarray:
     nw, nh = max(1, int(round(w * s))), max(1, int(round(h * s)))
     ys = np.minimum((np.arange(nh + 1) * h / nh).astype(int), h)
     xs = np.minimum((np.arange(nw + 1) * w / nw).astype(int), w)
-    if nh <= h and nw <= w:  # box average through a summed-area table
-        sat = np.zeros((h + 1, w + 1, img.shape[2]), np.float64)
-        sat[1:, 1:] = img.cumsum(0).cumsum(1)
-        y0, y1 = ys[:-1, None], np.maximum(ys[1:], ys[:-1] + 1)[:, None]
-        x0, x1 = xs[None, :-1], np.maximum(xs[1:], xs[:-1] + 1)[None, :]
-        area = ((y1 - y0) * (x1 - x0))[..., None]
-        return ((sat[y1, x1] - sat[y0, x1] - sat[y1, x0] + sat[y0, x0]) / area).astype(np.float32)
+    if nh <= h and nw <= w:  # box average by band sums: no full-size copy (a 16k dome is 1.5 GiB)
+        bands = np.add.reduceat(img, ys[:-1], axis=0).astype(np.float64)  # float32 sums of a few rows
+        blocks = np.add.reduceat(bands, xs[:-1], axis=1)
+        area = (np.diff(ys)[:, None] * np.diff(xs)[None, :])[..., None]
+        return (blocks / area).astype(np.float32)
     yi = np.minimum((np.arange(nh) + 0.5) * h / nh, h - 1).astype(int)
     xi = np.minimum((np.arange(nw) + 0.5) * w / nw, w - 1).astype(int)
     return img[yi][:, xi]

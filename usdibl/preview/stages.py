@@ -24,11 +24,11 @@ from typing import Sequence
 import numpy as np
 
 from ..capture.colour import WORKING_SPACE
-from .layout import focal_slice, row, stack
+from .layout import fit, focal_slice, row, stack
 from .tone import auto_exposure, to_display
 from .write import write_png
 
-__all__ = ["PREVIEW_NAME", "TILE_HEIGHT", "pick_frames", "temporal_sheet", "lights_sheet", "volume_tile",
+__all__ = ["PREVIEW_NAME", "TILE_HEIGHT", "pick_frames", "read_tiles", "temporal_sheet", "lights_sheet", "volume_tile",
            "write_temporal_preview", "write_focal_preview", "write_spatial_preview"]
 
 #: The preview's name in a stage's output folder.
@@ -45,8 +45,9 @@ def pick_frames(n: int) -> list[int]:
 
 def temporal_sheet(frames: Sequence[np.ndarray], space: str = WORKING_SPACE, height: int = TILE_HEIGHT) -> np.ndarray:
     """Dome frames (lat-long radiance) side by side, tone-mapped with one exposure for all."""
-    scale = auto_exposure(list(frames), space)
-    return row([to_display(f, space=space, exposure=scale) for f in frames], height)
+    small = [_small(f, height) for f in frames]  # radiance box-averaged to the tile first
+    scale = auto_exposure(small, space)
+    return row([to_display(f, space=space, exposure=scale) for f in small], height)
 
 
 def lights_sheet(textures: Sequence[np.ndarray], far_field: np.ndarray | None = None,
@@ -70,17 +71,24 @@ def volume_tile(volume, up_axis: str = "Y") -> np.ndarray:
     return img
 
 
-def _read(paths: Sequence[str | os.PathLike]) -> list[np.ndarray]:
+def _small(image: np.ndarray, height: int = TILE_HEIGHT) -> np.ndarray:
+    """``image`` box-averaged to at most ``height`` rows (and 8x that wide): tone mapping and
+    exposure then work on the tile, never on a 16k texture."""
+    return fit(image, 8 * height, height) if image.shape[0] > height or image.shape[1] > 8 * height else image
+
+
+def read_tiles(paths: Sequence[str | os.PathLike]) -> list[np.ndarray]:
+    """The images, each reduced to a tile as soon as it is read (one full-size image at a time)."""
     from ..io.images import read_image
 
-    return [read_image(p) for p in paths]
+    return [_small(read_image(p)) for p in paths]
 
 
 def write_temporal_preview(path: str | os.PathLike, textures: Sequence[str | os.PathLike],
                            space: str = WORKING_SPACE) -> Path:
     """``path``: the first, middle and last of the dome ``textures`` (files, in frame order)."""
     picked = [textures[i] for i in pick_frames(len(textures))]
-    return write_png(path, temporal_sheet(_read(picked), space))
+    return write_png(path, temporal_sheet(read_tiles(picked), space))
 
 
 def write_focal_preview(path: str | os.PathLike, textures: Sequence[np.ndarray], volume=None,
@@ -98,4 +106,4 @@ def write_spatial_preview(path: str | os.PathLike, folder: str | os.PathLike, vo
     lights = sorted(p for p in (folder / "lights").glob("*.exr")) if (folder / "lights").is_dir() else []
     far = folder / "textures" / "farfield.exr"
     vol = None if volume is None else volume_tile(volume, up_axis)
-    return write_png(path, lights_sheet(_read(lights), _read([far])[0] if far.is_file() else None, vol, space))
+    return write_png(path, lights_sheet(read_tiles(lights), read_tiles([far])[0] if far.is_file() else None, vol, space))
