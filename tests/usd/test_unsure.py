@@ -54,3 +54,15 @@ def test_extracted_light_carries_unsure_flags_and_threshold_provenance():
     assert prim.GetAttribute("usdibl:unsure:reason").Get() == "a compact region 20x the walls"
     plain = define_extracted_light(stage, "/World/Light_2", _light()).GetPrim()
     assert not plain.HasAPI(UNSURE_API) and unsure_prims(stage)[0][0] == "/World/Light_1"
+
+
+def test_lights_layer_gives_every_light_the_threshold_provenance(tmp_path):
+    from usdibl.usd.lights_layer import write_lights_layer
+    from usdibl.usd.stage import Provenance
+
+    path = write_lights_layer(tmp_path / "lights.usda", [_light(), _light(threshold_provenance="given: 5 nits")],
+                              Provenance(command="test"), threshold_provenance="energy_share: 12 nits")
+    stage = Usd.Stage.Open(str(path))
+    got = [p.GetAttribute("usdibl:light:thresholdProvenance").Get() for p in stage.Traverse()
+           if p.HasAPI("UsdIblExtractedLightAPI")]
+    assert got == ["energy_share: 12 nits", "given: 5 nits"]

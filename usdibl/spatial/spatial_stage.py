@@ -831,7 +831,8 @@ def layers_phase(staging: Path, out: Path, capture: Capture, settings: SpatialSe
     _write_far_field_and_capture(staging, capture, ffp, settings, prov, decisions.get("unsure_openings", ()))
     # the lights layer: the focal stage's, unless lights changed (edited stage, emitters, far sources)
     if inputs.edited is not None or rp.emitters or decisions.get("lights_seated") or decisions.get("far_sources"):
-        _write_lights(staging, rp.lights, rp.reprojection, prov, capture, settings)
+        _write_lights(staging, rp.lights, rp.reprojection, prov, capture, settings,
+                      threshold_provenance=_threshold_words(vol))
     sublayers = [f"./{GEOMETRY_LAYER}", f"./{LIGHTS_LAYER}", f"./{FARFIELD_LAYER}", f"./{CAPTURE_LAYER}",
                  f"./{VOLUME_LAYER}"]
     payloads = {"PointCloud": f"./{POINTS_LAYER}"} if (staging / POINTS_LAYER).exists() else {}
@@ -854,8 +855,17 @@ def layers_phase(staging: Path, out: Path, capture: Capture, settings: SpatialSe
     return tex_report
 
 
+def _threshold_words(vol: VolumePhase) -> str:
+    """How the light threshold was chosen, in words ("" for an edited stage)."""
+    from ..usd.lights_layer import threshold_provenance_words
+
+    ext = getattr(vol.focal, "extraction", None)
+    choice = ext.threshold_choice() if ext is not None and hasattr(ext, "threshold_choice") else None
+    return threshold_provenance_words(choice)
+
+
 def _write_lights(staging: Path, lights: Sequence[AreaLight], rep: Reprojection, prov, capture: Capture,
-                  settings: SpatialSettings) -> None:
+                  settings: SpatialSettings, threshold_provenance: str = "") -> None:
     """A lights layer for lights that changed: radiance textures for rect lights.
 
     Each light is written with its own extraction facts (seed, threshold, eigenvalues, energy
@@ -884,7 +894,8 @@ def _write_lights(staging: Path, lights: Sequence[AreaLight], rep: Reprojection,
         specs.append(replace(light, radiance=rad, sample_count=int(st["samples"]), custom=custom,
                              texture_file=texture, texture_scale=scale))
     write_lights_layer(staging / LIGHTS_LAYER, specs, prov, up_axis=capture.up_axis,
-                       meters_per_unit=capture.meters_per_unit, color_space=settings.working_space)
+                       meters_per_unit=capture.meters_per_unit, color_space=settings.working_space,
+                       threshold_provenance=threshold_provenance)
 
 
 def _rect_light_texture(d: Path, index: int, light: AreaLight, rad: np.ndarray,

@@ -45,6 +45,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
 
@@ -384,6 +385,7 @@ def write_lights_layer(
     meters_per_unit: float = 1.0,
     color_space: str | None = WORKING_SPACE,
     parent: str = EXTRACTED_LIGHTS_PATH,
+    threshold_provenance: str = "",
 ) -> Path:
     """Write a validated lights layer atomically: ``parent/Light_<n>`` for the n-th light.
 
@@ -400,6 +402,9 @@ def write_lights_layer(
         Working colour space (ColorSpaceAPI on the group), e.g. ``lin_rec709_scene``.
     parent : str
         The group holding the lights; must lie under ``/World``.
+    threshold_provenance : str
+        How the extraction's threshold was chosen (:func:`threshold_provenance_words`): written
+        as ``usdibl:light:thresholdProvenance`` on every light that has none of its own.
 
     Returns
     -------
@@ -429,6 +434,8 @@ def write_lights_layer(
     if color_space:
         Usd.ColorSpaceAPI.Apply(group_prim).CreateColorSpaceNameAttr(color_space)
     for i, spec in enumerate(lights, start=1):
+        if threshold_provenance and not (spec.custom or {}).get("threshold_provenance"):
+            spec = replace(spec, custom={**dict(spec.custom or {}), "threshold_provenance": threshold_provenance})
         define_extracted_light(stage, group.AppendChild(light_prim_name(i)), spec, layer_path=path)
     # validate the saved file (asset paths resolve against its folder) before it takes the name
     with atomic_output(path) as tmp:
