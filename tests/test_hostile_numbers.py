@@ -232,8 +232,11 @@ def test_missing_frames_of_a_huge_range_are_reported_quickly(capture_dir, tmp_pa
     data["probe"]["frames"] = [1001, 1001000]
     data["probe"].pop("world_from_probe", None)
     (cap / "capture.json").write_text(json.dumps(data))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rc = _run(["temporal", cap, "-o", tmp_path / "out", "--width", "16", "-q"])
-    took = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     _one_line(rc, capsys.readouterr().err, "probe.1005.exr", "not found", "more")
-    assert took < 10.0, took
+    # a guard against the old hang (89 s of CPU: a stat and a Path.resolve per frame), not a
+    # benchmark: the CPU time of this process (about 8 s on the idle 2-vCPU EPYC) does not grow
+    # with other jobs' load the way wall time does (53 s at load 13); the wall bound catches a hang
+    assert cpu < 20.0 and wall < 180.0, (cpu, wall)
