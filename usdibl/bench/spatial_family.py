@@ -97,6 +97,13 @@ def room_failures(ev: Mapping[str, Any], spec: Mapping[str, Any]) -> list[str]:
         if r["spatial_error"] >= 0.10:
             out.append(f"irradiance at {r['name']} off by {100 * r['spatial_error']:.0f} % "
                        f"(single probe {100 * r['single_error']:.0f} %)")
+    kind = spec.get("far_field", {}).get("kind", "?")
+    for op in ev.get("openings", []):
+        if not op["found"]:
+            near = (f"nearest opening {100 * op['distance_m']:.0f} cm off, area x{op['area_ratio']:.2f}"
+                    if "distance_m" in op else "no opening cut")
+            out.append(f"{op['window']} on {op['wall']} (onto {kind}) not found as an opening: {near}"
+                       + (f"; {op['unsure_regions']} region(s) flagged unsure" if op["unsure_regions"] else ""))
     ff = ev["far_field"]
     if ff is not None and ff["mean_error"] >= 0.10:
         walls = ff.get("error_over_walls")

@@ -40,7 +40,8 @@ from .irradiance import TARGET_ERROR, TARGET_RATIO, evaluate_irradiance
 
 __all__ = ["MIN_ENERGY_SHARE", "CENTRE_TOLERANCE_M", "NORMAL_TOLERANCE_DEG", "AREA_TOLERANCE",
            "RADIANCE_TOLERANCE", "MAX_UNMATCHED_POWER", "extracted_lights", "match_lights", "far_field_error",
-           "single_probe_for_member", "evaluate_member", "member_targets"]
+           "single_probe_for_member", "evaluate_member", "member_targets", "opening_matches",
+           "OPENING_CENTRE_TOLERANCE_M"]
 
 #: a true light must carry at least this share of the light energy (the far field excluded) to count
 MIN_ENERGY_SHARE = 0.01
@@ -171,6 +172,37 @@ def far_field_error(room, stage_dir: str | os.PathLike, centre: Sequence[float],
             "error_over_walls": None if not reference_y else abs(mean_s - mean_t) / float(reference_y)}
 
 
+#: an opening matches a true window when its centre is within this distance (m) and its area
+#: within a factor of two of the window's
+OPENING_CENTRE_TOLERANCE_M = 0.25
+
+
+def opening_matches(room, stage_dir: str | os.PathLike) -> list[dict[str, Any]]:
+    """Each true window of ``room`` against the openings the stage cut (``report.json``): the
+    nearest opening's centre distance and area ratio, ``found`` by the tolerances above; and the
+    number of unsure regions the stage flagged (a window it could not decide)."""
+    import json
+
+    rep = json.loads((Path(stage_dir) / "report.json").read_text()) if (Path(stage_dir) / "report.json").is_file() \
+        else {}
+    ops = [o for o in rep.get("openings", []) if "corners" in o]
+    unsure = len((rep.get("decisions") or {}).get("unsure_openings") or [])
+    out = []
+    for w in room.windows:
+        r = w.rect
+        c = r.origin + 0.5 * r.u + 0.5 * r.v
+        area = float(np.linalg.norm(np.cross(r.u, r.v)))
+        best = min(ops, key=lambda o: float(np.linalg.norm(np.mean(o["corners"], axis=0) - c)), default=None)
+        rec = {"window": w.name, "wall": w.surface, "found": False, "unsure_regions": unsure}
+        if best is not None:
+            dist = float(np.linalg.norm(np.mean(best["corners"], axis=0) - c))
+            ratio = float(best.get("area", 0.0)) / area
+            rec.update(distance_m=dist, area_ratio=ratio,
+                       found=dist <= OPENING_CENTRE_TOLERANCE_M and 0.5 <= ratio <= 2.0)
+        out.append(rec)
+    return out
+
+
 def single_probe_for_member(capture, member_dir: str | os.PathLike, truth: Mapping[str, Any],
                             out_dir: str | os.PathLike) -> Path:
     """The one-probe baseline at the grid centre: the capture's nearest panorama (lat-long), or the
@@ -233,6 +265,7 @@ def evaluate_member(member_dir: str | os.PathLike, stage_dir: str | os.PathLike,
     ff = far_field_error(room, stage_dir, truth["family"]["probe"]["centre"], space,
                          reference_y=truth["family"].get("wall_luminance"))
     res = {"seed": truth["family"]["seed"], "classes": truth["family"]["classes"], "lights": lights,
-           "irradiance": irr, "far_field": ff, "evaluation_seconds": time.perf_counter() - t0}
+           "irradiance": irr, "far_field": ff, "openings": opening_matches(room, stage_dir),
+           "evaluation_seconds": time.perf_counter() - t0}
     res["targets"] = member_targets(res)
     return res
