@@ -33,7 +33,6 @@ from dataclasses import asdict, dataclass, field
 from typing import Sequence
 
 import numpy as np
-from scipy import ndimage
 
 from .capture.colour import WORKING_SPACE, luminance_weights
 from .capture.frames import check_ball_fits, load_probe_frame
@@ -137,6 +136,7 @@ def compact_sources(lum: np.ndarray, *, contrast: float = 20.0, max_solid_angle:
         return []
     # wrap in u: label a map with the first column appended
     ext = np.concatenate([bright, bright[:, :1]], axis=1)
+    from scipy import ndimage  # lazy: a large import (1.3-1.5 s here at load 16) few runs need
     labels, n = ndimage.label(ext, structure=np.ones((3, 3)))
     merge = {int(a): int(b) for a, b in zip(labels[:, -1], labels[:, 0]) if a and b and a != b}
     labels = labels[:, :w]
@@ -170,6 +170,7 @@ def without_source(lum: np.ndarray, mask: np.ndarray) -> np.ndarray:
         around it (8-connected), or 0 where there is no such ring; ``lum - result`` is the
         source alone, which a light carries exactly.
     """
+    from scipy import ndimage  # lazy: a large import (1.3-1.5 s here at load 16) few runs need
     ring = ndimage.binary_dilation(mask, structure=np.ones((3, 3)), iterations=2) & ~mask
     out = lum.copy()
     out[mask] = float(np.median(lum[ring])) if ring.any() else 0.0

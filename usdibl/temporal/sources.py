@@ -41,7 +41,6 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from scipy import ndimage
 
 from ..analyze import compact_sources
 from ..capture.colour import WORKING_SPACE, luminance_weights
@@ -187,6 +186,7 @@ def split_sources(latlong: np.ndarray, spec: int | str | None,
     sources : tuple of Source
         ``remainder + S == latlong`` where S is the sources' radiance (see the module notes).
     """
+    from scipy import ndimage  # lazy: a large import (1.3-1.5 s here at load 16) few runs need
     count = source_count(spec)
     src = np.asarray(latlong)
     remainder = np.array(src, dtype=np.float32, copy=True)
