@@ -55,8 +55,8 @@ def _snapshot(folder: Path) -> dict[str, bytes]:
 
 def test_outputs_and_vdb_read_back(run):
     out = run.out
-    assert sorted(p.name for p in out.iterdir()) == [".usdibl-output.json", "lights", "lights.usda", "volume.usda",
-                                                    "volume.vdb"]
+    assert sorted(p.name for p in out.iterdir()) == [".usdibl-output.json", "lights", "lights.usda", "preview.png",
+                                                    "volume.usda", "volume.vdb"]
     assert sorted(p.name for p in (out / "lights").iterdir()) == ["Light_1.exr", "Light_2.exr"]
     vol = read_focal_volume_vdb(out / "volume.vdb")
     assert len(vol) == run.voxels and vol.grid == run.grid
