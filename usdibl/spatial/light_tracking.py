@@ -40,7 +40,7 @@ from .light import AreaLight
 from .light_extraction.texture import local_to_texel
 
 __all__ = ["LightTrack", "TrackingResult", "track_lights_in_frames", "VARY_TOLERANCE", "EDGE_INSET",
-           "SUBPIXELS", "MIN_PIXELS", "ROBUST_MADS", "CONE_MARGIN_PX", "REC709_LUMA"]
+           "SUBPIXELS", "MIN_PIXELS", "FRAME_MISMATCH_SCALE", "ROBUST_MADS", "CONE_MARGIN_PX", "REC709_LUMA"]
 
 #: A light varies when its scale or a colour-ratio channel leaves its median over the video by
 #: more than this (relative). 1 %: the issue's tolerance example, a third of its 3 % tracking
@@ -60,6 +60,12 @@ MIN_PIXELS = 2
 ROBUST_MADS = 3.0
 #: Extra pixels around the light's bounding cone among which the candidates are searched.
 CONE_MARGIN_PX = 2.0
+#: When every light of the set stays under this fraction of its static radiance in every frame
+#: the lights project where the probe sees nothing bright: the temporal capture is in another
+#: world frame or units (:func:`usdibl.usd.light_tracks.track_lights` refuses it). 0.05: the sample
+#: rooms' walls read 0.1-2 % of their practicals' radiance, and a take with every light off
+#: throughout is no take to track.
+FRAME_MISMATCH_SCALE = 0.05
 #: Rec.709 luminance weights (the working space's; the intensity scale is a luminance ratio).
 REC709_LUMA = np.array([0.2126, 0.7152, 0.0722])
 

@@ -1,0 +1,201 @@
+"""Per-light tracking over a probe video (issue 15 part 2) against the time-varying truth.
+
+The truth is :func:`usdibl_samples.lit_room_video.lit_room_video`: the analytic room with four
+ceiling lights (key switches off and on, strip follows a dimmer ramp, lamp changes colour,
+accent constant), a moving lat-long probe video (24 frames, 128 x 64, sensor noise gain 20 e-
+per nit: 0.2-1 % per pixel at the lights), per-frame scale and colour in truth.json. The lights
+given to the tracker are the true ones perturbed as an extraction would leave them (centre
++-2 cm, size +-5 %, radiance +2 %): the tracker must still measure within the issue's 3 %.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from usdibl.capture.frames import read_image
+from usdibl.capture.manifest import load_capture
+from usdibl.errors import CaptureError
+from usdibl.spatial.light import AreaLight
+from usdibl.spatial.light_tracking import VARY_TOLERANCE, track_lights_in_frames
+
+#: the issue's target for intensity tracks (relative, per frame); colour ratios likewise
+TARGET = 0.03
+#: the radiance error the perturbed lights carry (their static reference is 2 % high)
+RADIANCE_BIAS = 1.02
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory):
+    from usdibl_samples.lit_room_video import lit_room_video
+    from usdibl_samples.render import Sensor
+
+    out = tmp_path_factory.mktemp("lit_room_video")
+    _, cap = lit_room_video(out, frames=24, res=128, supersample=1, spatial=False, moving=True,
+                            sensor=Sensor(gain=20.0), seed=3)
+    truth = json.loads((cap.parent / "truth.json").read_text())
+    capture = load_capture(cap)
+    images = [read_image(p) for p in capture.probe.images]
+    return capture, images, truth
+
+
+def _lights(truth, seed: int = 1) -> list[AreaLight]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for rec in truth["lights"]:
+        m = np.array(rec["world_from_light"], dtype=np.float64)
+        m[:3, 3] += rng.uniform(-0.02, 0.02, 3) * [1.0, 0.0, 1.0]
+        out.append(AreaLight(shape="rect", world_from_light=m, width=rec["width"] * rng.uniform(0.95, 1.05),
+                             height=rec["height"] * rng.uniform(0.95, 1.05),
+                             radiance=np.array(rec["radiance"]) * RADIANCE_BIAS, name=rec["name"]))
+    return out
+
+
+def _track(video, lights, **kw):
+    capture, images, _ = video
+    return track_lights_in_frames(lights, images, capture.probe.world_from_probe(), capture.probe.frames, **kw)
+
+
+def test_tracked_intensity_and_colour_within_3_percent_every_frame(video):
+    _, _, truth = video
+    tracks = truth["light_tracks"]["lights"]
+    for seed in (1, 2, 3):
+        res = _track(video, _lights(truth, seed))
+        assert not res.occlusion_tested
+        for tr in res.tracks:
+            want = np.array(tracks[tr.name]["scale"]) / RADIANCE_BIAS
+            on = want > 0
+            assert tr.measured.all(), tr.name
+            rel = np.abs(tr.scale[on] - want[on]) / want[on]
+            assert rel.max() < TARGET, (seed, tr.name, rel.max())
+            assert np.all(np.abs(tr.scale[~on]) < TARGET), (seed, tr.name)  # a switched-off light reads ~0
+            colour = np.array(tracks[tr.name]["colour"])
+            assert np.abs(tr.colour[on] - colour[on]).max() < TARGET, (seed, tr.name)
+        assert sorted(res.varying) == ["key", "lamp", "strip"]
+
+
+def test_a_constant_light_is_not_time_sampled_and_a_changing_one_is(video):
+    res = _track(video, _lights(video[2]))
+    by = {t.name: t for t in res.tracks}
+    assert not by["accent"].varies and by["accent"].max_change < VARY_TOLERANCE
+    assert by["lamp"].varies and by["lamp"].max_change > 10 * VARY_TOLERANCE  # colour only
+    assert np.ptp(by["lamp"].scale) < TARGET  # the lamp's intensity stays: its colour moves
+
+
+def test_a_light_never_seen_is_flagged_and_not_sampled(video):
+    lights = _lights(video[2])
+    m = np.array(lights[0].world_from_light)
+    m[:3, 2] *= -1.0  # emits up into the ceiling: no probe position sees its emitting side
+    m[:3, 0] *= -1.0
+    ghost = AreaLight(shape="rect", world_from_light=m, width=0.6, height=0.6, radiance=(100.0, 100.0, 100.0),
+                      name="ghost")
+    res = _track(video, lights + [ghost])
+    g = res.tracks[-1]
+    assert g.flags == ("never-visible",) and not g.measured.any() and not g.varies
+    assert np.all(g.scale == 1.0)
+    assert res.as_dict()["lights"]["ghost"]["hidden_frames"] == list(res.frames)
+
+
+def test_hidden_frames_are_interpolated_and_flagged(video):
+    capture, _, truth = video
+    x = capture.probe.world_from_probe()[:, 0, 3]
+
+    def occluded(origins, dirs, dist):  # a stand in front of the probe over the middle of the path
+        return np.abs(origins[:, 0]) < 0.1
+
+    res = _track(video, _lights(truth), occluded=occluded)
+    assert res.occlusion_tested
+    hidden = np.abs(x) < 0.1
+    assert 2 <= hidden.sum() <= 8
+    strip = next(t for t in res.tracks if t.name == "strip")
+    assert np.array_equal(strip.measured, ~hidden) and strip.flags == ("hidden-frames",)
+    want = np.array(truth["light_tracks"]["lights"]["strip"]["scale"]) / RADIANCE_BIAS
+    # the dimmer ramp is linear there, so the interpolation recovers it
+    assert np.abs(strip.scale[hidden] - want[hidden]).max() < TARGET * want[hidden].min()
+
+
+def test_frames_and_poses_must_agree(video):
+    capture, images, truth = video
+    with pytest.raises(CaptureError, match="poses"):
+        track_lights_in_frames(_lights(truth), images[:3], capture.probe.world_from_probe()[:2])
+
+
+def _fake_spatial_out(out: Path, lights: list[AreaLight]) -> Path:
+    """A spatial output holding only lights.usda (the lights as the stage writes them) and a
+    spatial.usda that sublayers it: what track_lights reads."""
+    from pxr import Usd
+
+    from usdibl.io.images import write_exr
+    from usdibl.usd.lights_layer import encode_light, write_lights_layer
+    from usdibl.usd.stage import Provenance
+
+    (out / "lights").mkdir(parents=True)
+    specs = []
+    for i, light in enumerate(lights, start=1):
+        tex = np.broadcast_to(np.asarray(light.radiance, np.float32), (4, 4, 3)).copy()
+        spec, pixels = encode_light(light, f"./lights/Light_{i}.exr", "normalized", texture=tex)
+        write_exr(out / "lights" / f"Light_{i}.exr", pixels)
+        specs.append(spec)
+    write_lights_layer(out / "lights.usda", specs, Provenance(command="test"))
+    stage = Usd.Stage.CreateNew(str(out / "spatial.usda"))
+    stage.GetRootLayer().subLayerPaths = ["./lights.usda"]
+    stage.GetRootLayer().Save()
+    return out
+
+
+def test_track_lights_writes_held_time_samples_read_back_with_pxr(video, tmp_path):
+    from pxr import Usd, UsdLux
+
+    from usdibl.usd.light_tracks import TRACK_KEY, track_lights
+
+    capture, _, truth = video
+    out = _fake_spatial_out(tmp_path / "spatial_out", _lights(truth))
+    res, entry = track_lights(out, capture.path)
+    assert entry.name == "spatiotemporal.usda" and (out / "tracks.usda").is_file()
+    stage = Usd.Stage.Open(str(entry))
+    frames = list(capture.probe.frames)
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (frames[0], frames[-1])
+    tracks = truth["light_tracks"]["lights"]
+    for i, tr in enumerate(res.tracks, start=1):
+        prim = stage.GetPrimAtPath(f"/World/Lighting/Extracted/Light_{i}")
+        name = truth["lights"][i - 1]["name"]
+        api = UsdLux.LightAPI(prim)
+        assert prim.GetCustomDataByKey(TRACK_KEY)["varies"] == tr.varies
+        ia, ca = api.GetIntensityAttr(), api.GetColorAttr()
+        if not tr.varies:
+            assert ia.GetNumTimeSamples() == 0 and ca.GetNumTimeSamples() == 0, name
+            continue
+        assert ia.GetNumTimeSamples() == 2 * len(frames) - 1  # each frame + its closing hold sample
+        scale = np.array(tracks[name]["scale"])
+        colour = np.array(tracks[name]["colour"])
+        base = np.array(tracks[name]["base_radiance"])
+        lum = np.array([0.2126, 0.7152, 0.0722])
+        for k, f in enumerate(frames):
+            for t in (f, f + 0.5):  # held through the frame
+                rgb = ia.Get(t) * np.array(ca.Get(t))
+                want = base * scale[k] * colour[k]
+                if scale[k] > 0:
+                    assert abs(rgb @ lum / (want @ lum) - 1.0) < TARGET, (name, f, t)
+                    assert np.abs(rgb / want - 1.0).max() < 2 * TARGET, (name, f, t)
+                else:
+                    assert rgb @ lum < TARGET * (base @ lum)
+    assert sorted(truth["lights"][i]["name"] for i in range(4) if res.tracks[i].varies) == ["key", "lamp", "strip"]
+
+
+def test_track_lights_refuses_a_capture_in_another_world_frame(video, tmp_path):
+    from usdibl.usd.light_tracks import track_lights
+
+    capture, _, truth = video
+    lights = _lights(truth)
+    moved = []
+    for light in lights:  # the same lights 10 m away: the video sees none of them
+        m = np.array(light.world_from_light)
+        m[:3, 3] += [10.0, 0.0, 0.0]
+        moved.append(AreaLight(shape="rect", world_from_light=m, width=light.width, height=light.height,
+                               radiance=light.radiance, name=light.name))
+    out = _fake_spatial_out(tmp_path / "spatial_out", moved)
+    with pytest.raises(CaptureError, match="world frame and units"):
+        track_lights(out, capture.path)
+    assert not (out / "tracks.usda").exists()
