@@ -320,3 +320,139 @@ def lit_room(out_dir: str | os.PathLike, *, grid: Sequence[int] = (2, 2, 2), ext
                           "poses": [{"frame": f, "world_from_probe": _pose(p)} for f, p in zip(frames, positions)]},
                 "cameras": []}
     return write_json(out / "capture.json", manifest)
+
+
+# --------------------------------------------------------------------------------------------
+# differential rendering (Debevec 1998): a CG object on the floor of the reconstructed set
+
+#: The CG object of the differential render: a sphere of this centre (m), radius (m) and grey
+#: albedo on the lit room's floor, between the lights and the camera.
+CG_SPHERE = ((0.0, 0.35, -0.3), 0.35, 0.7)
+#: The differential render's camera: eye and target (m), vertical field of view (degrees).
+CG_CAMERA = ((-1.4, 1.7, 1.3), (0.1, 0.2, -0.4), 60.0)
+
+
+def write_cg_layer(path: str | os.PathLike, base: str | os.PathLike, *, sphere: bool = True,
+                   variant: str | None = None) -> Path:
+    """A layer over ``base`` (sublayered) adding the camera, optionally the CG sphere and a
+    ``surfaces`` variant selection on ``/World/Geometry``."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
+
+    from .render import look_at
+
+    path = Path(path)
+    if path.exists():
+        path.unlink()
+    stage = Usd.Stage.Open(Sdf.Layer.CreateNew(os.fspath(path)))
+    stage.GetRootLayer().subLayerPaths.append(os.path.relpath(os.fspath(base), path.parent))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    eye, target, fov = CG_CAMERA
+    cam = UsdGeom.Camera.Define(stage, "/World/CG/Camera")
+    cam.CreateFocalLengthAttr(0.5 * 24.0 / np.tan(np.radians(fov) / 2))
+    cam.CreateVerticalApertureAttr(24.0)
+    cam.CreateHorizontalApertureAttr(32.0)
+    cam.AddTransformOp().Set(Gf.Matrix4d(look_at(eye, target).T.tolist()))
+    if sphere:
+        centre, radius, albedo = CG_SPHERE
+        s = UsdGeom.Sphere.Define(stage, "/World/CG/Sphere")
+        s.CreateRadiusAttr(float(radius))
+        s.AddTranslateOp().Set(Gf.Vec3d(*centre))
+        mat = UsdShade.Material.Define(stage, "/World/CG/Grey")
+        pbr = UsdShade.Shader.Define(stage, "/World/CG/Grey/PreviewSurface")
+        pbr.CreateIdAttr("UsdPreviewSurface")
+        pbr.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(albedo, albedo, albedo))
+        pbr.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+        pbr.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+        pbr.CreateOutput("surface", Sdf.ValueTypeNames.Token)
+        mat.CreateSurfaceOutput().ConnectToSource(pbr.ConnectableAPI(), "surface")
+        UsdShade.MaterialBindingAPI.Apply(s.GetPrim()).Bind(mat)
+    if variant:
+        over = stage.OverridePrim("/World/Geometry")
+        over.GetVariantSets().AddVariantSet("surfaces").SetVariantSelection(variant)
+    stage.GetRootLayer().Save()
+    return path
+
+
+def _sphere_mask(width: int, height: int) -> NDArray[np.bool_]:
+    """Pixels of the CG camera whose centre ray meets the CG sphere."""
+    from .render import look_at
+
+    eye, target, fov = CG_CAMERA
+    m = look_at(eye, target)
+    t = np.tan(np.radians(fov) / 2)
+    jj, ii = np.mgrid[0:height, 0:width]
+    x = ((ii + 0.5) / width * 2 - 1) * t * width / height
+    y = (1 - (jj + 0.5) / height * 2) * t
+    d = np.stack([x, y, -np.ones_like(x)], -1) @ m[:3, :3].T
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    centre, radius, _ = CG_SPHERE
+    oc = np.asarray(eye) - np.asarray(centre)
+    b = d @ oc
+    return b * b - (oc @ oc - radius * radius) > 0
+
+
+def differential_render(capture_dir: str | os.PathLike, spatial_stage: str | os.PathLike,
+                        out_dir: str | os.PathLike, *, res: tuple[int, int] = (160, 120), spp: int = 64,
+                        max_depth: int = DEFAULT_MAX_DEPTH, seed: int = 0) -> dict[str, Any]:
+    """Debevec's differential render of the CG sphere into the lit room, against the truth.
+
+    Renders (usdibl_hydra, the CG camera): the plate (the truth scene, no object), the truth
+    with the object, and the reconstructed stage (``surfaces`` variant reflectance) with and
+    without it; composite = plate + (with - without) off the object, the reconstructed render
+    on it. Writes the five images (EXR) into ``out_dir`` and returns the figures: the region the
+    object changes (its shadow and bounce, |truth with - plate| > 5% of the plate, off the
+    object), the shadow's depth (1 - with / plate) in the truth and the composite, and the
+    composite's error against the truth there.
+    """
+    from usdibl_hydra import render
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    truth = Path(capture_dir) / "truth.usda"
+    layers = {"truth_with": write_cg_layer(out / "truth_with.usda", truth),
+              "plate": write_cg_layer(out / "plate.usda", truth, sphere=False),
+              "recon_with": write_cg_layer(out / "recon_with.usda", spatial_stage, variant="reflectance"),
+              "recon_without": write_cg_layer(out / "recon_without.usda", spatial_stage, sphere=False,
+                                              variant="reflectance")}
+    img = {k: render(p, spp=spp, res=res, seed=seed, max_depth=max_depth).image.astype(np.float64)
+           for k, p in layers.items()}
+    obj = _sphere_mask(*res)
+    comp = img["plate"] + img["recon_with"] - img["recon_without"]
+    comp[obj] = img["recon_with"][obj]
+    img["composite"] = comp
+    for k, v in img.items():
+        write_exr(out / f"{k}.exr", v.astype(np.float32))
+    return _differential_figures({k: v.mean(axis=2) for k, v in img.items()}, obj, res, spp)
+
+
+#: Block edge (pixels) of the differential render's figures: per-block medians, robust to the
+#: fireflies of a path-traced emissive patch (the residual emission of a light the extraction
+#: missed is found only by BSDF sampling).
+DIFF_BLOCK = 6
+#: A block is in the object's shadow when the truth loses more than this share of the plate there.
+SHADOW_DEPTH = 0.1
+
+
+def _differential_figures(lum: Mapping[str, NDArray], obj: NDArray, res: tuple[int, int], spp: int
+                          ) -> dict[str, Any]:
+    b = DIFF_BLOCK
+    h, w = (obj.shape[0] // b) * b, (obj.shape[1] // b) * b
+
+    def blocks(a: NDArray) -> NDArray:
+        return np.median(a[:h, :w].reshape(h // b, b, w // b, b).transpose(0, 2, 1, 3).reshape(h // b, w // b, -1),
+                         axis=-1)
+    m = {k: blocks(v) for k, v in lum.items()}
+    off = blocks(obj.astype(np.float64)) == 0
+    depth_t = 1 - m["truth_with"] / m["plate"]
+    depth_c = 1 - m["composite"] / m["plate"]
+    shadow = off & (depth_t > SHADOW_DEPTH)
+    err = m["composite"][shadow] / m["truth_with"][shadow] - 1
+    return {"res": list(res), "spp": spp, "block_px": b, "shadow_blocks": int(shadow.sum()),
+            "object_pixels": int(obj.sum()),
+            "shadow_depth_truth_median": float(np.median(depth_t[shadow])) if shadow.any() else 0.0,
+            "shadow_depth_composite_median": float(np.median(depth_c[shadow])) if shadow.any() else 0.0,
+            "composite_vs_truth_shadow_median_abs": float(np.median(np.abs(err))) if shadow.any() else 0.0,
+            "composite_vs_truth_elsewhere_median_abs": float(np.median(np.abs(
+                m["composite"][off & ~shadow] / m["truth_with"][off & ~shadow] - 1))),
+            "object_recon_vs_truth_median": float(np.median(lum["recon_with"][obj]) / np.median(lum["truth_with"][obj]))}
