@@ -92,3 +92,14 @@ def test_clips_write_the_same_light_once_across_chunks(runs):
     tex = dome.GetAttribute("inputs:texture:file").Get(3.0).resolvedPath
     rest = read_image(tex)
     np.testing.assert_array_equal(rest, read_image(runs["dir"] / "one" / "textures" / runs["one"].results[2].texture))
+
+
+def test_cli_sources_with_chunks_records_the_spec(runs, tmp_path):
+    from usdibl.cli.app import main
+
+    out = tmp_path / "cli"
+    assert main(["temporal", str(runs["cap"].path), "-o", str(out), "--width", str(W_OUT), "--supersample", "1",
+                 "--filter", "none", "--sources", "1", "--chunk-frames", "3", "-q"]) == 0
+    stage, prims = _light(out / "temporal.usda")
+    assert [p.GetName() for p in prims] == ["Source_0"]
+    assert stage.GetRootLayer().customLayerData["usdibl"]["parameters"]["sources"] == 1

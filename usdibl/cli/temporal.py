@@ -99,9 +99,8 @@ def _run_options(args: argparse.Namespace, working_space: str) -> dict:
     from ..temporal.sources import sources_transform
 
     extra: dict = {}
-    transform = sources_transform(args.sources, working_space)
-    if transform is not None:
-        extra["frame_transform"] = transform
+    if sources_transform(args.sources, working_space) is not None:
+        extra["sources"] = args.sources   # run_temporal builds the transform and records it in the provenance
     if args.start_frame is not None:
         extra["start_frame"] = args.start_frame
     return extra
