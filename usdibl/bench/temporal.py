@@ -354,7 +354,8 @@ def _targets(sky: dict | None, stage: dict) -> dict:
                     "decode_floor_idle_ms": round(ideal, 1),
                     "decode_floor_idle_over_budget": round(ideal / (sky["cpu_ms"] / TARGET_SPEEDUP), 2)})
     budget = sky["wall_ms"] / TARGET_SPEEDUP
-    best = min(stage["cli"], key=lambda k: stage["cli"][k]["marginal_wall_ms"])
+    # the fastest configuration by CPU time (a busy machine's wall times rank them at random)
+    best = min(stage["cli"], key=lambda k: stage["cli"][k]["cpu_ms"])
     out.update({"speedup_target": TARGET_SPEEDUP, "budget_wall_ms_per_frame": round(budget, 1),
                 "best_cli": best, "best_cli_wall_ms": round(stage["cli"][best]["wall_ms"], 1),
                 "best_cli_marginal_wall_ms": round(stage["cli"][best]["marginal_wall_ms"], 1),
