@@ -504,33 +504,49 @@ def estimate_reflectance(atlases: Sequence[MeshAtlas], radiance: Sequence[ArrayL
     halos = [light_distance(lights, a.texel_world[a.chart]) < halo_margin for a in atlases]
     kw["halo_fill"] = np.stack([np.median(r[a.chart][~hl], axis=0) if (~hl).any() else np.zeros(3)
                                 for a, r, hl in zip(atlases, rads, halos)]).astype(np.float64)
-    caster = Caster(atlases, lights)
     var_l = [None if variance is None or variance[i] is None else np.asarray(variance[i], np.float64)
              for i in range(len(atlases))]
     cnt = [None if count is None or count[i] is None else np.asarray(count[i], np.float64)
            for i in range(len(atlases))]
     normals = [_oriented(a.texel_world[a.chart].astype(np.float64), a.texel_normal[a.chart].astype(np.float64), vp)
                for a in atlases]
+    job = _Pass(Caster(atlases, lights), atlases, rads, lights, normals, var_l, cnt, halos, lum, int(seed), kw)
+    textures = job.run(None)
+    emitters = _emitter_texels(atlases, rads, textures, normals)
+    if len(emitters["points"]):   # the second pass: unmodelled emitters sampled as lights
+        textures = job.run(emitters)
+    return _result(textures, lights, hemisphere, light_samples, len(emitters["points"]))
 
-    def one_pass(lookup: Sequence[NDArray], emitters: Mapping[str, Any] | None) -> list[ReflectanceTexture]:
+
+@dataclass(frozen=True)
+class _Pass:
+    """One gather over every atlas (the inputs of :func:`estimate_reflectance`, prepared)."""
+
+    caster: Caster
+    atlases: Sequence[MeshAtlas]
+    rads: Sequence[NDArray]
+    lights: Sequence[AreaLight]
+    normals: Sequence[tuple[NDArray, NDArray]]
+    var_l: Sequence[NDArray | None]
+    cnt: Sequence[NDArray | None]
+    halos: Sequence[NDArray]
+    lum: NDArray
+    seed: int
+    kw: Mapping[str, Any]
+
+    def run(self, emitters: Mapping[str, Any] | None) -> list[ReflectanceTexture]:
         textures = []
-        for mi, a in enumerate(atlases):
-            x, n = normals[mi]
+        for mi, a in enumerate(self.atlases):
+            x, n = self.normals[mi]
             e, var_e, behind = np.zeros((len(x), 3)), np.zeros(len(x)), np.zeros(len(x))
             for ci, s in enumerate(range(0, len(x), TEXEL_CHUNK)):
                 sl = slice(s, s + TEXEL_CHUNK)
                 e[sl], var_e[sl], behind[sl] = gather_irradiance(
-                    caster, x[sl], n[sl], atlases, lookup, lights, rng=np.random.default_rng([int(seed), mi, ci]),
-                    emitters=emitters, **kw)
-            textures.append(_mesh_reflectance(a, rads[mi], var_l[mi], cnt[mi], e, var_e, behind, halos[mi],
-                                              np.nonzero(a.chart), lum))
+                    self.caster, x[sl], n[sl], self.atlases, self.rads, self.lights,
+                    rng=np.random.default_rng([self.seed, mi, ci]), emitters=emitters, **self.kw)
+            textures.append(_mesh_reflectance(a, self.rads[mi], self.var_l[mi], self.cnt[mi], e, var_e, behind,
+                                              self.halos[mi], np.nonzero(a.chart), self.lum))
         return textures
-
-    textures = one_pass(rads, None)
-    emitters = _emitter_texels(atlases, rads, textures, normals)
-    if len(emitters["points"]):   # the second pass: unmodelled emitters sampled as lights
-        textures = one_pass(rads, emitters)
-    return _result(textures, lights, hemisphere, light_samples, len(emitters["points"]))
 
 
 def _emitter_texels(atlases: Sequence[MeshAtlas], rads: Sequence[NDArray], textures: Sequence[ReflectanceTexture],
