@@ -51,13 +51,15 @@ MIN_PAIR_DEG = 2.0
 #: of a 512-wide panorama spans 1.2 % of its depth).
 MISS_M = 0.05
 MISS_SLOPE = 0.01
-#: Fewest meeting points for them to set the reach.
-MIN_POINTS = 50
+#: Fewest meetings of a ray for its median depth to count.
+MIN_MEETINGS = 5
+#: Fewest rays with a meeting point for them to set the reach.
+MIN_POINTS = 20
 #: Meeting points count where they are dense: in cells of CELL_M holding at least
-#: CELL_MIN_POINTS of them (a light's rays meet on it again and again; chance meetings of sky or
-#: wall-edge rays scatter).
+#: CELL_MIN_POINTS rays' points (a light's rays meet on it again and again; chance meetings of sky
+#: or wall-edge rays scatter).
 CELL_M = 0.25
-CELL_MIN_POINTS = 20
+CELL_MIN_POINTS = 5
 #: Margin around the meeting points, metres (0.5: the largest lights are 1.5 m, and the point
 #: where two rays meet may be anywhere on the light).
 MARGIN_M = 0.5
@@ -96,9 +98,12 @@ def _subsample(n: int, limit: int) -> NDArray[np.int64]:
 
 
 def _pair_points(o: NDArray, d: NDArray, g: NDArray, cap: float) -> NDArray:
-    """Where pairs of rays from different capture positions nearly meet: (K, 3) midpoints of
-    the closest approach of pairs at least :data:`MIN_PAIR_DEG` apart, in front of both origins
-    and within ``cap``, missing each other by at most ``MISS_M + MISS_SLOPE x depth``."""
+    """Where each bright ray meets the others: (K, 3) points at the median depth (along the ray)
+    of its meetings with rays from other capture positions (closest approach of pairs at least
+    :data:`MIN_PAIR_DEG` apart, in front of both origins, within ``cap``, missing each other by
+    at most ``MISS_M + MISS_SLOPE x depth``), for rays with at least :data:`MIN_MEETINGS`. Rays
+    that hit one spot of a lamp meet on it; those hitting different spots of a large panel meet
+    in front of it or behind it at random, so the median lies on it."""
     out = []
     sin2 = math.sin(math.radians(MIN_PAIR_DEG)) ** 2
     for s0 in range(0, len(o), PAIR_BLOCK):
@@ -116,7 +121,11 @@ def _pair_points(o: NDArray, d: NDArray, g: NDArray, cap: float) -> NDArray:
         pj = o[None] + tj[..., None] * d[None]
         miss = np.linalg.norm(pi - pj, axis=2)
         ok &= miss <= MISS_M + MISS_SLOPE * np.maximum(si, tj)
-        out.append(0.5 * (pi[ok] + pj[ok]))
+        rows = np.count_nonzero(ok, axis=1) >= MIN_MEETINGS
+        if rows.any():
+            with np.errstate(all="ignore"):
+                depth = np.nanmedian(np.where(ok[rows], si[rows], np.nan), axis=1)
+            out.append(o[s0:s0 + PAIR_BLOCK][rows] + depth[:, None] * d[s0:s0 + PAIR_BLOCK][rows])
     return np.concatenate(out) if out else np.zeros((0, 3))
 
 
@@ -160,7 +169,7 @@ def room_reach(origins: ArrayLike, dirs: ArrayLike, luminance: ArrayLike, solid_
     _, g = np.unique(np.round(ob, 4), axis=0, return_inverse=True)
     centre = o[ok].mean(axis=0)
     pts = _pair_points(ob, db, g.reshape(-1), float(cap_m))
-    stats: dict[str, Any] = {"threshold": tau, "bright_rays": int(bright.size), "meeting_points": int(len(pts)),
+    stats: dict[str, Any] = {"threshold": tau, "bright_rays": int(bright.size), "rays_meeting": int(len(pts)),
                              "cap_m": float(cap_m), "base_m": float(base_m), "threshold_statistics": tstats}
     base = (tuple(lo.tolist()), tuple(hi.tolist()))
     if len(pts) < MIN_POINTS:
