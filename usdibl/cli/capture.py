@@ -18,12 +18,15 @@ from ..probe.resample import DEFAULT_MASK_POLAR_DEG
 from .outputs import check_output_file
 from .temporal import _mask_polar  # the one --mask-polar type (same range as `usdibl temporal`)
 
-__all__ = ["add_parsers", "EXIT_CHECK_FAILED"]
+__all__ = ["add_parsers", "EXIT_CHECK_FAILED", "MERGE_WARN_FRACTION"]
 
 log = logging.getLogger("usdibl.cli")
 
 #: Exit code of ``capture check --strict`` when the manifest's ball disagrees with the image.
 EXIT_CHECK_FAILED = 1
+#: ``capture merge`` warns when more than this fraction of the pixels is clipped in the shortest
+#: bracket or ghosted: 0.1 %, about one 32x32 patch of a 1k image (a judgment, not a measurement).
+MERGE_WARN_FRACTION = 0.001
 
 
 def _frame_range(text: str) -> tuple[int, int]:
@@ -111,6 +114,76 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return EXIT_CHECK_FAILED if args.strict and not check.ok else 0
 
 
+def _exposure_list(text: str) -> list[float]:
+    """``--exposures``: comma-separated relative exposures, each a number or a fraction (1/250)."""
+    vals = []
+    for part in text.split(","):
+        num, _, den = part.strip().partition("/")
+        try:
+            v = float(num) / float(den) if den else float(num)
+        except (ValueError, ZeroDivisionError):
+            raise argparse.ArgumentTypeError(f"expected numbers or fractions like 1/250, got {part.strip()!r}") from None
+        if not v > 0 or v == float("inf"):
+            raise argparse.ArgumentTypeError(f"exposures must be positive, got {part.strip()!r}")
+        vals.append(v)
+    return vals
+
+
+def _white_balance(text: str) -> str | list[float]:
+    """``--white-balance``: camera, daylight or R,G,B[,G2] gains (camera raw only)."""
+    if text in ("camera", "daylight"):
+        return text
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected camera, daylight or R,G,B gains, got {text!r}") from None
+
+
+def _cmd_merge(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from ..capture.brackets import merge_files
+    from ..errors import SettingsError
+    from ..io.images import write_exr
+
+    out = check_output_file(args.output, suffixes=(".exr",), inputs=args.brackets)
+    if args.exposures is not None and len(args.exposures) != len(args.brackets):
+        raise SettingsError(f"--exposures gives {len(args.exposures)} values for {len(args.brackets)} brackets")
+    res = merge_files(args.brackets, exposures=args.exposures, response=args.response,
+                      white_balance=args.white_balance)
+    bad = int(np.count_nonzero(~np.isfinite(res.radiance)))
+    write_exr(out, res.radiance, attributes={"usdibl:merge": res.describe()})
+    for frac, what in ((res.clipped_fraction, "clipped in the shortest bracket (radiance a lower bound)"),
+                       (res.ghost_fraction, "ghosted (adjacent brackets disagree)")):
+        if frac > MERGE_WARN_FRACTION:
+            log.warning("%s: %.2f%% of pixels %s", out, 100 * frac, what)
+    print(f"wrote {out} ({res.radiance.shape[1]}x{res.radiance.shape[0]} float32, linear per unit exposure): "
+          f"{res.describe()}")
+    args.json_summary = {"output": str(out.absolute()), "brackets": [str(p) for p in args.brackets],
+                         "width": res.radiance.shape[1], "height": res.radiance.shape[0],
+                         "exposures_from": "given" if args.exposures is not None else "metadata",
+                         "non_finite": bad, **res.as_dict()}
+    return 0
+
+
+def _add_merge(sub: Any) -> None:
+    p = sub.add_parser("merge", help="merge exposure brackets (JPEG/TIFF/PNG or camera raw) into one linear EXR",
+                       description="Merge bracketed stills of one view into linear radiance (colour-hdri's "
+                                   "Debevec-Malik weighted mean), write it as a float32 EXR and report the merge's "
+                                   "quality: clipped and black fractions, bracket disagreement and ghosting.")
+    p.add_argument("brackets", nargs="+", help="the brackets, any order (camera raw read through rawpy/LibRaw)")
+    p.add_argument("-o", "--output", required=True, help="merged EXR to write (float32, atomic)")
+    p.add_argument("--exposures", type=_exposure_list, default=None, metavar="E1,E2,...",
+                   help="relative exposures t*(ISO/100)/N^2 in the brackets' order (numbers or fractions like "
+                        "1/250); default from EXIF (raw: its metadata)")
+    p.add_argument("--response", default=None,
+                   help="camera response: linear, srgb, 'gamma G', a camera encoding (usdibl.capture.encodings), "
+                        "or recover (from the brackets); default linear for raw, srgb otherwise")
+    p.add_argument("--white-balance", type=_white_balance, default="camera", metavar="WB",
+                   help="camera raw only: camera (as shot), daylight or R,G,B gains; default camera")
+    p.set_defaults(func=_cmd_merge)
+
+
 def _add_init(sub: Any) -> None:
     from ..capture.encodings import ENCODINGS
 
@@ -152,12 +225,14 @@ def _add_check(sub: Any) -> None:
 
 
 def add_parsers(sub: Any) -> None:
-    """Add ``capture init`` and ``capture check`` to the ``usdibl`` sub-command parser."""
+    """Add ``capture init``, ``capture check`` and ``capture merge`` to the ``usdibl`` sub-command parser."""
     p = sub.add_parser("capture", help="the way in: manifest from a folder of frames, and its check",
-                       description="usdibl capture init FOLDER -o capture.json; usdibl capture check capture.json")
+                       description="usdibl capture init FOLDER -o capture.json; usdibl capture check capture.json; "
+                                   "usdibl capture merge BRACKETS... -o merged.exr")
     inner = p.add_subparsers(dest="capture_command", metavar="ACTION", required=True)
     _add_init(inner)
     _add_check(inner)
+    _add_merge(inner)
 
 
 def main(argv: list[str] | None = None) -> int:
