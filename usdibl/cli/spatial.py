@@ -51,11 +51,31 @@ def _cmd_spatial(args: argparse.Namespace) -> int:
                                threads=args.threads, light_encoding=args.light_encoding, surfaces=args.surfaces,
                                dome_schema=args.dome_schema)
     capture = load_capture(args.capture)
+    temporal = load_capture(args.temporal) if args.temporal else None  # fails before the long run
     result = run_spatial(capture, args.output, settings, from_stage=args.from_stage,
                          command=" ".join(["usdibl"] + list(sys.argv[1:])), scheduler=args.scheduler,
                          frames_per_task=args.frames_per_task)
     print(result.summary)
+    if temporal is not None:
+        _track_temporal(args, temporal)
     return 0
+
+
+def _track_temporal(args: argparse.Namespace, temporal: Any) -> None:
+    """--temporal: per-light intensity / colour tracks over the probe video (OUT/spatiotemporal.usda)."""
+    import logging
+
+    from ..usd.light_tracks import track_lights
+
+    tracking, entry = track_lights(args.output, temporal.path)
+    varying = tracking.varying
+    flagged = {t.name: list(t.flags) for t in tracking.tracks if t.flags}
+    print(f"wrote {entry} ({len(tracking.frames)} frames; lights that vary: {', '.join(varying) or 'none'}"
+          f"{'; flagged: ' + str(flagged) if flagged else ''}; occlusion not tested)")
+    if varying and args.surfaces == "emissive":
+        logging.getLogger(__name__).warning(
+            "lights vary over the take but --surfaces emissive keeps the set's walls as captured: the lights "
+            "themselves follow the tracks, the light they cast on the walls does not (use --surfaces reflectance)")
 
 
 def add_parsers(sub: Any) -> None:
@@ -112,6 +132,11 @@ def add_parsers(sub: Any) -> None:
                    help="mesh materials: the captured radiance as emission (default), the diffuse reflectance "
                         "estimated as pi L / E (lit by the lights and far field, so CG objects shadow the set), "
                         "or both in a 'surfaces' variant set")
+    p.add_argument("--temporal", default=None, metavar="TEMPORAL_CAPTURE",
+                   help="a probe video of the same set in the same world frame: track each extracted light's "
+                        "intensity and colour per frame (time samples on inputs:intensity / inputs:color where "
+                        "a light changes by more than 1 %%) into OUT/tracks.usda, and write "
+                        "OUT/spatiotemporal.usda (the tracks over spatial.usda)")
     p.set_defaults(func=_cmd_spatial)
 
 

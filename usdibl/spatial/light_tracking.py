@@ -40,7 +40,7 @@ from .light import AreaLight
 from .light_extraction.texture import local_to_texel
 
 __all__ = ["LightTrack", "TrackingResult", "track_lights_in_frames", "VARY_TOLERANCE", "EDGE_INSET",
-           "SUBPIXELS", "MIN_PIXELS", "FRAME_MISMATCH_SCALE", "ROBUST_MADS", "CONE_MARGIN_PX", "REC709_LUMA"]
+           "SUBPIXELS", "MIN_PIXELS", "FRAME_MISMATCH_SCALE", "NOISE_SIGMAS", "ROBUST_MADS", "CONE_MARGIN_PX", "REC709_LUMA"]
 
 #: A light varies when its scale or a colour-ratio channel leaves its median over the video by
 #: more than this (relative). 1 %: the issue's tolerance example, a third of its 3 % tracking
@@ -58,6 +58,14 @@ MIN_PIXELS = 2
 #: Pixels whose luminance ratio lies further than this many scaled MADs (1.4826 MAD = sigma for
 #: Gaussian noise) from the median are rejected: 3 sigma keeps 99.7 % of Gaussian pixels.
 ROBUST_MADS = 3.0
+#: A track varies only when its change exceeds the tolerance plus this many standard errors of
+#: its per-frame measurement (the pixels' robust spread / sqrt(pixels), median over the frames):
+#: 3 keeps a constant light measured on 4 noisy pixels (0.9 % per pixel) unsampled in 24
+#: frames, where its largest deviation from the median reached 1.3 %.
+NOISE_SIGMAS = 3.0
+#: The colour ratio's channels are single-channel ratios (blue carries 7 % of the luminance):
+#: their standard error is taken as this many times the luminance's.
+COLOUR_NOISE_FACTOR = 2.0
 #: Extra pixels around the light's bounding cone among which the candidates are searched.
 CONE_MARGIN_PX = 2.0
 #: When every light of the set stays under this fraction of its static radiance in every frame
@@ -95,6 +103,8 @@ class LightTrack:
         Largest relative deviation of scale or colour from their medians.
     flags : tuple of str
         ``never-visible``, ``hidden-frames``.
+    noise : float
+        Relative standard error of one frame's scale (median over the measured frames).
     """
 
     name: str
@@ -105,6 +115,7 @@ class LightTrack:
     varies: bool
     max_change: float
     flags: tuple[str, ...] = ()
+    noise: float = 0.0
 
     @property
     def hidden_frames(self) -> NDArray[np.int64]:
@@ -131,7 +142,8 @@ class TrackingResult:
         """JSON-able summary (per light: flags, varies, change, hidden frames)."""
         return {"frames": [int(f) for f in self.frames], "tolerance": self.tolerance,
                 "occlusion_tested": self.occlusion_tested, "decisions": dict(self.decisions),
-                "lights": {t.name: {"varies": t.varies, "max_change": t.max_change, "flags": list(t.flags),
+                "lights": {t.name: {"varies": t.varies, "max_change": t.max_change, "noise": t.noise,
+                                    "flags": list(t.flags),
                                     "hidden_frames": [int(self.frames[i]) for i in t.hidden_frames],
                                     "scale_range": [float(t.scale.min()), float(t.scale.max())]}
                            for t in self.tracks}}
@@ -221,7 +233,8 @@ def _subpixel_dirs(idx: NDArray[np.int64], width: int, height: int, rot: NDArray
 
 
 def _robust_ratio(pix: NDArray[np.float64], ref: NDArray[np.float64]) -> tuple[NDArray[np.float64], int]:
-    """((scale, r, g, b colour ratio) (4,), pixels kept) of frame radiance over static radiance.
+    """((scale, r, g, b colour ratio, relative standard error of scale) (5,), pixels kept) of
+    frame radiance over static radiance.
 
     scale = Y(sum frame) / Y(sum static) over the kept pixels; colour = the per-channel ratio
     of the sums / scale (so Y(static x colour) = Y(static)).
@@ -229,7 +242,7 @@ def _robust_ratio(pix: NDArray[np.float64], ref: NDArray[np.float64]) -> tuple[N
     ok = np.isfinite(pix).all(axis=1) & ((ref @ REC709_LUMA) > 0)
     pix, ref = pix[ok], ref[ok]
     if pix.shape[0] == 0:
-        return np.ones(4), 0
+        return np.ones(5), 0
     y = (pix @ REC709_LUMA) / (ref @ REC709_LUMA)
     med = float(np.median(y))
     mad = 1.4826 * float(np.median(np.abs(y - med)))
@@ -239,17 +252,19 @@ def _robust_ratio(pix: NDArray[np.float64], ref: NDArray[np.float64]) -> tuple[N
     scale = float(num @ REC709_LUMA) / float(den @ REC709_LUMA)
     ratio = np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
     colour = ratio / scale if scale > 0 else np.ones(3)
-    return np.concatenate([[scale], colour]), int(keep.sum())
+    n = int(keep.sum())
+    sem = 1.4826 * float(np.median(np.abs(y[keep] - med))) / max(abs(med), 1e-12) / math.sqrt(max(n, 1))
+    return np.concatenate([[scale], colour, [sem]]), n
 
 
 def _measure(light: AreaLight, image: NDArray, world_from_probe: NDArray[np.float64], world_dirs: NDArray,
              occluded: Occluder | None) -> tuple[NDArray[np.float64], int]:
-    """((scale, colour RGB), pixels) of one light in one lat-long frame (pixels 0: not seen)."""
+    """((scale, colour RGB, standard error), pixels) of one light in one frame (pixels 0: not seen)."""
     h, w = image.shape[:2]
     rot, origin = world_from_probe[:3, :3], world_from_probe[:3, 3]
     cand = _candidates(light, origin, world_dirs, math.pi / h)
     if cand.size == 0:
-        return np.ones(4), 0
+        return np.ones(5), 0
     sub = _subpixel_dirs(cand, w, h, rot)
     hit, dist, xy = _light_hits(light, origin, sub.reshape(-1, 3), EDGE_INSET)
     full = hit.reshape(cand.size, -1).all(axis=1)
@@ -259,7 +274,7 @@ def _measure(light: AreaLight, image: NDArray, world_from_probe: NDArray[np.floa
         blocked = np.asarray(occluded(np.broadcast_to(origin, centre.shape), centre, t_c), bool) | ~h_c
         full[np.flatnonzero(full)[blocked]] = False
     if full.sum() < MIN_PIXELS:
-        return np.ones(4), 0
+        return np.ones(5), 0
     pix = np.asarray(image, np.float64).reshape(-1, image.shape[-1])[cand[full], :3]
     ref = _reference(light, xy.reshape(cand.size, -1, 2)[full].reshape(-1, 2)).reshape(int(full.sum()), -1, 3)
     ratio, kept = _robust_ratio(pix, ref.mean(axis=1))
@@ -290,15 +305,18 @@ def _finish(name: str, ratio: NDArray[np.float64], pixels: NDArray[np.int64], to
         ratio = np.ones_like(ratio)
     elif not measured.all():
         flags.append("hidden-frames")
+    noise = float(np.median(ratio[measured, 4])) if measured.any() else 0.0
     ratio = _fill_hidden(ratio, measured)
-    scale, colour = ratio[:, 0].copy(), ratio[:, 1:].copy()
+    scale, colour = ratio[:, 0].copy(), ratio[:, 1:4].copy()
     s_med = float(np.median(scale))
-    change = float(np.max(np.abs(scale - s_med)) / max(abs(s_med), 1e-12)) if scale.size else 0.0
+    s_change = float(np.max(np.abs(scale - s_med)) / max(abs(s_med), 1e-12)) if scale.size else 0.0
     c_med = np.median(colour, axis=0)
-    change = max(change, float(np.max(np.abs(colour - c_med) / np.maximum(np.abs(c_med), 1e-12)))
-                 if colour.size else 0.0)
+    c_change = float(np.max(np.abs(colour - c_med) / np.maximum(np.abs(c_med), 1e-12))) if colour.size else 0.0
+    varies = (s_change > tolerance + NOISE_SIGMAS * noise
+              or c_change > tolerance + NOISE_SIGMAS * COLOUR_NOISE_FACTOR * noise)
     return LightTrack(name=name, scale=scale, colour=colour, pixels=pixels, measured=measured,
-                      varies=bool(change > tolerance and measured.any()), max_change=change, flags=tuple(flags))
+                      varies=bool(varies and measured.any()), max_change=max(s_change, c_change),
+                      flags=tuple(flags), noise=noise)
 
 
 def track_lights_in_frames(lights: Sequence[AreaLight], images: Sequence[NDArray], world_from_probe: NDArray,
@@ -337,7 +355,7 @@ def track_lights_in_frames(lights: Sequence[AreaLight], images: Sequence[NDArray
     if poses.shape[0] != n:
         raise CaptureError(f"temporal capture: {n} probe frames but {poses.shape[0]} poses")
     frame_numbers = tuple(range(n)) if frames is None else tuple(int(f) for f in frames)
-    ratios = np.ones((len(lights), n, 4))  # scale, colour RGB
+    ratios = np.ones((len(lights), n, 5))  # scale, colour RGB, standard error
     pixels = np.zeros((len(lights), n), np.int64)
     dirs_cache: dict[tuple[int, int], NDArray[np.float64]] = {}
     for k in range(n):
