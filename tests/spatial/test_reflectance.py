@@ -319,3 +319,37 @@ def test_a_render_of_the_reflectance_surfaces_reproduces_the_captured_walls(lit_
     # emissive variant 0.9985); per pixel 21%: the 16-path capture's noise and the render's
     # emissive patch, which a path tracer finds only by BSDF sampling
     assert abs(ratio - 1) < 0.03 and per_pixel < 0.3, (ratio, per_pixel)
+
+
+def test_the_geometry_writer_modes_and_bad_requests(tmp_path):
+    """reflectance alone binds the reflectance material directly (no variant set); a mesh without
+    its reflectance texture, an unknown mode and a bad --surfaces are refused."""
+    from dataclasses import replace
+
+    from pxr import Usd
+
+    from usdibl.errors import SettingsError, StageError
+    from usdibl.spatial.spatial_stage import SpatialSettings
+    from usdibl.usd.geometry_layer import TexturedMeshSpec, write_geometry_layer
+    from usdibl.usd.stage import Provenance
+
+    pts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0]], float)
+    st = np.array([[0, 0], [1, 0], [1, 1]], float)
+    spec = TexturedMeshSpec("wall", pts, np.array([[0, 1, 2]]), st, "./textures/wall.exr",
+                            reflectance="./textures/wall.reflectance.exr",
+                            reflectance_confidence="./textures/wall.reflectance_confidence.exr",
+                            reflectance_stats={"out_of_range": 3})
+    prov = Provenance(command="test")
+    path = write_geometry_layer(tmp_path / "g.usda", [spec], prov, surfaces="reflectance")
+    stage = Usd.Stage.Open(str(path))
+    assert not stage.GetPrimAtPath("/World/Geometry").GetVariantSets().HasVariantSet("surfaces")
+    assert _bound(stage, "/World/Geometry/wall").GetPath() == "/World/Geometry/ReflectanceMaterials/wall"
+    assert not stage.GetPrimAtPath("/World/Geometry/Materials/wall")
+    emissive = write_geometry_layer(tmp_path / "e.usda", [spec], prov)
+    assert not Usd.Stage.Open(str(emissive)).GetPrimAtPath("/World/Geometry/ReflectanceMaterials")
+    with pytest.raises(StageError, match="no reflectance texture"):
+        write_geometry_layer(tmp_path / "x.usda", [replace(spec, reflectance=None)], prov, surfaces="both")
+    with pytest.raises(StageError, match="surfaces must be one of"):
+        write_geometry_layer(tmp_path / "y.usda", [spec], prov, surfaces="glossy")
+    with pytest.raises(SettingsError, match="--surfaces"):
+        SpatialSettings(surfaces="glossy")
