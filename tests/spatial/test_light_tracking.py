@@ -199,3 +199,59 @@ def test_track_lights_refuses_a_capture_in_another_world_frame(video, tmp_path):
     with pytest.raises(CaptureError, match="world frame and units"):
         track_lights(out, capture.path)
     assert not (out / "tracks.usda").exists()
+
+
+def _panel(x: float, y: tuple[float, float], z: tuple[float, float]) -> np.ndarray:
+    """Two world triangles of the rectangle x = const, y0..y1, z0..z1."""
+    (y0, y1), (z0, z1) = y, z
+    c = np.array([[x, y0, z0], [x, y1, z0], [x, y1, z1], [x, y0, z1]])
+    return np.stack([c[[0, 1, 2]], c[[0, 2, 3]]])
+
+
+def test_mesh_occluder_blocks_before_the_light_and_keeps_the_margin():
+    from usdibl.spatial.light_tracking import OCCLUSION_MARGIN_M, mesh_occluder
+
+    occ = mesh_occluder(_panel(1.0, (-1.0, 1.0), (-1.0, 1.0)))
+    o = np.zeros((4, 3))
+    d = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    dist = np.array([3.0, 1.0 + 0.5 * OCCLUSION_MARGIN_M, 3.0, 0.5])
+    # through the panel; the panel just behind the margin (a ceiling the light hangs from); a ray
+    # missing it; a light in front of the panel
+    assert occ(o, d, dist).tolist() == [True, False, False, False]
+
+
+def test_reconstructed_geometry_hides_a_light_from_part_of_the_path(video):
+    from usdibl.spatial.light_tracking import mesh_occluder
+
+    _, _, truth = video
+    # a panel between the key light and the late probe positions of the path
+    res = _track(video, _lights(truth), occluded=mesh_occluder(_panel(-0.5, (2.2, 2.6), (-0.5, 0.2))))
+    by = {t.name: t for t in res.tracks}
+    key = by["key"]
+    hidden = key.hidden_frames
+    assert 2 <= hidden.size <= 16 and key.flags == ("hidden-frames",)
+    assert np.array_equal(hidden, np.arange(24 - hidden.size, 24))  # the end of the path: held
+    want = np.array(truth["light_tracks"]["lights"]["key"]["scale"]) / RADIANCE_BIAS
+    on = want > 0
+    assert np.abs(key.scale[on] - want[on]).max() < TARGET * want[on].min()
+    assert all(by[n].measured.all() for n in ("strip", "lamp", "accent"))
+
+
+def test_track_lights_takes_the_spatial_outputs_geometry_as_occluder(video, tmp_path):
+    from pxr import Usd, UsdGeom
+
+    from usdibl.usd.light_tracks import track_lights
+
+    capture, _, truth = video
+    out = _fake_spatial_out(tmp_path / "spatial_out", _lights(truth))
+    stage = Usd.Stage.CreateNew(str(out / "geometry.usdc"))
+    mesh = UsdGeom.Mesh.Define(stage, "/World/Geometry/panel")
+    tri = _panel(-0.5, (2.2, 2.6), (-0.5, 0.2))
+    mesh.CreatePointsAttr([tuple(map(float, p)) for p in (tri[0, 0], tri[0, 1], tri[0, 2], tri[1, 2])])
+    mesh.CreateFaceVertexCountsAttr([4])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    stage.GetRootLayer().Save()
+    res, _ = track_lights(out, capture.path)
+    assert res.occlusion_tested
+    assert res.tracks[0].hidden_frames.tolist() == [18, 19, 20, 21, 22, 23]  # Light_1 is the key light
+    assert all(t.measured.all() for t in res.tracks[1:])

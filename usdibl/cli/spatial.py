@@ -56,6 +56,10 @@ def _cmd_spatial(args: argparse.Namespace) -> int:
                          command=" ".join(["usdibl"] + list(sys.argv[1:])), scheduler=args.scheduler,
                          frames_per_task=args.frames_per_task)
     print(result.summary)
+    args.json_summary = {"output": str(result.out), "layer": str(result.layer), "lights": len(result.lights),
+                         "textures": sorted(result.textures), "openings": len(result.report.get("openings", ())),
+                         "decisions": result.report.get("decisions", {}), "from_stage": args.from_stage,
+                         "wall_seconds": round(result.wall_seconds, 3)}
     if temporal is not None:
         _track_temporal(args, temporal)
     return 0
@@ -71,7 +75,8 @@ def _track_temporal(args: argparse.Namespace, temporal: Any) -> None:
     varying = tracking.varying
     flagged = {t.name: list(t.flags) for t in tracking.tracks if t.flags}
     print(f"wrote {entry} ({len(tracking.frames)} frames; lights that vary: {', '.join(varying) or 'none'}"
-          f"{'; flagged: ' + str(flagged) if flagged else ''}; occlusion not tested)")
+          f"{'; flagged: ' + str(flagged) if flagged else ''}"
+          f"{'' if tracking.occlusion_tested else '; occlusion not tested: no geometry.usdc'})")
     if varying and args.surfaces == "emissive":
         logging.getLogger(__name__).warning(
             "lights vary over the take but --surfaces emissive keeps the set's walls as captured: the lights "

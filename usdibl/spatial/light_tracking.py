@@ -40,7 +40,8 @@ from .light import AreaLight
 from .light_extraction.texture import local_to_texel
 
 __all__ = ["LightTrack", "TrackingResult", "track_lights_in_frames", "VARY_TOLERANCE", "EDGE_INSET",
-           "SUBPIXELS", "MIN_PIXELS", "FRAME_MISMATCH_SCALE", "NOISE_SIGMAS", "ROBUST_MADS", "CONE_MARGIN_PX", "REC709_LUMA"]
+           "SUBPIXELS", "MIN_PIXELS", "FRAME_MISMATCH_SCALE", "NOISE_SIGMAS",
+           "OCCLUSION_MARGIN_M", "mesh_occluder", "ROBUST_MADS", "CONE_MARGIN_PX", "REC709_LUMA"]
 
 #: A light varies when its scale or a colour-ratio channel leaves its median over the video by
 #: more than this (relative). 1 %: the issue's tolerance example, a third of its 3 % tracking
@@ -74,6 +75,11 @@ CONE_MARGIN_PX = 2.0
 #: rooms' walls read 0.1-2 % of their practicals' radiance, and a take with every light off
 #: throughout is no take to track.
 FRAME_MISMATCH_SCALE = 0.05
+#: A pixel counts as occluded only when the reconstructed geometry is hit this much (m) before the
+#: light: 0.15 m is three times the spatial stage's default geometry tolerance (0.05 m), so the
+#: fitted ceiling a light hangs from (found a few centimetres off, even behind the light) never
+#: hides it.
+OCCLUSION_MARGIN_M = 0.15
 #: Rec.709 luminance weights (the working space's; the intensity scale is a luminance ratio).
 REC709_LUMA = np.array([0.2126, 0.7152, 0.0722])
 
@@ -147,6 +153,32 @@ class TrackingResult:
                                     "hidden_frames": [int(self.frames[i]) for i in t.hidden_frames],
                                     "scale_range": [float(t.scale.min()), float(t.scale.max())]}
                            for t in self.tracks}}
+
+
+def mesh_occluder(triangles: NDArray, margin: float = OCCLUSION_MARGIN_M) -> Occluder:
+    """An :data:`Occluder` of world triangles (T, 3, 3) (Embree): blocked where a triangle is hit
+    more than ``margin`` before the given distance."""
+    from embreex import rtcore as rtc
+    from embreex import rtcore_scene as rtcs
+    from embreex.mesh_construction import TriangleMesh
+
+    tri = np.ascontiguousarray(np.asarray(triangles, np.float32).reshape(-1, 3, 3))
+    if tri.shape[0] == 0:
+        return lambda o, d, t: np.zeros(np.shape(t), bool)
+    device = rtc.EmbreeDevice()
+    scene = rtcs.EmbreeScene(device)
+    TriangleMesh(scene, tri)
+
+    def occluded(origins: NDArray, dirs: NDArray, dist: NDArray) -> NDArray[np.bool_]:
+        o = np.ascontiguousarray(np.asarray(origins, np.float32).reshape(-1, 3))
+        d = np.ascontiguousarray(np.asarray(dirs, np.float32).reshape(-1, 3))
+        res = scene.run(o, d, output=1)
+        hit = np.asarray(res["primID"]) >= 0
+        tfar = np.where(hit, np.asarray(res["tfar"], np.float64), np.inf)
+        return hit & (tfar < np.asarray(dist, np.float64) - margin)
+
+    occluded.device = device  # the scene needs its device alive
+    return occluded
 
 
 # --------------------------------------------------------------------------------------------

@@ -154,6 +154,24 @@ DEFAULT_UNWARP_WIDTH = 256
 #: The joined model's entry layer: the tracks over the spatial stage.
 SPATIOTEMPORAL_LAYER = "spatiotemporal.usda"
 TRACKS_LAYER = "tracks.usda"
+#: The spatial stage's reconstructed geometry (the tracking's occluders when present).
+GEOMETRY_LAYER = "geometry.usdc"
+
+
+def _mesh_triangles(layer: Path) -> np.ndarray:
+    """(T, 3, 3) world triangles of every mesh of a geometry layer (polygons as fans)."""
+    from .read import read_meshes
+
+    out = []
+    for rec in read_meshes(layer):
+        pts = np.asarray(rec["points"], np.float64)
+        idx = np.asarray(rec["indices"], np.int64)
+        counts = np.asarray(rec["counts"], np.int64)
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        fan = [(idx[s], idx[s + i], idx[s + i + 1]) for s, c in zip(starts, counts) for i in range(1, c - 1)]
+        if fan:
+            out.append(pts[np.asarray(fan, np.int64)])
+    return np.concatenate(out) if out else np.zeros((0, 3, 3))
 
 
 def _tracked_lights(lights_layer: Path) -> tuple[list[Any], list[str]]:
@@ -182,7 +200,10 @@ def track_lights(spatial_out: str | os.PathLike, temporal_capture: str | os.Path
     Writes ``spatial_out/tracks.usda`` (overs with the time samples, see
     :func:`write_light_tracks_layer`) and ``spatial_out/spatiotemporal.usda`` (sublayers
     ``tracks.usda`` over ``spatial.usda``: the joined model), both atomically; returns the
-    :class:`usdibl.spatial.light_tracking.TrackingResult` and the entry layer's path.
+    :class:`usdibl.spatial.light_tracking.TrackingResult` and the entry layer's path. The
+    reconstructed geometry (``spatial_out/geometry.usdc``, when present and ``occluded`` is not
+    given) hides the lights from the frames it stands in front of
+    (:func:`usdibl.spatial.light_tracking.mesh_occluder`).
 
     Raises
     ------
@@ -194,7 +215,7 @@ def track_lights(spatial_out: str | os.PathLike, temporal_capture: str | os.Path
     """
     from ..capture.manifest import load_capture
     from ..errors import CaptureError
-    from ..spatial.light_tracking import FRAME_MISMATCH_SCALE, VARY_TOLERANCE, track_lights_in_frames
+    from ..spatial.light_tracking import FRAME_MISMATCH_SCALE, VARY_TOLERANCE, mesh_occluder, track_lights_in_frames
 
     out = Path(spatial_out)
     layer = out / "lights.usda"
@@ -202,6 +223,8 @@ def track_lights(spatial_out: str | os.PathLike, temporal_capture: str | os.Path
         raise StageError(f"{out}: no lights.usda (run usdibl spatial first)")
     capture = load_capture(temporal_capture)
     lights, prims = _tracked_lights(layer)
+    if occluded is None and (out / GEOMETRY_LAYER).is_file():
+        occluded = mesh_occluder(_mesh_triangles(out / GEOMETRY_LAYER))
     frames = list(capture.probe.frames)
     result = track_lights_in_frames(lights, _Frames(capture, width), capture.probe.world_from_probe(frames), frames,
                                     occluded=occluded, tolerance=VARY_TOLERANCE if tolerance is None else tolerance)
