@@ -205,7 +205,7 @@ def test_lit_room_reflectance_on_the_walls_is_within_five_percent(lit_reprojecti
     errs = texel_albedo_errors(rp.atlases, res.textures)
     walls = np.concatenate([errs[n] for n in ("wall_nx", "wall_px", "wall_nz", "wall_pz")])
     everything = np.concatenate(list(errs.values()))
-    # measured (64 x 32 panoramas, 16 paths/px, 2-3 samples per 11.8 cm texel): walls 4.4%, all 4.7%
+    # measured (64 x 32 panoramas, 16 paths/px, 2-3 samples per 11.8 cm texel): walls 4.5%, all 4.4%
     assert np.median(np.abs(walls)) < 0.05, {k: float(np.median(np.abs(v))) for k, v in errs.items()}
     assert np.median(np.abs(everything)) < 0.06
     # no systematic error (measured within 1.4% on every surface): the gather is complete
