@@ -255,3 +255,27 @@ def test_track_lights_takes_the_spatial_outputs_geometry_as_occluder(video, tmp_
     assert res.occlusion_tested
     assert res.tracks[0].hidden_frames.tolist() == [18, 19, 20, 21, 22, 23]  # Light_1 is the key light
     assert all(t.measured.all() for t in res.tracks[1:])
+
+
+def test_usdibl_spatial_temporal_writes_the_joined_layer(video, tmp_path, monkeypatch, capsys):
+    """The CLI path: run_spatial stubbed (its own tests cover it) by a spatial output holding the
+    lights; --temporal then tracks them and names the lights that vary."""
+    from types import SimpleNamespace
+
+    import usdibl.spatial.spatial_stage as stage_mod
+    from usdibl.cli.app import main
+
+    capture, _, truth = video
+    out = _fake_spatial_out(tmp_path / "out", _lights(truth))
+
+    def fake_run_spatial(cap, out_dir, settings, **kw):
+        return SimpleNamespace(summary="spatial stubbed", out=Path(out_dir), layer=Path(out_dir) / "spatial.usda",
+                               lights=(), textures={}, report={}, wall_seconds=0.0)
+
+    monkeypatch.setattr(stage_mod, "run_spatial", fake_run_spatial)
+    code = main(["spatial", str(capture.path), "-o", str(out), "--temporal", str(capture.path), "--surfaces",
+                 "emissive"])
+    printed = capsys.readouterr().out
+    assert code == 0
+    assert "spatiotemporal.usda" in printed and "lights that vary: Light_1, Light_2, Light_3" in printed
+    assert (out / "spatiotemporal.usda").is_file() and (out / "tracks.usda").is_file()

@@ -74,6 +74,8 @@ def _track_temporal(args: argparse.Namespace, temporal: Any) -> None:
     tracking, entry = track_lights(args.output, temporal.path)
     varying = tracking.varying
     flagged = {t.name: list(t.flags) for t in tracking.tracks if t.flags}
+    if isinstance(getattr(args, "json_summary", None), dict):
+        args.json_summary["temporal"] = {"layer": str(entry), **tracking.as_dict()}
     print(f"wrote {entry} ({len(tracking.frames)} frames; lights that vary: {', '.join(varying) or 'none'}"
           f"{'; flagged: ' + str(flagged) if flagged else ''}"
           f"{'' if tracking.occlusion_tested else '; occlusion not tested: no geometry.usdc'})")
