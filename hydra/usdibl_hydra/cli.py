@@ -332,6 +332,8 @@ def _cmd_prt_bake(args: argparse.Namespace) -> int:
     written = prt_bake(args.stage, args.output, order=args.order, n_dirs=args.dirs,
                        mesh_prims=args.mesh, seed=args.seed)
     print(f"wrote {written}")
+    args.json_summary = {"output": os.path.abspath(written), "stage": os.path.abspath(args.stage),
+                         "order": args.order, "dirs": args.dirs, "meshes": list(args.mesh or []), "seed": args.seed}
     return 0
 
 

@@ -268,6 +268,9 @@ def _make(args: argparse.Namespace) -> int:
     for p in paths:
         print(p)
     log.info("usdibl samples make %s: %.1f s", args.name, time.perf_counter() - t0)
+    args.json_summary = {"name": args.name, "output": str(out.absolute()), "seed": args.seed,
+                         "paths": [str(p) for p in paths], "entries": sorted(p.name for p in out.iterdir()),
+                         "seconds": round(time.perf_counter() - t0, 3)}
     return 0
 
 

@@ -51,6 +51,14 @@ def _cmd_focal(args: argparse.Namespace) -> int:
     result = run_focal(capture, args.output, settings, command=" ".join(["usdibl"] + sys.argv[1:]),
                        scheduler=args.scheduler, frames_per_task=args.frames_per_task)
     print(result.summary)
+    args.json_summary = {"output": str(result.out), "volume_vdb": str(result.volume_vdb),
+                         "volume_layer": str(result.volume_layer), "lights_layer": str(result.lights_layer),
+                         "textures": [str(p) for p in result.textures], "lights": len(result.extraction.lights),
+                         "skipped_regions": len(result.extraction.skipped),
+                         "threshold": result.extraction.threshold_choice, "voxels": result.voxels,
+                         "grid_dims": list(result.grid.dims), "voxel_size": result.grid.voxel_size,
+                         "samples": result.sample_count, "volume_built": result.volume_built,
+                         "wall_seconds": round(result.wall_seconds, 3)}
     return 0
 
 
@@ -108,6 +116,8 @@ def _cmd_focal_surface(args: argparse.Namespace) -> int:
         write_exr(args.output, image)
         print(f"wrote {args.output} ({args.res}x{args.res} {args.field} slice, {args.size:g} m square at "
               f"{point} normal {normal}; read {t_read:.2f} s, slice {t_slice:.3f} s)")
+        args.json_summary = {"output": str(args.output), "res": args.res, "field": args.field, "size_m": args.size,
+                             "plane_point": list(point), "plane_normal": list(normal)}
         return 0
     depth, image, focus = focal_sweep(volume, point, normal, args.size, args.res, args.sweep, args.sweep_step,
                                       up=up, threads=args.threads)
@@ -118,6 +128,9 @@ def _cmd_focal_surface(args: argparse.Namespace) -> int:
     span = (f"{np.nanmin(depth):+.3f} .. {np.nanmax(depth):+.3f} m" if valid.any() else "no data")
     print(f"wrote {args.output} (all-in-focus) and {args.depth_map} (depth along the normal, {span}; "
           f"{valid.mean():.0%} of pixels) from {args.sweep} planes; read {t_read:.2f} s, sweep {t_slice:.2f} s")
+    args.json_summary = {"output": str(args.output), "depth_map": str(args.depth_map), "res": args.res,
+                         "planes": args.sweep, "depth_valid_fraction": float(valid.mean()),
+                         "depth_range_m": [float(np.nanmin(depth)), float(np.nanmax(depth))] if valid.any() else None}
     return 0
 
 

@@ -153,6 +153,11 @@ def _cmd_temporal(args: argparse.Namespace) -> int:
           f"{settings.width}x{settings.width // 2} textures, SH order {settings.sh_order}, "
           f"{_filter_words(settings)}; pixel policy repaired {rep.total} values; "
           f"{result.wall_seconds:.2f} s{'; ' + note if note else ''})")
+    args.json_summary = {"layer": str(result.layer), "frames": len(result.frames),
+                         "frame_range": [result.frames[0], result.frames[-1]], "width": settings.width,
+                         "sh_order": settings.sh_order, "sh_order_given": args.sh_order is not None,
+                         "filter": _filter_words(settings), "pixel_policy_repaired": rep.total,
+                         "wall_seconds": round(result.wall_seconds, 3), "notes": [note] if note else []}
     return 0
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 from typing import Any
 
 from .args import int_range, positive_int
@@ -17,7 +18,10 @@ __all__ = ["add_parsers"]
 def _cmd_demo(args: argparse.Namespace) -> int:
     from ..demo import run_demo
 
-    run_demo(check_output_folder(args.output), quick=args.quick, say=print)
+    out = check_output_folder(args.output)
+    lines = run_demo(out, quick=args.quick, say=print)
+    args.json_summary = {"output": str(out.absolute()), "quick": args.quick, "lines": lines,
+                         "entries": sorted(p.name for p in out.iterdir())}
     return 0
 
 
@@ -27,6 +31,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     result = run_bench(args.suite, check_output_folder(args.output), quick=args.quick, family=args.family,
                        seed=args.seed)
     print(json.dumps(result.get("summary", {}), indent=2))
+    args.json_summary = {"suite": args.suite, "output": str(Path(args.output).absolute()), "quick": args.quick,
+                         "summary": result.get("summary", {})}
     return 0
 
 
