@@ -120,7 +120,8 @@ def _track_record(room: Room, states: Mapping[str, Mapping[str, NDArray]], frame
 def lit_room_video(out_dir: str | os.PathLike, *, frames: int = 32, res: int = 128, spatial_res: int = 128,
                    grid: Sequence[int] = (2, 2, 2), extent_m: float = 1.0, moving: bool = False,
                    supersample: int = 2, first_frame: int = 1001, fps: float = 24.0, seed: int = 0,
-                   texels_per_m: float = 32.0, spatial: bool = True, sensor: Sensor | None = None) -> tuple[Path | None, Path]:
+                   texels_per_m: float = 32.0, spatial: bool = True, sensor: Sensor | None = None,
+                   projection: str = "latlong") -> tuple[Path | None, Path]:
     """Write ``spatial/`` and ``temporal/`` into ``out_dir``; returns both manifests.
 
     Parameters
@@ -139,6 +140,9 @@ def lit_room_video(out_dir: str | os.PathLike, *, frames: int = 32, res: int = 1
         False: the temporal capture only (the first manifest is then None).
     sensor : Sensor, optional
         Noise and clipping of both captures' images (seeded by ``seed``); None: exact radiance.
+    projection : {"latlong", "mirrorball"}
+        The probe video's frames (the spatial capture is always lat-long): a mirror-ball video is
+        ``res`` x ``res``, orthographic, reflectance 0.6.
     """
     out = Path(out_dir)
     room = video_room(texels_per_m)
@@ -154,9 +158,9 @@ def lit_room_video(out_dir: str | os.PathLike, *, frames: int = 32, res: int = 1
     t_poses = (temporal_poses(frames) if moving else [pose(np.eye(3), FIXED_PROBE)] * frames)
     rooms = [_frame_room(room, states, k) for k in range(frames)]
     temporal = _probe_capture(out / "temporal", name="lit_room_video_temporal", kind="temporal", rooms=rooms,
-                              poses=t_poses, first_frame=first_frame, res=res,
+                              poses=t_poses, first_frame=first_frame, res=res, **{**common, "projection": projection},
                               parameters={"moving": moving, "light_roles": dict(LIGHT_ROLES),
-                                          "texels_per_m": texels_per_m}, **common)
+                                          "texels_per_m": texels_per_m})
     truth_path = out / "temporal" / "truth.json"
     truth = json.loads(truth_path.read_text(encoding="utf-8"))
     truth["light_tracks"] = _track_record(room, states, [first_frame + k for k in range(frames)])

@@ -149,8 +149,12 @@ class _Frames:
 
 
 #: Lat-long width a mirror-ball video is unwarped to for tracking (a lat-long video is read at
-#: its own size): 256 gives 1.4 degrees per pixel, 4-10 pixels across a 0.3-0.6 m practical 2-3 m away.
-DEFAULT_UNWARP_WIDTH = 256
+#: its own size). Coarse on purpose: a pixel must lie wholly inside the light, and the unwarp
+#: smears the ball's rim over several lat-long pixels at finer widths. On one moving video of
+#: lit_room_video (12 frames, 192 px ball, no noise) the worst intensity error was 2.2 % at 96,
+#: 0.8 % at 128, 2.7 % at 180 and 3.3 % at 256 (the key light, seen near the ball's rim): not a
+#: tuned value, a first one; a family of ball sizes and paths should decide it.
+DEFAULT_UNWARP_WIDTH = 128
 #: The joined model's entry layer: the tracks over the spatial stage.
 SPATIOTEMPORAL_LAYER = "spatiotemporal.usda"
 TRACKS_LAYER = "tracks.usda"
