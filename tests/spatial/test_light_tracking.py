@@ -157,6 +157,8 @@ def test_track_lights_writes_held_time_samples_read_back_with_pxr(video, tmp_pat
     stage = Usd.Stage.Open(str(entry))
     frames = list(capture.probe.frames)
     assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (frames[0], frames[-1])
+    prov = Usd.Stage.Open(str(out / "tracks.usda")).GetRootLayer().customLayerData["usdibl"]
+    assert prov["inputs"][str(capture.path)].startswith("sha256:") and prov["decisions"]["tolerance"] == 0.01
     tracks = truth["light_tracks"]["lights"]
     for i, tr in enumerate(res.tracks, start=1):
         prim = stage.GetPrimAtPath(f"/World/Lighting/Extracted/Light_{i}")

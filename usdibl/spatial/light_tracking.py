@@ -405,4 +405,5 @@ def track_lights_in_frames(lights: Sequence[AreaLight], images: Sequence[NDArray
     return TrackingResult(tracks=tracks, frames=frame_numbers, tolerance=float(tolerance),
                           occlusion_tested=occluded is not None,
                           decisions={"edge_inset": EDGE_INSET, "subpixels": SUBPIXELS, "min_pixels": MIN_PIXELS,
-                                     "robust_mads": ROBUST_MADS})
+                                     "robust_mads": ROBUST_MADS, "noise_sigmas": NOISE_SIGMAS,
+                                     "occlusion_margin_m": OCCLUSION_MARGIN_M if occluded is not None else None})

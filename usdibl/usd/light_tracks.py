@@ -23,7 +23,7 @@ from pxr import Gf, Sdf, Usd, UsdLux
 from ..errors import StageError
 from ..io.staging import atomic_output
 from .lux import held_times
-from .stage import Provenance, new_stage, save_stage
+from .stage import Provenance, file_digest, new_stage, save_stage
 
 __all__ = ["light_prim_paths", "light_base_radiometry", "write_light_tracks_layer", "track_lights", "TRACK_KEY",
            "TRACKS_LAYER", "SPATIOTEMPORAL_LAYER", "DEFAULT_UNWARP_WIDTH"]
@@ -239,6 +239,7 @@ def track_lights(spatial_out: str | os.PathLike, temporal_capture: str | os.Path
                            "visible): is the temporal capture in the spatial capture's world frame and units?")
     prov = Provenance(command="usdibl.usd.light_tracks.track_lights",
                       parameters={"temporal_capture": str(capture.path), "width": width, "held": held},
+                      inputs={str(capture.path): file_digest(capture.path), str(layer): file_digest(layer)},
                       decisions=result.as_dict())
     write_light_tracks_layer(out / TRACKS_LAYER, layer, result.tracks, prims, [float(f) for f in frames], prov,
                              held=held, fps=capture.fps, up_axis=capture.up_axis,
