@@ -136,9 +136,29 @@ def test_truth_usd_matches_the_oracle(tmp_path):
     assert np.all(err < 0.08), dict(zip(names, err))
 
 
-# the small family: a window room (lat-long), a room without windows (lat-long) and a
-# mirror-ball room with five lights; all without ordinary frames (fast) at 64 px
-FAMILY = (8, 7, 13)
+# the small family (make test): a window room onto a courtyard (lat-long, 2 lights), a room without
+# windows (lat-long, one large flush panel), a mirror-ball room with five lights and a room with an
+# overcast window and a wall sphere; all without ordinary frames (fast) at 64 px
+FAMILY = (8, 7, 13, 3)
+TARGETS = ("lights_found", "unmatched_power", "irradiance_error", "single_probe_ratio")
+
+#: (seed, target) the default stage meets on this small family at 64 px (measured with the whole
+#: test, docs/spatial_family.md); every other pair is a strict xfail with its reason below
+MEETS = frozenset({(7, "lights_found"), (7, "unmatched_power"), (7, "single_probe_ratio"),
+                   (13, "unmatched_power"), (13, "single_probe_ratio")})
+
+#: why a room misses the targets it misses at this test's size
+WHY = {
+    8: "at 64 px the fitted room box of seed 8 is 5.5 m high (true 3.2 m): the geometry fit, not the "
+       "detection, puts every light and the window's far field off (docs/spatial_family.md)",
+    7: "seed 7 (one large flush rect, found): one test point misses, 0.3 m over box 0 at 12 % (the single "
+       "probe there: 728 %); the other eight within 8 % at 64 px",
+    13: "mirror ball at 64 px: half its counted lights found within 5 cm / 25 % / 15 %; the corner between "
+        "the missed ones 51 % off, over box 0 14 % (the single probe: 183 %, 67 %)",
+    3: "seed 3's wall sphere is not recovered within the matching rule at 64 px and the centre is 13 % off "
+       "(the focal volume of a small capture); its overcast window is found in some runs only: the room box fitted at "
+       "64 px changes from run to run (4.5 - 6.4 m wide, true 4.45 m)",
+}
 
 
 @pytest.fixture(scope="module")
@@ -153,6 +173,7 @@ def small_family(tmp_path_factory):
         rf.make_member(member, s, res=64, texels_per_m=32.0)
         run_spatial(load_capture(member), work / f"spatial_{s}", SpatialSettings())
         out[s] = evaluate_member(member, work / f"spatial_{s}", work / f"eval_{s}", spp=256, width=128)
+        out[s]["report"] = json.loads((work / f"spatial_{s}" / "report.json").read_text())
     return out
 
 
@@ -167,15 +188,27 @@ def test_family_evaluation_reports_every_measure(small_family):
         assert all(np.isfinite(r["spatial_error"]) and np.isfinite(r["single_error"]) for r in rows.values()), s
         # the single probe is right where it was taken (the centre): the harness itself is consistent
         assert rows["centre"]["single_error"] < 0.12, (s, rows["centre"]["single_error"])
-        assert set(ev["targets"]) == {"lights_found", "unmatched_power", "irradiance_error", "single_probe_ratio"}
+        assert set(ev["targets"]) == set(TARGETS)
     assert small_family[8]["far_field"] is not None and small_family[7]["far_field"] is None
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 part 2 (scale-free detection) is not done: the default "
-                   "stage misses lights and misplaces them on rooms it was not tuned on (docs/spatial_family.md)")
-def test_family_meets_the_issue_targets(small_family):
-    for s, ev in small_family.items():
-        assert all(ev["targets"].values()), (s, ev["targets"])
+def _target_cases():
+    for s in FAMILY:
+        for t in TARGETS:
+            marks = () if (s, t) in MEETS else (pytest.mark.xfail(strict=True, reason=WHY[s]),)
+            yield pytest.param(s, t, marks=marks, id=f"seed{s}-{t}")
+
+
+@pytest.mark.parametrize("seed,target", list(_target_cases()))
+def test_family_meets_the_issue_targets(small_family, seed, target):
+    assert small_family[seed]["targets"][target], (seed, target, small_family[seed]["lights"])
+
+
+def test_courtyard_far_field_right(small_family):
+    """Seed 8's window onto the courtyard: found as an opening, the far field through it within 10 %
+    (3.6 % here), although its lights are not (the room box is fitted too high at 64 px)."""
+    assert any(o["found"] for o in small_family[8]["openings"]), small_family[8]["openings"]
+    assert small_family[8]["far_field"]["mean_error"] < 0.10, small_family[8]["far_field"]
 
 
 def test_cli_makes_a_family(tmp_path):
@@ -196,13 +229,14 @@ def test_family_report_names_every_room(small_family):
                 "evaluation": ev, "failures": room_failures(ev, rf.room_spec(s))} for s, ev in small_family.items()]
     records.append({"seed": 99, "classes": ["x"], "failed": "VolumeError: too big"})
     summary = family_summary(records)
-    assert summary["rooms"] == 4 and summary["evaluated"] == 3 and summary["stage_failed"] == [99]
+    n = len(FAMILY)
+    assert summary["rooms"] == n + 1 and summary["evaluated"] == n and summary["stage_failed"] == [99]
     met = sum(all(ev["targets"].values()) for ev in small_family.values())
     assert summary["all_targets_met"] == met
-    assert summary["distribution"]["recall"]["n"] == 3
+    assert summary["distribution"]["recall"]["n"] == n
     md = family_markdown({"summary": summary, "sizes": {"latlong_res": 64, "mirrorball_res": 64, "views": 0,
                                                         "spp": 256, "width": 128},
-                          "machine": {}, "quick": True, "seeds": [8, 7, 13, 99], "rooms": records}, ["focal"])
-    for s in (8, 7, 13, 99):
+                          "machine": {}, "quick": True, "seeds": [*FAMILY, 99], "rooms": records}, ["focal"])
+    for s in (*FAMILY, 99):
         assert f"| {s} |" in md and f"- seed {s} (" in md
     assert "VolumeError: too big" in md

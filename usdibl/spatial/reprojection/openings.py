@@ -328,7 +328,8 @@ def _judge_face(face: _Face, n_probes: int, *, min_spread: float, min_probes: in
     for st in _regions(unsure_cells & ~grown, face, min_area, min_fill):
         area = (st[1] - st[0]) * (st[3] - st[2]) * ncell * face.cu * face.cv
         unsure.append({"mesh": face.name, "st": list(st), "area": area, "kind": "window_or_glossy_panel",
-                       "reason": (f"{face.name} at s {st[0]:.2f}-{st[1]:.2f}, t {st[2]:.2f}-{st[3]:.2f} ({area:.2f} m^2): "
+                       "reason": (f"{face.name} at s {st[0]:.2f}-{st[1]:.2f}, t {st[2]:.2f}-{st[3]:.2f} "
+                                  f"({area:.2f} m^2): "
                                   "its radiance changes with the capture position but only partly follows the "
                                   "direction (a window or a glossy panel); not cut")})
     stats.update(far_cells=int(far.sum()), grown_cells=int(grown.sum()),
