@@ -300,8 +300,6 @@ def _classify(cand: NDArray, ratio: NDArray, far_share: NDArray) -> tuple[NDArra
 def _judge_face(face: _Face, n_probes: int, *, min_spread: float, min_probes: int, min_area: float,
                 min_fill: float, width: int) -> tuple[list, list, dict]:
     """Openings and unsure regions of one face from its samples."""
-    from scipy import ndimage
-
     ncell = face.nu * face.nv
     n_c, sd_c, _ = _grouped_spread(face.ck, face.probe, face.ly, ncell, n_probes)
     judged = n_c >= min_probes
