@@ -116,6 +116,7 @@ def _list(args: argparse.Namespace) -> int:
     for name, (_, text) in CAPTURES.items():
         print(f"{name:10s} {text}")
     print(f"{FAMILY:10s} seeded rooms with known truth (--seed N --count K; seed 0 is the sample room)")
+    print(f"{LIT_ROOM:10s} a box room of known albedos, its probes path traced with interreflection (--res)")
     return 0
 
 
