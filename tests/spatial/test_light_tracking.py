@@ -281,3 +281,24 @@ def test_usdibl_spatial_temporal_writes_the_joined_layer(video, tmp_path, monkey
     assert code == 0
     assert "spatiotemporal.usda" in printed and "lights that vary: Light_1, Light_2, Light_3" in printed
     assert (out / "spatiotemporal.usda").is_file() and (out / "tracks.usda").is_file()
+
+
+def test_a_take_in_centimetres_is_brought_to_the_lights_units(video, tmp_path):
+    """The same take declared in cm (poses x 100, metersPerUnit 0.01): the tracks are the same."""
+    from usdibl.usd.light_tracks import track_lights
+
+    capture, _, truth = video
+    manifest = json.loads(capture.path.read_text())
+    manifest["meters_per_unit"] = 0.01
+    for p in manifest["probe"]["poses"]:
+        for row in p["world_from_probe"][:3]:
+            row[3] *= 100.0
+    manifest["probe"]["images"] = str(capture.path.parent / manifest["probe"]["images"])
+    cm = tmp_path / "take_cm" / "capture.json"
+    cm.parent.mkdir()
+    cm.write_text(json.dumps(manifest))
+    out = _fake_spatial_out(tmp_path / "spatial_out", _lights(truth))
+    metres, _ = track_lights(out, capture.path)
+    centimetres, _ = track_lights(out, cm)
+    for a, b in zip(metres.tracks, centimetres.tracks):
+        assert np.allclose(a.scale, b.scale, rtol=1e-6) and a.varies == b.varies

@@ -298,7 +298,7 @@ def _measure(light: AreaLight, image: NDArray, world_from_probe: NDArray[np.floa
     if cand.size == 0:
         return np.ones(5), 0
     sub = _subpixel_dirs(cand, w, h, rot)
-    hit, dist, xy = _light_hits(light, origin, sub.reshape(-1, 3), EDGE_INSET)
+    hit, _, xy = _light_hits(light, origin, sub.reshape(-1, 3), EDGE_INSET)
     full = hit.reshape(cand.size, -1).all(axis=1)
     if occluded is not None and full.any():
         centre = world_dirs[cand[full]]

@@ -230,7 +230,8 @@ def track_lights(spatial_out: str | os.PathLike, temporal_capture: str | os.Path
     if occluded is None and (out / GEOMETRY_LAYER).is_file():
         occluded = mesh_occluder(_mesh_triangles(out / GEOMETRY_LAYER))
     frames = list(capture.probe.frames)
-    result = track_lights_in_frames(lights, _Frames(capture, width), capture.probe.world_from_probe(frames), frames,
+    poses, mpu = _poses_in_layer_units(capture, layer, frames)
+    result = track_lights_in_frames(lights, _Frames(capture, width), poses, frames,
                                     occluded=occluded, tolerance=VARY_TOLERANCE if tolerance is None else tolerance)
     if lights and all("never-visible" in t.flags or float(np.max(t.scale)) < FRAME_MISMATCH_SCALE
                       for t in result.tracks):
@@ -242,14 +243,31 @@ def track_lights(spatial_out: str | os.PathLike, temporal_capture: str | os.Path
                       inputs={str(capture.path): file_digest(capture.path), str(layer): file_digest(layer)},
                       decisions=result.as_dict())
     write_light_tracks_layer(out / TRACKS_LAYER, layer, result.tracks, prims, [float(f) for f in frames], prov,
-                             held=held, fps=capture.fps, up_axis=capture.up_axis,
-                             meters_per_unit=capture.meters_per_unit)
-    return result, _write_entry(out, prov, capture, frames)
+                             held=held, fps=capture.fps, up_axis=capture.up_axis, meters_per_unit=mpu)
+    return result, _write_entry(out, prov, capture, frames, mpu)
 
 
-def _write_entry(out: Path, prov: Provenance, capture: Any, frames: Sequence[int]) -> Path:
+def _poses_in_layer_units(capture: Any, layer: Path, frames: Sequence[int]) -> tuple[np.ndarray, float]:
+    """The take's world_from_probe in the lights layer's units, and that metersPerUnit; a take in
+    another up axis is refused (the manifests must share one world frame)."""
+    from pxr import UsdGeom
+
+    from ..errors import CaptureError
+
+    stage = _open(layer)
+    up = str(UsdGeom.GetStageUpAxis(stage))
+    if up != capture.up_axis:
+        raise CaptureError(f"{capture.path}: up_axis {capture.up_axis} but {layer} is {up}-up: the temporal capture "
+                           "must be in the spatial capture's world frame")
+    mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
+    poses = np.array(capture.probe.world_from_probe(frames), dtype=np.float64)
+    poses[:, :3, 3] *= float(capture.meters_per_unit) / mpu
+    return poses, mpu
+
+
+def _write_entry(out: Path, prov: Provenance, capture: Any, frames: Sequence[int], mpu: float) -> Path:
     stage = new_stage(default_prim="World", provenance=prov, up_axis=capture.up_axis,
-                      meters_per_unit=capture.meters_per_unit, time_codes_per_second=capture.fps,
+                      meters_per_unit=mpu, time_codes_per_second=capture.fps,
                       start_time_code=float(frames[0]), end_time_code=float(frames[-1]))
     # the sublayers go on a detached copy of the root layer: no recomposition of the in-memory stage
     layer = Sdf.Layer.CreateAnonymous(".usda")
