@@ -21,8 +21,9 @@ def test_add_parsers_hook():
 def test_list(capsys):
     assert main(["samples", "list"]) == 0
     out = capsys.readouterr().out
-    for name in ("temporal", "spatial", "cameras", "room"):
-        assert name in out
+    listed = {line.split()[0] for line in out.splitlines() if line.strip()}
+    # every name `samples make` accepts is listed
+    assert listed == {"temporal", "spatial", "cameras", "room", "room-family", "lit-room"}
 
 
 def test_make_temporal(tmp_path, capsys):
