@@ -63,6 +63,10 @@ def run_member(seed: int, work: Path, sz: Mapping[str, Any], *, threads: int | N
     except UsdiblError as exc:
         rec["failed"] = f"{type(exc).__name__}: {exc}"
         return rec
+    except Exception as exc:  # a bug, not bad input: recorded with its traceback, the family goes on
+        log.exception("spatial family: room %d: internal error", seed)
+        rec["failed"] = f"internal error {type(exc).__name__}: {exc}"
+        return rec
     rec.update(timings=dict(r.timings), wall_seconds=r.wall_seconds, summary=r.summary)
     rec["evaluation"] = evaluate_member(member, out, work / f"eval_{seed:04d}", spp=sz["spp"], width=sz["width"],
                                         threads=threads)
