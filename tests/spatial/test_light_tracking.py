@@ -302,3 +302,30 @@ def test_a_take_in_centimetres_is_brought_to_the_lights_units(video, tmp_path):
     centimetres, _ = track_lights(out, cm)
     for a, b in zip(metres.tracks, centimetres.tracks):
         assert np.allclose(a.scale, b.scale, rtol=1e-6) and a.varies == b.varies
+
+
+@pytest.mark.parametrize("shape", ["disk", "sphere"])
+def test_disk_and_sphere_lights_are_tracked(shape):
+    """A lat-long of a dark world with one round light of radiance L x scale_k (exact, 9 sub-pixel
+    samples a pixel): the tracker recovers scale_k; pixels on the rim are partial and left out."""
+    from usdibl.probe.latlong import latlong_to_world
+    from usdibl.spatial.light_tracking import _light_hits
+
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2] = (1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, -1.0, 0.0)  # local Z = -Y: emits up
+    m[:3, 3] = [0.3, -1.5, 0.2]  # below the probe, facing it
+    light = AreaLight(shape=shape, world_from_light=m, radius=0.3, radiance=np.array([200.0, 100.0, 50.0]),
+                      name=shape)
+    w, h, s = 128, 64, 3
+    k = (np.arange(s) + 0.5) / s
+    u = (np.arange(w)[None, :, None, None] + k[None, None, None, :]) / w
+    v = (np.arange(h)[:, None, None, None] + k[None, None, :, None]) / h
+    u, v = np.broadcast_arrays(u, v)
+    hit, _, _ = _light_hits(light, np.zeros(3), latlong_to_world(u, v).reshape(-1, 3), 0.0)
+    cover = hit.reshape(h, w, s * s).mean(axis=2)
+    scales = np.array([1.0, 0.5, 0.0, 0.8])
+    images = [(cover[..., None] * light.radiance * sc).astype(np.float32) for sc in scales]
+    res = track_lights_in_frames([light], images, np.tile(np.eye(4), (4, 1, 1)))
+    tr = res.tracks[0]
+    assert tr.measured.all() and tr.varies
+    assert np.allclose(tr.scale, scales, atol=1e-6) and np.allclose(tr.colour[scales > 0], 1.0, atol=1e-6)
