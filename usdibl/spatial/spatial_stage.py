@@ -860,7 +860,7 @@ def _threshold_words(vol: VolumePhase) -> str:
     from ..usd.lights_layer import threshold_provenance_words
 
     ext = getattr(vol.focal, "extraction", None)
-    choice = ext.threshold_choice() if ext is not None and hasattr(ext, "threshold_choice") else None
+    choice = getattr(ext, "threshold_choice", None)  # a property of LightExtraction (a dict)
     return threshold_provenance_words(choice)
 
 
@@ -955,9 +955,15 @@ def _analysis_decision(capture: Capture, settings: SpatialSettings, decisions: d
     return analysis
 
 
+#: The spatial stage's phases in the order its ``progress`` callback counts them (one unit each;
+#: a phase that does not apply, e.g. the point cloud of an edited stage, counts when skipped).
+SPATIAL_PHASES = ("samples", "focal volume", "lights", "point cloud", "geometry", "reprojection", "far field",
+                  "reflectance", "layers")
+
+
 def run_spatial(capture: Capture, out_dir: str | os.PathLike, settings: SpatialSettings = SpatialSettings(), *,
                 from_stage: str | os.PathLike | None = None, command: str = "usdibl spatial",
-                scheduler: Any = None, frames_per_task: int | None = None) -> SpatialResult:
+                scheduler: Any = None, frames_per_task: int | None = None, progress: Any = None) -> SpatialResult:
     """Run the spatial stage and write ``OUT/spatial.usda`` and its layers (see the module notes).
 
     Parameters
@@ -981,6 +987,9 @@ def run_spatial(capture: Capture, out_dir: str | os.PathLike, settings: SpatialS
     frames_per_task : int, optional
         Probe frames per focal-volume task (default: all, up to
         :data:`usdibl.spatial.focal_stage.RAYS_PER_TASK` rays per task).
+    progress : callable, optional
+        ``progress(1)`` after each of :data:`SPATIAL_PHASES` (:mod:`usdibl.progress`); not
+        called when the analysis decides one dome is enough.
 
     Returns
     -------
@@ -996,7 +1005,7 @@ def run_spatial(capture: Capture, out_dir: str | os.PathLike, settings: SpatialS
 
         with scheduler_client(scheduler) as client:  # fails fast, before any work
             return run_spatial(capture, out_dir, settings, from_stage=from_stage, command=command, scheduler=client,
-                               frames_per_task=frames_per_task)
+                               frames_per_task=frames_per_task, progress=progress)
     from ..io.staging import check_output
 
     t_start = time.perf_counter()
@@ -1013,27 +1022,35 @@ def run_spatial(capture: Capture, out_dir: str | os.PathLike, settings: SpatialS
     inputs = read_inputs(settings, from_stage)
     with _staged(out, capture, settings, edited, OUTPUT_NAMES) as st:
         return _run_phases(st.path, out, capture, settings, inputs, decisions, report, command, t_start,
-                           scheduler=scheduler, frames_per_task=frames_per_task, install=st.install)
+                           scheduler=scheduler, frames_per_task=frames_per_task, install=st.install,
+                           step=progress if progress is not None else (lambda n=1: None))
 
 
 def _run_phases(staging: Path, out: Path, capture: Capture, settings: SpatialSettings, inputs: EditedInputs,
                 decisions: dict[str, Any], report: dict[str, Any], command: str, t_start: float, *,
-                scheduler: Any, frames_per_task: int | None, install: Callable[[], Any]) -> SpatialResult:
-    """The phases in order, then the layers into ``staging``, installed into ``out``."""
+                scheduler: Any, frames_per_task: int | None, install: Callable[[], Any],
+                step: Callable[[int], None]) -> SpatialResult:
+    """The phases in order (``step(1)`` after each: SPATIAL_PHASES), then the layers into ``staging``,
+    installed into ``out``."""
     timings: dict[str, float] = {}
     sp = samples_phase(capture, settings)
     samples, timings["samples"] = sp.samples, sp.seconds
+    step(1)
     vol = volume_phase(capture, samples, settings, inputs, scheduler=scheduler, frames_per_task=frames_per_task)
     timings["focal"] = vol.seconds
+    step(1)
     lp = lights_phase(vol, inputs)
     decisions.update(lp.decisions)
+    step(1)
     pc = None
     if inputs.edited is None:
         pc = point_cloud_phase(capture, samples, vol.volume, settings, staging / ".sfm")
         decisions.update(pc.decisions)
         report.update(pc.report)
     timings["point_cloud"] = pc.seconds if pc is not None else 0.0
+    step(1)
     gp = geometry_phase(capture, pc.cloud if pc is not None else None, vol.volume, settings, inputs)
+    step(1)
     report["geometry"] = _json_safe(gp.geometry.stats)
     timings["geometry"] = gp.seconds
     g = gp.geometry   # no extracted light outside the reconstructed room (an edited stage's are the user's)
@@ -1048,15 +1065,19 @@ def _run_phases(staging: Path, out: Path, capture: Capture, settings: SpatialSet
     report["reprojection"] = _json_safe(rp.reprojection.stats)
     report["lights"] = _json_safe(rp.reprojection.light_stats)
     report["openings"] = _json_safe(list(rp.geometry.openings))
+    step(1)
     ffp = far_field_phase(samples, rp.reprojection, rp.geometry, settings)
     report["far_field"] = _json_safe(ffp.far_field.stats)
     timings["far_field"] = ffp.seconds
+    step(1)
     rfp = reflectance_phase(capture, rp, ffp, settings) if settings.surfaces != "emissive" else None
     if rfp is not None:
         report["reflectance"], timings["reflectance"] = _json_safe(rfp.reflectance.stats), rfp.seconds
+    step(1)
     tex_report = layers_phase(staging, out, capture, settings, command, inputs, vol, pc, rp, ffp, decisions,
                               report, timings, rfp)
     install()
+    step(1)
     wall = time.perf_counter() - t_start
     rep, geometry = rp.reprojection, rp.geometry
     summary = (f"wrote {out / ROOT_LAYER} ({len(geometry.meshes)} meshes, {len(rp.lights)} light(s), "
