@@ -4,7 +4,8 @@ numbers it decided, checked against the inputs' truth where there is one.
 
 Built-in tiny captures, made once per module: a 2-frame mirror-ball capture (96 px, a 32x64
 panorama) and the sample room's spatial capture at 64 px on a 2x2x2 grid (``samples make``).
-``demo`` and ``bench`` are left out: their quick forms take minutes on a shared machine.
+The focal and spatial runs also show their progress lines (one per phase, stderr not a
+terminal). ``demo`` and ``bench`` are left out: their quick forms take minutes on a shared machine.
 """
 from __future__ import annotations
 
@@ -15,20 +16,32 @@ import numpy as np
 import pytest
 
 from usdibl.cli.app import JSON_KEYS, main
+from usdibl.spatial.focal_stage import FOCAL_PHASES
+from usdibl.spatial.spatial_stage import SPATIAL_PHASES
 
 #: size of the mirror-ball frames (px; the ball fills the frame): 48 px left only 37% of the rim
 #: supporting capture check's fit, 96 px is enough
 BALL = 96
 
 
-def _run(capsys, argv: list[str]) -> dict:
+def _run(capsys, argv: list[str], stderr: list[str] | None = None) -> dict:
     assert main(argv) == 0, capsys.readouterr().err
-    out = capsys.readouterr().out
-    return json.loads(out)           # the whole of stdout is one object
+    cap = capsys.readouterr()
+    if stderr is not None:
+        stderr.append(cap.err)
+    return json.loads(cap.out)       # the whole of stdout is one object
 
 
-def _wrapped(capsys, argv: list[str], command: str) -> dict:
-    obj = _run(capsys, argv)
+def _phase_lines(err: str, name: str, phases) -> None:
+    """stderr is not a terminal here: one progress line per phase, each naming the phase done."""
+    lines = [ln for ln in err.splitlines() if ln.startswith(f"usdibl {name}: ")]
+    assert len(lines) == len(phases), err
+    for i, (ln, phase) in enumerate(zip(lines, phases), 1):
+        assert ln.startswith(f"usdibl {name}: {i}/{len(phases)} phase ") and ln.endswith(f"({phase} done)"), ln
+
+
+def _wrapped(capsys, argv: list[str], command: str, stderr: list[str] | None = None) -> dict:
+    obj = _run(capsys, argv, stderr)
     assert tuple(obj) == JSON_KEYS
     assert obj["command"] == command and obj["ok"] is True and obj["exit_code"] == 0 and obj["error"] is None
     assert isinstance(obj["summary"], dict) and obj["messages"], obj
@@ -60,8 +73,10 @@ def test_samples_make_and_the_room_stages(room, capsys):
     assert all(Path(p).is_file() for p in s["paths"]) and {"capture.json", "truth.json"} <= set(s["entries"])
     assert len(list((cap / "probe").glob("*.exr"))) == 8                               # the 2x2x2 grid
 
-    f = _wrapped(capsys, ["focal", str(cap), "-o", str(room / "foc"), "--stride", "2", "--threads", "2", "-q",
-                          "--json"], "focal")
+    err: list[str] = []
+    f = _wrapped(capsys, ["focal", str(cap), "-o", str(room / "foc"), "--stride", "2", "--threads", "2",
+                          "--json"], "focal", err)
+    _phase_lines(err[-1], "focal", FOCAL_PHASES)
     for key in ("volume_vdb", "volume_layer", "lights_layer"):
         assert Path(f[key]).is_file() and Path(f[key]).parent == room / "foc", key
     assert all(Path(p).is_file() for p in f["textures"]) and len(f["textures"]) <= f["lights"] + 1
@@ -73,7 +88,8 @@ def test_samples_make_and_the_room_stages(room, capsys):
     assert Path(g["output"]).is_file() and g["res"] == 8 and g["plane_normal"] == [0, 1, 0]
 
     s = _wrapped(capsys, ["spatial", str(cap), "-o", str(room / "sp"), "--stride", "2", "--threads", "2",
-                          "--far-field-width", "32", "--texel-size", "0.1", "-q", "--json"], "spatial")
+                          "--far-field-width", "32", "--texel-size", "0.1", "--json"], "spatial", err)
+    _phase_lines(err[-1], "spatial", SPATIAL_PHASES)
     assert Path(s["layer"]).is_file() and Path(s["layer"]).parent == room / "sp"
     assert s["decisions"]["texel_size"] == {"value": 0.1, "from": "given"}
     # the sample room is a box: six wall/floor/ceiling meshes

@@ -25,7 +25,7 @@ import sys
 import threading
 import time
 from contextlib import contextmanager
-from typing import Callable, Iterator, TextIO
+from typing import Callable, Iterator, Sequence, TextIO
 
 __all__ = ["Step", "Report", "progress", "open_progress", "configure", "is_quiet", "LINE_STEPS", "null_step"]
 
@@ -52,8 +52,10 @@ def null_step(n: int = 1) -> None:
     """A callback that ignores its argument (for callers that want no report)."""
 
 
-def _line_step(total: int | None, name: str, unit: str, stream: TextIO) -> tuple[Step, Callable[[], None]]:
-    """The line-per-step form: the callback and the closing function."""
+def _line_step(total: int | None, name: str, unit: str, stream: TextIO,
+               labels: Sequence[str] = ()) -> tuple[Step, Callable[[], None]]:
+    """The line-per-step form: the callback and the closing function (each line ends with the
+    label of the last unit done, where ``labels`` names the units: a stage's phases)."""
     done = [0, 0, 0]  # units done, last reported bucket, units done at the last report
     t0 = time.perf_counter()
     every = max(1, -(-(total or 0) // LINE_STEPS))  # ceil: at most LINE_STEPS lines
@@ -61,7 +63,8 @@ def _line_step(total: int | None, name: str, unit: str, stream: TextIO) -> tuple
     def report() -> None:
         frac = f" ({100.0 * done[0] / total:.0f}%)" if total else ""
         of = f"/{total}" if total else ""
-        stream.write(f"usdibl {name}: {done[0]}{of} {unit}{frac} {time.perf_counter() - t0:.1f} s\n")
+        label = f" ({labels[done[0] - 1]} done)" if 0 < done[0] <= len(labels) else ""
+        stream.write(f"usdibl {name}: {done[0]}{of} {unit}{frac} {time.perf_counter() - t0:.1f} s{label}\n")
         stream.flush()
         done[2] = done[0]
 
@@ -100,8 +103,9 @@ class Report:
 
 
 def open_progress(total: int | None, name: str, *, unit: str = "step", enabled: bool = True,
-                  stream: TextIO | None = None) -> Report:
-    """A :class:`Report` for ``total`` units of ``name`` (where it goes: see the module notes)."""
+                  stream: TextIO | None = None, labels: Sequence[str] = ()) -> Report:
+    """A :class:`Report` for ``total`` units of ``name`` (where it goes: see the module notes);
+    ``labels``: the units' names, in order, for the line form (``geometry done``)."""
     out = sys.stderr if stream is None else stream
     if not enabled or is_quiet():
         return Report(null_step, lambda: None)
@@ -110,13 +114,13 @@ def open_progress(total: int | None, name: str, *, unit: str = "step", enabled: 
 
         bar = tqdm(total=total, desc=name, unit=unit, file=out, leave=False)
         return Report(lambda n=1: bar.update(n), bar.close)
-    step, close = _line_step(total, name, unit, out)
+    step, close = _line_step(total, name, unit, out, labels)
     return Report(step, close)
 
 
 @contextmanager
 def progress(total: int | None, name: str, *, unit: str = "step", enabled: bool = True,
-             stream: TextIO | None = None) -> Iterator[Step]:
+             stream: TextIO | None = None, labels: Sequence[str] = ()) -> Iterator[Step]:
     """A progress callback for ``total`` units of work named ``name`` (see the module notes).
 
     Parameters
@@ -131,13 +135,15 @@ def progress(total: int | None, name: str, *, unit: str = "step", enabled: bool 
         False: no report (the caller's own quiet flag).
     stream : file, optional
         Where the report goes; default ``sys.stderr`` (read at call time).
+    labels : sequence of str, optional
+        The units' names in order (a stage's phases): the line form names the one just done.
 
     Yields
     ------
     Step
         ``step(n=1)``; call it as units finish.
     """
-    report = open_progress(total, name, unit=unit, enabled=enabled, stream=stream)
+    report = open_progress(total, name, unit=unit, enabled=enabled, stream=stream, labels=labels)
     try:
         yield report.update
     finally:

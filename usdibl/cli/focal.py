@@ -48,8 +48,12 @@ def _cmd_focal(args: argparse.Namespace) -> int:
                              light_encoding=args.light_encoding)
     check_output_folder(args.output)
     capture = load_capture(args.capture)
-    result = run_focal(capture, args.output, settings, command=" ".join(["usdibl"] + sys.argv[1:]),
-                       scheduler=args.scheduler, frames_per_task=args.frames_per_task)
+    from ..progress import progress
+    from ..spatial.focal_stage import FOCAL_PHASES
+
+    with progress(len(FOCAL_PHASES), "focal", unit="phase", labels=FOCAL_PHASES) as step:  # stderr; -q: none
+        result = run_focal(capture, args.output, settings, command=" ".join(["usdibl"] + sys.argv[1:]),
+                           scheduler=args.scheduler, frames_per_task=args.frames_per_task, progress=step)
     print(result.summary)
     args.json_summary = {"output": str(result.out), "volume_vdb": str(result.volume_vdb),
                          "volume_layer": str(result.volume_layer), "lights_layer": str(result.lights_layer),

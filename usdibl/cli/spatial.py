@@ -52,9 +52,13 @@ def _cmd_spatial(args: argparse.Namespace) -> int:
                                dome_schema=args.dome_schema)
     capture = load_capture(args.capture)
     temporal = load_capture(args.temporal) if args.temporal else None  # fails before the long run
-    result = run_spatial(capture, args.output, settings, from_stage=args.from_stage,
-                         command=" ".join(["usdibl"] + list(sys.argv[1:])), scheduler=args.scheduler,
-                         frames_per_task=args.frames_per_task)
+    from ..progress import progress
+    from ..spatial.spatial_stage import SPATIAL_PHASES
+
+    with progress(len(SPATIAL_PHASES), "spatial", unit="phase", labels=SPATIAL_PHASES) as step:  # stderr; -q: none
+        result = run_spatial(capture, args.output, settings, from_stage=args.from_stage,
+                             command=" ".join(["usdibl"] + list(sys.argv[1:])), scheduler=args.scheduler,
+                             frames_per_task=args.frames_per_task, progress=step)
     print(result.summary)
     args.json_summary = {"output": str(result.out), "layer": str(result.layer), "lights": len(result.lights),
                          "textures": sorted(result.textures), "openings": len(result.report.get("openings", ())),

@@ -395,9 +395,13 @@ def _volume_on_dask(capture: Capture, samples: RadianceSamples, plan: GridPlan, 
     return partial.volume(), plan
 
 
+#: The focal stage's phases in the order its ``progress`` callback counts them (one unit each).
+FOCAL_PHASES = ("samples", "grid plan", "focal volume", "lights", "write")
+
+
 def compute_focal(capture: Capture, settings: FocalSettings = FocalSettings(), *,
                   samples: RadianceSamples | None = None, scheduler: Any = None, frames_per_task: int | None = None,
-                  slab_voxels: int | None = None) -> FocalComputation:
+                  slab_voxels: int | None = None, progress: Any = None) -> FocalComputation:
     """The focal stage's computation: samples, grid plan, focal volume, lights; writes nothing.
 
     Parameters
@@ -410,6 +414,8 @@ def compute_focal(capture: Capture, settings: FocalSettings = FocalSettings(), *
     scheduler : distributed.Client, optional
         Build the volume on a Dask cluster (see :func:`run_focal`).
     frames_per_task, slab_voxels : int, optional
+    progress : callable, optional
+        ``progress(1)`` after each of the first four :data:`FOCAL_PHASES` (:mod:`usdibl.progress`).
 
     Returns
     -------
@@ -426,11 +432,14 @@ def compute_focal(capture: Capture, settings: FocalSettings = FocalSettings(), *
         samples = radiance_samples(capture, stride=settings.stride, pixel_policy=settings.pixel_policy,
                                    working_space=settings.working_space)
     timings["samples"] = time.perf_counter() - t
+    step = progress if progress is not None else (lambda n=1: None)
+    step(1)
     if len(samples) == 0:
         raise VolumeError(f"{capture.path}: the capture gives no radiance samples")
     t = time.perf_counter()
     plan = plan_grid(samples, panorama_width(capture), settings)
     timings["plan"] = time.perf_counter() - t
+    step(1)
     t = time.perf_counter()
     if scheduler is None:
         volume = build_focal_volume(samples.origins, samples.dirs, samples.radiance, plan.grid,
@@ -438,10 +447,12 @@ def compute_focal(capture: Capture, settings: FocalSettings = FocalSettings(), *
     else:
         volume, plan = _volume_on_dask(capture, samples, plan, settings, scheduler, frames_per_task, slab_voxels)
     timings["volume"] = time.perf_counter() - t
+    step(1)
     t = time.perf_counter()
     extraction = extract_lights(volume, samples, settings.lights)
     textures = encode_light_textures(extraction, settings.light_encoding)
     timings["lights"] = time.perf_counter() - t
+    step(1)
     return FocalComputation(samples, plan, volume, extraction, textures, timings)
 
 
@@ -514,7 +525,7 @@ def focal_summary(out: Path, focal: FocalComputation, wall: float) -> str:
 
 def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSettings = FocalSettings(), *,
               command: str = "usdibl focal", scheduler: Any = None,
-              frames_per_task: int | None = None, slab_voxels: int | None = None) -> FocalResult:
+              frames_per_task: int | None = None, slab_voxels: int | None = None, progress: Any = None) -> FocalResult:
     """Run the focal stage and write OUT/volume.vdb, volume.usda, lights.usda and lights/*.exr.
 
     :func:`compute_focal`, then :func:`write_focal_outputs` into a staging folder beside OUT,
@@ -539,6 +550,8 @@ def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSetti
         of workers; against the multithreaded default here, counts are exact and sums agree to
         float64 rounding.
     frames_per_task, slab_voxels : int, optional
+    progress : callable, optional
+        ``progress(1)`` after each of :data:`FOCAL_PHASES` (:mod:`usdibl.progress`).
 
     Returns
     -------
@@ -555,7 +568,7 @@ def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSetti
 
         with scheduler_client(scheduler) as client:  # fails fast, before any work
             return run_focal(capture, out_dir, settings, command=command, scheduler=client,
-                             frames_per_task=frames_per_task, slab_voxels=slab_voxels)
+                             frames_per_task=frames_per_task, slab_voxels=slab_voxels, progress=progress)
     from ..io.staging import staged_output
 
     t_start = time.perf_counter()
@@ -564,11 +577,13 @@ def run_focal(capture: Capture, out_dir: str | os.PathLike, settings: FocalSetti
                        claims=(VOLUME_VDB, VOLUME_LAYER, LIGHTS_DIR, "preview.png"),
                        inputs=[capture.path.parent, *capture.probe.images]) as st:
         focal = compute_focal(capture, settings, scheduler=scheduler, frames_per_task=frames_per_task,
-                              slab_voxels=slab_voxels)
+                              slab_voxels=slab_voxels, progress=progress)
         timings = dict(focal.timings)
         t = time.perf_counter()
         names = write_focal_outputs(st.path, focal, capture, settings, command=command)
         st.install()
+    if progress is not None:
+        progress(1)
     timings["write"] = time.perf_counter() - t
     wall = time.perf_counter() - t_start
     summary = focal_summary(out, focal, wall)
