@@ -5,7 +5,8 @@ numbers it decided, checked against the inputs' truth where there is one.
 Built-in tiny captures, made once per module: a 2-frame mirror-ball capture (96 px, a 32x64
 panorama) and the sample room's spatial capture at 64 px on a 2x2x2 grid (``samples make``).
 The focal and spatial runs also show their progress lines (one per phase, stderr not a
-terminal). ``demo`` and ``bench`` are left out: their quick forms take minutes on a shared machine.
+terminal). ``demo --quick`` (about 13 s) and ``bench render --quick`` (about 12 s) are the
+slowest; the whole file took 30-45 s on the shared 2-CPU machine.
 """
 from __future__ import annotations
 
@@ -124,3 +125,22 @@ def test_capture_init_and_check(env, capsys):
     png = root / "overlay.png"
     c = _run(capsys, ["capture", "check", str(manifest), "-o", str(png), "--json"])
     assert c["overlay"] == str(png) and png.is_file() and c["frame"] == 1 and c["warnings"] == []
+
+
+def test_demo_quick(tmp_path, capsys):
+    s = _wrapped(capsys, ["demo", "--quick", "-o", str(tmp_path / "demo"), "-q", "--json"], "demo")
+    assert s["quick"] is True and s["output"] == str((tmp_path / "demo").absolute())
+    assert {"capture", "temporal", "focal"} <= set(s["entries"]) and s["lines"]
+    names = {Path(p).relative_to(tmp_path / "demo").as_posix() for p in s["layers"]}
+    assert {"temporal/temporal.usda", "focal/volume.usda", "focal/lights.usda"} <= names
+    assert all(Path(p).is_file() for p in s["layers"])
+    # the capture it made: 8 frames, as its first line says
+    assert s["lines"][0].startswith("capture: ") and "8 mirror-ball frames" in s["lines"][0]
+
+
+def test_bench_quick(tmp_path, capsys):
+    out = tmp_path / "bench"
+    s = _wrapped(capsys, ["bench", "render", "--quick", "-o", str(out), "-q", "--json"], "bench")
+    assert (s["suite"], s["output"], s["quick"]) == ("render", str(out.absolute()), True)
+    assert s["reports"] == [str(out.absolute() / "render.json"), str(out.absolute() / "render.md")]
+    assert json.loads((out / "render.json").read_text())     # the report it names is the JSON written

@@ -122,7 +122,8 @@ def _exposure_list(text: str) -> list[float]:
         try:
             v = float(num) / float(den) if den else float(num)
         except (ValueError, ZeroDivisionError):
-            raise argparse.ArgumentTypeError(f"expected numbers or fractions like 1/250, got {part.strip()!r}") from None
+            raise argparse.ArgumentTypeError(f"expected numbers or fractions like 1/250, "
+                                             f"got {part.strip()!r}") from None
         if not v > 0 or v == float("inf"):
             raise argparse.ArgumentTypeError(f"exposures must be positive, got {part.strip()!r}")
         vals.append(v)

@@ -21,18 +21,23 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     out = check_output_folder(args.output)
     lines = run_demo(out, quick=args.quick, say=print)
     args.json_summary = {"output": str(out.absolute()), "quick": args.quick, "lines": lines,
-                         "entries": sorted(p.name for p in out.iterdir())}
+                         "entries": sorted(p.name for p in out.iterdir()),
+                         "layers": sorted(str(p.absolute()) for p in out.glob("*/*.usda"))}
     return 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from ..bench import run_bench
+    from ..bench import ALL_SUITES, run_bench
 
     result = run_bench(args.suite, check_output_folder(args.output), quick=args.quick, family=args.family,
                        seed=args.seed)
     print(json.dumps(result.get("summary", {}), indent=2))
-    args.json_summary = {"suite": args.suite, "output": str(Path(args.output).absolute()), "quick": args.quick,
-                         "summary": result.get("summary", {})}
+    out = Path(args.output).absolute()
+    names = ALL_SUITES if args.suite == "all" else (args.suite,)
+    args.json_summary = {"suite": args.suite, "output": str(out), "quick": args.quick,
+                         "summary": result.get("summary", {}),
+                         "reports": sorted(str(p) for n in names for p in (out / f"{n}.json", out / f"{n}.md")
+                                           if p.is_file())}
     return 0
 
 
