@@ -101,3 +101,18 @@ def test_the_choice_in_words_and_on_the_lights():
     b = _annotated(doubt, words)
     assert b.custom["unsure"] == ["light_or_bright_wall", "sphere_or_disk", "light_or_far_source"]
     assert "65%" in b.custom["unsure_reason"]
+
+
+def test_spatial_cli_threshold_and_seed_overrides():
+    import argparse
+
+    from usdibl.cli.spatial import _light_settings, add_parsers
+
+    parser = argparse.ArgumentParser()
+    add_parsers(parser.add_subparsers())
+    args = parser.parse_args(["spatial", "cap", "-o", "out", "--threshold", "500nits", "--seed=-1.2,2.9,-0.6"])
+    s = _light_settings(args)
+    assert s.threshold == 500.0 and s.seeds == ((-1.2, 2.9, -0.6),) and args.max_distance is None
+    s = _light_settings(parser.parse_args(["spatial", "cap", "-o", "out", "--threshold", "100"]))
+    assert s.threshold_method == "percentile" and s.threshold_factor == 100.0 and s.threshold is None
+    assert _light_settings(parser.parse_args(["spatial", "cap", "-o", "out"])).threshold_method == "auto"

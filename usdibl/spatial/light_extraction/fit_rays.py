@@ -47,10 +47,14 @@ OVER_BRIGHT = 8.0
 
 #: A plane whose normal is more than 70 degrees from the bright rays' mean direction is a
 #: degenerate optimum of the agreement (hits spread along a grazing plane fill one cell each, so
-#: every cell "agrees"): no emitter is seen edge-on from every capture position. Such a fit is
-#: replaced by the plane facing the mean view at its best offset (flag ``plane-facing-view``;
-#: lamps far from a small probe grid, where the rays' parallax is a few degrees).
+#: every cell "agrees"): no emitter is seen edge-on from every capture position. The plane
+#: searches give such planes the worst cost; should one still end there, it is replaced by the
+#: plane facing the mean view at its best offset (flag ``plane-facing-view``; lamps far from a
+#: small probe grid, where the rays' parallax is a few degrees).
 GRAZING_PLANE_COS = math.cos(math.radians(70.0))
+#: Rounds of the facing plane's offset scan after the coarse one (2: a hundredth of the window's
+#: radius, below a voxel).
+FACING_REFINE_ROUNDS = 2
 
 #: Fewest unclaimed bright rays near a region for a fit (3: a sphere's centre needs three lines).
 MIN_BRIGHT_RAYS = 3
@@ -90,11 +94,21 @@ class _Search:
     flags: list[str]
 
 
+def _grazing(n: NDArray, m: NDArray) -> bool:
+    """Whether the plane of normal n is seen edge-on along the mean view m (the worst cost)."""
+    return abs(float(np.dot(n, m))) < GRAZING_PLANE_COS
+
+
 def _facing_plane(cost, m: NDArray, c0: NDArray, radius: float) -> tuple[NDArray, NDArray]:
     """The plane facing the mean view ``m`` at the offset (along it) of least cost."""
     u, v = perp_frame(m)
     offs = np.linspace(-OFFSET_SCAN_SPAN * radius, OFFSET_SCAN_SPAN * radius, OFFSET_SCAN_STEPS)
     best = min(offs, key=lambda o: cost(c0 + o * m, m, u, v))
+    step = float(offs[1] - offs[0])
+    for _ in range(FACING_REFINE_ROUNDS):        # each round: the best step's neighbourhood, 10x finer
+        offs = best + np.linspace(-step, step, OFFSET_SCAN_STEPS)
+        best = min(offs, key=lambda o: cost(c0 + o * m, m, u, v))
+        step = float(offs[1] - offs[0])
     return c0 + best * m, m
 
 
@@ -119,11 +133,12 @@ def _search_window(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightS
         mean_dir = -normalised(rays.d[bright].mean(axis=0))
         starts = [mean_dir] + list(cand.axes) + list(cand.core_axes)
 
-        def coarse(p: NDArray, n: NDArray, u: NDArray, v: NDArray, sub=sub_coarse, radius=radius) -> float:
-            return inconsistency(sub, p, n, u, v, radius, h)
+        def coarse(p: NDArray, n: NDArray, u: NDArray, v: NDArray, sub=sub_coarse, radius=radius,
+                   m=mean_dir) -> float:
+            return 1.0 if _grazing(n, m) else inconsistency(sub, p, n, u, v, radius, h)
 
-        def fine(p: NDArray, n: NDArray, u: NDArray, v: NDArray, sub=sub, radius=radius) -> float:
-            return inconsistency(sub, p, n, u, v, radius, FINE_CELL_VOXELS * h)
+        def fine(p: NDArray, n: NDArray, u: NDArray, v: NDArray, sub=sub, radius=radius, m=mean_dir) -> float:
+            return 1.0 if _grazing(n, m) else inconsistency(sub, p, n, u, v, radius, FINE_CELL_VOXELS * h)
 
         p0, n, _ = optimise_plane(coarse, starts, c0, radius, h)
         p0, n, _ = nelder_mead_plane(fine, n, p0, radius, FINE_TILT_STEP, FINE_OFFSET_VOXELS * h)
@@ -154,8 +169,10 @@ def _refine_on_edges(s: _Search, smp: SampleSet, h: float, settings: LightSettin
     tight = fit.radius + EDGE_WINDOW_VOXELS * h
     near = subsample_rays(smp.near(centre, tight), settings.max_rays)
 
+    m = -normalised(s.rays.d[s.bright].mean(axis=0))
+
     def local(p: NDArray, n: NDArray, u: NDArray, v: NDArray) -> float:
-        return inconsistency(near, p, n, u, v, tight, FINE_CELL_VOXELS * h)
+        return 1.0 if _grazing(n, m) else inconsistency(near, p, n, u, v, tight, FINE_CELL_VOXELS * h)
 
     p1, n1, _ = nelder_mead_plane(local, s.n, centre, tight, EDGE_TILT_STEP, EDGE_OFFSET_VOXELS * h)
     if float(np.dot(n1, s.n)) < 0:
