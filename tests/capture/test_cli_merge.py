@@ -106,3 +106,31 @@ def test_refusals(tmp_path, courtyard_small, capsys):
     assert main([*argv, "-o", str(paths[0].with_suffix(".exr")), "--exposures", "1,1"]) == 2
     assert "same exposure" in capsys.readouterr().err
     assert not list(tmp_path.glob("*.exr"))
+
+
+def test_camera_raw_brackets(tmp_path, capsys):
+    """DNG brackets (the synthetic sensor of test_raw.py: 14-bit-like levels, RGGB, as-shot white
+    balance) through the CLI: linear response and exposures from the raw metadata."""
+    pytest.importorskip("rawpy")
+    from test_raw import write_dng   # tests/capture is on sys.path (pytest's rootdir-less import mode)
+
+    yy, xx = np.mgrid[0:48, 0:64] / 48.0
+    scene = np.stack([0.1 + 0.4 * xx, 0.2 + 0.3 * yy, 0.05 + 0.2 * (xx + yy)], axis=-1)
+    scene *= np.exp(np.linspace(np.log(0.1), 0.0, 64))[None, :, None]
+    scene *= 300.0 / scene.max()                         # 2.2 .. 300 relative to the white level at 1 s
+    paths = []
+    for i, t in enumerate((1 / 400, 1 / 100, 1 / 25)):
+        paths.append(tmp_path / f"b{i}.dng")
+        write_dng(paths[-1], scene * t, exposure_time=t)
+    out = tmp_path / "raw.exr"
+    assert main(["capture", "merge", *map(str, paths), "-o", str(out), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)["summary"]
+    assert s["response"] == "linear" and s["exposures_from"] == "metadata"
+    assert np.allclose(s["exposures"], [1 / 400, 1 / 100, 1 / 25], rtol=1e-6)
+    inner = (slice(4, -4), slice(4, -4))                  # AHD's border rows
+    rel = np.abs(_read_exr(out)[inner] / scene[inner] - 1.0)
+    # measured: mean 2.9e-4, median 1.1e-4, worst 2.6e-3 (48 x 64, three brackets 2 stops apart)
+    assert rel.mean() < 1e-3 and rel.max() < 5e-3, (rel.mean(), rel.max())
+    # a raw response other than linear is refused before anything is written
+    assert main(["capture", "merge", *map(str, paths), "-o", str(tmp_path / "x.exr"), "--response", "srgb"]) == 2
+    assert "its response is 'linear'" in capsys.readouterr().err and not (tmp_path / "x.exr").exists()
