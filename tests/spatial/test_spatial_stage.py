@@ -220,8 +220,10 @@ def test_from_stage_reruns_on_edited_lights_and_geometry(shared, tmp_path):
     out = tmp_path / "rerun"
     res = run_spatial(load_capture(cap), out, SpatialSettings(texel_size=0.06), from_stage=edited)
     assert "from_stage" in res.report["decisions"]
-    assert res.timings["focal"] < 5.0 and res.timings["point_cloud"] < 2.0  # copied, not recomputed
+    # copied, not recomputed: a recomputed VDB carries new grid UUIDs, a recomputed point cloud
+    # other bytes (was a wall-time bound, which other jobs' load broke)
     assert (out / "volume.vdb").read_bytes() == (root.parent / "volume.vdb").read_bytes()
+    assert (out / "pointcloud.usdc").read_bytes() == (root.parent / "pointcloud.usdc").read_bytes()
     lights = {r["name"]: r for r in res.report["lights"]}
     assert len(lights) == 2 and "UserStrip" in lights
     assert lights["UserStrip"]["samples"] > 500
