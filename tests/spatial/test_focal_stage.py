@@ -315,9 +315,11 @@ def test_cli_focal_surface_slice(run, tmp_path, capsys):
     assert img.shape == (512, 512, 3)
     assert img.max() == pytest.approx(1500.0, rel=1e-3)           # the key light, in focus on the ceiling
     vol = read_focal_volume_vdb(run.out / "volume.vdb")
-    t = time.perf_counter()
+    t = time.process_time()
     focal_surface_plane(vol, (0, 2.998, 0), (0, -1, 0), 6.0, 512, threads=2)
-    assert time.perf_counter() - t < 1.0
+    # a guard against a per-voxel Python path (seconds), not a benchmark (usdibl bench focal:
+    # 79 ms idle): this process's CPU time, which other jobs' load does not inflate
+    assert time.process_time() - t < 2.0
 
 
 def _textured_wall_volume():
