@@ -1,10 +1,12 @@
-"""``usdibl capture init`` and ``usdibl capture check``: the way in from a folder of frames.
+"""``usdibl capture init``, ``check`` and ``merge``: the way in from a folder of frames or brackets.
 
 ``capture init FOLDER -o capture.json`` finds the frame sequence, reads fps, size and colour
 from the headers, detects the mirror ball (sub-pixel circle fit with its residual) and writes
 a manifest to edit. ``capture check capture.json [-o overlay.png]`` fits the ball in a frame,
 warns with numbers where the manifest's ball disagrees, and draws the overlay PNG (circle,
-masked rim band and blind cone, exposure histogram).
+masked rim band and blind cone, exposure histogram). ``capture merge BRACKETS... -o merged.exr``
+merges exposure brackets (or camera raw) into one float32 linear EXR, written atomically, with
+the merge's quality figures (:mod:`usdibl.capture.brackets`).
 """
 from __future__ import annotations
 
