@@ -134,3 +134,15 @@ def test_camera_raw_brackets(tmp_path, capsys):
     # a raw response other than linear is refused before anything is written
     assert main(["capture", "merge", *map(str, paths), "-o", str(tmp_path / "x.exr"), "--response", "srgb"]) == 2
     assert "its response is 'linear'" in capsys.readouterr().err and not (tmp_path / "x.exr").exists()
+
+
+def test_recovered_response(tmp_path, courtyard_small, capsys):
+    lin = np.asarray(courtyard_small, dtype=np.float64)[::2, ::2]
+    paths = _write_brackets(tmp_path, lin, TIMES)
+    out = tmp_path / "merged.exr"
+    assert main(["capture", "merge", *map(str, paths), "-o", str(out), "--response", "recover", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)["summary"]
+    assert s["response"].startswith("recovered")
+    ok = _valid(lin, TIMES)
+    rel = np.abs(_read_exr(out)[ok] / (64 * SCENE_GAIN) - lin[ok]) / lin[ok]
+    assert np.median(rel) < 0.03, np.median(rel)      # measured 0.59 % (95th percentile 1.4 %) at 128 x 64
