@@ -130,16 +130,14 @@ def _write_png(path, grey: np.ndarray) -> None:
     out.close()
 
 
-def test_second_view_manifest_form_merges_like_the_library(tmp_path, courtyard_small, scene):
-    """probe.second_view (images, mirrorball, probe_from_view, mask) through unwarp_frame gives
-    the same merge as merge_two_views on the views unwarped by hand."""
+def _two_view_capture(tmp_path, courtyard_small):
+    """A one-frame capture of two balls 90 degrees apart, each with its photographer and stand
+    painted in and masked (probe.mask, probe.second_view)."""
     import json
 
     from usdibl.capture.manifest import load_capture
     from usdibl.io.images import write_exr
-    from usdibl.probe.views import unwarp_frame
 
-    gt, views, _ = scene
     truth = np.array(courtyard_small)
     for name, yaw in (("a", 0.0), ("b", 90.0)):
         m = yaw_matrix(yaw)
@@ -152,14 +150,45 @@ def test_second_view_manifest_form_merges_like_the_library(tmp_path, courtyard_s
              "mask": "mask_a.png", "second_view": {"images": "b/v.####.exr", "mirrorball": ball, "mask": "mask_b.png",
                                                    "probe_from_view": yaw_matrix(90.0).tolist()}}
     (tmp_path / "capture.json").write_text(json.dumps({"usdibl_capture": 1, "fps": 25, "probe": probe}))
-    cap = load_capture(tmp_path / "capture.json")
+    return load_capture(tmp_path / "capture.json")
+
+
+PHOTOGRAPHER = latlong_directions(WIDTH, dtype=np.float64) @ [0.0, 0.0, 1.0] > np.cos(np.radians(PHOTOGRAPHER_DEG))
+
+
+def test_second_view_manifest_form_merges_like_the_library(tmp_path, courtyard_small, scene):
+    """probe.second_view (images, mirrorball, probe_from_view, mask) through unwarp_frame gives
+    the same merge as merge_two_views on the views unwarped by hand."""
+    from usdibl.probe.views import unwarp_frame
+
+    gt, views, _ = scene
+    cap = _two_view_capture(tmp_path, courtyard_small)
     assert cap.probe.second_view.images[0] == (tmp_path / "b/v.0001.exr").resolve()
     got = unwarp_frame(cap, 0, WIDTH)                       # target: view a's probe frame = the world here
     want = merge_two_views(views["a"][0], views["b"][0], views["a"][2], views["b"][2])
     assert np.abs(got.image - want.image).max() < 1e-5 and np.array_equal(got.valid, want.valid)
-    d = latlong_directions(WIDTH, dtype=np.float64)
-    photographer = d @ [0.0, 0.0, 1.0] > np.cos(np.radians(PHOTOGRAPHER_DEG))
-    assert _err(got.image, gt, photographer) < 0.13
+    assert _err(got.image, gt, PHOTOGRAPHER) < 0.13
+
+
+def test_the_temporal_stage_merges_the_second_view(tmp_path, courtyard_small, scene):
+    """usdibl temporal on the two-view capture writes the merged texture (was: the first view
+    alone, its photographer filled from the surroundings, 2.09 in that region)."""
+    from usdibl.io.images import read_image
+    from usdibl.probe.views import unwarp_frame
+    from usdibl.temporal.pipeline import TemporalSettings
+    from usdibl.temporal.run import run_temporal
+
+    gt, _, _ = scene
+    (tmp_path / "cap").mkdir()
+    cap = _two_view_capture(tmp_path / "cap", courtyard_small)
+    out = tmp_path / "out"
+    run_temporal(cap, out, TemporalSettings(width=WIDTH, filter_kind="none", filter_width=1, sh_order=0))
+    (tex,) = sorted((out / "textures").glob("*.exr"))
+    img = read_image(tex, layout="radiance")
+    want = unwarp_frame(cap, 0, WIDTH)
+    measured = want.valid > 0
+    assert np.abs(img - want.image)[measured].max() < 1e-4 * float(want.image.max())
+    assert _err(img, gt, PHOTOGRAPHER) < 0.13
 
 
 @pytest.mark.parametrize("second,field", [

@@ -14,7 +14,7 @@ from ..capture.mask import probe_keep
 from .mask import merge_two_views
 from .resample import DEFAULT_MASK_POLAR_DEG, Unwarped, resample_latlong, unwarp_mirrorball
 
-__all__ = ["second_view_capture", "unwarp_frame"]
+__all__ = ["second_view_capture", "unwarp_frame", "with_second_view"]
 
 
 def second_view_capture(capture: Capture) -> Capture | None:
@@ -53,3 +53,19 @@ def _unwarp_one(capture: Capture, index: int, width: int, rot: np.ndarray, super
         return unwarp_mirrorball(img, capture.probe.mirrorball, width, source_from_target=rot, supersample=supersample,
                                  mask_polar_deg=mask_polar_deg, threads=threads, keep=keep)
     return resample_latlong(img, width, source_from_target=rot, supersample=supersample, threads=threads, keep=keep)
+
+
+def with_second_view(capture: Capture, index: int, a: Unwarped, source_from_target, width: int, *,
+                     supersample: int = 2, mask_polar_deg: float = DEFAULT_MASK_POLAR_DEG, policy: str = "repair",
+                     working_space: str = WORKING_SPACE, threads: int = 0) -> Unwarped:
+    """``a`` (the first view of frame ``index``, already unwarped with ``source_from_target``)
+    merged with the second view of the same frame; ``a`` itself without a second view.
+
+    For a caller that decoded the first view itself (the temporal stage's overlapped reader)."""
+    other = second_view_capture(capture)
+    if other is None:
+        return a
+    rot = np.asarray(source_from_target, dtype=np.float64)[:3, :3]
+    b_rot = np.asarray(capture.probe.second_view.probe_from_view, dtype=np.float64)[:3, :3].T @ rot
+    b = _unwarp_one(other, index, width, b_rot, supersample, mask_polar_deg, policy, working_space, threads)
+    return merge_two_views(a, b, rot, b_rot)

@@ -43,6 +43,7 @@ from ..resources import usable_cpus
 from ..capture.mask import probe_keep
 from ..probe.mask import fill_unmeasured
 from ..probe.resample import DEFAULT_MASK_POLAR_DEG, resample_latlong, unwarp_mirrorball
+from ..probe.views import with_second_view
 from ..sh.project import project_latlong
 from .filter import DEFAULT_FILTER, check_filter, window_weights
 
@@ -321,7 +322,7 @@ def _filtered(capture: Capture, settings: TemporalSettings, t: int, pos: int, ta
         if key not in unwarped:
             img = work.decoded(s, timings)[0]
             t0 = time.perf_counter()
-            unwarped[key] = _unwarp(capture, settings, img, source_from_target)
+            unwarped[key] = _unwarp(capture, settings, img, source_from_target, s)
             timings["unwarp"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         image, vmask = unwarped[key]
@@ -342,7 +343,8 @@ def _filtered(capture: Capture, settings: TemporalSettings, t: int, pos: int, ta
             work.drop(s)
             for k in [k for k in unwarped if k[0] == s]:
                 del unwarped[k]
-    if getattr(capture.probe, "mask", None) is not None:  # masked texels from the window's frames that saw them, else filled
+    if capture.probe.mask is not None or capture.probe.second_view is not None:
+        # premultiplied sums (_unwarp): masked texels from the window's frames that saw them, else filled
         acc = fill_unmeasured(acc, valid)
     return acc, valid, own
 
@@ -356,8 +358,9 @@ def _scratch(buffers: dict[str, np.ndarray], name: str, like: np.ndarray) -> np.
 
 
 def _unwarp(capture: Capture, settings: TemporalSettings, img: np.ndarray,
-            source_from_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One decoded source frame resampled into the target's frame: (image, validity)."""
+            source_from_target: np.ndarray, index: int) -> tuple[np.ndarray, np.ndarray]:
+    """One decoded source frame (capture index ``index``) resampled into the target's frame,
+    merged with its second view where the manifest has one: (image, validity)."""
     probe = capture.probe
     keep = probe_keep(capture, img.shape[:2])  # probe.mask: None without one
     if probe.projection == "mirrorball":
@@ -367,7 +370,12 @@ def _unwarp(capture: Capture, settings: TemporalSettings, img: np.ndarray,
     else:
         u = resample_latlong(img, settings.width, source_from_target=source_from_target,
                              supersample=settings.supersample, threads=settings.threads, keep=keep)
-    if keep is not None:  # premultiplied: the window sums what each frame measured (_filtered divides)
+    if probe.second_view is not None:  # the two-ball merge (usdibl.probe.views)
+        u = with_second_view(capture, index, u, source_from_target, settings.width, supersample=settings.supersample,
+                             mask_polar_deg=settings.mask_polar_deg, policy=settings.pixel_policy,
+                             working_space=settings.working_space, threads=settings.threads)
+    if keep is not None or probe.second_view is not None:
+        # premultiplied: the window sums what each frame measured (_filtered divides)
         return u.image * u.valid[..., None], u.valid
     return u.image, u.valid
 
