@@ -24,9 +24,11 @@ Grid planning
 - voxel size: given, or the footprint of one panorama pixel at ``footprint_distance``
   (:func:`voxel_size_from_footprint`; width = lat-long width, or pi x ball radius in pixels for
   a mirror ball, whose centre pixel spans 2 / radius radians, divided by the stride);
-- capped by memory: the kernel's exact estimate (touched bricks x threads) plus the dense window
-  the light extraction may hold (48 bytes per voxel of the grid, an upper bound); while it
-  exceeds the budget the voxel grows by the cube root of the excess.
+- capped by memory: the kernel's exact estimate (touched bricks of one thread) plus the dense
+  window the light extraction may hold (48 bytes per voxel of the grid, an upper bound); while
+  it exceeds the budget (``max_bytes``, else the fixed :data:`DEFAULT_GRID_BUDGET_BYTES`, never
+  the memory free at the time: the grid is a function of the capture and the settings) the
+  voxel grows by the cube root of the excess.
 
 References
 ----------
@@ -91,6 +93,17 @@ LIGHTS_LAYER = "lights.usda"
 LIGHTS_DIR = "lights"
 VOLUME_PRIM = FOCAL_VOLUME_PRIM
 _BYTES_PER_DENSE_VOXEL = 48   # light extraction: 7 float32 / int32 fields per voxel of its window + labels
+#: Memory the grid is planned against when no ``max_bytes`` is given (bytes). A fixed number, so
+#: one capture gets one grid on every machine and under any load: a budget taken from the memory
+#: free at that instant (the former default, half of it) coarsened the voxels of a rerun while
+#: other jobs ran, and with them the lights and the room. 4 GiB is a sixth of the 23.5 GiB
+#: development machine and well under a lighting workstation's; the sample room needs 15 MiB,
+#: the family's largest rooms a few hundred. The kernel still refuses, with its estimate, a
+#: volume that does not fit in the memory free when it runs.
+DEFAULT_GRID_BUDGET_BYTES = 4 * 2**30
+#: Kernel threads the plan's memory estimate assumes (its per-thread bricks): one, so the plan
+#: does not change with the machine's core count either.
+PLAN_THREADS = 1
 
 
 @dataclass(frozen=True)
@@ -112,7 +125,8 @@ class FocalSettings:
     threads : int, optional
         Kernel threads (default: all usable CPUs).
     max_bytes : int, optional
-        Memory budget of the volume (default: half the available memory).
+        Memory budget the grid is planned against (default :data:`DEFAULT_GRID_BUDGET_BYTES`,
+        a fixed 4 GiB, so the grid does not depend on the load of the machine).
     pixel_policy, working_space : str
         As in :func:`radiance_samples`.
     lights : LightSettings
@@ -295,9 +309,9 @@ def plan_grid(samples: RadianceSamples, width_px: float, settings: FocalSettings
         w_eff = max(float(width_px) / settings.stride, 1.0)
         h = voxel_size_from_footprint(max(1, int(round(w_eff))), settings.footprint_distance)
         voxel_from = (f"pixel footprint of a {w_eff:.0f}-pixel-wide panorama at {settings.footprint_distance:g} m")
-    budget = int(settings.max_bytes) if settings.max_bytes is not None else _available_memory() // 2
-    budget_from = "given" if settings.max_bytes is not None else "half the available memory"
-    threads = settings.threads
+    budget = int(settings.max_bytes) if settings.max_bytes is not None else DEFAULT_GRID_BUDGET_BYTES
+    budget_from = "given" if settings.max_bytes is not None else f"the default plan budget of {budget >> 30} GiB"
+    threads = PLAN_THREADS
     grown = 0
     while True:
         grid = GridSpec.from_bounds(lo, hi, h)
