@@ -5,7 +5,8 @@ yawing slowly while the light flickers), then the temporal stage turns it into a
 USD dome light; then the synthetic room's translation-stage capture goes through the focal
 volume to extracted area lights, compared with the room's truth, and (full demo only) through the
 whole spatial stage: room geometry with reprojected HDR textures, the lights and the far field in
-``OUT/spatial/spatial.usda``. The demo reports where the
+``OUT/spatial/spatial.usda``; then (full demo only) the joined spatio-temporal model of a take
+during which the practicals change, ``OUT/spatiotemporal/spatiotemporal.usda``. The demo reports where the
 layers are and what they hold (``say`` receives each
 line as it is made; the CLI prints them).
 """
@@ -24,9 +25,12 @@ log = logging.getLogger(__name__)
 
 #: The demo's sub-folders in OUT that hold a stage's output, and that stage (OUT's ownership
 #: record reserves them, so a rerun's stages may write there and nothing else may).
-DEMO_OUTPUTS = {"temporal": "temporal", "focal": "focal", "spatial": "spatial"}
+DEMO_OUTPUTS = {"temporal": "temporal", "focal": "focal", "spatial": "spatial", "spatiotemporal": "spatial"}
 #: Every top-level name the demo writes in OUT (its ownership record lists them).
-DEMO_ENTRIES = ("capture", "room", *DEMO_OUTPUTS)
+DEMO_ENTRIES = ("capture", "room", "take", *DEMO_OUTPUTS)
+#: Probe-video frames of the demo's time-varying take (usdibl_samples.lit_room_video): a light
+#: switched off for the middle third, one dimmed, one changing colour.
+TAKE_FRAMES = 24
 
 
 def sample_panorama_path(name: str = "courtyard.exr") -> Path:
@@ -104,6 +108,40 @@ def _spatial_demo(out: Path, room_cap, emit: Callable[[str], None]) -> None:
     emit(f"look at it: usdview {sres.layer}")
 
 
+def _spatiotemporal_demo(out: Path, emit: Callable[[str], None]) -> None:
+    """Issue 15's joined model: a static spatial capture of a room plus a probe video of the
+    same set during a take (a light switched off and on, a dimmer ramp, a colour change) ->
+    the spatial stage, then each extracted light's intensity and colour tracked per frame."""
+    from .capture.manifest import load_capture
+    from .spatial.spatial_stage import SpatialSettings, run_spatial
+    from .usd.light_tracks import track_lights
+    from usdibl_samples.lit_room_video import lit_room_video
+
+    static, take = lit_room_video(out / "take", frames=TAKE_FRAMES)
+    emit(f"capture: {static} (static) and {take} ({TAKE_FRAMES}-frame probe video of the take: one light off for "
+         f"a third of it, one dimmed, one changing colour)")
+    sres = run_spatial(load_capture(static), out / "spatiotemporal", SpatialSettings(), command="usdibl demo")
+    tracking, entry = track_lights(out / "spatiotemporal", take)
+    varying = tracking.varying
+    emit(f"USD: {entry} (the tracks over {sres.layer.name}: {len(tracking.tracks)} light(s) tracked over "
+         f"{len(tracking.frames)} frames, {len(varying)} varying{': ' + ', '.join(varying) if varying else ''})")
+    truth = json.loads((Path(take).parent / "truth.json").read_text())
+    true_centres = {t["name"]: np.asarray(t["centre"]) for t in truth["lights"]}
+    true_scale = {k: np.asarray(v["scale"], dtype=np.float64) for k, v in truth["light_tracks"]["lights"].items()}
+    centres = {light.name: np.asarray(light.centre) for light in sres.lights}
+    for track in tracking.tracks:
+        if track.name not in centres:
+            continue
+        name = min(true_centres, key=lambda k: float(np.linalg.norm(true_centres[k] - centres[track.name])))
+        err = float(np.max(np.abs(track.scale - true_scale[name])))
+        emit(f"  {track.name} = {name} ({truth['light_tracks']['lights'][name]['role']}): intensity scale "
+             f"{track.scale.min():.2f}..{track.scale.max():.2f}, worst error {err:.3f} against the truth"
+             f"{'' if track.varies else ' (constant: no time samples)'}")
+    emit(f"  {len(truth['lights']) - len(tracking.tracks)} of the take's {len(truth['lights'])} lights were not "
+         f"extracted by the spatial stage (issue 12's detection), so they are not tracked")
+    emit(f"look at it: usdview {entry}")
+
+
 def run_demo(out: Path, quick: bool = False, say: Callable[[str], None] | None = None) -> list[str]:
     """Run the demo into ``out``; returns its report lines (each also given to ``say``).
 
@@ -132,4 +170,5 @@ def run_demo(out: Path, quick: bool = False, say: Callable[[str], None] | None =
     room_cap = _focal_demo(out, quick, emit)
     if not quick:
         _spatial_demo(out, room_cap, emit)
+        _spatiotemporal_demo(out, emit)
     return lines
