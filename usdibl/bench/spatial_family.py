@@ -178,13 +178,19 @@ def _pct(x: Any) -> str:
     return "n/a" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{100 * x:.1f} %"
 
 
+def _windows(ev: Mapping[str, Any]) -> str:
+    """"found/true" windows of a room's evaluation ("n/a" without windows or the measure)."""
+    ops = ev.get("openings")
+    return f"{sum(o['found'] for o in ops)}/{len(ops)}" if ops else "n/a"
+
+
 def _room_rows(records: Sequence[Mapping[str, Any]], stages: Sequence[str]) -> list[str]:
     lines = ["| seed | classes | lights true/extracted | recall | precision | unmatched power | worst irradiance "
-             "error (where) | mean error (single probe) | worst ratio off centre | far field | time (s): "
-             + ", ".join(stages) + " |", "| " + " | ".join(["---"] * 10) + " |"]
+             "error (where) | mean error (single probe) | worst ratio off centre | far field | windows found | "
+             "time (s): " + ", ".join(stages) + " |", "| " + " | ".join(["---"] * 11) + " |"]
     for r in records:
         if "evaluation" not in r:
-            lines.append(f"| {r['seed']} | {', '.join(r['classes'])} | stage failed: {r['failed']} |" + " |" * 7)
+            lines.append(f"| {r['seed']} | {', '.join(r['classes'])} | stage failed: {r['failed']} |" + " |" * 8)
             continue
         n, ev = _room_numbers(r), r["evaluation"]
         t = ", ".join(f"{r['timings'].get(s, 0.0):.1f}" for s in stages)
@@ -192,7 +198,7 @@ def _room_rows(records: Sequence[Mapping[str, Any]], stages: Sequence[str]) -> l
                      f"{ev['lights']['extracted']} | {_pct(n['recall'])} | {_pct(n['precision'])} | "
                      f"{_pct(n['unmatched_power_share'])} | {_pct(n['worst_error'])} ({n['worst_point']}) | "
                      f"{_pct(n['mean_error'])} ({_pct(n['single_mean_error'])}) | {n['worst_ratio_off_centre']:.2f} | "
-                     f"{_pct(n['far_field_error'])} | {t} (wall {r['wall_seconds']:.0f}) |")
+                     f"{_pct(n['far_field_error'])} | {_windows(ev)} | {t} (wall {r['wall_seconds']:.0f}) |")
     return lines
 
 
