@@ -63,6 +63,11 @@ def test_outputs_and_vdb_read_back(run):
     assert vol.stats["rays_traced"] == run.sample_count == 27 * 256 * 128
     assert run.grid.voxel_size == pytest.approx(2 * math.pi * 2.0 / 256)       # footprint at 2 m
     assert "2 light(s)" in run.summary and str(out) in run.summary
+    # how the light threshold was chosen travels with every light (issue 12: no silent constant)
+    lights_stage = Usd.Stage.Open(str(out / "lights.usda"))
+    light = lights_stage.GetPrimAtPath("/World/Lighting/Extracted/Light_1")
+    words = light.GetAttribute("usdibl:light:thresholdProvenance").Get()
+    assert words and "nits" in words, words
     assert not list(out.parent.glob(".OUT.partial-*"))
 
 

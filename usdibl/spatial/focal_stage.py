@@ -59,6 +59,7 @@ from ..usd.lights_layer import (
     LIGHT_ENCODINGS,
     encode_light_texture,
     light_prim_name,
+    threshold_provenance_words,
     write_lights_layer,
 )
 from ..usd.stage import Provenance, file_digest
@@ -512,7 +513,8 @@ def write_focal_outputs(folder: Path, focal: FocalComputation, capture: Capture,
             names.append(name)
         specs.append(_light_spec(light, tex, scale))
     write_lights_layer(folder / LIGHTS_LAYER, specs, prov, up_axis=capture.up_axis,
-                       meters_per_unit=capture.meters_per_unit, color_space=settings.working_space)
+                       meters_per_unit=capture.meters_per_unit, color_space=settings.working_space,
+                       threshold_provenance=threshold_provenance_words(focal.extraction.threshold_choice))
     from ..preview import PREVIEW_NAME, write_focal_preview  # OUT/preview.png: the lights and the volume slice
 
     write_focal_preview(folder / PREVIEW_NAME, [t[0] for t in focal.light_textures if t is not None], focal.volume,
