@@ -384,3 +384,28 @@ def test_sweep_refines_the_minimum_to_the_parabola_vertex():
     assert depth[0, 1] == pytest.approx(-0.2, abs=1e-7)    # neighbours missing: the plane itself
     assert np.isnan(depth[0, 2])
     assert v0[0, 0] == pytest.approx(1.0009, abs=1e-6)
+
+
+@pytest.mark.parametrize("given, method", [(None, "auto"), ("100", "percentile"), ("30", "percentile"),
+                                           ("500nits", "auto")])
+def test_cli_focal_threshold_selects_the_rule(capture_dir, tmp_path, monkeypatch, given, method):
+    """--threshold F is the percentile rule even at the default factor; no --threshold is the
+    scene's own choice; an absolute luminance is used as given."""
+    from usdibl.spatial import focal_stage
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake_run_focal(capture, out, settings, **kw):
+        seen["lights"] = settings.lights
+        raise Stop
+
+    monkeypatch.setattr(focal_stage, "run_focal", fake_run_focal)
+    argv = ["focal", str(capture_dir), "-o", str(tmp_path / "x")] + (["--threshold", given] if given else [])
+    with pytest.raises(Stop):
+        main(argv)
+    assert seen["lights"].threshold_method == method
+    if given == "500nits":
+        assert seen["lights"].threshold == 500.0

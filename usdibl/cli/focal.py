@@ -38,7 +38,10 @@ def _cmd_focal(args: argparse.Namespace) -> int:
     light_kw: dict = {"min_energy_share": args.min_energy_share, "threshold_percentile": args.threshold_percentile}
     if args.threshold is not None:
         kind, value = parse_threshold(args.threshold)
-        light_kw["threshold" if kind == "absolute" else "threshold_factor"] = value
+        # a factor means the percentile rule, even the default factor (100): without
+        # --threshold the threshold is chosen from the scene (usdibl.spatial.light_extraction.threshold)
+        light_kw.update({"threshold": value} if kind == "absolute" else {"threshold_factor": value,
+                                                                          "threshold_method": "percentile"})
     if args.seed:
         light_kw["seeds"] = tuple(parse_vec3(s, "--seed") for s in args.seed)
     settings = FocalSettings(voxel_size=args.voxel_size,
@@ -157,8 +160,9 @@ def add_parsers(sub: Any) -> None:
                    help="distance at which a voxel matches a pixel (automatic voxel size), metres; default 2")
     p.add_argument("--stride", type=positive_int, default=1, help="use every N-th pixel per image axis; default 1")
     p.add_argument("--threshold", default=None,
-                   help="seed threshold: a factor on the --threshold-percentile of voxel luminance (default 100), "
-                        "or an absolute luminance such as 500nits")
+                   help="light threshold: a factor on the --threshold-percentile of voxel luminance (e.g. 100, "
+                        "the former fixed rule) or an absolute luminance such as 500nits; default: chosen from "
+                        "the scene's luminance distribution, recorded in the lights layer")
     p.add_argument("--threshold-percentile", type=float, default=90.0,
                    help="percentile of voxel luminance the factor multiplies; default 90")
     p.add_argument("--min-energy-share", type=share, default=0.01,
