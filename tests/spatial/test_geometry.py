@@ -180,6 +180,10 @@ def test_sfm_at_known_poses_triangulates_accurately_and_keeps_the_poses(shared, 
     assert st["pose_check"]["ok"] and st["pose_check"]["median_epipolar_px"] < 0.5
     assert st["max_pose_change"] < 1e-9
     assert not (tmp_path / "sfm").exists()  # scratch removed
+    # a rerun gives the same cloud, bit for bit, on two threads (feature extraction with two
+    # COLMAP threads did not: 621 / 623 / 629 points in three runs of one family room)
+    again = sfm_point_cloud(cap, tmp_path / "sfm2", threads=2)
+    assert np.array_equal(again.points, pc.points) and np.array_equal(again.colors, pc.colors)
 
 
 def test_sfm_warns_with_numbers_when_the_poses_disagree_with_the_images(shared, tmp_path, caplog):

@@ -52,6 +52,11 @@ log = logging.getLogger(__name__)
 #: COLMAP's SIFT peak (contrast) threshold: a third of its default 0.0067, because the
 #: contrast-normalised interior frames are smooth and the default finds too few features.
 SIFT_PEAK_THRESHOLD = 0.002
+#: COLMAP feature-extraction threads. One: with two, the same capture gave 621, 623 and 629
+#: triangulated points in three runs (and from them another room box, other openings and lights),
+#: with one the same 623 every time; the extraction of 12 small frames costs about 0.4 s more.
+#: Triangulation keeps the caller's threads (three runs identical with two).
+EXTRACTION_THREADS = 1
 #: Lowe's ratio of the guided matches: looser than the pose check's, since the epipolar
 #: constraint already removes most wrong candidates.
 GUIDED_RATIO = 0.85
@@ -113,16 +118,17 @@ def _feature_images(capture, cams: Sequence, working_space: str, images_dir: Pat
     return hdr, names
 
 
-def _extract_features(db_path: Path, images_dir: Path, cams: Sequence, names: Sequence[str], max_features: int,
-                      threads: int) -> None:
-    """Step 2: COLMAP SIFT features, one PINHOLE camera per group of equal intrinsics."""
+def _extract_features(db_path: Path, images_dir: Path, cams: Sequence, names: Sequence[str],
+                      max_features: int) -> None:
+    """Step 2: COLMAP SIFT features, one PINHOLE camera per group of equal intrinsics, on
+    :data:`EXTRACTION_THREADS` thread(s) (more made the point cloud differ run to run)."""
     import pycolmap
 
     groups: dict[tuple, list[int]] = {}
     for i, cam in enumerate(cams):
         groups.setdefault((cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy), []).append(i)
     ext = pycolmap.FeatureExtractionOptions()
-    ext.num_threads = int(threads)
+    ext.num_threads = EXTRACTION_THREADS
     ext.sift.max_num_features = int(max_features)
     ext.sift.peak_threshold = SIFT_PEAK_THRESHOLD
     for (w, h, fx, fy, cx, cy), members in groups.items():
@@ -334,7 +340,7 @@ def sfm_point_cloud(
     work = _scratch(work_dir)
     hdr, names = _feature_images(capture, cams, working_space, work / "images")
     db_path = work / "features.db"
-    _extract_features(db_path, work / "images", cams, names, max_features, threads)
+    _extract_features(db_path, work / "images", cams, names, max_features)
     feats = _read_features(db_path, names, capture)
     n_features = [len(feats.keypoints[feats.images[n].image_id]) for n in names]
     check = _check_poses(capture, feats, cams, pose_threshold_px)
