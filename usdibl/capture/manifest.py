@@ -34,6 +34,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from ..errors import CaptureError
+from .matrices import rigid_matrix
 from .colour import WORKING_SPACE
 from .plate import Plate, parse_plate
 
@@ -257,17 +258,9 @@ class _Ctx:
 
     def matrix(self, val: Any, where: str) -> tuple[tuple[float, ...], ...]:
         try:
-            m = np.asarray(val, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise self.fail(where, "must be a 4x4 nested list of numbers") from None
-        if m.shape != (4, 4) or not np.all(np.isfinite(m)):
-            raise self.fail(where, f"must be a 4x4 nested list of finite numbers, got shape {m.shape}")
-        if not np.allclose(m[3], [0, 0, 0, 1], atol=1e-9):
-            raise self.fail(where, "last row must be [0, 0, 0, 1] (row-major, column vectors)")
-        r = m[:3, :3]
-        if not np.allclose(r @ r.T, np.eye(3), atol=1e-4) or np.linalg.det(r) < 0:
-            raise self.fail(where, "upper 3x3 must be a rotation (orthonormal, det +1); no scale or shear")
-        return tuple(tuple(float(x) for x in row) for row in m)
+            return rigid_matrix(val)
+        except ValueError as e:
+            raise self.fail(where, str(e)) from None
 
 
 _HASHES = re.compile(r"#+")

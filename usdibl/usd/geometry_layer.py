@@ -101,14 +101,14 @@ def _asset(path: str | os.PathLike, layer_path: str | os.PathLike) -> str:
     return relative_asset_path(p, layer_path)
 
 
-def define_radiance_material(stage: Usd.Stage, path: Sdf.Path, texture: str) -> UsdShade.Material:
-    """An emissive UsdPreviewSurface whose emissiveColor is the radiance texture (reflects nothing)."""
-    mat = UsdShade.Material.Define(stage, path)
+def _uv_texture(stage: Usd.Stage, path: Sdf.Path, name: str, texture: str) -> UsdShade.Shader:
+    """A raw (linear), clamped UsdUVTexture ``path/name`` of ``texture`` read at the mesh's
+    ``st`` primvar (through ``path/StReader``)."""
     reader = UsdShade.Shader.Define(stage, path.AppendChild("StReader"))
     reader.CreateIdAttr("UsdPrimvarReader_float2")
     reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
     reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
-    tex = UsdShade.Shader.Define(stage, path.AppendChild("Radiance"))
+    tex = UsdShade.Shader.Define(stage, path.AppendChild(name))
     tex.CreateIdAttr("UsdUVTexture")
     tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(texture))
     tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
@@ -116,6 +116,13 @@ def define_radiance_material(stage: Usd.Stage, path: Sdf.Path, texture: str) -> 
     tex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
     tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
     tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    return tex
+
+
+def define_radiance_material(stage: Usd.Stage, path: Sdf.Path, texture: str) -> UsdShade.Material:
+    """An emissive UsdPreviewSurface whose emissiveColor is the radiance texture (reflects nothing)."""
+    mat = UsdShade.Material.Define(stage, path)
+    tex = _uv_texture(stage, path, "Radiance", texture)
     pbr = UsdShade.Shader.Define(stage, path.AppendChild("PreviewSurface"))
     pbr.CreateIdAttr("UsdPreviewSurface")
     pbr.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
@@ -140,18 +147,7 @@ def define_reflectance_material(stage: Usd.Stage, path: Sdf.Path, texture: str,
     that ignore that workflow); emissiveColor black, or the residual-emission texture (texels
     whose radiance no modelled light explains) when ``emission`` is given."""
     mat = UsdShade.Material.Define(stage, path)
-    reader = UsdShade.Shader.Define(stage, path.AppendChild("StReader"))
-    reader.CreateIdAttr("UsdPrimvarReader_float2")
-    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
-    reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
-    tex = UsdShade.Shader.Define(stage, path.AppendChild("Reflectance"))
-    tex.CreateIdAttr("UsdUVTexture")
-    tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(texture))
-    tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
-    tex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("clamp")
-    tex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
-    tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
-    tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    tex = _uv_texture(stage, path, "Reflectance", texture)
     pbr = UsdShade.Shader.Define(stage, path.AppendChild("PreviewSurface"))
     pbr.CreateIdAttr("UsdPreviewSurface")
     pbr.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.ConnectableAPI(), "rgb")
@@ -159,14 +155,7 @@ def define_reflectance_material(stage: Usd.Stage, path: Sdf.Path, texture: str,
     if emission is None:
         emissive.Set(Gf.Vec3f(0.0, 0.0, 0.0))
     else:
-        etex = UsdShade.Shader.Define(stage, path.AppendChild("ResidualEmission"))
-        etex.CreateIdAttr("UsdUVTexture")
-        etex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(emission))
-        etex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
-        etex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("clamp")
-        etex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
-        etex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
-        etex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+        etex = _uv_texture(stage, path, "ResidualEmission", emission)  # the same StReader
         emissive.ConnectToSource(etex.ConnectableAPI(), "rgb")
     pbr.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
     pbr.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
