@@ -7,6 +7,9 @@ the lamp has its target colour from frame 1003 (luminance kept), the accent is c
 The spatial stage (default settings), the tracker and the evaluation run as the demo runs them;
 irradiance by usdibl_hydra at 256 paths, the truth at a 256-wide lat-long (exact integration).
 The numbers asserted were measured on this configuration (docs/reflectance.md has the table).
+With 1x1 supersampling (the main fixture) the stage extracts key, lamp and accent (not the strip)
+and fits its ceiling at 4.95 m (2 m high), so nothing hides the lights; with the demo's 2x2 the
+ceiling is at 2.96 m and hides the key light (the last test, a strict xfail).
 """
 from __future__ import annotations
 
@@ -19,21 +22,24 @@ FRAMES = (0, 2, 3)
 BEFORE, OFF, AFTER = FRAMES
 
 
-@pytest.fixture(scope="module")
-def result(tmp_path_factory):
+def _evaluate(out, supersample: int) -> dict:
     from usdibl.capture.manifest import load_capture
     from usdibl.evaluation.spatiotemporal import evaluate_spatiotemporal
     from usdibl.spatial.spatial_stage import SpatialSettings, run_spatial
     from usdibl.usd.light_tracks import track_lights
     from usdibl_samples.lit_room_video import light_states, lit_room_video, video_room
 
-    out = tmp_path_factory.mktemp("spatiotemporal_eval")
-    static, take = lit_room_video(out / "take", frames=4, res=64, spatial_res=128, supersample=1)
+    static, take = lit_room_video(out / "take", frames=4, res=64, spatial_res=128, supersample=supersample)
     run_spatial(load_capture(static), out / "st", SpatialSettings(), command="test")
     _, entry = track_lights(out / "st", take)
     room = video_room()
     return evaluate_spatiotemporal(room, light_states(room, 4), entry, out / "st" / "spatial.usda", take,
                                    out / "eval", frames=FRAMES, spp=256, width=256)
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory):
+    return _evaluate(tmp_path_factory.mktemp("spatiotemporal_eval"), supersample=1)
 
 
 def _row(result, index: int, point: str) -> dict:
@@ -88,3 +94,12 @@ def test_temporal_dome_needs_latlong_frames(tmp_path):
     _, take = lit_room_video(tmp_path, frames=1, res=32, supersample=1, spatial=False, projection="mirrorball")
     with pytest.raises(CaptureError, match="lat-long"):
         single_probe_frame_stage(load_capture(take), 0, tmp_path / "eval")
+
+
+@pytest.mark.xfail(strict=True, reason="with the demo's capture (2x2 supersampling) the spatial stage puts the "
+                   "key light 5 cm above its reconstructed ceiling (light y 3.007 m, ceiling 2.956 m): the "
+                   "ceiling hides it, so neither model lights the point below it and the switch changes nothing "
+                   "(joined = static = 74 % error before, 11 % when the key is off)")
+def test_joined_beats_static_below_the_switched_light_in_the_demo_configuration(tmp_path):
+    r = _row(_evaluate(tmp_path, supersample=2), OFF, "near_key")
+    assert r["joined_error"] < r["spatial_error"] / 2
