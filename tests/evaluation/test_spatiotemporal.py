@@ -96,10 +96,10 @@ def test_temporal_dome_needs_latlong_frames(tmp_path):
         single_probe_frame_stage(load_capture(take), 0, tmp_path / "eval")
 
 
-@pytest.mark.xfail(strict=True, reason="with the demo's capture (2x2 supersampling) the spatial stage puts the "
-                   "key light 5 cm above its reconstructed ceiling (light y 3.007 m, ceiling 2.956 m): the "
-                   "ceiling hides it, so neither model lights the point below it and the switch changes nothing "
-                   "(joined = static = 74 % error before, 11 % when the key is off)")
 def test_joined_beats_static_below_the_switched_light_in_the_demo_configuration(tmp_path):
+    """With the demo's capture (2x2 supersampling) the key light was fitted 5 cm above the
+    reconstructed ceiling (3.007 m against 2.956 m) and the ceiling hid it: joined = static,
+    the switch changed nothing. Lights behind a fitted surface are now moved just inside
+    (usdibl.spatial.light_extraction.room.SNAP_INSET_M)."""
     r = _row(_evaluate(tmp_path, supersample=2), OFF, "near_key")
     assert r["joined_error"] < r["spatial_error"] / 2

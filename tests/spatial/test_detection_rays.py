@@ -139,3 +139,18 @@ def test_lights_inside_the_reconstructed_room():
     kept, dropped = lights_inside_room([inside, above], rot, [-2, 0, -2], [2, 3, 2])
     assert kept == [inside] and len(dropped) == 1 and "0.50 m outside" in dropped[0]
     assert lights_inside_room([above], np.eye(3), None, None)[0] == [above]
+
+
+def test_a_light_behind_the_fitted_ceiling_is_moved_just_inside():
+    """A flush panel fitted 5 cm above the reconstructed ceiling (within the tolerance) is kept
+    and moved 2 mm below it, so the ceiling mesh does not hide it; one well inside stays put."""
+    from usdibl.spatial.light_extraction.room import SNAP_INSET_M, lights_inside_room
+
+    behind = rect([0.3, 3.05, -0.2], 0.6, 0.6, 100.0)
+    inside = rect([0.0, 2.5, 0.0], 0.5, 0.5, 100.0)
+    rot = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])   # room axes turned 90 degrees
+    kept, lines = lights_inside_room([behind, inside], rot, [-2, 0, -2], [2, 3, 2])
+    assert len(kept) == 2 and kept[1] is inside
+    assert np.allclose(kept[0].centre, [0.3, 3.0 - SNAP_INSET_M, -0.2], atol=1e-12)
+    assert np.allclose(kept[0].normal, behind.normal) and "moved_inside_room" in kept[0].flags
+    assert len(lines) == 1 and "moved 5.2 cm inside" in lines[0]
