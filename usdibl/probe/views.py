@@ -36,13 +36,8 @@ def unwarp_frame(capture: Capture, index: int, width: int, *, source_from_target
     the second view where the manifest has one."""
     rot = np.asarray(source_from_target, dtype=np.float64)[:3, :3]
     a = _unwarp_one(capture, index, width, rot, supersample, mask_polar_deg, policy, working_space, threads)
-    other = second_view_capture(capture)
-    if other is None:
-        return a
-    view_from_probe = np.asarray(capture.probe.second_view.probe_from_view, dtype=np.float64)[:3, :3].T
-    b_rot = view_from_probe @ rot
-    b = _unwarp_one(other, index, width, b_rot, supersample, mask_polar_deg, policy, working_space, threads)
-    return merge_two_views(a, b, rot, b_rot)
+    return with_second_view(capture, index, a, rot, width, supersample=supersample, mask_polar_deg=mask_polar_deg,
+                            policy=policy, working_space=working_space, threads=threads)
 
 
 def _unwarp_one(capture: Capture, index: int, width: int, rot: np.ndarray, supersample: int, mask_polar_deg: float,

@@ -12,25 +12,12 @@ from typing import Any
 
 from pxr import Usd, UsdGeom, UsdLux, UsdVol
 
-from ..errors import StageError
-from .read import read_lights, referenced_files
+from .read import open_stage, read_lights, referenced_files
 
 __all__ = ["read_preview_inputs", "dome_frames", "write_view_layer", "has_camera", "PROBES_PRIM"]
 
 #: Where the spatial stage's capture layer keeps the probe positions (a guide UsdGeomPoints).
 PROBES_PRIM = "/World/Capture/Probes"
-
-
-def _open(path: str | os.PathLike) -> Usd.Stage:
-    if not os.path.isfile(path):
-        raise StageError(f"{path}: no such USD layer")
-    try:
-        stage = Usd.Stage.Open(str(path))
-    except Exception as exc:  # Tf.ErrorException on parse errors
-        raise StageError(f"{path}: cannot open as USD ({str(exc).splitlines()[0] if str(exc) else exc})") from None
-    if stage is None:
-        raise StageError(f"{path}: cannot open as USD")
-    return stage
 
 
 def dome_frames(attr: Usd.Attribute, picks: int = 3) -> list[tuple[float | None, str]]:
@@ -66,7 +53,7 @@ def read_preview_inputs(path: str | os.PathLike) -> dict[str, Any]:
     StageError
         The file is missing or not USD, or a light's texture does not resolve.
     """
-    stage = _open(path)
+    stage = open_stage(path)
     domes, gprims = [], 0
     for prim in stage.Traverse():
         if prim.IsA(UsdLux.DomeLight) or prim.IsA(UsdLux.DomeLight_1):
@@ -116,5 +103,5 @@ def write_view_layer(stage_path: str | os.PathLike, layer_path: str | os.PathLik
 
 def has_camera(path: str | os.PathLike) -> bool:
     """Whether the composed stage holds a UsdGeomCamera."""
-    stage = _open(path)  # held: a traversal of a stage already released is invalid
+    stage = open_stage(path)  # held: a traversal of a stage already released is invalid
     return any(p.IsA(UsdGeom.Camera) for p in stage.Traverse())

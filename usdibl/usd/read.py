@@ -27,7 +27,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdVol
 
 from ..errors import StageError
 
-__all__ = ["read_meshes", "read_lights", "referenced_files", "layer_has_prim", "require_valid_layer",
+__all__ = ["open_stage", "read_meshes", "read_lights", "referenced_files", "layer_has_prim", "require_valid_layer",
            "VOLUME_LAYER_NAME", "POINTS_LAYER_NAME"]
 
 #: File names :func:`referenced_files` looks for in an edited stage's layers (the spatial
@@ -39,7 +39,9 @@ POINTS_LAYER_NAME = "pointcloud.usdc"
 
 
 
-def _open(path: str | os.PathLike) -> Usd.Stage:
+def open_stage(path: str | os.PathLike) -> Usd.Stage:
+    """Open a USD layer as a stage; :class:`StageError` naming the file if it is missing or
+    does not parse."""
     p = Path(path)
     if not p.is_file():
         raise StageError(f"{p}: no such USD layer")
@@ -65,7 +67,7 @@ def read_meshes(path: str | os.PathLike, *, root: str | None = None) -> list[dic
     ``root`` restricts the search to a subtree. Nothing is validated here (see
     :func:`usdibl.spatial.geometry.user_geometry`).
     """
-    stage = _open(path)
+    stage = open_stage(path)
     start = stage.GetPrimAtPath(root) if root else stage.GetPseudoRoot()
     if root and not start:
         raise StageError(f"{path}: no prim at {root}")
@@ -115,7 +117,7 @@ def read_lights(path: str | os.PathLike) -> list[dict[str, Any]]:
     1 and there is no texture: a light whose radiance the samples must tell). Invisible lights
     (deleted by the user through visibility) are skipped; inactive prims never appear.
     """
-    stage = _open(path)
+    stage = open_stage(path)
     cache = UsdGeom.XformCache(Usd.TimeCode.Default())
     out = []
     it = iter(Usd.PrimRange(stage.GetPseudoRoot()))
@@ -175,7 +177,7 @@ def referenced_files(stage_path: str | os.PathLike, *, volume_layer: str = VOLUM
     StageError
         The file cannot be opened as USD.
     """
-    stage = _open(stage_path)
+    stage = open_stage(stage_path)
     out: dict[str, Path] = {}
     for layer in stage.GetLayerStack(includeSessionLayers=False):
         p = layer.realPath
