@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from usdibl.spatial import focal_stage
+from usdibl import resources
+from usdibl.spatial.focal import kernel
 from usdibl.spatial.focal_stage import DEFAULT_GRID_BUDGET_BYTES, FocalSettings, plan_grid
 from usdibl.spatial.radiance_samples import RadianceSamples
 
@@ -23,8 +24,8 @@ def _samples(n: int = 20000, seed: int = 4) -> RadianceSamples:
 def test_plan_ignores_the_memory_free_now(monkeypatch, free_bytes):
     s = _samples()
     ref = plan_grid(s, 256, FocalSettings(threads=1, max_distance=2.0))
-    monkeypatch.setattr(focal_stage, "_available_memory", lambda: free_bytes)
-    monkeypatch.setattr(focal_stage, "available_memory_bytes", lambda: free_bytes)
+    monkeypatch.setattr(resources, "available_memory_bytes", lambda: free_bytes)
+    monkeypatch.setattr(kernel, "available_memory_bytes", lambda: free_bytes)
     got = plan_grid(s, 256, FocalSettings(threads=2, max_distance=2.0))
     assert got.grid == ref.grid and got.decisions == ref.decisions
     assert "4 GiB" in got.decisions["memory_budget"] and DEFAULT_GRID_BUDGET_BYTES == 4 << 30

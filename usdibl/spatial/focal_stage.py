@@ -52,7 +52,6 @@ from ..capture.colour import WORKING_SPACE
 from ..capture.frames import write_exr
 from ..capture.manifest import Capture
 from ..errors import CaptureError, FrameError, SettingsError, VolumeError
-from ..resources import available_memory_bytes
 
 # the encodings live with the lights writer (LIGHT_ENCODINGS re-exported here for the settings)
 from ..usd.lights_layer import (
@@ -276,10 +275,6 @@ def panorama_width(capture: Capture) -> float:
         return float(inp.spec().width)
     finally:
         inp.close()
-
-
-def _available_memory() -> int:
-    return available_memory_bytes()
 
 
 def plan_grid(samples: RadianceSamples, width_px: float, settings: FocalSettings) -> GridPlan:

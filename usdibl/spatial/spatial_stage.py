@@ -54,6 +54,7 @@ import numpy as np
 from ..capture.colour import WORKING_SPACE, luminance_weights
 from ..capture.manifest import Capture
 from ..errors import GeometryError, SettingsError, StageError
+from ..resources import available_memory_bytes
 from .farfield import FarField, far_field_dome
 from .focal.reach import FALLBACK_M, room_reach
 from .focal_stage import (
@@ -65,7 +66,6 @@ from .focal_stage import (
     VOLUME_VDB,
     FocalComputation,
     FocalSettings,
-    _available_memory,
     check_stage_inputs,
     compute_focal,
     focal_description,
@@ -242,7 +242,7 @@ class SpatialSettings:
         w = self.far_field_width
         if not isinstance(w, (int, np.integer)) or isinstance(w, bool) or w < 8 or w % 2:
             raise SettingsError(f"--far-field-width must be an even whole number >= 8, got {w!r}")
-        need, budget = _far_field_bytes(w), _available_memory() // 2
+        need, budget = _far_field_bytes(w), available_memory_bytes() // 2
         if need > budget:
             raise SettingsError(f"--far-field-width {w}: the {w}x{w // 2} far-field dome needs about "
                                 f"{need / 2**30:.3g} GiB, over the budget of {budget / 2**30:.3g} GiB (half the "
