@@ -343,8 +343,7 @@ def _filtered(capture: Capture, settings: TemporalSettings, t: int, pos: int, ta
             work.drop(s)
             for k in [k for k in unwarped if k[0] == s]:
                 del unwarped[k]
-    if capture.probe.mask is not None or capture.probe.second_view is not None:
-        # premultiplied sums (_unwarp): masked texels from the window's frames that saw them, else filled
+    if _premultiplied(capture):  # masked texels from the window's frames that saw them, else filled
         acc = fill_unmeasured(acc, valid)
     return acc, valid, own
 
@@ -355,6 +354,12 @@ def _scratch(buffers: dict[str, np.ndarray], name: str, like: np.ndarray) -> np.
     if buf is None or buf.shape != like.shape or buf.dtype != like.dtype:
         buf = buffers[name] = np.empty_like(like)
     return buf
+
+
+def _premultiplied(capture: Capture) -> bool:
+    """Whether a frame's unwarped texels carry partial validity (a hold-out mask, a second view):
+    the filter window then sums radiance x validity and divides by the summed validity."""
+    return capture.probe.mask is not None or capture.probe.second_view is not None
 
 
 def _unwarp(capture: Capture, settings: TemporalSettings, img: np.ndarray,
@@ -374,8 +379,7 @@ def _unwarp(capture: Capture, settings: TemporalSettings, img: np.ndarray,
         u = with_second_view(capture, index, u, source_from_target, settings.width, supersample=settings.supersample,
                              mask_polar_deg=settings.mask_polar_deg, policy=settings.pixel_policy,
                              working_space=settings.working_space, threads=settings.threads)
-    if keep is not None or probe.second_view is not None:
-        # premultiplied: the window sums what each frame measured (_filtered divides)
+    if _premultiplied(capture):  # the window sums what each frame measured (_filtered divides)
         return u.image * u.valid[..., None], u.valid
     return u.image, u.valid
 
