@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..geometry import GeometryError, SurfaceMesh
+from .xatlas_lifetime import retire
 
 __all__ = ["MeshAtlas", "texel_size_from_footprint", "build_atlas"]
 
@@ -110,17 +111,23 @@ def build_atlas(mesh: SurfaceMesh, texel_size: float, *, padding: int = 2, max_s
     if not (math.isfinite(h) and h > 0):
         raise GeometryError(f"texel size must be a positive length, got {texel_size!r}")
     atlas = xatlas.Atlas()
-    atlas.add_mesh(pts.astype(np.float32), faces.astype(np.uint32))
-    co = xatlas.ChartOptions()
-    po = xatlas.PackOptions()
-    po.texels_per_unit = float(1.0 / h)
-    po.padding = int(padding)
-    po.bilinear = True
-    po.bruteForce = False
-    po.resolution = 0
-    atlas.generate(co, po)
-    vmap, idx, uv = atlas[0]
-    w, hgt = int(atlas.width), int(atlas.height)
+    try:
+        atlas.add_mesh(pts.astype(np.float32), faces.astype(np.uint32))
+        co = xatlas.ChartOptions()
+        po = xatlas.PackOptions()
+        po.texels_per_unit = float(1.0 / h)
+        po.padding = int(padding)
+        po.bilinear = True
+        po.bruteForce = False
+        po.resolution = 0
+        atlas.generate(co, po)
+        vmap, idx, uv = (np.array(a) for a in atlas[0])
+        w, hgt = int(atlas.width), int(atlas.height)
+    finally:
+        # xatlas' teardown races its own workers (a lost wakeup, a hung join): never destroy
+        # an atlas right after use (xatlas_lifetime).
+        retire(atlas)
+        del atlas
     if w > max_size or hgt > max_size:
         raise GeometryError(f"mesh {mesh.name!r}: a {w}x{hgt} atlas at texel {h:g} exceeds {max_size}; "
                             "use a larger --texel-size")
