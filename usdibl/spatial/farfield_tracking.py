@@ -1,0 +1,339 @@
+"""The far field over a probe video: a time-sampled far-field dome (issue 15 part 2).
+
+The static far field (:mod:`usdibl.spatial.farfield`) is a world-aligned lat-long of what leaves
+the room through its cut openings. During the take the probe sees part of it again, through the
+same openings (a cloud over the sun, a car passing). For every frame (lat-long, in the probe's
+frame, ``world_from_probe`` per frame):
+
+1. *Seen texels.* A dome texel inside the static mask is seen in the frame when the ray from
+   the probe position along its direction crosses an opening (the opening's rectangle shrunk by
+   :data:`OPENING_INSET` of each half-extent, and by :data:`EDGE_MARGIN_PX` frame pixels at the
+   crossing's distance, so no pixel blending the window frame with the sky counts) and, with an
+   ``occluded`` callable, nothing of the reconstructed geometry stands before the opening.
+   The far field is distant: its radiance depends on direction alone, so the frame's pixel in
+   that direction (bilinear, in the probe frame) is the texel's radiance at that time.
+2. *The frame's dome.* Per texel the luminance ratio frame / static; the ratios further than
+   :data:`ROBUST_MADS` scaled MADs from their median are rejected and the rest give a
+   per-channel ratio of solid-angle-weighted sums (float64): the whole dome is the static one
+   times that ratio (a cloud dims all of it), and the seen texels take the frame's own radiance
+   (a car passing changes only what it covers).
+3. *Unseen frames.* A frame with fewer than :data:`MIN_TEXELS` seen texels is not measured: its
+   ratio is interpolated between the nearest measured frames (held at the ends) and flagged.
+4. *Model only what the scene requires.* The far field's mean radiance per frame (solid-angle
+   weighted luminance over the mask); it varies when the mean leaves its median over the take by
+   more than ``tolerance`` plus :data:`NOISE_SIGMAS` standard errors of one frame's ratio (the
+   kept ratios' robust spread / sqrt(texels), median over the frames). A far field that does not
+   vary gets no time samples. Where it varies, greedy held segments (a segment holds its first
+   frame while every later frame's mean stays within the same bound of it) say which frames get
+   a texture: one float32 EXR per segment, held by USD until the next.
+
+A change that leaves the mean radiance within the bound (a small car far off in a wide sky) is
+not sampled: the decision is on the mean, the quantity a diffuse set is lit by.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import CaptureError
+from ..probe.latlong import latlong_directions, latlong_solid_angles, world_to_latlong
+
+__all__ = ["FarFieldTrack", "track_far_field", "seen_through_openings", "sample_latlong", "held_far_field_segments",
+           "frame_dome", "FAR_VARY_TOLERANCE", "OPENING_INSET", "EDGE_MARGIN_PX", "MIN_TEXELS", "ROBUST_MADS", "NOISE_SIGMAS"]
+
+#: The far field varies when its mean radiance leaves its median over the take by more than this
+#: (relative): 1 %, the lights' tolerance (:data:`usdibl.spatial.light_tracking.VARY_TOLERANCE`).
+FAR_VARY_TOLERANCE = 0.01
+#: Fraction of each half-extent of an opening trimmed before testing a crossing: an opening found
+#: a few centimetres off (the openings' fit on the sample rooms: 2-5 cm of a 1-2 m window) still
+#: sees only sky through the trimmed rectangle.
+OPENING_INSET = 0.1
+#: Frame pixels kept clear of the trimmed opening's edge (at the crossing's distance): the
+#: bilinear read reaches the pixel centres within one pixel, and a pixel straddling the edge
+#: blends wall and sky over half a pixel more.
+EDGE_MARGIN_PX = 1.5
+#: Seen texels below which a frame does not measure the far field (the lights' MIN_PIXELS
+#: rule: one texel is one noisy sample that the robust mean cannot judge).
+MIN_TEXELS = 4
+#: Scaled MADs beyond which a texel's ratio is rejected from the frame's global ratio (3 sigma).
+ROBUST_MADS = 3.0
+#: Standard errors of the per-frame ratio added to the tolerance (as the lights' NOISE_SIGMAS).
+NOISE_SIGMAS = 3.0
+#: Rec.709 luminance weights (the working space's).
+REC709_LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+Occluder = Callable[[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]], NDArray[np.bool_]]
+
+
+@dataclass(frozen=True)
+class FarFieldTrack:
+    """The far field over the take.
+
+    Attributes
+    ----------
+    frames : tuple of int
+    ratio : (F, 3) float64
+        Per-channel ratio of the frame's far field over the static one (the seen texels' robust
+        sums; interpolated where unseen).
+    mean_radiance : (F,) float64
+        Solid-angle-weighted mean luminance over the mask of each frame's dome (nits).
+    static_mean : float
+        The same of the static dome.
+    seen : (F,) int
+        Seen texels per frame.
+    measured : (F,) bool
+        False where the frame saw fewer than :data:`MIN_TEXELS` texels.
+    varies : bool
+    max_change : float
+        Largest relative deviation of ``mean_radiance`` from its median.
+    noise : float
+        Relative standard error of one frame's ratio (median over the measured frames).
+    segments : list of [int, int]
+        Held segments (first, last frame number); one texture each where it varies.
+    flags : tuple of str
+        ``never-seen``, ``unseen-frames``.
+    """
+
+    frames: tuple[int, ...]
+    ratio: NDArray[np.float64]
+    mean_radiance: NDArray[np.float64]
+    static_mean: float
+    seen: NDArray[np.int64]
+    measured: NDArray[np.bool_]
+    varies: bool
+    max_change: float
+    noise: float
+    segments: list[list[int]]
+    flags: tuple[str, ...] = ()
+    domes: Mapping[int, NDArray[np.float32]] = field(default_factory=dict, repr=False)
+
+    @property
+    def unseen_frames(self) -> list[int]:
+        """Frame numbers whose far field is interpolated."""
+        return [int(self.frames[i]) for i in np.flatnonzero(~self.measured)]
+
+    def as_dict(self) -> dict:
+        """JSON-able summary."""
+        return {"varies": self.varies, "max_change": self.max_change, "noise": self.noise,
+                "static_mean_radiance": self.static_mean, "flags": list(self.flags),
+                "unseen_frames": self.unseen_frames, "segments": [list(s) for s in self.segments],
+                "mean_radiance": [float(m) for m in self.mean_radiance],
+                "seen_texels": [int(s) for s in self.seen]}
+
+
+def seen_through_openings(dirs: NDArray[np.float64], origin: NDArray[np.float64],
+                          openings: Sequence[Mapping[str, Any]], pixel_rad: float,
+                          occluded: Occluder | None = None) -> NDArray[np.bool_]:
+    """Which world directions ``dirs`` (N, 3) leave from ``origin`` through a (trimmed) opening.
+
+    ``openings``: ``corners`` (4, 3) world, in order around the rectangle, and ``normal_out``.
+    ``pixel_rad``: the frame's pixel angle (rad), for the :data:`EDGE_MARGIN_PX` margin.
+    """
+    out = np.zeros(dirs.shape[0], bool)
+    o = np.asarray(origin, np.float64)
+    for op in openings:
+        c = np.asarray(op["corners"], np.float64).reshape(4, 3)
+        n = np.asarray(op["normal_out"], np.float64)
+        n = n / np.linalg.norm(n)
+        centre = c.mean(axis=0)
+        e1, e2 = c[1] - c[0], c[3] - c[0]
+        hw, hh = 0.5 * np.linalg.norm(e1), 0.5 * np.linalg.norm(e2)
+        a1, a2 = e1 / (2 * hw), e2 / (2 * hh)
+        denom = dirs @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = ((centre - o) @ n) / denom
+        ok = (denom > 0) & (t > 0) & np.isfinite(t)
+        p = o + np.where(ok, t, 0.0)[:, None] * dirs - centre
+        margin = np.where(ok, t, 0.0) * EDGE_MARGIN_PX * pixel_rad
+        ok &= np.abs(p @ a1) <= hw * (1 - OPENING_INSET) - margin
+        ok &= np.abs(p @ a2) <= hh * (1 - OPENING_INSET) - margin
+        if occluded is not None and ok.any():
+            idx = np.flatnonzero(ok)
+            blocked = np.asarray(occluded(np.broadcast_to(o, (idx.size, 3)), dirs[idx], t[idx]), bool)
+            ok[idx[blocked]] = False
+        out |= ok
+    return out
+
+
+def sample_latlong(image: NDArray, dirs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Bilinear RGB (N, 3) of a lat-long ``image`` (H, W, C) along directions in its frame
+    (wrapping in longitude, clamped at the poles)."""
+    h, w = image.shape[:2]
+    u, v = world_to_latlong(dirs)
+    x = np.asarray(u, np.float64) * w - 0.5
+    y = np.clip(np.asarray(v, np.float64) * h - 0.5, 0.0, h - 1.0)
+    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    x1, y1 = (x0 + 1) % w, np.minimum(y0 + 1, h - 1)
+    x0 %= w
+    img = np.asarray(image)[..., :3]
+    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
+    bot = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
+    return (top * (1 - fy) + bot * fy).astype(np.float64)
+
+
+def _frame_ratio(meas: NDArray[np.float64], ref: NDArray[np.float64], sa: NDArray[np.float64]
+                 ) -> tuple[NDArray[np.float64], float]:
+    """(per-channel ratio (3,), relative standard error) of the seen texels' radiance over the
+    static dome's: robust in luminance, solid-angle-weighted sums."""
+    y_ref = ref @ REC709_LUMA
+    ok = np.isfinite(meas).all(axis=1) & (y_ref > 0)
+    if ok.sum() < MIN_TEXELS:
+        return np.ones(3), math.nan
+    y = (meas[ok] @ REC709_LUMA) / y_ref[ok]
+    med = float(np.median(y))
+    mad = 1.4826 * float(np.median(np.abs(y - med)))
+    keep = np.abs(y - med) <= max(ROBUST_MADS * mad, 1e-9 * max(abs(med), 1.0))
+    wt = sa[ok][keep][:, None]
+    num = (meas[ok][keep] * wt).sum(axis=0, dtype=np.float64)
+    den = (ref[ok][keep] * wt).sum(axis=0, dtype=np.float64)
+    ratio = np.where(den > 0, num / np.where(den > 0, den, 1.0), 1.0)
+    sem = mad / max(abs(med), 1e-12) / math.sqrt(max(int(keep.sum()), 1))
+    return ratio, sem
+
+
+def _fill(values: NDArray[np.float64], measured: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """Linear interpolation over the unmeasured frames (held at the ends)."""
+    if measured.all() or not measured.any():
+        return values
+    k = np.arange(values.shape[0], dtype=np.float64)
+    out = values.copy()
+    for c in range(values.shape[1]):
+        out[~measured, c] = np.interp(k[~measured], k[measured], values[measured, c])
+    return out
+
+
+def held_far_field_segments(means: NDArray[np.float64], frames: Sequence[int], bound: float) -> list[list[int]]:
+    """Greedy held segments of per-frame mean radiance: a segment holds its first frame while
+    every later frame's mean stays within ``bound`` (relative) of it."""
+    segments, start = [], 0
+    for i in range(1, len(frames) + 1):
+        if i == len(frames) or abs(means[i] - means[start]) > bound * max(abs(means[start]), 1e-12):
+            segments.append([int(frames[start]), int(frames[i - 1])])
+            start = i
+    return segments
+
+
+def _measure_frames(static: NDArray, mask: NDArray[np.bool_], openings: Sequence[Mapping[str, Any]],
+                    images: Sequence[NDArray], poses: NDArray[np.float64], frames: Sequence[int],
+                    occluded: Occluder | None) -> tuple[NDArray, NDArray, NDArray, list]:
+    """Per frame: ratio (F, 3), standard error (F,), seen texels (F,), and the seen (indices,
+    radiance) of each frame, over the masked texels of the static dome."""
+    h, w = mask.shape
+    d_all = latlong_directions(w, h, np.float64).reshape(-1, 3)
+    idx_mask = np.flatnonzero(mask.reshape(-1))
+    dirs = d_all[idx_mask]
+    ref = np.asarray(static, np.float64).reshape(-1, 3)[idx_mask]
+    sa = np.broadcast_to(latlong_solid_angles(w, h).reshape(h, -1), (h, w)).reshape(-1)[idx_mask]
+    n = len(images)
+    ratio, sem, seen = np.ones((n, 3)), np.full(n, math.nan), np.zeros(n, np.int64)
+    per_frame = []
+    for k in range(n):
+        img = np.asarray(images[k])
+        fh, fw = img.shape[:2]
+        if img.ndim != 3 or fw != 2 * fh:
+            raise CaptureError(f"temporal frame {frames[k]}: {img.shape} is not a lat-long (W = 2 H) RGB image")
+        ok = seen_through_openings(dirs, poses[k, :3, 3], openings, math.pi / fh, occluded)
+        meas = sample_latlong(img, dirs[ok] @ poses[k, :3, :3])  # world -> probe: d @ R = R^T d
+        seen[k] = int(ok.sum())
+        if seen[k] >= MIN_TEXELS:
+            ratio[k], sem[k] = _frame_ratio(meas, ref[ok], sa[ok])
+        per_frame.append((idx_mask[ok], meas))
+    return ratio, sem, seen, per_frame
+
+
+def track_far_field(static: NDArray, mask: NDArray[np.bool_], openings: Sequence[Mapping[str, Any]],
+                    images: Sequence[NDArray], world_from_probe: NDArray, frames: Sequence[int] | None = None, *,
+                    occluded: Occluder | None = None, tolerance: float = FAR_VARY_TOLERANCE,
+                    all_domes: bool = False) -> FarFieldTrack:
+    """Track the far field through lat-long probe frames.
+
+    Parameters
+    ----------
+    static : (H, W, 3) array
+        The static far-field dome (world-aligned lat-long, radiance).
+    mask : (H, W) bool
+        Directions that can leave the room (the static stage's mask).
+    openings : sequence of mappings
+        ``corners`` (4, 3) and ``normal_out`` (world) of each cut opening.
+    images : sequence of (h, w, 3) arrays
+        Lat-long frames in the probe's frame, the same units as ``static``.
+    world_from_probe : (F, 4, 4)
+    frames : sequence of int, optional
+        Frame numbers (default 0 .. F - 1).
+    occluded : callable, optional
+        Rays against the reconstructed geometry (blocked before the opening).
+    tolerance : float
+    all_domes : bool
+        Keep every frame's dome (an evaluation's), not only the segments' first frames.
+
+    Returns
+    -------
+    FarFieldTrack
+        ``domes``: the dome of each segment's first frame (float32), only where it varies (every
+        frame's with ``all_domes``).
+
+    Raises
+    ------
+    CaptureError
+        Frames and poses disagree, a frame is not a lat-long, or static and mask disagree.
+    """
+    static = np.asarray(static, np.float32)[..., :3]
+    mask = np.asarray(mask, bool)
+    poses = np.asarray(world_from_probe, np.float64).reshape(-1, 4, 4)
+    if poses.shape[0] != len(images):
+        raise CaptureError(f"temporal capture: {len(images)} probe frames but {poses.shape[0]} poses")
+    if static.shape[:2] != mask.shape:
+        raise CaptureError(f"far field: dome {static.shape[:2]} and mask {mask.shape} differ in size")
+    frame_numbers = tuple(range(len(images))) if frames is None else tuple(int(f) for f in frames)
+    ratio, sem, seen, per_frame = _measure_frames(static, mask, openings, images, poses, frame_numbers, occluded)
+    measured = seen >= MIN_TEXELS
+    ratio = _fill(ratio, measured)
+    means, static_mean = _frame_means(static, mask, ratio, per_frame)
+    noise = float(np.nanmedian(sem[measured])) if measured.any() else 0.0
+    med = float(np.median(means))
+    change = float(np.max(np.abs(means - med)) / max(abs(med), 1e-12)) if len(means) else 0.0
+    bound = tolerance + NOISE_SIGMAS * noise
+    varies = bool(measured.any() and change > bound)
+    flags = ("never-seen",) if not measured.any() else ("unseen-frames",) if not measured.all() else ()
+    segments = (held_far_field_segments(means, frame_numbers, bound) if varies
+                else [[frame_numbers[0], frame_numbers[-1]]] if frame_numbers else [])
+    domes = {}
+    pos = {f: i for i, f in enumerate(frame_numbers)}
+    for first in (frame_numbers if all_domes else [s[0] for s in segments] if varies else ()):
+        domes[first] = frame_dome(static, mask, ratio[pos[first]], *per_frame[pos[first]])
+    return FarFieldTrack(frames=frame_numbers, ratio=ratio, mean_radiance=means, static_mean=static_mean, seen=seen,
+                         measured=measured, varies=varies, max_change=change, noise=noise, segments=segments,
+                         flags=flags, domes=domes)
+
+
+def _frame_means(static: NDArray, mask: NDArray[np.bool_], ratio: NDArray[np.float64],
+                 per_frame: Sequence[tuple[NDArray[np.int64], NDArray[np.float64]]]) -> tuple[NDArray, float]:
+    """Solid-angle-weighted mean luminance over the mask of each frame's dome (:func:`frame_dome`,
+    without building it), and of the static dome."""
+    h, w = mask.shape
+    sa = (np.broadcast_to(latlong_solid_angles(w, h).reshape(h, -1), (h, w)) * mask).reshape(-1)
+    rgb = np.asarray(static, np.float64)[..., :3].reshape(-1, 3) * sa[:, None]  # radiance x solid angle
+    total = rgb.sum(axis=0)
+    sa_sum = float(sa.sum()) or 1.0
+    means = np.empty(len(per_frame))
+    for k, (idx, meas) in enumerate(per_frame):
+        rest = (total - rgb[idx].sum(axis=0)) * ratio[k]
+        seen = (np.maximum(meas, 0.0) * sa[idx, None]).sum(axis=0)
+        means[k] = float((rest + seen) @ REC709_LUMA) / sa_sum
+    return means, float(total @ REC709_LUMA) / sa_sum
+
+
+def frame_dome(static: NDArray, mask: NDArray[np.bool_], ratio: NDArray[np.float64], idx: NDArray[np.int64],
+               meas: NDArray[np.float64]) -> NDArray[np.float32]:
+    """One frame's dome (H, W, 3) float32: static x ratio inside the mask, the seen texels
+    (flat indices ``idx``) replaced by the frame's radiance ``meas``; 0 outside the mask."""
+    h, w = mask.shape
+    dome = (np.asarray(static, np.float64)[..., :3] * np.asarray(ratio, np.float64)) * mask[..., None]
+    flat = dome.reshape(-1, 3)
+    flat[idx] = np.maximum(meas, 0.0)
+    return flat.reshape(h, w, 3).astype(np.float32)
