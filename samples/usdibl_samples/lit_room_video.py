@@ -13,30 +13,57 @@ Two captures of the same set in the same world frame (world +Y up, metres):
 (luminance of the frame's radiance over the base radiance's) and the colour ratio (RGB ratio
 over the scale, so its Rec.709 luminance weighted by the base radiance is 1).
 
-The radiance is the analytic room of :mod:`usdibl_samples.room` (exact, cheap: seconds): its
-surfaces are emissive textures that do not respond to the lights (no interreflection, no direct
-light either), so this truth tests the tracking of the lights themselves, not the walls they
-light. A switched-off light is a black panel (radiance 0), as a real fitting is, not the
-transparent light of :func:`usdibl_samples.room.set_light`. ``truth.usda`` carries the base
-state; the per-frame truth is in ``truth.json``.
+Two truths (``truth=``):
+
+- ``"interreflecting"`` (the take of issue 15 part 3): the same geometry as a reflectance scene.
+  Every surface is a Lambertian UsdPreviewSurface whose ``diffuseColor`` is the emissive room's
+  texture times :data:`ALBEDO_PER_NIT` (clamped to :data:`MAX_ALBEDO`), lit by the four
+  RectLights and by the far field through the window (a DomeLight behind a PortalLight). Light
+  transport is linear, so the scene is rendered by ``usdibl_hydra``'s path tracer once per
+  *basis*: each light alone at its base radiance and the far field alone (``basis/<name>.usda``,
+  over ``truth.usda``); each probe-video frame is the combination
+  ``sum_lights basis * scale * colour + far_field_scale * basis_far_field`` with the frame's
+  states, so every frame holds the interreflection a renderer computes for its lights. The
+  spatial panoramas are path traced from ``truth.usda`` at the base state. During the take the
+  sky behind the window dims (a cloud over the sun: :func:`far_field_track`), recorded as
+  ``far_field_track`` in ``temporal/truth.json``. ``truth.usda`` is the reflectance scene (its
+  lights and far field at their base); ``truth.json`` gains ``basis`` (name -> layer) and
+  ``interreflection`` (the render settings). A switched-off light shows the ceiling behind it
+  (a UsdLux light is not geometry), lit by the others.
+- ``"emissive"`` (the default, issue 15 part 2's truth; the tracker's tests use it): the
+  analytic room of :mod:`usdibl_samples.room` (exact, cheap: seconds). Its surfaces are emissive
+  textures that do not respond to the lights (no interreflection, no direct light), so it tests
+  the tracking of the lights themselves. A switched-off light is a black panel (radiance 0), as
+  a real fitting is, not the transparent light of :func:`usdibl_samples.room.set_light`.
+  ``truth.usda`` carries the base state; the per-frame truth is in ``truth.json``. The far field
+  is constant.
 """
 from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
+import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .captures import _probe_capture, spatial_positions, temporal_poses
+from .captures import _STREAM_SENSOR, PROBE_PATTERN, _probe_capture, _rng, _write_image, frame_path, \
+    spatial_positions, temporal_poses
+from .imageio import read_exr, write_exr
+from .lit_room import latlong_dirs
 from .render import Sensor, pose
 from .room import LIGHT_OFFSET_M, AreaLight, Room, default_room
-from .truth import write_json
+from .truth import TEXTURE_DIR, write_json
 
-__all__ = ["video_room", "light_states", "lit_room_video", "REC709_LUMA", "LIGHT_ROLES", "FIXED_PROBE"]
+__all__ = ["video_room", "light_states", "far_field_track", "frame_weights", "lit_room_video", "REC709_LUMA",
+           "LIGHT_ROLES", "FIXED_PROBE", "FAR_FIELD", "TRUTHS", "ALBEDO_PER_NIT", "MAX_ALBEDO", "PT_SPP",
+           "PT_MAX_DEPTH", "CLOUD_END"]
+
+log = logging.getLogger(__name__)
 
 #: Rec.709 luminance weights (the intensity scale is a luminance ratio).
 REC709_LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -53,6 +80,22 @@ COLOUR_TARGET = (0.7, 1.0, 1.45)
 #: 0.6 m panels: at 2.2-2.6 m from the probe they cover 4-6 pixels of a 128-pixel lat-long.
 _EXTRA_LIGHTS = (("lamp", 0.2, -0.2, 0.6, 0.6, (900.0, 700.0, 450.0)),
                  ("accent", -0.25, 0.25, 0.6, 0.6, (600.0, 620.0, 640.0)))
+#: The truths :func:`lit_room_video` can write (see the module docstring).
+TRUTHS = ("emissive", "interreflecting")
+#: The far field's basis name (beside the lights') and its per-frame track's name in truth.json.
+FAR_FIELD = "far_field"
+#: The far field's scale at the end of the take: a cloud over the sun dims the sky behind the
+#: window to this share between the half and three quarters of the take, held after.
+CLOUD_END = 0.4
+#: Albedo per nit of the emissive room's textures (0.05-1.6 nits): albedos 0.02-0.72, the range
+#: of painted walls and furniture; clamped to MAX_ALBEDO (no real diffuse surface reflects more).
+ALBEDO_PER_NIT = 0.45
+MAX_ALBEDO = 0.9
+#: Paths per panorama pixel (split over the sub-pixel directions) and bounces of the
+#: interreflecting truth: with albedos <= 0.72 and Russian roulette, paths beyond 8 bounces carry
+#: < 0.5 %; the per-pixel Monte Carlo noise at 16 paths is measured in docs/reflectance.md.
+PT_SPP = 16
+PT_MAX_DEPTH = 8
 _X = np.array([1.0, 0.0, 0.0])
 _Z = np.array([0.0, 0.0, 1.0])
 
@@ -101,6 +144,136 @@ def light_states(room: Room, frames: int) -> dict[str, dict[str, NDArray[np.floa
     return out
 
 
+def far_field_track(frames: int) -> NDArray[np.float64]:
+    """The far field's scale (F,) per frame: 1, then a cloud over the sun dims it linearly to
+    :data:`CLOUD_END` between the half and three quarters of the take, held after."""
+    k = np.arange(frames, dtype=np.float64)
+    p = np.clip((k / max(frames - 1, 1) - 0.5) / 0.25, 0.0, 1.0)
+    return 1.0 + (CLOUD_END - 1.0) * p
+
+
+def frame_weights(tracks: Mapping[str, Any]) -> dict[str, NDArray[np.float64]]:
+    """Per basis (each light, :data:`FAR_FIELD`), the RGB weight (F, 3) of each frame.
+
+    ``tracks`` is ``truth.json``'s content (``light_tracks``, optionally ``far_field_track``):
+    a frame's radiance is ``sum_b weights[b][k] * basis_b`` (per channel).
+    """
+    lights = tracks["light_tracks"]["lights"]
+    out = {name: np.asarray(rec["scale"], np.float64)[:, None] * np.asarray(rec["colour"], np.float64)
+           for name, rec in lights.items()}
+    n = len(tracks["light_tracks"]["frames"])
+    ff = tracks.get("far_field_track", {}).get("scale", [1.0] * n)
+    out[FAR_FIELD] = np.repeat(np.asarray(ff, np.float64)[:, None], 3, axis=1)
+    return out
+
+
+def _to_reflectance_scene(out: Path, room: Room) -> Path:
+    """Turn ``out/truth.usda`` (emissive surfaces) into the reflectance scene, in place: each
+    material's texture becomes its albedo (``textures/<surface>_albedo.exr``), connected to
+    ``diffuseColor``; ``emissiveColor`` black."""
+    from pxr import Gf, Sdf, Usd, UsdShade
+
+    path = out / "truth.usda"
+    stage = Usd.Stage.Open(os.fspath(path))
+    for srf in room.surfaces:
+        albedo = np.clip(np.asarray(srf.texture, np.float64) * ALBEDO_PER_NIT, 0.0, MAX_ALBEDO)
+        write_exr(out / TEXTURE_DIR / f"{srf.name}_albedo.exr", albedo.astype(np.float32))
+        mat = Sdf.Path("/Room/Materials").AppendChild(srf.name)
+        tex = UsdShade.Shader(stage.GetPrimAtPath(mat.AppendChild("Radiance")))
+        tex.GetInput("file").Set(Sdf.AssetPath(f"./{TEXTURE_DIR}/{srf.name}_albedo.exr"))
+        pbr = UsdShade.Shader(stage.GetPrimAtPath(mat.AppendChild("PreviewSurface")))
+        em = pbr.GetInput("emissiveColor")
+        em.DisconnectSource()
+        em.Set(Gf.Vec3f(0.0, 0.0, 0.0))
+        pbr.GetInput("diffuseColor").ConnectToSource(tex.ConnectableAPI(), "rgb")
+    stage.GetRootLayer().Save()
+    return path
+
+
+def _basis_layers(out: Path, names: Sequence[str]) -> dict[str, Path]:
+    """``out/basis/<name>.usda`` over ``truth.usda``: each light alone, and the far field alone."""
+    from pxr import Sdf, Usd, UsdGeom
+
+    scene = Usd.Stage.Open(os.fspath(out / "truth.usda"))
+    emitters = {p.GetName(): p.GetPath() for p in scene.GetPrimAtPath("/Room/Lights").GetChildren()
+                if p.GetTypeName() in ("RectLight", "DomeLight_1", "DomeLight")}
+    ff_name = next(n for n, p in emitters.items() if n not in names)
+    (out / "basis").mkdir(parents=True, exist_ok=True)
+    layers = {}
+    for basis in (*names, FAR_FIELD):
+        keep = ff_name if basis == FAR_FIELD else basis
+        path = out / "basis" / f"{basis}.usda"
+        if path.exists():
+            path.unlink()
+        layer = Sdf.Layer.CreateNew(os.fspath(path))
+        layer.subLayerPaths.append("../truth.usda")
+        stage = Usd.Stage.Open(layer)
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.GetStageUpAxis(scene))
+        UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(scene))
+        for n, p in emitters.items():
+            if n != keep:
+                stage.OverridePrim(p).SetActive(False)
+        layer.Save()
+        layers[basis] = path
+    return layers
+
+
+def _path_traced(stage: Path, world_from_probe: NDArray, res: int, supersample: int, spp: int, seed: int,
+                 threads: int | None) -> NDArray[np.float64]:
+    """A (res/2, res) lat-long panorama of ``stage`` seen from a probe pose (usdibl_hydra)."""
+    from usdibl_hydra import radiance_along
+
+    dirs = latlong_dirs(res, supersample)
+    h, w, k, _ = dirs.shape
+    d = dirs.reshape(-1, 3) @ np.asarray(world_from_probe, np.float64)[:3, :3].T
+    o = np.broadcast_to(np.asarray(world_from_probe, np.float64)[:3, 3], d.shape)
+    rad = radiance_along(os.fspath(stage), o, d, spp=max(1, int(spp) // k), seed=int(seed),
+                         max_depth=PT_MAX_DEPTH, threads=threads)
+    return rad.reshape(h, w, k, 3).mean(axis=2)
+
+
+def _rewrite_frames(capture: Path, images: Sequence[NDArray], first_frame: int, sensor: Sensor | None,
+                    seed: int) -> None:
+    for i, img in enumerate(images):
+        f = first_frame + i
+        _write_image(capture.parent, frame_path(PROBE_PATTERN, f), img.astype(np.float32), sensor or Sensor(),
+                     _rng(seed, _STREAM_SENSOR, f), False)
+
+
+def _interreflecting(spatial: Path | None, temporal: Path, room: Room, s_poses: Sequence[NDArray],
+                     t_poses: Sequence[NDArray], truth: dict[str, Any], *, res: int, spatial_res: int,
+                     supersample: int, spp: int, first_frame: int, sensor: Sensor | None, seed: int,
+                     threads: int | None) -> dict[str, Any]:
+    """Path trace the captures of the interreflecting truth over the ones ``_probe_capture`` wrote."""
+    t0 = time.perf_counter()
+    names = [l.name for l in room.lights]
+    if spatial is not None:
+        scene = _to_reflectance_scene(spatial.parent, room)
+        _rewrite_frames(spatial, [_path_traced(scene, m, spatial_res, supersample, spp, seed * 1000 + i, threads)
+                                  for i, m in enumerate(s_poses)], first_frame, sensor, seed)
+    t1 = time.perf_counter()
+    _to_reflectance_scene(temporal.parent, room)
+    basis = _basis_layers(temporal.parent, names)
+    weights = frame_weights(truth)
+    cache: dict[bytes, dict[str, NDArray]] = {}
+    frames = []
+    for k, m in enumerate(t_poses):
+        key = np.asarray(m, np.float64).tobytes()
+        if key not in cache:
+            cache[key] = {b: _path_traced(p, m, res, supersample, spp, seed * 1000 + 500 + 7 * len(cache) + j,
+                                          threads) for j, (b, p) in enumerate(basis.items())}
+        frames.append(sum(weights[b][k] * img for b, img in cache[key].items()))
+    _rewrite_frames(temporal, frames, first_frame, sensor, seed)
+    log.info("lit room video (interreflecting): spatial %.1f s, %d basis renders %.1f s",
+             t1 - t0, len(cache) * len(basis), time.perf_counter() - t1)
+    return {"basis": {b: os.path.relpath(p, temporal.parent) for b, p in basis.items()},
+            "interreflection": {"renderer": "usdibl_hydra radiance_along", "spp": int(spp),
+                                "supersample": int(supersample), "max_depth": PT_MAX_DEPTH,
+                                "albedo_per_nit": ALBEDO_PER_NIT, "max_albedo": MAX_ALBEDO,
+                                "basis_renders": len(cache) * len(basis),
+                                "definition": "frame = sum_b basis_b * weight_b (frame_weights)"}}
+
+
 def _frame_room(room: Room, states: Mapping[str, Mapping[str, NDArray]], k: int) -> Room:
     lights = tuple(dataclasses.replace(l, radiance=np.asarray(l.radiance, np.float64) * states[l.name]["scale"][k]
                                        * states[l.name]["colour"][k]) for l in room.lights)
@@ -121,7 +294,8 @@ def lit_room_video(out_dir: str | os.PathLike, *, frames: int = 32, res: int = 1
                    grid: Sequence[int] = (2, 2, 2), extent_m: float = 1.0, moving: bool = False,
                    supersample: int = 2, first_frame: int = 1001, fps: float = 24.0, seed: int = 0,
                    texels_per_m: float = 32.0, spatial: bool = True, sensor: Sensor | None = None,
-                   projection: str = "latlong") -> tuple[Path | None, Path]:
+                   projection: str = "latlong", truth: str = "emissive", spp: int = PT_SPP,
+                   threads: int | None = None) -> tuple[Path | None, Path]:
     """Write ``spatial/`` and ``temporal/`` into ``out_dir``; returns both manifests.
 
     Parameters
@@ -143,7 +317,23 @@ def lit_room_video(out_dir: str | os.PathLike, *, frames: int = 32, res: int = 1
     projection : {"latlong", "mirrorball"}
         The probe video's frames (the spatial capture is always lat-long): a mirror-ball video is
         ``res`` x ``res``, orthographic, reflectance 0.6.
+    truth : {"emissive", "interreflecting"}
+        The radiance (module docstring): the analytic emissive room, or the reflectance scene
+        path traced by usdibl_hydra per basis (lat-long only; the far field dims during the
+        take). Its cost: one render per spatial position, and per distinct probe pose one per
+        light and one for the far field.
+    spp, threads : int, int or None
+        The interreflecting truth's paths per pixel and render threads.
+
+    Raises
+    ------
+    ValueError
+        An unknown ``truth``, or the interreflecting truth with mirror-ball frames.
     """
+    if truth not in TRUTHS:
+        raise ValueError(f"truth must be one of {TRUTHS}, got {truth!r}")
+    if truth == "interreflecting" and projection != "latlong":
+        raise ValueError(f"the interreflecting truth renders lat-long frames only, got projection {projection!r}")
     out = Path(out_dir)
     room = video_room(texels_per_m)
     common = dict(projection="latlong", supersample=supersample, distance_over_radius=None, reflectance=0.6,
@@ -162,7 +352,20 @@ def lit_room_video(out_dir: str | os.PathLike, *, frames: int = 32, res: int = 1
                               parameters={"moving": moving, "light_roles": dict(LIGHT_ROLES),
                                           "texels_per_m": texels_per_m})
     truth_path = out / "temporal" / "truth.json"
-    truth = json.loads(truth_path.read_text(encoding="utf-8"))
-    truth["light_tracks"] = _track_record(room, states, [first_frame + k for k in range(frames)])
-    write_json(truth_path, truth)
+    record = json.loads(truth_path.read_text(encoding="utf-8"))
+    record["light_tracks"] = _track_record(room, states, [first_frame + k for k in range(frames)])
+    record["truth"] = truth
+    if truth == "interreflecting":
+        record["far_field_track"] = {"frames": record["light_tracks"]["frames"], "role": "cloud over the sun",
+                                     "definition": "far-field radiance(frame) = base * scale",
+                                     "scale": [float(v) for v in far_field_track(frames)]}
+        record.update(_interreflecting(spatial, temporal, room, s_poses, t_poses, record, res=res,
+                                       spatial_res=spatial_res, supersample=supersample, spp=spp,
+                                       first_frame=first_frame, sensor=sensor, seed=seed, threads=threads))
+        if spatial is not None:
+            srec = json.loads((spatial.parent / "truth.json").read_text(encoding="utf-8"))
+            srec["truth"] = truth
+            srec["interreflection"] = record["interreflection"]
+            write_json(spatial.parent / "truth.json", srec)
+    write_json(truth_path, record)
     return spatial, temporal
