@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from ..light import AreaLight
 from .crop import Crop
 from .make import make_light
+from .ownership import foreign_rays, triangulate
 from .plane import (EDGE_OFFSET_VOXELS, EDGE_TILT_STEP, FINE_OFFSET_VOXELS, FINE_TILT_STEP, OFFSET_SCAN_SPAN,
                     OFFSET_SCAN_STEPS, WINDOW_ATTEMPTS, WINDOW_GROWTH, WINDOW_REACH, inconsistency, nelder_mead_plane,
                     optimise_plane, window_radius)
@@ -73,6 +74,10 @@ EDGE_WINDOW_VOXELS = 3.0
 #: The rays a light explains pass within its radius (a rect: half its diagonal) plus 2 voxels.
 EXPLAINED_MARGIN_VOXELS = 2
 
+#: A region's own rays are tested for crossing it within this many window radii of its core
+#: along each ray (2: the region's cone reaches past the window on both sides).
+OWN_REACH_WINDOWS = 2.0
+
 #: A light fitted from fewer bright rays than this is flagged ``few-samples``.
 FEW_SAMPLES = 20
 
@@ -112,15 +117,26 @@ def _facing_plane(cost, m: NDArray, c0: NDArray, radius: float) -> tuple[NDArray
     return c0 + best * m, m
 
 
-def _search_window(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSettings, flags: list[str]
-                   ) -> _Search | str:
-    """Plane and shapes in a window that grows while the fitted light reaches its rim."""
+def _search_window(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSettings, flags: list[str],
+                   exclusive: bool = False) -> _Search | str:
+    """Plane and shapes in a window that grows while the fitted light reaches its rim;
+    ``exclusive``: the bright rays that cross no voxel of the region (another lamp's) are left out."""
     h = crop.h
     c0 = cand.core_centroid
     radius = window_radius(cand, h)
     bright_thr = settings.bright_relative * cand.seed_y
     for attempt in range(WINDOW_ATTEMPTS):
         rays = smp.near(c0, radius)
+        if exclusive:
+            foreign = foreign_rays(crop, cand, rays, rays.y >= bright_thr, c0, OWN_REACH_WINDOWS * radius)
+            rays = rays.subset(np.flatnonzero(~foreign))
+            if attempt == 0:     # where the capture positions' views of the region meet
+                c1 = triangulate(rays, (rays.y >= bright_thr) & (rays.y <= OVER_BRIGHT * cand.seed_y))
+                if c1 is not None and np.linalg.norm(c1 - c0) < radius:
+                    c0 = c1
+                    rays = smp.near(c0, radius)
+                    foreign = foreign_rays(crop, cand, rays, rays.y >= bright_thr, c0, OWN_REACH_WINDOWS * radius)
+                    rays = rays.subset(np.flatnonzero(~foreign))
         over = rays.y > OVER_BRIGHT * cand.seed_y      # another, far brighter source (the sun) passing by
         bright = (rays.y >= bright_thr) & ~over
         clear = (np.abs(rays.y / cand.seed_y - settings.bright_relative) > EDGE_BAND) & ~over
@@ -237,7 +253,19 @@ def fit_with_rays(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSe
     """
     if point_like:
         flags = flags + ["point-like"]
-    search = _search_window(crop, cand, smp, settings, flags)
+    out = _fit_once(crop, cand, smp, settings, flags, exclusive=False)
+    if isinstance(out, str) or out[0].fit_residual >= settings.max_residual:
+        # the window may hold a neighbouring lamp's bright rays: fit again on the region's own
+        retry = _fit_once(crop, cand, smp, settings, flags + ["own-rays"], exclusive=True)
+        if not isinstance(retry, str) and (isinstance(out, str) or retry[0].fit_residual < out[0].fit_residual):
+            return retry
+    return out
+
+
+def _fit_once(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSettings, flags: list[str],
+              exclusive: bool) -> tuple[AreaLight, NDArray] | str:
+    """One fit of the region: window search, edge refinement, shape choice, emitter."""
+    search = _search_window(crop, cand, smp, settings, flags, exclusive)
     if isinstance(search, str):
         return search
     if search.best != "sphere":
