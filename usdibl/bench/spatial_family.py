@@ -100,7 +100,7 @@ def room_failures(ev: Mapping[str, Any], spec: Mapping[str, Any]) -> list[str]:
     for r in ev["irradiance"]["rows"]:
         if r["spatial_error"] >= 0.10:
             out.append(f"irradiance at {r['name']} off by {100 * r['spatial_error']:.0f} % "
-                       f"(single probe {100 * r['single_error']:.0f} %)")
+                       f"(single probe {100 * r['single_error']:.0f} %)" + _geometry_words(r.get("geometry")))
     kind = spec.get("far_field", {}).get("kind", "?")
     for op in ev.get("openings", []):
         if not op["found"]:
@@ -114,6 +114,21 @@ def room_failures(ev: Mapping[str, Any], spec: Mapping[str, Any]) -> list[str]:
         out.append(f"far field through the windows off by {100 * ff['mean_error']:.0f} % in mean luminance"
                    + ("" if walls is None else f" ({100 * walls:.1f} % of the wall luminance)"))
     return out
+
+
+def _geometry_words(g: Mapping[str, Any] | None) -> str:
+    """What the model's geometry looks like from a failing test point, in words (or nothing)."""
+    from ..evaluation.family import point_cause
+
+    cause = point_cause(g)
+    if cause == "outside_model":
+        return (f": outside the fitted room, {100 * g['escaped_share']:.0f} % of its directions leave the model "
+                f"where the truth has walls")
+    if cause == "geometry":
+        return (f": other geometry, {100 * g['depth_mismatch_share']:.0f} % of its directions meet another surface "
+                f"than the truth's (mostly {g['mismatch_mesh']}); nearest surface {g['nearest_stage_m']:.2f} m, "
+                f"true {g['nearest_truth_m']:.2f} m")
+    return ""
 
 
 def _probe_distances(spec: Mapping[str, Any]) -> dict[str, tuple[float, str]]:
@@ -169,7 +184,16 @@ def family_summary(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     for e in classes.values():
         e["median_worst_error"] = float(np.median(e.pop("worst_errors")))
         e["mean_recall"] = float(np.mean(e.pop("recalls")))
+    from ..evaluation.family import point_cause
+
+    causes: dict[str, int] = {}
+    for r in ok:
+        for row in r["evaluation"]["irradiance"]["rows"]:
+            if row["spatial_error"] >= 0.10:
+                c = point_cause(row.get("geometry"))
+                causes[c] = causes.get(c, 0) + 1
     return {"rooms": len(records), "evaluated": len(ok), "stage_failed": [r["seed"] for r in records if "failed" in r],
+            "failing_points_by_cause": causes,
             "targets_met": targets, "all_targets_met": sum(all(n["targets"].values()) for n in nums),
             "distribution": dist, "classes": classes}
 
@@ -215,6 +239,9 @@ def family_markdown(result: Mapping[str, Any], stages: Sequence[str]) -> str:
     lines += ["", "## Over the family", "", f"All targets met in {s['all_targets_met']} of {s['evaluated']} rooms; "
               "per target: " + ", ".join(f"{k} {v}/{s['evaluated']}" for k, v in s["targets_met"].items())
               + (f"; the stage failed on seeds {s['stage_failed']}" if s["stage_failed"] else "") + ".", "",
+              "Test points 10 % off or more, by what the model's geometry looks like from them "
+              "(`usdibl.evaluation.family.point_cause`): " + (", ".join(
+                  f"{k} {v}" for k, v in sorted(s.get("failing_points_by_cause", {}).items())) or "none") + ".", "",
               "| measure | n | min | median | 90th pct | max |", "| --- | --- | --- | --- | --- | --- |"]
     for k, q in s["distribution"].items():
         if q.get("n"):

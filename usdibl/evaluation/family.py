@@ -41,7 +41,8 @@ from .irradiance import TARGET_ERROR, TARGET_RATIO, evaluate_irradiance
 __all__ = ["MIN_ENERGY_SHARE", "CENTRE_TOLERANCE_M", "NORMAL_TOLERANCE_DEG", "AREA_TOLERANCE",
            "RADIANCE_TOLERANCE", "MAX_UNMATCHED_POWER", "extracted_lights", "match_lights", "far_field_error",
            "single_probe_for_member", "evaluate_member", "member_targets", "opening_matches",
-           "OPENING_CENTRE_TOLERANCE_M"]
+           "OPENING_CENTRE_TOLERANCE_M", "point_geometry", "GEOMETRY_DEPTH_TOLERANCE_M",
+           "GEOMETRY_DEPTH_TOLERANCE", "point_cause", "OUTSIDE_SHARE", "MISMATCH_SHARE"]
 
 #: a true light must carry at least this share of the light energy (the far field excluded) to count
 MIN_ENERGY_SHARE = 0.01
@@ -57,6 +58,23 @@ RADIANCE_TOLERANCE = 0.15
 MAX_UNMATCHED_POWER = 0.05
 #: far-field comparison: lat-long width of the directions sampled from the grid centre
 _FAR_FIELD_WIDTH = 256
+#: a test point's geometry check: the stage's first surface along a direction "differs" from the
+#: truth's when the two distances differ by more than this (m; a quarter of the 0.4 m that puts
+#: the family's corner points off their walls) ...
+GEOMETRY_DEPTH_TOLERANCE_M = 0.1
+#: ... and by more than this share of the true distance (far walls: a few per cent of a 5 m
+#: reach is the fit's ordinary error, not a missing surface)
+GEOMETRY_DEPTH_TOLERANCE = 0.25
+#: a test point is "outside the model" when at least this share of its directions leaves the
+#: stage's geometry where the truth has a surface (a tenth of the sphere: more than any opening
+#: misfit by a few centimetres leaves; in the family's quick run such points had 0.50 - 0.72)
+OUTSIDE_SHARE = 0.1
+#: ... and "sees other geometry" when at least this share of its directions meets a surface the
+#: truth does not have there (a fifth: points over missing furniture had 0.16 - 0.21, points
+#: inside a wrong hull 0.7 - 1.0; correctly modelled points 0.0 - 0.05)
+MISMATCH_SHARE = 0.2
+#: lat-long width of the directions of the geometry check (64: 2048 directions, 5.6 degrees)
+_GEOMETRY_WIDTH = 64
 
 
 def extracted_lights(stage: str | os.PathLike, working_space: str = WORKING_SPACE) -> list[dict[str, Any]]:
@@ -203,6 +221,74 @@ def opening_matches(room, stage_dir: str | os.PathLike) -> list[dict[str, Any]]:
     return out
 
 
+def point_geometry(room, stage: str | os.PathLike, points: np.ndarray, width: int = _GEOMETRY_WIDTH
+                   ) -> list[dict[str, Any]]:
+    """What the stage's geometry looks like from each test point, against the truth's.
+
+    The stage's irradiance at a point can only be as right as the surfaces it sees from there.
+    Over a ``width`` lat-long of directions from each point (solid-angle weighted): the share
+    that leaves the stage's geometry where the truth sees a surface (``escaped_share``: only a
+    dome or the far field is seen there; a point outside the fitted room sees black where the
+    truth has walls; directions through a true window count as open in both), the share
+    whose first surface lies at a different distance from the truth's (``depth_mismatch_share``:
+    by more than :data:`GEOMETRY_DEPTH_TOLERANCE_M` and :data:`GEOMETRY_DEPTH_TOLERANCE` of the
+    true distance: a missing, extra or misplaced surface), the stage mesh that takes the largest
+    share of those mismatched directions (``mismatch_mesh``), and the nearest surface along any
+    direction in the stage and in the truth (``nearest_stage_m``, ``nearest_truth_m``).
+
+    The stage is read by ``usdibl_hydra`` (what any renderer sees).
+    """
+    from usdibl_hydra.scene import load_scene
+    from usdibl_samples.room import HIT_WINDOW
+
+    from ..probe.latlong import latlong_directions, latlong_solid_angles
+
+    scene = load_scene(os.fspath(stage))
+    owner = np.empty(len(scene.tri_mat), dtype=object)
+    for path, (a, b) in scene.prim_tri_slice.items():
+        owner[a:b] = path.rsplit("/", 1)[-1]
+    h = width // 2
+    d = latlong_directions(width, h, np.float64).reshape(-1, 3)
+    sa = np.broadcast_to(latlong_solid_angles(width, h).reshape(h, -1), (h, width)).reshape(-1)
+    sa = sa / sa.sum()
+    out = []
+    for p in np.asarray(points, dtype=np.float64).reshape(-1, 3):
+        o = np.repeat(p[None], len(d), axis=0)
+        hs = scene.intersect(o, d)
+        ht = room.trace(p[None], d)
+        t_true = np.where(ht.kind == HIT_WINDOW, np.inf, ht.distance)  # through a window: open in both
+        t_stage = np.where(hs.valid, hs.t, np.inf)
+        fin = np.isfinite(t_stage) & np.isfinite(t_true)
+        diff = np.full(len(d), np.inf)
+        diff[fin] = np.abs(t_stage[fin] - t_true[fin])
+        both_open = ~np.isfinite(t_stage) & ~np.isfinite(t_true)
+        bad = ~both_open & (diff > np.maximum(GEOMETRY_DEPTH_TOLERANCE_M, GEOMETRY_DEPTH_TOLERANCE * t_true))
+        mesh = None
+        tri_bad = bad & (hs.tri >= 0)
+        if tri_bad.any():
+            names, inv = np.unique(owner[hs.tri[tri_bad]].astype(str), return_inverse=True)
+            share = np.bincount(inv, weights=sa[tri_bad])
+            mesh = str(names[int(np.argmax(share))])
+        out.append({"escaped_share": float(sa[~hs.valid & np.isfinite(t_true)].sum()), "depth_mismatch_share": float(sa[bad].sum()),
+                    "mismatch_mesh": mesh, "nearest_stage_m": float(np.min(t_stage)),
+                    "nearest_truth_m": float(np.min(t_true))})
+    return out
+
+
+def point_cause(geometry: Mapping[str, Any] | None) -> str:
+    """The likely cause class of a test point's error from :func:`point_geometry`:
+    ``outside_model`` (the fitted room does not contain it), ``geometry`` (it sees surfaces the
+    truth does not have: missing, extra or misplaced furniture or walls) or ``appearance`` (the
+    model's surfaces are where the truth's are: textures, lights, far field, noise)."""
+    if not geometry:
+        return "unknown"
+    if geometry["escaped_share"] >= OUTSIDE_SHARE:
+        return "outside_model"
+    if geometry["depth_mismatch_share"] >= MISMATCH_SHARE:
+        return "geometry"
+    return "appearance"
+
+
 def single_probe_for_member(capture, member_dir: str | os.PathLike, truth: Mapping[str, Any],
                             out_dir: str | os.PathLike) -> Path:
     """The one-probe baseline at the grid centre: the capture's nearest panorama (lat-long), or the
@@ -262,6 +348,9 @@ def evaluate_member(member_dir: str | os.PathLike, stage_dir: str | os.PathLike,
     positions = {k: (tuple(v["position"]), v["what"]) for k, v in truth["test_points"].items()}
     irr = evaluate_irradiance(room, stage, single, positions, spp=spp, width=width, threads=threads,
                               working_space=space)
+    geo = point_geometry(room, stage, np.array([r["position"] for r in irr["rows"]]))
+    for row, g in zip(irr["rows"], geo):
+        row["geometry"] = g
     ff = far_field_error(room, stage_dir, truth["family"]["probe"]["centre"], space,
                          reference_y=truth["family"].get("wall_luminance"))
     res = {"seed": truth["family"]["seed"], "classes": truth["family"]["classes"], "lights": lights,
