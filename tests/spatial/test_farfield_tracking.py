@@ -66,9 +66,15 @@ def frame(o: np.ndarray, cloud: float, width: int = 128, car_k: tuple[int, int] 
 
 
 def static_dome() -> tuple[np.ndarray, np.ndarray]:
-    d = latlong_directions(DOME_W, DOME_W // 2, np.float64)
+    """The sky averaged over 4 x 4 directions in each texel (a static dome is a mean of the
+    samples in each texel), masked to the window's half-space."""
+    h, s = DOME_W // 2, 4
+    k = (np.arange(s) + 0.5) / s
+    u = (np.arange(DOME_W)[None, :, None, None] + k[None, None, None, :]) / DOME_W
+    v = (np.arange(h)[:, None, None, None] + k[None, None, :, None]) / h
+    u, v = np.broadcast_arrays(u, v)
     mask = escape_mask(DOME_W, [WINDOW])
-    return (sky(d) * mask[..., None]).astype(np.float32), mask
+    return (sky(latlong_to_world(u, v)).mean(axis=(2, 3)) * mask[..., None]).astype(np.float32), mask
 
 
 def mean_radiance(dome: np.ndarray, mask: np.ndarray) -> float:
@@ -122,7 +128,10 @@ def test_a_car_passing_changes_only_what_it_covers():
         darkened += int(under.sum())
         assert np.all(y[under] < 0.6 * y_static[under]), k  # the car is in the frame's dome
         far = ~ndimage.binary_dilation(car(d, k, n) < 1) & mask  # a texel off the car's edge
-        assert np.abs(y[far] / np.maximum(y_static[far], 1e-9) - 1).max() < 0.05  # bilinear blur at most
+        off = np.abs(y[far] / np.maximum(y_static[far], 1e-9) - 1)
+        # the static dome (x the ratio) off the car; a few texels (of 1012) on the sun's edge,
+        # rejected from the ratio, read from their own four frame pixels
+        assert np.median(off) < 1e-4 and off.max() < 0.1 and (off > 1e-3).sum() <= 4
     assert darkened >= 3  # the car was seen (it crosses the window's edge in the first and last frames)
 
 

@@ -70,23 +70,32 @@ def _cmd_spatial(args: argparse.Namespace) -> int:
 
 
 def _track_temporal(args: argparse.Namespace, temporal: Any) -> None:
-    """--temporal: per-light intensity / colour tracks over the probe video (OUT/spatiotemporal.usda)."""
+    """--temporal: per-light intensity / colour tracks and the far field over the probe video
+    (OUT/spatiotemporal.usda); the summary names what varies and what is flagged."""
     import logging
 
     from ..usd.light_tracks import track_lights
 
-    tracking, entry = track_lights(args.output, temporal.path)
+    tracking, entry = track_lights(args.output, temporal.path, surfaces=args.surfaces)
     varying = tracking.varying
     flagged = {t.name: list(t.flags) for t in tracking.tracks if t.flags}
     if isinstance(getattr(args, "json_summary", None), dict):
-        args.json_summary["temporal"] = {"layer": str(entry), **tracking.as_dict()}
-    print(f"wrote {entry} ({len(tracking.frames)} frames; lights that vary: {', '.join(varying) or 'none'}"
+        args.json_summary["temporal"] = {"layer": str(entry), **tracking.as_dict(),
+                                         "emissive_under_changing_lights": bool(varying and args.surfaces != "reflectance")}
+    ff = tracking.far_field
+    far = ("no far field seen through an opening" if ff is None else
+           f"far field {'varies' if ff.varies else 'steady'} (mean radiance within {100 * ff.max_change:.1f} %"
+           f"{', ' + str(len(ff.domes)) + ' textures' if ff.varies else ''}{', ' + ', '.join(ff.flags) if ff.flags else ''})")
+    print(f"wrote {entry} ({len(tracking.frames)} frames; lights that vary: {', '.join(varying) or 'none'}; {far}"
           f"{'; flagged: ' + str(flagged) if flagged else ''}"
+          f"{'; frames that see no light: ' + str(tracking.frames_without_light) if tracking.frames_without_light else ''}"
           f"{'' if tracking.occlusion_tested else '; occlusion not tested: no geometry.usdc'})")
-    if varying and args.surfaces == "emissive":
-        logging.getLogger(__name__).warning(
-            "lights vary over the take but --surfaces emissive keeps the set's walls as captured: the lights "
-            "themselves follow the tracks, the light they cast on the walls does not (use --surfaces reflectance)")
+    if varying and args.surfaces != "reflectance":
+        msg = (f"lights {', '.join(varying)} vary over the take but the {'default (emissive) variant of ' if args.surfaces == 'both' else ''}"
+               "emissive surfaces keep the set's walls as captured: the lights themselves follow the tracks, the light "
+               "they cast on the walls does not (use --surfaces reflectance; flagged on /World/Geometry)")
+        logging.getLogger(__name__).warning(msg)
+        print(f"warning: {msg}")
 
 
 def add_parsers(sub: Any) -> None:

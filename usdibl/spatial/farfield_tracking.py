@@ -5,18 +5,22 @@ the room through its cut openings. During the take the probe sees part of it aga
 same openings (a cloud over the sun, a car passing). For every frame (lat-long, in the probe's
 frame, ``world_from_probe`` per frame):
 
-1. *Seen texels.* A dome texel inside the static mask is seen in the frame when the ray from
-   the probe position along its direction crosses an opening (the opening's rectangle shrunk by
+1. *Seen texels.* A frame pixel is seen through an opening when the ray from the probe
+   position along its centre crosses an opening (the opening's rectangle shrunk by
    :data:`OPENING_INSET` of each half-extent, and by :data:`EDGE_MARGIN_PX` frame pixels at the
    crossing's distance, so no pixel blending the window frame with the sky counts) and, with an
    ``occluded`` callable, nothing of the reconstructed geometry stands before the opening.
-   The far field is distant: its radiance depends on direction alone, so the frame's pixel in
-   that direction (bilinear, in the probe frame) is the texel's radiance at that time.
+   The far field is distant: its radiance depends on direction alone, so each seen pixel is
+   binned into the dome texel of its world direction (as the static stage bins its samples;
+   a point read at texel centres put the take's mean 3.7 % off, bilinear reads over a texel
+   up to 3x off a texel next to the sun) and a texel's radiance is its pixels' mean.
 2. *The frame's dome.* Per texel the luminance ratio frame / static; the ratios further than
    :data:`ROBUST_MADS` scaled MADs from their median are rejected and the rest give a
-   per-channel ratio of solid-angle-weighted sums (float64): the whole dome is the static one
-   times that ratio (a cloud dims all of it), and the seen texels take the frame's own radiance
-   (a car passing changes only what it covers).
+   per-channel ratio (their median): the whole dome is the static one
+   times that ratio (a cloud dims all of it; the static dome, a mean over the spatial capture's
+   samples, is the better estimate where the ratio explains the frame), and the seen texels the
+   ratio does not explain (the rejected ones) take the frame's own radiance (a car passing
+   changes only what it covers).
 3. *Unseen frames.* A frame with fewer than :data:`MIN_TEXELS` seen texels is not measured: its
    ratio is interpolated between the nearest measured frames (held at the ends) and flagged.
 4. *Model only what the scene requires.* The far field's mean radiance per frame (solid-angle
@@ -40,9 +44,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import CaptureError
-from ..probe.latlong import latlong_directions, latlong_solid_angles, world_to_latlong
+from ..probe.latlong import latlong_solid_angles, latlong_to_world, world_to_latlong
 
-__all__ = ["FarFieldTrack", "track_far_field", "seen_through_openings", "sample_latlong", "held_far_field_segments",
+__all__ = ["FarFieldTrack", "track_far_field", "seen_through_openings", "held_far_field_segments",
            "frame_dome", "FAR_VARY_TOLERANCE", "OPENING_INSET", "EDGE_MARGIN_PX", "MIN_TEXELS", "ROBUST_MADS", "NOISE_SIGMAS"]
 
 #: The far field varies when its mean radiance leaves its median over the take by more than this
@@ -52,10 +56,10 @@ FAR_VARY_TOLERANCE = 0.01
 #: a few centimetres off (the openings' fit on the sample rooms: 2-5 cm of a 1-2 m window) still
 #: sees only sky through the trimmed rectangle.
 OPENING_INSET = 0.1
-#: Frame pixels kept clear of the trimmed opening's edge (at the crossing's distance): the
-#: bilinear read reaches the pixel centres within one pixel, and a pixel straddling the edge
-#: blends wall and sky over half a pixel more.
-EDGE_MARGIN_PX = 1.5
+#: Frame pixels kept clear of the trimmed opening's edge (at the crossing's distance): a pixel
+#: reaches half a pixel around its centre, and a supersampled or unwarped frame blends half a
+#: pixel more.
+EDGE_MARGIN_PX = 1.0
 #: Seen texels below which a frame does not measure the far field (the lights' MIN_PIXELS
 #: rule: one texel is one noisy sample that the robust mean cannot judge).
 MIN_TEXELS = 4
@@ -159,41 +163,33 @@ def seen_through_openings(dirs: NDArray[np.float64], origin: NDArray[np.float64]
     return out
 
 
-def sample_latlong(image: NDArray, dirs: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Bilinear RGB (N, 3) of a lat-long ``image`` (H, W, C) along directions in its frame
-    (wrapping in longitude, clamped at the poles)."""
-    h, w = image.shape[:2]
-    u, v = world_to_latlong(dirs)
-    x = np.asarray(u, np.float64) * w - 0.5
-    y = np.clip(np.asarray(v, np.float64) * h - 0.5, 0.0, h - 1.0)
-    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    x1, y1 = (x0 + 1) % w, np.minimum(y0 + 1, h - 1)
-    x0 %= w
-    img = np.asarray(image)[..., :3]
-    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
-    bot = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
-    return (top * (1 - fy) + bot * fy).astype(np.float64)
-
-
 def _frame_ratio(meas: NDArray[np.float64], ref: NDArray[np.float64], sa: NDArray[np.float64]
-                 ) -> tuple[NDArray[np.float64], float]:
-    """(per-channel ratio (3,), relative standard error) of the seen texels' radiance over the
-    static dome's: robust in luminance, solid-angle-weighted sums."""
+                 ) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
+    """(per-channel ratio (3,), relative standard error, outliers (N,) bool) of the seen
+    texels' radiance over the static dome's: texels rejected in luminance, then the median of
+    the kept texels' ratios per channel (a texel half under a passing car, or whose few frame
+    pixels alias the sun's edge, moves a median less than a sum: the sums put a car covering 2
+    of 12 seen texels 3 % into the global ratio, the median 0.01 %).
+
+    The outliers (rejected from the ratio, or with a static radiance of 0) are the texels whose
+    change the global ratio does not explain: the frame's dome takes their own radiance.
+    """
     y_ref = ref @ REC709_LUMA
     ok = np.isfinite(meas).all(axis=1) & (y_ref > 0)
     if ok.sum() < MIN_TEXELS:
-        return np.ones(3), math.nan
+        return np.ones(3), math.nan, np.isfinite(meas).all(axis=1)
     y = (meas[ok] @ REC709_LUMA) / y_ref[ok]
     med = float(np.median(y))
     mad = 1.4826 * float(np.median(np.abs(y - med)))
     keep = np.abs(y - med) <= max(ROBUST_MADS * mad, 1e-9 * max(abs(med), 1.0))
-    wt = sa[ok][keep][:, None]
-    num = (meas[ok][keep] * wt).sum(axis=0, dtype=np.float64)
-    den = (ref[ok][keep] * wt).sum(axis=0, dtype=np.float64)
-    ratio = np.where(den > 0, num / np.where(den > 0, den, 1.0), 1.0)
+    m, r = meas[ok][keep], ref[ok][keep]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        per_channel = np.where(r > 0, m / r, np.nan)
+    ratio = np.nan_to_num(np.nanmedian(per_channel, axis=0), nan=med) if per_channel.size else np.full(3, med)
     sem = mad / max(abs(med), 1e-12) / math.sqrt(max(int(keep.sum()), 1))
-    return ratio, sem
+    outlier = np.isfinite(meas).all(axis=1)
+    outlier[np.flatnonzero(ok)[keep]] = False
+    return ratio, sem, outlier
 
 
 def _fill(values: NDArray[np.float64], measured: NDArray[np.bool_]) -> NDArray[np.float64]:
@@ -221,29 +217,51 @@ def held_far_field_segments(means: NDArray[np.float64], frames: Sequence[int], b
 def _measure_frames(static: NDArray, mask: NDArray[np.bool_], openings: Sequence[Mapping[str, Any]],
                     images: Sequence[NDArray], poses: NDArray[np.float64], frames: Sequence[int],
                     occluded: Occluder | None) -> tuple[NDArray, NDArray, NDArray, list]:
-    """Per frame: ratio (F, 3), standard error (F,), seen texels (F,), and the seen (indices,
-    radiance) of each frame, over the masked texels of the static dome."""
+    """Per frame: ratio (F, 3), standard error (F,), seen texels (F,), and the seen (flat texel
+    indices, radiance) of each frame.
+
+    Each frame pixel whose centre ray leaves through an opening is binned into the dome texel of
+    its direction (as the static stage bins its samples); a texel's radiance is the mean of its
+    pixels.
+    """
     h, w = mask.shape
-    d_all = latlong_directions(w, h, np.float64).reshape(-1, 3)
-    idx_mask = np.flatnonzero(mask.reshape(-1))
-    dirs = d_all[idx_mask]
-    ref = np.asarray(static, np.float64).reshape(-1, 3)[idx_mask]
-    sa = np.broadcast_to(latlong_solid_angles(w, h).reshape(h, -1), (h, w)).reshape(-1)[idx_mask]
+    flat_static = np.asarray(static, np.float64).reshape(-1, 3)
+    sa = np.broadcast_to(latlong_solid_angles(w, h).reshape(h, -1), (h, w)).reshape(-1)
     n = len(images)
     ratio, sem, seen = np.ones((n, 3)), np.full(n, math.nan), np.zeros(n, np.int64)
     per_frame = []
+    dirs_cache: dict[tuple[int, int], NDArray[np.float64]] = {}
     for k in range(n):
         img = np.asarray(images[k])
         fh, fw = img.shape[:2]
         if img.ndim != 3 or fw != 2 * fh:
             raise CaptureError(f"temporal frame {frames[k]}: {img.shape} is not a lat-long (W = 2 H) RGB image")
-        ok = seen_through_openings(dirs, poses[k, :3, 3], openings, math.pi / fh, occluded)
-        meas = sample_latlong(img, dirs[ok] @ poses[k, :3, :3])  # world -> probe: d @ R = R^T d
-        seen[k] = int(ok.sum())
+        if (fh, fw) not in dirs_cache:
+            row, col = np.divmod(np.arange(fh * fw), fw)
+            dirs_cache[(fh, fw)] = latlong_to_world((col + 0.5) / fw, (row + 0.5) / fh).astype(np.float64)
+        world = dirs_cache[(fh, fw)] @ poses[k, :3, :3].T
+        texel = _texel_of(world, w, h)
+        cand = np.flatnonzero(mask.reshape(-1)[texel])
+        ok = seen_through_openings(world[cand], poses[k, :3, 3], openings, math.pi / fh, occluded)
+        pix, tex = cand[ok], texel[cand[ok]]
+        counts = np.bincount(tex, minlength=h * w)
+        idx = np.flatnonzero(counts)
+        rgb = np.stack([np.bincount(tex, weights=img.reshape(-1, img.shape[-1])[pix, c].astype(np.float64),
+                                    minlength=h * w)[idx] for c in range(3)], axis=1) / counts[idx, None]
+        seen[k] = idx.size
+        outlier = np.ones(idx.size, bool)
         if seen[k] >= MIN_TEXELS:
-            ratio[k], sem[k] = _frame_ratio(meas, ref[ok], sa[ok])
-        per_frame.append((idx_mask[ok], meas))
+            ratio[k], sem[k], outlier = _frame_ratio(rgb, flat_static[idx], sa[idx])
+        per_frame.append((idx[outlier], rgb[outlier]))
     return ratio, sem, seen, per_frame
+
+
+def _texel_of(dirs: NDArray[np.float64], width: int, height: int) -> NDArray[np.int64]:
+    """Flat dome-texel index of world directions (the static dome's binning)."""
+    u, v = world_to_latlong(dirs)
+    i = np.clip(np.floor(np.asarray(u) * width).astype(np.int64), 0, width - 1)
+    j = np.clip(np.floor(np.asarray(v) * height).astype(np.int64), 0, height - 1)
+    return j * width + i
 
 
 def track_far_field(static: NDArray, mask: NDArray[np.bool_], openings: Sequence[Mapping[str, Any]],
@@ -330,8 +348,9 @@ def _frame_means(static: NDArray, mask: NDArray[np.bool_], ratio: NDArray[np.flo
 
 def frame_dome(static: NDArray, mask: NDArray[np.bool_], ratio: NDArray[np.float64], idx: NDArray[np.int64],
                meas: NDArray[np.float64]) -> NDArray[np.float32]:
-    """One frame's dome (H, W, 3) float32: static x ratio inside the mask, the seen texels
-    (flat indices ``idx``) replaced by the frame's radiance ``meas``; 0 outside the mask."""
+    """One frame's dome (H, W, 3) float32: static x ratio inside the mask, the texels of flat
+    indices ``idx`` (the seen ones the ratio does not explain) replaced by the frame's radiance
+    ``meas``; 0 outside the mask."""
     h, w = mask.shape
     dome = (np.asarray(static, np.float64)[..., :3] * np.asarray(ratio, np.float64)) * mask[..., None]
     flat = dome.reshape(-1, 3)

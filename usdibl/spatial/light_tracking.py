@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -138,20 +138,36 @@ class TrackingResult:
     tolerance: float
     occlusion_tested: bool
     decisions: dict = field(default_factory=dict)
+    #: the far field over the take (:class:`usdibl.spatial.farfield_tracking.FarFieldTrack`), when tracked
+    far_field: Any = None
 
     @property
     def varying(self) -> list[str]:
         """Names of the lights that need time samples."""
         return [t.name for t in self.tracks if t.varies]
 
+    @property
+    def frames_without_light(self) -> list[int]:
+        """Frame numbers in which no light is seen (every track interpolated there); all of
+        them when there is no light to see."""
+        if not self.tracks:
+            return []
+        seen = np.any([t.measured for t in self.tracks], axis=0)
+        return [int(self.frames[i]) for i in np.flatnonzero(~seen)]
+
     def as_dict(self) -> dict:
-        """JSON-able summary (per light: flags, varies, change, hidden frames)."""
+        """JSON-able summary (per light: flags, varies, change, hidden frames; frames that see
+        no light; the far field's track)."""
         return {"frames": [int(f) for f in self.frames], "tolerance": self.tolerance,
                 "occlusion_tested": self.occlusion_tested, "decisions": dict(self.decisions),
+                "frames_without_light": self.frames_without_light,
+                "far_field": None if self.far_field is None else self.far_field.as_dict(),
                 "lights": {t.name: {"varies": t.varies, "max_change": t.max_change, "noise": t.noise,
                                     "flags": list(t.flags),
                                     "hidden_frames": [int(self.frames[i]) for i in t.hidden_frames],
-                                    "scale_range": [float(t.scale.min()), float(t.scale.max())]}
+                                    "scale_range": [float(t.scale.min()), float(t.scale.max())],
+                                    "colour_range": [[float(c) for c in t.colour.min(axis=0)],
+                                                     [float(c) for c in t.colour.max(axis=0)]]}
                            for t in self.tracks}}
 
 

@@ -15,10 +15,10 @@ from __future__ import annotations
 import os
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdLux
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
 from ..errors import StageError
 from ..io.staging import atomic_output
@@ -26,10 +26,20 @@ from .lux import held_times
 from .stage import Provenance, file_digest, new_stage, save_stage
 
 __all__ = ["light_prim_paths", "light_base_radiometry", "write_light_tracks_layer", "track_lights", "TRACK_KEY",
-           "TRACKS_LAYER", "SPATIOTEMPORAL_LAYER", "DEFAULT_UNWARP_WIDTH"]
+           "TRACKS_LAYER", "SPATIOTEMPORAL_LAYER", "DEFAULT_UNWARP_WIDTH", "FAR_FIELD_TRACK_KEY", "read_far_field",
+           "author_far_field_track", "EMISSIVE_UNDER_CHANGE", "read_tracks"]
 
 #: customData key of the per-light tracking facts.
 TRACK_KEY = "usdibl:lightTrack"
+#: customData key (a JSON string) of the far field's tracking facts on the far-field dome.
+FAR_FIELD_TRACK_KEY = "usdibl:farFieldTrack"
+#: The UsdIblUnsureAPI token on ``/World/Geometry`` when lights vary over emissive surfaces.
+EMISSIVE_UNDER_CHANGE = "emission_kept_under_changing_lights"
+#: The spatial stage's far-field layer and dome prim (usdibl.usd.spatial_layer.FAR_FIELD_PATH).
+FARFIELD_LAYER = "farfield.usda"
+FAR_FIELD_PRIM = "/World/Lighting/FarField"
+#: Where the far field's per-segment textures go (the spatial stage's texture folder).
+TEXTURES_DIR = "textures"
 _LIGHT_TYPES = ("RectLight", "DiskLight", "SphereLight")
 
 
@@ -80,7 +90,9 @@ def _author_track(stage: Usd.Stage, prim_path: str, track: Any, base: tuple[floa
 def write_light_tracks_layer(path: str | os.PathLike, lights_layer: str | os.PathLike, tracks: Sequence[Any],
                              prim_paths: Sequence[str], times: Sequence[float], provenance: Provenance, *,
                              held: bool = True, fps: float | None = None, up_axis: str = "Y",
-                             meters_per_unit: float = 1.0) -> Path:
+                             meters_per_unit: float = 1.0, far_field: Any = None,
+                             far_field_textures: Mapping[int, str] | None = None,
+                             surfaces: str | None = None) -> Path:
     """Write the tracks layer atomically; returns its path.
 
     Parameters
@@ -104,6 +116,13 @@ def write_light_tracks_layer(path: str | os.PathLike, lights_layer: str | os.Pat
         frame, linearly interpolated by USD.
     fps : float, optional
         timeCodesPerSecond of the layer.
+    far_field : FarFieldTrack, optional
+        The far field over the take (:func:`author_far_field_track`), with ``far_field_textures``
+        (frame -> anchored texture path of each held segment's first frame).
+    surfaces : {"emissive", "reflectance", "both"}, optional
+        The spatial stage's surfaces: with emissive ones (or both) and a light that varies,
+        ``/World/Geometry`` is flagged (:data:`EMISSIVE_UNDER_CHANGE`). A light never seen in the
+        take is flagged ``never_seen_in_take`` on its prim.
 
     Raises
     ------
@@ -121,8 +140,19 @@ def write_light_tracks_layer(path: str | os.PathLike, lights_layer: str | os.Pat
     stage = new_stage(default_prim="World", provenance=provenance, up_axis=up_axis, meters_per_unit=meters_per_unit,
                       time_codes_per_second=fps, start_time_code=times[0] if times else None,
                       end_time_code=times[-1] if times else None)
+    from .unsure import author_unsure
+
     for tr, p in zip(tracks, prim_paths):
         _author_track(stage, p, tr, light_base_radiometry(lights_layer, p), times, held)
+        if "never-visible" in tr.flags:
+            author_unsure(stage.GetPrimAtPath(p), ["never_seen_in_take"],
+                          ["no frame of the take sees this light (hidden, out of view, or not where the spatial "
+                           "stage put it): it keeps its static intensity and colour"])
+    if far_field is not None:
+        author_far_field_track(stage, far_field, far_field_textures or {})
+    if surfaces is not None:
+        author_emissive_warning(stage, [p.rsplit("/", 1)[-1] for tr, p in zip(tracks, prim_paths) if tr.varies],
+                                surfaces)
     return save_stage(stage, path)
 
 
@@ -135,6 +165,8 @@ class _Frames:
 
     def __init__(self, capture: Any, width: int | None) -> None:
         self.capture, self.width = capture, width
+        self.cache: dict[int, np.ndarray] = {}
+        self.cached_bytes = 0
 
     def __len__(self) -> int:
         return len(self.capture.probe.images)
@@ -143,9 +175,16 @@ class _Frames:
         from ..capture.frames import load_probe_frame
         from ..probe.views import unwarp_frame
 
+        if i in self.cache:
+            return self.cache[i]
         if self.capture.probe.projection == "latlong" and self.width is None:
-            return load_probe_frame(self.capture, i, digest="none")[0]
-        return unwarp_frame(self.capture, i, int(self.width or DEFAULT_UNWARP_WIDTH)).image
+            img = load_probe_frame(self.capture, i, digest="none")[0]
+        else:
+            img = unwarp_frame(self.capture, i, int(self.width or DEFAULT_UNWARP_WIDTH)).image
+        if self.cached_bytes + img.nbytes <= FRAME_CACHE_BYTES:  # the far field reads them again
+            self.cache[i] = img
+            self.cached_bytes += img.nbytes
+        return img
 
 
 #: Lat-long width a mirror-ball video is unwarped to for tracking (a lat-long video is read at
@@ -155,6 +194,9 @@ class _Frames:
 #: 0.8 % at 128, 2.7 % at 180 and 3.3 % at 256 (the key light, seen near the ball's rim): not a
 #: tuned value, a first one; a family of ball sizes and paths should decide it.
 DEFAULT_UNWARP_WIDTH = 128
+#: Frames kept in memory between the lights' pass and the far field's (bytes): 256 MiB holds
+#: 1300 frames of a 128 x 64 float32 take; beyond it the far field reads them again.
+FRAME_CACHE_BYTES = 256 << 20
 #: The joined model's entry layer: the tracks over the spatial stage.
 SPATIOTEMPORAL_LAYER = "spatiotemporal.usda"
 TRACKS_LAYER = "tracks.usda"
@@ -198,16 +240,22 @@ def _tracked_lights(lights_layer: Path) -> tuple[list[Any], list[str]]:
 
 def track_lights(spatial_out: str | os.PathLike, temporal_capture: str | os.PathLike, *,
                  width: int | None = None, occluded: Any = None, tolerance: float | None = None,
-                 held: bool = True) -> tuple[Any, Path]:
-    """Track the lights of a spatial output through a temporal capture of the same set.
+                 held: bool = True, surfaces: str | None = None, far_field: bool = True) -> tuple[Any, Path]:
+    """Track the lights (and the far field) of a spatial output through a temporal capture of the
+    same set.
 
     Writes ``spatial_out/tracks.usda`` (overs with the time samples, see
-    :func:`write_light_tracks_layer`) and ``spatial_out/spatiotemporal.usda`` (sublayers
-    ``tracks.usda`` over ``spatial.usda``: the joined model), both atomically; returns the
-    :class:`usdibl.spatial.light_tracking.TrackingResult` and the entry layer's path. The
-    reconstructed geometry (``spatial_out/geometry.usdc``, when present and ``occluded`` is not
-    given) hides the lights from the frames it stands in front of
-    (:func:`usdibl.spatial.light_tracking.mesh_occluder`).
+    :func:`write_light_tracks_layer`), the far field's per-segment textures
+    (``spatial_out/textures/farfield.<frame>.exr``, only where it varies) and
+    ``spatial_out/spatiotemporal.usda`` (sublayers ``tracks.usda`` over ``spatial.usda``: the
+    joined model), each atomically; returns the
+    :class:`usdibl.spatial.light_tracking.TrackingResult` (its ``far_field``: the
+    :class:`usdibl.spatial.farfield_tracking.FarFieldTrack`, or None without a far field seen
+    through openings) and the entry layer's path. The reconstructed geometry
+    (``spatial_out/geometry.usdc``, when present and ``occluded`` is not given) hides the lights
+    and the openings from the frames it stands in front of
+    (:func:`usdibl.spatial.light_tracking.mesh_occluder`). ``surfaces``: the spatial stage's
+    (flags emissive surfaces under lights that vary).
 
     Raises
     ------
@@ -218,8 +266,7 @@ def track_lights(spatial_out: str | os.PathLike, temporal_capture: str | os.Path
         ``spatial_out`` holds no lights layer.
     """
     from ..capture.manifest import load_capture
-    from ..errors import CaptureError
-    from ..spatial.light_tracking import FRAME_MISMATCH_SCALE, VARY_TOLERANCE, mesh_occluder, track_lights_in_frames
+    from ..spatial.light_tracking import VARY_TOLERANCE, mesh_occluder, track_lights_in_frames
 
     out = Path(spatial_out)
     layer = out / "lights.usda"
@@ -231,20 +278,52 @@ def track_lights(spatial_out: str | os.PathLike, temporal_capture: str | os.Path
         occluded = mesh_occluder(_mesh_triangles(out / GEOMETRY_LAYER))
     frames = list(capture.probe.frames)
     poses, mpu = _poses_in_layer_units(capture, layer, frames)
-    result = track_lights_in_frames(lights, _Frames(capture, width), poses, frames,
-                                    occluded=occluded, tolerance=VARY_TOLERANCE if tolerance is None else tolerance)
-    if lights and all("never-visible" in t.flags or float(np.max(t.scale)) < FRAME_MISMATCH_SCALE
-                      for t in result.tracks):
-        raise CaptureError(f"{capture.path}: none of the {len(lights)} lights of {layer} is seen bright in any "
-                           f"frame (every track under {FRAME_MISMATCH_SCALE:g} of its static radiance or never "
-                           "visible): is the temporal capture in the spatial capture's world frame and units?")
+    tol = VARY_TOLERANCE if tolerance is None else tolerance
+    images = _Frames(capture, width)
+    result = track_lights_in_frames(lights, images, poses, frames, occluded=occluded, tolerance=tol)
+    _check_world_frame(result, lights, capture.path, layer)
+    ff, ff_textures = _track_far_field(out, images, poses, frames, occluded, tol) if far_field else (None, {})
+    result = replace(result, far_field=ff)
+    _warn(result)
     prov = Provenance(command="usdibl.usd.light_tracks.track_lights",
-                      parameters={"temporal_capture": str(capture.path), "width": width, "held": held},
+                      parameters={"temporal_capture": str(capture.path), "width": width, "held": held,
+                                  "surfaces": surfaces},
                       inputs={str(capture.path): file_digest(capture.path), str(layer): file_digest(layer)},
                       decisions=result.as_dict())
     write_light_tracks_layer(out / TRACKS_LAYER, layer, result.tracks, prims, [float(f) for f in frames], prov,
-                             held=held, fps=capture.fps, up_axis=capture.up_axis, meters_per_unit=mpu)
+                             held=held, fps=capture.fps, up_axis=capture.up_axis, meters_per_unit=mpu,
+                             far_field=ff, far_field_textures=ff_textures, surfaces=surfaces)
     return result, _write_entry(out, prov, capture, frames, mpu)
+
+
+def _check_world_frame(result: Any, lights: Sequence[Any], capture_path: Any, layer: Path) -> None:
+    """Refuse a take in which every light projects where the probe sees nothing bright."""
+    from ..errors import CaptureError
+    from ..spatial.light_tracking import FRAME_MISMATCH_SCALE
+
+    if lights and all("never-visible" in t.flags or float(np.max(t.scale)) < FRAME_MISMATCH_SCALE
+                      for t in result.tracks):
+        raise CaptureError(f"{capture_path}: none of the {len(lights)} lights of {layer} is seen bright in any "
+                           f"frame (every track under {FRAME_MISMATCH_SCALE:g} of its static radiance or never "
+                           "visible): is the temporal capture in the spatial capture's world frame and units?")
+
+
+def _warn(result: Any) -> None:
+    """Log the bad input the tracks carry: lights never seen, frames that see no light, a far
+    field never seen."""
+    import logging
+
+    log = logging.getLogger(__name__)
+    never = [t.name for t in result.tracks if "never-visible" in t.flags]
+    if never:
+        log.warning("lights never seen in the take (no time samples, static values kept, flagged "
+                    "never_seen_in_take): %s", ", ".join(never))
+    if result.frames_without_light:
+        log.warning("%d frame(s) of the take see no light (every light hidden or out of view; their values are "
+                    "interpolated): %s", len(result.frames_without_light), result.frames_without_light)
+    ff = result.far_field
+    if ff is not None and ff.flags:
+        log.warning("far field: %s (frames %s)", ", ".join(ff.flags), ff.unseen_frames)
 
 
 def _poses_in_layer_units(capture: Any, layer: Path, frames: Sequence[int]) -> tuple[np.ndarray, float]:
@@ -278,3 +357,132 @@ def _write_entry(out: Path, prov: Provenance, capture: Any, frames: Sequence[int
         if not layer.Export(str(tmp)):
             raise StageError(f"{path}: USD could not write the layer")
     return path
+
+
+# --------------------------------------------------------------------------------------------
+# the far field over the take
+
+
+def read_far_field(spatial_out: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, list[dict]] | None:
+    """(static dome (H, W, 3), mask (H, W) bool, openings) of a spatial output's far field, or
+    None when it has no far-field layer or no opening (nothing is seen through which).
+
+    The mask is the confidence texture's ``mask`` channel (the static stage's: directions that
+    can leave the room), or the dome's non-zero texels without one; the openings are the
+    layer's PortalLights (``corners`` (4, 3) world, ``normal_out`` their local +Z).
+    """
+    from ..capture.frames import read_image
+    from .read import _matrix
+
+    layer = Path(spatial_out) / FARFIELD_LAYER
+    if not layer.is_file():
+        return None
+    stage = _open(layer)
+    dome = stage.GetPrimAtPath(FAR_FIELD_PRIM)
+    tex = dome.GetAttribute("inputs:texture:file").Get() if dome else None
+    if tex is None or not tex.resolvedPath:
+        raise StageError(f"{layer}: the far-field dome has no texture that resolves")
+    static = read_image(tex.resolvedPath)[..., :3]
+    conf = dome.GetAttribute("usdibl:farField:confidenceFile").Get()
+    if conf is not None and conf.resolvedPath:
+        mask = read_image(conf.resolvedPath, layout="stored")[..., 1] > 0.5  # count, mask, observed
+    else:
+        mask = (static @ np.array([0.2126, 0.7152, 0.0722])) > 0
+    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    openings = []
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdLux.PortalLight):
+            continue
+        m = _matrix(cache.GetLocalToWorldTransform(prim))
+        pl = UsdLux.PortalLight(prim)
+        hw, hh = 0.5 * float(pl.GetWidthAttr().Get() or 1.0), 0.5 * float(pl.GetHeightAttr().Get() or 1.0)
+        c, x, y = m[:3, 3], m[:3, 0] / np.linalg.norm(m[:3, 0]), m[:3, 1] / np.linalg.norm(m[:3, 1])
+        corners = np.array([c - hw * x - hh * y, c + hw * x - hh * y, c + hw * x + hh * y, c - hw * x + hh * y])
+        openings.append({"corners": corners, "normal_out": m[:3, 2] / np.linalg.norm(m[:3, 2])})
+    return (static, mask, openings) if openings else None
+
+
+def author_far_field_track(stage: Usd.Stage, track: Any, textures: Mapping[int, str]) -> None:
+    """An over on the far-field dome: its tracking facts (customData, JSON) and, where it
+    varies, ``inputs:texture:file`` sampled at each held segment's first frame (an asset is
+    held by USD until the next sample: one texture per segment, as the temporal dome)."""
+    import json
+
+    prim = stage.OverridePrim(FAR_FIELD_PRIM)
+    prim.SetCustomDataByKey(FAR_FIELD_TRACK_KEY, json.dumps({**track.as_dict(),
+                                                             "source": "usdibl.spatial.farfield_tracking"}))
+    if not track.varies:
+        return
+    attr = prim.CreateAttribute("inputs:texture:file", Sdf.ValueTypeNames.Asset)
+    for frame, path in sorted(textures.items()):
+        attr.Set(Sdf.AssetPath(path), Usd.TimeCode(float(frame)))
+
+
+def _track_far_field(out: Path, images: Any, poses: np.ndarray, frames: Sequence[int], occluded: Any,
+                     tolerance: float) -> tuple[Any, dict[int, str]]:
+    """The far field's track (None without a far field or openings) and the texture of each
+    held segment's first frame, written as float32 EXRs under ``out/textures``."""
+    from ..spatial.farfield_tracking import track_far_field
+    from ..spatial.reprojection.texture_files import write_surface_texture
+
+    far = read_far_field(out)
+    if far is None:
+        return None, {}
+    track = track_far_field(*far, images, poses, frames, occluded=occluded, tolerance=tolerance)
+    textures = {}
+    for frame, dome in track.domes.items():
+        name = f"{TEXTURES_DIR}/farfield.{int(frame):04d}.exr"
+        write_surface_texture(out / name, dome)
+        textures[int(frame)] = f"./{name}"
+    return track, textures
+
+
+def author_emissive_warning(stage: Usd.Stage, varying: Sequence[str], surfaces: str) -> None:
+    """``UsdIblUnsureAPI`` (:data:`EMISSIVE_UNDER_CHANGE`) on ``/World/Geometry`` when lights vary
+    and the set's surfaces are (or default to) the captured emission."""
+    from .unsure import author_unsure
+
+    if not varying or surfaces not in ("emissive", "both"):
+        return
+    which = "its emissive variant (the default selection)" if surfaces == "both" else "its materials"
+    author_unsure(stage.OverridePrim("/World/Geometry"), [EMISSIVE_UNDER_CHANGE],
+                  [f"lights {', '.join(varying)} vary over the take, but {which} keep the walls' captured radiance: "
+                   "the lights follow their tracks, the light they cast on the walls does not (use the reflectance "
+                   "surfaces)"])
+
+
+def read_tracks(spatial_out: str | os.PathLike) -> dict:
+    """What a joined output's ``tracks.usda`` says: per light (prim name) its tracking facts and
+    intensity range over the take, the far field's facts, and the unsure flags it authors.
+
+    Raises
+    ------
+    StageError
+        No ``tracks.usda`` (run ``usdibl spatial --temporal TAKE`` first).
+    """
+    import json
+
+    path = Path(spatial_out) / TRACKS_LAYER
+    if not path.is_file():
+        raise StageError(f"{spatial_out}: no {TRACKS_LAYER} (run usdibl spatial CAPTURE --temporal TAKE first)")
+    stage = _open(path)
+    prov = dict(stage.GetRootLayer().customLayerData.get("usdibl", {}))
+    decisions = prov.get("decisions", {})
+    lights = dict(decisions.get("lights", {}))
+    out: dict = {"layer": str(path), "frames": list(decisions.get("frames", [])), "lights": {}, "far_field": None,
+                 "frames_without_light": list(decisions.get("frames_without_light", []))}
+    for prim in stage.TraverseAll():  # the layer holds overs only: every prim, defined or not
+        data = prim.GetCustomDataByKey(TRACK_KEY)
+        if data:
+            rec = lights.get(prim.GetName(), {})
+            out["lights"][str(prim.GetPath())] = {**{k: v for k, v in rec.items()}, "varies": bool(data["varies"]),
+                                                  "flags": [f for f in str(data.get("flags", "")).split(", ") if f]}
+        ff = prim.GetCustomDataByKey(FAR_FIELD_TRACK_KEY)
+        if ff:
+            out["far_field"] = json.loads(ff)
+    from .unsure import UNSURE_ATTR, UNSURE_REASON_ATTR
+
+    out["unsure"] = [{"prim": str(p.GetPath()), "flags": [str(t) for t in p.GetAttribute(UNSURE_ATTR).Get() or ()],
+                      "reason": str(p.GetAttribute(UNSURE_REASON_ATTR).Get() or "")}
+                     for p in stage.TraverseAll() if p.GetAttribute(UNSURE_ATTR).HasAuthoredValue()]
+    return out
