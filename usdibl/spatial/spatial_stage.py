@@ -579,7 +579,8 @@ def geometry_phase(capture: Capture, cloud: PointCloud | None, volume: FocalVolu
         geometry = SceneGeometry(tuple(inputs.user_meshes), stats={"source": str(settings.user_geometry)})
     else:
         geometry = fit_geometry(cloud, tolerance=settings.tolerance, up=up, volume=volume, seed=settings.seed,
-                                threads=settings.threads, source_name=str(capture.path))
+                                threads=settings.threads, source_name=str(capture.path),
+                                viewpoints=_probe_positions(capture))
         if inputs.user_meshes:
             names = {m.name for m in inputs.user_meshes}
             kept = [m for m in geometry.meshes if m.name not in names]
@@ -1052,6 +1053,8 @@ def _run_phases(staging: Path, out: Path, capture: Capture, settings: SpatialSet
     gp = geometry_phase(capture, pc.cloud if pc is not None else None, vol.volume, settings, inputs)
     step(1)
     report["geometry"] = _json_safe(gp.geometry.stats)
+    if gp.geometry.stats.get("room", {}).get("unsure"):   # room sides no plane the capture saw supports
+        decisions["geometry_unsure"] = list(gp.geometry.stats["room"]["unsure"])
     timings["geometry"] = gp.seconds
     g = gp.geometry   # no extracted light outside the reconstructed room (an edited stage's are the user's)
     room_lights, dropped = (lights_inside_room(lp.lights, g.world_from_room, g.room_min, g.room_max)

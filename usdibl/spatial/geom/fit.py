@@ -37,7 +37,8 @@ from ...errors import GeometryError
 from ..focal.sampling import sample_volume
 from .meshes import FACE_DIRS, box_meshes, concat_meshes, face_rect, hull_mesh, room_face_mesh
 from .model import SOURCE_FOCAL, Plane, PointCloud, SceneGeometry, SurfaceMesh
-from .planes import manhattan_frame, ransac_planes, snap
+from .planes import manhattan_frame, ransac_planes
+from .room_faces import side_faces, volume_edge_points
 
 __all__ = ["fit_geometry", "room_box", "photo_sweep", "accept_shift", "clusters", "box_surface_distance",
            "cluster_box", "ROOM_FACES"]
@@ -55,16 +56,10 @@ FOCAL_TOLERANCE_VOXELS = 0.6
 MIN_PLANE_POINTS = 30
 #: ...or this share of the cloud, whichever is more (a denser cloud needs more to be a surface).
 MIN_PLANE_FRACTION = 0.003
-#: A plane bounds the room on its axis when it has at least this share of the support of the
-#: best plane on that axis (smaller ones are furniture sides or clutter).
-STRONG_PLANE_SHARE = 0.25
-#: Where no plane bounds an axis, the room ends at these percentiles of the points (the extreme
-#: 0.5% on each side are outliers).
+#: Where no plane the capture saw bounds a side, the room ends at these percentiles of the points
+#: (the extreme 0.5% on each side are outliers); the side is named ``unsupported`` and ``unsure``.
+#: The choice of the face plane itself: :mod:`.room_faces`.
 EXTREME_PERCENTILES = (0.5, 99.5)
-#: The planes bound the room only if this share of the points lies within
-#: :data:`ENCLOSE_TOLERANCES` of them on each axis; otherwise a side is missing.
-ENCLOSED_FRACTION = 0.9
-ENCLOSE_TOLERANCES = 3
 #: Smallest room extent per axis, in tolerances: less is not a room.
 MIN_ROOM_TOLERANCES = 3
 #: Points within this many tolerances of the room's surface (but not within one) are its noise,
@@ -244,79 +239,51 @@ def _fit_tolerance(cloud: PointCloud, tolerance: float, volume) -> float:
     return tol
 
 
-def _axis_planes(planes: Sequence[Plane], q: NDArray, r: NDArray, snap_deg: float
-                 ) -> tuple[dict[int, list[tuple[float, int]]], int]:
-    """Room-frame offset (median of the inliers) and support of each plane snapped to an axis;
-    and how many planes no axis took."""
-    axis_planes: dict[int, list[tuple[float, int]]] = {0: [], 1: [], 2: []}
-    other = 0
-    for pl in planes:
-        sn = snap(pl.normal, r, snap_deg)
-        if sn is None:
-            other += 1
-            continue
-        axis, _ = sn
-        axis_planes[axis].append((float(np.median(q[pl.inliers, axis])), len(pl.inliers)))
-    return axis_planes, other
-
-
-def _axis_bounds(q: NDArray, axis: int, cand: Sequence[tuple[float, int]], tol: float
-                 ) -> tuple[float, float, list[str]]:
-    """The room's extent on one axis: between its strong planes, else the extreme points."""
-    best = max((c for _, c in cand), default=0)
-    strong = [off for off, c in cand if c >= STRONG_PLANE_SHARE * best]
-    pct_lo, pct_hi = np.percentile(q[:, axis], EXTREME_PERCENTILES)
-    name = "xyz"[axis]
-    unsupported: list[str] = []
-    if len(strong) >= 2:
-        lo, hi = min(strong), max(strong)
-    elif len(strong) == 1:
-        o = strong[0]
-        if abs(o - pct_lo) < abs(o - pct_hi):
-            lo, hi = o, pct_hi
-            unsupported.append(f"{name}max")
-        else:
-            lo, hi = pct_lo, o
-            unsupported.append(f"{name}min")
-    else:
-        lo, hi = pct_lo, pct_hi
-        unsupported += [f"{name}min", f"{name}max"]
-    margin = ENCLOSE_TOLERANCES * tol
-    inside_axis = np.mean((q[:, axis] >= lo - margin) & (q[:, axis] <= hi + margin))
-    if inside_axis < ENCLOSED_FRACTION:
-        # the planes found do not bound the points: a side is missing, take the extreme points
-        lo, hi = min(lo, pct_lo), max(hi, pct_hi)
-        unsupported.append(f"{name} (planes enclose {100 * inside_axis:.0f}% of the points)")
-    return lo, hi, unsupported
-
-
-def room_box(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, tol: float, source_name: str
+def room_box(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, tol: float, source_name: str, *,
+             views: NDArray | None = None, edge_points: NDArray | None = None
              ) -> tuple[NDArray, NDArray, dict[str, Any]]:
-    """The room box (room frame) between the extreme well-supported planes per axis.
+    """The room box (room frame): on each side of each axis the outermost strong plane that
+    the capture positions ``views`` (room frame) see (:func:`~.room_faces.side_faces`).
 
-    An axis without such planes takes the 99.5th percentile of the points there (logged,
-    ``unsupported`` in the returned stats).
+    A side without such a plane ends at the :data:`EXTREME_PERCENTILES` of the points there;
+    it is named in ``unsupported`` and explained in ``unsure`` (with how many of
+    ``edge_points``, the depth-from-focus points dropped at the focal volume's edge, lie
+    beyond it: the room may go on past what the volume holds). Points outside the box are
+    outliers (``outside_fraction``): they never move a face.
 
     Raises
     ------
     GeometryError
         The box is thinner than :data:`MIN_ROOM_TOLERANCES` tolerances on some axis.
     """
-    axis_planes, other = _axis_planes(planes, q, r, snap_deg)
+    chosen, evidence = side_faces(q, planes, r, snap_deg, tol, views)
     lo = np.zeros(3)
     hi = np.zeros(3)
     unsupported: list[str] = []
-    for axis in range(3):
-        lo[axis], hi[axis], missing = _axis_bounds(q, axis, axis_planes[axis], tol)
-        unsupported += missing
-    # planes that sit beyond the box (outliers behind walls) are ignored; the box must be real
+    unsure: list[str] = []
+    for (axis, side), c in sorted(chosen.items()):
+        name = f"{'xyz'[axis]}{('min', 'max')[side]}"
+        if c is not None:
+            val = c.offset
+        else:
+            val = float(np.percentile(q[:, axis], EXTREME_PERCENTILES[side]))
+            unsupported.append(name)
+            beyond = 0 if edge_points is None or not len(edge_points) else int(np.count_nonzero(
+                edge_points[:, axis] > val if side else edge_points[:, axis] < val))
+            unsure.append(f"{name}: no plane the capture saw there; the room ends at its extreme points "
+                          f"({val:.2f} m)" + (f", and {beyond} depth-from-focus points at the focal volume's edge lie "
+                                              "beyond: the room may go on past what the volume holds" if beyond else ""))
+        (hi if side else lo)[axis] = val
     if np.any(hi - lo < MIN_ROOM_TOLERANCES * tol):
         raise GeometryError(f"{source_name}: the points do not enclose a room "
                             f"(extent {np.round(hi - lo, 3).tolist()} m)")
     if unsupported:
-        log.warning("%s: no plane supports the room side(s) %s; used the extreme points there", source_name,
-                    ", ".join(unsupported))
-    return lo, hi, {"unsupported": unsupported, "planes": len(planes), "unsnapped_planes": other}
+        log.warning("%s: no plane the capture saw supports the room side(s) %s; used the extreme points there",
+                    source_name, ", ".join(unsupported))
+    outside = float(np.mean(np.any((q < lo - tol) | (q > hi + tol), axis=1)))
+    return lo, hi, {"unsupported": unsupported, "unsure": unsure, "planes": len(planes),
+                    "unsnapped_planes": evidence["unsnapped"], "face_evidence": evidence["faces"],
+                    "outside_fraction": outside}
 
 
 def _refine_room(volume, r: NDArray, lo: NDArray, hi: NDArray, threads: int | None) -> dict[str, dict[str, float]]:
@@ -459,11 +426,12 @@ def _furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *
 
 
 def _fit_room(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, tol: float, tol_given: float, volume,
-              threads: int | None, source_name: str
+              threads: int | None, source_name: str, views: NDArray | None = None, edge_points: NDArray | None = None
               ) -> tuple[RoomFrame, dict[str, Any], NDArray, NDArray, list[SurfaceMesh]]:
     """The room: its box refined by photo-consistency, stats, each point's distance to it, which
-    points it explains, and its face meshes."""
-    lo, hi, room_stats = room_box(q, planes, r, snap_deg, tol, source_name)
+    points it explains, and its face meshes (``views``, ``edge_points``: room frame, see
+    :func:`room_box`)."""
+    lo, hi, room_stats = room_box(q, planes, r, snap_deg, tol, source_name, views=views, edge_points=edge_points)
     room_stats.update(tolerance_used=tol, tolerance_given=tol_given)
     photo = _refine_room(volume, r, lo, hi, threads)
     room = RoomFrame(r, lo, hi, tol)
@@ -526,6 +494,7 @@ def fit_geometry(
     seed: int = 0,
     threads: int | None = None,
     source_name: str = "capture",
+    viewpoints: ArrayLike | None = None,
 ) -> SceneGeometry:
     """Model only what the points require: the room box, furniture boxes, remainder hulls.
 
@@ -554,6 +523,9 @@ def fit_geometry(
         fraction of the room faces' density is scattered outliers, not an object: dropped.
     source_name : str
         Named in errors (the capture's manifest path).
+    viewpoints : (V, 3) array_like, optional
+        The capture positions (world): a room face must be a plane they see, not one behind a
+        nearer surface (:mod:`.room_faces`); default the points' median.
 
     Returns
     -------
@@ -574,11 +546,21 @@ def fit_geometry(
         raise GeometryError(f"{source_name}: the point cloud is empty (no SfM points and no focal-volume points); "
                             "cannot fit geometry - give ordinary frames, a denser capture, or --user-geometry")
     tol, tol_given = _fit_tolerance(cloud, tolerance, volume), float(tolerance)
+    edge = np.zeros(len(p), bool)
+    if volume is not None and len(volume):
+        # a truncated aperture's variance is least at the volume's edge: not a surface
+        edge = (np.asarray(cloud.source) == SOURCE_FOCAL) & volume_edge_points(p, volume)
+    p_edge, p = p[edge], p[~edge]
+    if len(p) == 0:
+        raise GeometryError(f"{source_name}: every depth-from-focus point lies at the focal volume's edge; "
+                            "cannot fit geometry - give ordinary frames, a larger --max-distance or --user-geometry")
     min_in = int(min_inliers) if min_inliers is not None else max(MIN_PLANE_POINTS, int(MIN_PLANE_FRACTION * len(p)))
     planes, r, frame_stats = _planes_and_frame(p, tol, min_in, up, snap_deg, seed, source_name)
     q = p @ r  # room frame
+    views = None if viewpoints is None else np.asarray(viewpoints, dtype=np.float64).reshape(-1, 3) @ r
     room, room_stats, d_room, room_explained, meshes = _fit_room(q, planes, r, snap_deg, tol, tol_given, volume,
-                                                                  threads, source_name)
+                                                                  threads, source_name, views, p_edge @ r)
+    room_stats["volume_edge_points_dropped"] = int(edge.sum())
     rest, room_noise = _unexplained(q, room, d_room, room_explained)
     furniture = _furniture(p, q, rest, room, volume,
                            cell=float(cluster_cell) if cluster_cell is not None else CLUSTER_CELL_TOLERANCES * tol,

@@ -1,0 +1,201 @@
+"""Which plane is the room's face on each side: evidence from the room's surfaces, or "unsure".
+
+The room box used to end, on each axis, at the outermost plane with a quarter of the axis's
+best support, and where the planes did not enclose 90 % of the points, at the extreme points.
+On the room family (docs/spatial_family.md, "The room-box fit") that put faces metres off:
+
+- depth-from-focus points pile up where the rays leave the focal volume (the photo-consistency
+  of a truncated aperture has its minimum at the edge): they made planes and percentiles at
+  the volume's bounds (ceilings 1 - 2 m too high, walls at the edge of a grid that ends inside
+  the room);
+- a ceiling without texture gives a second, weaker layer of minima 0.2 - 0.4 m behind it,
+  strong enough to be the "outermost strong plane";
+- a wall with windows has fewer points than the opposite wall, and the share of the axis's best
+  plane dropped it.
+
+So each side of each room axis is judged alone (:func:`side_faces`): its candidates are the
+planes snapped to the axis on that side of the capture; the strong ones (a quarter of the
+side's best, :data:`SIDE_SUPPORT_SHARE`) are tried from the outside in, and one is the face
+only if its points are *visible* from the capture positions (:func:`visible_share`): a point
+behind a nearer surface the capture saw (the segment from every viewpoint to it crosses a
+nearer plane of the side where that plane has points) is not a surface the probes saw. A side
+with no such plane ends at its extreme points and says so (``unsupported``, ``unsure``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .model import Plane
+from .planes import snap
+
+__all__ = ["SideCandidate", "side_candidates", "visible_share", "side_faces", "volume_edge_points",
+           "SIDE_SUPPORT_SHARE", "MIN_VISIBLE_SHARE", "EDGE_VOXELS"]
+
+#: A plane can bound the room on its side when it has at least this share of the support of the
+#: best plane on the same side (smaller ones are furniture sides or clutter); the axis-wide
+#: share it replaces (0.25) stays, per side: on the family a windowed wall has 25 - 60 % of the
+#: points of the opposite wall (seed 12: 415 against 1697), so the axis-wide share dropped it.
+SIDE_SUPPORT_SHARE = 0.25
+#: A candidate face is seen when at least this share of its points is visible from some capture
+#: position (not behind a nearer plane of its side where that plane has points). On the family
+#: at 128 px the true faces chosen are 0.8 - 1.0 visible, the layers of minima behind a
+#: textureless ceiling 0.0 - 0.3 (docs/spatial_family.md): one half separates them.
+MIN_VISIBLE_SHARE = 0.5
+#: Occupancy cell of a plane's points, in tolerances (as RANSAC's in-plane connectivity,
+#: ``planes._COMPONENT_CELL_TOLERANCES``: points further apart are separate surfaces)...
+OCCUPANCY_CELL_TOLERANCES = 4.0
+#: ...dilated by this many cells (the gaps between depth-from-focus points on one surface).
+OCCUPANCY_DILATE = 1
+#: A nearer plane occludes a candidate only when it is at least this many tolerances in front of
+#: it (within that they are one noisy surface).
+OCCLUDER_GAP_TOLERANCES = 2.0
+#: At most this many viewpoints (probe positions) are used, evenly taken (27 in the family).
+MAX_VIEWPOINTS = 32
+#: At most this many points of a candidate are tested for visibility (evenly taken).
+MAX_TESTED_POINTS = 3000
+#: Depth-from-focus points within this many voxels of the focal volume's bounds are dropped: the
+#: aperture is cut there and the variance's minimum sits at the edge, not on a surface (on the
+#: family 5 - 12 % of the points; the planes at the grid's edge were seeds 5, 12 and 16's
+#: "walls" and ceilings).
+EDGE_VOXELS = 1.5
+
+
+@dataclass
+class SideCandidate:
+    """A plane snapped to a room axis, on one side of the capture, with its occupancy."""
+
+    axis: int
+    side: int                      # 0: the min side, 1: the max side
+    offset: float                  # room frame, median of the inliers
+    support: int
+    inliers: NDArray[np.int64]
+    cell: float
+    origin: NDArray[np.float64]    # (2,) of the occupancy grid, in the other two axes
+    occupied: NDArray[np.bool_]    # (nu, nv)
+
+    def occupied_at(self, uv: NDArray) -> NDArray[np.bool_]:
+        """Whether the plane has points at in-plane coordinates ``uv`` ((N, 2), other axes)."""
+        ij = np.floor((uv - self.origin) / self.cell).astype(np.int64)
+        ok = np.all((ij >= 0) & (ij < np.array(self.occupied.shape)), axis=1)
+        out = np.zeros(len(uv), bool)
+        out[ok] = self.occupied[ij[ok, 0], ij[ok, 1]]
+        return out
+
+
+def _other(axis: int) -> list[int]:
+    return [a for a in range(3) if a != axis]
+
+
+def _candidate(q: NDArray, pl: Plane, axis: int, side: int, offset: float, tol: float) -> SideCandidate:
+    from scipy import ndimage
+
+    cell = OCCUPANCY_CELL_TOLERANCES * tol
+    uv = q[pl.inliers][:, _other(axis)]
+    origin = uv.min(axis=0) - (OCCUPANCY_DILATE + 1) * cell
+    ij = np.floor((uv - origin) / cell).astype(np.int64)
+    occ = np.zeros(ij.max(axis=0) + OCCUPANCY_DILATE + 2, bool)
+    occ[ij[:, 0], ij[:, 1]] = True
+    if OCCUPANCY_DILATE:
+        occ = ndimage.binary_dilation(occ, structure=np.ones((3, 3)), iterations=OCCUPANCY_DILATE)
+    return SideCandidate(axis, side, offset, len(pl.inliers), pl.inliers, cell, origin, occ)
+
+
+def side_candidates(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, tol: float,
+                    centre: NDArray) -> tuple[dict[tuple[int, int], list[SideCandidate]], int]:
+    """The planes snapped to each room axis, by side of ``centre`` (room frame); and how many
+    planes no axis took."""
+    out: dict[tuple[int, int], list[SideCandidate]] = {(a, s): [] for a in range(3) for s in (0, 1)}
+    other = 0
+    for pl in planes:
+        sn = snap(pl.normal, r, snap_deg)
+        if sn is None:
+            other += 1
+            continue
+        axis = sn[0]
+        off = float(np.median(q[pl.inliers, axis]))
+        side = int(off > centre[axis])
+        out[(axis, side)].append(_candidate(q, pl, axis, side, off, tol))
+    return out, other
+
+
+def visible_share(q: NDArray, cand: SideCandidate, nearer: Sequence[SideCandidate], views: NDArray) -> float:
+    """Share of the candidate's points that some viewpoint sees: the segment from it to the point
+    crosses no nearer plane of the side where that plane has points."""
+    idx = cand.inliers
+    if len(idx) > MAX_TESTED_POINTS:
+        idx = idx[np.linspace(0, len(idx) - 1, MAX_TESTED_POINTS).astype(np.int64)]
+    p = q[idx]
+    if not nearer:
+        return 1.0
+    seen = np.zeros(len(p), bool)
+    a = cand.axis
+    for v in views:
+        blocked = np.zeros(len(p), bool)
+        d = p - v
+        for occ in nearer:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = (occ.offset - v[a]) / d[:, a]
+            between = np.isfinite(t) & (t > 0) & (t < 1)
+            if not between.any():
+                continue
+            x = v + t[between, None] * d[between]
+            hit = np.zeros(len(p), bool)
+            hit[np.flatnonzero(between)] = occ.occupied_at(x[:, _other(occ.axis)])
+            blocked |= hit
+        seen |= ~blocked
+        if seen.all():
+            break
+    return float(seen.mean())
+
+
+def _choose(q: NDArray, cands: Sequence[SideCandidate], views: NDArray, centre: NDArray, tol: float
+            ) -> tuple[SideCandidate | None, list[dict[str, Any]]]:
+    """The outermost strong candidate of one side that the viewpoints see; what was tried."""
+    if not cands:
+        return None, []
+    best = max(c.support for c in cands)
+    dist = {id(c): abs(c.offset - centre[c.axis]) for c in cands}
+    strong = sorted((c for c in cands if c.support >= SIDE_SUPPORT_SHARE * best), key=lambda c: -dist[id(c)])
+    tried: list[dict[str, Any]] = []
+    for c in strong:
+        nearer = [o for o in cands if dist[id(o)] < dist[id(c)] - OCCLUDER_GAP_TOLERANCES * tol]
+        vis = visible_share(q, c, nearer, views)
+        tried.append({"offset": c.offset, "support": c.support, "visible": vis})
+        if vis >= MIN_VISIBLE_SHARE:
+            return c, tried
+    return None, tried
+
+
+def side_faces(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, tol: float,
+               views: NDArray | None) -> tuple[dict[tuple[int, int], SideCandidate | None], dict[str, Any]]:
+    """The face plane chosen on each side of each axis (None: no plane the capture saw there)
+    and the evidence: ``{"faces": {"xmin": {"tried": [...], "chosen": offset}}, "unsnapped": n}``.
+
+    ``views`` are the capture positions in the room frame (default: the points' median).
+    """
+    views = np.median(q, axis=0)[None, :] if views is None or not len(views) else np.asarray(views, float)
+    if len(views) > MAX_VIEWPOINTS:
+        views = views[np.linspace(0, len(views) - 1, MAX_VIEWPOINTS).astype(np.int64)]
+    centre = np.median(views, axis=0)
+    cands, other = side_candidates(q, planes, r, snap_deg, tol, centre)
+    chosen: dict[tuple[int, int], SideCandidate | None] = {}
+    evidence: dict[str, Any] = {}
+    for key, cs in cands.items():
+        c, tried = _choose(q, cs, views, centre, tol)
+        chosen[key] = c
+        evidence[f"{'xyz'[key[0]]}{('min', 'max')[key[1]]}"] = {"tried": tried,
+                                                               "chosen": None if c is None else c.offset}
+    return chosen, {"faces": evidence, "unsnapped": other, "centre": centre.tolist()}
+
+
+def volume_edge_points(points: NDArray, volume, voxels: float = EDGE_VOXELS) -> NDArray[np.bool_]:
+    """Which (world) points lie within ``voxels`` voxels of the focal volume's bounds (or outside)."""
+    g = volume.grid
+    lo = np.asarray(g.bounds_min, float)
+    hi = np.asarray(g.bounds_max, float)
+    m = voxels * float(g.voxel_size)
+    return np.any((points < lo + m) | (points > hi - m), axis=1)
