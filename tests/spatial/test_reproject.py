@@ -237,3 +237,33 @@ def test_fitted_meshes_that_hide_a_light_from_the_probes_are_dropped():
     assert [k.name for k in kept] == ["box_01", "mine"]
     assert {d["mesh"] for d in dropped} == {"box_00", "box_02"}
     assert "hides a light" in dropped[0]["reason"]
+
+
+def test_a_fitted_box_that_touches_a_light_is_dropped():
+    """Seed 14's case (room family): a small box straddling a hanging disk's plane, off its
+    centre, hides too few lines of sight to be dropped for that but touches the light; a box
+    beside the light just beyond LIGHT_CONTACT_M of the points on it is kept, and so is a table."""
+    from usdibl.spatial.geometry import box_meshes
+    from usdibl.spatial.reprojection.seating import LIGHT_CONTACT_M, clear_lines_of_sight
+
+    def box(name, lo, hi):
+        bm = box_meshes(lo, hi, np.eye(3), inward=False)
+        pts, faces, off = [], [], 0
+        for p, f, _ in bm.values():
+            pts.append(p)
+            faces.append(f + off)
+            off += len(p)
+        return SurfaceMesh(name, np.concatenate(pts), np.concatenate(faces).astype(np.int32), "box")
+
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = [1, 0, 0], [0, 0, 1], [0, -1, 0], [0.46, 3.27, 0.98]
+    disk = AreaLight(shape="disk", name="L", world_from_light=m, radius=0.39)
+    probes = np.array([[x, y, z] for x in (-0.75, 0, 0.75) for y in (0.75, 1.5, 2.25) for z in (-0.75, 0, 0.75)])
+    touching = box("box_00", [0.53, 3.26, 0.93], [0.67, 3.33, 1.09])
+    # the lines of sight aim at a 5 x 5 grid over 0.7 of the diameter: its outermost x is 0.678
+    edge = 0.46 + 0.4 * 0.7 * 2 * 0.39
+    beside = box("box_01", [edge + LIGHT_CONTACT_M + 0.01, 3.25, 0.93], [edge + LIGHT_CONTACT_M + 0.08, 3.33, 1.09])
+    table = box("box_02", [-2.6, 0.0, -2.2], [-1.2, 0.75, -1.3])
+    kept, dropped = clear_lines_of_sight([touching, beside, table], [disk], probes)
+    assert [k.name for k in kept] == ["box_01", "box_02"]
+    assert [d["mesh"] for d in dropped] == ["box_00"] and "touches a light" in dropped[0]["reason"]

@@ -36,7 +36,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ..capture.colour import WORKING_SPACE, luminance_weights
-from .irradiance import TARGET_ERROR, TARGET_RATIO, evaluate_irradiance
+from .irradiance import EVAL_NORMALS, TARGET_ERROR, TARGET_RATIO, evaluate_irradiance
 
 __all__ = ["MIN_ENERGY_SHARE", "CENTRE_TOLERANCE_M", "NORMAL_TOLERANCE_DEG", "AREA_TOLERANCE",
            "RADIANCE_TOLERANCE", "MAX_UNMATCHED_POWER", "extracted_lights", "match_lights", "far_field_error",
@@ -69,10 +69,12 @@ GEOMETRY_DEPTH_TOLERANCE = 0.25
 #: stage's geometry where the truth has a surface (a tenth of the sphere: more than any opening
 #: misfit by a few centimetres leaves; in the family's quick run such points had 0.50 - 0.72)
 OUTSIDE_SHARE = 0.1
-#: ... and "sees other geometry" when at least this share of its directions meets a surface the
-#: truth does not have there (a fifth: points over missing furniture had 0.16 - 0.21, points
-#: inside a wrong hull 0.7 - 1.0; correctly modelled points 0.0 - 0.05)
-MISMATCH_SHARE = 0.2
+#: ... and "sees other geometry" when, for at least one face of the test object, at least this
+#: share of its cosine-weighted view meets a surface the truth does not have there (half: in the
+#: quick run of seeds 0, 7, 14, 16, 19, 22 the points 10 % off or more over missing furniture had
+#: 0.50 - 0.88, inside a wrong hull 0.94 - 1.0; those whose error is the lights' or the
+#: textures' 0.04 - 0.14)
+MISMATCH_SHARE = 0.5
 #: lat-long width of the directions of the geometry check (64: 2048 directions, 5.6 degrees)
 _GEOMETRY_WIDTH = 64
 
@@ -232,14 +234,17 @@ def point_geometry(room, stage: str | os.PathLike, points: np.ndarray, width: in
     truth has walls; directions through a true window count as open in both), the share
     whose first surface lies at a different distance from the truth's (``depth_mismatch_share``:
     by more than :data:`GEOMETRY_DEPTH_TOLERANCE_M` and :data:`GEOMETRY_DEPTH_TOLERANCE` of the
-    true distance: a missing, extra or misplaced surface), the stage mesh that takes the largest
+    true distance: a missing, extra or misplaced surface; directions onto a true light are left
+    to the light matching), its largest cosine-weighted share over the six faces of the test
+    object (``face_mismatch_share``: what a face's irradiance rests on), the stage mesh that takes the largest
     share of those mismatched directions (``mismatch_mesh``), and the nearest surface along any
     direction in the stage and in the truth (``nearest_stage_m``, ``nearest_truth_m``).
 
     The stage is read by ``usdibl_hydra`` (what any renderer sees).
     """
     from usdibl_hydra.scene import load_scene
-    from usdibl_samples.room import HIT_WINDOW
+    from usdibl_samples.family_scene import HIT_DISK, HIT_SPHERE
+    from usdibl_samples.room import HIT_LIGHT, HIT_WINDOW
 
     from ..probe.latlong import latlong_directions, latlong_solid_angles
 
@@ -251,6 +256,8 @@ def point_geometry(room, stage: str | os.PathLike, points: np.ndarray, width: in
     d = latlong_directions(width, h, np.float64).reshape(-1, 3)
     sa = np.broadcast_to(latlong_solid_angles(width, h).reshape(h, -1), (h, width)).reshape(-1)
     sa = sa / sa.sum()
+    cosw = np.maximum(d @ EVAL_NORMALS.T, 0.0) * sa[:, None]
+    cosw /= cosw.sum(axis=0)
     out = []
     for p in np.asarray(points, dtype=np.float64).reshape(-1, 3):
         o = np.repeat(p[None], len(d), axis=0)
@@ -258,18 +265,22 @@ def point_geometry(room, stage: str | os.PathLike, points: np.ndarray, width: in
         ht = room.trace(p[None], d)
         t_true = np.where(ht.kind == HIT_WINDOW, np.inf, ht.distance)  # through a window: open in both
         t_stage = np.where(hs.valid, hs.t, np.inf)
+        on_light = np.isin(ht.kind, (HIT_LIGHT, HIT_DISK, HIT_SPHERE))  # the lights' business (match_lights)
         fin = np.isfinite(t_stage) & np.isfinite(t_true)
         diff = np.full(len(d), np.inf)
         diff[fin] = np.abs(t_stage[fin] - t_true[fin])
         both_open = ~np.isfinite(t_stage) & ~np.isfinite(t_true)
-        bad = ~both_open & (diff > np.maximum(GEOMETRY_DEPTH_TOLERANCE_M, GEOMETRY_DEPTH_TOLERANCE * t_true))
+        bad = ~both_open & ~on_light & (diff > np.maximum(GEOMETRY_DEPTH_TOLERANCE_M,
+                                                          GEOMETRY_DEPTH_TOLERANCE * t_true))
         mesh = None
         tri_bad = bad & (hs.tri >= 0)
         if tri_bad.any():
             names, inv = np.unique(owner[hs.tri[tri_bad]].astype(str), return_inverse=True)
             share = np.bincount(inv, weights=sa[tri_bad])
             mesh = str(names[int(np.argmax(share))])
+        face = cosw[bad].sum(axis=0)  # per face of the test object: cosine-weighted share
         out.append({"escaped_share": float(sa[~hs.valid & np.isfinite(t_true)].sum()), "depth_mismatch_share": float(sa[bad].sum()),
+                    "face_mismatch_share": float(face.max()),
                     "mismatch_mesh": mesh, "nearest_stage_m": float(np.min(t_stage)),
                     "nearest_truth_m": float(np.min(t_true))})
     return out
@@ -284,7 +295,7 @@ def point_cause(geometry: Mapping[str, Any] | None) -> str:
         return "unknown"
     if geometry["escaped_share"] >= OUTSIDE_SHARE:
         return "outside_model"
-    if geometry["depth_mismatch_share"] >= MISMATCH_SHARE:
+    if geometry["face_mismatch_share"] >= MISMATCH_SHARE:
         return "geometry"
     return "appearance"
 

@@ -29,6 +29,13 @@ SIGHT_STOP_SHORT_M = 0.01
 #: A fitted mesh blocking more than a tenth of a light's lines of sight is wrong.
 MAX_BLOCKED_SHARE = 0.1
 
+#: A fitted box or hull whose bounds, grown by this margin (m), reach one of the points on a
+#: light that the lines of sight aim at (the ``grid`` x ``grid`` over it) touches the light: it is a cluster of depth points of the light itself or
+#: of its halo, not furniture (the geometry fit's 5 cm tolerance; in the room family, seed 14's
+#: box_00 straddled its hanging disk's plane, 1 cm below and 6 cm above it, and hid the disk's
+#: middle from a point 0.5 m below: irradiance 11 % off there, 0.08 sr of 6.5 lux-like missing).
+LIGHT_CONTACT_M = 0.05
+
 #: How far beyond ``tolerance`` the seating ray may find the surface (twice: the light may be
 #: up to ``tolerance`` behind it, and the ray starts ``tolerance`` in front).
 SEAT_REACH = 2.0
@@ -104,8 +111,10 @@ def clear_lines_of_sight(meshes: Sequence[SurfaceMesh], lights: Sequence[AreaLig
     The lights were found from the samples, so every capture position that saw a light had a
     clear line of sight to it: a fitted box or hull between them (a cluster of depth-from-focus
     outliers near the light) is wrong. Meshes of ``kinds`` that block more than a tenth of the
-    lines from the positions to a ``grid`` x ``grid`` of points on each light, or that contain a
-    capture position, are dropped with a warning; room faces and user meshes are not judged.
+    lines from the positions to a ``grid`` x ``grid`` of points on each light, that contain a
+    capture position, or whose bounds come within :data:`LIGHT_CONTACT_M` of one of those points
+    on a light (a cluster of the light's own depth points or its halo: furniture does not touch
+    the lamps) are dropped with a warning; room faces and user meshes are not judged.
 
     Returns
     -------
@@ -135,6 +144,7 @@ def clear_lines_of_sight(meshes: Sequence[SurfaceMesh], lights: Sequence[AreaLig
     TriangleMesh(scene, tri)
     blocked = np.zeros(len(meshes))
     total = 0
+    outline = []
     f = (np.arange(grid) + 0.5) / grid - 0.5
     for light in lights:
         m = np.asarray(light.world_from_light, dtype=np.float64)
@@ -144,6 +154,7 @@ def clear_lines_of_sight(meshes: Sequence[SurfaceMesh], lights: Sequence[AreaLig
             gx, gy = np.meshgrid(f * 2 * light.radius * ROUND_PROBE_SHARE, f * 2 * light.radius * ROUND_PROBE_SHARE)
         local = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
         targets = local @ m[:3, :3].T + m[:3, 3]
+        outline.append(targets)
         o = np.repeat(pos, len(targets), axis=0)
         tg = np.tile(targets, (len(pos), 1))
         d = tg - o
@@ -167,6 +178,8 @@ def clear_lines_of_sight(meshes: Sequence[SurfaceMesh], lights: Sequence[AreaLig
             lo, hi = p.min(axis=0), p.max(axis=0)
             if np.any(np.all((pos > lo) & (pos < hi), axis=1)):
                 reason = "contains a capture position"
+            elif outline and _touches(np.concatenate(outline), lo, hi):
+                reason = f"touches a light (its bounds within {LIGHT_CONTACT_M:g} m of a point on a light)"
         if reason:
             dropped.append({"mesh": mesh.name, "reason": reason})
             log.warning("fitted mesh %s dropped: it %s", mesh.name, reason)
@@ -174,3 +187,7 @@ def clear_lines_of_sight(meshes: Sequence[SurfaceMesh], lights: Sequence[AreaLig
         kept.append(mesh)
     return kept, dropped
 
+
+def _touches(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+    """Whether any of ``points`` lies in the box [lo, hi] grown by :data:`LIGHT_CONTACT_M`."""
+    return bool(np.any(np.all((points >= lo - LIGHT_CONTACT_M) & (points <= hi + LIGHT_CONTACT_M), axis=1)))
