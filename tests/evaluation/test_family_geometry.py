@@ -44,7 +44,7 @@ def test_outside_the_model_and_moved_furniture(sample_member, tmp_path):
     moved = move_box(room, "cabinet", cab.centre + np.array([-1.5, 0.0, 0.0]))
     over = np.array([[float(cab.centre[0]), float(cab.hi[1]) + 0.3, float(cab.centre[2])]])
     g = point_geometry(moved, d / "truth.usda", over)[0]
-    assert g["depth_mismatch_share"] >= MISMATCH_SHARE and g["escaped_share"] < OUTSIDE_SHARE, g
+    assert g["face_mismatch_share"] >= MISMATCH_SHARE and g["escaped_share"] < OUTSIDE_SHARE, g
     assert g["mismatch_mesh"] is not None and "cabinet" in g["mismatch_mesh"].lower(), g
     assert point_cause(g) == "geometry"
     assert g["nearest_stage_m"] == pytest.approx(0.3, abs=0.02)
