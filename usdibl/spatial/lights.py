@@ -175,6 +175,11 @@ def _sample_set(samples: Any | None, weights: NDArray) -> SampleSet | None:
 UNSURE_RESIDUAL = 0.3
 
 
+#: A light spanning fewer pixels than this in its nearest view is flagged "unresolved"
+#: (placeholder, calibrated on the family below).
+UNRESOLVED_PX = 3.0
+
+
 def _annotated(x: AreaLight, provenance: str) -> AreaLight:
     """The light with ``custom`` threshold provenance and, where the fit is doubtful, ``unsure``
     tokens and their reasons (the lights writer puts them on the prim)."""
@@ -190,6 +195,11 @@ def _annotated(x: AreaLight, provenance: str) -> AreaLight:
             r["disk"], r["sphere"]):
         unsure.append("sphere_or_disk")
         why.append(f"disk and sphere explain its rays alike (residuals {r['disk']:.3f}, {r['sphere']:.3f})")
+    px = x.stats.get("resolution_px")
+    if px is not None and px < UNRESOLVED_PX:
+        unsure.append("unresolved")
+        why.append(f"it spans {px:.1f} pixels of its nearest view ({x.stats.get('nearest_view_m', 0.0):.1f} m away): "
+                   "its size, shape and facing are not fixed by the rays, only its power (radiance x area)")
     conv = x.stats.get("convergence") or {}
     if conv.get("ratio") is not None and conv["ratio"] < 2 * MIN_CONVERGENCE:
         unsure.append("light_or_far_source")

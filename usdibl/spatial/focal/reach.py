@@ -60,6 +60,11 @@ MIN_POINTS = 20
 #: or wall-edge rays scatter).
 CELL_M = 0.25
 CELL_MIN_POINTS = 5
+#: Where no cell of CELL_M is dense, the cells are doubled up to CELL_MAX_M: a lamp 6 m from the
+#: probes seen in a 128-wide panorama (a pixel spans 30 cm there) by a few dozen bright rays
+#: meets them scattered over 0.4 m (family seed 5: 53 meeting points, none five to a 25 cm cell,
+#: their median 17 cm from the disk's centre); 1 m stays below the largest lights (1.5 m).
+CELL_MAX_M = 1.0
 #: Margin around the meeting points, metres (0.5: the largest lights are 1.5 m, and the point
 #: where two rays meet may be anywhere on the light).
 MARGIN_M = 0.5
@@ -174,10 +179,16 @@ def room_reach(origins: ArrayLike, dirs: ArrayLike, luminance: ArrayLike, solid_
     base = (tuple(lo.tolist()), tuple(hi.tolist()))
     if len(pts) < MIN_POINTS:
         return RoomReach(base, base, f"rays within {base_m:g} m (bright rays meet nowhere)", stats)
-    cells, inv, cnt = np.unique(np.floor(pts / CELL_M).astype(np.int64), axis=0, return_inverse=True,
+    cell = CELL_M
+    while True:
+        _, inv, cnt = np.unique(np.floor(pts / cell).astype(np.int64), axis=0, return_inverse=True,
                                 return_counts=True)
-    dense = pts[cnt[inv.reshape(-1)] >= CELL_MIN_POINTS]
+        dense = pts[cnt[inv.reshape(-1)] >= CELL_MIN_POINTS]
+        if len(dense) or cell * 2 > CELL_MAX_M + 1e-9:
+            break
+        cell *= 2
     stats["dense_cells"] = int(np.count_nonzero(cnt >= CELL_MIN_POINTS))
+    stats["cell_m"] = cell
     if len(dense) == 0:
         return RoomReach(base, base, f"rays within {base_m:g} m (bright rays meet nowhere densely)", stats)
     plo, phi = dense.min(axis=0), dense.max(axis=0)

@@ -241,8 +241,21 @@ def _emitter(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSetting
     if crop.near_border(outline(best, centre, ex, ey, w, hgt, r)):
         flags = flags + ["border"]
     light = make_light(best, centre, n, ex, ey, w, hgt, r, tex, cand, int(s_in.size), share, s.residuals, flags)
+    light = replace(light, stats={**light.stats, **_resolution(final, s_in, t_in, best, w, hgt, r)})
     log.debug("light %s: residuals %s", light.describe(), s.residuals)
     return light, final.idx[s_in]
+
+
+def _resolution(final: RaySet, s_in: NDArray, t_in: NDArray, shape: str, w: float, hgt: float, r: float
+                ) -> dict[str, float]:
+    """How many pixels the light spans in its nearest view: its extent (a rect's sqrt(w h), a
+    disk's or sphere's diameter) over the distance of its nearest hit, in pixel angles (the square
+    root of the median solid angle of its rays)."""
+    extent = math.sqrt(max(w * hgt, 0.0)) if shape == "rect" else 2.0 * r
+    pixel = float(np.sqrt(np.median(final.sa[s_in])))
+    near = float(np.min(t_in)) if t_in.size else float("inf")
+    px = extent / max(near, 1e-9) / max(pixel, 1e-12)
+    return {"resolution_px": float(px), "nearest_view_m": near, "pixel_rad": pixel}
 
 
 def fit_with_rays(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSettings, flags: list[str],

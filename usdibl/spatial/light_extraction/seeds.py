@@ -27,13 +27,24 @@ MAXIMUM_WINDOW = 3
 #: they cannot use up ``max_regions`` before the near lamps are grown).
 WELL_SEEN_COUNT = 8
 
+#: Largest coefficient of variation of a sparsely seen seed (crossed by fewer than
+#: WELL_SEEN_COUNT rays), when it exceeds ``max_cv``: a lamp a few pixels across (family seed 5:
+#: a 0.7 m disk 6.3 m from the probes, two pixels of a 128-wide panorama) is crossed mostly by
+#: pixels that cover it in part (a 2 x 2 supersampled edge pixel is 1/4, 1/2 or 3/4 bright:
+#: cv up to about 0.45 over a handful of rays; its brightest voxels there reach q 0.91 - 0.93,
+#: cv 0.27 - 0.31, against ``max_cv`` 0.25), plus the sensor's noise. 0.5 admits them; the ray
+#: fits, their convergence and the energy share judge what is grown from them.
+SPARSE_MAX_CV = 0.5
+
 
 def auto_seeds(crop: Crop, tau: float, settings: LightSettings) -> NDArray:
     """Local maxima (26-neighbourhood, ties included) at or above tau that are photo-consistent:
     those crossed by at least :data:`WELL_SEEN_COUNT` rays first, then the sparsely seen ones (a
     lamp far from the probes), each brightest first (ties by flat index)."""
     mx = ndimage.maximum_filter(crop.y, size=MAXIMUM_WINDOW, mode="constant", cval=0.0)
-    ok = ((crop.y >= mx) & (crop.y >= tau) & (crop.y > 0) & (crop.q >= min_consistency(settings.max_cv))
+    q_min = np.where(crop.count >= WELL_SEEN_COUNT, min_consistency(settings.max_cv),
+                     min_consistency(max(settings.max_cv, SPARSE_MAX_CV)))
+    ok = ((crop.y >= mx) & (crop.y >= tau) & (crop.y > 0) & (crop.q >= q_min)
           & (crop.count >= settings.min_count))
     loc = np.argwhere(ok)
     if loc.shape[0] == 0:
