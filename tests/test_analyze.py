@@ -162,3 +162,29 @@ def test_light_on_for_half_the_shot_enters_at_full_power():
     assert (mean["lights"], mean["sh_order"]) == (0, 2)
     sunny_err = choose_sh_and_lights(sunny, cube_normals(), tol)["error_table"][0][2]
     assert sunny_err > tol   # what the mean's decision would have cost on a sunny frame
+
+
+def test_light_variation_reports_which_lights_vary_with_ranges_and_hidden_frames():
+    """usdibl.analyze.light_variation on tracks with known numbers (the report of ``usdibl analyze
+    TAKE --spatial OUT``): a switched light varies with its range, a steady one does not, hidden
+    frames are named by frame number, and a frame no light is seen in is listed."""
+    from usdibl.analyze import light_variation
+    from usdibl.spatial.light_tracking import NOISE_SIGMAS, LightTrack, TrackingResult
+
+    f = 4
+    key = LightTrack(name="key", scale=np.array([1.0, 0.0, 0.0, 1.0]), colour=np.ones((f, 3)),
+                     pixels=np.array([9, 9, 0, 9]), measured=np.array([True, True, False, True]), varies=True,
+                     max_change=1.0, flags=("hidden-frames",), noise=0.002)
+    lamp = LightTrack(name="lamp", scale=np.array([1.0, 1.004, 0.998, 1.0]),
+                      colour=np.array([[1.0, 1.0, 1.0], [0.9, 1.0, 1.2], [1.0, 1.0, 1.0], [1.0, 1.0, 1.0]]),
+                      pixels=np.array([5, 5, 0, 5]), measured=np.array([True, True, False, True]), varies=False,
+                      max_change=0.004, flags=("hidden-frames",), noise=0.001)
+    res = TrackingResult(tracks=(key, lamp), frames=(1001, 1002, 1003, 1004), tolerance=0.01, occlusion_tested=True)
+    rep = light_variation(res)
+    assert rep["varying"] == ["key"] and rep["frames_without_light"] == [1003] and rep["far_field"] is None
+    k, l = rep["lights"]["key"], rep["lights"]["lamp"]
+    assert k["varies"] and k["intensity_range"] == [0.0, 1.0] and k["hidden_frames"] == [1003]
+    assert not l["varies"] and l["intensity_range"] == [0.998, 1.004]
+    assert l["colour_range"] == [[0.9, 1.0, 1.0], [1.0, 1.0, 1.2]]
+    assert l["bound"][0] == pytest.approx(0.01 + NOISE_SIGMAS * 0.001)
+    json.dumps(rep, allow_nan=False)  # plain data

@@ -47,7 +47,7 @@ __all__ = ["Analysis", "CaptureAnalysis", "analyze_capture", "analyze_capture_fr
            "centre_position", "world_panorama_from_image", "cube_normals", "compact_sources",
            "cosine_matrix", "without_source",
            "held_segments", "irradiance_brute_force", "choose_sh_and_lights", "choose_on_hardest_frame", "LIGHT_COST",
-           "world_panorama"]
+           "world_panorama", "light_variation"]
 
 log = logging.getLogger(__name__)
 LIGHT_COST = 9
@@ -360,3 +360,46 @@ def analyze_capture(capture: Capture, tolerance: float = 0.05, *, width: int = 1
                     frames: Sequence[int] | None = None) -> Analysis:
     """Analyse a capture (every frame unwarped world-aligned at ``width``)."""
     return analyze_capture_frames(capture, tolerance, width=width, max_order=max_order, frames=frames).analysis
+
+
+def light_variation(tracking) -> dict:
+    """Which lights of a spatial model vary over a take, and the far field: the report of
+    ``usdibl analyze TAKE --spatial OUT`` (plain data; JSON-able).
+
+    Parameters
+    ----------
+    tracking : TrackingResult
+        :func:`usdibl.usd.light_tracks.measure_tracks`'s (its ``far_field`` may be None).
+
+    Returns
+    -------
+    dict
+        ``tolerance``; ``lights``: per light ``varies`` (time samples needed), ``intensity_range``
+        [min, max] of the intensity scale over the take (1 = the static model's), ``colour_range``
+        ([min RGB], [max RGB] of the colour ratio), ``max_change``, ``bound`` (the change the
+        intensity, and the colour, had to exceed: tolerance + the noise allowance), ``hidden_frames`` (frame numbers
+        interpolated), ``flags``; ``varying`` (their names); ``frames_without_light``;
+        ``far_field`` (varies, mean-radiance range, unseen frames, held segments) or None.
+    """
+    from .spatial.light_tracking import COLOUR_NOISE_FACTOR, NOISE_SIGMAS
+
+    frames = [int(f) for f in tracking.frames]
+    lights = {}
+    for t in tracking.tracks:
+        lights[t.name] = {"varies": bool(t.varies),
+                          "intensity_range": [float(np.min(t.scale)), float(np.max(t.scale))],
+                          "colour_range": [[float(c) for c in np.min(t.colour, axis=0)],
+                                           [float(c) for c in np.max(t.colour, axis=0)]],
+                          "max_change": float(t.max_change),
+                          "bound": [tracking.tolerance + NOISE_SIGMAS * float(t.noise),
+                                    tracking.tolerance + NOISE_SIGMAS * COLOUR_NOISE_FACTOR * float(t.noise)],
+                          "hidden_frames": [frames[i] for i in t.hidden_frames], "flags": list(t.flags)}
+    ff = tracking.far_field
+    far = None if ff is None else {"varies": bool(ff.varies), "max_change": float(ff.max_change),
+                                   "mean_radiance_range": [float(np.min(ff.mean_radiance)),
+                                                           float(np.max(ff.mean_radiance))],
+                                   "static_mean_radiance": float(ff.static_mean), "unseen_frames": ff.unseen_frames,
+                                   "segments": [list(s) for s in ff.segments], "flags": list(ff.flags)}
+    return {"tolerance": float(tracking.tolerance), "frames": frames, "lights": lights,
+            "varying": [n for n, r in lights.items() if r["varies"]],
+            "frames_without_light": list(tracking.frames_without_light), "far_field": far}

@@ -329,3 +329,95 @@ def test_disk_and_sphere_lights_are_tracked(shape):
     tr = res.tracks[0]
     assert tr.measured.all() and tr.varies
     assert np.allclose(tr.scale, scales, atol=1e-6) and np.allclose(tr.colour[scales > 0], 1.0, atol=1e-6)
+
+
+class _Blinding(list):
+    """Frames whose occluder blocks every ray in the frames of ``blind`` (a crew member in front
+    of the probe): ``occluded`` reads the frame being measured."""
+
+    def __init__(self, images, blind):
+        super().__init__(images)
+        self.blind, self.current = set(blind), 0
+
+    def __getitem__(self, k):
+        self.current = k
+        return list.__getitem__(self, k)
+
+    def occluded(self, origins, dirs, dist):
+        return np.full(len(dist), self.current in self.blind)
+
+
+def test_frames_that_see_no_light_are_flagged_per_frame(video):
+    capture, images, truth = video
+    frames = _Blinding(images, {10, 11, 12})  # mid dimmer ramp (linear over frames 6-17)
+    res = track_lights_in_frames(_lights(truth), frames, capture.probe.world_from_probe(), capture.probe.frames,
+                                 occluded=frames.occluded)
+    want = [capture.probe.frames[k] for k in (10, 11, 12)]
+    assert res.frames_without_light == want and res.as_dict()["frames_without_light"] == want
+    assert all(t.hidden_frames.tolist() == [10, 11, 12] and "hidden-frames" in t.flags for t in res.tracks)
+    # the dimmer is linear there: interpolated within the target
+    strip = next(t for t in res.tracks if t.name == "strip")
+    scale = np.array(truth["light_tracks"]["lights"]["strip"]["scale"]) / RADIANCE_BIAS
+    assert np.abs(strip.scale[10:13] - scale[10:13]).max() < TARGET
+
+
+def test_a_light_never_seen_is_warned_and_flagged_in_the_layer(video, tmp_path, caplog):
+    from pxr import Usd, UsdLux
+
+    from usdibl.usd.light_tracks import read_tracks, track_lights
+
+    capture, _, truth = video
+    lights = _lights(truth)
+    m = np.array(lights[3].world_from_light)
+    m[:3, 2] *= -1.0  # the accent turned to face the ceiling: the probe never sees its emitting side
+    m[:3, 0] *= -1.0
+    lights[3] = AreaLight(shape="rect", world_from_light=m, width=lights[3].width, height=lights[3].height,
+                          radiance=lights[3].radiance, name=lights[3].name)
+    out = _fake_spatial_out(tmp_path / "out", lights)
+    with caplog.at_level("WARNING"):
+        res, entry = track_lights(out, capture.path, surfaces="reflectance")
+    assert res.tracks[3].flags == ("never-visible",)
+    assert any("never seen in the take" in r.getMessage() and "Light_4" in r.getMessage() for r in caplog.records)
+    stage = Usd.Stage.Open(str(entry))
+    prim = stage.GetPrimAtPath("/World/Lighting/Extracted/Light_4")
+    assert list(prim.GetAttribute("usdibl:unsure").Get()) == ["never_seen_in_take"]
+    assert UsdLux.LightAPI(prim).GetIntensityAttr().GetNumTimeSamples() == 0
+    summary = read_tracks(out)
+    assert summary["lights"]["/World/Lighting/Extracted/Light_4"]["flags"] == ["never-visible"]
+    assert summary["lights"]["/World/Lighting/Extracted/Light_1"]["varies"]
+    assert not any(u["prim"] == "/World/Geometry" for u in summary["unsure"])  # reflectance surfaces: no warning
+
+
+def test_a_take_whose_units_are_not_declared_is_refused(video, tmp_path):
+    """The take's poses in centimetres but declared in metres (a unit slip): from 140 m up the
+    lights are specks no pixel is wholly inside, or land on walls; the numbers say so."""
+    from usdibl.usd.light_tracks import track_lights
+
+    capture, _, truth = video
+    manifest = json.loads(capture.path.read_text())
+    for p in manifest["probe"]["poses"]:
+        for row in p["world_from_probe"][:3]:
+            row[3] *= 100.0
+    manifest["probe"]["images"] = str(capture.path.parent / manifest["probe"]["images"])
+    slip = tmp_path / "take_slip" / "capture.json"
+    slip.parent.mkdir()
+    slip.write_text(json.dumps(manifest))
+    out = _fake_spatial_out(tmp_path / "spatial_out", _lights(truth))
+    with pytest.raises(CaptureError, match="world frame and units"):
+        track_lights(out, slip)
+    assert not (out / "tracks.usda").exists()
+
+
+def test_a_light_dark_in_every_frame_is_flagged(video):
+    """A light whose pixels read under 5 % of its radiance all take (its static radiance 40x the
+    frame's: a light switched off throughout, or the take's world frame puts it on a wall)."""
+    from usdibl.spatial.light_tracking import FRAME_MISMATCH_SCALE
+
+    lights = _lights(video[2])
+    lights[3] = AreaLight(shape="rect", world_from_light=lights[3].world_from_light, width=lights[3].width,
+                          height=lights[3].height, radiance=np.asarray(lights[3].radiance) * 40.0,
+                          name=lights[3].name)
+    res = _track(video, lights)
+    acc = res.tracks[3]
+    assert acc.measured.all() and acc.scale.max() < FRAME_MISMATCH_SCALE and "dark-throughout" in acc.flags
+    assert all("dark-throughout" not in t.flags for t in res.tracks[:3])

@@ -127,3 +127,34 @@ def test_a_steady_far_field_gets_no_time_samples_and_emissive_surfaces_are_flagg
     assert flags["/World/Geometry"] == [EMISSIVE_UNDER_CHANGE]
     geom = stage.GetPrimAtPath("/World/Geometry")
     assert "Light_1" in geom.GetAttribute("usdibl:unsure:reason").Get()  # the key light varies
+
+
+def test_usdibl_analyze_take_spatial_reports_which_lights_vary(cloudy, tmp_path, capsys):
+    """``usdibl analyze TAKE --spatial OUT`` (text and --json): per light varies, intensity range,
+    hidden frames; the far field; nothing written into OUT."""
+    from usdibl.cli.app import main
+
+    cap, truth = cloudy
+    out, _ = _spatial_out(tmp_path / "out", cap, truth)
+    before = sorted(p.name for p in out.rglob("*"))
+    assert main(["analyze", str(cap), "--spatial", str(out), "--width", "32", "--max-order", "2", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert sorted(p.name for p in out.rglob("*")) == before  # nothing written
+    assert "dome" in rep and "sh_order" in rep  # the take's own analysis
+    sp = rep["spatial"]
+    names = [r["name"] for r in truth["lights"]]  # Light_1 .. Light_4 are key, strip, lamp, accent
+    tracks = truth["light_tracks"]["lights"]
+    for i, name in enumerate(names, start=1):
+        r = sp["lights"][f"Light_{i}"]
+        want = np.array(tracks[name]["scale"])
+        assert r["varies"] == (tracks[name]["role"] != "constant"), name
+        assert r["hidden_frames"] == [] and r["flags"] == []
+        lo, hi = r["intensity_range"]
+        assert abs(hi - want.max()) < TARGET * want.max() and abs(lo - want.min()) < TARGET * max(want.max(), 1.0)
+    assert sp["varying"] == ["Light_1", "Light_2", "Light_3"] and sp["frames_without_light"] == []
+    ff = sp["far_field"]
+    assert ff["varies"] and ff["unseen_frames"] == [] and len(ff["segments"]) == 4
+    assert abs(ff["mean_radiance_range"][0] / ff["mean_radiance_range"][1] - min(truth["far_field_track"]["scale"])) < TARGET
+    assert main(["analyze", str(cap), "--spatial", str(out), "--width", "32", "--max-order", "2"]) == 0
+    text = capsys.readouterr().out
+    assert "3 of 4 vary" in text and "Light_4: steady" in text and "far field: varies" in text

@@ -219,8 +219,12 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
     capture = load_capture(args.capture)
     _analyze_memory(args, len(capture.probe.frames))
-    _print_analysis(analyze_capture(capture, args.tolerance, width=args.width, max_order=args.max_order),
-                    args.json)
+    analysis = analyze_capture(capture, args.tolerance, width=args.width, max_order=args.max_order)
+    if getattr(args, "spatial", None):  # which lights of a spatial model vary over this take
+        from .analyze_spatial import cmd_analyze_spatial
+
+        return cmd_analyze_spatial(args, analysis, _print_analysis, jsonable)
+    _print_analysis(analysis, args.json)
     return 0
 
 
@@ -301,6 +305,10 @@ def _add_analyze(sub: Any) -> None:
     p.add_argument("--width", type=int_range(MIN_ANALYZE_WIDTH, MAX_ANALYZE_WIDTH), default=128,
                    help="analysis lat-long width; default 128")
     p.add_argument("--max-order", type=int_range(0, MAX_SH_ORDER), default=8, help="highest SH order tried; default 8")
+    p.add_argument("--spatial", default=None, metavar="OUT",
+                   help="a spatial output of the same set (usdibl spatial -o OUT): also track its lights and far "
+                        "field through this take and report which vary (intensity range, hidden frames, flags); "
+                        "nothing is written")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object (values that are not numbers are written as null, with a warning)")
     p.set_defaults(func=_cmd_analyze)

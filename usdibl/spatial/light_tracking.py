@@ -108,7 +108,9 @@ class LightTrack:
     max_change : float
         Largest relative deviation of scale or colour from their medians.
     flags : tuple of str
-        ``never-visible``, ``hidden-frames``.
+        ``never-visible``, ``hidden-frames``, ``dark-throughout`` (seen, but under
+        :data:`FRAME_MISMATCH_SCALE` of its static radiance in every frame: off for the whole
+        take, or the take is in another world frame and the light projects onto a wall).
     noise : float
         Relative standard error of one frame's scale (median over the measured frames).
     """
@@ -353,6 +355,8 @@ def _finish(name: str, ratio: NDArray[np.float64], pixels: NDArray[np.int64], to
         ratio = np.ones_like(ratio)
     elif not measured.all():
         flags.append("hidden-frames")
+    if measured.any() and float(np.max(ratio[measured, 0])) < FRAME_MISMATCH_SCALE:
+        flags.append("dark-throughout")  # off for the whole take, or projected where nothing is bright
     noise = float(np.median(ratio[measured, 4])) if measured.any() else 0.0
     ratio = _fill_hidden(ratio, measured)
     scale, colour = ratio[:, 0].copy(), ratio[:, 1:4].copy()

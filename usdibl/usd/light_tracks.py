@@ -27,7 +27,7 @@ from .stage import Provenance, file_digest, new_stage, save_stage
 
 __all__ = ["light_prim_paths", "light_base_radiometry", "write_light_tracks_layer", "track_lights", "TRACK_KEY",
            "TRACKS_LAYER", "SPATIOTEMPORAL_LAYER", "DEFAULT_UNWARP_WIDTH", "FAR_FIELD_TRACK_KEY", "read_far_field",
-           "author_far_field_track", "EMISSIVE_UNDER_CHANGE", "read_tracks"]
+           "author_far_field_track", "EMISSIVE_UNDER_CHANGE", "read_tracks", "measure_tracks"]
 
 #: customData key of the per-light tracking facts.
 TRACK_KEY = "usdibl:lightTrack"
@@ -238,6 +238,39 @@ def _tracked_lights(lights_layer: Path) -> tuple[list[Any], list[str]]:
     return lights, prims
 
 
+def measure_tracks(spatial_out: str | os.PathLike, temporal_capture: str | os.PathLike, *,
+                   width: int | None = None, occluded: Any = None, tolerance: float | None = None,
+                   far_field: bool = True) -> dict:
+    """Measure the lights' and the far field's tracks of a spatial output through a take, and
+    write nothing (``usdibl analyze TAKE --spatial OUT``; :func:`track_lights` writes them).
+
+    Returns ``result`` (:class:`usdibl.spatial.light_tracking.TrackingResult`, its ``far_field``
+    set), ``capture``, ``layer`` (the lights layer), ``prims`` (each track's light prim),
+    ``frames`` and ``mpu`` (the lights layer's metersPerUnit). Raises as :func:`track_lights`.
+    """
+    from ..capture.manifest import load_capture
+    from ..spatial.light_tracking import VARY_TOLERANCE, mesh_occluder, track_lights_in_frames
+
+    out = Path(spatial_out)
+    layer = out / "lights.usda"
+    if not layer.is_file():
+        raise StageError(f"{out}: no lights.usda (run usdibl spatial first)")
+    capture = load_capture(temporal_capture)
+    lights, prims = _tracked_lights(layer)
+    if occluded is None and (out / GEOMETRY_LAYER).is_file():
+        occluded = mesh_occluder(_mesh_triangles(out / GEOMETRY_LAYER))
+    frames = list(capture.probe.frames)
+    poses, mpu = _poses_in_layer_units(capture, layer, frames)
+    tol = VARY_TOLERANCE if tolerance is None else tolerance
+    images = _Frames(capture, width)
+    result = track_lights_in_frames(lights, images, poses, frames, occluded=occluded, tolerance=tol)
+    _check_world_frame(result, lights, capture.path, layer)
+    ff = _track_far_field(out, images, poses, frames, occluded, tol) if far_field else None
+    result = replace(result, far_field=ff)
+    _warn(result)
+    return {"result": result, "capture": capture, "layer": layer, "prims": prims, "frames": frames, "mpu": mpu}
+
+
 def track_lights(spatial_out: str | os.PathLike, temporal_capture: str | os.PathLike, *,
                  width: int | None = None, occluded: Any = None, tolerance: float | None = None,
                  held: bool = True, surfaces: str | None = None, far_field: bool = True) -> tuple[Any, Path]:
@@ -265,26 +298,12 @@ def track_lights(spatial_out: str | os.PathLike, temporal_capture: str | os.Path
     StageError
         ``spatial_out`` holds no lights layer.
     """
-    from ..capture.manifest import load_capture
-    from ..spatial.light_tracking import VARY_TOLERANCE, mesh_occluder, track_lights_in_frames
-
     out = Path(spatial_out)
-    layer = out / "lights.usda"
-    if not layer.is_file():
-        raise StageError(f"{out}: no lights.usda (run usdibl spatial first)")
-    capture = load_capture(temporal_capture)
-    lights, prims = _tracked_lights(layer)
-    if occluded is None and (out / GEOMETRY_LAYER).is_file():
-        occluded = mesh_occluder(_mesh_triangles(out / GEOMETRY_LAYER))
-    frames = list(capture.probe.frames)
-    poses, mpu = _poses_in_layer_units(capture, layer, frames)
-    tol = VARY_TOLERANCE if tolerance is None else tolerance
-    images = _Frames(capture, width)
-    result = track_lights_in_frames(lights, images, poses, frames, occluded=occluded, tolerance=tol)
-    _check_world_frame(result, lights, capture.path, layer)
-    ff, ff_textures = _track_far_field(out, images, poses, frames, occluded, tol) if far_field else (None, {})
-    result = replace(result, far_field=ff)
-    _warn(result)
+    m = measure_tracks(out, temporal_capture, width=width, occluded=occluded, tolerance=tolerance,
+                       far_field=far_field)
+    result, capture, layer, prims, frames, mpu = m["result"], m["capture"], m["layer"], m["prims"], m["frames"], m["mpu"]
+    ff = result.far_field
+    ff_textures = _write_far_field_textures(out, ff)
     prov = Provenance(command="usdibl.usd.light_tracks.track_lights",
                       parameters={"temporal_capture": str(capture.path), "width": width, "held": held,
                                   "surfaces": surfaces},
@@ -419,22 +438,26 @@ def author_far_field_track(stage: Usd.Stage, track: Any, textures: Mapping[int, 
 
 
 def _track_far_field(out: Path, images: Any, poses: np.ndarray, frames: Sequence[int], occluded: Any,
-                     tolerance: float) -> tuple[Any, dict[int, str]]:
-    """The far field's track (None without a far field or openings) and the texture of each
-    held segment's first frame, written as float32 EXRs under ``out/textures``."""
+                     tolerance: float) -> Any:
+    """The far field's track, or None without a far field or openings."""
     from ..spatial.farfield_tracking import track_far_field
-    from ..spatial.reprojection.texture_files import write_surface_texture
 
     far = read_far_field(out)
-    if far is None:
-        return None, {}
-    track = track_far_field(*far, images, poses, frames, occluded=occluded, tolerance=tolerance)
+    return None if far is None else track_far_field(*far, images, poses, frames, occluded=occluded,
+                                                    tolerance=tolerance)
+
+
+def _write_far_field_textures(out: Path, track: Any) -> dict[int, str]:
+    """The dome of each held segment's first frame as float32 EXRs under ``out/textures``
+    (frame -> anchored path); none where the far field does not vary."""
+    from ..spatial.reprojection.texture_files import write_surface_texture
+
     textures = {}
-    for frame, dome in track.domes.items():
+    for frame, dome in ({} if track is None else track.domes).items():
         name = f"{TEXTURES_DIR}/farfield.{int(frame):04d}.exr"
         write_surface_texture(out / name, dome)
         textures[int(frame)] = f"./{name}"
-    return track, textures
+    return textures
 
 
 def author_emissive_warning(stage: Usd.Stage, varying: Sequence[str], surfaces: str) -> None:
