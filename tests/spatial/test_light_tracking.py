@@ -281,6 +281,12 @@ def test_usdibl_spatial_temporal_writes_the_joined_layer(video, tmp_path, monkey
     assert code == 0
     assert "spatiotemporal.usda" in printed and "lights that vary: Light_1, Light_2, Light_3" in printed
     assert (out / "spatiotemporal.usda").is_file() and (out / "tracks.usda").is_file()
+    # emissive surfaces under lights that vary: a summary line and the flag in the layer
+    assert "warning: lights Light_1, Light_2, Light_3 vary over the take" in printed
+    from usdibl.usd.light_tracks import EMISSIVE_UNDER_CHANGE, read_tracks
+
+    flags = {u["prim"]: u["flags"] for u in read_tracks(out)["unsure"]}
+    assert flags["/World/Geometry"] == [EMISSIVE_UNDER_CHANGE]
 
 
 def test_a_take_in_centimetres_is_brought_to_the_lights_units(video, tmp_path):
