@@ -11,8 +11,12 @@ from
 - (c) the temporal dome alone: a single-probe dome from the take's own frame (traditional
   time-varying IBL, one probe, no positions),
 
-against the truth: the room's radiance oracle with the frame's light states
-(:func:`frame_truth_room`), integrated exactly by :func:`.irradiance.truth_irradiance`.
+against the truth. For the interreflecting take (``truth.json`` ``"truth": "interreflecting"``:
+a reflectance scene path traced per basis, each light alone and the far field alone) the truth
+irradiance is usdibl_hydra's on each basis layer, combined per frame with the frame's weights
+(:func:`basis_truth_irradiance`): light transport is linear. For the emissive take it is the
+room's radiance oracle with the frame's light states (:func:`frame_truth_room`), integrated
+exactly by :func:`.irradiance.truth_irradiance`.
 
 References
 ----------
@@ -23,6 +27,7 @@ lighting that varies in space and time together).
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import time
 from pathlib import Path
@@ -36,7 +41,7 @@ from .irradiance import EVAL_NORMALS, EVAL_POSITIONS, TARGET_ERROR, TARGET_RATIO
     truth_irradiance
 
 __all__ = ["BELOW_LIGHT_M", "spatiotemporal_positions", "frame_truth_room", "single_probe_frame_stage",
-           "rgb_error", "evaluate_spatiotemporal", "spatiotemporal_table"]
+           "rgb_error", "basis_truth_irradiance", "evaluate_spatiotemporal", "spatiotemporal_table", "TRUTH_SPP"]
 
 #: How far below (along its emission) each light its test point sits (m): the distance of
 #: :data:`.irradiance.EVAL_POSITIONS`' "near_key_light" (0.8 m below the key light).
@@ -45,6 +50,11 @@ BELOW_LIGHT_M = 0.8
 #: scale or a colour ratio differs from the base by more than this: the tracker's tolerance
 #: (:data:`usdibl.spatial.light_tracking.VARY_TOLERANCE`, 1 %).
 CHANGE_TOLERANCE = 0.01
+#: Paths per receiver of the interreflecting truth's per-basis irradiance (usdibl_hydra): the
+#: Monte Carlo noise of the combined truth at the test points is measured in docs/reflectance.md.
+TRUTH_SPP = 4096
+#: Bounces of the truth irradiance (as the take's panoramas: usdibl_samples.lit_room_video.PT_MAX_DEPTH).
+TRUTH_MAX_DEPTH = 8
 #: Luminance floor under the truth in a relative error (as :mod:`.irradiance`'s).
 _Y_FLOOR = 1e-9
 
@@ -54,14 +64,14 @@ def spatiotemporal_positions(room) -> dict[str, tuple[tuple[float, float, float]
 
     ``room`` is a :class:`usdibl_samples.room.Room` (or anything with ``lights`` carrying
     ``name``, ``centre``, ``x_axis``, ``y_axis``); the corner and centre are those of
-    :data:`.irradiance.EVAL_POSITIONS`.
+    :data:`.irradiance.EVAL_POSITIONS` (and its point 0.5 m in front of the window).
     """
     out: dict[str, tuple[tuple[float, float, float], str]] = {}
     for light in room.lights:
         emit = -np.cross(np.asarray(light.x_axis, np.float64), np.asarray(light.y_axis, np.float64))
         p = np.asarray(light.centre, np.float64) + BELOW_LIGHT_M * emit
         out[f"near_{light.name}"] = (tuple(float(v) for v in p), f"{BELOW_LIGHT_M:g} m below {light.name}")
-    for name in ("corner", "centre"):
+    for name in ("corner", "near_window", "centre"):
         out[name] = EVAL_POSITIONS[name]
     return out
 
@@ -104,6 +114,46 @@ def single_probe_frame_stage(capture, k: int, out_dir: str | os.PathLike) -> Pat
                                     meters_per_unit=capture.meters_per_unit)
 
 
+def basis_truth_irradiance(temporal_capture: str | os.PathLike, points: np.ndarray, *, spp: int = TRUTH_SPP,
+                           seed: int = 0, threads: int | None = None) -> dict[str, np.ndarray]:
+    """Per basis of an interreflecting take, usdibl_hydra's irradiance (P, K, 3) at the points
+    for :data:`.irradiance.EVAL_NORMALS`; frame k's truth is ``sum_b w_b[k] * E_b``
+    (``usdibl_samples.lit_room_video.frame_weights``).
+
+    Raises
+    ------
+    CaptureError
+        When the take's ``truth.json`` has no basis (an emissive take).
+    """
+    from usdibl_hydra import irradiance_at
+
+    root = Path(temporal_capture).parent
+    truth = json.loads((root / "truth.json").read_text(encoding="utf-8"))
+    if "basis" not in truth:
+        raise CaptureError(f"{root / 'truth.json'}: no 'basis' (not an interreflecting take)")
+    n = EVAL_NORMALS
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    out = {}
+    for i, (name, rel) in enumerate(truth["basis"].items()):
+        E = irradiance_at(os.fspath(root / rel), np.repeat(pts, len(n), axis=0), np.tile(n, (len(pts), 1)),
+                          spp=spp, seed=seed * 100 + i, max_depth=TRUTH_MAX_DEPTH, threads=threads)
+        out[name] = np.asarray(E, np.float64).reshape(len(pts), len(n), 3)
+    return out
+
+
+def _truth_source(room, states, temporal_capture, pts, width: int, truth_spp: int, seed: int, threads: int | None):
+    """A function k -> truth irradiance (P, K, 3) of frame k, and the far field's scale per frame."""
+    root = Path(temporal_capture).parent
+    truth = json.loads((root / "truth.json").read_text(encoding="utf-8"))
+    if truth.get("truth") != "interreflecting":
+        return (lambda k: truth_irradiance(frame_truth_room(room, states, k), pts, EVAL_NORMALS, width=width)), None
+    from usdibl_samples.lit_room_video import FAR_FIELD, frame_weights
+
+    basis = basis_truth_irradiance(temporal_capture, pts, spp=truth_spp, seed=seed + 1, threads=threads)
+    w = frame_weights(truth)
+    return (lambda k: sum(w[b][k] * E for b, E in basis.items())), w[FAR_FIELD][:, 0]
+
+
 def _stage_E(stage: str | os.PathLike, pts: np.ndarray, t: float | None, spp: int, seed: int,
              threads: int | None) -> np.ndarray:
     from usdibl_hydra import irradiance_at
@@ -130,6 +180,11 @@ def rgb_error(truth: np.ndarray, estimate: np.ndarray, working_space: str = WORK
     return np.max(np.abs(estimate - truth), axis=-1) / np.maximum(y, _Y_FLOOR)
 
 
+#: The models of a row, in table order: (a) joined, (a') joined with emissive surfaces (when
+#: given), (b) static spatial, (c) temporal dome.
+MODELS = ("joined", "joined_emissive", "spatial", "temporal")
+
+
 def _frame_rows(names, Ea, Es, changed: set[str], frame: int, k: int, ws: str) -> list[dict[str, Any]]:
     err = {key: relative_luminance_error(Ea, E, ws).mean(axis=1) for key, E in Es.items()}
     rgb = {key: rgb_error(Ea, E, ws).mean(axis=1) for key, E in Es.items()}
@@ -138,19 +193,19 @@ def _frame_rows(names, Ea, Es, changed: set[str], frame: int, k: int, ws: str) -
     for i, n in enumerate(names):
         a, b, c = (float(err[key][i]) for key in ("joined", "spatial", "temporal"))
         rows.append({"frame": frame, "index": k, "point": n, "truth_mean_Y": float((Ea[i] @ w).mean()),
-                     "joined_error": a, "spatial_error": b, "temporal_error": c,
-                     **{f"{key}_rgb_error": float(rgb[key][i]) for key in ("joined", "spatial", "temporal")},
+                     **{f"{key}_error": float(err[key][i]) for key in MODELS if key in err},
+                     **{f"{key}_rgb_error": float(rgb[key][i]) for key in MODELS if key in rgb},
                      "ratio": a / max(min(b, c), 1e-12),
-                     "changing": n.startswith("near_") and n[len("near_"):] in changed})
+                     "changing": (n.startswith("near_") and n[len("near_"):] in changed)
+                     or (n == "near_window" and "far_field" in changed)})
     return rows
 
 
 def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     ch = [r for r in rows if r["changing"]]
-    return {"joined_worst_error": float(max(r["joined_error"] for r in rows)),
-            "spatial_worst_error": float(max(r["spatial_error"] for r in rows)),
-            "temporal_worst_error": float(max(r["temporal_error"] for r in rows)),
-            "worst_ratio_changing": float(max((r["ratio"] for r in ch), default=float("nan"))),
+    out = {f"{key}_worst_error": float(max(r[f"{key}_error"] for r in rows)) for key in MODELS
+           if f"{key}_error" in rows[0]}
+    return {**out, "worst_ratio_changing": float(max((r["ratio"] for r in ch), default=float("nan"))),
             "target_error_met": bool(all(r["joined_error"] < TARGET_ERROR for r in rows)),
             "target_ratio_met": bool(all(r["ratio"] <= TARGET_RATIO for r in ch))}
 
@@ -158,31 +213,41 @@ def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
 def evaluate_spatiotemporal(room, states: Mapping[str, Mapping[str, np.ndarray]], joined_stage: str | os.PathLike,
                             spatial_stage: str | os.PathLike, temporal_capture: str | os.PathLike,
                             out_dir: str | os.PathLike, frames: Sequence[int] | None = None,
-                            positions: Mapping[str, tuple] | None = None, *, spp: int = 1024, width: int = 512,
-                            seed: int = 0, threads: int | None = None, working_space: str = WORKING_SPACE
-                            ) -> dict[str, Any]:
-    """Per frame and test point, the relative irradiance error of (a) joined, (b) spatial, (c) temporal dome.
+                            positions: Mapping[str, tuple] | None = None, *,
+                            joined_emissive_stage: str | os.PathLike | None = None, spp: int = 1024,
+                            width: int = 512, truth_spp: int = TRUTH_SPP, seed: int = 0, threads: int | None = None,
+                            working_space: str = WORKING_SPACE) -> dict[str, Any]:
+    """Per frame and test point, the relative irradiance error of (a) joined, (a') joined with
+    emissive surfaces, (b) spatial, (c) temporal dome.
 
     Parameters
     ----------
     room, states
-        The truth: the take's base room and its per-light states (``scale`` (F,), ``colour``
-        (F, 3)), as :func:`usdibl_samples.lit_room_video.video_room` / ``light_states`` give.
+        The take's base room and its per-light states (``scale`` (F,), ``colour`` (F, 3)), as
+        :func:`usdibl_samples.lit_room_video.video_room` / ``light_states`` give: the truth of an
+        emissive take (an interreflecting take's truth is read from its ``truth.json`` basis).
     joined_stage, spatial_stage
-        ``spatiotemporal.usda`` (read at each frame's time code) and ``spatial.usda``.
+        The joined model (read at each frame's time code; e.g. ``spatiotemporal.usda`` with its
+        ``surfaces`` variant at reflectance) and ``spatial.usda``.
     temporal_capture
         The take's manifest (lat-long frames); baseline (c) domes are written into ``out_dir``.
     frames
         Indices into the take (default every frame); positions default
         :func:`spatiotemporal_positions`.
+    joined_emissive_stage
+        Model (a'): the joined model with emissive surfaces (optional).
+    spp, width, truth_spp
+        Paths per receiver of the models' irradiance; the emissive truth's lat-long width; the
+        interreflecting truth's paths per receiver and basis.
 
     Returns
     -------
     dict
         ``rows`` (per frame and point: ``frame``, ``index``, ``point``, ``truth_mean_Y``,
-        ``joined_error`` / ``spatial_error`` / ``temporal_error`` (mean over the six faces of
-        the relative luminance error), ``ratio`` (joined over the better of the other two),
-        ``changing`` (a point below a light whose state differs from the base)), ``summary``.
+        ``<model>_error`` and ``<model>_rgb_error`` per model of :data:`MODELS` evaluated (mean
+        over the six faces of the relative luminance error), ``ratio`` ((a) over the better of
+        (b) and (c)), ``changing`` (a point below a light whose state differs from the base, or
+        before the window when the far field differs)), ``summary``.
     """
     from ..capture.manifest import load_capture
 
@@ -192,25 +257,152 @@ def evaluate_spatiotemporal(room, states: Mapping[str, Mapping[str, np.ndarray]]
     pts = np.array([pos[n][0] for n in names], dtype=np.float64)
     ks = list(range(len(cap.probe.frames))) if frames is None else [int(k) for k in frames]
     t0 = time.perf_counter()
+    truth_at, ff_scale = _truth_source(room, states, temporal_capture, pts, width, truth_spp, seed, threads)
+    t_truth = time.perf_counter() - t0
     Eb = _stage_E(spatial_stage, pts, None, spp, seed, threads)
     rows: list[dict[str, Any]] = []
     for k in ks:
         frame = int(cap.probe.frames[k])
-        Ea = truth_irradiance(frame_truth_room(room, states, k), pts, EVAL_NORMALS, width=width)
         Es = {"joined": _stage_E(joined_stage, pts, float(frame), spp, seed, threads), "spatial": Eb,
               "temporal": _stage_E(single_probe_frame_stage(cap, k, out_dir), pts, None, spp, seed, threads)}
-        rows += _frame_rows(names, Ea, Es, _changed(states, k), frame, k, working_space)
-    summary = {**_summary(rows), "spp": spp, "truth_width": width, "seconds": time.perf_counter() - t0}
+        if joined_emissive_stage is not None:
+            Es["joined_emissive"] = _stage_E(joined_emissive_stage, pts, float(frame), spp, seed, threads)
+        changed = _changed(states, k) | ({"far_field"} if ff_scale is not None
+                                         and abs(float(ff_scale[k]) - 1.0) > CHANGE_TOLERANCE else set())
+        rows += _frame_rows(names, truth_at(k), Es, changed, frame, k, working_space)
+    summary = {**_summary(rows), "spp": spp, "truth_width": width, "truth_spp": truth_spp, "truth_seconds": t_truth,
+               "seconds": time.perf_counter() - t0}
     return {"rows": rows, "summary": summary}
 
 
 def spatiotemporal_table(result: Mapping[str, Any]) -> str:
     """Markdown table of :func:`evaluate_spatiotemporal`'s rows (``*``: a point where the lights change)."""
-    lines = ["| frame | point | truth E (Y, mean of 6 faces) | (a) joined | (b) static spatial | (c) temporal dome | "
-             "a / min(b, c) | RGB error a / b / c |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    keys = [k for k in MODELS if f"{k}_error" in result["rows"][0]]
+    label = {"joined": "(a) joined", "joined_emissive": "(a') joined, emissive", "spatial": "(b) static spatial",
+             "temporal": "(c) temporal dome"}
+    lines = ["| frame | point | truth E (Y, mean of 6 faces) | " + " | ".join(label[k] for k in keys)
+             + " | a / min(b, c) | RGB error " + " / ".join(label[k].split()[0] for k in keys) + " |",
+             "| " + " | ".join(["---"] * (len(keys) + 5)) + " |"]
     for r in result["rows"]:
+        errs = " | ".join(f"{100 * r[k + '_error']:.1f} %" for k in keys)
+        rgbs = " / ".join(f"{100 * r[k + '_rgb_error']:.0f}" for k in keys)
         lines.append(f"| {r['frame']} | {r['point']}{' *' if r['changing'] else ''} | {r['truth_mean_Y']:.1f} | "
-                     f"{100 * r['joined_error']:.1f} % | {100 * r['spatial_error']:.1f} % | "
-                     f"{100 * r['temporal_error']:.1f} % | {r['ratio']:.2f} | {100 * r['joined_rgb_error']:.0f} / "
-                     f"{100 * r['spatial_rgb_error']:.0f} / {100 * r['temporal_rgb_error']:.0f} % |")
+                     f"{errs} | {r['ratio']:.2f} | {rgbs} % |")
     return "\n".join(lines) + "\n"
+
+
+#: The image strip's viewpoint (m): a lat-long away from the take's fixed probe (1.4 m up at the
+#: centre), between the key light and the table, where the switched light dominates.
+STRIP_VIEW = (-1.5, 1.2, -1.0)
+
+
+def _latlong_render(stage: str | os.PathLike, position, res: int, t: float | None, spp: int, seed: int,
+                    threads: int | None) -> np.ndarray:
+    from usdibl_hydra import radiance_along
+
+    from ..probe.latlong import latlong_directions
+
+    d = latlong_directions(res, res // 2, np.float64).reshape(-1, 3)
+    o = np.broadcast_to(np.asarray(position, np.float64), d.shape)
+    rad = radiance_along(os.fspath(stage), o, d, time=t, spp=spp, seed=seed, max_depth=TRUTH_MAX_DEPTH,
+                         threads=threads)
+    return np.asarray(rad, np.float64).reshape(res // 2, res, 3)
+
+
+def spatiotemporal_strip(temporal_capture: str | os.PathLike, joined_stage: str | os.PathLike,
+                         out_png: str | os.PathLike, frames: Sequence[int], *, view=STRIP_VIEW, res: int = 128,
+                         spp: int = 32, seed: int = 0, threads: int | None = None,
+                         working_space: str = WORKING_SPACE) -> dict[str, Any]:
+    """An image strip across the take's light changes: one row per frame index of ``frames``,
+    columns (1) the probe frame (the input), (2) the joined model rendered by usdibl_hydra as a
+    lat-long at ``view`` at the frame's time code, (3) the truth there (the interreflecting
+    take's basis layers rendered at ``view``, combined with the frame's weights); one exposure
+    for the whole strip, through OCIO (:mod:`usdibl.preview.tone`).
+
+    Returns
+    -------
+    dict
+        ``png`` (the path), ``frames``, ``view``, and per frame ``joined_over_truth`` (the ratio
+        of the panoramas' mean luminance) and ``median_abs_error`` (per pixel, luminance).
+
+    Raises
+    ------
+    CaptureError
+        When the take has no basis (an emissive take).
+    """
+    from usdibl_samples.lit_room_video import frame_weights
+
+    from ..capture.frames import read_image
+    from ..capture.manifest import load_capture
+    from ..preview.layout import row, stack
+    from ..preview.tone import auto_exposure, to_display
+    from ..preview.write import write_png
+
+    cap = load_capture(temporal_capture)
+    root = Path(temporal_capture).parent
+    truth = json.loads((root / "truth.json").read_text(encoding="utf-8"))
+    if "basis" not in truth:
+        raise CaptureError(f"{root / 'truth.json'}: no 'basis' (not an interreflecting take)")
+    basis = {b: _latlong_render(root / rel, view, res, None, spp, seed + 11 * i, threads)
+             for i, (b, rel) in enumerate(truth["basis"].items())}
+    w = frame_weights(truth)
+    y = luminance_weights(working_space)
+    tiles, figures = [], []
+    for k in frames:
+        frame = int(cap.probe.frames[k])
+        t = sum(w[b][k] * img for b, img in basis.items())
+        a = _latlong_render(joined_stage, view, res, float(frame), spp, seed, threads)
+        tiles.append([read_image(cap.probe.images[k])[..., :3], a, t])
+        ya, yt = a @ y, t @ y
+        figures.append({"frame": frame, "joined_over_truth": float(ya.mean() / max(yt.mean(), _Y_FLOOR)),
+                        "median_abs_error": float(np.median(np.abs(ya - yt) / np.maximum(yt, _Y_FLOOR)))})
+    exposure = auto_exposure([t[2] for t in tiles], working_space)
+    sheet = stack([row([to_display(im, space=working_space, exposure=exposure) for im in r], height=res // 2 * 2)
+                   for r in tiles])
+    return {"png": str(write_png(out_png, sheet)), "frames": figures, "view": list(view), "res": res, "spp": spp}
+
+
+#: A hit counts as on a wall when it lies within this distance (m) of one of the room box's four
+#: vertical faces (the truth's walls are exactly on them).
+WALL_TOLERANCE_M = 0.01
+
+
+def wall_reflectance_error(true_stage: str | os.PathLike, recon_stage: str | os.PathLike, origins,
+                           room_lo, room_hi, *, rays: int = 4096, seed: int = 0) -> dict[str, Any]:
+    """Reflectance error on the walls along rays: the albedo usdibl_hydra reads at the first hit
+    of each ray in the reconstructed stage (its ``surfaces`` variant at reflectance) against the
+    truth's at the first hit of the same ray, for rays from ``origins`` (uniform directions)
+    whose true hit lies on a wall of the box ``room_lo``..``room_hi``.
+
+    Returns
+    -------
+    dict
+        ``rays`` (on the walls, hit in both), ``median_abs_error`` (channel mean of
+        rho / rho_true - 1, absolute, median over the rays), ``median_signed_error``,
+        ``p90_abs_error``.
+    """
+    from usdibl_hydra.scene import load_scene
+
+    rng = np.random.default_rng(seed)
+    o = np.repeat(np.asarray(origins, np.float64).reshape(-1, 3), -(-rays // len(origins)), axis=0)[:rays]
+    d = rng.normal(size=(len(o), 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    lo, hi = np.asarray(room_lo, np.float64), np.asarray(room_hi, np.float64)
+    albedo = []
+    for path in (true_stage, recon_stage):
+        scene = load_scene(os.fspath(path))
+        hit = scene.intersect(o, d)
+        rho = np.full((len(o), 3), np.nan)
+        for m in np.unique(hit.mat[hit.valid]):
+            sel = hit.valid & (hit.mat == m)
+            rho[sel] = scene.materials[int(m)].albedo(hit.st[sel])
+        if not albedo:
+            p = hit.p
+            on_wall = hit.valid & ((np.abs(p[:, 0] - lo[0]) < WALL_TOLERANCE_M) | (np.abs(p[:, 0] - hi[0])
+                                   < WALL_TOLERANCE_M) | (np.abs(p[:, 2] - lo[2]) < WALL_TOLERANCE_M)
+                                   | (np.abs(p[:, 2] - hi[2]) < WALL_TOLERANCE_M))
+        albedo.append(rho)
+    ok = on_wall & np.all(np.isfinite(albedo[1]), axis=1) & np.all(albedo[0] > 0, axis=1)
+    err = (albedo[1][ok] / albedo[0][ok] - 1.0).mean(axis=1)
+    return {"rays": int(ok.sum()), "median_abs_error": float(np.median(np.abs(err))),
+            "median_signed_error": float(np.median(err)), "p90_abs_error": float(np.percentile(np.abs(err), 90))}
