@@ -125,9 +125,9 @@ def _geometry_words(g: Mapping[str, Any] | None) -> str:
         return (f": outside the fitted room, {100 * g['escaped_share']:.0f} % of its directions leave the model "
                 f"where the truth has walls")
     if cause == "geometry":
-        return (f": other geometry, {100 * g['depth_mismatch_share']:.0f} % of its directions meet another surface "
-                f"than the truth's (mostly {g['mismatch_mesh']}); nearest surface {g['nearest_stage_m']:.2f} m, "
-                f"true {g['nearest_truth_m']:.2f} m")
+        return (f": other geometry, {100 * g['depth_mismatch_share']:.0f} % of its directions (of its worst face's "
+                f"view {100 * g['face_mismatch_share']:.0f} %) meet another surface than the truth's (mostly "
+                f"{g['mismatch_mesh']}); nearest surface {g['nearest_stage_m']:.2f} m, true {g['nearest_truth_m']:.2f} m")
     return ""
 
 
