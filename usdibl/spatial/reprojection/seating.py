@@ -174,12 +174,7 @@ def clear_lines_of_sight(meshes: Sequence[SurfaceMesh], lights: Sequence[AreaLig
         if total and blocked[i] > MAX_BLOCKED_SHARE * total / max(len(lights), 1):
             reason = f"hides a light from the capture positions ({int(blocked[i])} of {total} lines of sight)"
         else:
-            p = mesh.points
-            lo, hi = p.min(axis=0), p.max(axis=0)
-            if np.any(np.all((pos > lo) & (pos < hi), axis=1)):
-                reason = "contains a capture position"
-            elif outline and _touches(np.concatenate(outline), lo, hi):
-                reason = f"touches a light (its bounds within {LIGHT_CONTACT_M:g} m of a point on a light)"
+            reason = _bounds_reason(mesh, pos, np.concatenate(outline) if outline else np.zeros((0, 3)))
         if reason:
             dropped.append({"mesh": mesh.name, "reason": reason})
             log.warning("fitted mesh %s dropped: it %s", mesh.name, reason)
@@ -188,6 +183,13 @@ def clear_lines_of_sight(meshes: Sequence[SurfaceMesh], lights: Sequence[AreaLig
     return kept, dropped
 
 
-def _touches(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
-    """Whether any of ``points`` lies in the box [lo, hi] grown by :data:`LIGHT_CONTACT_M`."""
-    return bool(np.any(np.all((points >= lo - LIGHT_CONTACT_M) & (points <= hi + LIGHT_CONTACT_M), axis=1)))
+def _bounds_reason(mesh: SurfaceMesh, positions: np.ndarray, light_points: np.ndarray) -> str | None:
+    """Why a fitted mesh's bounds condemn it (a capture position inside them, or a point on a
+    light within :data:`LIGHT_CONTACT_M` of them), or None."""
+    lo, hi = mesh.points.min(axis=0), mesh.points.max(axis=0)
+    if np.any(np.all((positions > lo) & (positions < hi), axis=1)):
+        return "contains a capture position"
+    near = (light_points >= lo - LIGHT_CONTACT_M) & (light_points <= hi + LIGHT_CONTACT_M)
+    if np.any(np.all(near, axis=1)):
+        return f"touches a light (its bounds within {LIGHT_CONTACT_M:g} m of a point on a light)"
+    return None
