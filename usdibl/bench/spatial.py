@@ -25,7 +25,11 @@ HDR frames), runs :func:`usdibl.spatial.spatial_stage.run_spatial` on it and mea
   texel density and stride;
 - the same evaluation for a capture with **no ordinary frames** (geometry from the focal
   volume alone);
-- side-by-side renders (truth, spatial, single probe) tone-mapped through OpenColorIO.
+- side-by-side renders (truth, spatial, single probe) tone-mapped through OpenColorIO;
+- the **time-varying case** (:func:`bench_time_varying`): the take of
+  :func:`usdibl_samples.lit_room_video.lit_room_video`, the reflectance solve's cost against
+  the emissive spatial run, and the per-frame tracking of the lights and the far field against
+  reading the take's frames, all in one process, with the tracks' errors against the truth.
 
 It writes ``spatial.json`` (the returned dict) and ``spatial.md`` into ``out_dir`` and the
 images into ``out_dir`` (``spatial_side_by_side.png``). The measurements themselves live in
@@ -52,7 +56,7 @@ import numpy as np
 from ..errors import UsdiblError
 from ..evaluation import evaluation_table, no_frames_copy, render_side_by_side, run_evaluation
 
-__all__ = ["bench_spatial"]
+__all__ = ["bench_spatial", "bench_time_varying", "time_varying_markdown"]
 
 log = logging.getLogger(__name__)
 
@@ -197,8 +201,10 @@ def _bench(out: Path, work: Path, quick: bool) -> dict[str, Any]:
     result["no_frames"] = _no_frames_run(cap_dir, work, sz)
     result["sweeps"] = (_stride_sweep(capture, cap_dir, work, sz, r, result["evaluation"])
                         + _texel_sweep(capture, cap_dir, work, sz))
+    result["time_varying"] = bench_time_varying(work / "time_varying", quick)
     result["summary"] = _summary(result)
-    write_report(out, "spatial", json.loads(json.dumps(result, default=_default)), _markdown(result, STAGES))
+    write_report(out, "spatial", json.loads(json.dumps(result, default=_default)),
+                 _markdown(result, STAGES) + "\n" + "\n".join(time_varying_markdown(result["time_varying"])))
     return result
 
 
@@ -269,3 +275,127 @@ def _markdown(result: Mapping[str, Any], stages: Sequence[str]) -> str:
                          f"{100 * s['mean_error']:.1f} % | {100 * s['wall_median_error']:.1f} % |")
     lines += ["", f"Side by side (truth | spatial | single probe): `{Path(result['images']['png']).name}`", ""]
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------
+# the time-varying case (issue 15 part 2): the reflectance solve's and the per-frame tracking's cost
+
+
+def _tv_sizes(quick: bool) -> dict[str, Any]:
+    """The time-varying case's sizes: the demo's take (24 frames, 128 px, 2x2 supersampling) or
+    a third of its frames when quick."""
+    return {"frames": 8 if quick else 24, "res": 128, "spatial_res": 128, "spp": 8}
+
+
+def _timed(fn, *args, **kw) -> tuple[Any, float]:
+    t = time.perf_counter()
+    return fn(*args, **kw), time.perf_counter() - t
+
+
+def _tracking_costs(out_dir: Path, take: Path) -> dict[str, Any]:
+    """Per-frame costs of the tracking, each against the baseline of reading the take's frames
+    once in the same process: the lights (measure_tracks without the far field, less the read,
+    with its setup: the lights layer, the occluder's BVH), the far field (the difference with it)
+    and the whole write (track_lights)."""
+    from ..capture.frames import load_probe_frame
+    from ..capture.manifest import load_capture
+    from ..usd.light_tracks import measure_tracks, track_lights
+
+    capture = load_capture(take)
+    n = len(capture.probe.frames)
+    _, t_read = _timed(lambda: [load_probe_frame(capture, i, digest="none") for i in range(n)])
+    _, t_lights = _timed(measure_tracks, out_dir, take, far_field=False)  # reads the frames too
+    _, t_both = _timed(measure_tracks, out_dir, take)
+    (result, entry), t_write = _timed(track_lights, out_dir, take, surfaces="both")
+    lights, far = max(t_lights - t_read, 0.0), max(t_both - t_lights, 0.0)
+    return {"frames": n, "read_s": t_read, "lights_s": t_lights, "lights_and_far_field_s": t_both,
+            "track_lights_s": t_write, "ms_per_frame": {"read": 1e3 * t_read / n, "lights": 1e3 * lights / n,
+                                                        "far_field": 1e3 * far / n},
+            "ratio_to_read": {"lights": lights / t_read, "far_field": far / t_read, "track_lights": t_write / t_read},
+            "result": result, "entry": str(entry)}
+
+
+def _track_errors(result: Any, lights: Sequence[Any], truth: Mapping[str, Any]) -> dict[str, Any]:
+    """Each tracked light against the take's truth (matched by nearest centre) and the far field's
+    per-frame mean radiance, relative to its first frame, against the truth's sky scale."""
+    centres = {t["name"]: np.asarray(t["centre"]) for t in truth["lights"]}
+    tracks = truth["light_tracks"]["lights"]
+    out: dict[str, Any] = {"lights": {}}
+    by_name = {light.name: np.asarray(light.centre) for light in lights}
+    for tr in result.tracks:
+        if tr.name not in by_name:
+            continue
+        name = min(centres, key=lambda k: float(np.linalg.norm(centres[k] - by_name[tr.name])))
+        want = np.asarray(tracks[name]["scale"], np.float64)
+        on = want > 0.05
+        rel = np.abs(tr.scale[on] / want[on] - 1.0) if on.any() else np.zeros(1)
+        out["lights"][tr.name] = {"truth": name, "role": tracks[name]["role"], "varies": tr.varies,
+                                  "worst_rel_error_on": float(rel.max()), "flags": list(tr.flags)}
+    ff = result.far_field
+    if ff is not None and "far_field_track" in truth:
+        scale = np.asarray(truth["far_field_track"]["scale"], np.float64)
+        rel = ff.mean_radiance / ff.mean_radiance[0] / (scale / scale[0]) - 1.0
+        out["far_field"] = {"varies": ff.varies, "textures": len(ff.domes), "worst_rel_error": float(np.abs(rel).max()),
+                            "seen_texels_min": int(ff.seen.min()), "flags": list(ff.flags)}
+    return out
+
+
+def bench_time_varying(work: str | os.PathLike, quick: bool = False) -> dict[str, Any]:
+    """The time-varying case: the take of :func:`usdibl_samples.lit_room_video.lit_room_video`
+    (interreflecting truth), the spatial stage with emissive surfaces (the baseline), the same
+    stage with both surfaces (its reflectance phase: the solve's cost as a ratio to the baseline
+    run), and the tracking's per-frame cost (ratios to reading the
+    take's frames), all in this process; with the tracks' errors against the truth."""
+    from usdibl_samples.lit_room_video import lit_room_video
+
+    from ..capture.manifest import load_capture
+    from ..spatial.spatial_stage import SpatialSettings, run_spatial
+    from .report import machine
+
+    work = Path(work)
+    sz = _tv_sizes(quick)
+    (static, take), t_take = _timed(lit_room_video, work / "take", frames=sz["frames"], res=sz["res"],
+                                    spatial_res=sz["spatial_res"], truth="interreflecting", spp=sz["spp"])
+    capture = load_capture(static)
+    emissive = run_spatial(capture, work / "emissive", SpatialSettings(surfaces="emissive"))
+    # a whole run, not from_stage: a rerun from an edited stage does not detect openings again,
+    # and the far field's tracking needs them
+    refl = run_spatial(capture, work / "joined", SpatialSettings(surfaces="both"))
+    t_refl = float(refl.timings.get("reflectance", 0.0))
+    costs = _tracking_costs(work / "joined", take)
+    truth = json.loads((Path(take).parent / "truth.json").read_text())
+    errors = _track_errors(costs.pop("result"), refl.lights, truth)
+    return {"machine": machine(), "quick": quick, "take": {**sz, "seconds": t_take},
+            "spatial_emissive_s": emissive.wall_seconds, "spatial_both_s": refl.wall_seconds,
+            "reflectance_s": t_refl, "reflectance_ratio_to_emissive_run": t_refl / max(emissive.wall_seconds, 1e-9),
+            "reflectance_report": refl.report.get("reflectance", {}), "tracking": costs, "errors": errors}
+
+
+def time_varying_markdown(tv: Mapping[str, Any]) -> list[str]:
+    """The time-varying section of spatial.md."""
+    m, tr = tv["machine"], tv["tracking"]
+    lines = ["## Time-varying case (issue 15 part 2)", "",
+             f"Machine: {m.get('cpu')}, {m.get('cores')} cores. The take of lit_room_video (interreflecting truth, "
+             f"{tv['take']['frames']} frames, {tv['take']['res']} px; made in {tv['take']['seconds']:.1f} s).", "",
+             "| cost | seconds | ratio to baseline (same process) |", "| --- | --- | --- |",
+             f"| spatial stage, emissive (baseline) | {tv['spatial_emissive_s']:.1f} | 1 |",
+             f"| spatial stage, `--surfaces both` | {tv['spatial_both_s']:.1f} | "
+             f"{tv['spatial_both_s'] / max(tv['spatial_emissive_s'], 1e-9):.2f} |",
+             f"| reflectance solve (its phase of `--surfaces both`) | {tv['reflectance_s']:.2f} | "
+             f"{tv['reflectance_ratio_to_emissive_run']:.2f} of the emissive run |",
+             f"| reading the take's frames (baseline), per frame | {tr['ms_per_frame']['read'] / 1e3:.4f} | 1 |",
+             f"| light tracking, per frame | {tr['ms_per_frame']['lights'] / 1e3:.4f} | "
+             f"{tr['ratio_to_read']['lights']:.1f}x reading |",
+             f"| far-field tracking, per frame | {tr['ms_per_frame']['far_field'] / 1e3:.4f} | "
+             f"{tr['ratio_to_read']['far_field']:.1f}x reading |",
+             f"| track_lights (all, layers and textures written) | {tr['track_lights_s']:.2f} | "
+             f"{tr['ratio_to_read']['track_lights']:.1f}x reading |", ""]
+    for name, e in tv["errors"]["lights"].items():
+        lines.append(f"- {name} = {e['truth']} ({e['role']}): varies {e['varies']}, worst intensity error where on "
+                     f"{100 * e['worst_rel_error_on']:.1f} %{'; ' + ', '.join(e['flags']) if e['flags'] else ''}")
+    ff = tv["errors"].get("far_field")
+    if ff:
+        lines.append(f"- far field: varies {ff['varies']}, {ff['textures']} textures, worst per-frame error of its mean "
+                     f"radiance (relative to frame 1) {100 * ff['worst_rel_error']:.1f} %, at least "
+                     f"{ff['seen_texels_min']} texels seen a frame")
+    return lines + [""]

@@ -309,7 +309,7 @@ def track_far_field(static: NDArray, mask: NDArray[np.bool_], openings: Sequence
         raise CaptureError(f"far field: dome {static.shape[:2]} and mask {mask.shape} differ in size")
     frame_numbers = tuple(range(len(images))) if frames is None else tuple(int(f) for f in frames)
     ratio, sem, seen, per_frame = _measure_frames(static, mask, openings, images, poses, frame_numbers, occluded)
-    measured = seen >= MIN_TEXELS
+    measured = (seen >= MIN_TEXELS) & np.isfinite(sem)  # sem NaN: too few texels with a static radiance
     ratio = _fill(ratio, measured)
     means, static_mean = _frame_means(static, mask, ratio, per_frame)
     noise = float(np.nanmedian(sem[measured])) if measured.any() else 0.0

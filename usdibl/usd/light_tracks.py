@@ -467,9 +467,9 @@ def author_emissive_warning(stage: Usd.Stage, varying: Sequence[str], surfaces: 
 
     if not varying or surfaces not in ("emissive", "both"):
         return
-    which = "its emissive variant (the default selection)" if surfaces == "both" else "its materials"
+    which = "its emissive variant (the default selection) keeps" if surfaces == "both" else "its materials keep"
     author_unsure(stage.OverridePrim("/World/Geometry"), [EMISSIVE_UNDER_CHANGE],
-                  [f"lights {', '.join(varying)} vary over the take, but {which} keep the walls' captured radiance: "
+                  [f"lights {', '.join(varying)} vary over the take, but {which} the walls' captured radiance: "
                    "the lights follow their tracks, the light they cast on the walls does not (use the reflectance "
                    "surfaces)"])
 
