@@ -28,7 +28,7 @@ def test_truth_stage_sees_the_truth(sample_member):
     for n, g in zip(names, geo):
         assert g["escaped_share"] < 0.01 and g["depth_mismatch_share"] < 0.05, (n, g)
         assert g["nearest_stage_m"] == pytest.approx(g["nearest_truth_m"], abs=0.02), (n, g)
-        assert point_cause(g) == "appearance"
+        assert point_cause(g) == "appearance" and g["inside_fitted_room"] is True
 
 
 def test_outside_the_model_and_moved_furniture(sample_member, tmp_path):
@@ -39,7 +39,9 @@ def test_outside_the_model_and_moved_furniture(sample_member, tmp_path):
     d, room, truth = sample_member
     rf.make_member(tmp_path / "m7", 7, res=16, supersample=1, views=0, texels_per_m=8.0)
     g = point_geometry(room, tmp_path / "m7" / "truth.usda", np.array([[-2.6, 1.0, 0.0]]))[0]
-    assert g["escaped_share"] >= 0.3 and point_cause(g) == "outside_model", g
+    assert g["escaped_share"] >= 0.3 and g["inside_fitted_room"] is False and point_cause(g) == "outside_model", g
+    # the same escaping view from inside the fitted room's bounds leaves through a wrong opening
+    assert point_cause({**g, "inside_fitted_room": True}) == "geometry"
     cab = room.box("cabinet")
     moved = move_box(room, "cabinet", cab.centre + np.array([-1.5, 0.0, 0.0]))
     over = np.array([[float(cab.centre[0]), float(cab.hi[1]) + 0.3, float(cab.centre[2])]])

@@ -75,6 +75,8 @@ OUTSIDE_SHARE = 0.1
 #: 0.50 - 0.88, inside a wrong hull 0.94 - 1.0; those whose error is the lights' or the
 #: textures' 0.04 - 0.14)
 MISMATCH_SHARE = 0.5
+#: the stage's room faces (usdibl.spatial.geometry.ROOM_FACE_NAMES): their bounds are the fitted room
+_ROOM_FACE_PRIMS = frozenset({"floor", "ceiling", "wall_xneg", "wall_xpos", "wall_zneg", "wall_zpos"})
 #: lat-long width of the directions of the geometry check (64: 2048 directions, 5.6 degrees)
 _GEOMETRY_WIDTH = 64
 
@@ -238,20 +240,25 @@ def point_geometry(room, stage: str | os.PathLike, points: np.ndarray, width: in
     to the light matching), its largest cosine-weighted share over the six faces of the test
     object (``face_mismatch_share``: what a face's irradiance rests on), the stage mesh that takes the largest
     share of those mismatched directions (``mismatch_mesh``), and the nearest surface along any
-    direction in the stage and in the truth (``nearest_stage_m``, ``nearest_truth_m``).
+    direction in the stage and in the truth (``nearest_stage_m``, ``nearest_truth_m``), and
+    whether the point lies within the bounds of the stage's room faces (``inside_fitted_room``;
+    None without them).
 
     The stage is read by ``usdibl_hydra`` (what any renderer sees).
     """
     from usdibl_hydra.scene import load_scene
-    from usdibl_samples.family_scene import HIT_DISK, HIT_SPHERE
-    from usdibl_samples.room import HIT_LIGHT, HIT_WINDOW
 
     from ..probe.latlong import latlong_directions, latlong_solid_angles
 
     scene = load_scene(os.fspath(stage))
     owner = np.empty(len(scene.tri_mat), dtype=object)
+    room_v = []
     for path, (a, b) in scene.prim_tri_slice.items():
         owner[a:b] = path.rsplit("/", 1)[-1]
+        if path.rsplit("/", 1)[-1] in _ROOM_FACE_PRIMS:
+            v0, v1 = scene.prim_vertex_slice[path]
+            room_v.append(scene.vertex_p[v0:v1])
+    box = (np.concatenate(room_v).min(axis=0), np.concatenate(room_v).max(axis=0)) if room_v else None
     h = width // 2
     d = latlong_directions(width, h, np.float64).reshape(-1, 3)
     sa = np.broadcast_to(latlong_solid_angles(width, h).reshape(h, -1), (h, width)).reshape(-1)
@@ -260,41 +267,50 @@ def point_geometry(room, stage: str | os.PathLike, points: np.ndarray, width: in
     cosw /= cosw.sum(axis=0)
     out = []
     for p in np.asarray(points, dtype=np.float64).reshape(-1, 3):
-        o = np.repeat(p[None], len(d), axis=0)
-        hs = scene.intersect(o, d)
-        ht = room.trace(p[None], d)
-        t_true = np.where(ht.kind == HIT_WINDOW, np.inf, ht.distance)  # through a window: open in both
-        t_stage = np.where(hs.valid, hs.t, np.inf)
-        on_light = np.isin(ht.kind, (HIT_LIGHT, HIT_DISK, HIT_SPHERE))  # the lights' business (match_lights)
-        fin = np.isfinite(t_stage) & np.isfinite(t_true)
-        diff = np.full(len(d), np.inf)
-        diff[fin] = np.abs(t_stage[fin] - t_true[fin])
-        both_open = ~np.isfinite(t_stage) & ~np.isfinite(t_true)
-        bad = ~both_open & ~on_light & (diff > np.maximum(GEOMETRY_DEPTH_TOLERANCE_M,
-                                                          GEOMETRY_DEPTH_TOLERANCE * t_true))
-        mesh = None
-        tri_bad = bad & (hs.tri >= 0)
-        if tri_bad.any():
-            names, inv = np.unique(owner[hs.tri[tri_bad]].astype(str), return_inverse=True)
-            share = np.bincount(inv, weights=sa[tri_bad])
-            mesh = str(names[int(np.argmax(share))])
-        face = cosw[bad].sum(axis=0)  # per face of the test object: cosine-weighted share
-        out.append({"escaped_share": float(sa[~hs.valid & np.isfinite(t_true)].sum()), "depth_mismatch_share": float(sa[bad].sum()),
-                    "face_mismatch_share": float(face.max()),
-                    "mismatch_mesh": mesh, "nearest_stage_m": float(np.min(t_stage)),
-                    "nearest_truth_m": float(np.min(t_true))})
+        rec = _point_view(scene, owner, room, p, d, sa, cosw)
+        rec["inside_fitted_room"] = None if box is None else bool(np.all((p > box[0]) & (p < box[1])))
+        out.append(rec)
     return out
+
+
+def _point_view(scene, owner: np.ndarray, room, p: np.ndarray, d: np.ndarray, sa: np.ndarray, cosw: np.ndarray
+                ) -> dict[str, Any]:
+    """One point of :func:`point_geometry`: the stage's first surfaces against the truth's."""
+    from usdibl_samples.family_scene import HIT_DISK, HIT_SPHERE
+    from usdibl_samples.room import HIT_LIGHT, HIT_WINDOW
+
+    hs = scene.intersect(np.repeat(p[None], len(d), axis=0), d)
+    ht = room.trace(p[None], d)
+    t_true = np.where(ht.kind == HIT_WINDOW, np.inf, ht.distance)  # through a window: open in both
+    t_stage = np.where(hs.valid, hs.t, np.inf)
+    on_light = np.isin(ht.kind, (HIT_LIGHT, HIT_DISK, HIT_SPHERE))  # the lights' business (match_lights)
+    fin = np.isfinite(t_stage) & np.isfinite(t_true)
+    diff = np.full(len(d), np.inf)
+    diff[fin] = np.abs(t_stage[fin] - t_true[fin])
+    both_open = ~np.isfinite(t_stage) & ~np.isfinite(t_true)
+    bad = ~both_open & ~on_light & (diff > np.maximum(GEOMETRY_DEPTH_TOLERANCE_M, GEOMETRY_DEPTH_TOLERANCE * t_true))
+    mesh = None
+    tri_bad = bad & (hs.tri >= 0)
+    if tri_bad.any():
+        names, inv = np.unique(owner[hs.tri[tri_bad]].astype(str), return_inverse=True)
+        mesh = str(names[int(np.argmax(np.bincount(inv, weights=sa[tri_bad])))])
+    return {"escaped_share": float(sa[~hs.valid & np.isfinite(t_true)].sum()),
+            "depth_mismatch_share": float(sa[bad].sum()),
+            "face_mismatch_share": float(cosw[bad].sum(axis=0).max()),  # the worst face of the test object
+            "mismatch_mesh": mesh, "nearest_stage_m": float(np.min(t_stage)), "nearest_truth_m": float(np.min(t_true))}
 
 
 def point_cause(geometry: Mapping[str, Any] | None) -> str:
     """The likely cause class of a test point's error from :func:`point_geometry`:
-    ``outside_model`` (the fitted room does not contain it), ``geometry`` (it sees surfaces the
+    ``outside_model`` (the fitted room does not contain it and much of its sphere leaves the
+    model), ``geometry`` (also: directions leaving through a wrong opening) (it sees surfaces the
     truth does not have: missing, extra or misplaced furniture or walls) or ``appearance`` (the
     model's surfaces are where the truth's are: textures, lights, far field, noise)."""
     if not geometry:
         return "unknown"
     if geometry["escaped_share"] >= OUTSIDE_SHARE:
-        return "outside_model"
+        # inside the fitted room's box the escaping directions leave through a wrong opening
+        return "geometry" if geometry.get("inside_fitted_room") else "outside_model"
     if geometry["face_mismatch_share"] >= MISMATCH_SHARE:
         return "geometry"
     return "appearance"
