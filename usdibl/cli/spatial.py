@@ -155,8 +155,10 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--temporal", default=None, metavar="TEMPORAL_CAPTURE",
                    help="a probe video of the same set in the same world frame: track each extracted light's "
                         "intensity and colour per frame (time samples on inputs:intensity / inputs:color where "
-                        "a light changes by more than 1 %%) into OUT/tracks.usda, and write "
-                        "OUT/spatiotemporal.usda (the tracks over spatial.usda)")
+                        "a light changes by more than 1 %% plus its noise) and the far field seen through the "
+                        "openings (a texture per change, textures/farfield.<frame>.exr) into OUT/tracks.usda, and "
+                        "write OUT/spatiotemporal.usda (the tracks over spatial.usda); see usdibl analyze TAKE "
+                        "--spatial OUT")
     p.set_defaults(func=_cmd_spatial)
 
 

@@ -9,6 +9,13 @@ each value is held until the next frame: a second sample of the same value sits
 so a light switched off at frame f is off for the whole of f and not half-on in between.
 Lights that do not vary get no samples (the scene requires none). Every light prim the layer
 touches carries ``customData["usdibl:lightTrack"]`` (varies, change, hidden frames, flags).
+
+The far field over the take (:mod:`usdibl.spatial.farfield_tracking`): an over on the spatial
+stage's far-field dome with ``customData["usdibl:farFieldTrack"]`` and, where it varies,
+``inputs:texture:file`` sampled at each held segment's first frame
+(``textures/farfield.<frame>.exr``, float32). Flags (``UsdIblUnsureAPI``): a light never seen
+in the take (``never_seen_in_take``), and ``/World/Geometry`` when lights vary over emissive
+surfaces (:data:`EMISSIVE_UNDER_CHANGE`). See docs/tracking.md.
 """
 from __future__ import annotations
 
