@@ -191,3 +191,29 @@ def test_bad_input_is_refused(bad):
             track_far_field(static, mask, [WINDOW], images, _poses([(0, 1.5, 0)]))
         else:
             track_far_field(static, mask[:, :10], [WINDOW], images, _poses([(0, 1.5, 0)] * 2))
+
+
+def test_texels_the_static_capture_never_saw_do_not_enter_the_ratio_and_take_the_frame():
+    """A static dome whose window region above the horizon was filled (pull-push: no capture
+    position saw it) with a tenth of the sky: the take sees it (8 of its 12 seen texels); the
+    ratio comes from the observed texels alone and the frame's dome takes the frame's radiance
+    there."""
+    static, mask = static_dome()
+    d = latlong_directions(DOME_W, DOME_W // 2, np.float64)
+    filled = mask & (d[..., 1] > 0.0)
+    wrong = static.copy()
+    wrong[filled] *= 0.1
+    o = np.array([0.0, 1.5, 0.0])
+    clouds = [1.0, 0.6]
+    images = [frame(o, c) for c in clouds]
+    seen = seen_through_openings(d.reshape(-1, 3), o, [WINDOW], np.pi / 64).reshape(mask.shape)
+    assert (seen & filled).sum() > (seen & ~filled).sum() >= 4  # the take sees more filled texels
+    res = track_far_field(wrong, mask, [WINDOW], images, _poses([o, o]), observed=~filled, all_domes=True)
+    assert np.abs(res.ratio @ LUMA - np.array(clouds)).max() < 0.01
+    y = res.domes[1].astype(np.float64) @ LUMA
+    y_true = static.astype(np.float64) @ LUMA * 0.6
+    under = seen & filled
+    assert np.abs(y[under] / y_true[under] - 1).max() < 0.1  # the frame's radiance, not the fill's
+    # treated as observed, the fill's texels (a majority, reading 10x the "static") set the ratio
+    naive = track_far_field(wrong, mask, [WINDOW], images, _poses([o, o]))
+    assert np.all(naive.ratio @ LUMA > 5 * np.array(clouds))

@@ -21,6 +21,9 @@ frame, ``world_from_probe`` per frame):
    samples, is the better estimate where the ratio explains the frame), and the seen texels the
    ratio does not explain (the rejected ones) take the frame's own radiance (a car passing
    changes only what it covers).
+   Only texels the static capture observed enter the ratio: a texel the static stage filled by
+   pull-push (no capture position saw it) is no reference, and where the take sees it the
+   frame's dome takes the frame's radiance.
 3. *Unseen frames.* A frame with fewer than :data:`MIN_TEXELS` seen texels is not measured: its
    ratio is interpolated between the nearest measured frames (held at the ends) and flagged.
 4. *Model only what the scene requires.* The far field's mean radiance per frame (solid-angle
@@ -88,7 +91,7 @@ class FarFieldTrack:
     static_mean : float
         The same of the static dome.
     seen : (F,) int
-        Seen texels per frame.
+        Seen texels per frame (of those the static capture observed: the ratio's).
     measured : (F,) bool
         False where the frame saw fewer than :data:`MIN_TEXELS` texels.
     varies : bool
@@ -216,16 +219,18 @@ def held_far_field_segments(means: NDArray[np.float64], frames: Sequence[int], b
 
 def _measure_frames(static: NDArray, mask: NDArray[np.bool_], openings: Sequence[Mapping[str, Any]],
                     images: Sequence[NDArray], poses: NDArray[np.float64], frames: Sequence[int],
-                    occluded: Occluder | None) -> tuple[NDArray, NDArray, NDArray, list]:
+                    occluded: Occluder | None, observed: NDArray[np.bool_]) -> tuple[NDArray, NDArray, NDArray, list]:
     """Per frame: ratio (F, 3), standard error (F,), seen texels (F,), and the seen (flat texel
     indices, radiance) of each frame.
 
     Each frame pixel whose centre ray leaves through an opening is binned into the dome texel of
     its direction (as the static stage bins its samples); a texel's radiance is the mean of its
-    pixels.
+    pixels. Only texels the static capture ``observed`` enter the ratio; the others (filled in
+    the static dome) take the frame's radiance.
     """
     h, w = mask.shape
     flat_static = np.asarray(static, np.float64).reshape(-1, 3)
+    flat_observed = np.asarray(observed, bool).reshape(-1)
     sa = np.broadcast_to(latlong_solid_angles(w, h).reshape(h, -1), (h, w)).reshape(-1)
     n = len(images)
     ratio, sem, seen = np.ones((n, 3)), np.full(n, math.nan), np.zeros(n, np.int64)
@@ -248,10 +253,11 @@ def _measure_frames(static: NDArray, mask: NDArray[np.bool_], openings: Sequence
         idx = np.flatnonzero(counts)
         rgb = np.stack([np.bincount(tex, weights=img.reshape(-1, img.shape[-1])[pix, c].astype(np.float64),
                                     minlength=h * w)[idx] for c in range(3)], axis=1) / counts[idx, None]
-        seen[k] = idx.size
+        obs = flat_observed[idx]
+        seen[k] = int(obs.sum())
         outlier = np.ones(idx.size, bool)
         if seen[k] >= MIN_TEXELS:
-            ratio[k], sem[k], outlier = _frame_ratio(rgb, flat_static[idx], sa[idx])
+            ratio[k], sem[k], outlier[obs] = _frame_ratio(rgb[obs], flat_static[idx[obs]], sa[idx[obs]])
         per_frame.append((idx[outlier], rgb[outlier]))
     return ratio, sem, seen, per_frame
 
@@ -267,7 +273,7 @@ def _texel_of(dirs: NDArray[np.float64], width: int, height: int) -> NDArray[np.
 def track_far_field(static: NDArray, mask: NDArray[np.bool_], openings: Sequence[Mapping[str, Any]],
                     images: Sequence[NDArray], world_from_probe: NDArray, frames: Sequence[int] | None = None, *,
                     occluded: Occluder | None = None, tolerance: float = FAR_VARY_TOLERANCE,
-                    all_domes: bool = False) -> FarFieldTrack:
+                    all_domes: bool = False, observed: NDArray[np.bool_] | None = None) -> FarFieldTrack:
     """Track the far field through lat-long probe frames.
 
     Parameters
@@ -288,6 +294,10 @@ def track_far_field(static: NDArray, mask: NDArray[np.bool_], openings: Sequence
     tolerance : float
     all_domes : bool
         Keep every frame's dome (an evaluation's), not only the segments' first frames.
+    observed : (H, W) bool, optional
+        Texels the static capture observed (the confidence texture's ``observed``); the others
+        were filled (pull-push) and never enter the ratio: where the take sees them, the frame's
+        dome takes its own radiance. None: every texel counts as observed.
 
     Returns
     -------
@@ -308,7 +318,11 @@ def track_far_field(static: NDArray, mask: NDArray[np.bool_], openings: Sequence
     if static.shape[:2] != mask.shape:
         raise CaptureError(f"far field: dome {static.shape[:2]} and mask {mask.shape} differ in size")
     frame_numbers = tuple(range(len(images))) if frames is None else tuple(int(f) for f in frames)
-    ratio, sem, seen, per_frame = _measure_frames(static, mask, openings, images, poses, frame_numbers, occluded)
+    observed = np.ones_like(mask) if observed is None else np.asarray(observed, bool)
+    if observed.shape != mask.shape:
+        raise CaptureError(f"far field: observed {observed.shape} and mask {mask.shape} differ in size")
+    ratio, sem, seen, per_frame = _measure_frames(static, mask, openings, images, poses, frame_numbers, occluded,
+                                                  observed)
     measured = (seen >= MIN_TEXELS) & np.isfinite(sem)  # sem NaN: too few texels with a static radiance
     ratio = _fill(ratio, measured)
     means, static_mean = _frame_means(static, mask, ratio, per_frame)

@@ -389,12 +389,14 @@ def _write_entry(out: Path, prov: Provenance, capture: Any, frames: Sequence[int
 # the far field over the take
 
 
-def read_far_field(spatial_out: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, list[dict]] | None:
-    """(static dome (H, W, 3), mask (H, W) bool, openings) of a spatial output's far field, or
-    None when it has no far-field layer or no opening (nothing is seen through which).
+def read_far_field(spatial_out: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, list[dict], np.ndarray] | None:
+    """(static dome (H, W, 3), mask (H, W) bool, openings, observed (H, W) bool) of a spatial
+    output's far field, or None when it has no far-field layer or no opening (nothing is seen
+    through which).
 
-    The mask is the confidence texture's ``mask`` channel (the static stage's: directions that
-    can leave the room), or the dome's non-zero texels without one; the openings are the
+    The mask and observed are the confidence texture's ``mask`` and ``observed`` channels (the
+    static stage's: directions that can leave the room; texels a capture position saw, the rest
+    filled), or the dome's non-zero texels and everything without one; the openings are the
     layer's PortalLights (``corners`` (4, 3) world, ``normal_out`` their local +Z).
     """
     from ..capture.frames import read_image
@@ -411,9 +413,11 @@ def read_far_field(spatial_out: str | os.PathLike) -> tuple[np.ndarray, np.ndarr
     static = read_image(tex.resolvedPath)[..., :3]
     conf = dome.GetAttribute("usdibl:farField:confidenceFile").Get()
     if conf is not None and conf.resolvedPath:
-        mask = read_image(conf.resolvedPath, layout="stored")[..., 1] > 0.5  # count, mask, observed
+        c = read_image(conf.resolvedPath, layout="stored")  # count, mask, observed
+        mask, observed = c[..., 1] > 0.5, c[..., 2] > 0.5
     else:
         mask = (static @ np.array([0.2126, 0.7152, 0.0722])) > 0
+        observed = np.ones_like(mask)
     cache = UsdGeom.XformCache(Usd.TimeCode.Default())
     openings = []
     for prim in stage.Traverse():
@@ -425,7 +429,7 @@ def read_far_field(spatial_out: str | os.PathLike) -> tuple[np.ndarray, np.ndarr
         c, x, y = m[:3, 3], m[:3, 0] / np.linalg.norm(m[:3, 0]), m[:3, 1] / np.linalg.norm(m[:3, 1])
         corners = np.array([c - hw * x - hh * y, c + hw * x - hh * y, c + hw * x + hh * y, c - hw * x + hh * y])
         openings.append({"corners": corners, "normal_out": m[:3, 2] / np.linalg.norm(m[:3, 2])})
-    return (static, mask, openings) if openings else None
+    return (static, mask, openings, observed) if openings else None
 
 
 def author_far_field_track(stage: Usd.Stage, track: Any, textures: Mapping[int, str]) -> None:
@@ -450,8 +454,11 @@ def _track_far_field(out: Path, images: Any, poses: np.ndarray, frames: Sequence
     from ..spatial.farfield_tracking import track_far_field
 
     far = read_far_field(out)
-    return None if far is None else track_far_field(*far, images, poses, frames, occluded=occluded,
-                                                    tolerance=tolerance)
+    if far is None:
+        return None
+    static, mask, openings, observed = far
+    return track_far_field(static, mask, openings, images, poses, frames, occluded=occluded, tolerance=tolerance,
+                           observed=observed)
 
 
 def _write_far_field_textures(out: Path, track: Any) -> dict[int, str]:
