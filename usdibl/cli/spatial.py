@@ -84,8 +84,9 @@ def _track_temporal(args: argparse.Namespace, temporal: Any) -> None:
                                          "emissive_under_changing_lights": bool(varying and args.surfaces != "reflectance")}
     ff = tracking.far_field
     far = ("no far field seen through an opening" if ff is None else
-           f"far field {'varies' if ff.varies else 'steady'} (mean radiance within {100 * ff.max_change:.1f} %"
-           f"{', ' + str(len(ff.domes)) + ' textures' if ff.varies else ''}{', ' + ', '.join(ff.flags) if ff.flags else ''})")
+           f"far field {'varies' if ff.varies else 'steady'} (its mean radiance moves by up to "
+           f"{100 * ff.max_change:.1f} %{', ' + str(len(ff.domes)) + ' textures' if ff.varies else ': no time samples'}"
+           f"{', ' + ', '.join(ff.flags) if ff.flags else ''})")
     print(f"wrote {entry} ({len(tracking.frames)} frames; lights that vary: {', '.join(varying) or 'none'}; {far}"
           f"{'; flagged: ' + str(flagged) if flagged else ''}"
           f"{'; frames that see no light: ' + str(tracking.frames_without_light) if tracking.frames_without_light else ''}"
