@@ -158,3 +158,30 @@ def test_usdibl_analyze_take_spatial_reports_which_lights_vary(cloudy, tmp_path,
     assert main(["analyze", str(cap), "--spatial", str(out), "--width", "32", "--max-order", "2"]) == 0
     text = capsys.readouterr().out
     assert "3 of 4 vary" in text and "Light_4: steady" in text and "far field: varies" in text
+
+
+def test_a_far_field_the_take_never_sees_is_flagged_in_the_layer(cloudy, tmp_path, caplog):
+    """The output's geometry.usdc holds a panel in front of the window: no frame sees the far
+    field; it keeps the static dome, is flagged never-seen (customData and UsdIblUnsureAPI) and
+    warned."""
+    from pxr import Usd, UsdGeom
+
+    from usdibl.usd.light_tracks import read_tracks, track_lights
+
+    cap, truth = cloudy
+    out, _ = _spatial_out(tmp_path / "out", cap, truth)
+    stage = Usd.Stage.CreateNew(str(out / "geometry.usdc"))
+    mesh = UsdGeom.Mesh.Define(stage, "/World/Geometry/panel")  # x = 2.5, covering the window's view
+    mesh.CreatePointsAttr([(2.5, 0.5, -1.0), (2.5, 2.7, -1.0), (2.5, 2.7, 2.0), (2.5, 0.5, 2.0)])
+    mesh.CreateFaceVertexCountsAttr([4])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    stage.GetRootLayer().Save()
+    with caplog.at_level("WARNING"):
+        res, entry = track_lights(out, cap, surfaces="reflectance")
+    ff = res.far_field
+    assert ff.flags == ("never-seen",) and not ff.varies and not ff.measured.any()
+    assert any("far field: never-seen" in r.getMessage() for r in caplog.records)
+    flags = {u["prim"]: u["flags"] for u in read_tracks(out)["unsure"]}
+    assert flags["/World/Lighting/FarField"] == ["far_field_unseen_in_take"]
+    joined = Usd.Stage.Open(str(entry))
+    assert joined.GetPrimAtPath("/World/Lighting/FarField").GetAttribute("inputs:texture:file").GetNumTimeSamples() == 0

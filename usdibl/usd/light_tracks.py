@@ -441,6 +441,12 @@ def author_far_field_track(stage: Usd.Stage, track: Any, textures: Mapping[int, 
     prim = stage.OverridePrim(FAR_FIELD_PRIM)
     prim.SetCustomDataByKey(FAR_FIELD_TRACK_KEY, json.dumps({**track.as_dict(),
                                                              "source": "usdibl.spatial.farfield_tracking"}))
+    if "never-seen" in track.flags:
+        from .unsure import author_unsure
+
+        author_unsure(prim, ["far_field_unseen_in_take"],
+                      ["no frame of the take sees the far field through an opening (hidden, or the probe never faces "
+                       "one): it keeps the static capture's dome"])
     if not track.varies:
         return
     attr = prim.CreateAttribute("inputs:texture:file", Sdf.ValueTypeNames.Asset)
