@@ -232,6 +232,15 @@ def test_from_stage_reruns_on_edited_lights_and_geometry(shared, tmp_path):
     from usdibl.usd.validate import require_valid
 
     require_valid(Usd.Stage.Open(str(out / "spatial.usda")), "rerun")
+    # the openings survive the rerun: the edited stage's portals mask the far field again (a
+    # rerun had lost them: no PortalLight, the dome masked to every direction)
+    from usdibl.usd.read import read_portals
+
+    first, again = read_portals(root), read_portals(out / "spatial.usda")
+    assert len(first) >= 1 and len(again) == len(first)
+    for a, b in zip(first, again):
+        assert np.allclose(a["corners"], b["corners"], atol=1e-6) and np.allclose(a["normal_out"], b["normal_out"])
+        assert a["area"] > 0.1
     assert _digest_tree(Path(cap)) == before  # inputs never modified
 
 

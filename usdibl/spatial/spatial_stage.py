@@ -283,6 +283,9 @@ class EditedInputs:
     edited_meshes: tuple[SurfaceMesh, ...] = ()
     edited_lights: tuple[AreaLight, ...] = ()
     refs: Mapping[str, Path] = field(default_factory=dict)
+    #: The edited stage's openings (its PortalLights: ``corners``, ``normal_out``): its meshes
+    #: already have them cut, and the far field is masked to them as in the first run.
+    edited_openings: tuple[Mapping[str, Any], ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -452,7 +455,7 @@ def read_inputs(settings: SpatialSettings, from_stage: str | os.PathLike | None)
     StageError, GeometryError, SettingsError
         The layer is missing or unreadable, a mesh is broken, or too large for an atlas.
     """
-    from ..usd.read import read_lights, read_meshes, referenced_files
+    from ..usd.read import read_lights, read_meshes, read_portals, referenced_files
 
     edited = Path(from_stage).resolve() if from_stage is not None else None
     if edited is not None and not edited.is_file():
@@ -469,7 +472,8 @@ def read_inputs(settings: SpatialSettings, from_stage: str | os.PathLike | None)
               for m, r in zip(user_geometry(recs, edited), recs)]
     _check_given_meshes(meshes, settings)
     return EditedInputs((), edited, tuple(meshes), tuple(light_from_record(r) for r in read_lights(edited)),
-                        referenced_files(edited, volume_layer=VOLUME_LAYER, points_layer=POINTS_LAYER))
+                        referenced_files(edited, volume_layer=VOLUME_LAYER, points_layer=POINTS_LAYER),
+                        tuple(read_portals(edited)))
 
 
 def _check_given_meshes(meshes: Sequence[SurfaceMesh], settings: SpatialSettings) -> None:
@@ -574,7 +578,8 @@ def geometry_phase(capture: Capture, cloud: PointCloud | None, volume: FocalVolu
     t = time.perf_counter()
     up = (0.0, 1.0, 0.0) if capture.up_axis == "Y" else (0.0, 0.0, 1.0)
     if inputs.edited is not None:
-        geometry = SceneGeometry(tuple(inputs.edited_meshes), stats={"source": str(inputs.edited)})
+        geometry = SceneGeometry(tuple(inputs.edited_meshes), stats={"source": str(inputs.edited)},
+                                 openings=tuple(inputs.edited_openings))
     elif inputs.user_meshes and settings.user_geometry_mode == "replace":
         geometry = SceneGeometry(tuple(inputs.user_meshes), stats={"source": str(settings.user_geometry)})
     else:

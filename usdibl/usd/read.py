@@ -5,6 +5,7 @@ functions only (``usdibl.spatial`` does not import ``pxr``):
 
 - :func:`read_meshes`: every renderable UsdGeomMesh in world coordinates;
 - :func:`read_lights`: every visible RectLight, DiskLight and SphereLight, with its radiometry;
+- :func:`read_portals`: every visible PortalLight (the openings the far field is seen through);
 - :func:`referenced_files`: the focal volume (``volume.usda`` and its ``.vdb``) and the point
   cloud (``pointcloud.usdc``) the stage's layer stack or payloads rely on;
 - :func:`layer_has_prim` and :func:`require_valid_layer`: checks of layers just written.
@@ -27,7 +28,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdVol
 
 from ..errors import StageError
 
-__all__ = ["open_stage", "read_meshes", "read_lights", "referenced_files", "layer_has_prim", "require_valid_layer",
+__all__ = ["open_stage", "read_meshes", "read_lights", "read_portals", "referenced_files", "layer_has_prim", "require_valid_layer",
            "VOLUME_LAYER_NAME", "POINTS_LAYER_NAME"]
 
 #: File names :func:`referenced_files` looks for in an edited stage's layers (the spatial
@@ -157,6 +158,39 @@ def read_lights(path: str | os.PathLike) -> list[dict[str, Any]]:
         rec["default_radiometry"] = bool(rec["texture"] is None and math.isclose(intensity, 1.0)
                                          and math.isclose(exposure, 0.0) and np.allclose(color, 1.0))
         out.append(rec)
+    return out
+
+
+def read_portals(path: str | os.PathLike) -> list[dict[str, Any]]:
+    """The openings of a (composed) USD stage: every visible PortalLight.
+
+    Returns records ``name``, ``prim``, ``corners`` ((4, 3) world, in order around the
+    rectangle), ``normal_out`` (world unit vector, the portal's local +Z: UsdLux portals
+    transmit along -Z, into the room) and ``area`` (m^2 in scene units squared).
+    """
+    stage = open_stage(path)
+    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    out = []
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdLux.PortalLight):
+            continue
+        if UsdGeom.Imageable(prim).ComputeVisibility() == UsdGeom.Tokens.invisible:
+            continue
+        m = _matrix(cache.GetLocalToWorldTransform(prim))
+        pl = UsdLux.PortalLight(prim)
+        # the rectangle's half extents along the transformed local X and Y (scale included)
+        ex = 0.5 * float(pl.GetWidthAttr().Get() or 1.0) * m[:3, 0]
+        ey = 0.5 * float(pl.GetHeightAttr().Get() or 1.0) * m[:3, 1]
+        c = m[:3, 3]
+        corners = np.array([c - ex - ey, c + ex - ey, c + ex + ey, c - ex + ey])
+        n = np.cross(m[:3, 0], m[:3, 1])
+        if not np.linalg.norm(n) > 0:
+            raise StageError(f"{path}: portal {prim.GetPath()} has a degenerate transform")
+        n = n / np.linalg.norm(n)
+        if float(n @ m[:3, 2]) < 0:  # a mirrored transform: +Z stays the side it points to
+            n = -n
+        out.append({"name": prim.GetName(), "prim": str(prim.GetPath()), "corners": corners,
+                    "normal_out": n, "area": float(4.0 * np.linalg.norm(np.cross(ex, ey)))})
     return out
 
 
