@@ -31,6 +31,9 @@ DEMO_ENTRIES = ("capture", "room", "take", *DEMO_OUTPUTS)
 #: Probe-video frames of the demo's time-varying take (usdibl_samples.lit_room_video): a light
 #: switched off for the middle third, one dimmed, one changing colour.
 TAKE_FRAMES = 24
+#: Paths per pixel of the take's interreflecting truth (path traced by usdibl_hydra): 8 keeps the
+#: demo's take near a minute on the shared 2-vCPU machine (docs/reflectance.md has the cost and noise).
+TAKE_TRUTH_SPP = 8
 
 
 def sample_panorama_path(name: str = "courtyard.exr") -> Path:
@@ -117,11 +120,13 @@ def _spatiotemporal_demo(out: Path, emit: Callable[[str], None]) -> None:
     from .usd.light_tracks import track_lights
     from usdibl_samples.lit_room_video import lit_room_video
 
-    static, take = lit_room_video(out / "take", frames=TAKE_FRAMES)
+    static, take = lit_room_video(out / "take", frames=TAKE_FRAMES, truth="interreflecting", spp=TAKE_TRUTH_SPP)
     emit(f"capture: {static} (static) and {take} ({TAKE_FRAMES}-frame probe video of the take: one light off for "
-         f"a third of it, one dimmed, one changing colour)")
-    sres = run_spatial(load_capture(static), out / "spatiotemporal", SpatialSettings(), command="usdibl demo")
-    tracking, entry = track_lights(out / "spatiotemporal", take)
+         f"a third of it, one dimmed, one changing colour, the sky dimming; a reflectance room path traced by "
+         f"usdibl_hydra, so the walls respond to the lights)")
+    sres = run_spatial(load_capture(static), out / "spatiotemporal", SpatialSettings(surfaces="both"),
+                       command="usdibl demo")
+    tracking, entry = track_lights(out / "spatiotemporal", take, surfaces="both")
     varying = tracking.varying
     emit(f"USD: {entry} (the tracks over {sres.layer.name}: {len(tracking.tracks)} light(s) tracked over "
          f"{len(tracking.frames)} frames, {len(varying)} varying{': ' + ', '.join(varying) if varying else ''})")
@@ -139,7 +144,8 @@ def _spatiotemporal_demo(out: Path, emit: Callable[[str], None]) -> None:
              f"{'' if track.varies else ' (constant: no time samples)'}")
     emit(f"  {len(truth['lights']) - len(tracking.tracks)} of the take's {len(truth['lights'])} lights were not "
          f"extracted by the spatial stage (issue 12's detection), so they are not tracked")
-    emit(f"look at it: usdview {entry}")
+    emit(f"look at it: usdview {entry} (variant set 'surfaces' on /World/Geometry: reflectance lets the "
+         f"renderer bounce the changing lights, emissive keeps the captured radiance)")
 
 
 def run_demo(out: Path, quick: bool = False, say: Callable[[str], None] | None = None) -> list[str]:

@@ -1,89 +1,186 @@
-"""Per-frame irradiance of the joined spatio-temporal model (issue 15 part 3) against the truth.
+"""Per-frame irradiance of the joined spatio-temporal model (issue 15 part 3) against the
+interreflecting truth.
 
-The take is :func:`usdibl_samples.lit_room_video.lit_room_video` at reduced sizes: a 2x2x2
-static capture (128 x 64 lat-long), a 4-frame fixed-probe video (64 x 32); with 4 frames the
-key light is off in frame 1003 (index 2), the strip is dimmed to 0.375 there and held at 0.25,
-the lamp has its target colour from frame 1003 (luminance kept), the accent is constant.
-The spatial stage (default settings), the tracker and the evaluation run as the demo runs them;
-irradiance by usdibl_hydra at 256 paths, the truth at a 256-wide lat-long (exact integration).
-The numbers asserted were measured on this configuration (docs/reflectance.md has the table).
-With 1x1 supersampling (the main fixture) the stage extracts key, lamp and accent (not the strip)
-and fits its ceiling at 4.95 m (2 m high), so nothing hides the lights; with the demo's 2x2 the
-ceiling is at 2.96 m and hides the key light (the last test, a strict xfail).
+The take is :func:`usdibl_samples.lit_room_video.lit_room_video` with ``truth="interreflecting"``
+at reduced sizes: a reflectance room path traced by usdibl_hydra (8 paths per pixel, 2x2
+sub-pixels: at 1x1 the geometry fit puts the ceiling at 2.07 m), a 2x2x2 static capture (128 x 64
+lat-long), a 4-frame fixed-probe video (64 x 32) composed per frame from the per-light and
+far-field basis. The module's fixture takes about 3 minutes on the shared 2-vCPU machine. With 4 frames the key light is off in frame 1003 (index 2),
+the strip is dimmed to 0.375 there and held at 0.25, the lamp has its target colour from frame
+1003 (luminance kept), the accent is constant, and the sky behind the window is at 0.6 in 1003
+and 0.4 in 1004. The spatial stage runs with ``surfaces="both"``, the tracker as the demo runs
+it; model (a) is the joined model with its reflectance surfaces (the renderer bounces the
+changing light), (a') the same with emissive surfaces. Irradiance by usdibl_hydra at 256 paths,
+the truth's per-basis irradiance at 4096 paths. The numbers in the comments were measured on
+this configuration (docs/reflectance.md has the tables).
 """
 from __future__ import annotations
 
+import json
+
+import numpy as np
 import pytest
 
 from usdibl.errors import CaptureError
 
-#: frame indices evaluated: before the switch, key off (and mid-ramp), after (ramp held)
+#: frame indices evaluated: before the switch, key off (and mid-ramp, cloud coming), after
 FRAMES = (0, 2, 3)
 BEFORE, OFF, AFTER = FRAMES
+TAKE_FRAMES = 4
 
 
-def _evaluate(out, supersample: int) -> dict:
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
     from usdibl.capture.manifest import load_capture
     from usdibl.evaluation.spatiotemporal import evaluate_spatiotemporal
     from usdibl.spatial.spatial_stage import SpatialSettings, run_spatial
     from usdibl.usd.light_tracks import track_lights
+    from usdibl_samples.lit_room import write_cg_layer
     from usdibl_samples.lit_room_video import light_states, lit_room_video, video_room
 
-    static, take = lit_room_video(out / "take", frames=4, res=64, spatial_res=128, supersample=supersample)
-    run_spatial(load_capture(static), out / "st", SpatialSettings(), command="test")
-    _, entry = track_lights(out / "st", take)
+    out = tmp_path_factory.mktemp("spatiotemporal_eval")
+    static, take = lit_room_video(out / "take", frames=TAKE_FRAMES, res=64, spatial_res=128, supersample=2,
+                                  truth="interreflecting", spp=8)
+    sres = run_spatial(load_capture(static), out / "st", SpatialSettings(surfaces="both"), command="test")
+    tracking, entry = track_lights(out / "st", take, surfaces="both")
+    joined = write_cg_layer(out / "joined_reflectance.usda", entry, sphere=False, variant="reflectance")
+    emissive = write_cg_layer(out / "joined_emissive.usda", entry, sphere=False, variant="emissive")
     room = video_room()
-    return evaluate_spatiotemporal(room, light_states(room, 4), entry, out / "st" / "spatial.usda", take,
-                                   out / "eval", frames=FRAMES, spp=256, width=256)
+    result = evaluate_spatiotemporal(room, light_states(room, TAKE_FRAMES), joined, out / "st" / "spatial.usda",
+                                     take, out / "eval", frames=FRAMES, joined_emissive_stage=emissive, spp=256,
+                                     truth_spp=4096)
+    return {"result": result, "tracking": tracking, "take": take, "static": static, "joined": joined, "out": out,
+            "centres": {light.name: np.asarray(light.centre) for light in sres.lights}}
 
 
-@pytest.fixture(scope="module")
-def result(tmp_path_factory):
-    return _evaluate(tmp_path_factory.mktemp("spatiotemporal_eval"), supersample=1)
+def _row(run, index: int, point: str) -> dict:
+    return next(r for r in run["result"]["rows"] if r["index"] == index and r["point"] == point)
 
 
-def _row(result, index: int, point: str) -> dict:
-    return next(r for r in result["rows"] if r["index"] == index and r["point"] == point)
+def test_truth_sees_the_switch_and_the_walls_dim_with_it(run):
+    # the key light off: 12 against 170 below it; the centre and the corner lose half (the walls
+    # the key lit are darker too: the emissive truth kept them)
+    assert _row(run, OFF, "near_key")["truth_mean_Y"] < 0.1 * _row(run, BEFORE, "near_key")["truth_mean_Y"]
+    for p in ("centre", "corner"):
+        assert _row(run, OFF, p)["truth_mean_Y"] < 0.75 * _row(run, BEFORE, p)["truth_mean_Y"], p
 
 
-def test_truth_sees_the_switch(result):
-    # the key light off: 9.9 against 168 below it (the walls are emissive and do not change)
-    assert _row(result, OFF, "near_key")["truth_mean_Y"] < 0.1 * _row(result, BEFORE, "near_key")["truth_mean_Y"]
+def test_joined_emissive_equals_static_where_every_tracked_light_is_at_its_base(run):
+    for r in run["result"]["rows"]:
+        if r["index"] == BEFORE and r["point"] != "near_window":  # the far field is tracked per segment
+            assert abs(r["joined_emissive_error"] - r["spatial_error"]) < 0.01, r["point"]
 
 
-def test_joined_equals_static_where_every_tracked_light_is_at_its_base(result):
-    for r in result["rows"]:
-        if r["index"] == BEFORE:
-            assert abs(r["joined_error"] - r["spatial_error"]) < 0.005, r["point"]
-
-
-def test_joined_beats_both_baselines_below_the_switched_light_when_it_is_off(result):
-    r = _row(result, OFF, "near_key")
-    # measured: joined 40 %, static 1565 %, temporal dome 148 %
+def test_joined_beats_both_baselines_below_the_switched_light_when_it_is_off(run):
+    r = _row(run, OFF, "near_key")
+    # measured: joined 15 %, static 1403 %, temporal dome 153 % (demo configuration: 3.4 %,
+    # 1578 %, 156 %)
     assert r["joined_error"] < r["spatial_error"] / 10
-    assert r["joined_error"] < r["temporal_error"] / 2
-    c = _row(result, OFF, "centre")  # measured 8.5 % against 122 %
-    assert c["joined_error"] < 0.15 and c["joined_error"] < c["spatial_error"] / 5
+    assert r["joined_error"] < r["temporal_error"] / 3
+    assert r["ratio"] <= 1 / 3
 
 
-def test_the_colour_track_shows_in_rgb_not_in_luminance(result):
-    r = _row(result, AFTER, "near_lamp")
-    # the lamp's colour change keeps its luminance: the luminance errors agree, the RGB one
-    # halves (measured 19 % against 40 %)
-    assert abs(r["joined_error"] - r["spatial_error"]) < 0.01
+def test_reflectance_surfaces_follow_the_lights_where_emissive_ones_cannot(run):
+    # with the key off the walls it lit are darker: the reflectance surfaces re-light from the
+    # tracked lights, the emissive ones keep glowing (measured: corner 7 % against 59 %, centre
+    # 2 % against 33 %)
+    for p in ("corner", "centre"):
+        r = _row(run, OFF, p)
+        assert r["joined_error"] < r["joined_emissive_error"] / 2, p
+        assert r["joined_error"] < 0.15, p
+
+
+def test_the_window_follows_the_dimming_sky(run):
+    r = _row(run, AFTER, "near_window")
+    assert r["changing"]
+    # the far field's track (usdibl.spatial.farfield_tracking) follows the cloud: joined 30 %
+    # against static 68 % and the dome's 303 % here (4 frames); 5.6 % against 86 % and 284 % in
+    # the demo configuration (24 frames)
+    assert r["joined_error"] < 0.75 * r["spatial_error"] and r["joined_error"] < r["temporal_error"] / 3
+
+
+def test_the_colour_track_shows_in_rgb(run):
+    r = _row(run, AFTER, "near_lamp")
+    # the lamp's colour change keeps its luminance; the RGB error of the joined model is well
+    # below the static model's (measured 8 % against 37 %; demo 21 % against 55 %)
     assert r["joined_rgb_error"] < 0.6 * r["spatial_rgb_error"]
 
 
+def test_every_extracted_light_tracks_within_three_percent(run):
+    truth = json.loads((run["take"].parent / "truth.json").read_text())
+    true_centres = {t["name"]: np.asarray(t["centre"]) for t in truth["lights"]}
+    tracks = truth["light_tracks"]["lights"]
+    centres = run["centres"]
+    seen = set()
+    for track in run["tracking"].tracks:
+        name = min(true_centres, key=lambda k: float(np.linalg.norm(true_centres[k] - centres[track.name])))
+        seen.add(name)
+        err = float(np.max(np.abs(track.scale - np.asarray(tracks[name]["scale"]))))
+        assert err < 0.03, (track.name, name, err)
+    assert "key" in seen
+
+
 @pytest.mark.xfail(strict=True, reason="issue 15 target: irradiance < 10 % at every point in every frame; "
-                   "measured worst 49 % (below the strip, which the spatial stage does not extract)")
-def test_target_error_everywhere(result):
-    assert result["summary"]["target_error_met"]
+                   "measured worst 30 % (before the window while the sky dims: the far field's track), "
+                   "15 % below the switched-off key; 21 % below the lamp in every frame in the demo "
+                   "configuration")
+def test_target_error_everywhere(run):
+    assert run["result"]["summary"]["target_error_met"]
 
 
 @pytest.mark.xfail(strict=True, reason="issue 15 target: at most a third of the better of (b), (c) where the "
-                   "lights change; measured worst ratio 1.2 (below the strip, untracked)")
-def test_target_ratio_where_the_lights_change(result):
-    assert result["summary"]["target_ratio_met"]
+                   "lights change; measured worst ratio 0.54 (below the lamp after its colour change: its "
+                   "static error dominates), 0.43 before the window as the sky dims")
+def test_target_ratio_where_the_lights_change(run):
+    assert run["result"]["summary"]["target_ratio_met"]
+
+
+def _walls(run) -> dict:
+    from usdibl.capture.manifest import load_capture
+    from usdibl.evaluation.spatiotemporal import wall_reflectance_error
+
+    truth = json.loads((run["static"].parent / "truth.json").read_text())
+    origins = load_capture(run["static"]).probe.world_from_probe()[:, :3, 3]
+    return wall_reflectance_error(run["static"].parent / "truth.usda", run["joined"], origins,
+                                  truth["room"]["min"], truth["room"]["max"], rays=2048)
+
+
+def test_wall_reflectance_is_measured_and_not_wildly_off(run):
+    r = _walls(run)
+    assert r["rays"] > 300
+    # measured: median 26 % (per ray, the fit's registration included), signed -5 %; demo
+    # configuration 19 %, signed -7 %
+    assert r["median_abs_error"] < 0.35 and abs(r["median_signed_error"]) < 0.2
+
+
+@pytest.mark.xfail(strict=True, reason="issue 15 target: reflectance median error on the walls < 5 %; measured "
+                   "26 % per ray here, 19 % in the demo configuration (the fitted walls' registration against "
+                   "the patterned textures: the smooth ceiling is at 6 %)")
+def test_target_wall_reflectance(run):
+    assert _walls(run)["median_abs_error"] < 0.05
+
+
+def test_the_image_strip_across_the_switch(run):
+    import OpenImageIO as oiio
+
+    from usdibl.evaluation.spatiotemporal import spatiotemporal_strip
+
+    out = spatiotemporal_strip(run["take"], run["joined"], run["out"] / "strip.png", FRAMES, res=32, spp=8)
+    img = oiio.ImageBuf(out["png"]).get_pixels(oiio.FLOAT)
+    # three rows (frames) of three tiles (probe frame, joined, truth), each 16 px high at least
+    assert img.shape[0] >= 3 * 16 and img.shape[1] >= 3 * 32 and 0.05 < float(img.mean()) < 0.95
+    ratio = {f["frame"]: f["joined_over_truth"] for f in out["frames"]}
+    # the joined model's panorama at the strip's viewpoint follows the truth's mean through the switch
+    assert all(0.7 < v < 1.3 for v in ratio.values()), ratio
+
+
+def test_an_emissive_take_has_no_basis(run, tmp_path):
+    from usdibl.evaluation.spatiotemporal import basis_truth_irradiance
+    from usdibl_samples.lit_room_video import lit_room_video
+
+    _, take = lit_room_video(tmp_path, frames=1, res=32, supersample=1, spatial=False)
+    with pytest.raises(CaptureError, match="basis"):
+        basis_truth_irradiance(take, np.zeros((1, 3)))
 
 
 def test_temporal_dome_needs_latlong_frames(tmp_path):
@@ -94,12 +191,3 @@ def test_temporal_dome_needs_latlong_frames(tmp_path):
     _, take = lit_room_video(tmp_path, frames=1, res=32, supersample=1, spatial=False, projection="mirrorball")
     with pytest.raises(CaptureError, match="lat-long"):
         single_probe_frame_stage(load_capture(take), 0, tmp_path / "eval")
-
-
-def test_joined_beats_static_below_the_switched_light_in_the_demo_configuration(tmp_path):
-    """With the demo's capture (2x2 supersampling) the key light was fitted 5 cm above the
-    reconstructed ceiling (3.007 m against 2.956 m) and the ceiling hid it: joined = static,
-    the switch changed nothing. Lights behind a fitted surface are now moved just inside
-    (usdibl.spatial.light_extraction.room.SNAP_INSET_M)."""
-    r = _row(_evaluate(tmp_path, supersample=2), OFF, "near_key")
-    assert r["joined_error"] < r["spatial_error"] / 2
