@@ -375,7 +375,9 @@ def light_variation(tracking) -> dict:
     -------
     dict
         ``tolerance``; ``lights``: per light ``varies`` (time samples needed), ``intensity_range``
-        [min, max] of the intensity scale over the take (1 = the static model's), ``colour_range``
+        [min, max] of the intensity scale over the take (1 = the static model's), ``steady_offset``
+        and ``steady_scale`` (a steady light at another level than the static model's: one
+        value), ``colour_range``
         ([min RGB], [max RGB] of the colour ratio), ``max_change``, ``bound`` (the change the
         intensity, and the colour, had to exceed: tolerance + the noise allowance), ``hidden_frames`` (frame numbers
         interpolated), ``flags``; ``varying`` (their names); ``frames_without_light``;
@@ -390,7 +392,8 @@ def light_variation(tracking) -> dict:
                           "intensity_range": [float(np.min(t.scale)), float(np.max(t.scale))],
                           "colour_range": [[float(c) for c in np.min(t.colour, axis=0)],
                                            [float(c) for c in np.max(t.colour, axis=0)]],
-                          "max_change": float(t.max_change),
+                          "max_change": float(t.max_change), "steady_offset": bool(t.steady_offset),
+                          "steady_scale": float(t.steady_scale),
                           "bound": [tracking.tolerance + NOISE_SIGMAS * float(t.noise),
                                     tracking.tolerance + NOISE_SIGMAS * COLOUR_NOISE_FACTOR * float(t.noise)],
                           "hidden_frames": [frames[i] for i in t.hidden_frames], "flags": list(t.flags)}

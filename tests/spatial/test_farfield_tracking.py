@@ -217,3 +217,16 @@ def test_texels_the_static_capture_never_saw_do_not_enter_the_ratio_and_take_the
     # treated as observed, the fill's texels (a majority, reading 10x the "static") set the ratio
     naive = track_far_field(wrong, mask, [WINDOW], images, _poses([o, o]))
     assert np.all(naive.ratio @ LUMA > 5 * np.array(clouds))
+
+
+def test_a_far_field_steady_at_another_level_gets_one_dome():
+    """An overcast take (the sky at 0.7 of the static capture's throughout): no time samples,
+    one dome at the take's level."""
+    static, mask = static_dome()
+    o = np.array([0.0, 1.5, 0.0])
+    images = [frame(o, 0.7) for _ in range(4)]
+    res = track_far_field(static, mask, [WINDOW], images, _poses([o] * 4))
+    assert not res.varies and res.domes == {} and res.steady_dome is not None
+    assert abs(mean_radiance(res.steady_dome, mask) / (0.7 * mean_radiance(static, mask)) - 1) < 0.01
+    same = track_far_field(static, mask, [WINDOW], [frame(o, 1.0) for _ in range(4)], _poses([o] * 4))
+    assert same.steady_dome is None  # at the static level: the static dome stays

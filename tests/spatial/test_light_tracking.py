@@ -427,3 +427,33 @@ def test_a_light_dark_in_every_frame_is_flagged(video):
     acc = res.tracks[3]
     assert acc.measured.all() and acc.scale.max() < FRAME_MISMATCH_SCALE and "dark-throughout" in acc.flags
     assert all("dark-throughout" not in t.flags for t in res.tracks[:3])
+
+
+def test_a_light_steady_at_another_level_gets_one_value_and_no_time_samples(video, tmp_path):
+    """The accent's static radiance twice what the take sees (dimmed to half for the whole take):
+    it does not vary, so no time samples, but its one value is authored (the take's level)."""
+    from pxr import Usd, UsdLux
+
+    from usdibl.usd.light_tracks import light_base_radiometry, track_lights
+
+    capture, _, truth = video
+    lights = _lights(truth)
+    lights[3] = AreaLight(shape="rect", world_from_light=lights[3].world_from_light, width=lights[3].width,
+                          height=lights[3].height, radiance=np.asarray(lights[3].radiance) * 2.0, name=lights[3].name)
+    out = _fake_spatial_out(tmp_path / "out", lights)
+    base = light_base_radiometry(out / "lights.usda", "/World/Lighting/Extracted/Light_4")
+    res, entry = track_lights(out, capture.path, surfaces="reflectance")
+    acc = res.tracks[3]
+    want = 0.5 / RADIANCE_BIAS
+    assert not acc.varies and acc.steady_offset and abs(acc.steady_scale / want - 1) < TARGET
+    stage = Usd.Stage.Open(str(entry))
+    api = UsdLux.LightAPI(stage.GetPrimAtPath("/World/Lighting/Extracted/Light_4"))
+    assert api.GetIntensityAttr().GetNumTimeSamples() == 0
+    assert abs(api.GetIntensityAttr().Get() / (base[0] * want) - 1) < TARGET
+    # a light at its static level keeps the static value: nothing authored
+    lights2 = _lights(truth)
+    lights2[3] = AreaLight(shape="rect", world_from_light=lights2[3].world_from_light, width=lights2[3].width,
+                           height=lights2[3].height, radiance=np.asarray(lights2[3].radiance) / RADIANCE_BIAS,
+                           name=lights2[3].name)
+    res2 = _track(video, lights2)
+    assert not res2.tracks[3].varies and not res2.tracks[3].steady_offset

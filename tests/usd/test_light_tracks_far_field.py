@@ -46,7 +46,7 @@ def _texel_means(pano: np.ndarray) -> np.ndarray:
     return pano.reshape(DOME_W // 2, f, DOME_W, f, 3).mean(axis=(1, 3))
 
 
-def _spatial_out(out: Path, cap: Path, truth: dict) -> tuple[Path, float]:
+def _spatial_out(out: Path, cap: Path, truth: dict, sky: float = 1.0) -> tuple[Path, float]:
     """lights.usda (the true lights), farfield.usda (the room's panorama through the window's
     half-space, its mask in the confidence texture, the window as the portal); returns the
     folder and the static dome's mean radiance over the mask."""
@@ -70,7 +70,7 @@ def _spatial_out(out: Path, cap: Path, truth: dict) -> tuple[Path, float]:
     opening = {"corners": np.array(win["corners"]), "normal_out": -np.array(win["normal"])}
     mask = escape_mask(DOME_W, [opening])
     pano = read_image(cap.parent / truth["far_field"]["file"])
-    dome = (_texel_means(pano) * mask[..., None]).astype(np.float32)
+    dome = (_texel_means(pano) * sky * mask[..., None]).astype(np.float32)
     write_surface_texture(out / "textures" / "farfield.exr", dome)
     conf = np.stack([mask.astype(np.float32)] * 3, axis=-1)  # count, mask, observed
     write_surface_texture(out / "textures" / "farfield.confidence.exr", conf, channel_names=("count", "mask", "observed"))
@@ -122,7 +122,20 @@ def test_a_steady_far_field_gets_no_time_samples_and_emissive_surfaces_are_flagg
     assert np.abs(ff.mean_radiance / static_mean - 1).max() < TARGET
     stage = Usd.Stage.Open(str(entry))
     assert stage.GetPrimAtPath("/World/Lighting/FarField").GetAttribute("inputs:texture:file").GetNumTimeSamples() == 0
-    assert not list((out / "textures").glob("farfield.1*.exr"))
+    assert not list((out / "textures").glob("farfield.1*.exr")) and ff.steady_dome is None
+    # the static capture's sky twice the take's (an overcast take): one texture at the take's level
+    out2, mean2 = _spatial_out(tmp_path / "out2", cap, truth, sky=2.0)
+    res2, entry2 = track_lights(out2, cap, surfaces="reflectance")
+    assert not res2.far_field.varies and res2.far_field.steady_dome is not None
+    stage2 = Usd.Stage.Open(str(entry2))
+    attr = stage2.GetPrimAtPath("/World/Lighting/FarField").GetAttribute("inputs:texture:file")
+    assert attr.GetNumTimeSamples() == 0 and Path(attr.Get().resolvedPath).name == "farfield.take.exr"
+    img = read_image(attr.Get().resolvedPath)
+    sa = np.broadcast_to(latlong_solid_angles(DOME_W, DOME_W // 2).reshape(DOME_W // 2, -1), img.shape[:2])
+    win = truth["windows"][0]
+    mask = escape_mask(DOME_W, [{"normal_out": -np.array(win["normal"])}])
+    m = img.astype(np.float64) @ LUMA
+    assert abs(float((m * sa * mask).sum() / (sa * mask).sum()) / (mean2 / 2) - 1) < TARGET
     flags = {u["prim"]: u["flags"] for u in read_tracks(out)["unsure"]}
     assert flags["/World/Geometry"] == [EMISSIVE_UNDER_CHANGE]
     geom = stage.GetPrimAtPath("/World/Geometry")

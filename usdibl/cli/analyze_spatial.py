@@ -28,7 +28,9 @@ def print_light_variation(report: dict) -> None:
     for name, r in report["lights"].items():
         lo, hi = r["intensity_range"]
         hidden = r["hidden_frames"]
-        print(f"  {name}: {'varies' if r['varies'] else 'steady'}; intensity {lo:.3f}-{hi:.3f} of the static model, "
+        state = ("varies" if r["varies"] else f"steady at {r['steady_scale']:.3f} (one value)" if r["steady_offset"]
+                 else "steady")
+        print(f"  {name}: {state}; intensity {lo:.3f}-{hi:.3f} of the static model, "
               f"change {100 * r['max_change']:.1f} % (bound {100 * r['bound'][0]:.1f} %); "
               f"hidden frames: {_frames(hidden) if hidden else 'none'}"
               f"{'; flagged ' + ', '.join(r['flags']) if r['flags'] else ''}")

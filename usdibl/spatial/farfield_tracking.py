@@ -32,7 +32,10 @@ frame, ``world_from_probe`` per frame):
    kept ratios' robust spread / sqrt(texels), median over the frames). A far field that does not
    vary gets no time samples. Where it varies, greedy held segments (a segment holds its first
    frame while every later frame's mean stays within the same bound of it) say which frames get
-   a texture: one float32 EXR per segment, held by USD until the next.
+   a texture: one float32 EXR per segment, held by USD until the next. A far field that does
+   not vary but sits at another level than the static dome's over the whole take (the median
+   mean radiance off by more than the bound) gets one texture, the static dome times the
+   median ratio, and no time samples.
 
 A change that leaves the mean radiance within the bound (a small car far off in a wide sky) is
 not sampled: the decision is on the mean, the quantity a diffuse set is lit by.
@@ -101,6 +104,9 @@ class FarFieldTrack:
         Relative standard error of one frame's ratio (median over the measured frames).
     segments : list of [int, int]
         Held segments (first, last frame number); one texture each where it varies.
+    steady_dome : (H, W, 3) float32 or None
+        Where it does not vary but its level over the take is off the static dome's by more
+        than the bound: the one dome (static x the median ratio over the measured frames).
     flags : tuple of str
         ``never-seen``, ``unseen-frames``.
     """
@@ -117,6 +123,9 @@ class FarFieldTrack:
     segments: list[list[int]]
     flags: tuple[str, ...] = ()
     domes: Mapping[int, NDArray[np.float32]] = field(default_factory=dict, repr=False)
+    #: a steady far field at another level than the static dome's (its median mean radiance off
+    #: the static one by more than the bound): the static dome x the median ratio, one texture
+    steady_dome: NDArray[np.float32] | None = field(default=None, repr=False)
 
     @property
     def unseen_frames(self) -> list[int]:
@@ -129,6 +138,7 @@ class FarFieldTrack:
                 "static_mean_radiance": self.static_mean, "flags": list(self.flags),
                 "unseen_frames": self.unseen_frames, "segments": [list(s) for s in self.segments],
                 "mean_radiance": [float(m) for m in self.mean_radiance],
+                "steady_offset": self.steady_dome is not None,
                 "seen_texels": [int(s) for s in self.seen]}
 
 
@@ -338,9 +348,12 @@ def track_far_field(static: NDArray, mask: NDArray[np.bool_], openings: Sequence
     pos = {f: i for i, f in enumerate(frame_numbers)}
     for first in (frame_numbers if all_domes else [s[0] for s in segments] if varies else ()):
         domes[first] = frame_dome(static, mask, ratio[pos[first]], *per_frame[pos[first]])
+    steady = None
+    if not varies and measured.any() and abs(med / max(static_mean, 1e-12) - 1.0) > bound:
+        steady = frame_dome(static, mask, np.median(ratio[measured], axis=0), np.zeros(0, np.int64), np.zeros((0, 3)))
     return FarFieldTrack(frames=frame_numbers, ratio=ratio, mean_radiance=means, static_mean=static_mean, seen=seen,
                          measured=measured, varies=varies, max_change=change, noise=noise, segments=segments,
-                         flags=flags, domes=domes)
+                         flags=flags, domes=domes, steady_dome=steady)
 
 
 def _frame_means(static: NDArray, mask: NDArray[np.bool_], ratio: NDArray[np.float64],

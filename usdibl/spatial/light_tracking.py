@@ -22,8 +22,10 @@ For every light (:class:`usdibl.spatial.light.AreaLight`) and every frame of a t
    the ends) and flagged. A light never seen keeps scale 1 and colour 1 and is flagged
    ``never-visible``.
 5. *Model only what the scene requires.* A light whose scale and colour stay within
-   :data:`VARY_TOLERANCE` of their medians over the video gets ``varies = False``: the writer
-   authors no time samples for it.
+   :data:`VARY_TOLERANCE` (plus its noise) of their medians over the video gets ``varies =
+   False``: the writer authors no time samples for it. When those medians themselves differ from
+   the static model by more than the same bound (``steady_offset``), the writer authors the one
+   value (no time samples).
 """
 from __future__ import annotations
 
@@ -124,6 +126,11 @@ class LightTrack:
     max_change: float
     flags: tuple[str, ...] = ()
     noise: float = 0.0
+    #: a steady light whose level over the take differs from the static model's (the median
+    #: scale or colour ratio off 1 by more than the bound): one value, no time samples
+    steady_offset: bool = False
+    steady_scale: float = 1.0
+    steady_colour: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     @property
     def hidden_frames(self) -> NDArray[np.int64]:
@@ -168,6 +175,7 @@ class TrackingResult:
                                     "flags": list(t.flags),
                                     "hidden_frames": [int(self.frames[i]) for i in t.hidden_frames],
                                     "scale_range": [float(t.scale.min()), float(t.scale.max())],
+                                    "steady_offset": t.steady_offset, "steady_scale": t.steady_scale,
                                     "colour_range": [[float(c) for c in t.colour.min(axis=0)],
                                                      [float(c) for c in t.colour.max(axis=0)]]}
                            for t in self.tracks}}
@@ -364,11 +372,16 @@ def _finish(name: str, ratio: NDArray[np.float64], pixels: NDArray[np.int64], to
     s_change = float(np.max(np.abs(scale - s_med)) / max(abs(s_med), 1e-12)) if scale.size else 0.0
     c_med = np.median(colour, axis=0)
     c_change = float(np.max(np.abs(colour - c_med) / np.maximum(np.abs(c_med), 1e-12))) if colour.size else 0.0
-    varies = (s_change > tolerance + NOISE_SIGMAS * noise
-              or c_change > tolerance + NOISE_SIGMAS * COLOUR_NOISE_FACTOR * noise)
+    s_bound, c_bound = tolerance + NOISE_SIGMAS * noise, tolerance + NOISE_SIGMAS * COLOUR_NOISE_FACTOR * noise
+    varies = bool((s_change > s_bound or c_change > c_bound) and measured.any())
+    # steady at another level than the static model's (dimmed for the whole take, or the
+    # extraction's radiance a few percent off): one value; a light dark throughout keeps its
+    # static value (flagged: more likely misplaced than off)
+    offset = bool(not varies and measured.any() and "dark-throughout" not in flags
+                  and (abs(s_med - 1.0) > s_bound or float(np.max(np.abs(c_med - 1.0))) > c_bound))
     return LightTrack(name=name, scale=scale, colour=colour, pixels=pixels, measured=measured,
-                      varies=bool(varies and measured.any()), max_change=max(s_change, c_change),
-                      flags=tuple(flags), noise=noise)
+                      varies=varies, max_change=max(s_change, c_change), flags=tuple(flags), noise=noise,
+                      steady_offset=offset, steady_scale=s_med, steady_colour=tuple(float(c) for c in c_med))
 
 
 def track_lights_in_frames(lights: Sequence[AreaLight], images: Sequence[NDArray], world_from_probe: NDArray,

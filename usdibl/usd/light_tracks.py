@@ -7,7 +7,9 @@ color x colour ratio, one sample per frame. With ``held`` (the default, as the t
 each value is held until the next frame: a second sample of the same value sits
 :data:`usdibl.usd.lux.HOLD_FRACTION` of a frame before the next (:func:`usdibl.usd.lux.held_times`),
 so a light switched off at frame f is off for the whole of f and not half-on in between.
-Lights that do not vary get no samples (the scene requires none). Every light prim the layer
+Lights that do not vary get no samples (the scene requires none); one steady at another level
+than the static model's over the whole take (``steady_offset``) gets that one value as its
+default. Every light prim the layer
 touches carries ``customData["usdibl:lightTrack"]`` (varies, change, hidden frames, flags).
 
 The far field over the take (:mod:`usdibl.spatial.farfield_tracking`): an over on the spatial
@@ -47,6 +49,8 @@ FARFIELD_LAYER = "farfield.usda"
 FAR_FIELD_PRIM = "/World/Lighting/FarField"
 #: Where the far field's per-segment textures go (the spatial stage's texture folder).
 TEXTURES_DIR = "textures"
+#: Key of the steady far field's one texture among the far-field textures (frame numbers else).
+STEADY_TEXTURE = "steady"
 _LIGHT_TYPES = ("RectLight", "DiskLight", "SphereLight")
 
 
@@ -79,12 +83,16 @@ def _author_track(stage: Usd.Stage, prim_path: str, track: Any, base: tuple[floa
                   times: Sequence[float], held: bool) -> None:
     prim = stage.OverridePrim(prim_path)
     hidden = [float(times[i]) for i in np.flatnonzero(~np.asarray(track.measured, bool))]
+    offset = bool(getattr(track, "steady_offset", False))
     prim.SetCustomDataByKey(TRACK_KEY, {"varies": bool(track.varies), "maxChange": float(track.max_change),
                                         "flags": ", ".join(track.flags), "hiddenFrames": str(hidden),
-                                        "source": "usdibl.spatial.light_tracking"})
-    if not track.varies:
-        return
+                                        "steadyOffset": offset, "source": "usdibl.spatial.light_tracking"})
     api = UsdLux.LightAPI(prim)
+    if not track.varies:
+        if offset:  # steady over the take at another level than the static model: one value
+            api.CreateIntensityAttr().Set(float(base[0] * track.steady_scale))
+            api.CreateColorAttr().Set(Gf.Vec3f(*(float(x) for x in base[1] * np.asarray(track.steady_colour))))
+        return
     ia, ca = api.CreateIntensityAttr(), api.CreateColorAttr()
     scale = np.asarray(track.scale, np.float64)
     colour = np.asarray(track.colour, np.float64)
@@ -432,10 +440,12 @@ def read_far_field(spatial_out: str | os.PathLike) -> tuple[np.ndarray, np.ndarr
     return (static, mask, openings, observed) if openings else None
 
 
-def author_far_field_track(stage: Usd.Stage, track: Any, textures: Mapping[int, str]) -> None:
+def author_far_field_track(stage: Usd.Stage, track: Any, textures: Mapping[Any, str]) -> None:
     """An over on the far-field dome: its tracking facts (customData, JSON) and, where it
     varies, ``inputs:texture:file`` sampled at each held segment's first frame (an asset is
-    held by USD until the next sample: one texture per segment, as the temporal dome)."""
+    held by USD until the next sample: one texture per segment, as the temporal dome); a steady
+    far field at another level (``textures[STEADY_TEXTURE]``) gets that one texture as its
+    default value."""
     import json
 
     prim = stage.OverridePrim(FAR_FIELD_PRIM)
@@ -447,9 +457,11 @@ def author_far_field_track(stage: Usd.Stage, track: Any, textures: Mapping[int, 
         author_unsure(prim, ["far_field_unseen_in_take"],
                       ["no frame of the take sees the far field through an opening (hidden, or the probe never faces "
                        "one): it keeps the static capture's dome"])
-    if not track.varies:
-        return
     attr = prim.CreateAttribute("inputs:texture:file", Sdf.ValueTypeNames.Asset)
+    if not track.varies:
+        if STEADY_TEXTURE in textures:  # steady at another level than the static dome: one texture
+            attr.Set(Sdf.AssetPath(textures[STEADY_TEXTURE]))
+        return
     for frame, path in sorted(textures.items()):
         attr.Set(Sdf.AssetPath(path), Usd.TimeCode(float(frame)))
 
@@ -467,16 +479,21 @@ def _track_far_field(out: Path, images: Any, poses: np.ndarray, frames: Sequence
                            observed=observed)
 
 
-def _write_far_field_textures(out: Path, track: Any) -> dict[int, str]:
+def _write_far_field_textures(out: Path, track: Any) -> dict:
     """The dome of each held segment's first frame as float32 EXRs under ``out/textures``
-    (frame -> anchored path); none where the far field does not vary."""
+    (frame -> anchored path); none where the far field does not vary, but the steady dome
+    (``farfield.take.exr``, key :data:`STEADY_TEXTURE`) where it sits at another level."""
     from ..spatial.reprojection.texture_files import write_surface_texture
 
-    textures = {}
+    textures: dict = {}
     for frame, dome in ({} if track is None else track.domes).items():
         name = f"{TEXTURES_DIR}/farfield.{int(frame):04d}.exr"
         write_surface_texture(out / name, dome)
         textures[int(frame)] = f"./{name}"
+    if track is not None and track.steady_dome is not None:
+        name = f"{TEXTURES_DIR}/farfield.take.exr"
+        write_surface_texture(out / name, track.steady_dome)
+        textures[STEADY_TEXTURE] = f"./{name}"
     return textures
 
 
