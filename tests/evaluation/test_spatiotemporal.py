@@ -73,8 +73,8 @@ def test_joined_emissive_equals_static_where_every_tracked_light_is_at_its_base(
 
 def test_joined_beats_both_baselines_below_the_switched_light_when_it_is_off(run):
     r = _row(run, OFF, "near_key")
-    # measured: joined 15 %, static 1403 %, temporal dome 153 % (demo configuration: 3.4 %,
-    # 1578 %, 156 %)
+    # measured: joined 15 %, static 1403 %, temporal dome 153 % (demo configuration: 15 %,
+    # 1324 %, 155 %)
     assert r["joined_error"] < r["spatial_error"] / 10
     assert r["joined_error"] < r["temporal_error"] / 3
     assert r["ratio"] <= 1 / 3
@@ -94,7 +94,7 @@ def test_the_window_follows_the_dimming_sky(run):
     r = _row(run, AFTER, "near_window")
     assert r["changing"]
     # the far field's track (usdibl.spatial.farfield_tracking) follows the cloud: joined 30 %
-    # against static 68 % and the dome's 303 % here (4 frames); 5.6 % against 86 % and 284 % in
+    # against static 68 % and the dome's 303 % here (4 frames); 3.8 % against 68 % and 291 % in
     # the demo configuration (24 frames)
     assert r["joined_error"] < 0.75 * r["spatial_error"] and r["joined_error"] < r["temporal_error"] / 3
 
@@ -102,7 +102,7 @@ def test_the_window_follows_the_dimming_sky(run):
 def test_the_colour_track_shows_in_rgb(run):
     r = _row(run, AFTER, "near_lamp")
     # the lamp's colour change keeps its luminance; the RGB error of the joined model is well
-    # below the static model's (measured 8 % against 37 %; demo 21 % against 55 %)
+    # below the static model's (measured 8 % against 37 %, as in the demo configuration)
     assert r["joined_rgb_error"] < 0.6 * r["spatial_rgb_error"]
 
 
@@ -122,8 +122,7 @@ def test_every_extracted_light_tracks_within_three_percent(run):
 
 @pytest.mark.xfail(strict=True, reason="issue 15 target: irradiance < 10 % at every point in every frame; "
                    "measured worst 30 % (before the window while the sky dims: the far field's track), "
-                   "15 % below the switched-off key; 21 % below the lamp in every frame in the demo "
-                   "configuration")
+                   "15 % below the switched-off key (demo configuration: worst 15 %, below the key)")
 def test_target_error_everywhere(run):
     assert run["result"]["summary"]["target_error_met"]
 
