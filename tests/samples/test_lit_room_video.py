@@ -160,3 +160,14 @@ def test_interreflecting_truth_needs_latlong_and_a_known_truth(tmp_path):
         lit_room_video(tmp_path, frames=1, res=32, spatial=False, projection="mirrorball", truth="interreflecting")
     with pytest.raises(ValueError, match="truth must be"):
         lit_room_video(tmp_path, frames=1, res=32, spatial=False, truth="painted")
+
+
+def test_a_moving_probe_renders_the_basis_per_pose(tmp_path):
+    # the temporal capture alone, a moving probe: one render per basis and distinct pose
+    _, temporal = lit_room_video(tmp_path, frames=2, res=16, supersample=1, spatial=False, moving=True,
+                                 truth="interreflecting", spp=2)
+    truth = json.loads((temporal.parent / "truth.json").read_text())
+    assert truth["interreflection"]["basis_renders"] == 2 * len(truth["basis"])
+    imgs = [_frame(temporal, k) for k in range(2)]
+    assert all(img.shape == (8, 16, 3) and np.all(np.isfinite(img)) and img.max() > 100 for img in imgs)
+    assert not (temporal.parent.parent / "spatial").exists()
