@@ -173,7 +173,7 @@ def test_the_image_strip_across_the_switch(run):
     assert all(0.7 < v < 1.3 for v in ratio.values()), ratio
 
 
-def test_an_emissive_take_has_no_basis(run, tmp_path):
+def test_an_emissive_take_has_no_basis(tmp_path):
     from usdibl.evaluation.spatiotemporal import basis_truth_irradiance
     from usdibl_samples.lit_room_video import lit_room_video
 
@@ -190,3 +190,21 @@ def test_temporal_dome_needs_latlong_frames(tmp_path):
     _, take = lit_room_video(tmp_path, frames=1, res=32, supersample=1, spatial=False, projection="mirrorball")
     with pytest.raises(CaptureError, match="lat-long"):
         single_probe_frame_stage(load_capture(take), 0, tmp_path / "eval")
+
+
+def test_an_emissive_take_is_measured_against_the_room_oracle(tmp_path):
+    # the emissive take's truth.usda rendered by usdibl_hydra as both "models": the oracle's
+    # exact integration and the path tracer agree (the evaluation's emissive path end to end)
+    from usdibl.evaluation.spatiotemporal import evaluate_spatiotemporal
+    from usdibl_samples.lit_room_video import light_states, lit_room_video, video_room
+
+    _, take = lit_room_video(tmp_path / "take", frames=1, res=32, supersample=1, spatial=False)
+    room = video_room()
+    scene = take.parent / "truth.usda"
+    res = evaluate_spatiotemporal(room, light_states(room, 1), scene, scene, take, tmp_path / "eval", spp=256,
+                                  width=256)
+    rows = {r["point"]: r for r in res["rows"]}
+    assert set(rows) >= {"near_key", "near_strip", "corner", "near_window", "centre"}
+    for name, r in rows.items():
+        assert r["joined_error"] < 0.1 and r["joined_error"] == r["spatial_error"], (name, r["joined_error"])
+        assert not r["changing"]
