@@ -154,3 +154,49 @@ def test_a_light_behind_the_fitted_ceiling_is_moved_just_inside():
     assert np.allclose(kept[0].centre, [0.3, 3.0 - SNAP_INSET_M, -0.2], atol=1e-12)
     assert np.allclose(kept[0].normal, behind.normal) and "moved_inside_room" in kept[0].flags
     assert len(lines) == 1 and "moved 5.2 cm inside" in lines[0]
+
+
+def _ball_rays(centre, radius, origins, n_dir=400, seed=0):
+    """Rays from each origin over a cone 3 x the ball's angular radius: bright where they hit it."""
+    from usdibl.spatial.light_extraction.rays import RaySet
+
+    rng = np.random.default_rng(seed)
+    o_all, d_all, g_all = [], [], []
+    for k, o in enumerate(np.asarray(origins, float)):
+        axis = np.asarray(centre) - o
+        dist = np.linalg.norm(axis)
+        axis /= dist
+        half = 3.0 * math.asin(radius / dist)
+        u = np.cross(axis, [0.0, 1.0, 0.0] if abs(axis[1]) < 0.9 else [1.0, 0.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(axis, u)
+        a = half * np.sqrt(rng.uniform(0, 1, n_dir))
+        phi = rng.uniform(0, 2 * np.pi, n_dir)
+        d = (np.cos(a)[:, None] * axis + np.sin(a)[:, None] * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v))
+        o_all.append(np.repeat(o[None], n_dir, 0))
+        d_all.append(d)
+        g_all.append(np.full(n_dir, k))
+    o, d, g = np.concatenate(o_all), np.concatenate(d_all), np.concatenate(g_all)
+    w = np.asarray(centre) - o
+    miss = np.linalg.norm(w - np.sum(w * d, axis=1, keepdims=True) * d, axis=1)
+    y = np.where(miss <= radius, 100.0, 1.0)
+    rays = RaySet(np.arange(len(y)), o, d, y, np.repeat(y[:, None], 3, 1), np.full(len(y), 1e-4))
+    return rays, y > 50.0, g
+
+
+def test_ball_centre_is_triangulated_not_pulled_to_the_probes():
+    """A 15 cm ball 3.2 m from a 2 x 2 x 2 grid of 1 m: the point nearest to every bright ray
+    lies towards the probes (each probe's fan of rays meets at its origin), and a radius measured
+    from there is too small; one line per probe along its bright rays' mean direction meets at
+    the centre."""
+    from usdibl.spatial.light_extraction.shape import sphere_fit_rays
+
+    centre, r = np.array([2.0, 2.8, 2.0]), 0.15
+    grid = [(x, y, z) for x in (-0.5, 0.5) for y in (1.0, 2.0) for z in (-0.5, 0.5)]
+    rays, bright, g = _ball_rays(centre, r, grid)
+    c_lsq, _, e_lsq = sphere_fit_rays(rays, bright)
+    c_tri, r_tri, e_tri = sphere_fit_rays(rays, bright, g)
+    assert np.linalg.norm(c_tri - centre) < 0.02          # measured 1.2 cm (48 bright rays a probe)
+    assert abs(r_tri ** 2 / r ** 2 - 1) < 0.1             # area within 10 % (measured 5 %)
+    assert np.linalg.norm(c_lsq - centre) > 0.05          # the old centre: 6.1 cm towards the probes
+    assert e_tri < 0.5 * e_lsq                            # misclassified rays 15 against 38

@@ -131,7 +131,8 @@ def _search_window(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightS
             foreign = foreign_rays(crop, cand, rays, rays.y >= bright_thr, c0, OWN_REACH_WINDOWS * radius)
             rays = rays.subset(np.flatnonzero(~foreign))
             if attempt == 0:     # where the capture positions' views of the region meet
-                c1 = triangulate(rays, (rays.y >= bright_thr) & (rays.y <= OVER_BRIGHT * cand.seed_y))
+                c1 = triangulate(rays, (rays.y >= bright_thr) & (rays.y <= OVER_BRIGHT * cand.seed_y),
+                                 smp.frame[rays.idx])
                 if c1 is not None and np.linalg.norm(c1 - c0) < radius:
                     c0 = c1
                     rays = smp.near(c0, radius)
@@ -163,7 +164,7 @@ def _search_window(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightS
             flags = flags + ["plane-facing-view"]
         if float(np.mean(rays.d[bright] @ n)) > 0:
             n = -n     # emission towards the capture positions: bright rays arrive against n
-        fits, residuals, ab, br = shape_fits(rays, bright, clear, p0, n, radius, settings)
+        fits, residuals, ab, br = shape_fits(rays, bright, clear, p0, n, radius, settings, smp.frame[rays.idx])
         if not fits:
             return "no shape could be fitted to the bright rays"
         best = choose_shape(fits, residuals)
@@ -193,7 +194,7 @@ def _refine_on_edges(s: _Search, smp: SampleSet, h: float, settings: LightSettin
     p1, n1, _ = nelder_mead_plane(local, s.n, centre, tight, EDGE_TILT_STEP, EDGE_OFFSET_VOXELS * h)
     if float(np.dot(n1, s.n)) < 0:
         n1 = -n1
-    fits1, residuals1, _, _ = shape_fits(s.rays, s.bright, s.clear, p1, n1, s.radius, settings)
+    fits1, residuals1, _, _ = shape_fits(s.rays, s.bright, s.clear, p1, n1, s.radius, settings, smp.frame[s.rays.idx])
     if s.best in fits1 and residuals1[s.best] <= s.residuals[s.best]:
         s.p0, s.n, s.fits, s.residuals = p1, n1, fits1, residuals1
         s.best = choose_shape(s.fits, s.residuals)

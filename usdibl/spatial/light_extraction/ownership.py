@@ -86,17 +86,22 @@ TRIANGULATE_MAX_CONDITION = 1e4
 TRIANGULATE_MIN_VIEWS = 3
 
 
-def triangulate(rays: RaySet, bright: NDArray) -> NDArray | None:
+def triangulate(rays: RaySet, bright: NDArray, groups: NDArray | None = None) -> NDArray | None:
     """The point nearest (least squares) to one line per capture position: through its origin
     along the mean direction of its bright rays (the direction of the light's centroid as that
     position sees it). Unlike the point nearest to every bright ray, a fan of rays from one
     position does not pull it towards that position. None when fewer than
-    :data:`TRIANGULATE_MIN_VIEWS` positions see it or the lines are near parallel."""
+    :data:`TRIANGULATE_MIN_VIEWS` positions see it or the lines are near parallel. ``groups``:
+    the capture position (frame) of each ray (a mirror ball's rays leave from distinct points of
+    the ball); by default rays of one origin are one position."""
     idx = np.flatnonzero(bright)
     if idx.size == 0:
         return None
     o, d = rays.o[idx], rays.d[idx]
-    _, inv = np.unique(np.round(o, 6), axis=0, return_inverse=True)
+    if groups is not None:
+        _, inv = np.unique(np.asarray(groups)[idx], return_inverse=True)
+    else:
+        _, inv = np.unique(np.round(o, 6), axis=0, return_inverse=True)
     inv = inv.ravel()
     k = int(inv.max()) + 1
     if k < TRIANGULATE_MIN_VIEWS:

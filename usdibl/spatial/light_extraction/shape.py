@@ -13,6 +13,7 @@ from typing import Any, Mapping
 import numpy as np
 from numpy.typing import NDArray
 
+from .ownership import triangulate
 from .rays import RaySet, line_distance, plane_hits
 from .settings import SHAPES, LightSettings
 from .vectors import canonical_axes, perp_frame
@@ -48,6 +49,10 @@ SPHERE_MAX_CONDITION = 1e8
 #: A disk fitted facing the capture positions (its normal within FACING_DEG of the mean view)
 #: is a sphere when the sphere's residual is at most SPHERE_RESIDUAL_RATIO x the disk's (the
 #: family's balls: 1.5 - 3.2 x; its disks, flush or on walls: 3.8 - 18 x, and seen obliquely).
+#: With the ball's centre triangulated (:func:`sphere_fit_rays`) the ratio no longer separates
+#: them (family seeds 0 - 23, quick sizes: facing disks 1.2 - 4.7, balls left as disks 2.1 - 3.0);
+#: 3.5 found 29 of the 55 lights there, 1.0 found 28 and left two balls as disks, and a wall disk
+#: seen head-on 3.6 m away (seed 17, ratio 1.6) becomes a ball at 3.5: docs/spatial_family.md.
 FACING_DEG = 15.0
 SPHERE_RESIDUAL_RATIO = 3.5
 
@@ -217,19 +222,26 @@ def fit_to_world(fit: Fit2D, p0: NDArray, u: NDArray, v: NDArray, n: NDArray
     return centre, ex, ey, w, hgt
 
 
-def sphere_fit_rays(rays: RaySet, bright: NDArray) -> tuple[NDArray, float, int] | None:
-    """Centre nearest to all bright rays (least squares over their lines), radius by
-    :func:`best_threshold` on the rays' distances from it."""
+def sphere_fit_rays(rays: RaySet, bright: NDArray, groups: NDArray | None = None
+                    ) -> tuple[NDArray, float, int] | None:
+    """Centre where the capture positions' views of the ball meet (``groups``: each ray's capture
+    position; :func:`usdibl.spatial.light_extraction.ownership.triangulate`: one line per position
+    along its bright rays' mean direction, which points at a ball's centre), else nearest to all
+    bright rays (least squares over their lines; biased towards the positions, each of whose fan
+    of rays meets at its origin: the family's balls came out 2 - 9 cm off and 2 - 23 % too small
+    in area); radius by :func:`best_threshold` on the rays' distances from it."""
     if int(bright.sum()) < SPHERE_MIN_RAYS:
         return None
-    d = rays.d[bright]
-    o = rays.o[bright]
-    m = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
-    a = m.sum(axis=0)
-    b = np.einsum("nij,nj->i", m, o)
-    if np.linalg.cond(a) > SPHERE_MAX_CONDITION:
-        return None
-    c = np.linalg.solve(a, b)
+    c = triangulate(rays, bright, groups) if groups is not None else None
+    if c is None:
+        d = rays.d[bright]
+        o = rays.o[bright]
+        m = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
+        a = m.sum(axis=0)
+        b = np.einsum("nij,nj->i", m, o)
+        if np.linalg.cond(a) > SPHERE_MAX_CONDITION:
+            return None
+        c = np.linalg.solve(a, b)
     dist = line_distance(rays, c)
     finite = np.isfinite(dist)
     r, _ = best_threshold(dist[finite], bright[finite], inside_low=True)
@@ -257,9 +269,11 @@ def rays_inside(rays: RaySet, shape: str, centre: NDArray, n: NDArray, ex: NDArr
 
 
 def shape_fits(rays: RaySet, bright: NDArray, clear: NDArray, p0: NDArray, n: NDArray, radius: float,
-                settings: LightSettings) -> tuple[dict[str, Any], dict[str, float], NDArray, NDArray]:
+                settings: LightSettings, groups: NDArray | None = None
+                ) -> tuple[dict[str, Any], dict[str, float], NDArray, NDArray]:
     """Fit every allowed shape to the rays on the plane (p0, n): fits, residuals, and the window's
-    in-plane points and labels. Residual = misclassified / clearly bright rays."""
+    in-plane points and labels. Residual = misclassified / clearly bright rays. ``groups``: each
+    ray's capture position (for the sphere's centre)."""
     u, v = perp_frame(n)
     sel, _, a, b, cos = plane_hits(rays, p0, n, u, v)
     keep = (cos < 0) & (a * a + b * b < radius * radius) & clear[sel]
@@ -270,7 +284,8 @@ def shape_fits(rays: RaySet, bright: NDArray, clear: NDArray, p0: NDArray, n: ND
     fits: dict[str, Any] = dict(planar_fits(ab, br, settings))
     residuals = {k: (f.errors + missed) / nb_clear for k, f in fits.items()}
     if "sphere" in settings.shapes:
-        sph = sphere_fit_rays(rays.subset(np.flatnonzero(clear)), bright[clear])
+        k = np.flatnonzero(clear)
+        sph = sphere_fit_rays(rays.subset(k), bright[clear], None if groups is None else np.asarray(groups)[k])
         if sph is not None and sph[1] > 0:
             fits["sphere"] = sph
             residuals["sphere"] = sph[2] / nb_clear
