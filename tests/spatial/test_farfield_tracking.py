@@ -114,7 +114,9 @@ def test_a_car_passing_changes_only_what_it_covers():
     o = np.array([0.0, 1.5, 0.0])
     images = [frame(o, 1.0, car_k=(k, n)) for k in range(n)]
     res = track_far_field(static, mask, [WINDOW], images, _poses([o] * n), all_domes=True)
-    assert np.abs(res.ratio @ LUMA - 1.0).max() < 0.01  # the robust ratio ignores the car
+    # the robust ratio rejects the car's texels; those half under it pull the sums (3 %: the
+    # price of sums, docs/tracking.md)
+    assert np.abs(res.ratio @ LUMA - 1.0).max() < 0.035
     assert not res.varies  # a car this size leaves the far field's mean within 1 %
     d = latlong_directions(DOME_W, DOME_W // 2, np.float64)
     y_static = static.astype(np.float64) @ LUMA
@@ -128,8 +130,8 @@ def test_a_car_passing_changes_only_what_it_covers():
         darkened += int(under.sum())
         assert np.all(y[under] < 0.6 * y_static[under]), k  # the car is in the frame's dome
         far = ~ndimage.binary_dilation(car(d, k, n) < 1) & mask  # a texel off the car's edge
-        off = np.abs(y[far] / np.maximum(y_static[far], 1e-9) - 1)
-        # the static dome (x the ratio) off the car; a few texels (of 1012) on the sun's edge,
+        off = np.abs(y[far] / np.maximum(y_static[far] * (res.ratio[k] @ LUMA), 1e-9) - 1)
+        # the static dome x the ratio off the car; a few texels (of 1012) on the sun's edge,
         # rejected from the ratio, read from their own four frame pixels
         assert np.median(off) < 1e-4 and off.max() < 0.1 and (off > 1e-3).sum() <= 4
     assert darkened >= 3  # the car was seen (it crosses the window's edge in the first and last frames)

@@ -26,11 +26,11 @@ DOME_W = 64
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
-def _take(out: Path, truth: str) -> tuple[Path, dict]:
+def _take(out: Path, truth: str, supersample: int = 2) -> tuple[Path, dict]:
     from usdibl_samples.lit_room_video import lit_room_video
 
-    _, cap = lit_room_video(out, frames=8, res=128, spatial=False, supersample=2, texels_per_m=16.0, truth=truth,
-                            spp=8)
+    _, cap = lit_room_video(out, frames=8, res=128, spatial=False, supersample=supersample, texels_per_m=16.0,
+                            truth=truth, spp=8)
     return cap, json.loads((cap.parent / "truth.json").read_text())
 
 
@@ -114,7 +114,9 @@ def test_a_steady_far_field_gets_no_time_samples_and_emissive_surfaces_are_flagg
 
     from usdibl.usd.light_tracks import EMISSIVE_UNDER_CHANGE, read_tracks, track_lights
 
-    cap, truth = _take(tmp_path / "take", "emissive")  # the analytic room: its sky stays
+    # the analytic room: its sky stays; 4 x 4 point samples a pixel (the path-traced take's 8
+    # paths of 2 x 2 sub-pixels anti-alias the courtyard about as well)
+    cap, truth = _take(tmp_path / "take", "emissive", supersample=4)
     out, static_mean = _spatial_out(tmp_path / "out", cap, truth)
     res, entry = track_lights(out, cap, surfaces="emissive")
     ff = res.far_field

@@ -13,10 +13,13 @@ frame, ``world_from_probe`` per frame):
    The far field is distant: its radiance depends on direction alone, so each seen pixel is
    binned into the dome texel of its world direction (as the static stage bins its samples;
    a point read at texel centres put the take's mean 3.7 % off, bilinear reads over a texel
-   up to 3x off a texel next to the sun) and a texel's radiance is its pixels' mean.
+   up to 3x off a texel next to the sun) and a texel's radiance is its pixels' mean. Frames
+   coarser than the dome are compared with it at their own resolution (the dome averaged over
+   blocks of texels, a power of two a side, so each frame pixel meets the dome over its own
+   footprint).
 2. *The frame's dome.* Per texel the luminance ratio frame / static; the ratios further than
    :data:`ROBUST_MADS` scaled MADs from their median are rejected and the rest give a
-   per-channel ratio (their median): the whole dome is the static one
+   per-channel ratio of solid-angle-weighted sums (float64): the whole dome is the static one
    times that ratio (a cloud dims all of it; the static dome, a mean over the spatial capture's
    samples, is the better estimate where the ratio explains the frame), and the seen texels the
    ratio does not explain (the rejected ones) take the frame's own radiance (a car passing
@@ -29,7 +32,8 @@ frame, ``world_from_probe`` per frame):
 4. *Model only what the scene requires.* The far field's mean radiance per frame (solid-angle
    weighted luminance over the mask); it varies when the mean leaves its median over the take by
    more than ``tolerance`` plus :data:`NOISE_SIGMAS` standard errors of one frame's ratio (the
-   kept ratios' robust spread / sqrt(texels), median over the frames). A far field that does not
+   kept ratios' robust spread / sqrt(effective texels, the sums' radiance weights counted),
+   median over the frames). A far field that does not
    vary gets no time samples. Where it varies, greedy held segments (a segment holds its first
    frame while every later frame's mean stays within the same bound of it) say which frames get
    a texture: one float32 EXR per segment, held by USD until the next. A far field that does
@@ -67,8 +71,10 @@ OPENING_INSET = 0.1
 #: pixel more.
 EDGE_MARGIN_PX = 1.0
 #: Seen texels below which a frame does not measure the far field (the lights' MIN_PIXELS
-#: rule: one texel is one noisy sample that the robust mean cannot judge).
-MIN_TEXELS = 4
+#: rule: one texel is one noisy sample that the robust mean cannot judge). 2, not more: 64-px
+#: frames of the take's 1.5 x 1.2 m window at 3 m leave 3 blocks inside the margins, and they
+#: track its sky within 0.7 %.
+MIN_TEXELS = 2
 #: Scaled MADs beyond which a texel's ratio is rejected from the frame's global ratio (3 sigma).
 ROBUST_MADS = 3.0
 #: Standard errors of the per-frame ratio added to the tolerance (as the lights' NOISE_SIGMAS).
@@ -179,10 +185,12 @@ def seen_through_openings(dirs: NDArray[np.float64], origin: NDArray[np.float64]
 def _frame_ratio(meas: NDArray[np.float64], ref: NDArray[np.float64], sa: NDArray[np.float64]
                  ) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
     """(per-channel ratio (3,), relative standard error, outliers (N,) bool) of the seen
-    texels' radiance over the static dome's: texels rejected in luminance, then the median of
-    the kept texels' ratios per channel (a texel half under a passing car, or whose few frame
-    pixels alias the sun's edge, moves a median less than a sum: the sums put a car covering 2
-    of 12 seen texels 3 % into the global ratio, the median 0.01 %).
+    texels' radiance over the static dome's: texels rejected in luminance (3 scaled MADs), then
+    the ratio of the kept texels' solid-angle-weighted sums (the far field's mean radiance is
+    such a sum: on the take's courtyard, 12 texels a frame, the sums put the mean 0.13 % off the
+    truth where the median of the ratios put it 2.6 % and their radiance-weighted median 2.5 %;
+    the price: texels half under a passing car that survive the rejection pull the sums, 3 % for
+    a car over 2 of 12 seen texels).
 
     The outliers (rejected from the ratio, or with a static radiance of 0) are the texels whose
     change the global ratio does not explain: the frame's dome takes their own radiance.
@@ -195,11 +203,15 @@ def _frame_ratio(meas: NDArray[np.float64], ref: NDArray[np.float64], sa: NDArra
     med = float(np.median(y))
     mad = 1.4826 * float(np.median(np.abs(y - med)))
     keep = np.abs(y - med) <= max(ROBUST_MADS * mad, 1e-9 * max(abs(med), 1.0))
-    m, r = meas[ok][keep], ref[ok][keep]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        per_channel = np.where(r > 0, m / r, np.nan)
-    ratio = np.nan_to_num(np.nanmedian(per_channel, axis=0), nan=med) if per_channel.size else np.full(3, med)
-    sem = mad / max(abs(med), 1e-12) / math.sqrt(max(int(keep.sum()), 1))
+    wt = sa[ok][keep][:, None]
+    num = (meas[ok][keep] * wt).sum(axis=0, dtype=np.float64)
+    den = (ref[ok][keep] * wt).sum(axis=0, dtype=np.float64)
+    ratio = np.where(den > 0, num / np.where(den > 0, den, 1.0), med)
+    # the sums weight each texel by its static radiance: their standard error is the ratios'
+    # spread over the square root of the effective count (sum w)^2 / sum w^2, not of the count
+    w_lum = (ref[ok][keep] @ REC709_LUMA) * sa[ok][keep]
+    n_eff = float(w_lum.sum()) ** 2 / max(float((w_lum * w_lum).sum()), 1e-300)
+    sem = mad / max(abs(med), 1e-12) / math.sqrt(max(n_eff, 1.0))
     outlier = np.isfinite(meas).all(axis=1)
     outlier[np.flatnonzero(ok)[keep]] = False
     return ratio, sem, outlier
@@ -227,9 +239,9 @@ def held_far_field_segments(means: NDArray[np.float64], frames: Sequence[int], b
     return segments
 
 
-def _measure_frames(static: NDArray, mask: NDArray[np.bool_], openings: Sequence[Mapping[str, Any]],
-                    images: Sequence[NDArray], poses: NDArray[np.float64], frames: Sequence[int],
-                    occluded: Occluder | None, observed: NDArray[np.bool_]) -> tuple[NDArray, NDArray, NDArray, list]:
+def _measure_frames(static: NDArray, mask: NDArray[np.bool_], observed: NDArray[np.bool_],
+                    openings: Sequence[Mapping[str, Any]], images: Sequence[NDArray], poses: NDArray[np.float64],
+                    frames: Sequence[int], occluded: Occluder | None) -> tuple[NDArray, NDArray, NDArray, list]:
     """Per frame: ratio (F, 3), standard error (F,), seen texels (F,), and the seen (flat texel
     indices, radiance) of each frame.
 
@@ -270,6 +282,51 @@ def _measure_frames(static: NDArray, mask: NDArray[np.bool_], openings: Sequence
             ratio[k], sem[k], outlier[obs] = _frame_ratio(rgb[obs], flat_static[idx[obs]], sa[idx[obs]])
         per_frame.append((idx[outlier], rgb[outlier]))
     return ratio, sem, seen, per_frame
+
+
+def _block_factor(dome_width: int, frame_width: int) -> int:
+    """Dome texels per axis that one frame pixel spans (a power of two dividing the dome's
+    width; 1 when the frame is as fine as the dome or finer)."""
+    f = 1
+    while 2 * f * frame_width <= dome_width and dome_width % (2 * f) == 0 and (dome_width // 2) % (2 * f) == 0:
+        f *= 2
+    return f
+
+
+def _coarse(static: NDArray, mask: NDArray[np.bool_], observed: NDArray[np.bool_], f: int
+            ) -> tuple[NDArray, NDArray[np.bool_], NDArray[np.bool_]]:
+    """The static dome, mask and observed at the frames' resolution (blocks of f x f texels):
+    the solid-angle-weighted mean of the block's observed texels inside the mask (so a frame
+    pixel is compared with the dome over its own footprint, not with one texel of it)."""
+    if f == 1:
+        return np.asarray(static, np.float64), mask, observed & mask
+    h, w = mask.shape
+    sa = np.broadcast_to(latlong_solid_angles(w, h).reshape(h, -1), (h, w))
+    wt = sa * (observed & mask)
+
+    def blocks(a: NDArray) -> NDArray:
+        return a.reshape(h // f, f, w // f, f, *a.shape[2:]).sum(axis=(1, 3))
+
+    num = blocks(np.asarray(static, np.float64) * wt[..., None])
+    den = blocks(wt)
+    st = np.where(den[..., None] > 0, num / np.where(den > 0, den, 1.0)[..., None], 0.0)
+    return st, blocks(mask.astype(np.float64)) > 0, den > 0
+
+
+def _to_fine(idx: NDArray[np.int64], rgb: NDArray[np.float64], f: int, mask: NDArray[np.bool_]
+             ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Coarse texels (flat indices at the frames' resolution) and their radiance as the dome's
+    texels they cover inside the mask."""
+    if f == 1 or idx.size == 0:
+        return idx, rgb
+    h, w = mask.shape
+    row, col = np.divmod(idx, w // f)
+    k = np.arange(f)
+    r = (row[:, None, None] * f + k[None, :, None]).repeat(f, axis=2)
+    c = (col[:, None, None] * f + k[None, None, :]).repeat(f, axis=1)
+    fine = (r * w + c).reshape(idx.size, -1)
+    keep = mask.reshape(-1)[fine]
+    return fine[keep], np.repeat(rgb, f * f, axis=0).reshape(idx.size, f * f, 3)[keep]
 
 
 def _texel_of(dirs: NDArray[np.float64], width: int, height: int) -> NDArray[np.int64]:
@@ -331,8 +388,10 @@ def track_far_field(static: NDArray, mask: NDArray[np.bool_], openings: Sequence
     observed = np.ones_like(mask) if observed is None else np.asarray(observed, bool)
     if observed.shape != mask.shape:
         raise CaptureError(f"far field: observed {observed.shape} and mask {mask.shape} differ in size")
-    ratio, sem, seen, per_frame = _measure_frames(static, mask, openings, images, poses, frame_numbers, occluded,
-                                                  observed)
+    f = _block_factor(mask.shape[1], np.asarray(images[0]).shape[1]) if len(images) else 1
+    coarse = _coarse(static, mask, observed, f)
+    ratio, sem, seen, per_frame = _measure_frames(*coarse, openings, images, poses, frame_numbers, occluded)
+    per_frame = [_to_fine(idx, rgb, f, mask) for idx, rgb in per_frame]
     measured = (seen >= MIN_TEXELS) & np.isfinite(sem)  # sem NaN: too few texels with a static radiance
     ratio = _fill(ratio, measured)
     means, static_mean = _frame_means(static, mask, ratio, per_frame)
