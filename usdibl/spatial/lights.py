@@ -175,9 +175,12 @@ def _sample_set(samples: Any | None, weights: NDArray) -> SampleSet | None:
 UNSURE_RESIDUAL = 0.3
 
 
-#: A light spanning fewer pixels than this in its nearest view is flagged "unresolved"
-#: (placeholder, calibrated on the family below).
-UNRESOLVED_PX = 3.0
+#: A light spanning fewer pixels than this in its nearest view is flagged "unresolved": its
+#: size, shape and facing are not fixed by the rays. From the family (seeds 0 - 23, quick sizes:
+#: 128 px lat-longs, 96 px mirror balls): every extracted light under 3.6 px matched no true light
+#: (1.2, 1.4, 1.9, 2.7, 3.4, 3.5 px: area 19 - 74 % or centre 6 - 25 cm off), every one matched
+#: spans 3.8 px or more; 3.7 lies between.
+UNRESOLVED_PX = 3.7
 
 
 def _annotated(x: AreaLight, provenance: str) -> AreaLight:
