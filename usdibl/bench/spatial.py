@@ -358,8 +358,8 @@ def bench_time_varying(work: str | os.PathLike, quick: bool = False) -> dict[str
                                     spatial_res=sz["spatial_res"], truth="interreflecting", spp=sz["spp"])
     capture = load_capture(static)
     emissive = run_spatial(capture, work / "emissive", SpatialSettings(surfaces="emissive"))
-    # a whole run, not from_stage: a rerun from an edited stage does not detect openings again,
-    # and the far field's tracking needs them
+    # a whole run, not from_stage: the same phases timed as in the baseline (a from_stage rerun
+    # also lost the openings the far field's tracking needs, before 71c9c97)
     refl = run_spatial(capture, work / "joined", SpatialSettings(surfaces="both"))
     t_refl = float(refl.timings.get("reflectance", 0.0))
     costs = _tracking_costs(work / "joined", take)
