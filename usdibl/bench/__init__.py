@@ -18,7 +18,7 @@ __all__ = ["run_bench", "machine", "write_report", "SUITES", "ALL_SUITES"]
 
 
 #: every suite ``usdibl bench`` runs (``all`` runs :data:`ALL_SUITES`)
-SUITES = ("temporal", "render", "focal", "spatial", "tradeoff", "scale", "spatial-family")
+SUITES = ("temporal", "render", "focal", "spatial", "tradeoff", "scale", "spatial-family", "geometry-family")
 ALL_SUITES = ("temporal", "render", "focal")
 
 
@@ -58,6 +58,8 @@ def run_bench(suite: str, out_dir: Path, quick: bool = False, *, family: int | N
             from .scale import bench_scale as fn
         elif name == "spatial-family":
             from .spatial_family import bench_spatial_family as fn
+        elif name == "geometry-family":   # the room-box fit alone, against the true box
+            from .geometry_family import bench_geometry_family as fn
         else:
             raise SettingsError(f"unknown benchmark suite {name!r} (choose from {', '.join(suites)}, all)")
         results[name] = fn(out_dir, quick=quick)

@@ -170,15 +170,32 @@ def fit_member(data: Mapping[str, Any], **fit_kwargs: Any) -> dict[str, Any]:
     rec.update(fitted=[flo.tolist(), fhi.tolist()], true=[tlo.tolist(), thi.tolist()], face_error=err,
                worst=float(max(abs(v) for v in err.values())), stats=_small_stats(g.stats),
                points=len(p), sfm_points=int(np.sum(cloud.source == 0)))
+    room = g.stats.get("room", {})
+    if "planes_min" in room:   # the box before photo-consistency moved its faces
+        plo, phi = fitted_world_box(type("G", (), {"world_from_room": g.world_from_room,
+                                                   "room_min": room["planes_min"], "room_max": room["planes_max"]}))
+        rec["plane_error"] = face_errors(plo, phi, tlo, thi)
+    rec["unsure_faces"] = sorted(_world_face(name, g.world_from_room) for name in
+                                 {u.split(":")[0] for u in room.get("unsure", [])})
     rec["culprits"] = {name: face_culprits(p, np.asarray(cloud.source), lum, (name, axis, side), flo, fhi, tlo, thi,
                                            spec, data["lights"], tol)
                        for name, axis, side in FACES if abs(err[name]) > WRONG_FACE_M}
     return rec
 
 
+def _world_face(room_side: str, world_from_room) -> str:
+    """The world face name (:data:`FACES`) of a room-frame side name such as ``"xmax"``."""
+    r = np.asarray(world_from_room, dtype=np.float64)
+    axis, side = "xyz".index(room_side[0]), int(room_side[1:] == "max")
+    w = int(np.argmax(np.abs(r[:, axis])))
+    wside = side if r[w, axis] > 0 else 1 - side
+    return next(n for n, a, sd in FACES if a == w and sd == wside)
+
+
 def _small_stats(stats: Mapping[str, Any]) -> dict[str, Any]:
     room = stats.get("room", {})
-    return {k: room[k] for k in ("unsupported", "unsure", "face_evidence") if k in room}
+    return {k: room[k] for k in ("unsupported", "unsure", "face_evidence", "photo", "volume_edge_points_dropped",
+                                 "outside_fraction") if k in room}
 
 
 def geometry_summary(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -193,7 +210,14 @@ def geometry_summary(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             "face_worst_m": float(faces.max()), "room_worst_median_m": float(np.median(worst)),
             "room_worst_p90_m": float(np.percentile(worst, 90)),
             "rooms_within_10cm": int(np.sum(worst <= WRONG_FACE_M)),
-            "wrong_faces": int(np.sum(faces > WRONG_FACE_M))}
+            "wrong_faces": int(np.sum(faces > WRONG_FACE_M)),
+            "wrong_faces_flagged": sum(1 for r in ok for n, v in r["face_error"].items()
+                                       if abs(v) > WRONG_FACE_M and n in r.get("unsure_faces", ())),
+            "wrong_faces_over_30cm": int(np.sum(faces > 0.3)),
+            "wrong_faces_over_30cm_flagged": sum(1 for r in ok for n, v in r["face_error"].items()
+                                                 if abs(v) > 0.3 and n in r.get("unsure_faces", ())),
+            "right_faces_flagged": sum(1 for r in ok for n, v in r["face_error"].items()
+                                       if abs(v) <= WRONG_FACE_M and n in r.get("unsure_faces", ()))}
 
 
 def geometry_markdown(result: Mapping[str, Any]) -> str:

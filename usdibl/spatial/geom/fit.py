@@ -60,6 +60,15 @@ MIN_PLANE_FRACTION = 0.003
 #: (the extreme 0.5% on each side are outliers); the side is named ``unsupported`` and ``unsure``.
 #: The choice of the face plane itself: :mod:`.room_faces`.
 EXTREME_PERCENTILES = (0.5, 99.5)
+#: A face plane is unsure when at least this many times its support in depth-from-focus points
+#: found no surface before the focal volume's edge beyond it: the volume ends inside the room
+#: there. On the family (24 rooms, quick sizes) the faces within 10 cm of the truth have 0.0 - 1.6
+#: times (one ceiling of 32 points 3.9), the faces the volume cuts 1 - 3 m short 2.5 - 8.3.
+EDGE_BEYOND_RATIO = 2.0
+#: Whether such a face is moved out to where the volume ends. No: on the family that helped the
+#: walls (0.3 - 0.6 m closer in 4 rooms) but put two textureless ceilings 1.1 - 2.3 m too high
+#: (rays that find no minimum there met no texture, not free space); the face is flagged instead.
+EXTEND_TO_VOLUME_END = False
 #: Smallest room extent per axis, in tolerances: less is not a room.
 MIN_ROOM_TOLERANCES = 3
 #: Points within this many tolerances of the room's surface (but not within one) are its noise,
@@ -92,6 +101,11 @@ MIN_HULL_POINTS = 8
 MOVE_SUPPORT = 0.5
 
 # -- photo-consistency sweep
+#: Whether the sweep may move a room face (furniture faces it still moves). On the family (24
+#: rooms, quick sizes; docs/spatial_family.md) it moved 8 faces of planes the probes saw: 2 closer
+#: to the truth (by 0.09 and 0.13 m), 6 away from it (by 0.10 - 0.27 m; contrasts 2.7 - 44, none
+#: separates them): the plane through hundreds of points is the better estimate of a wall.
+MOVE_ROOM_FACES = False
 #: A face is confirmed when the sweep's edges are this much less consistent than its minimum...
 CONFIRM_CONTRAST = 1.5
 #: ...and moved only to a minimum this sharp.
@@ -239,6 +253,14 @@ def _fit_tolerance(cloud: PointCloud, tolerance: float, volume) -> float:
     return tol
 
 
+def _volume_end(edge_points: NDArray, axis: int, side: int, val: float) -> float:
+    """Where the focal volume ends beyond ``val`` on one side of a room axis: the extreme
+    percentile of the edge points beyond it."""
+    e = edge_points[:, axis]
+    e = e[e > val] if side else e[e < val]
+    return float(np.percentile(e, EXTREME_PERCENTILES[side])) if len(e) else val
+
+
 def room_box(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, tol: float, source_name: str, *,
              views: NDArray | None = None, edge_points: NDArray | None = None
              ) -> tuple[NDArray, NDArray, dict[str, Any]]:
@@ -263,13 +285,20 @@ def room_box(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, t
     unsure: list[str] = []
     for (axis, side), c in sorted(chosen.items()):
         name = f"{'xyz'[axis]}{('min', 'max')[side]}"
-        if c is not None:
-            val = c.offset
-        else:
-            val = float(np.percentile(q[:, axis], EXTREME_PERCENTILES[side]))
+        val = c.offset if c is not None else float(np.percentile(q[:, axis], EXTREME_PERCENTILES[side]))
+        beyond = 0 if edge_points is None or not len(edge_points) else int(np.count_nonzero(
+            edge_points[:, axis] > val if side else edge_points[:, axis] < val))
+        evidence["faces"][name]["edge_points_beyond"] = beyond
+        if c is not None and beyond >= EDGE_BEYOND_RATIO * c.support:
+            # the rays on this side mostly crossed the whole volume without meeting a surface
+            edge_val = _volume_end(edge_points, axis, side, val)
+            unsure.append(f"{name}: {beyond} depth-from-focus points at the focal volume's edge lie beyond its plane "
+                          f"({val:.2f} m, {c.support} points): the room goes on past it, at least to the volume's "
+                          f"end ({edge_val:.2f} m)" + (", used" if EXTEND_TO_VOLUME_END else ""))
+            if EXTEND_TO_VOLUME_END:
+                val = edge_val
+        if c is None:
             unsupported.append(name)
-            beyond = 0 if edge_points is None or not len(edge_points) else int(np.count_nonzero(
-                edge_points[:, axis] > val if side else edge_points[:, axis] < val))
             unsure.append(f"{name}: no plane the capture saw there; the room ends at its extreme points "
                           f"({val:.2f} m)" + (f", and {beyond} depth-from-focus points at the focal volume's edge lie "
                                               "beyond: the room may go on past what the volume holds" if beyond else ""))
@@ -294,7 +323,7 @@ def _refine_room(volume, r: NDArray, lo: NDArray, hi: NDArray, threads: int | No
     for face in ROOM_FACES:
         res = photo_sweep(volume, r, lo, hi, face, True, threads=threads)
         axis, sign = FACE_DIRS[face]
-        res["moved"] = accept_shift(res, volume.grid.voxel_size)
+        res["moved"] = MOVE_ROOM_FACES and accept_shift(res, volume.grid.voxel_size)
         if res["moved"]:
             if sign > 0:
                 hi[axis] += res["shift"]
@@ -433,7 +462,10 @@ def _fit_room(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, 
     :func:`room_box`)."""
     lo, hi, room_stats = room_box(q, planes, r, snap_deg, tol, source_name, views=views, edge_points=edge_points)
     room_stats.update(tolerance_used=tol, tolerance_given=tol_given)
+    room_stats.update(planes_min=lo.tolist(), planes_max=hi.tolist())   # before photo-consistency
     photo = _refine_room(volume, r, lo, hi, threads)
+    room_stats["photo"] = {f: {k: v for k, v in res.items() if k in ("shift", "contrast", "moved", "support")}
+                           for f, res in photo.items()}
     room = RoomFrame(r, lo, hi, tol)
     d_room = box_surface_distance(q, lo, hi)
     explained = d_room <= tol

@@ -42,16 +42,20 @@ __all__ = ["SideCandidate", "side_candidates", "visible_share", "side_faces", "v
 SIDE_SUPPORT_SHARE = 0.25
 #: A candidate face is seen when at least this share of its points is visible from some capture
 #: position (not behind a nearer plane of its side where that plane has points). On the family
-#: at 128 px the true faces chosen are 0.8 - 1.0 visible, the layers of minima behind a
-#: textureless ceiling 0.0 - 0.3 (docs/spatial_family.md): one half separates them.
-MIN_VISIBLE_SHARE = 0.5
+#: (24 rooms, quick sizes; docs/spatial_family.md) every candidate within 10 cm of its true face
+#: that was chosen is 1.00 visible; the layers of minima behind a surface that were rejected are
+#: 0.00 - 0.32, and the three chosen at 0.5 that were wrong by 0.26 - 0.91 m were 0.57 - 0.75.
+MIN_VISIBLE_SHARE = 0.9
 #: Occupancy cell of a plane's points, in tolerances (as RANSAC's in-plane connectivity,
 #: ``planes._COMPONENT_CELL_TOLERANCES``: points further apart are separate surfaces)...
 OCCUPANCY_CELL_TOLERANCES = 4.0
 #: ...dilated by this many cells (the gaps between depth-from-focus points on one surface).
 OCCUPANCY_DILATE = 1
 #: A nearer plane occludes a candidate only when it is at least this many tolerances in front of
-#: it (within that they are one noisy surface).
+#: it (within that they are one noisy surface), and only when it has at least the candidate's
+#: support: the layers of depth-from-focus minima beside a surface come from that surface's own
+#: rays and are weaker than it, in front of it (seed 9's wall: 92 and 140 points in front of
+#: 269) as behind it (seed 12's ceiling: 544 and 453 behind 956).
 OCCLUDER_GAP_TOLERANCES = 2.0
 #: At most this many viewpoints (probe positions) are used, evenly taken (27 in the family).
 MAX_VIEWPOINTS = 32
@@ -105,9 +109,13 @@ def _candidate(q: NDArray, pl: Plane, axis: int, side: int, offset: float, tol: 
 
 
 def side_candidates(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, tol: float,
-                    centre: NDArray) -> tuple[dict[tuple[int, int], list[SideCandidate]], int]:
-    """The planes snapped to each room axis, by side of ``centre`` (room frame); and how many
-    planes no axis took."""
+                    centre: NDArray, views: NDArray | None = None
+                    ) -> tuple[dict[tuple[int, int], list[SideCandidate]], int]:
+    """The planes snapped to each room axis, by side of ``centre`` (room frame), leaving out
+    those that do not have every one of ``views`` (room frame) inside, by the tolerance; and
+    how many planes no axis took."""
+    views_lo = None if views is None else views.min(axis=0)
+    views_hi = None if views is None else views.max(axis=0)
     out: dict[tuple[int, int], list[SideCandidate]] = {(a, s): [] for a in range(3) for s in (0, 1)}
     other = 0
     for pl in planes:
@@ -118,6 +126,8 @@ def side_candidates(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: f
         axis = sn[0]
         off = float(np.median(q[pl.inliers, axis]))
         side = int(off > centre[axis])
+        if views_lo is not None and (off < views_hi[axis] + tol if side else off > views_lo[axis] - tol):
+            continue   # the capture positions are inside the room: a plane among them is no face of it
         out[(axis, side)].append(_candidate(q, pl, axis, side, off, tol))
     return out, other
 
@@ -162,7 +172,8 @@ def _choose(q: NDArray, cands: Sequence[SideCandidate], views: NDArray, centre: 
     strong = sorted((c for c in cands if c.support >= SIDE_SUPPORT_SHARE * best), key=lambda c: -dist[id(c)])
     tried: list[dict[str, Any]] = []
     for c in strong:
-        nearer = [o for o in cands if dist[id(o)] < dist[id(c)] - OCCLUDER_GAP_TOLERANCES * tol]
+        nearer = [o for o in cands if dist[id(o)] < dist[id(c)] - OCCLUDER_GAP_TOLERANCES * tol
+                  and o.support >= c.support]
         vis = visible_share(q, c, nearer, views)
         tried.append({"offset": c.offset, "support": c.support, "visible": vis})
         if vis >= MIN_VISIBLE_SHARE:
@@ -181,7 +192,7 @@ def side_faces(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float,
     if len(views) > MAX_VIEWPOINTS:
         views = views[np.linspace(0, len(views) - 1, MAX_VIEWPOINTS).astype(np.int64)]
     centre = np.median(views, axis=0)
-    cands, other = side_candidates(q, planes, r, snap_deg, tol, centre)
+    cands, other = side_candidates(q, planes, r, snap_deg, tol, centre, views)
     chosen: dict[tuple[int, int], SideCandidate | None] = {}
     evidence: dict[str, Any] = {}
     for key, cs in cands.items():
