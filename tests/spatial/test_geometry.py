@@ -318,3 +318,88 @@ def test_tonemap_exposes_to_the_geometric_mean_luminance():
     # geometric mean luminance
     assert np.abs(a.astype(int) - tonemap_for_features(4.0 * img, local_sigma_px=0)).max() <= 1
     assert 40 < np.median(a) < 215 and a.std() > 10
+
+
+# ---------------------------------------------------------------------------------------------
+# the room's faces from evidence (issue 12: boxes metres off in 7 of 24 family rooms)
+
+
+def _layer(axis, off, lo, hi, n, rng):
+    """n points on the plane q[axis] = off, spread over [lo, hi] in the other axes."""
+    p = rng.uniform(lo, hi, (n, 3))
+    p[:, axis] = off
+    return p
+
+
+_PROBES = np.array([[x, y, z] for x in (-0.5, 0.0, 0.5) for y in (1.0, 1.5) for z in (-0.5, 0.0, 0.5)])
+
+
+def test_room_box_rejects_a_weaker_layer_behind_the_ceiling_and_one_among_the_probes():
+    from usdibl.spatial.geom.fit import room_box
+    from usdibl.spatial.geom.planes import ransac_planes
+
+    rng = np.random.default_rng(3)
+    lo, hi = np.array([-3.0, 0.0, -2.0]), np.array([3.0, 3.0, 2.0])
+    p = [_box_points(lo, hi, 800, rng)]
+    # the layer of depth-from-focus minima 0.4 m behind a textureless ceiling (half its points;
+    # seed 12 of the family: 544 and 453 points behind 956) and a panel among the probes (seed 20)
+    p.append(_layer(1, 3.4, lo, hi, 400, rng))
+    p.append(_layer(0, 0.25, [0, 0.2, -1.5], [0, 2.8, 1.5], 900, rng))
+    p = np.concatenate(p)
+    planes = ransac_planes(p, 0.03, min_inliers=50)
+    blo, bhi, stats = room_box(p, planes, np.eye(3), 12.0, 0.03, "cap.json", views=_PROBES)
+    np.testing.assert_allclose(blo, lo, atol=0.02)
+    np.testing.assert_allclose(bhi, hi, atol=0.02)   # the ceiling at 3.0, not the layer at 3.4
+    tried = stats["face_evidence"]["ymax"]["tried"]
+    assert tried[0]["offset"] == pytest.approx(3.4, abs=0.02) and tried[0]["visible"] < 0.1
+    assert stats["unsupported"] == [] and stats["unsure"] == []
+    # without the probes (the points' median as the one viewpoint) the ceiling is still the one seen
+    blo2, bhi2, _ = room_box(p, planes, np.eye(3), 12.0, 0.03, "cap.json")
+    assert bhi2[1] == pytest.approx(3.0, abs=0.02)
+
+
+def test_room_box_keeps_a_windowed_wall_and_the_wall_behind_weaker_layers_in_front():
+    from usdibl.spatial.geom.fit import room_box
+    from usdibl.spatial.geom.planes import ransac_planes
+
+    rng = np.random.default_rng(4)
+    lo, hi = np.array([-3.0, 0.0, -2.0]), np.array([3.0, 3.0, 2.0])
+    faces = [f for f in ("xneg", "yneg", "ypos", "zpos") if f]
+    p = [_box_points(lo, hi, 1200, rng, faces=faces)]
+    p.append(_layer(2, -2.0, lo, hi, 200, rng))          # a wall of windows: a sixth of the far wall's
+    p.append(_layer(0, 3.0, lo, hi, 500, rng))           # the wall at x = 3 ...
+    p.append(_layer(0, 2.8, lo, hi, 250, rng))           # ... and weaker layers in front of it (seed 9)
+    p.append(_layer(0, 2.65, lo, hi, 150, rng))
+    p = np.concatenate(p)
+    planes = ransac_planes(p, 0.03, min_inliers=50)
+    blo, bhi, stats = room_box(p, planes, np.eye(3), 12.0, 0.03, "cap.json", views=_PROBES)
+    assert blo[2] == pytest.approx(-2.0, abs=0.02)        # the old axis-wide share dropped it (200 < 0.25 x 1200)
+    assert bhi[0] == pytest.approx(3.0, abs=0.02)
+    assert stats["unsure"] == []
+
+
+def test_room_box_says_where_the_focal_volume_ends_inside_the_room():
+    from usdibl.spatial.geom.fit import room_box
+    from usdibl.spatial.geom.planes import ransac_planes
+
+    rng = np.random.default_rng(5)
+    lo, hi = np.array([-3.0, 0.0, -2.0]), np.array([3.0, 3.0, 2.0])
+    p = np.concatenate([_box_points(lo, hi, 600, rng, faces=("xneg", "yneg", "ypos", "zneg", "zpos")),
+                        _layer(0, 1.6, [0, 0, -2], [0, 3, 2], 150, rng)])      # a cabinet front at x = 1.6
+    edge = _layer(0, 2.2, [0, 0, -2], [0, 3, 2], 600, rng)                     # the grid ends at x = 2.2
+    planes = ransac_planes(p, 0.03, min_inliers=50)
+    blo, bhi, stats = room_box(p, planes, np.eye(3), 12.0, 0.03, "cap.json", views=_PROBES, edge_points=edge)
+    assert bhi[0] == pytest.approx(1.6, abs=0.02)          # the evidence, not a guess ...
+    assert any(u.startswith("xmax:") and "room goes on" in u for u in stats["unsure"])   # ... said unsure
+    assert stats["face_evidence"]["xmax"]["edge_points_beyond"] == 600
+
+
+def test_volume_edge_points_are_the_ones_within_one_and_a_half_voxels_of_the_bounds():
+    from types import SimpleNamespace
+
+    from usdibl.spatial.geom.room_faces import EDGE_VOXELS, volume_edge_points
+
+    vol = SimpleNamespace(grid=SimpleNamespace(bounds_min=(0.0, 0.0, 0.0), bounds_max=(2.0, 2.0, 2.0), voxel_size=0.1))
+    p = np.array([[1.0, 1.0, 1.0], [0.14, 1.0, 1.0], [0.16, 1.0, 1.0], [1.0, 1.0, 1.86], [1.0, 1.84, 1.0]])
+    assert EDGE_VOXELS == 1.5
+    assert volume_edge_points(p, vol).tolist() == [False, True, False, True, False]

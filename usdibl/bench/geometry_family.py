@@ -27,7 +27,7 @@ import numpy as np
 
 from ..errors import UsdiblError
 
-__all__ = ["bench_geometry_family", "geometry_inputs", "fit_member", "true_box", "face_errors", "face_culprits",
+__all__ = ["bench_geometry_family", "geometry_inputs", "fit_member", "true_box", "face_errors", "fitted_face_errors", "face_culprits",
            "geometry_summary", "geometry_markdown", "FACES", "WRONG_FACE_M"]
 
 log = logging.getLogger(__name__)
@@ -51,14 +51,34 @@ def true_box(spec: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     return np.array([-sx / 2, 0.0, -sz / 2]), np.array([sx / 2, sy, sz / 2])
 
 
-def fitted_world_box(geometry) -> tuple[np.ndarray, np.ndarray]:
-    """The fitted room box as world-axis bounds (the Manhattan frame is a signed permutation
-    of the world axes in the family's axis-aligned rooms; its yaw error is ignored here)."""
-    r = np.asarray(geometry.world_from_room, dtype=np.float64)
-    lo_r, hi_r = np.asarray(geometry.room_min, float), np.asarray(geometry.room_max, float)
-    corners = np.array([[(lo_r, hi_r)[(k >> a) & 1][a] for a in range(3)] for k in range(8)])
-    world = corners @ r.T
-    return world.min(axis=0), world.max(axis=0)
+def fitted_face_errors(world_from_room, lo_room, hi_room, tlo: np.ndarray, thi: np.ndarray) -> dict[str, float]:
+    """Signed offset (m, + outside the true room) of each fitted room face from the true one,
+    measured along the room axis at the centre of the true face: a small yaw of the fitted frame
+    does not count as a face error (a bounding box of the rotated box would count it)."""
+    r = np.asarray(world_from_room, dtype=np.float64)
+    lo_r, hi_r = np.asarray(lo_room, float), np.asarray(hi_room, float)
+    centre = 0.5 * (tlo + thi)
+    out: dict[str, float] = {}
+    for a in range(3):
+        w = int(np.argmax(np.abs(r[:, a])))
+        sign = 1.0 if r[w, a] > 0 else -1.0
+        for side in (0, 1):
+            wside = side if sign > 0 else 1 - side
+            c = centre.copy()
+            c[w] = thi[w] if wside else tlo[w]
+            true_off = float(c @ r[:, a])
+            fit_off = float(hi_r[a] if side else lo_r[a])
+            name = next(n for n, ax, sd in FACES if ax == w and sd == wside)
+            out[name] = fit_off - true_off if side else true_off - fit_off
+    return {n: out[n] for n, _, _ in FACES}
+
+
+def _world_bounds(world_from_room, lo_room, hi_room) -> tuple[np.ndarray, np.ndarray]:
+    """World bounding box of the fitted room box (for the culprit points near each face)."""
+    r = np.asarray(world_from_room, dtype=np.float64)
+    lo_r, hi_r = np.asarray(lo_room, float), np.asarray(hi_room, float)
+    corners = np.array([[(lo_r, hi_r)[(k >> a) & 1][a] for a in range(3)] for k in range(8)]) @ r.T
+    return corners.min(axis=0), corners.max(axis=0)
 
 
 def face_errors(flo: np.ndarray, fhi: np.ndarray, tlo: np.ndarray, thi: np.ndarray) -> dict[str, float]:
@@ -161,9 +181,9 @@ def fit_member(data: Mapping[str, Any], **fit_kwargs: Any) -> dict[str, Any]:
         rec["failed"] = f"{type(exc).__name__}: {exc}"
         return rec
     rec["fit_seconds"] = time.perf_counter() - t
-    flo, fhi = fitted_world_box(g)
     tlo, thi = true_box(spec)
-    err = face_errors(flo, fhi, tlo, thi)
+    err = fitted_face_errors(g.world_from_room, g.room_min, g.room_max, tlo, thi)
+    flo, fhi = _world_bounds(g.world_from_room, g.room_min, g.room_max)
     p = np.asarray(cloud.points, float)
     lum = np.asarray(cloud.colors, float) @ np.array([0.2126, 0.7152, 0.0722])
     tol = float(g.stats.get("tolerance", 0.05))
@@ -172,9 +192,7 @@ def fit_member(data: Mapping[str, Any], **fit_kwargs: Any) -> dict[str, Any]:
                points=len(p), sfm_points=int(np.sum(cloud.source == 0)))
     room = g.stats.get("room", {})
     if "planes_min" in room:   # the box before photo-consistency moved its faces
-        plo, phi = fitted_world_box(type("G", (), {"world_from_room": g.world_from_room,
-                                                   "room_min": room["planes_min"], "room_max": room["planes_max"]}))
-        rec["plane_error"] = face_errors(plo, phi, tlo, thi)
+        rec["plane_error"] = fitted_face_errors(g.world_from_room, room["planes_min"], room["planes_max"], tlo, thi)
     rec["unsure_faces"] = sorted(_world_face(name, g.world_from_room) for name in
                                  {u.split(":")[0] for u in room.get("unsure", [])})
     rec["culprits"] = {name: face_culprits(p, np.asarray(cloud.source), lum, (name, axis, side), flo, fhi, tlo, thi,

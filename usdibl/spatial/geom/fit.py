@@ -462,7 +462,8 @@ def _fit_room(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, 
     :func:`room_box`)."""
     lo, hi, room_stats = room_box(q, planes, r, snap_deg, tol, source_name, views=views, edge_points=edge_points)
     room_stats.update(tolerance_used=tol, tolerance_given=tol_given)
-    room_stats.update(planes_min=lo.tolist(), planes_max=hi.tolist())   # before photo-consistency
+    room_stats.update(planes_min=lo.tolist(), planes_max=hi.tolist(),   # before photo-consistency
+                      volume_edge_points_dropped=0 if edge_points is None else len(edge_points))
     photo = _refine_room(volume, r, lo, hi, threads)
     room_stats["photo"] = {f: {k: v for k, v in res.items() if k in ("shift", "contrast", "moved", "support")}
                            for f, res in photo.items()}
@@ -499,6 +500,22 @@ def _planes_and_frame(p: NDArray, tol: float, min_in: int, up: ArrayLike, snap_d
                             f"{tol} m; cannot fit geometry - raise --tolerance or give --user-geometry")
     r, frame_stats = manhattan_frame(planes, np.asarray(up, dtype=np.float64).reshape(3), snap_deg)
     return planes, r, frame_stats
+
+
+def _drop_volume_edge(cloud: PointCloud, volume, source_name: str) -> tuple[NDArray, NDArray]:
+    """The points kept and the depth-from-focus points dropped at the focal volume's edge (a
+    truncated aperture's variance is least there: not a surface; :data:`.room_faces.EDGE_VOXELS`)."""
+    p = np.asarray(cloud.points, dtype=np.float64).reshape(-1, 3)
+    if len(p) == 0:
+        raise GeometryError(f"{source_name}: the point cloud is empty (no SfM points and no focal-volume points); "
+                            "cannot fit geometry - give ordinary frames, a denser capture, or --user-geometry")
+    edge = np.zeros(len(p), bool)
+    if volume is not None and len(volume):
+        edge = (np.asarray(cloud.source) == SOURCE_FOCAL) & volume_edge_points(p, volume)
+    if edge.all():
+        raise GeometryError(f"{source_name}: every depth-from-focus point lies at the focal volume's edge; "
+                            "cannot fit geometry - give ordinary frames, a larger --max-distance or --user-geometry")
+    return p[~edge], p[edge]
 
 
 def _geometry_stats(frame_stats: Mapping[str, Any], room_stats: Mapping[str, Any], furniture: FurnitureResult,
@@ -556,8 +573,7 @@ def fit_geometry(
     source_name : str
         Named in errors (the capture's manifest path).
     viewpoints : (V, 3) array_like, optional
-        The capture positions (world): a room face must be a plane they see, not one behind a
-        nearer surface (:mod:`.room_faces`); default the points' median.
+        Capture positions (world): room faces are planes they see (:mod:`.room_faces`).
 
     Returns
     -------
@@ -570,29 +586,16 @@ def fit_geometry(
 
     Notes
     -----
-    The steps are this module's; with focal-volume points the tolerance used is at least 0.6
-    voxel (``stats["room"]["tolerance_used"]``), see :func:`room_box` and :func:`cluster_box`.
+    With focal-volume points the tolerance is at least 0.6 voxel (``stats["room"]["tolerance_used"]``).
     """
-    p = np.asarray(cloud.points, dtype=np.float64).reshape(-1, 3)
-    if len(p) == 0:
-        raise GeometryError(f"{source_name}: the point cloud is empty (no SfM points and no focal-volume points); "
-                            "cannot fit geometry - give ordinary frames, a denser capture, or --user-geometry")
     tol, tol_given = _fit_tolerance(cloud, tolerance, volume), float(tolerance)
-    edge = np.zeros(len(p), bool)
-    if volume is not None and len(volume):
-        # a truncated aperture's variance is least at the volume's edge: not a surface
-        edge = (np.asarray(cloud.source) == SOURCE_FOCAL) & volume_edge_points(p, volume)
-    p_edge, p = p[edge], p[~edge]
-    if len(p) == 0:
-        raise GeometryError(f"{source_name}: every depth-from-focus point lies at the focal volume's edge; "
-                            "cannot fit geometry - give ordinary frames, a larger --max-distance or --user-geometry")
+    p, p_edge = _drop_volume_edge(cloud, volume, source_name)
     min_in = int(min_inliers) if min_inliers is not None else max(MIN_PLANE_POINTS, int(MIN_PLANE_FRACTION * len(p)))
     planes, r, frame_stats = _planes_and_frame(p, tol, min_in, up, snap_deg, seed, source_name)
     q = p @ r  # room frame
-    views = None if viewpoints is None else np.asarray(viewpoints, dtype=np.float64).reshape(-1, 3) @ r
-    room, room_stats, d_room, room_explained, meshes = _fit_room(q, planes, r, snap_deg, tol, tol_given, volume,
-                                                                  threads, source_name, views, p_edge @ r)
-    room_stats["volume_edge_points_dropped"] = int(edge.sum())
+    room, room_stats, d_room, room_explained, meshes = _fit_room(
+        q, planes, r, snap_deg, tol, tol_given, volume, threads, source_name,
+        None if viewpoints is None else np.asarray(viewpoints, dtype=np.float64).reshape(-1, 3) @ r, p_edge @ r)
     rest, room_noise = _unexplained(q, room, d_room, room_explained)
     furniture = _furniture(p, q, rest, room, volume,
                            cell=float(cluster_cell) if cluster_cell is not None else CLUSTER_CELL_TOLERANCES * tol,
