@@ -403,3 +403,20 @@ def test_volume_edge_points_are_the_ones_within_one_and_a_half_voxels_of_the_bou
     p = np.array([[1.0, 1.0, 1.0], [0.14, 1.0, 1.0], [0.16, 1.0, 1.0], [1.0, 1.0, 1.86], [1.0, 1.84, 1.0]])
     assert EDGE_VOXELS == 1.5
     assert volume_edge_points(p, vol).tolist() == [False, True, False, True, False]
+
+
+def test_family_room_3_at_64_px_every_face_right_or_said_unsure(tmp_path):
+    """Seed 3 of the room family (4.5 x 3.5 x 4.7 m, a window onto an overcast sky, no frames) at
+    64 px: the phases up to geometry, then each face of the fitted box against the true box. The
+    ceiling the old fit put 0.16 m high at 128 px (a layer of minima behind it) is right; a face
+    more than 10 cm off is flagged unsure (here zneg, 0.4 m out: no plane the probes see there, so
+    the room ends at its extreme points, and says so)."""
+    from usdibl.bench.geometry_family import fit_member, geometry_inputs
+
+    sz = {"latlong_res": 64, "mirrorball_res": 64, "views": 0, "camera_size": (80, 60, 62.5)}
+    rec = fit_member(geometry_inputs(3, tmp_path, sz))
+    e = rec["face_error"]
+    assert abs(e["ceiling"]) < 0.08 and abs(e["floor"]) < 0.03 and abs(e["xpos"]) < 0.03
+    assert sum(abs(v) <= 0.1 for v in e.values()) >= 5
+    assert all(abs(v) <= 0.1 or f in rec["unsure_faces"] for f, v in e.items()), (e, rec["unsure_faces"])
+    assert "zneg" in rec["unsure_faces"] and e["zneg"] > 0.3
