@@ -390,7 +390,7 @@ def test_room_box_says_where_the_focal_volume_ends_inside_the_room():
     planes = ransac_planes(p, 0.03, min_inliers=50)
     blo, bhi, stats = room_box(p, planes, np.eye(3), 12.0, 0.03, "cap.json", views=_PROBES, edge_points=edge)
     assert bhi[0] == pytest.approx(1.6, abs=0.02)          # the evidence, not a guess ...
-    assert any(u.startswith("xmax:") and "room goes on" in u for u in stats["unsure"])   # ... said unsure
+    assert any(u.startswith("xmax:") and "volume may end inside the room" in u for u in stats["unsure"])   # ... said unsure
     assert stats["face_evidence"]["xmax"]["edge_points_beyond"] == 600
 
 

@@ -15,7 +15,6 @@ here: the fit runs with the stage's defaults.
 """
 from __future__ import annotations
 
-import json
 import logging
 import os
 import pickle
@@ -95,10 +94,7 @@ def _window_beyond(p: np.ndarray, spec: Mapping[str, Any], tlo: np.ndarray, thi:
     walls = {"wall_xneg": (0, 0), "wall_xpos": (0, 1), "wall_zneg": (2, 0), "wall_zpos": (2, 1)}
     for w in spec.get("windows", []):
         axis, side = walls[w["wall"]]
-        other = 2 - axis  # the wall's horizontal axis
-        beyond = p[:, axis] > thi[axis] if side else p[:, axis] < tlo[axis]
-        out |= beyond
-        del other
+        out |= p[:, axis] > thi[axis] if side else p[:, axis] < tlo[axis]
     return out
 
 
@@ -108,7 +104,7 @@ def face_culprits(p: np.ndarray, source: np.ndarray, lum: np.ndarray, face: tupl
     """What the points that hold a wrong face where it is are: those within ``2 tol`` of the
     fitted face's plane (world), by source, nearness to an extracted light, brightness and
     whether they lie beyond a true window."""
-    name, axis, side = face
+    _, axis, side = face
     off = fhi[axis] if side else flo[axis]
     on = np.abs(p[:, axis] - off) <= 2 * tol
     n = int(on.sum())
@@ -140,8 +136,14 @@ def geometry_inputs(seed: int, cache: Path, sz: Mapping[str, Any]) -> dict[str, 
     from usdibl_samples.room_family import make_member, room_spec
 
     from ..capture.manifest import load_capture
-    from ..spatial.spatial_stage import (EditedInputs, SpatialSettings, lights_phase, point_cloud_phase,
-                                         samples_phase, volume_phase)
+    from ..spatial.spatial_stage import (
+        EditedInputs,
+        SpatialSettings,
+        lights_phase,
+        point_cloud_phase,
+        samples_phase,
+        volume_phase,
+    )
 
     spec = room_spec(seed)
     res = sz["mirrorball_res"] if spec["capture"]["projection"] == "mirrorball" else sz["latlong_res"]
@@ -248,7 +250,7 @@ def geometry_markdown(result: Mapping[str, Any]) -> str:
             lines.append(f"| {r['seed']} | {size} | {r.get('failed', '')} |")
             continue
         e = r["face_error"]
-        unsure = ", ".join(r.get("stats", {}).get("unsure", [])) or "-"
+        unsure = ", ".join(r.get("unsure_faces", [])) or "-"
         lines.append(f"| {r['seed']} | {size} | " + " | ".join(f"{e[n]:+.2f}" for n, _, _ in FACES)
                      + f" | {r['worst']:.2f} | {unsure} |")
     s = result["summary"]
@@ -284,13 +286,3 @@ def bench_geometry_family(out_dir: str | os.PathLike, quick: bool = True, *, cou
     write_report(Path(out_dir), "geometry-family", result, geometry_markdown(result))
     return result
 
-
-def _default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    raise TypeError(type(o).__name__)
-
-
-def dump_json(result: Mapping[str, Any]) -> str:
-    """The result as JSON (NumPy scalars as numbers)."""
-    return json.dumps(result, indent=1, default=_default)

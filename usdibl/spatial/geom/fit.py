@@ -293,8 +293,8 @@ def room_box(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, t
             # the rays on this side mostly crossed the whole volume without meeting a surface
             edge_val = _volume_end(edge_points, axis, side, val)
             unsure.append(f"{name}: {beyond} depth-from-focus points at the focal volume's edge lie beyond its plane "
-                          f"({val:.2f} m, {c.support} points): the room goes on past it, at least to the volume's "
-                          f"end ({edge_val:.2f} m)" + (", used" if EXTEND_TO_VOLUME_END else ""))
+                          f"({val:.2f} m, {c.support} points): the volume may end inside the room there (it ends at "
+                          f"{edge_val:.2f} m)" + (", used" if EXTEND_TO_VOLUME_END else ""))
             if EXTEND_TO_VOLUME_END:
                 val = edge_val
         if c is None:
