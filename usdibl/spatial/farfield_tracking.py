@@ -48,13 +48,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import CaptureError
 from ..probe.latlong import latlong_solid_angles, latlong_to_world, world_to_latlong
+from .light_tracking import REC709_LUMA, Occluder
 
 __all__ = ["FarFieldTrack", "track_far_field", "seen_through_openings", "held_far_field_segments",
            "frame_dome", "FAR_VARY_TOLERANCE", "OPENING_INSET", "EDGE_MARGIN_PX", "MIN_TEXELS", "ROBUST_MADS", "NOISE_SIGMAS"]
@@ -79,10 +80,6 @@ MIN_TEXELS = 2
 ROBUST_MADS = 3.0
 #: Standard errors of the per-frame ratio added to the tolerance (as the lights' NOISE_SIGMAS).
 NOISE_SIGMAS = 3.0
-#: Rec.709 luminance weights (the working space's).
-REC709_LUMA = np.array([0.2126, 0.7152, 0.0722])
-
-Occluder = Callable[[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]], NDArray[np.bool_]]
 
 
 @dataclass(frozen=True)
