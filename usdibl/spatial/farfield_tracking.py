@@ -55,7 +55,7 @@ from numpy.typing import NDArray
 
 from ..errors import CaptureError
 from ..probe.latlong import latlong_solid_angles, latlong_to_world, world_to_latlong
-from .light_tracking import REC709_LUMA, Occluder
+from .light_tracking import REC709_LUMA, Occluder, fill_unmeasured
 
 __all__ = ["FarFieldTrack", "track_far_field", "seen_through_openings", "held_far_field_segments",
            "frame_dome", "FAR_VARY_TOLERANCE", "OPENING_INSET", "EDGE_MARGIN_PX", "MIN_TEXELS", "ROBUST_MADS", "NOISE_SIGMAS"]
@@ -212,17 +212,6 @@ def _frame_ratio(meas: NDArray[np.float64], ref: NDArray[np.float64], sa: NDArra
     outlier = np.isfinite(meas).all(axis=1)
     outlier[np.flatnonzero(ok)[keep]] = False
     return ratio, sem, outlier
-
-
-def _fill(values: NDArray[np.float64], measured: NDArray[np.bool_]) -> NDArray[np.float64]:
-    """Linear interpolation over the unmeasured frames (held at the ends)."""
-    if measured.all() or not measured.any():
-        return values
-    k = np.arange(values.shape[0], dtype=np.float64)
-    out = values.copy()
-    for c in range(values.shape[1]):
-        out[~measured, c] = np.interp(k[~measured], k[measured], values[measured, c])
-    return out
 
 
 def held_far_field_segments(means: NDArray[np.float64], frames: Sequence[int], bound: float) -> list[list[int]]:
@@ -390,7 +379,7 @@ def track_far_field(static: NDArray, mask: NDArray[np.bool_], openings: Sequence
     ratio, sem, seen, per_frame = _measure_frames(*coarse, openings, images, poses, frame_numbers, occluded)
     per_frame = [_to_fine(idx, rgb, f, mask) for idx, rgb in per_frame]
     measured = (seen >= MIN_TEXELS) & np.isfinite(sem)  # sem NaN: too few texels with a static radiance
-    ratio = _fill(ratio, measured)
+    ratio = fill_unmeasured(ratio, measured)
     means, static_mean = _frame_means(static, mask, ratio, per_frame)
     noise = float(np.nanmedian(sem[measured])) if measured.any() else 0.0
     med = float(np.median(means))

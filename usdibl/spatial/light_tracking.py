@@ -41,7 +41,7 @@ from ..probe.latlong import latlong_to_world
 from .light import AreaLight
 from .light_extraction.texture import local_to_texel
 
-__all__ = ["LightTrack", "TrackingResult", "track_lights_in_frames", "VARY_TOLERANCE", "EDGE_INSET",
+__all__ = ["fill_unmeasured", "LightTrack", "TrackingResult", "track_lights_in_frames", "VARY_TOLERANCE", "EDGE_INSET",
            "SUBPIXELS", "MIN_PIXELS", "FRAME_MISMATCH_SCALE", "NOISE_SIGMAS",
            "OCCLUSION_MARGIN_M", "mesh_occluder", "ROBUST_MADS", "CONE_MARGIN_PX", "REC709_LUMA"]
 
@@ -343,7 +343,7 @@ def _measure(light: AreaLight, image: NDArray, world_from_probe: NDArray[np.floa
 # every light over the video
 
 
-def _fill_hidden(values: NDArray[np.float64], measured: NDArray[np.bool_]) -> NDArray[np.float64]:
+def fill_unmeasured(values: NDArray[np.float64], measured: NDArray[np.bool_]) -> NDArray[np.float64]:
     """Linear interpolation over the unmeasured frames (held at the ends); all hidden: unchanged."""
     if measured.all() or not measured.any():
         return values
@@ -366,7 +366,7 @@ def _finish(name: str, ratio: NDArray[np.float64], pixels: NDArray[np.int64], to
     if measured.any() and float(np.max(ratio[measured, 0])) < FRAME_MISMATCH_SCALE:
         flags.append("dark-throughout")  # off for the whole take, or projected where nothing is bright
     noise = float(np.median(ratio[measured, 4])) if measured.any() else 0.0
-    ratio = _fill_hidden(ratio, measured)
+    ratio = fill_unmeasured(ratio, measured)
     scale, colour = ratio[:, 0].copy(), ratio[:, 1:4].copy()
     s_med = float(np.median(scale))
     s_change = float(np.max(np.abs(scale - s_med)) / max(abs(s_med), 1e-12)) if scale.size else 0.0
