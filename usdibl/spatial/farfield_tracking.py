@@ -55,7 +55,7 @@ from numpy.typing import NDArray
 
 from ..errors import CaptureError
 from ..probe.latlong import latlong_solid_angles, latlong_to_world, world_to_latlong
-from .light_tracking import REC709_LUMA, Occluder, fill_unmeasured
+from .light_tracking import REC709_LUMA, Occluder, fill_unmeasured, frame_pixel_dirs
 
 __all__ = ["FarFieldTrack", "track_far_field", "seen_through_openings", "held_far_field_segments",
            "frame_dome", "FAR_VARY_TOLERANCE", "OPENING_INSET", "EDGE_MARGIN_PX", "MIN_TEXELS", "ROBUST_MADS", "NOISE_SIGMAS"]
@@ -247,12 +247,7 @@ def _measure_frames(static: NDArray, mask: NDArray[np.bool_], observed: NDArray[
     for k in range(n):
         img = np.asarray(images[k])
         fh, fw = img.shape[:2]
-        if img.ndim != 3 or fw != 2 * fh:
-            raise CaptureError(f"temporal frame {frames[k]}: {img.shape} is not a lat-long (W = 2 H) RGB image")
-        if (fh, fw) not in dirs_cache:
-            row, col = np.divmod(np.arange(fh * fw), fw)
-            dirs_cache[(fh, fw)] = latlong_to_world((col + 0.5) / fw, (row + 0.5) / fh).astype(np.float64)
-        world = dirs_cache[(fh, fw)] @ poses[k, :3, :3].T
+        world = frame_pixel_dirs(img, frames[k], dirs_cache) @ poses[k, :3, :3].T
         texel = _texel_of(world, w, h)
         cand = np.flatnonzero(mask.reshape(-1)[texel])
         ok = seen_through_openings(world[cand], poses[k, :3, 3], openings, math.pi / fh, occluded)

@@ -41,7 +41,7 @@ from ..probe.latlong import latlong_to_world
 from .light import AreaLight
 from .light_extraction.texture import local_to_texel
 
-__all__ = ["fill_unmeasured", "LightTrack", "TrackingResult", "track_lights_in_frames", "VARY_TOLERANCE", "EDGE_INSET",
+__all__ = ["fill_unmeasured", "frame_pixel_dirs", "LightTrack", "TrackingResult", "track_lights_in_frames", "VARY_TOLERANCE", "EDGE_INSET",
            "SUBPIXELS", "MIN_PIXELS", "FRAME_MISMATCH_SCALE", "NOISE_SIGMAS",
            "OCCLUSION_MARGIN_M", "mesh_occluder", "ROBUST_MADS", "CONE_MARGIN_PX", "REC709_LUMA"]
 
@@ -343,6 +343,19 @@ def _measure(light: AreaLight, image: NDArray, world_from_probe: NDArray[np.floa
 # every light over the video
 
 
+def frame_pixel_dirs(img: NDArray, frame: int, cache: dict[tuple[int, int], NDArray[np.float64]]
+                     ) -> NDArray[np.float64]:
+    """Probe-frame directions (H*W, 3) of a lat-long frame's pixel centres, cached per size;
+    :class:`CaptureError` naming the frame when it is not a lat-long (W = 2 H) RGB image."""
+    h, w = img.shape[:2]
+    if img.ndim != 3 or w != 2 * h:
+        raise CaptureError(f"temporal frame {frame}: {img.shape} is not a lat-long (W = 2 H) RGB image")
+    if (h, w) not in cache:
+        row, col = np.divmod(np.arange(h * w), w)
+        cache[(h, w)] = np.asarray(latlong_to_world((col + 0.5) / w, (row + 0.5) / h), np.float64)
+    return cache[(h, w)]
+
+
 def fill_unmeasured(values: NDArray[np.float64], measured: NDArray[np.bool_]) -> NDArray[np.float64]:
     """Linear interpolation over the unmeasured frames (held at the ends); all hidden: unchanged."""
     if measured.all() or not measured.any():
@@ -426,12 +439,7 @@ def track_lights_in_frames(lights: Sequence[AreaLight], images: Sequence[NDArray
     for k in range(n):
         img = np.asarray(images[k])
         h, w = img.shape[:2]
-        if img.ndim != 3 or w != 2 * h:
-            raise CaptureError(f"temporal frame {frame_numbers[k]}: {img.shape} is not a lat-long (W = 2 H) RGB image")
-        if (h, w) not in dirs_cache:
-            row, col = np.divmod(np.arange(h * w), w)
-            dirs_cache[(h, w)] = latlong_to_world((col + 0.5) / w, (row + 0.5) / h)
-        world_dirs = dirs_cache[(h, w)] @ poses[k, :3, :3].T
+        world_dirs = frame_pixel_dirs(img, frame_numbers[k], dirs_cache) @ poses[k, :3, :3].T
         for j, light in enumerate(lights):
             ratios[j, k], pixels[j, k] = _measure(light, img, poses[k], world_dirs, occluded)
     tracks = tuple(_finish(l.name or f"Light_{j + 1}", ratios[j], pixels[j], tolerance) for j, l in enumerate(lights))
