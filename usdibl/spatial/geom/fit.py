@@ -27,26 +27,24 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ...errors import GeometryError
-from ..focal.sampling import sample_volume
-from .meshes import FACE_DIRS, box_meshes, concat_meshes, face_rect, hull_mesh, room_face_mesh
+from .furniture import (CLUSTER_CELL_TOLERANCES, MIN_CLUSTER_POINTS, FurnitureResult, RoomFrame,
+                        box_surface_distance, cluster_box, clusters, furniture)
+from .meshes import FACE_DIRS, ROOM_FACES, room_face_mesh
 from .model import SOURCE_FOCAL, Plane, PointCloud, SceneGeometry, SurfaceMesh
+from .photo_sweep import MOVE_CONTRAST, accept_shift, confirmed, photo_sweep
 from .planes import manhattan_frame, ransac_planes
 from .room_faces import side_faces, volume_edge_points
 
 __all__ = ["fit_geometry", "room_box", "photo_sweep", "accept_shift", "clusters", "box_surface_distance",
-           "cluster_box", "ROOM_FACES"]
+           "cluster_box", "ROOM_FACES", "RoomFrame", "MOVE_CONTRAST"]
 
 log = logging.getLogger(__name__)
-
-#: The room's faces in the order they are meshed (floor, ceiling, walls).
-ROOM_FACES = ("yneg", "ypos", "xneg", "xpos", "zneg", "zpos")
 
 # -- tolerances and plane support
 #: With depth-from-focus points the tolerance is at least this many voxels: depth from focus is
@@ -75,171 +73,14 @@ MIN_ROOM_TOLERANCES = 3
 #: not furniture.
 NOISE_TOLERANCES = 2.0
 
-# -- furniture
-#: Default clustering cell, in tolerances.
-CLUSTER_CELL_TOLERANCES = 3.0
-#: Fewest points of a cluster (or half the smallest plane, whichever is more).
-MIN_CLUSTER_POINTS = 20
-#: A cluster's box spans these percentiles of its points (robust to a few stray points).
-BOX_PERCENTILES = (2, 98)
-#: Furniture closer than this many tolerances to the floor rests on it (its bottom is never
-#: seen)...
-FLOOR_GAP_TOLERANCES = 4
-#: ...and closer than this to a wall stands against it.
-WALL_GAP_TOLERANCES = 3
-#: A box thinner than this many tolerances along a horizontal axis was seen from one side only:
-#: it is extended away from the capture, towards the wall behind...
-ONE_SIDED_TOLERANCES = 3
-#: ...by at most this much, metres (a piece of furniture's depth).
-ONE_SIDED_DEPTH = 1.0
-#: A cluster thinner than this many tolerances is a flat patch (a picture, a rug): a box one
-#: tolerance thick; a photo-consistency move may not make a box thinner than this either.
-THIN_TOLERANCES = 0.5
-#: Fewest points of a remainder cluster to mesh as a convex hull (fewer: dropped).
-MIN_HULL_POINTS = 8
-#: A box face is moved only when at least this share of its sweep samples is seen.
-MOVE_SUPPORT = 0.5
-
-# -- photo-consistency sweep
+# -- photo-consistency sweep (the sweep itself: .photo_sweep; the furniture: .furniture)
 #: Whether the sweep may move a room face (furniture faces it still moves). On the family (24
 #: rooms, quick sizes; docs/spatial_family.md) it moved 8 faces of planes the probes saw: 2 closer
 #: to the truth (by 0.09 and 0.13 m), 6 away from it (by 0.10 - 0.27 m; contrasts 2.7 - 44, none
 #: separates them): the plane through hundreds of points is the better estimate of a wall.
 MOVE_ROOM_FACES = False
-#: A face is confirmed when the sweep's edges are this much less consistent than its minimum...
-CONFIRM_CONTRAST = 1.5
-#: ...and moved only to a minimum this sharp.
-MOVE_CONTRAST = 2.0
-#: Half-width of the sweep, voxels (depth from focus resolves about a voxel; +-3 brackets it).
-SWEEP_SPAN_VOXELS = 3.0
-#: Sweep step, voxels.
-SWEEP_STEP_VOXELS = 0.25
-#: Fewest samples crossing a voxel for its variance to count in a face's score.
-SWEEP_MIN_COUNT = 6
-#: Face sample spacing: a voxel, but no finer than this, metres...
-SWEEP_MIN_SPACING = 0.02
-#: ...with 3 to 60 samples along each face edge (a 60 x 60 grid is plenty for a mean).
-SWEEP_SAMPLES = (3, 60)
-#: Face samples stay this far inside the face's edges, metres (corners meet other surfaces)...
-SWEEP_INSET = 0.15
-#: ...or this share of its shorter edge on small faces.
-SWEEP_INSET_FRACTION = 0.2
-#: A sweep is judged only when at least this share of the face's samples is seen at offset 0.
-SWEEP_MIN_SUPPORT = 0.2
-#: Smallest score a contrast is divided by (a perfectly consistent face).
-_SCORE_EPS = 1e-12
-#: Slack that keeps the sweep's last offset (+span) in the range despite float rounding, voxels.
-_RANGE_EPS = 1e-9
-#: A face's offset counts as moved by at least a voxel within this, metres (float rounding).
-_VOXEL_EPS = 1e-12
 #: Smallest room area divided by, m^2 (a degenerate room has no density, not a division by zero).
 _AREA_EPS = 1e-9
-#: A box's bottom is at the floor when within this of it, metres: that face is never seen.
-_ON_FLOOR_EPS = 1e-9
-
-
-@dataclass(frozen=True)
-class RoomFrame:
-    """The room as the fitting steps share it: frame, box (room frame, metres), tolerance."""
-
-    world_from_room: NDArray[np.float64]
-    lo: NDArray[np.float64]
-    hi: NDArray[np.float64]
-    tolerance: float
-
-
-@dataclass
-class FurnitureResult:
-    """What the furniture step made and dropped (point counts)."""
-
-    meshes: list[SurfaceMesh] = field(default_factory=list)
-    boxes: int = 0
-    remainders: int = 0
-    dropped: int = 0
-    sparse: int = 0
-    unconfirmed: int = 0
-
-
-def photo_sweep(volume, r: NDArray, lo: NDArray, hi: NDArray, face: str, inward: bool, *,
-                span_voxels: float = SWEEP_SPAN_VOXELS, min_count: int = SWEEP_MIN_COUNT,
-                threads: int | None = None) -> dict[str, float]:
-    """Sweep one face along its axis through the focal volume; the offset of least variance.
-
-    Returns ``{"shift": metres along the room axis (signed), "score0", "score", "contrast",
-    "support"}`` where score is the count-weighted mean log-luminance variance over the face,
-    contrast the sweep's worse edge over its minimum and support the share of the face seen.
-    """
-    h = volume.grid.voxel_size
-    axis, sign = FACE_DIRS[face]
-    o, u, v = face_rect(lo, hi, axis, sign, inward)
-    lu, lv = np.linalg.norm(u), np.linalg.norm(v)
-    nu = int(np.clip(lu / max(h, SWEEP_MIN_SPACING), *SWEEP_SAMPLES))
-    nv = int(np.clip(lv / max(h, SWEEP_MIN_SPACING), *SWEEP_SAMPLES))
-    inset = min(SWEEP_INSET, SWEEP_INSET_FRACTION * min(lu, lv))
-    s = np.linspace(inset / lu, 1 - inset / lu, nu) if lu > 2 * inset else np.array([0.5])
-    t = np.linspace(inset / lv, 1 - inset / lv, nv) if lv > 2 * inset else np.array([0.5])
-    base = (o + s[None, :, None] * u + t[:, None, None] * v).reshape(-1, 3)
-    shifts = np.arange(-span_voxels, span_voxels + _RANGE_EPS, SWEEP_STEP_VOXELS) * h
-    e = np.zeros(3)
-    e[axis] = 1.0
-    pts = base[None, :, :] + shifts[:, None, None] * e
-    world = pts.reshape(-1, 3) @ r.T
-    var = sample_volume(volume, world, field="log_luminance_variance", fill=0.0, threads=threads).reshape(pts.shape[:2])
-    cnt = sample_volume(volume, world, field="count", fill=0.0, threads=threads).reshape(pts.shape[:2])
-    w = (cnt >= min_count).astype(np.float64)
-    denom = w.sum(axis=1)
-    score = np.where(denom > 0, (var * w).sum(axis=1) / np.maximum(denom, 1), np.inf)
-    k0 = int(np.argmin(np.abs(shifts)))
-    if not np.isfinite(score).any() or denom[k0] < SWEEP_MIN_SUPPORT * len(base):
-        return {"shift": 0.0, "score0": float("nan"), "score": float("nan"), "contrast": float("nan"),
-                "support": float(denom[k0] / max(len(base), 1))}
-    k = int(np.argmin(score))
-    edge = max(score[0], score[-1])
-    return {"shift": float(shifts[k]) if 0 < k < len(shifts) - 1 else 0.0, "score0": float(score[k0]),
-            "score": float(score[k] if 0 < k < len(shifts) - 1 else score[k0]),
-            "contrast": float(edge / max(score[k], _SCORE_EPS)), "support": float(denom[k0] / len(base))}
-
-
-def accept_shift(res: Mapping[str, float], voxel: float) -> bool:
-    """Move a face only to a sharp photo-consistency minimum at least a voxel away.
-
-    Smaller corrections are below what a voxel-sized synthetic aperture resolves: the
-    least-squares plane through thousands of points is the better estimate there.
-    """
-    return bool(res.get("shift") and math.isfinite(res.get("contrast", float("nan")))
-                and res["contrast"] >= MOVE_CONTRAST and abs(res["shift"]) >= voxel - _VOXEL_EPS)
-
-
-def _confirmed(res: Mapping[str, float]) -> bool:
-    return bool(math.isfinite(res["contrast"]) and res["contrast"] >= CONFIRM_CONTRAST)
-
-
-def clusters(points: NDArray, cell: float, min_points: int) -> list[NDArray]:
-    """Indices of spatially connected groups (26-connected occupancy cells), largest first."""
-    from scipy import ndimage
-
-    if len(points) == 0:
-        return []
-    ijk = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
-    shape = ijk.max(axis=0) + 1
-    occ = np.zeros(shape, bool)
-    occ[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
-    lab, nlab = ndimage.label(occ, structure=np.ones((3, 3, 3)))
-    lp = lab[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
-    out = []
-    for k in range(1, nlab + 1):
-        idx = np.flatnonzero(lp == k)
-        if len(idx) >= min_points:
-            out.append(idx)
-    return sorted(out, key=len, reverse=True)
-
-
-def box_surface_distance(q: NDArray, lo: NDArray, hi: NDArray) -> NDArray:
-    """Distance of room-frame points to the surface of the box [lo, hi]."""
-    inside = np.all((q > lo) & (q < hi), axis=1)
-    d_in = np.min(np.minimum(q - lo, hi - q), axis=1)
-    d_out = np.linalg.norm(np.maximum(np.maximum(lo - q, q - hi), 0.0), axis=1)
-    return np.where(inside, d_in, d_out)
 
 
 def _fit_tolerance(cloud: PointCloud, tolerance: float, volume) -> float:
@@ -329,7 +170,7 @@ def _refine_room(volume, r: NDArray, lo: NDArray, hi: NDArray, threads: int | No
                 hi[axis] += res["shift"]
             else:
                 lo[axis] += res["shift"]
-        res["confirmed"] = _confirmed(res)
+        res["confirmed"] = confirmed(res)
         photo[face] = res
     return photo
 
@@ -344,114 +185,6 @@ def _room_meshes(q: NDArray, room: RoomFrame, explained: NDArray, photo: Mapping
         meshes.append(room_face_mesh(lo, hi, room.world_from_room, face, (),
                                      {"support_points": int(on_face.sum()), "photo": photo.get(face, {})}))
     return meshes
-
-
-def cluster_box(qc: NDArray, room: RoomFrame, centre: NDArray) -> tuple[NDArray, NDArray, list[str]]:
-    """The box (room frame) of a cluster's points, snapped to the floor and walls it is near.
-
-    Furniture rests on the floor and stands against walls: gaps of a few tolerances are closed.
-    A box seen from one side only is extended away from the capture (``centre``, the median of
-    all points), towards the wall behind; a flat patch becomes a box one tolerance thick.
-    """
-    lo, hi, tol = room.lo, room.hi, room.tolerance
-    blo = np.percentile(qc, BOX_PERCENTILES[0], axis=0)
-    bhi = np.percentile(qc, BOX_PERCENTILES[1], axis=0)
-    snapped = []
-    for axis in range(3):
-        if blo[axis] - lo[axis] < (FLOOR_GAP_TOLERANCES if axis == 1 else WALL_GAP_TOLERANCES) * tol:
-            blo[axis] = lo[axis]
-            snapped.append(f"{'xyz'[axis]}min")
-        if hi[axis] - bhi[axis] < WALL_GAP_TOLERANCES * tol and axis != 1:
-            bhi[axis] = hi[axis]
-            snapped.append(f"{'xyz'[axis]}max")
-    for axis in (0, 2):
-        if bhi[axis] - blo[axis] < ONE_SIDED_TOLERANCES * tol:
-            if np.median(qc[:, axis]) < centre[axis]:
-                blo[axis] = max(lo[axis], bhi[axis] - ONE_SIDED_DEPTH)
-            else:
-                bhi[axis] = min(hi[axis], blo[axis] + ONE_SIDED_DEPTH)
-            snapped.append(f"{'xyz'[axis]}extended")
-    ext = bhi - blo
-    if np.any(ext < THIN_TOLERANCES * tol):
-        # a thin patch on its own (a picture, a rug): a flat box of the tolerance's thickness
-        thin = int(np.argmin(ext))
-        mid = 0.5 * (blo[thin] + bhi[thin])
-        blo[thin], bhi[thin] = mid - 0.5 * tol, mid + 0.5 * tol
-    return blo, bhi, snapped
-
-
-def _refine_box(volume, room: RoomFrame, blo: NDArray, bhi: NDArray, bfaces: Sequence[str], threads: int | None
-                ) -> tuple[NDArray, NDArray, dict[str, dict[str, float]]]:
-    """Photo-consistency on a box's seen faces: each moved to a sharp minimum if the box stays a box."""
-    bphoto: dict[str, dict[str, float]] = {}
-    if volume is None or not len(volume):
-        return blo, bhi, bphoto
-    for face in bfaces:
-        res = photo_sweep(volume, room.world_from_room, blo, bhi, face, False, span_voxels=SWEEP_SPAN_VOXELS,
-                          threads=threads)
-        axis, sign = FACE_DIRS[face]
-        res["moved"] = accept_shift(res, volume.grid.voxel_size) and res["support"] > MOVE_SUPPORT
-        res["confirmed"] = _confirmed(res)
-        if res["moved"]:
-            new_lo, new_hi = blo.copy(), bhi.copy()
-            if sign > 0:
-                new_hi[axis] += res["shift"]
-            else:
-                new_lo[axis] += res["shift"]
-            if np.all(new_hi - new_lo > THIN_TOLERANCES * room.tolerance):
-                blo, bhi = new_lo, new_hi
-            else:
-                res["moved"] = False
-        bphoto[face] = res
-    return blo, bhi, bphoto
-
-
-def _box_mesh(out: FurnitureResult, room: RoomFrame, blo: NDArray, bhi: NDArray, bfaces: Sequence[str],
-              support: int, frac: float, bphoto: Mapping[str, Any], snapped: Sequence[str]) -> None:
-    """Append the mesh of one furniture box (its seen faces) to ``out``."""
-    bm = box_meshes(blo, bhi, room.world_from_room, inward=False, faces=bfaces)
-    pts, tri = concat_meshes([bm[f][:2] for f in bfaces])
-    out.meshes.append(SurfaceMesh(f"box_{out.boxes:02d}", pts, tri, "box", {
-        "support_points": int(support), "explained_fraction": frac, "lo_room": blo.tolist(),
-        "hi_room": bhi.tolist(), "faces": list(bfaces), "photo": bphoto, "snapped": snapped}))
-    out.boxes += 1
-
-
-def _furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *, cell: float, min_points: int,
-               room_density: float, box_explained: float, density_fraction: float, remainder: bool,
-               threads: int | None) -> FurnitureResult:
-    """Boxes and remainder hulls of the clusters of the points the room does not explain."""
-    out = FurnitureResult()
-    tol = room.tolerance
-    centre = np.median(q, axis=0)
-    for cl in clusters(q[rest], cell, min_points):
-        idx = rest[cl]
-        qc = q[idx]
-        blo, bhi, snapped = cluster_box(qc, room, centre)
-        frac = float(np.mean(box_surface_distance(qc, blo, bhi) <= tol))
-        bext = bhi - blo
-        seen_area = bext[0] * bext[2] + 2.0 * bext[1] * (bext[0] + bext[2])  # top and sides
-        if len(idx) < density_fraction * room_density * seen_area:
-            # far sparser than real surfaces: scattered depth-from-focus outliers, not an object
-            out.sparse += len(idx)
-        elif frac >= box_explained:
-            bfaces = [f for f in ROOM_FACES if not (f == "yneg" and blo[1] <= room.lo[1] + _ON_FLOOR_EPS)]
-            blo, bhi, bphoto = _refine_box(volume, room, blo, bhi, bfaces, threads)
-            if bphoto and not any(v.get("confirmed") for v in bphoto.values()):
-                # no face of it is where the samples agree: not an object the capture saw
-                out.unconfirmed += len(idx)
-                continue
-            _box_mesh(out, room, blo, bhi, bfaces, len(idx), frac, bphoto, snapped)
-        elif remainder and len(idx) >= MIN_HULL_POINTS:
-            pts, tri = hull_mesh(p[idx], tol)
-            out.meshes.append(SurfaceMesh(f"remainder_{out.remainders:02d}", pts, tri, "remainder", {
-                "support_points": int(len(idx)), "box_explained_fraction": frac,
-                "library": "scipy.spatial.ConvexHull (Qhull), facets merged within the tolerance",
-                "simplification_error_m": tol}))
-            out.remainders += 1
-        else:
-            out.dropped += len(idx)
-    return out
 
 
 def _fit_room(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, tol: float, tol_given: float, volume,
@@ -597,14 +330,14 @@ def fit_geometry(
         q, planes, r, snap_deg, tol, tol_given, volume, threads, source_name,
         None if viewpoints is None else np.asarray(viewpoints, dtype=np.float64).reshape(-1, 3) @ r, p_edge @ r)
     rest, room_noise = _unexplained(q, room, d_room, room_explained)
-    furniture = _furniture(p, q, rest, room, volume,
-                           cell=float(cluster_cell) if cluster_cell is not None else CLUSTER_CELL_TOLERANCES * tol,
-                           min_points=max(MIN_CLUSTER_POINTS, min_in // 2),
-                           room_density=_room_density(room, room_explained),
-                           box_explained=box_explained, density_fraction=density_fraction, remainder=remainder,
-                           threads=threads)
+    furn = furniture(p, q, rest, room, volume,
+                     cell=float(cluster_cell) if cluster_cell is not None else CLUSTER_CELL_TOLERANCES * tol,
+                     min_points=max(MIN_CLUSTER_POINTS, min_in // 2),
+                     room_density=_room_density(room, room_explained),
+                     box_explained=box_explained, density_fraction=density_fraction, remainder=remainder,
+                     threads=threads)
     lo, hi = room.lo, room.hi
     log.info("geometry: room %s..%s (room frame), %d boxes, %d remainder meshes",
-             np.round(lo, 3).tolist(), np.round(hi, 3).tolist(), furniture.boxes, furniture.remainders)
-    return SceneGeometry(tuple(meshes + furniture.meshes), r, lo, hi, (),
-                         _geometry_stats(frame_stats, room_stats, furniture, len(p), tol, room_noise, lo, hi))
+             np.round(lo, 3).tolist(), np.round(hi, 3).tolist(), furn.boxes, furn.remainders)
+    return SceneGeometry(tuple(meshes + furn.meshes), r, lo, hi, (),
+                         _geometry_stats(frame_stats, room_stats, furn, len(p), tol, room_noise, lo, hi))

@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from .model import SurfaceMesh
 
 __all__ = ["rectangle_mesh", "box_meshes", "face_frame", "face_rect", "hull_mesh", "concat_meshes",
-           "room_face_mesh", "FACE_DIRS", "ROOM_FACE_NAMES", "ROOM_FACE_OF"]
+           "room_face_mesh", "FACE_DIRS", "ROOM_FACES", "ROOM_FACE_NAMES", "ROOM_FACE_OF"]
 
 #: Holes narrower than this in a face parameter (of [0, 1]) are empty: not cut.
 _EMPTY_HOLE = 1e-9
@@ -71,6 +71,8 @@ def rectangle_mesh(origin: ArrayLike, u: ArrayLike, v: ArrayLike,
     return pts[used], remap[f].astype(np.int32)
 
 
+#: The room's faces in the order they are meshed (floor, ceiling, walls).
+ROOM_FACES = ("yneg", "ypos", "xneg", "xpos", "zneg", "zpos")
 #: box face (room-frame side) -> (axis, sign of the outward normal)
 FACE_DIRS = {"xneg": (0, -1), "xpos": (0, 1), "yneg": (1, -1), "ypos": (1, 1), "zneg": (2, -1), "zpos": (2, 1)}
 

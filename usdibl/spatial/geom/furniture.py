@@ -1,0 +1,205 @@
+"""Furniture: the points the room does not explain, as boxes and convex hulls.
+
+The clusters (:func:`clusters`) of the points inside the room that its faces do not explain
+become boxes (:func:`cluster_box`; tables, cabinets) where a box explains them within the
+tolerance, the convex hull of their points (Qhull, facets merged at the tolerance) otherwise.
+Each box's seen faces are checked, and moved, by photo-consistency (:mod:`.photo_sweep`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .meshes import FACE_DIRS, ROOM_FACES, box_meshes, concat_meshes, hull_mesh
+from .model import SurfaceMesh
+from .photo_sweep import SWEEP_SPAN_VOXELS, accept_shift, confirmed, photo_sweep
+
+__all__ = ["RoomFrame", "FurnitureResult", "clusters", "box_surface_distance", "cluster_box", "furniture",
+           "CLUSTER_CELL_TOLERANCES", "MIN_CLUSTER_POINTS"]
+
+#: Default clustering cell, in tolerances.
+CLUSTER_CELL_TOLERANCES = 3.0
+#: Fewest points of a cluster (or half the smallest plane, whichever is more).
+MIN_CLUSTER_POINTS = 20
+#: A cluster's box spans these percentiles of its points (robust to a few stray points).
+BOX_PERCENTILES = (2, 98)
+#: Furniture closer than this many tolerances to the floor rests on it (its bottom is never
+#: seen)...
+FLOOR_GAP_TOLERANCES = 4
+#: ...and closer than this to a wall stands against it.
+WALL_GAP_TOLERANCES = 3
+#: A box thinner than this many tolerances along a horizontal axis was seen from one side only:
+#: it is extended away from the capture, towards the wall behind...
+ONE_SIDED_TOLERANCES = 3
+#: ...by at most this much, metres (a piece of furniture's depth).
+ONE_SIDED_DEPTH = 1.0
+#: A cluster thinner than this many tolerances is a flat patch (a picture, a rug): a box one
+#: tolerance thick; a photo-consistency move may not make a box thinner than this either.
+THIN_TOLERANCES = 0.5
+#: Fewest points of a remainder cluster to mesh as a convex hull (fewer: dropped).
+MIN_HULL_POINTS = 8
+#: A box face is moved only when at least this share of its sweep samples is seen.
+MOVE_SUPPORT = 0.5
+#: A box's bottom is at the floor when within this of it, metres: that face is never seen.
+_ON_FLOOR_EPS = 1e-9
+
+
+@dataclass(frozen=True)
+class RoomFrame:
+    """The room as the fitting steps share it: frame, box (room frame, metres), tolerance."""
+
+    world_from_room: NDArray[np.float64]
+    lo: NDArray[np.float64]
+    hi: NDArray[np.float64]
+    tolerance: float
+
+
+@dataclass
+class FurnitureResult:
+    """What the furniture step made and dropped (point counts)."""
+
+    meshes: list[SurfaceMesh] = field(default_factory=list)
+    boxes: int = 0
+    remainders: int = 0
+    dropped: int = 0
+    sparse: int = 0
+    unconfirmed: int = 0
+
+
+def clusters(points: NDArray, cell: float, min_points: int) -> list[NDArray]:
+    """Indices of spatially connected groups (26-connected occupancy cells), largest first."""
+    from scipy import ndimage
+
+    if len(points) == 0:
+        return []
+    ijk = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
+    shape = ijk.max(axis=0) + 1
+    occ = np.zeros(shape, bool)
+    occ[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
+    lab, nlab = ndimage.label(occ, structure=np.ones((3, 3, 3)))
+    lp = lab[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
+    out = []
+    for k in range(1, nlab + 1):
+        idx = np.flatnonzero(lp == k)
+        if len(idx) >= min_points:
+            out.append(idx)
+    return sorted(out, key=len, reverse=True)
+
+
+def box_surface_distance(q: NDArray, lo: NDArray, hi: NDArray) -> NDArray:
+    """Distance of room-frame points to the surface of the box [lo, hi]."""
+    inside = np.all((q > lo) & (q < hi), axis=1)
+    d_in = np.min(np.minimum(q - lo, hi - q), axis=1)
+    d_out = np.linalg.norm(np.maximum(np.maximum(lo - q, q - hi), 0.0), axis=1)
+    return np.where(inside, d_in, d_out)
+
+
+def cluster_box(qc: NDArray, room: RoomFrame, centre: NDArray) -> tuple[NDArray, NDArray, list[str]]:
+    """The box (room frame) of a cluster's points, snapped to the floor and walls it is near.
+
+    Furniture rests on the floor and stands against walls: gaps of a few tolerances are closed.
+    A box seen from one side only is extended away from the capture (``centre``, the median of
+    all points), towards the wall behind; a flat patch becomes a box one tolerance thick.
+    """
+    lo, hi, tol = room.lo, room.hi, room.tolerance
+    blo = np.percentile(qc, BOX_PERCENTILES[0], axis=0)
+    bhi = np.percentile(qc, BOX_PERCENTILES[1], axis=0)
+    snapped = []
+    for axis in range(3):
+        if blo[axis] - lo[axis] < (FLOOR_GAP_TOLERANCES if axis == 1 else WALL_GAP_TOLERANCES) * tol:
+            blo[axis] = lo[axis]
+            snapped.append(f"{'xyz'[axis]}min")
+        if hi[axis] - bhi[axis] < WALL_GAP_TOLERANCES * tol and axis != 1:
+            bhi[axis] = hi[axis]
+            snapped.append(f"{'xyz'[axis]}max")
+    for axis in (0, 2):
+        if bhi[axis] - blo[axis] < ONE_SIDED_TOLERANCES * tol:
+            if np.median(qc[:, axis]) < centre[axis]:
+                blo[axis] = max(lo[axis], bhi[axis] - ONE_SIDED_DEPTH)
+            else:
+                bhi[axis] = min(hi[axis], blo[axis] + ONE_SIDED_DEPTH)
+            snapped.append(f"{'xyz'[axis]}extended")
+    ext = bhi - blo
+    if np.any(ext < THIN_TOLERANCES * tol):
+        # a thin patch on its own (a picture, a rug): a flat box of the tolerance's thickness
+        thin = int(np.argmin(ext))
+        mid = 0.5 * (blo[thin] + bhi[thin])
+        blo[thin], bhi[thin] = mid - 0.5 * tol, mid + 0.5 * tol
+    return blo, bhi, snapped
+
+
+def _refine_box(volume, room: RoomFrame, blo: NDArray, bhi: NDArray, bfaces: Sequence[str], threads: int | None
+                ) -> tuple[NDArray, NDArray, dict[str, dict[str, float]]]:
+    """Photo-consistency on a box's seen faces: each moved to a sharp minimum if the box stays a box."""
+    bphoto: dict[str, dict[str, float]] = {}
+    if volume is None or not len(volume):
+        return blo, bhi, bphoto
+    for face in bfaces:
+        res = photo_sweep(volume, room.world_from_room, blo, bhi, face, False, span_voxels=SWEEP_SPAN_VOXELS,
+                          threads=threads)
+        axis, sign = FACE_DIRS[face]
+        res["moved"] = accept_shift(res, volume.grid.voxel_size) and res["support"] > MOVE_SUPPORT
+        res["confirmed"] = confirmed(res)
+        if res["moved"]:
+            new_lo, new_hi = blo.copy(), bhi.copy()
+            if sign > 0:
+                new_hi[axis] += res["shift"]
+            else:
+                new_lo[axis] += res["shift"]
+            if np.all(new_hi - new_lo > THIN_TOLERANCES * room.tolerance):
+                blo, bhi = new_lo, new_hi
+            else:
+                res["moved"] = False
+        bphoto[face] = res
+    return blo, bhi, bphoto
+
+
+def _box_mesh(out: FurnitureResult, room: RoomFrame, blo: NDArray, bhi: NDArray, bfaces: Sequence[str],
+              support: int, frac: float, bphoto: Mapping[str, Any], snapped: Sequence[str]) -> None:
+    """Append the mesh of one furniture box (its seen faces) to ``out``."""
+    bm = box_meshes(blo, bhi, room.world_from_room, inward=False, faces=bfaces)
+    pts, tri = concat_meshes([bm[f][:2] for f in bfaces])
+    out.meshes.append(SurfaceMesh(f"box_{out.boxes:02d}", pts, tri, "box", {
+        "support_points": int(support), "explained_fraction": frac, "lo_room": blo.tolist(),
+        "hi_room": bhi.tolist(), "faces": list(bfaces), "photo": bphoto, "snapped": snapped}))
+    out.boxes += 1
+
+
+def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *, cell: float, min_points: int,
+               room_density: float, box_explained: float, density_fraction: float, remainder: bool,
+               threads: int | None) -> FurnitureResult:
+    """Boxes and remainder hulls of the clusters of the points the room does not explain."""
+    out = FurnitureResult()
+    tol = room.tolerance
+    centre = np.median(q, axis=0)
+    for cl in clusters(q[rest], cell, min_points):
+        idx = rest[cl]
+        qc = q[idx]
+        blo, bhi, snapped = cluster_box(qc, room, centre)
+        frac = float(np.mean(box_surface_distance(qc, blo, bhi) <= tol))
+        bext = bhi - blo
+        seen_area = bext[0] * bext[2] + 2.0 * bext[1] * (bext[0] + bext[2])  # top and sides
+        if len(idx) < density_fraction * room_density * seen_area:
+            # far sparser than real surfaces: scattered depth-from-focus outliers, not an object
+            out.sparse += len(idx)
+        elif frac >= box_explained:
+            bfaces = [f for f in ROOM_FACES if not (f == "yneg" and blo[1] <= room.lo[1] + _ON_FLOOR_EPS)]
+            blo, bhi, bphoto = _refine_box(volume, room, blo, bhi, bfaces, threads)
+            if bphoto and not any(v.get("confirmed") for v in bphoto.values()):
+                # no face of it is where the samples agree: not an object the capture saw
+                out.unconfirmed += len(idx)
+                continue
+            _box_mesh(out, room, blo, bhi, bfaces, len(idx), frac, bphoto, snapped)
+        elif remainder and len(idx) >= MIN_HULL_POINTS:
+            pts, tri = hull_mesh(p[idx], tol)
+            out.meshes.append(SurfaceMesh(f"remainder_{out.remainders:02d}", pts, tri, "remainder", {
+                "support_points": int(len(idx)), "box_explained_fraction": frac,
+                "library": "scipy.spatial.ConvexHull (Qhull), facets merged within the tolerance",
+                "simplification_error_m": tol}))
+            out.remainders += 1
+        else:
+            out.dropped += len(idx)
+    return out
