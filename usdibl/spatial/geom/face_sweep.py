@@ -1,0 +1,364 @@
+"""Room faces the focal volume does not reach: a plane sweep straight on the probe images.
+
+The focal volume reaches out to where the bright rays meet (:mod:`usdibl.spatial.focal.reach`),
+so a wall further out gets no depth-from-focus points: on the room family (docs/
+spatial_family.md, "Room faces beyond the focal grid") 17 of the 19 room faces more than 30 cm
+off were walls beyond the grid, and the test points outside the fitted room all failed. Each
+capture position saw those walls all the same. This module finds such a face from the probe
+images alone, independent of the grid and its memory budget:
+
+1. :func:`probe_views`: every capture position's radiance samples binned by world direction
+   into an equirectangular map of log luminance (one map per position; lat-long and mirror-ball
+   probes alike, since the samples carry world directions);
+2. :func:`sweep_face`: candidate planes of one side of one room axis, from the furthest point
+   the fit supports out to the room-size limit; on each, a grid of points, each looked up in
+   every position's map (bilinear, unseen texels left out); the score of a plane is the
+   robust spread of log luminance across positions (squared deviations from each point's
+   median, clipped, pooled over the points by their counts). A textured surface is where the
+   views agree; in front of it or behind it they see different spots of its texture;
+3. the face is *found* only at a clear minimum: lower than the sweep's highest score on both
+   sides of it by :data:`MIN_CONTRAST` and not at an end of the sweep; otherwise the side keeps
+   its fallback and stays unsure (a textureless wall has no minimum: it is never guessed).
+
+References
+----------
+Collins, R. T. (1996). A space-sweep approach to true multi-image matching. CVPR, 358-363.
+
+Unger, J., Kronander, J., Larsson, P., Gustavson, S., Ynnerman, A. (2013). Temporally and
+spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ...capture.colour import luminance_weights
+from ...errors import GeometryError
+from ...probe.latlong import world_to_latlong
+
+__all__ = ["ProbeViews", "probe_views", "sweep_face", "sweep_unsure_sides", "viewpoint_positions", "plane_score",
+           "MIN_CONTRAST", "MAX_ROOM_M", "STEP_M", "START_BACK_M", "MIN_VIEWS", "SCORE_FLOOR"]
+
+log = logging.getLogger(__name__)
+
+#: Width of a position's direction map is sqrt(2 N) for N samples (a lat-long probe's own width),
+#: at most this (a finer map than the sweep's points need costs memory, not accuracy).
+MAX_MAP_WIDTH = 512
+#: Smallest map width (a map coarser than ~6 degrees a texel cannot place a wall).
+MIN_MAP_WIDTH = 64
+#: Positions closer than this (metres) are one view (frames of one probe position are merged).
+SAME_POSITION_M = 0.01
+#: Luminance below this many times the capture's median is clamped before the log (black sky,
+#: masked pixels: their log would dominate the spread).
+LUM_FLOOR_FRACTION = 1e-3
+#: Farthest room face from the opposite one, metres: the family's rooms are at most 10 m across
+#: (usdibl_samples.room_family), plus a metre of slack.
+MAX_ROOM_M = 11.0
+#: Candidate planes every this many metres (the fitted minimum is refined by a parabola through
+#: its neighbours).
+STEP_M = 0.04
+#: The sweep starts this far inside the side's fallback (a plane the fit has but doubts can be
+#: confirmed where it is).
+START_BACK_M = 0.5
+#: Points on a candidate plane every this many metres in each in-plane axis...
+POINT_SPACING_M = 0.12
+#: ...at most this many per axis...
+MAX_POINTS_AXIS = 40
+#: ...and this far inside the current box's other faces (corners meet the other surfaces).
+INSET_M = 0.25
+#: A point counts on a plane only when at least this many views see it (a spread of two values
+#: is too noisy to pool).
+MIN_VIEWS = 4
+#: Squared deviations of log luminance from a point's median are clipped at this (ln units:
+#: a factor e^1.5 ~ 4.5): a view occluded by furniture, a light or a window is one bad value,
+#: not the plane's score.
+CLIP_LOG = 1.5
+#: A plane is scored only when at least this share of its points is seen by MIN_VIEWS views.
+MIN_SEEN_SHARE = 0.2
+#: The face is found at a clear minimum: the highest score on each side of it is at least this
+#: many times the minimum. Chosen on the family (seeds 0-23, quick sizes): see the module notes
+#: and docs/spatial_family.md.
+MIN_CONTRAST = 1.5
+#: The contrast divides by the minimum plus this (ln^2 units: a spread of 0.1, 10 % in luminance,
+#: is the views' noise floor); beyond a smooth, weakly textured surface every plane scores ~0.001
+#: and a ratio of two such noises is no minimum. Chosen on the family (docs/spatial_family.md).
+SCORE_FLOOR = 0.01
+#: A face moved by the sweep may lie at most this close (metres) to the sweep's ends: a minimum
+#: at an end is the sweep's range, not a surface.
+END_MARGIN_M = 0.12
+
+
+@dataclass(frozen=True)
+class ProbeViews:
+    """Each capture position's log luminance by world direction (equirectangular, NaN unseen)."""
+
+    positions: NDArray[np.float64]     # (V, 3) world
+    log_lum: NDArray[np.float32]       # (V, H, W)
+
+    def __len__(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.log_lum.shape[2])
+
+
+def probe_views(origins: ArrayLike, dirs: ArrayLike, radiance: ArrayLike, frame: ArrayLike, *,
+                working_space: str | None = None, width: int | None = None) -> ProbeViews:
+    """The direction maps of a capture's radiance samples, one per capture position.
+
+    Parameters
+    ----------
+    origins, dirs : (N, 3) array_like
+        World origins and directions of the samples.
+    radiance : (N, 3) array_like
+        RGB radiance (working space).
+    frame : (N,) array_like
+        Frame index of each sample; frames at one position (within :data:`SAME_POSITION_M`)
+        are one view.
+    width : int, optional
+        Map width (height = width / 2); default from the samples per view.
+
+    Raises
+    ------
+    GeometryError
+        No valid sample.
+    """
+    o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+    d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+    w = luminance_weights(working_space) if working_space else luminance_weights()
+    y = np.asarray(radiance, dtype=np.float64).reshape(-1, 3) @ np.asarray(w, dtype=np.float64)
+    f = np.asarray(frame).reshape(-1)
+    ok = np.isfinite(o).all(axis=1) & np.isfinite(d).all(axis=1) & np.isfinite(y) & (y >= 0)
+    if not ok.any():
+        raise GeometryError("probe views: no valid radiance sample")
+    o, d, y, f = o[ok], d[ok], y[ok], f[ok]
+    frames, finv = np.unique(f, return_inverse=True)
+    centres = np.stack([o[finv == k].mean(axis=0) for k in range(len(frames))])
+    _, vinv = np.unique(np.round(centres / SAME_POSITION_M).astype(np.int64), axis=0, return_inverse=True)
+    view = vinv.reshape(-1)[finv]
+    nv = int(view.max()) + 1
+    if width is None:
+        per_view = len(y) / nv
+        width = int(np.clip(2 * round(math.sqrt(2.0 * per_view) / 2), MIN_MAP_WIDTH, MAX_MAP_WIDTH))
+    h = width // 2
+    u, v = world_to_latlong(d)
+    col = np.clip((u * width).astype(np.int64), 0, width - 1)
+    row = np.clip((v * h).astype(np.int64), 0, h - 1)
+    floor = LUM_FLOOR_FRACTION * max(float(np.median(y)), 1e-30)
+    lg = np.log(np.maximum(y, floor))
+    key = (view * h + row) * width + col
+    s = np.bincount(key, weights=lg, minlength=nv * h * width)
+    c = np.bincount(key, minlength=nv * h * width)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        maps = np.where(c > 0, s / np.maximum(c, 1), np.nan).reshape(nv, h, width).astype(np.float32)
+    pos = np.stack([centres[vinv.reshape(-1) == k].mean(axis=0) for k in range(nv)])
+    return ProbeViews(pos, maps)
+
+
+def _lookup(views: ProbeViews, pts: NDArray) -> NDArray[np.float64]:
+    """Log luminance (V, P) each view sees towards world points ``pts`` (P, 3); NaN unseen.
+    Bilinear over the map's texels, unseen texels left out (the others renormalised)."""
+    nv, h, w = views.log_lum.shape
+    u, v = world_to_latlong(pts[None, :, :] - views.positions[:, None, :])
+    x = u * w - 0.5
+    yy = np.clip(v * h - 0.5, 0.0, h - 1.0)
+    x0 = np.floor(x).astype(np.int64)
+    y0 = np.minimum(np.floor(yy).astype(np.int64), h - 1)
+    fx, fy = x - x0, yy - y0
+    k = np.arange(nv)[:, None]
+    acc = np.zeros(x.shape)
+    wsum = np.zeros(x.shape)
+    for dy, wy in ((0, 1.0 - fy), (1, fy)):
+        r = np.minimum(y0 + dy, h - 1)
+        for dx, wx in ((0, 1.0 - fx), (1, fx)):
+            val = views.log_lum[k, r, np.mod(x0 + dx, w)].astype(np.float64)
+            ok = np.isfinite(val)
+            wt = wy * wx * ok
+            acc += np.where(ok, val, 0.0) * wt
+            wsum += wt
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(wsum > 1e-6, acc / np.maximum(wsum, 1e-12), np.nan)
+
+
+def _plane_points(lo: NDArray, hi: NDArray, axis: int) -> NDArray[np.float64]:
+    """(P, 3) room-frame points on the face of ``axis`` (its coordinate left 0), inset."""
+    other = [a for a in range(3) if a != axis]
+    grids = []
+    for a in other:
+        a0, a1 = lo[a] + INSET_M, hi[a] - INSET_M
+        if a1 <= a0:
+            a0 = a1 = 0.5 * (lo[a] + hi[a])
+        n = int(np.clip(math.ceil((a1 - a0) / POINT_SPACING_M) + 1, 2, MAX_POINTS_AXIS))
+        grids.append(np.linspace(a0, a1, n))
+    gu, gv = np.meshgrid(*grids, indexing="ij")
+    pts = np.zeros((gu.size, 3))
+    pts[:, other[0]] = gu.ravel()
+    pts[:, other[1]] = gv.ravel()
+    return pts
+
+
+def plane_score(views: ProbeViews, world: NDArray) -> tuple[float, float]:
+    """Robust spread of log luminance across the views at world points (P, 3): the pooled mean
+    of clipped squared deviations from each point's median; and the share of points seen."""
+    vals = _lookup(views, world)
+    seen = np.isfinite(vals)
+    n = seen.sum(axis=0)
+    good = n >= MIN_VIEWS
+    if not good.any():
+        return float("inf"), 0.0
+    v = vals[:, good]
+    with np.errstate(all="ignore"):
+        med = np.nanmedian(v, axis=0)
+    dev = np.minimum((v - med) ** 2, CLIP_LOG ** 2)
+    dev = np.where(np.isfinite(v), dev, 0.0)
+    ng = n[good]
+    return float(dev.sum() / max(float((ng - 1).sum()), 1.0)), float(good.mean())
+
+
+def sweep_face(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, axis: int, side: int,
+               start: float, stop: float, *, step: float = STEP_M) -> dict[str, Any]:
+    """Sweep the face of one side of a room axis from ``start`` to ``stop`` (room-frame offsets).
+
+    Parameters
+    ----------
+    views : ProbeViews
+        The capture's direction maps (:func:`probe_views`).
+    r : (3, 3) array_like
+        world_from_room.
+    lo, hi : (3,) array_like
+        The current room box (room frame): the candidate planes span its other two axes.
+    axis, side : int
+        The room axis and side (0: min, 1: max) swept.
+    start, stop : float
+        The sweep's range along the axis, room frame (``start`` nearer the capture).
+
+    Returns
+    -------
+    dict
+        ``found`` (bool), ``offset`` (the minimum, refined; NaN when not found), ``contrast``
+        (the lesser of the two sides' highest score over the minimum), ``score``,
+        ``offsets``/``scores`` (the curve), ``seen`` (share of points seen at the minimum) and
+        ``why`` (a sentence when not found).
+    """
+    r = np.asarray(r, dtype=np.float64)
+    base = _plane_points(np.asarray(lo, float), np.asarray(hi, float), axis)
+    n = max(int(math.floor(abs(stop - start) / step)) + 1, 2)
+    offs = np.linspace(start, stop, n)
+    scores = np.full(n, np.inf)
+    seen = np.zeros(n)
+    for i, c in enumerate(offs):
+        pts = base.copy()
+        pts[:, axis] = c
+        s, sh = plane_score(views, pts @ r.T)
+        if sh >= MIN_SEEN_SHARE:
+            scores[i], seen[i] = s, sh
+    rec: dict[str, Any] = {"found": False, "offset": float("nan"), "contrast": float("nan"),
+                           "score": float("nan"), "start": float(start), "stop": float(stop),
+                           "offsets": offs.round(4).tolist(),
+                           "scores": [float(x) if np.isfinite(x) else None for x in scores]}
+    fin = np.isfinite(scores)
+    if fin.sum() < 3:
+        rec["why"] = "the views see too little of the candidate planes"
+        return rec
+    k = int(np.argmin(np.where(fin, scores, np.inf)))
+    left = scores[:k][np.isfinite(scores[:k])]
+    right = scores[k + 1:][np.isfinite(scores[k + 1:])]
+    smin = max(float(scores[k]), 1e-12)
+    contrast = min(float(left.max()) if len(left) else 0.0, float(right.max()) if len(right) else 0.0) / (
+        smin + SCORE_FLOOR)
+    off = float(offs[k])
+    if 0 < k < n - 1 and fin[k - 1] and fin[k + 1]:
+        a, b, c = scores[k - 1], scores[k], scores[k + 1]
+        den = a - 2 * b + c
+        if den > 0:
+            off += float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) * (offs[1] - offs[0])
+    rec.update(contrast=float(contrast), score=float(scores[k]), seen=float(seen[k]), minimum=off)
+    if min(abs(off - start), abs(off - stop)) < END_MARGIN_M:
+        rec["why"] = f"the least spread lies at the sweep's end ({off:.2f} m): no surface within the range"
+    elif contrast < MIN_CONTRAST:
+        rec["why"] = (f"no clear minimum of the views' spread (contrast {contrast:.2f} < {MIN_CONTRAST}): "
+                      "the surface there may be textureless")
+    else:
+        rec.update(found=True, offset=off)
+    return rec
+
+
+def _side_range(lo: NDArray, hi: NDArray, axis: int, side: int, centre: NDArray) -> tuple[float, float]:
+    """Where one side's sweep runs: from :data:`START_BACK_M` inside its current face out to the
+    room-size limit (:data:`MAX_ROOM_M` from the opposite face, at most the focal reach's cap
+    from the capture's centre)."""
+    from ..focal.reach import REACH_CAP_M
+
+    if side:
+        return float(hi[axis] - START_BACK_M), float(min(lo[axis] + MAX_ROOM_M, centre[axis] + REACH_CAP_M))
+    return float(lo[axis] + START_BACK_M), float(max(hi[axis] - MAX_ROOM_M, centre[axis] - REACH_CAP_M))
+
+
+def _summary(res: dict[str, Any]) -> dict[str, Any]:
+    return {k: res[k] for k in ("found", "offset", "minimum", "contrast", "score", "start", "stop", "why") if k in res}
+
+
+def sweep_unsure_sides(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, room_stats: dict[str, Any],
+                       centre: NDArray, tol: float) -> dict[str, dict[str, Any]]:
+    """Sweep every room side the point fit is unsure of on the probe images; move it where the
+    views agree (``lo``, ``hi`` and ``room_stats`` updated in place).
+
+    A side without a plane (``unsupported``) takes the sweep's clear minimum when it is not
+    inside its extreme points (by more than ``tol``); a doubted plane (the focal volume ended
+    beyond it) is confirmed when the minimum is within 2 ``tol`` of it and moved out when the
+    minimum lies further out. Either way the side is no longer unsure; a side without a clear
+    minimum keeps its fallback and its unsure sentence, with the sweep's reason added.
+
+    Returns
+    -------
+    dict
+        Per side name (``"xmax"``): the sweep's summary and ``"action"`` (``moved``,
+        ``confirmed``, ``kept``).
+    """
+    out: dict[str, dict[str, Any]] = {}
+    unsure = list(room_stats.get("unsure", []))
+    for name in sorted({u.split(":")[0] for u in unsure}):
+        axis, side = "xyz".index(name[0]), int(name[1:] == "max")
+        start, stop = _side_range(lo, hi, axis, side, centre)
+        res = sweep_face(views, r, lo, hi, axis, side, start, stop)
+        cur = float(hi[axis] if side else lo[axis])
+        outward = (res["offset"] - cur) * (1 if side else -1) if res["found"] else float("nan")
+        plane = name not in room_stats.get("unsupported", [])
+        rec = _summary(res)
+        if not res["found"]:
+            rec["action"] = "kept"
+        elif plane and abs(outward) <= 2 * tol:
+            rec["action"] = "confirmed"
+        elif outward >= (2 * tol if plane else -tol):
+            rec["action"] = "moved"
+            (hi if side else lo)[axis] = res["offset"]
+        else:
+            rec["action"] = "kept"
+            rec["why"] = (f"the views agree best {-outward:.2f} m inside the side's "
+                          + ("plane" if plane else "extreme points") + ": kept")
+        out[name] = rec
+        if rec["action"] == "kept":
+            unsure = [u + f"; the probe-image sweep: {rec['why']}" if u.split(":")[0] == name else u for u in unsure]
+        else:
+            unsure = [u for u in unsure if u.split(":")[0] != name]
+            room_stats["unsupported"] = [s for s in room_stats.get("unsupported", []) if s != name]
+            log.info("room side %s %s by the probe-image sweep at %.2f m (contrast %.2f)", name, rec["action"],
+                     res["offset"], res["contrast"])
+    room_stats["unsure"] = unsure
+    room_stats["beyond_grid"] = out
+    return out
+
+
+def viewpoint_positions(viewpoints: ArrayLike | ProbeViews | None) -> NDArray[np.float64] | None:
+    """The (V, 3) world capture positions of ``viewpoints`` (an array or :class:`ProbeViews`)."""
+    if viewpoints is None:
+        return None
+    if isinstance(viewpoints, ProbeViews):
+        return viewpoints.positions
+    return np.asarray(viewpoints, dtype=np.float64).reshape(-1, 3)
