@@ -232,3 +232,27 @@ def test_a_far_field_steady_at_another_level_gets_one_dome():
     assert abs(mean_radiance(res.steady_dome, mask) / (0.7 * mean_radiance(static, mask)) - 1) < 0.01
     same = track_far_field(static, mask, [WINDOW], [frame(o, 1.0) for _ in range(4)], _poses([o] * 4))
     assert same.steady_dome is None  # at the static level: the static dome stays
+
+
+def test_a_static_dome_off_per_texel_does_not_hide_a_dimming_from_a_fixed_probe():
+    # the static dome off the frames by a fixed factor per texel (up to 30 %: the frames and the
+    # dome binned differently), seen through the window by a fixed probe in 2 or 12 texels; the
+    # sky dims 15 % then 30 %. The texels' spread against the static dome is no frame-to-frame
+    # noise (the same in every frame): before, it put the noise at 7-10 % and the bound above
+    # 20 %, and the dimming went unsampled.
+    static, mask = static_dome()
+    biased = (static * (1 + 0.3 * np.random.default_rng(0).uniform(-1, 1, mask.shape))[..., None]).astype(np.float32)
+    o = np.array([0.0, 1.5, 0.0])
+    clouds = np.array([1.0, 1.0, 0.85, 0.7])
+    for width in (64, 128):
+        images = [frame(o, c, width=width) for c in clouds]
+        res = track_far_field(biased, mask, [WINDOW], images, _poses([o] * 4), range(1001, 1005))
+        assert res.seen.min() >= 2 and res.noise < 0.01, (width, res.noise)
+        assert res.varies and res.segments == [[1001, 1002], [1003, 1003], [1004, 1004]], width
+        rel = res.ratio @ LUMA / (res.ratio[0] @ LUMA)
+        assert np.abs(rel - clouds).max() < 0.01, rel
+    # a moving probe sees other texels in each frame: their own deviations move the sums, and
+    # the spread against the static dome stays the noise
+    pos = [np.array([0.3 * np.sin(k), 1.5, 0.3 * np.cos(k)]) for k in range(4)]
+    moving = track_far_field(biased, mask, [WINDOW], [frame(p, 1.0) for p in pos], _poses(pos))
+    assert moving.noise > 0.01 and not moving.varies

@@ -180,8 +180,9 @@ def seen_through_openings(dirs: NDArray[np.float64], origin: NDArray[np.float64]
 
 
 def _frame_ratio(meas: NDArray[np.float64], ref: NDArray[np.float64], sa: NDArray[np.float64]
-                 ) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
-    """(per-channel ratio (3,), relative standard error, outliers (N,) bool) of the seen
+                 ) -> tuple[NDArray[np.float64], float, NDArray[np.bool_], tuple[NDArray, NDArray, NDArray]]:
+    """(per-channel ratio (3,), relative standard error, outliers (N,) bool, the kept texels
+    (their positions in the input, luminance ratios, weights)) of the seen
     texels' radiance over the static dome's: texels rejected in luminance (3 scaled MADs), then
     the ratio of the kept texels' solid-angle-weighted sums (the far field's mean radiance is
     such a sum: on the take's courtyard, 12 texels a frame, the sums put the mean 0.13 % off the
@@ -195,7 +196,7 @@ def _frame_ratio(meas: NDArray[np.float64], ref: NDArray[np.float64], sa: NDArra
     y_ref = ref @ REC709_LUMA
     ok = np.isfinite(meas).all(axis=1) & (y_ref > 0)
     if ok.sum() < MIN_TEXELS:
-        return np.ones(3), math.nan, np.isfinite(meas).all(axis=1)
+        return np.ones(3), math.nan, np.isfinite(meas).all(axis=1), (np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
     y = (meas[ok] @ REC709_LUMA) / y_ref[ok]
     med = float(np.median(y))
     mad = 1.4826 * float(np.median(np.abs(y - med)))
@@ -211,7 +212,39 @@ def _frame_ratio(meas: NDArray[np.float64], ref: NDArray[np.float64], sa: NDArra
     sem = mad / max(abs(med), 1e-12) / math.sqrt(max(n_eff, 1.0))
     outlier = np.isfinite(meas).all(axis=1)
     outlier[np.flatnonzero(ok)[keep]] = False
-    return ratio, sem, outlier
+    return ratio, sem, outlier, (np.flatnonzero(ok)[keep], y[keep], w_lum)
+
+
+def _change_noise(sem: NDArray[np.float64], kept: Sequence[tuple[NDArray, NDArray, NDArray] | None]
+                  ) -> NDArray[np.float64]:
+    """Per frame, the relative standard error of its ratio *against the take's other frames*.
+
+    The spread of a frame's per-texel ratios (``sem``) holds two parts: each texel's own
+    deviation from the static dome (the frame's pixels and the dome binned differently: the
+    same in every frame that sees the texel) and the frame's noise. When every measured frame
+    keeps exactly the same texels (a fixed probe, nothing rejected differently), the first part
+    is the same in every frame's ratio of sums and cancels from frame to frame: each texel is
+    divided by its median ratio over the take and the first-order standard error of the
+    quotients' weighted mean (the sums' weights) is the frame's noise. Otherwise (a moving
+    probe's new texels, a texel rejected in one frame and kept in the next: its deviation moves
+    the sums) ``sem`` stays. On the 4-frame interreflecting take (64 x 32 frames, the same 3
+    texels every frame) ``sem`` put the noise at 14.6 % and the bound at 45 %, so the cloud's
+    40 % dimming in frame 1003 went unsampled, while the ratios tracked the sky within 0.5 %.
+    """
+    frames = [k for k, t in enumerate(kept) if t is not None]
+    if len(frames) < 2 or any(not np.array_equal(np.sort(kept[k][0]), np.sort(kept[frames[0]][0])) for k in frames):
+        return np.asarray(sem, np.float64)
+    out = np.array(sem, np.float64)
+    order = [np.argsort(kept[k][0]) for k in frames]
+    y = np.stack([kept[k][1][o] for k, o in zip(frames, order)])   # (frames, texels), one texel order
+    med = np.median(y, axis=0)
+    if y.shape[1] < MIN_TEXELS or not np.all(med > 0):
+        return out
+    for row, (k, o) in enumerate(zip(frames, order)):
+        d, w = y[row] / med, kept[k][2][o]
+        dm = float((w * d).sum() / max(float(w.sum()), 1e-300))
+        out[k] = math.sqrt(float((w * w * (d - dm) ** 2).sum())) / max(float(w.sum()), 1e-300) / max(abs(dm), 1e-12)
+    return out
 
 
 def held_far_field_segments(means: NDArray[np.float64], frames: Sequence[int], bound: float) -> list[list[int]]:
@@ -242,7 +275,7 @@ def _measure_frames(static: NDArray, mask: NDArray[np.bool_], observed: NDArray[
     sa = np.broadcast_to(latlong_solid_angles(w, h).reshape(h, -1), (h, w)).reshape(-1)
     n = len(images)
     ratio, sem, seen = np.ones((n, 3)), np.full(n, math.nan), np.zeros(n, np.int64)
-    per_frame = []
+    per_frame, kept = [], []
     dirs_cache: dict[tuple[int, int], NDArray[np.float64]] = {}
     for k in range(n):
         img = np.asarray(images[k])
@@ -259,10 +292,13 @@ def _measure_frames(static: NDArray, mask: NDArray[np.bool_], observed: NDArray[
         obs = flat_observed[idx]
         seen[k] = int(obs.sum())
         outlier = np.ones(idx.size, bool)
+        kept.append(None)
         if seen[k] >= MIN_TEXELS:
-            ratio[k], sem[k], outlier[obs] = _frame_ratio(rgb[obs], flat_static[idx[obs]], sa[idx[obs]])
+            ratio[k], sem[k], outlier[obs], (pos, y, wt) = _frame_ratio(rgb[obs], flat_static[idx[obs]],
+                                                                       sa[idx[obs]])
+            kept[k] = (idx[obs][pos], y, wt)
         per_frame.append((idx[outlier], rgb[outlier]))
-    return ratio, sem, seen, per_frame
+    return ratio, _change_noise(sem, kept), seen, per_frame
 
 
 def _block_factor(dome_width: int, frame_width: int) -> int:
