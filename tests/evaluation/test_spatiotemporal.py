@@ -32,7 +32,7 @@ TAKE_FRAMES = 4
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     from usdibl.capture.manifest import load_capture
-    from usdibl.evaluation.spatiotemporal import evaluate_spatiotemporal
+    from usdibl.evaluation.spatiotemporal import MODEL_SPP, evaluate_spatiotemporal
     from usdibl.spatial.spatial_stage import SpatialSettings, run_spatial
     from usdibl.usd.light_tracks import track_lights
     from usdibl_samples.lit_room import write_cg_layer
@@ -47,10 +47,11 @@ def run(tmp_path_factory):
     emissive = write_cg_layer(out / "joined_emissive.usda", entry, sphere=False, variant="emissive")
     room = video_room()
     result = evaluate_spatiotemporal(room, light_states(room, TAKE_FRAMES), joined, out / "st" / "spatial.usda",
-                                     take, out / "eval", frames=FRAMES, joined_emissive_stage=emissive, spp=256,
+                                     take, out / "eval", frames=FRAMES, joined_emissive_stage=emissive, spp=MODEL_SPP,
                                      truth_spp=4096)
     return {"result": result, "tracking": tracking, "take": take, "static": static, "joined": joined, "out": out,
-            "centres": {light.name: np.asarray(light.centre) for light in sres.lights}}
+            "centres": {light.name: np.asarray(light.centre) for light in sres.lights},
+            "texel": float(sres.report["decisions"]["texel_size"]["value"])}
 
 
 def _row(run, index: int, point: str) -> dict:
@@ -91,12 +92,16 @@ def test_reflectance_surfaces_follow_the_lights_where_emissive_ones_cannot(run):
 
 
 def test_the_window_follows_the_dimming_sky(run):
-    r = _row(run, AFTER, "near_window")
-    assert r["changing"]
-    # the far field's track (usdibl.spatial.farfield_tracking) follows the cloud: joined 30 %
-    # against static 68 % and the dome's 303 % here (4 frames); 3.8 % against 68 % and 291 % in
-    # the demo configuration (24 frames)
-    assert r["joined_error"] < 0.75 * r["spatial_error"] and r["joined_error"] < r["temporal_error"] / 3
+    # the far field's track (usdibl.spatial.farfield_tracking) follows the cloud in every frame:
+    # a texture for 1003 (sky 0.6) and one for 1004 (0.4). Measured: joined 8.5 % and 4.6 %
+    # against static 86 % and 64 % (before the frame-to-frame noise: 1003 held 1001's texture,
+    # 25 %); the demo configuration (24 frames) 3.8 % against 68 %
+    ff = run["tracking"].far_field
+    assert ff.varies and [s[0] for s in ff.segments] == [1001, 1003, 1004], ff.segments
+    for k in (OFF, AFTER):
+        r = _row(run, k, "near_window")
+        assert r["changing"]
+        assert r["joined_error"] < 0.3 * r["spatial_error"] and r["joined_error"] < r["temporal_error"] / 3, k
 
 
 def test_the_colour_track_shows_in_rgb(run):
@@ -141,15 +146,21 @@ def _walls(run) -> dict:
     truth = json.loads((run["static"].parent / "truth.json").read_text())
     origins = load_capture(run["static"]).probe.world_from_probe()[:, :3, 3]
     return wall_reflectance_error(run["static"].parent / "truth.usda", run["joined"], origins,
-                                  truth["room"]["min"], truth["room"]["max"], rays=2048)
+                                  truth["room"]["min"], truth["room"]["max"], rays=2048, footprint_m=run["texel"])
 
 
 def test_wall_reflectance_is_measured_and_not_wildly_off(run):
     r = _walls(run)
     assert r["rays"] > 300
-    # measured: median 26 % (per ray, the fit's registration included), signed -5 %; demo
-    # configuration 19 %, signed -7 %
+    # measured: median 16 % per ray (the fit's registration included), signed -4 %; demo
+    # configuration 19 %, signed -7 % (docs/reflectance.md)
     assert r["median_abs_error"] < 0.35 and abs(r["median_signed_error"]) < 0.2
+    # the estimator's own error: rays whose first hits agree within 5 cm (31 % of them), against
+    # the truth averaged over the stage's texel: 10 % median, signed +6 % (E low: the dropped
+    # meshes, the mis-sized lights); never better than the per-ray figure by accident
+    reg = r["registered_footprint"]
+    assert r["registered"]["rays"] > 100 and reg["rays"] == r["registered"]["rays"]
+    assert reg["median_abs_error"] < 0.2 and reg["median_abs_error"] <= r["registered"]["median_abs_error"] + 0.02
 
 
 @pytest.mark.xfail(strict=True, reason="issue 15 target: reflectance median error on the walls < 5 %; measured "

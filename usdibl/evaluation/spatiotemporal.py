@@ -41,7 +41,8 @@ from .irradiance import EVAL_NORMALS, EVAL_POSITIONS, TARGET_ERROR, TARGET_RATIO
     truth_irradiance
 
 __all__ = ["BELOW_LIGHT_M", "spatiotemporal_positions", "frame_truth_room", "single_probe_frame_stage",
-           "rgb_error", "basis_truth_irradiance", "evaluate_spatiotemporal", "spatiotemporal_table", "TRUTH_SPP"]
+           "rgb_error", "basis_truth_irradiance", "evaluate_spatiotemporal", "spatiotemporal_table", "TRUTH_SPP",
+           "MODEL_SPP", "wall_reflectance_error", "REGISTERED_M"]
 
 #: How far below (along its emission) each light its test point sits (m): the distance of
 #: :data:`.irradiance.EVAL_POSITIONS`' "near_key_light" (0.8 m below the key light).
@@ -53,6 +54,12 @@ CHANGE_TOLERANCE = 0.01
 #: Paths per receiver of the interreflecting truth's per-basis irradiance (usdibl_hydra): the
 #: Monte Carlo noise of the combined truth at the test points is measured in docs/reflectance.md.
 TRUTH_SPP = 4096
+#: Paths per receiver of the models' irradiance (usdibl_hydra): at 256 paths the Monte Carlo
+#: noise alone was 4-5 % on a face that sees a light at a grazing angle (0.8 m below the key,
+#: the +X face: two 4096-path seeds 84.3 / 85.8, one 1024-path run 79.0; test configuration of
+#: docs/reflectance.md), and the mean over six faces of |error| carries it as a bias: the static
+#: model's base-state error below the lamp was 8.8 % at 256 paths and 4.0 % at 4096.
+MODEL_SPP = 4096
 #: Bounces of the truth irradiance (as the take's panoramas: usdibl_samples.lit_room_video.PT_MAX_DEPTH).
 TRUTH_MAX_DEPTH = 8
 #: Luminance floor under the truth in a relative error (as :mod:`.irradiance`'s).
@@ -160,7 +167,7 @@ def _stage_E(stage: str | os.PathLike, pts: np.ndarray, t: float | None, spp: in
 
     n = EVAL_NORMALS
     E = irradiance_at(os.fspath(stage), np.repeat(pts, len(n), axis=0), np.tile(n, (len(pts), 1)), time=t,
-                      spp=spp, seed=seed, threads=threads)
+                      spp=spp, seed=seed, max_depth=TRUTH_MAX_DEPTH, threads=threads)  # the truth's bounces
     return np.asarray(E, dtype=np.float64).reshape(len(pts), len(n), 3)
 
 
@@ -214,7 +221,7 @@ def evaluate_spatiotemporal(room, states: Mapping[str, Mapping[str, np.ndarray]]
                             spatial_stage: str | os.PathLike, temporal_capture: str | os.PathLike,
                             out_dir: str | os.PathLike, frames: Sequence[int] | None = None,
                             positions: Mapping[str, tuple] | None = None, *,
-                            joined_emissive_stage: str | os.PathLike | None = None, spp: int = 1024,
+                            joined_emissive_stage: str | os.PathLike | None = None, spp: int = MODEL_SPP,
                             width: int = 512, truth_spp: int = TRUTH_SPP, seed: int = 0, threads: int | None = None,
                             working_space: str = WORKING_SPACE) -> dict[str, Any]:
     """Per frame and test point, the relative irradiance error of (a) joined, (a') joined with
@@ -365,10 +372,18 @@ def spatiotemporal_strip(temporal_capture: str | os.PathLike, joined_stage: str 
 #: A hit counts as on a wall when it lies within this distance (m) of one of the room box's four
 #: vertical faces (the truth's walls are exactly on them).
 WALL_TOLERANCE_M = 0.01
+#: A ray counts as *registered* when its first hit in the reconstruction lies within this
+#: distance (m) of its first hit in the truth: half the stage's texel (11 cm on the take), so
+#: the reconstructed texel it reads covers the true point. On those rays the error is the
+#: estimator's (rho = pi L / E); on the others it is mostly the fit's registration against the
+#: patterned textures (first hits 4-52 cm apart in the median per wall). Issue 15's target
+#: ("reflectance median error under 5 %") is the per-ray figure, ``median_abs_error``.
+REGISTERED_M = 0.05
 
 
 def wall_reflectance_error(true_stage: str | os.PathLike, recon_stage: str | os.PathLike, origins,
-                           room_lo, room_hi, *, rays: int = 4096, seed: int = 0) -> dict[str, Any]:
+                           room_lo, room_hi, *, rays: int = 4096, seed: int = 0,
+                           footprint_m: float | None = None) -> dict[str, Any]:
     """Reflectance error on the walls along rays: the albedo usdibl_hydra reads at the first hit
     of each ray in the reconstructed stage (its ``surfaces`` variant at reflectance) against the
     truth's at the first hit of the same ray, for rays from ``origins`` (uniform directions)
@@ -378,8 +393,13 @@ def wall_reflectance_error(true_stage: str | os.PathLike, recon_stage: str | os.
     -------
     dict
         ``rays`` (on the walls, hit in both), ``median_abs_error`` (channel mean of
-        rho / rho_true - 1, absolute, median over the rays), ``median_signed_error``,
-        ``p90_abs_error``.
+        rho / rho_true - 1, absolute, median over the rays: issue 15's target),
+        ``median_signed_error``, ``p90_abs_error``; ``registered``: the same on the rays whose
+        first hits lie within :data:`REGISTERED_M` of each other (``rays``, ``share``), and
+        ``median_hit_distance_m``. With ``footprint_m`` (the stage's texel size), also
+        ``registered_footprint``: the registered rays against the truth's albedo averaged over
+        a ``footprint_m`` square around the true hit (4 x 4 points in the wall's plane): a
+        reconstructed texel is a mean over that square, the patterned truth is not.
     """
     from usdibl_hydra.scene import load_scene
 
@@ -388,10 +408,11 @@ def wall_reflectance_error(true_stage: str | os.PathLike, recon_stage: str | os.
     d = rng.normal(size=(len(o), 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     lo, hi = np.asarray(room_lo, np.float64), np.asarray(room_hi, np.float64)
-    albedo = []
+    albedo, points = [], []
     for path in (true_stage, recon_stage):
         scene = load_scene(os.fspath(path))
         hit = scene.intersect(o, d)
+        points.append(np.where(hit.valid[:, None], hit.p, np.nan))
         rho = np.full((len(o), 3), np.nan)
         for m in np.unique(hit.mat[hit.valid]):
             sel = hit.valid & (hit.mat == m)
@@ -404,5 +425,42 @@ def wall_reflectance_error(true_stage: str | os.PathLike, recon_stage: str | os.
         albedo.append(rho)
     ok = on_wall & np.all(np.isfinite(albedo[1]), axis=1) & np.all(albedo[0] > 0, axis=1)
     err = (albedo[1][ok] / albedo[0][ok] - 1.0).mean(axis=1)
-    return {"rays": int(ok.sum()), "median_abs_error": float(np.median(np.abs(err))),
+    gap = np.linalg.norm(points[1][ok] - points[0][ok], axis=1)
+    reg = gap < REGISTERED_M
+    out = {**_error_figures(err), "median_hit_distance_m": float(np.median(gap)) if len(gap) else float("nan"),
+           "registered": {**_error_figures(err[reg]), "share": float(reg.mean()) if len(reg) else 0.0,
+                          "within_m": REGISTERED_M}}
+    if footprint_m:
+        sel = np.flatnonzero(ok)[reg]
+        true_mean = _footprint_albedo(load_scene(os.fspath(true_stage)), o[sel], points[0][sel], lo, hi, footprint_m)
+        good = np.all(true_mean > 0, axis=1)
+        out["registered_footprint"] = {**_error_figures((albedo[1][sel][good] / true_mean[good] - 1.0).mean(axis=1)),
+                                       "footprint_m": float(footprint_m)}
+    return out
+
+
+def _footprint_albedo(scene, o: np.ndarray, p: np.ndarray, lo: np.ndarray, hi: np.ndarray, size: float,
+                      k: int = 4) -> np.ndarray:
+    """The truth's albedo averaged over a ``size`` square (k x k points) in the wall plane at
+    each hit ``p`` (the box face it lies on: x or z constant), read along rays from ``o``."""
+    on_x = np.minimum(np.abs(p[:, 0] - lo[0]), np.abs(p[:, 0] - hi[0])) < WALL_TOLERANCE_M
+    g = ((np.arange(k) + 0.5) / k - 0.5) * size
+    acc, n = np.zeros((len(p), 3)), np.zeros(len(p))
+    for a in g:
+        for b in g:
+            q = p + np.where(on_x[:, None], [0.0, a, b], [a, b, 0.0])
+            d = q - o
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            hit = scene.intersect(o, d)
+            for m in np.unique(hit.mat[hit.valid]):
+                s = hit.valid & (hit.mat == m)
+                acc[s] += scene.materials[int(m)].albedo(hit.st[s])
+                n[s] += 1
+    return acc / np.maximum(n, 1)[:, None]
+
+def _error_figures(err: np.ndarray) -> dict[str, Any]:
+    if not len(err):
+        return {"rays": 0, "median_abs_error": float("nan"), "median_signed_error": float("nan"),
+                "p90_abs_error": float("nan")}
+    return {"rays": int(len(err)), "median_abs_error": float(np.median(np.abs(err))),
             "median_signed_error": float(np.median(err)), "p90_abs_error": float(np.percentile(np.abs(err), 90))}
