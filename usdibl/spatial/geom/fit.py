@@ -37,6 +37,7 @@ from .furniture import (CLUSTER_CELL_TOLERANCES, MIN_CLUSTER_POINTS, FurnitureRe
                         box_surface_distance, cluster_box, clusters, furniture)
 from .meshes import FACE_DIRS, ROOM_FACES, room_face_mesh
 from .model import SOURCE_FOCAL, Plane, PointCloud, SceneGeometry, SurfaceMesh
+from .face_sweep import ProbeViews, sweep_unsure_sides, viewpoint_positions
 from .photo_sweep import MOVE_CONTRAST, accept_shift, confirmed, photo_sweep
 from .planes import manhattan_frame, ransac_planes
 from .room_faces import side_faces, volume_edge_points
@@ -188,15 +189,20 @@ def _room_meshes(q: NDArray, room: RoomFrame, explained: NDArray, photo: Mapping
 
 
 def _fit_room(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, tol: float, tol_given: float, volume,
-              threads: int | None, source_name: str, views: NDArray | None = None, edge_points: NDArray | None = None
+              threads: int | None, source_name: str, viewpoints: Any = None, edge_points: NDArray | None = None
               ) -> tuple[RoomFrame, dict[str, Any], NDArray, NDArray, list[SurfaceMesh]]:
     """The room: its box refined by photo-consistency, stats, each point's distance to it, which
-    points it explains, and its face meshes (``views``, ``edge_points``: room frame, see
-    :func:`room_box`)."""
+    points it explains, and its face meshes (``edge_points``: room frame, see :func:`room_box`;
+    ``viewpoints``: world positions, or :class:`.face_sweep.ProbeViews`, whose images then place
+    the sides the points leave unsure, :func:`.face_sweep.sweep_unsure_sides`)."""
+    pos = viewpoint_positions(viewpoints)
+    views = None if pos is None else pos @ r
     lo, hi, room_stats = room_box(q, planes, r, snap_deg, tol, source_name, views=views, edge_points=edge_points)
     room_stats.update(tolerance_used=tol, tolerance_given=tol_given)
     room_stats.update(planes_min=lo.tolist(), planes_max=hi.tolist(),   # before photo-consistency
                       volume_edge_points_dropped=0 if edge_points is None else len(edge_points))
+    if isinstance(viewpoints, ProbeViews) and len(viewpoints) and room_stats["unsure"]:
+        sweep_unsure_sides(viewpoints, r, lo, hi, room_stats, np.median(views, axis=0), tol)
     photo = _refine_room(volume, r, lo, hi, threads)
     room_stats["photo"] = {f: {k: v for k, v in res.items() if k in ("shift", "contrast", "moved", "support")}
                            for f, res in photo.items()}
@@ -258,6 +264,7 @@ def _geometry_stats(frame_stats: Mapping[str, Any], room_stats: Mapping[str, Any
             "points": int(points), "tolerance": tol, "unexplained_points_dropped": int(furniture.dropped),
             "room_noise_points": int(room_noise), "sparse_cluster_points_dropped": int(furniture.sparse),
             "unconfirmed_box_points_dropped": int(furniture.unconfirmed),
+            "carved_points_dropped": int(furniture.carved),
             "room_min": lo.tolist(), "room_max": hi.tolist()}
 
 
@@ -305,8 +312,9 @@ def fit_geometry(
         fraction of the room faces' density is scattered outliers, not an object: dropped.
     source_name : str
         Named in errors (the capture's manifest path).
-    viewpoints : (V, 3) array_like, optional
-        Capture positions (world): room faces are planes they see (:mod:`.room_faces`).
+    viewpoints : (V, 3) array_like or ProbeViews, optional
+        Capture positions (world): room faces are planes they see (:mod:`.room_faces`); a
+        :class:`.face_sweep.ProbeViews` adds their images, which place the sides the points leave unsure.
 
     Returns
     -------
@@ -327,15 +335,14 @@ def fit_geometry(
     planes, r, frame_stats = _planes_and_frame(p, tol, min_in, up, snap_deg, seed, source_name)
     q = p @ r  # room frame
     room, room_stats, d_room, room_explained, meshes = _fit_room(
-        q, planes, r, snap_deg, tol, tol_given, volume, threads, source_name,
-        None if viewpoints is None else np.asarray(viewpoints, dtype=np.float64).reshape(-1, 3) @ r, p_edge @ r)
+        q, planes, r, snap_deg, tol, tol_given, volume, threads, source_name, viewpoints, p_edge @ r)
     rest, room_noise = _unexplained(q, room, d_room, room_explained)
     furn = furniture(p, q, rest, room, volume,
                      cell=float(cluster_cell) if cluster_cell is not None else CLUSTER_CELL_TOLERANCES * tol,
                      min_points=max(MIN_CLUSTER_POINTS, min_in // 2),
                      room_density=_room_density(room, room_explained),
                      box_explained=box_explained, density_fraction=density_fraction, remainder=remainder,
-                     threads=threads)
+                     threads=threads, views=None if viewpoints is None else viewpoint_positions(viewpoints) @ r)
     lo, hi = room.lo, room.hi
     log.info("geometry: room %s..%s (room frame), %d boxes, %d remainder meshes",
              np.round(lo, 3).tolist(), np.round(hi, 3).tolist(), furn.boxes, furn.remainders)

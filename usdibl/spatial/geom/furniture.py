@@ -13,6 +13,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from .carving import carved, sight_rays
 from .meshes import FACE_DIRS, ROOM_FACES, box_meshes, concat_meshes, hull_mesh
 from .model import SurfaceMesh
 from .photo_sweep import SWEEP_SPAN_VOXELS, accept_shift, confirmed, photo_sweep
@@ -43,6 +44,13 @@ THIN_TOLERANCES = 0.5
 MIN_HULL_POINTS = 8
 #: A box face is moved only when at least this share of its sweep samples is seen.
 MOVE_SUPPORT = 0.5
+#: The carving rays aim at each candidate cluster's bounds grown by this many clustering cells
+#: (the space around it that its hull could reach).
+CARVE_PAD_CELLS = 1.0
+#: Whether the furniture step drops the candidates in space the capture saw through (the
+#: default of :func:`furniture`'s ``carve``; docs/spatial_family.md, "Furniture: carving and
+#: clusters").
+CARVE = False
 #: A box's bottom is at the floor when within this of it, metres: that face is never seen.
 _ON_FLOOR_EPS = 1e-9
 
@@ -67,6 +75,7 @@ class FurnitureResult:
     dropped: int = 0
     sparse: int = 0
     unconfirmed: int = 0
+    carved: int = 0
 
 
 def clusters(points: NDArray, cell: float, min_points: int) -> list[NDArray]:
@@ -168,13 +177,37 @@ def _box_mesh(out: FurnitureResult, room: RoomFrame, blo: NDArray, bhi: NDArray,
     out.boxes += 1
 
 
+def free_space(q: NDArray, rest: NDArray, room: RoomFrame, volume, views: NDArray | None, *, cell: float,
+               min_points: int, threads: int | None) -> NDArray[np.bool_]:
+    """Which of the candidates ``q[rest]`` lie in space the capture positions ``views`` (room
+    frame) saw through (:mod:`.carving`): rays cast towards the candidates' clusters only."""
+    free = np.zeros(len(rest), bool)
+    if views is None or not len(views) or volume is None or not len(volume) or not len(rest):
+        return free
+    pad = CARVE_PAD_CELLS * cell
+    boxes = [(q[rest[cl]].min(axis=0) - pad, q[rest[cl]].max(axis=0) + pad) for cl in clusters(q[rest], cell, min_points)]
+    if not boxes:
+        return free
+    rays = sight_rays(volume, room.world_from_room, views, boxes, threads=threads)
+    return carved(q[rest], rays, voxel=float(volume.grid.voxel_size), tolerance=room.tolerance)
+
+
 def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *, cell: float, min_points: int,
-               room_density: float, box_explained: float, density_fraction: float, remainder: bool,
-               threads: int | None) -> FurnitureResult:
-    """Boxes and remainder hulls of the clusters of the points the room does not explain."""
+              room_density: float, box_explained: float, density_fraction: float, remainder: bool,
+              threads: int | None, views: NDArray | None = None, carve: bool | None = None) -> FurnitureResult:
+    """Boxes and remainder hulls of the clusters of the points the room does not explain.
+
+    With capture positions ``views`` (room frame) and ``carve``, the points in space the
+    capture saw through are dropped first (:func:`free_space`; counted in ``carved``; ``carve``
+    None: :data:`CARVE`).
+    """
     out = FurnitureResult()
     tol = room.tolerance
     centre = np.median(q, axis=0)
+    if CARVE if carve is None else carve:
+        free = free_space(q, rest, room, volume, views, cell=cell, min_points=min_points, threads=threads)
+        out.carved = int(free.sum())
+        rest = rest[~free]
     for cl in clusters(q[rest], cell, min_points):
         idx = rest[cl]
         qc = q[idx]
