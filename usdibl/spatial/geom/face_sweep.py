@@ -42,7 +42,8 @@ from ...errors import GeometryError
 from ...probe.latlong import world_to_latlong
 
 __all__ = ["ProbeViews", "probe_views", "sweep_face", "sweep_unsure_sides", "viewpoint_positions", "plane_score",
-           "MIN_CONTRAST", "MAX_ROOM_M", "STEP_M", "START_BACK_M", "MIN_VIEWS", "SCORE_FLOOR"]
+           "first_clear_minimum", "MIN_CONTRAST", "MAX_ROOM_M", "STEP_M", "START_BACK_M", "MIN_VIEWS",
+           "SCORE_FLOOR"]
 
 log = logging.getLogger(__name__)
 
@@ -51,11 +52,17 @@ log = logging.getLogger(__name__)
 MAX_MAP_WIDTH = 512
 #: Smallest map width (a map coarser than ~6 degrees a texel cannot place a wall).
 MIN_MAP_WIDTH = 64
+#: At most this many capture positions are compared (evenly chosen; the family's grids have 8 - 27).
+MAX_VIEWS = 64
 #: Positions closer than this (metres) are one view (frames of one probe position are merged).
 SAME_POSITION_M = 0.01
 #: Luminance below this many times the capture's median is clamped before the log (black sky,
 #: masked pixels: their log would dominate the spread).
 LUM_FLOOR_FRACTION = 1e-3
+#: Whether the views are compared in log RGB (True) or log luminance (False). On the family's
+#: hard sides (seeds 1, 4, 15, 16) RGB changed the contrasts by at most 0.08 and found the same
+#: faces at twice the cost: luminance.
+COLOUR = False
 #: Farthest room face from the opposite one, metres: the family's rooms are at most 10 m across
 #: (usdibl_samples.room_family), plus a metre of slack.
 MAX_ROOM_M = 11.0
@@ -74,10 +81,11 @@ INSET_M = 0.25
 #: A point counts on a plane only when at least this many views see it (a spread of two values
 #: is too noisy to pool).
 MIN_VIEWS = 4
-#: Squared deviations of log luminance from a point's median are clipped at this (ln units:
-#: a factor e^1.5 ~ 4.5): a view occluded by furniture, a light or a window is one bad value,
-#: not the plane's score.
-CLIP_LOG = 1.5
+#: Deviations of log radiance from a point's median are clipped at this (ln units: a factor
+#: e^0.7 ~ 2): a view occluded by furniture, a light or a window is one bad value, not the
+#: plane's score. At 1.5 the windows dominated (family seed 16: a window 15 % of the +X wall
+#: held its sweep at 0.37 everywhere); at 0.7 the walls' own texture shows.
+CLIP_LOG = 0.7
 #: A plane is scored only when at least this share of its points is seen by MIN_VIEWS views.
 MIN_SEEN_SHARE = 0.2
 #: The face is found at a clear minimum: the highest score on each side of it is at least this
@@ -88,6 +96,11 @@ MIN_CONTRAST = 1.5
 #: is the views' noise floor); beyond a smooth, weakly textured surface every plane scores ~0.001
 #: and a ratio of two such noises is no minimum. Chosen on the family (docs/spatial_family.md).
 SCORE_FLOOR = 0.01
+#: A minimum is local within this many metres on either side...
+LOCAL_M = 0.3
+#: ...and its rise is measured within this many metres beyond it (a surface is the first
+#: agreement outward; further out a periodic texture may agree again).
+RISE_M = 1.0
 #: A face moved by the sweep may lie at most this close (metres) to the sweep's ends: a minimum
 #: at an end is the sweep's range, not a surface.
 END_MARGIN_M = 0.12
@@ -95,10 +108,10 @@ END_MARGIN_M = 0.12
 
 @dataclass(frozen=True)
 class ProbeViews:
-    """Each capture position's log luminance by world direction (equirectangular, NaN unseen)."""
+    """Each capture position's log radiance by world direction (equirectangular, NaN unseen)."""
 
     positions: NDArray[np.float64]     # (V, 3) world
-    log_lum: NDArray[np.float32]       # (V, H, W)
+    log_lum: NDArray[np.float32]       # (V, H, W, C): C = 1 (log luminance) or 3 (log RGB)
 
     def __len__(self) -> int:
         return int(self.positions.shape[0])
@@ -109,7 +122,8 @@ class ProbeViews:
 
 
 def probe_views(origins: ArrayLike, dirs: ArrayLike, radiance: ArrayLike, frame: ArrayLike, *,
-                working_space: str | None = None, width: int | None = None) -> ProbeViews:
+                working_space: str | None = None, width: int | None = None,
+                frame_positions: ArrayLike | None = None) -> ProbeViews:
     """The direction maps of a capture's radiance samples, one per capture position.
 
     Parameters
@@ -123,6 +137,9 @@ def probe_views(origins: ArrayLike, dirs: ArrayLike, radiance: ArrayLike, frame:
         are one view.
     width : int, optional
         Map width (height = width / 2); default from the samples per view.
+    frame_positions : (F, 3) array_like, optional
+        Each frame's capture position (indexed by ``frame``); default the mean origin of its
+        samples (a mirror ball's reflection points lie within its radius of the centre).
 
     Raises
     ------
@@ -139,10 +156,21 @@ def probe_views(origins: ArrayLike, dirs: ArrayLike, radiance: ArrayLike, frame:
         raise GeometryError("probe views: no valid radiance sample")
     o, d, y, f = o[ok], d[ok], y[ok], f[ok]
     frames, finv = np.unique(f, return_inverse=True)
-    centres = np.stack([o[finv == k].mean(axis=0) for k in range(len(frames))])
+    if frame_positions is not None:
+        centres = np.asarray(frame_positions, dtype=np.float64).reshape(-1, 3)[frames.astype(np.int64)]
+    else:
+        centres = np.stack([o[finv == k].mean(axis=0) for k in range(len(frames))])
     _, vinv = np.unique(np.round(centres / SAME_POSITION_M).astype(np.int64), axis=0, return_inverse=True)
     view = vinv.reshape(-1)[finv]
     nv = int(view.max()) + 1
+    pos = np.stack([centres[vinv.reshape(-1) == k].mean(axis=0) for k in range(nv)])
+    if nv > MAX_VIEWS:   # a moving probe: evenly chosen positions (the memory of the maps)
+        keep = np.unique(np.linspace(0, nv - 1, MAX_VIEWS).astype(np.int64))
+        remap = np.full(nv, -1, np.int64)
+        remap[keep] = np.arange(len(keep))
+        sel = remap[view] >= 0
+        o, d, y, f, view, ok = o[sel], d[sel], y[sel], f[sel], remap[view][sel], np.flatnonzero(ok)[sel]
+        pos, nv = pos[keep], len(keep)
     if width is None:
         per_view = len(y) / nv
         width = int(np.clip(2 * round(math.sqrt(2.0 * per_view) / 2), MIN_MAP_WIDTH, MAX_MAP_WIDTH))
@@ -151,29 +179,31 @@ def probe_views(origins: ArrayLike, dirs: ArrayLike, radiance: ArrayLike, frame:
     col = np.clip((u * width).astype(np.int64), 0, width - 1)
     row = np.clip((v * h).astype(np.int64), 0, h - 1)
     floor = LUM_FLOOR_FRACTION * max(float(np.median(y)), 1e-30)
-    lg = np.log(np.maximum(y, floor))
+    rgb = np.asarray(radiance, dtype=np.float64).reshape(-1, 3)[ok]
+    lg = np.log(np.maximum(rgb if COLOUR else y[:, None], floor))
     key = (view * h + row) * width + col
-    s = np.bincount(key, weights=lg, minlength=nv * h * width)
     c = np.bincount(key, minlength=nv * h * width)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        maps = np.where(c > 0, s / np.maximum(c, 1), np.nan).reshape(nv, h, width).astype(np.float32)
-    pos = np.stack([centres[vinv.reshape(-1) == k].mean(axis=0) for k in range(nv)])
+    maps = np.empty((nv, h, width, lg.shape[1]), np.float32)
+    for ch in range(lg.shape[1]):
+        sm = np.bincount(key, weights=lg[:, ch], minlength=nv * h * width)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            maps[..., ch] = np.where(c > 0, sm / np.maximum(c, 1), np.nan).reshape(nv, h, width)
     return ProbeViews(pos, maps)
 
 
 def _lookup(views: ProbeViews, pts: NDArray) -> NDArray[np.float64]:
     """Log luminance (V, P) each view sees towards world points ``pts`` (P, 3); NaN unseen.
     Bilinear over the map's texels, unseen texels left out (the others renormalised)."""
-    nv, h, w = views.log_lum.shape
+    nv, h, w, nc = views.log_lum.shape
     u, v = world_to_latlong(pts[None, :, :] - views.positions[:, None, :])
     x = u * w - 0.5
     yy = np.clip(v * h - 0.5, 0.0, h - 1.0)
     x0 = np.floor(x).astype(np.int64)
     y0 = np.minimum(np.floor(yy).astype(np.int64), h - 1)
-    fx, fy = x - x0, yy - y0
+    fx, fy = (x - x0)[..., None], (yy - y0)[..., None]
     k = np.arange(nv)[:, None]
-    acc = np.zeros(x.shape)
-    wsum = np.zeros(x.shape)
+    acc = np.zeros(x.shape + (nc,))
+    wsum = np.zeros(x.shape + (nc,))
     for dy, wy in ((0, 1.0 - fy), (1, fy)):
         r = np.minimum(y0 + dy, h - 1)
         for dx, wx in ((0, 1.0 - fx), (1, fx)):
@@ -204,10 +234,11 @@ def _plane_points(lo: NDArray, hi: NDArray, axis: int) -> NDArray[np.float64]:
 
 
 def plane_score(views: ProbeViews, world: NDArray) -> tuple[float, float]:
-    """Robust spread of log luminance across the views at world points (P, 3): the pooled mean
-    of clipped squared deviations from each point's median; and the share of points seen."""
-    vals = _lookup(views, world)
-    seen = np.isfinite(vals)
+    """Robust spread of log radiance across the views at world points (P, 3): the pooled mean
+    of clipped squared deviations from each point's median (per channel); and the share of
+    points seen by :data:`MIN_VIEWS` views or more."""
+    vals = _lookup(views, world)                       # (V, P, C)
+    seen = np.isfinite(vals).all(axis=2)
     n = seen.sum(axis=0)
     good = n >= MIN_VIEWS
     if not good.any():
@@ -215,10 +246,8 @@ def plane_score(views: ProbeViews, world: NDArray) -> tuple[float, float]:
     v = vals[:, good]
     with np.errstate(all="ignore"):
         med = np.nanmedian(v, axis=0)
-    dev = np.minimum((v - med) ** 2, CLIP_LOG ** 2)
-    dev = np.where(np.isfinite(v), dev, 0.0)
-    ng = n[good]
-    return float(dev.sum() / max(float((ng - 1).sum()), 1.0)), float(good.mean())
+    dev = np.where(seen[:, good, None], np.minimum((v - med) ** 2, CLIP_LOG ** 2), 0.0)
+    return float(dev.sum() / max(float((n[good] - 1).sum()) * v.shape[2], 1.0)), float(good.mean())
 
 
 def sweep_face(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, axis: int, side: int,
@@ -266,12 +295,7 @@ def sweep_face(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, axis: in
     if fin.sum() < 3:
         rec["why"] = "the views see too little of the candidate planes"
         return rec
-    k = int(np.argmin(np.where(fin, scores, np.inf)))
-    left = scores[:k][np.isfinite(scores[:k])]
-    right = scores[k + 1:][np.isfinite(scores[k + 1:])]
-    smin = max(float(scores[k]), 1e-12)
-    contrast = min(float(left.max()) if len(left) else 0.0, float(right.max()) if len(right) else 0.0) / (
-        smin + SCORE_FLOOR)
+    k, contrast = first_clear_minimum(offs, scores)
     off = float(offs[k])
     if 0 < k < n - 1 and fin[k - 1] and fin[k + 1]:
         a, b, c = scores[k - 1], scores[k], scores[k + 1]
@@ -279,14 +303,41 @@ def sweep_face(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, axis: in
         if den > 0:
             off += float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) * (offs[1] - offs[0])
     rec.update(contrast=float(contrast), score=float(scores[k]), seen=float(seen[k]), minimum=off)
-    if min(abs(off - start), abs(off - stop)) < END_MARGIN_M:
-        rec["why"] = f"the least spread lies at the sweep's end ({off:.2f} m): no surface within the range"
-    elif contrast < MIN_CONTRAST:
-        rec["why"] = (f"no clear minimum of the views' spread (contrast {contrast:.2f} < {MIN_CONTRAST}): "
-                      "the surface there may be textureless")
+    if contrast < MIN_CONTRAST:
+        rec["why"] = (f"no clear minimum of the views' spread (best contrast {contrast:.2f} < {MIN_CONTRAST}, at "
+                      f"{off:.2f} m): the surface there may be textureless or hidden")
     else:
         rec.update(found=True, offset=off)
     return rec
+
+
+def first_clear_minimum(offs: NDArray, scores: NDArray) -> tuple[int, float]:
+    """The first clear minimum of a sweep, outward from its start: a local minimum (within
+    :data:`LOCAL_M`) away from the ends (:data:`END_MARGIN_M`) whose score plus
+    :data:`SCORE_FLOOR` is :data:`MIN_CONTRAST` times below both the highest score before it and
+    the highest within :data:`RISE_M` after it. The first surface the views agree on is the
+    face: a periodic texture repeats its agreement further out (the family's checker floors at
+    their period). Returns its index and contrast, or (where none is clear) the index of the
+    best contrast and that contrast."""
+    s = np.where(np.isfinite(scores), scores, np.inf)
+    n = len(s)
+    step = abs(float(offs[1] - offs[0])) if n > 1 else 1.0
+    lw, rw = max(1, int(round(LOCAL_M / step))), max(1, int(round(RISE_M / step)))
+    best, best_c = int(np.argmin(s)), 0.0
+    for k in range(1, n - 1):
+        if not np.isfinite(s[k]) or s[k] > s[max(0, k - lw):k + lw + 1].min():
+            continue
+        if min(abs(offs[k] - offs[0]), abs(offs[k] - offs[-1])) < END_MARGIN_M:
+            continue
+        left, right = s[:k][np.isfinite(s[:k])], s[k + 1:k + 1 + rw][np.isfinite(s[k + 1:k + 1 + rw])]
+        if not len(left) or not len(right):
+            continue
+        c = float(min(left.max(), right.max()) / (s[k] + SCORE_FLOOR))
+        if c >= MIN_CONTRAST:
+            return k, c
+        if c > best_c:
+            best, best_c = k, c
+    return best, best_c
 
 
 def _side_range(lo: NDArray, hi: NDArray, axis: int, side: int, centre: NDArray) -> tuple[float, float]:

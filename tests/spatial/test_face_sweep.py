@@ -1,0 +1,127 @@
+"""Room faces beyond the focal grid: the plane sweep on the probe images (geom/face_sweep.py).
+
+An analytic box room seen from a small probe grid (lat-long rays cast against the box, each
+wall's radiance a procedural texture): a wall 5 m from the probes, where no point of the cloud
+reaches, is found where it is; a textureless wall is never guessed (the side stays unsure).
+"""
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from usdibl.probe.latlong import latlong_directions
+from usdibl.spatial.geom.face_sweep import MIN_CONTRAST, probe_views, sweep_face
+from usdibl.spatial.geometry import SOURCE_FOCAL, PointCloud, fit_geometry
+
+#: The true room (world, metres): the far +X wall at 4.1 m, 5 m from the probes.
+LO = np.array([-2.0, 0.0, -2.2])
+HI = np.array([4.1, 2.8, 2.0])
+#: Where the cloud's points end along +X (the focal grid's edge in the family's seed 16).
+CLOUD_END_X = 2.0
+#: The walls' checker period, metres (the family's wall patterns have 0.6 - 1.5 m).
+PERIOD_M = 1.0
+#: How close the sweep must put the far wall, metres: the lat-long width is 128 (2.8 degrees a
+#: pixel, 25 cm at the wall; the probes' baseline is 1.2 m).
+FOUND_TOL_M = 0.12
+
+
+def _texture(face: str, u: np.ndarray, v: np.ndarray, flat_xpos: bool) -> np.ndarray:
+    """Radiance (nits) on a face at in-plane coordinates u, v (m): soft checkers of PERIOD_M, a
+    different brightness per face; the +X wall constant when ``flat_xpos``."""
+    base = {"xneg": 0.3, "xpos": 0.5, "yneg": 0.2, "ypos": 0.7, "zneg": 0.4, "zpos": 0.35}[face]
+    if face == "xpos" and flat_xpos:
+        return np.full(u.shape, base)
+    w = 0.5 * (1 + np.tanh(3 * np.sin(2 * np.pi * u / PERIOD_M) * np.sin(2 * np.pi * v / PERIOD_M)))
+    return base * (0.4 + 1.2 * w)
+
+
+@functools.lru_cache(maxsize=2)
+def _rays(flat_xpos: bool = False, width: int = 128):
+    """Samples of a 3 x 2 x 3 probe grid (0.6 m) near the -X wall, cast against the box."""
+    g = np.stack(np.meshgrid([-1.4, -0.8, -0.2], [1.0, 1.6], [-0.6, 0.0, 0.6], indexing="ij"), -1).reshape(-1, 3)
+    d = latlong_directions(width).reshape(-1, 3).astype(np.float64)
+    o = np.repeat(g, len(d), axis=0)
+    dd = np.tile(d, (len(g), 1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_hi = np.where(dd > 0, (HI - o) / dd, np.inf)
+        t_lo = np.where(dd < 0, (LO - o) / dd, np.inf)
+    t = np.minimum(t_hi, t_lo)
+    axis = np.argmin(t, axis=1)
+    tt = t[np.arange(len(t)), axis]
+    hit = o + tt[:, None] * dd
+    lum = np.zeros(len(o))
+    for a in range(3):
+        for sign, name in ((1, "pos"), (-1, "neg")):
+            m = (axis == a) & (np.sign(dd[:, a]) == sign)
+            others = [k for k in range(3) if k != a]
+            lum[m] = _texture(f"{'xyz'[a]}{name}", hit[m, others[0]], hit[m, others[1]], flat_xpos)
+    frame = np.repeat(np.arange(len(g)), len(d))
+    return o, dd, np.repeat(lum[:, None], 3, axis=1).astype(np.float32), frame
+
+
+def _cloud(rng) -> PointCloud:
+    """Points on the floor, ceiling and walls the focal grid holds: nothing beyond x = 2.0."""
+    pts = []
+    for axis, val in ((0, LO[0]), (1, LO[1]), (1, HI[1]), (2, LO[2]), (2, HI[2])):
+        p = rng.uniform(LO, [CLOUD_END_X, HI[1], HI[2]], (1500, 3))
+        p[:, axis] = val
+        pts.append(p)
+    p = np.concatenate(pts)
+    return PointCloud(p, np.zeros((len(p), 3), np.float32), np.full(len(p), SOURCE_FOCAL, np.int8),
+                      np.zeros(len(p), np.float32))
+
+
+def _world_xmax(g) -> float:
+    r = np.asarray(g.world_from_room)
+    corners = np.array([[(g.room_min, g.room_max)[(k >> a) & 1][a] for a in range(3)] for k in range(8)]) @ r.T
+    return float(corners[:, 0].max())
+
+
+@pytest.mark.parametrize("flat", [False, True])
+def test_the_sweep_finds_a_textured_wall_and_no_minimum_on_a_flat_one(flat):
+    views = probe_views(*_rays(flat_xpos=flat))
+    assert len(views) == 18 and views.width == 128
+    lo, hi = LO.copy(), HI.copy()
+    hi[0] = CLOUD_END_X
+    res = sweep_face(views, np.eye(3), lo, hi, 0, 1, CLOUD_END_X - 0.5, 9.0)
+    if flat:
+        assert not res["found"] and res["why"]
+    else:
+        assert res["found"], res.get("why")
+        assert abs(res["offset"] - HI[0]) < FOUND_TOL_M
+        assert res["contrast"] >= MIN_CONTRAST
+
+
+def test_fit_places_a_wall_beyond_the_cloud_and_flags_a_textureless_one():
+    rng = np.random.default_rng(0)
+    cloud = _cloud(rng)
+    plain = fit_geometry(cloud, tolerance=0.05, viewpoints=probe_views(*_rays()).positions)
+    assert abs(_world_xmax(plain) - CLOUD_END_X) < 0.05           # without images: the points' end...
+    assert any("max" in u for u in plain.stats["room"]["unsure"])  # ...said
+    g = fit_geometry(cloud, tolerance=0.05, viewpoints=probe_views(*_rays()))
+    assert abs(_world_xmax(g) - HI[0]) < FOUND_TOL_M
+    assert not g.stats["room"]["unsure"]
+    moved = [v for v in g.stats["room"]["beyond_grid"].values() if v["action"] == "moved"]
+    assert len(moved) == 1
+    flat = fit_geometry(cloud, tolerance=0.05, viewpoints=probe_views(*_rays(flat_xpos=True)))
+    assert abs(_world_xmax(flat) - CLOUD_END_X) < 0.05
+    assert any("probe-image sweep" in u for u in flat.stats["room"]["unsure"])
+
+
+def test_probe_views_merge_frames_at_one_position_and_cap_a_moving_probe():
+    from usdibl.spatial.geom.face_sweep import MAX_VIEWS
+
+    rng = np.random.default_rng(1)
+    d = rng.normal(size=(400, 3))
+    # two frames at one position are one view, with the mean of their log luminance per texel
+    o = np.zeros((800, 3))
+    rad = np.concatenate([np.full((400, 3), 1.0), np.full((400, 3), np.e ** 2)]).astype(np.float32)
+    v = probe_views(o, np.concatenate([d, d]), rad, np.repeat([0, 1], 400))
+    assert len(v) == 1
+    assert np.allclose(v.log_lum[np.isfinite(v.log_lum)], 1.0, atol=1e-5)
+    # a probe that moves through 70 positions: MAX_VIEWS of them, evenly chosen
+    o = np.repeat(np.linspace(0, 7, 70)[:, None] * [1.0, 0.0, 0.0], 400, axis=0)
+    v = probe_views(o, np.tile(d, (70, 1)), np.ones((28000, 3), np.float32), np.repeat(np.arange(70), 400))
+    assert len(v) == MAX_VIEWS and v.positions[0, 0] == 0.0 and v.positions[-1, 0] == 7.0
