@@ -200,3 +200,132 @@ def test_ball_centre_is_triangulated_not_pulled_to_the_probes():
     assert abs(r_tri ** 2 / r ** 2 - 1) < 0.1             # area within 10 % (measured 5 %)
     assert np.linalg.norm(c_lsq - centre) > 0.05          # the old centre: 6.1 cm towards the probes
     assert e_tri < 0.5 * e_lsq                            # misclassified rays 15 against 38
+
+
+def _ball(centre, radius):
+    m = np.eye(4)
+    m[:3, 3] = centre
+    return AreaLight(shape="sphere", world_from_light=m, width=2 * radius, height=2 * radius, radius=radius,
+                     radiance=np.full(3, 10.0), texture=np.full((1, 1, 3), 10.0, np.float32), energy_share=0.5,
+                     custom={"unsure": ["sphere_or_disk"], "unsure_reason": "disk and sphere explain its rays alike"})
+
+
+def test_a_ball_centred_on_a_wall_is_a_disk_on_it():
+    """Family seed 17's 1.26 m^2 wall disk, seen head-on from 3.6 m, was fitted as a ball of
+    radius 0.6 m whose centre lay 1.3 cm from its wall (the views meet at the disk's centre): such
+    a ball would cut the wall, so it is the disk of that radius on the wall, facing into the room.
+    A ball hung clear of the faces (the family's are 1.39 radii or more away) stays a ball."""
+    from usdibl.spatial.light_extraction.room import BALL_FACE_RATIO, lights_inside_room
+
+    on_wall = _ball([4.317, 1.69, 0.1], 0.6)              # the wall at x = 4.33
+    hung = _ball([3.5, 2.0, 1.5], 0.2)                    # 0.83 m from the wall, 0.5 m from the ceiling
+    kept, lines = lights_inside_room([on_wall, hung], np.eye(3), [-4.33, 0, -3], [4.33, 3, 3])
+    disk, ball = kept
+    assert ball is hung and len(lines) == 1 and "a disk on a room face" in lines[0]
+    assert disk.shape == "disk" and "ball_on_face" in disk.flags
+    assert np.allclose(disk.emission_direction, [-1.0, 0.0, 0.0])
+    assert np.allclose(disk.centre, [4.33 - 0.002, 1.69, 0.1], atol=1e-9)
+    assert disk.area == pytest.approx(math.pi * 0.36)     # its radius kept: pi r^2 (was 4 pi r^2)
+    assert np.linalg.det(np.asarray(disk.world_from_light)[:3, :3]) == pytest.approx(1.0)
+    assert "unsure" not in disk.custom and "shape_from_room" in disk.custom
+    # at the threshold: a ball half its radius from a face stays a ball
+    edge = _ball([0.0, 3.0 - BALL_FACE_RATIO * 0.2 - 1e-6, 0.0], 0.2)
+    assert lights_inside_room([edge], np.eye(3), [-4.33, 0, -3], [4.33, 3, 3])[0][0].shape == "sphere"
+
+
+def _tilted_rect(centre, tilt_deg, turn_deg, depth):
+    t, q = math.radians(tilt_deg), math.radians(turn_deg)
+    n = np.array([0.0, -math.cos(t), math.sin(t)])        # emission: down, tilted about x
+    ex = np.array([math.cos(q), 0.0, math.sin(q)])
+    ex = ex - (ex @ n) * n
+    ex /= np.linalg.norm(ex)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = ex, np.cross(-n, ex), -n, centre
+    return AreaLight(shape="rect", world_from_light=m, width=0.6, height=0.3, radius=0.5 * math.hypot(0.6, 0.3),
+                     radiance=np.full(3, 100.0), texture=np.full((4, 4, 3), 100.0, np.float32),
+                     stats={"view_depth_m": depth})
+
+
+def test_a_tilted_panel_at_the_ceiling_is_put_on_it():
+    """The take room's accent (usdibl_samples.lit_room_video, 128 x 64 lat-longs) came out 1.5 cm
+    below its ceiling and tilted 11 degrees: within FACE_SNAP_M and FACE_SNAP_DEG of the ceiling it
+    is put on it (2 mm below), facing straight down with its edges along the room's axes, and its
+    extent grows with the views' distance from its plane (1.5 m -> 1.513 m). A panel hanging 5 cm
+    below the ceiling, or one tilted 30 degrees, is left as fitted."""
+    from usdibl.spatial.light_extraction.room import SNAP_INSET_M, lights_inside_room
+
+    flush = _tilted_rect([-1.5, 2.985, 1.25], 11.0, 5.0, depth=1.5)
+    hanging = _tilted_rect([0.0, 2.95, 0.0], 11.0, 5.0, depth=1.5)
+    steep = _tilted_rect([1.0, 2.99, -1.0], 30.0, 0.0, depth=1.5)
+    kept, lines = lights_inside_room([flush, hanging, steep], np.eye(3), [-2, 0, -2], [2, 3, 2])
+    on, k_hang, k_steep = kept
+    assert k_hang is hanging and k_steep is steep and len(lines) == 1 and "put on a room face" in lines[0]
+    assert np.allclose(on.emission_direction, [0.0, -1.0, 0.0], atol=1e-12)
+    assert np.allclose(on.centre, [-1.5, 3.0 - SNAP_INSET_M, 1.25], atol=1e-12)
+    assert np.allclose(np.abs(on.x_axis), [1.0, 0.0, 0.0], atol=1e-12) and on.x_axis[0] > 0
+    assert np.linalg.det(np.asarray(on.world_from_light)[:3, :3]) == pytest.approx(1.0)
+    scale = (1.5 + 0.013 * math.cos(math.radians(11.0))) / 1.5   # moved 1.3 cm up, along its old normal
+    assert on.width == pytest.approx(0.6 * scale) and on.height == pytest.approx(0.3 * scale)
+    assert on.custom["on_face"]["tilt_deg"] == pytest.approx(11.0)
+    assert "on_face" in on.flags and "moved_inside_room" not in on.flags
+
+
+def test_rect_fit_survives_stray_bright_points():
+    """Family seed 8's flush panel (1.03 x 0.36 m): with 5 % of its bright points strays (another
+    lamp's rays crossing its plane) the 0.5 - 99.5 % box of the bright points alone turned and
+    widened the rect until every edge collapsed; with the 5 - 95 % box tried too the edges land
+    within 2 cm."""
+    from usdibl.spatial.light_extraction import shape
+
+    rng = np.random.default_rng(4)
+    ab = rng.uniform(-1.0, 1.0, size=(9000, 2))
+    bright = (np.abs(ab[:, 0] - 0.1) <= 0.515) & (np.abs(ab[:, 1] + 0.05) <= 0.18)
+    stray = rng.random(len(ab)) < 0.05 * bright.sum() / len(ab)
+    bright |= stray & ~bright
+    fit = shape.fit_rect_2d(ab, bright)
+    assert fit.extent == pytest.approx([1.03, 0.36], abs=0.02)
+    assert fit.centre == pytest.approx([0.1, -0.05], abs=0.01)
+    old = shape.RECT_TRIM_PERCENTILES
+    try:
+        shape.RECT_TRIM_PERCENTILES = old[:1]
+        collapsed = shape.fit_rect_2d(ab, bright)
+    finally:
+        shape.RECT_TRIM_PERCENTILES = old
+    assert collapsed.errors > 2 * fit.errors
+
+
+def test_ball_centre_recentred_past_another_lamps_rays():
+    """Family seed 8's 23 cm ball hangs 1.3 m from a flush panel whose stray bright rays crossed
+    its window: the capture positions' mean directions, pulled towards the panel, met 21 cm off
+    (every bright ray misclassified). Here 12 stray rays a probe beside about 44 of the ball's:
+    the first centre 19 cm off (479 rays misclassified); taken again on the bright rays near it,
+    0.6 cm (106), radius within 1 %."""
+    from usdibl.spatial.light_extraction import shape
+    from usdibl.spatial.light_extraction.rays import RaySet
+
+    centre, r = np.array([0.26, 2.8, 0.27]), 0.12
+    grid = [(x, y, z) for x in (-0.5, 0.5) for y in (1.0, 2.0) for z in (-0.5, 0.5)]
+    rays, bright, g = _ball_rays(centre, r, grid)
+    rng = np.random.default_rng(2)
+    o_s, d_s, g_s = [], [], []
+    for k, o in enumerate(np.asarray(grid, float)):       # 12 stray rays a probe towards the panel
+        tgt = np.array([-0.64, 3.22, 1.0]) + rng.uniform(-1, 1, size=(12, 3)) * [0.5, 0.0, 0.18]
+        v = tgt - o
+        o_s.append(np.repeat(o[None], 12, 0))
+        d_s.append(v / np.linalg.norm(v, axis=1, keepdims=True))
+        g_s.append(np.full(12, k))
+    o = np.concatenate([rays.o] + o_s)
+    d = np.concatenate([rays.d] + d_s)
+    y = np.concatenate([rays.y, np.full(96, 100.0)])
+    both = RaySet(np.arange(len(y)), o, d, y, np.repeat(y[:, None], 3, 1), np.full(len(y), 1e-4))
+    groups = np.concatenate([g] + g_s)
+    c, rad, errors = shape.sphere_fit_rays(both, y > 50.0, groups)
+    assert np.linalg.norm(c - centre) < 0.02
+    assert abs(rad / r - 1) < 0.15
+    old = shape.SPHERE_RECENTRE_ROUNDS
+    try:
+        shape.SPHERE_RECENTRE_ROUNDS = 0
+        c0, _, e0 = shape.sphere_fit_rays(both, y > 50.0, groups)
+    finally:
+        shape.SPHERE_RECENTRE_ROUNDS = old
+    assert np.linalg.norm(c0 - centre) > 0.05 and e0 > 2 * errors

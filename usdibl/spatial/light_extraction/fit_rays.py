@@ -78,6 +78,15 @@ EXPLAINED_MARGIN_VOXELS = 2
 #: along each ray (2: the region's cone reaches past the window on both sides).
 OWN_REACH_WINDOWS = 2.0
 
+#: A first fit whose shape leaves this share of its bright rays unexplained (or more) is fitted
+#: again on the region's own rays, and the better of the two kept (0.3: the level at which the
+#: light is flagged unsure, :data:`usdibl.spatial.lights.UNSURE_RESIDUAL`). Until the fourth
+#: session only a failed fit (``max_residual``, 0.5) was retried: family seed 8's hanging ball
+#: next to a flush panel took the panel's stray rays into its window, its triangulated centre
+#: moved 21 cm towards the panel (sphere residual 1.0) and a rect of residual 0.36 won; on its
+#: own rays it is a ball (residual 0.14, centre 2.6 cm off).
+RETRY_RESIDUAL = 0.3
+
 #: A light fitted from fewer bright rays than this is flagged ``few-samples``.
 FEW_SAMPLES = 20
 
@@ -242,7 +251,10 @@ def _emitter(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSetting
     if crop.near_border(outline(best, centre, ex, ey, w, hgt, r)):
         flags = flags + ["border"]
     light = make_light(best, centre, n, ex, ey, w, hgt, r, tex, cand, int(s_in.size), share, s.residuals, flags)
-    light = replace(light, stats={**light.stats, **_resolution(final, s_in, t_in, best, w, hgt, r)})
+    extra = _resolution(final, s_in, t_in, best, w, hgt, r)
+    if best != "sphere":     # the capture positions' median distance from the light's plane
+        extra["view_depth_m"] = float(np.median(t_in * np.abs(cos_in)))
+    light = replace(light, stats={**light.stats, **extra})
     log.debug("light %s: residuals %s", light.describe(), s.residuals)
     return light, final.idx[s_in]
 
@@ -268,7 +280,7 @@ def fit_with_rays(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSe
     if point_like:
         flags = flags + ["point-like"]
     out = _fit_once(crop, cand, smp, settings, flags, exclusive=False)
-    if isinstance(out, str) or out[0].fit_residual >= settings.max_residual:
+    if isinstance(out, str) or out[0].fit_residual >= min(RETRY_RESIDUAL, settings.max_residual):
         # the window may hold a neighbouring lamp's bright rays: fit again on the region's own
         retry = _fit_once(crop, cand, smp, settings, flags + ["own-rays"], exclusive=True)
         if not isinstance(retry, str) and (isinstance(out, str) or retry[0].fit_residual < out[0].fit_residual):

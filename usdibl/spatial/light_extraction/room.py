@@ -15,8 +15,10 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..light import AreaLight
+from .vectors import canonical_axes, normalised
 
-__all__ = ["ROOM_TOLERANCE_M", "SNAP_INSET_M", "outside_room", "lights_inside_room"]
+__all__ = ["ROOM_TOLERANCE_M", "SNAP_INSET_M", "BALL_FACE_RATIO", "FACE_SNAP_M", "FACE_SNAP_DEG", "outside_room",
+           "lights_inside_room"]
 
 #: How far outside the room box a light's centre may lie, metres (0.1: the box is estimated
 #: from surfaces to a few centimetres, and a flush light's centre lies on the ceiling).
@@ -27,6 +29,28 @@ ROOM_TOLERANCE_M = 0.1
 #: nothing in a renderer (the take of usdibl_samples.lit_room_video: a key light 5 cm above its
 #: fitted ceiling); 2 mm is where the family's flush lights hang below their ceiling.
 SNAP_INSET_M = 0.002
+#: A sphere light whose centre lies nearer to a face of the room box than this fraction of its
+#: radius (or behind it) would cut that face: it is no ball but a disk on the face, seen head-on
+#: (a disk facing the capture positions and a ball cast the same bright rays, and the views meet
+#: at the disk's centre, on the face). It becomes a disk of the same radius on that face, facing
+#: into the room (flag ``ball_on_face``). The family (seeds 0 - 23, quick sizes, the true box):
+#: the one disk fitted as a ball (seed 17's 1.3 m^2 wall disk, 3.6 m away) 0.02 of its radius
+#: from its wall, every extracted ball 1.39 radii or more from the nearest face (the generator
+#: hangs balls clear of every face: at least their radius + 5 cm); 0.5 lies between.
+BALL_FACE_RATIO = 0.5
+#: A rect or disk whose centre lies within FACE_SNAP_M in front of a face of the room box (or
+#: behind it, within :data:`ROOM_TOLERANCE_M`) and whose plane is within FACE_SNAP_DEG of the face's is mounted on that face: its
+#: centre is put on the face, its emission along the face's inward normal and, within the same
+#: angle, a rect's edges along the room's axes (flag ``on_face``). The rays fix a flush panel's
+#: plane to a few degrees only (the take room of usdibl_samples.lit_room_video at its test
+#: size, 128 x 64 lat-longs: ceiling panels tilted 4 - 12 degrees, which moved the irradiance
+#: 0.8 m below a neighbouring lamp by 28 %). 0.03 m: the family's flush and wall lights lie 2 mm
+#: from their face, its hanging ones 5 cm or more below the ceiling (``HANG_M``), so none of
+#: these is moved onto the ceiling. 15 degrees: the family's planar lights all face along a
+#: room axis; a panel within 3 cm of a face and tilted by more would cut into it once it is
+#: 25 cm across (0.5 x 0.25 m x sin 15 degrees).
+FACE_SNAP_M = 0.03
+FACE_SNAP_DEG = 15.0
 
 
 def outside_room(light: AreaLight, bounds: Sequence[Sequence[float]] | None) -> float:
@@ -55,6 +79,11 @@ def lights_inside_room(lights: Sequence[AreaLight], world_from_room: Any, room_m
         if out > ROOM_TOLERANCE_M:
             dropped.append(f"{x.name or x.shape} ({x.describe()}) dropped: {out:.2f} m outside the reconstructed room")
             continue
+        for step in (_ball_on_face, _on_face):
+            x, line = step(x, r, lo, hi, c)
+            if line:
+                dropped.append(line)
+                c = r.T @ x.centre
         moved, line = _snap_inside(x, r, lo, hi, c)
         if line:
             dropped.append(line)
@@ -77,3 +106,96 @@ def _snap_inside(x: AreaLight, r: np.ndarray, lo: np.ndarray, hi: np.ndarray, c:
     moved = dataclasses.replace(x, world_from_light=m, flags=tuple(dict.fromkeys((*x.flags, "moved_inside_room"))))
     return moved, (f"{x.name or x.shape} ({x.describe()}) moved {np.linalg.norm(shift) * 100:.1f} cm inside the "
                    "reconstructed room (it lay behind a fitted surface)")
+
+
+def _ball_on_face(x: AreaLight, r: np.ndarray, lo: np.ndarray, hi: np.ndarray, c: np.ndarray
+                  ) -> tuple[AreaLight, str]:
+    """A sphere ``x`` whose centre ``c`` (room frame) lies within :data:`BALL_FACE_RATIO` of its
+    radius of a face of the box (or beyond it) as a disk of its radius on that face, facing into
+    the room, and one line saying so; ``x`` and "" otherwise."""
+    if x.shape != "sphere" or x.radius <= 0:
+        return x, ""
+    dist = np.concatenate([c - lo, hi - c])           # to the faces x-, y-, z-, x+, y+, z+
+    k = int(np.argmin(dist))
+    if dist[k] >= BALL_FACE_RATIO * float(x.radius):
+        return x, ""
+    axis = k % 3
+    inward = np.zeros(3)
+    inward[axis] = 1.0 if k < 3 else -1.0
+    on_face = c.copy()
+    on_face[axis] = lo[axis] + SNAP_INSET_M if k < 3 else hi[axis] - SNAP_INSET_M   # just inside it
+    n = r @ inward                                    # world emission direction
+    ex, ey, _, _ = canonical_axes(r[:, (axis + 1) % 3], r[:, (axis + 2) % 3], n, 1.0, 1.0)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = ex, ey, -n, r @ on_face
+    custom = dict(x.custom)
+    unsure = [u for u in custom.get("unsure", []) if u != "sphere_or_disk"]
+    if unsure:
+        custom["unsure"] = unsure
+        custom["unsure_reason"] = "; ".join(w for w in str(custom.get("unsure_reason", "")).split("; ")
+                                            if w and not w.startswith("disk and sphere"))
+    else:
+        custom.pop("unsure", None)
+        custom.pop("unsure_reason", None)
+    custom["shape_from_room"] = (f"fitted as a ball of radius {x.radius * 100:.0f} cm centred {dist[k] * 100:.0f} cm "
+                                 "in front of a room face (negative: behind it): a disk on the face")
+    disk = dataclasses.replace(x, shape="disk", world_from_light=m, width=2 * float(x.radius),
+                               height=2 * float(x.radius), custom=custom,
+                               flags=tuple(dict.fromkeys((*x.flags, "ball_on_face"))))
+    where = f"{dist[k] * 100:.1f} cm in front of" if dist[k] >= 0 else f"{-dist[k] * 100:.1f} cm behind"
+    return disk, (f"{x.name or x.shape} ({x.describe()}) is a disk on a room face: a ball of its radius centred "
+                  f"{where} the face would cut it")
+
+
+def _on_face(x: AreaLight, r: np.ndarray, lo: np.ndarray, hi: np.ndarray, c: np.ndarray
+             ) -> tuple[AreaLight, str]:
+    """A rect or disk ``x`` within :data:`FACE_SNAP_M` and :data:`FACE_SNAP_DEG` of a face of the
+    box put on it (centre on the face, emission along its inward normal, a rect's edges along the
+    room's axes when within the angle), and one line saying so; ``x`` and "" otherwise."""
+    if x.shape not in ("rect", "disk") or "ball_on_face" in x.flags:
+        return x, ""
+    n_room = r.T @ x.emission_direction
+    dist = np.concatenate([c - lo, hi - c])           # to the faces x-, y-, z-, x+, y+, z+
+    cos_lim = np.cos(np.radians(FACE_SNAP_DEG))
+    best = None
+    for k in range(6):
+        axis = k % 3
+        inward = 1.0 if k < 3 else -1.0
+        near = -ROOM_TOLERANCE_M <= dist[k] <= FACE_SNAP_M     # behind the face: moved onto it in any case
+        if near and n_room[axis] * inward >= cos_lim and (best is None or abs(dist[k]) < abs(dist[best])):
+            best = k
+    if best is None:
+        return x, ""
+    axis = best % 3
+    inward = np.zeros(3)
+    inward[axis] = 1.0 if best < 3 else -1.0
+    on_face = c.copy()
+    on_face[axis] = lo[axis] + SNAP_INSET_M if best < 3 else hi[axis] - SNAP_INSET_M   # just inside it
+    tilt = float(np.degrees(np.arccos(np.clip(n_room @ inward, -1.0, 1.0))))
+    n = r @ inward
+    ex_room = r.T @ x.x_axis
+    ex_room = normalised(ex_room - (ex_room @ inward) * inward)
+    others = [a for a in range(3) if a != axis]
+    j = max(others, key=lambda a: abs(ex_room[a]))
+    turn = float(np.degrees(np.arccos(np.clip(abs(ex_room[j]), -1.0, 1.0))))
+    ex = r[:, j] * np.sign(ex_room[j]) if turn <= FACE_SNAP_DEG else r @ ex_room   # the texture keeps its way up
+    ey = np.cross(-n, ex)                             # (x, y, -n) right-handed
+    # the light moves along its normal: its extent, the cross-section of the views' cones, scales
+    # with the capture positions' distance from its plane (a panel fitted 1.5 cm above a ceiling
+    # 1.5 m above the probes is 2 % too large in area)
+    depth = float(x.stats.get("view_depth_m") or 0.0)
+    moved = float((r @ (on_face - c)) @ x.emission_direction)      # towards the views: > 0
+    scale = (depth - moved) / depth if depth > 0 and 0 < depth - moved else 1.0
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = ex, ey, -n, r @ on_face
+    snapped = dataclasses.replace(x, world_from_light=m, width=float(x.width) * scale, height=float(x.height) * scale,
+                                  radius=float(x.radius) * scale,
+                                  flags=tuple(dict.fromkeys((*x.flags, "on_face", *(("moved_inside_room",)
+                                                                                     if dist[best] < SNAP_INSET_M else ())))),
+                                  custom={**x.custom, "on_face": {"moved_m": float(abs(dist[best])), "tilt_deg": tilt,
+                                                                  "turn_deg": turn if turn <= FACE_SNAP_DEG else 0.0,
+                                                                  "extent_scale": scale}})
+    side = "behind" if dist[best] < 0 else "in front of"
+    return snapped, (f"{x.name or x.shape} ({x.describe()}) put on a room face ({abs(dist[best]) * 100:.1f} cm {side} "
+                     f"it, tilted {tilt:.1f} degrees): moved {np.linalg.norm(on_face - c) * 100:.1f} cm"
+                     + (" inside the reconstructed room (it lay behind a fitted surface)" if dist[best] < 0 else ""))

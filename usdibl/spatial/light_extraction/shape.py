@@ -26,10 +26,16 @@ __all__ = ["Fit2D", "prefer_sphere", "best_threshold", "fit_rect_2d", "fit_disk_
 RECT_ANGLE_STEP_DEG = 3.0
 RECT_FINE_ANGLE_STEP_DEG = 0.25
 
-#: Trimmed bounding box of the rotation search: the 0.5-99.5 % percentiles of the bright points
-#: (a few mis-tracked rays do not turn the rectangle), used from 200 bright points on (fewer:
-#: the full extent, 0-100 %).
-RECT_TRIM_PERCENTILES = (0.5, 99.5)
+#: Trimmed bounding boxes of the rotation search and the edges' start, each tried, the rect
+#: misclassifying fewer points kept (the first on a tie): the 0.5-99.5 % percentiles of the
+#: bright points (a few mis-tracked rays do not turn the rectangle) and the 5-95 % ones (stray
+#: bright rays do not turn or widen it; the edges then move out to the best separation,
+#: :func:`best_threshold`); used from 200 bright points on (fewer: the full extent, 0-100 %).
+#: Only the first until the fourth session: family seed 8's flush panel (1.03 x 0.36 m) had 5 %
+#: stray bright rays on its plane (another lamp's), its 0.5-99.5 % box came out 0.8 - 1.0 m^2 at
+#: every angle, the rotation 18 degrees off and every edge collapsed (residual 0.999); the
+#: 5-95 % box alone turns the sample room's strip enough to misclassify 4 % of its rays (0.1 %).
+RECT_TRIM_PERCENTILES = ((0.5, 99.5), (5.0, 95.0))
 RECT_TRIM_MIN_POINTS = 200
 
 #: Rounds of edge-by-edge refinement of the rectangle (4: the edges stop moving after two or
@@ -41,6 +47,15 @@ DISK_RECENTRE_ROUNDS = 2
 
 #: Fewest bright rays for a sphere fit (3: the least-squares centre of fewer lines is undetermined).
 SPHERE_MIN_RAYS = 3
+
+#: The triangulated ball centre is taken again from the bright rays passing within
+#: SPHERE_NEAR_FACTOR x their median distance of it, up to SPHERE_RECENTRE_ROUNDS times, while
+#: that lowers the misclassified rays: stray bright rays of another lamp in the window pull the
+#: capture positions' mean directions (family seed 8's hanging ball beside a flush panel: 21 cm
+#: towards the panel, every bright ray misclassified; 2.6 cm after). 2: a ball's own rays lie
+#: within its radius, about twice their median distance from its centre.
+SPHERE_NEAR_FACTOR = 2.0
+SPHERE_RECENTRE_ROUNDS = 3
 
 #: Largest condition number of the sphere centre's normal equations (1e8: parallel rays have
 #: no nearest point; beyond this the centre is noise).
@@ -112,15 +127,23 @@ class Fit2D:
 def fit_rect_2d(ab: NDArray, bright: NDArray, angle_step_deg: float = RECT_ANGLE_STEP_DEG) -> Fit2D | None:
     """Rectangle (in-plane rotation, 4 edges) best separating bright from dark in-plane points.
 
-    The rotation minimises the area of the trimmed (0.5 % .. 99.5 %) bounding box of the bright
-    points (coarse 3 degree steps over 90 degrees, then 0.25 degree steps); each edge then
-    minimises the misclassified points in its band (:func:`best_threshold`), four rounds.
+    The rotation minimises the area of the trimmed bounding box of the bright points (coarse 3
+    degree steps over 90 degrees, then 0.25 degree steps); each edge then minimises the
+    misclassified points in its band (:func:`best_threshold`), four rounds. Each trim of
+    :data:`RECT_TRIM_PERCENTILES` is tried; the rect with the fewest misclassified points wins.
     """
     nb = int(bright.sum())
     if nb == 0:
         return None
+    trims = RECT_TRIM_PERCENTILES if nb >= RECT_TRIM_MIN_POINTS else ((0.0, 100.0),)
+    fits = [_rect_from_trim(ab, bright, q, angle_step_deg) for q in trims]
+    return min(fits, key=lambda f: f.errors)
+
+
+def _rect_from_trim(ab: NDArray, bright: NDArray, trim: tuple[float, float], angle_step_deg: float) -> Fit2D:
+    """:func:`fit_rect_2d` with one trim (percentiles) of the bright points' box."""
     pb = ab[bright]
-    lo_q, hi_q = RECT_TRIM_PERCENTILES if nb >= RECT_TRIM_MIN_POINTS else (0.0, 100.0)
+    lo_q, hi_q = trim
 
     def area(theta: float) -> float:
         c, s = math.cos(theta), math.sin(theta)
@@ -139,8 +162,12 @@ def fit_rect_2d(ab: NDArray, bright: NDArray, angle_step_deg: float = RECT_ANGLE
     ey = np.array([-s, c])
     x = ab @ ex
     y = ab @ ey
-    x0, x1 = float(x[bright].min()), float(x[bright].max())
-    y0, y1 = float(y[bright].min()), float(y[bright].max())
+    # the edges start on the trimmed box: a few stray bright points (rays of another lamp, partly
+    # covered pixels) widen the untrimmed one until each edge's band holds more dark points
+    # beyond the light than it holds bright ones, and every edge collapses (family seed 8's
+    # flush panel: residual 0.999 on the right plane)
+    x0, x1 = (float(q) for q in np.percentile(x[bright], [lo_q, hi_q]))
+    y0, y1 = (float(q) for q in np.percentile(y[bright], [lo_q, hi_q]))
     for _ in range(RECT_EDGE_ROUNDS):
         band = (y >= y0) & (y <= y1)
         m = band & (x <= x1)
@@ -242,6 +269,25 @@ def sphere_fit_rays(rays: RaySet, bright: NDArray, groups: NDArray | None = None
         if np.linalg.cond(a) > SPHERE_MAX_CONDITION:
             return None
         c = np.linalg.solve(a, b)
+    best = _sphere_at(rays, bright, c)
+    if groups is None:
+        return best
+    for _ in range(SPHERE_RECENTRE_ROUNDS):      # stray bright rays (another lamp's) pull the views' lines
+        dist = line_distance(rays, best[0])
+        near = bright & np.isfinite(dist) & (dist <= SPHERE_NEAR_FACTOR * float(np.median(dist[bright])))
+        c = triangulate(rays, near, groups)
+        if c is None:
+            break
+        trial = _sphere_at(rays, bright, c)
+        if trial[2] >= best[2]:
+            break
+        best = trial
+    return best
+
+
+def _sphere_at(rays: RaySet, bright: NDArray, c: NDArray) -> tuple[NDArray, float, int]:
+    """The sphere centred at ``c``: radius by :func:`best_threshold` on the rays' distances from
+    it, and its misclassified rays."""
     dist = line_distance(rays, c)
     finite = np.isfinite(dist)
     r, _ = best_threshold(dist[finite], bright[finite], inside_low=True)
