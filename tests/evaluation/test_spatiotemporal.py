@@ -74,8 +74,8 @@ def test_joined_emissive_equals_static_where_every_tracked_light_is_at_its_base(
 
 def test_joined_beats_both_baselines_below_the_switched_light_when_it_is_off(run):
     r = _row(run, OFF, "near_key")
-    # measured: joined 15 %, static 1403 %, temporal dome 153 % (demo configuration: 15 %,
-    # 1324 %, 155 %)
+    # measured: joined 15 %, static 1424 %, temporal dome 162 % (demo configuration: 15 %,
+    # 1343 %, 158 %)
     assert r["joined_error"] < r["spatial_error"] / 10
     assert r["joined_error"] < r["temporal_error"] / 3
     assert r["ratio"] <= 1 / 3
@@ -126,15 +126,15 @@ def test_every_extracted_light_tracks_within_three_percent(run):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 15 target: irradiance < 10 % at every point in every frame; "
-                   "measured worst 30 % (before the window while the sky dims: the far field's track), "
-                   "15 % below the switched-off key (demo configuration: worst 15 %, below the key)")
+                   "measured worst 15 % below the switched-off key (the accent light extracted tilted 11 degrees: "
+                   "5 % with the lights snapped flat); demo configuration the same")
 def test_target_error_everywhere(run):
     assert run["result"]["summary"]["target_error_met"]
 
 
 @pytest.mark.xfail(strict=True, reason="issue 15 target: at most a third of the better of (b), (c) where the "
-                   "lights change; measured worst ratio 0.54 (below the lamp after its colour change: its "
-                   "static error dominates), 0.43 before the window as the sky dims")
+                   "lights change; measured worst ratio 0.43 (below the lamp after its colour change, which keeps "
+                   "its luminance: (b) 9 %, (a) 3.9 %, the static error there)")
 def test_target_ratio_where_the_lights_change(run):
     assert run["result"]["summary"]["target_ratio_met"]
 
@@ -163,9 +163,24 @@ def test_wall_reflectance_is_measured_and_not_wildly_off(run):
     assert reg["median_abs_error"] < 0.2 and reg["median_abs_error"] <= r["registered"]["median_abs_error"] + 0.02
 
 
-@pytest.mark.xfail(strict=True, reason="issue 15 target: reflectance median error on the walls < 5 %; measured "
-                   "26 % per ray here, 19 % in the demo configuration (the fitted walls' registration against "
-                   "the patterned textures: the smooth ceiling is at 6 %)")
+def test_the_wall_metric_reads_the_truth_against_itself_as_exact(run):
+    # the truth as its own reconstruction: every ray registered (first hits 0 m apart), error 0;
+    # the footprint mean of a patterned wall is not its point value, so that figure is not 0
+    from usdibl.capture.manifest import load_capture
+    from usdibl.evaluation.spatiotemporal import wall_reflectance_error
+
+    truth = json.loads((run["static"].parent / "truth.json").read_text())
+    scene = run["static"].parent / "truth.usda"
+    origins = load_capture(run["static"]).probe.world_from_probe()[:, :3, 3]
+    r = wall_reflectance_error(scene, scene, origins, truth["room"]["min"], truth["room"]["max"], rays=1024,
+                               footprint_m=run["texel"])
+    assert r["rays"] > 150 and r["median_abs_error"] == 0.0 and r["p90_abs_error"] == 0.0
+    assert r["registered"]["share"] == 1.0 and r["median_hit_distance_m"] < 1e-6
+    assert r["registered_footprint"]["p90_abs_error"] > 0.05
+
+
+@pytest.mark.xfail(strict=True, reason="issue 15 target: reflectance median error on the walls < 5 % per ray; "
+                   "measured 16 % (registered rays against the truth over the texel: 10 %, signed +6 %)")
 def test_target_wall_reflectance(run):
     assert _walls(run)["median_abs_error"] < 0.05
 
