@@ -264,7 +264,7 @@ def _geometry_stats(frame_stats: Mapping[str, Any], room_stats: Mapping[str, Any
             "points": int(points), "tolerance": tol, "unexplained_points_dropped": int(furniture.dropped),
             "room_noise_points": int(room_noise), "sparse_cluster_points_dropped": int(furniture.sparse),
             "unconfirmed_box_points_dropped": int(furniture.unconfirmed),
-            "carved_points_dropped": int(furniture.carved),
+            "carved_points_dropped": int(furniture.carved), "wall_points_dropped": int(furniture.wall),
             "room_min": lo.tolist(), "room_max": hi.tolist()}
 
 

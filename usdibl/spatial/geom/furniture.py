@@ -1,9 +1,13 @@
 """Furniture: the points the room does not explain, as boxes and convex hulls.
 
-The clusters (:func:`clusters`) of the points inside the room that its faces do not explain
-become boxes (:func:`cluster_box`; tables, cabinets) where a box explains them within the
-tolerance, the convex hull of their points (Qhull, facets merged at the tolerance) otherwise.
-Each box's seen faces are checked, and moved, by photo-consistency (:mod:`.photo_sweep`).
+The points inside the room that its faces do not explain are first *carved*: those in space
+the capture positions saw through are dropped (:func:`free_space`, :mod:`.carving`; with
+:data:`CARVE`). The rest are clustered (:func:`clusters`); a cluster that spans from the floor
+to near the ceiling along a wall loses that wall's points (:func:`candidate_clusters`,
+:func:`wall_points`). Each cluster becomes a box (:func:`cluster_box`; tables, cabinets) where
+a box explains it within the tolerance, the convex hull of its points (Qhull, facets merged at
+the tolerance) otherwise. Each box's seen faces are checked, and moved, by photo-consistency
+(:mod:`.photo_sweep`).
 """
 from __future__ import annotations
 
@@ -44,13 +48,22 @@ THIN_TOLERANCES = 0.5
 MIN_HULL_POINTS = 8
 #: A box face is moved only when at least this share of its sweep samples is seen.
 MOVE_SUPPORT = 0.5
+#: A cluster spanning at least this share of the room's height contains a wall's points: the
+#: family's furniture is at most 1.2 m tall in rooms 2.5 - 3.6 m high (share <= 0.48); the
+#: clusters along a wall span 0.6 - 0.9 of it (room family, quick sizes: seeds 6, 9 five such
+#: clusters, 0.70 - 0.75; seed 0 of the third session: the cabinet and wall_zneg, 0.14 - 2.88 m).
+WALL_SPAN_SHARE = 0.6
+#: ...its points within this many tolerances of a wall it reaches are the wall's: those
+#: clusters' points lie a median 2.7 - 5.2 tolerances (0.16 - 0.30 m) from the wall, the 90th
+#: percentile 3.7 - 12 (the room explains two tolerances; carving takes the rest).
+WALL_BAND_TOLERANCES = 6.0
 #: The carving rays aim at each candidate cluster's bounds grown by this many clustering cells
 #: (the space around it that its hull could reach).
 CARVE_PAD_CELLS = 1.0
 #: Whether the furniture step drops the candidates in space the capture saw through (the
 #: default of :func:`furniture`'s ``carve``; docs/spatial_family.md, "Furniture: carving and
 #: clusters").
-CARVE = False
+CARVE = True
 #: A box's bottom is at the floor when within this of it, metres: that face is never seen.
 _ON_FLOOR_EPS = 1e-9
 
@@ -76,6 +89,7 @@ class FurnitureResult:
     sparse: int = 0
     unconfirmed: int = 0
     carved: int = 0
+    wall: int = 0
 
 
 def clusters(points: NDArray, cell: float, min_points: int) -> list[NDArray]:
@@ -192,6 +206,58 @@ def free_space(q: NDArray, rest: NDArray, room: RoomFrame, volume, views: NDArra
     return carved(q[rest], rays, voxel=float(volume.grid.voxel_size), tolerance=room.tolerance)
 
 
+def wall_points(qc: NDArray, room: RoomFrame) -> NDArray[np.bool_]:
+    """The points of a cluster that are a wall's (:data:`WALL_SPAN_SHARE`): where the cluster
+    spans from the floor to near the ceiling, its points within :data:`WALL_BAND_TOLERANCES` of a
+    wall it reaches are that wall's depth-from-focus spread, not furniture."""
+    lo, hi, tol = room.lo, room.hi, room.tolerance
+    out = np.zeros(len(qc), bool)
+    blo = np.percentile(qc, BOX_PERCENTILES[0], axis=0)
+    bhi = np.percentile(qc, BOX_PERCENTILES[1], axis=0)
+    if bhi[1] - blo[1] < WALL_SPAN_SHARE * (hi[1] - lo[1]):
+        return out
+    band = WALL_BAND_TOLERANCES * tol
+    for axis in (0, 2):
+        if blo[axis] - lo[axis] < band:
+            out |= qc[:, axis] - lo[axis] < band
+        if hi[axis] - bhi[axis] < band:
+            out |= hi[axis] - qc[:, axis] < band
+    return out
+
+
+def candidate_clusters(q: NDArray, rest: NDArray, room: RoomFrame, cell: float, min_points: int,
+                       out: FurnitureResult) -> list[NDArray]:
+    """The clusters of ``q[rest]`` (indices into ``q``), each without a wall's points
+    (:func:`wall_points`; what is left is clustered again, and each new cluster takes back the
+    wall band's points below its top and over its footprint: the back of a cabinet against
+    the wall). The wall's points are counted in ``out.wall``."""
+    found = []
+    band = WALL_BAND_TOLERANCES * room.tolerance
+    for cl in clusters(q[rest], cell, min_points):
+        idx = rest[cl]
+        wall = wall_points(q[idx], room)
+        if not wall.any():
+            found.append(idx)
+            continue
+        keep, banded = idx[~wall], idx[wall]
+        taken = np.zeros(len(banded), bool)
+        for c in clusters(q[keep], cell, min_points):
+            sub = keep[c]
+            qs = q[sub]
+            lo, hi = qs.min(axis=0) - room.tolerance, qs.max(axis=0) + room.tolerance
+            hi[1] = np.percentile(qs[:, 1], BOX_PERCENTILES[1]) + room.tolerance
+            for axis in (0, 2):   # towards a wall within the band's reach: the back of the piece
+                if lo[axis] - room.lo[axis] < band:
+                    lo[axis] = room.lo[axis]
+                if room.hi[axis] - hi[axis] < band:
+                    hi[axis] = room.hi[axis]
+            back = ~taken & np.all((q[banded] >= lo) & (q[banded] <= hi), axis=1)
+            taken |= back
+            found.append(np.concatenate([sub, banded[back]]))
+        out.wall += int(np.count_nonzero(~taken))
+    return found
+
+
 def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *, cell: float, min_points: int,
               room_density: float, box_explained: float, density_fraction: float, remainder: bool,
               threads: int | None, views: NDArray | None = None, carve: bool | None = None) -> FurnitureResult:
@@ -208,8 +274,7 @@ def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *,
         free = free_space(q, rest, room, volume, views, cell=cell, min_points=min_points, threads=threads)
         out.carved = int(free.sum())
         rest = rest[~free]
-    for cl in clusters(q[rest], cell, min_points):
-        idx = rest[cl]
+    for idx in candidate_clusters(q, rest, room, cell, min_points, out):
         qc = q[idx]
         blo, bhi, snapped = cluster_box(qc, room, centre)
         frac = float(np.mean(box_surface_distance(qc, blo, bhi) <= tol))
