@@ -73,6 +73,7 @@ from .focal_stage import (
 )
 from .focal_volume import FocalVolume, read_focal_volume_vdb
 from .reflectance import HALO_TEXELS, SURFACE_MODES, ReflectanceResult, estimate_reflectance
+from .geom.face_sweep import probe_views
 from .geometry import (
     PointCloud,
     SceneGeometry,
@@ -573,8 +574,9 @@ def point_cloud_phase(capture: Capture, samples: RadianceSamples, volume: FocalV
 
 
 def geometry_phase(capture: Capture, cloud: PointCloud | None, volume: FocalVolume, settings: SpatialSettings,
-                   inputs: EditedInputs) -> GeometryPhase:
-    """The meshes: the edited stage's, the user's (replace), or fitted (plus the user's: add)."""
+                   inputs: EditedInputs, samples: RadianceSamples | None = None) -> GeometryPhase:
+    """The meshes: the edited stage's, the user's (replace), or fitted (plus the user's: add); with
+    ``samples``, the room sides the points leave unsure are swept on the probe images."""
     t = time.perf_counter()
     up = (0.0, 1.0, 0.0) if capture.up_axis == "Y" else (0.0, 0.0, 1.0)
     if inputs.edited is not None:
@@ -585,7 +587,9 @@ def geometry_phase(capture: Capture, cloud: PointCloud | None, volume: FocalVolu
     else:
         geometry = fit_geometry(cloud, tolerance=settings.tolerance, up=up, volume=volume, seed=settings.seed,
                                 threads=settings.threads, source_name=str(capture.path),
-                                viewpoints=_probe_positions(capture))
+                                viewpoints=_probe_positions(capture) if samples is None else probe_views(
+                                    samples.origins, samples.dirs, samples.radiance, samples.frame,
+                                    working_space=settings.working_space, frame_positions=_probe_positions(capture)))
         if inputs.user_meshes:
             names = {m.name for m in inputs.user_meshes}
             kept = [m for m in geometry.meshes if m.name not in names]
@@ -1055,7 +1059,7 @@ def _run_phases(staging: Path, out: Path, capture: Capture, settings: SpatialSet
         report.update(pc.report)
     timings["point_cloud"] = pc.seconds if pc is not None else 0.0
     step(1)
-    gp = geometry_phase(capture, pc.cloud if pc is not None else None, vol.volume, settings, inputs)
+    gp = geometry_phase(capture, pc.cloud if pc is not None else None, vol.volume, settings, inputs, samples)
     step(1)
     report["geometry"] = _json_safe(gp.geometry.stats)
     if gp.geometry.stats.get("room", {}).get("unsure"):   # room sides no plane the capture saw supports

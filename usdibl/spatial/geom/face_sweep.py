@@ -66,16 +66,19 @@ COLOUR = False
 #: Farthest room face from the opposite one, metres: the family's rooms are at most 10 m across
 #: (usdibl_samples.room_family), plus a metre of slack.
 MAX_ROOM_M = 11.0
-#: Candidate planes every this many metres (the fitted minimum is refined by a parabola through
-#: its neighbours).
-STEP_M = 0.04
+#: Candidate planes every this many metres (the family's minima are 0.3 - 1 m wide at quick
+#: sizes)...
+STEP_M = 0.1
+#: ...the one chosen refined between its neighbours every this many metres, then by a parabola.
+FINE_STEP_M = 0.02
 #: The sweep starts this far inside the side's fallback (a plane the fit has but doubts can be
 #: confirmed where it is).
 START_BACK_M = 0.5
 #: Points on a candidate plane every this many metres in each in-plane axis...
-POINT_SPACING_M = 0.12
-#: ...at most this many per axis...
-MAX_POINTS_AXIS = 40
+POINT_SPACING_M = 0.2
+#: ...at most this many per axis (576 points a plane: the pooled spread's noise is far below
+#: the family's contrasts)...
+MAX_POINTS_AXIS = 24
 #: ...and this far inside the current box's other faces (corners meet the other surfaces).
 INSET_M = 0.25
 #: A point counts on a plane only when at least this many views see it (a spread of two values
@@ -88,14 +91,17 @@ MIN_VIEWS = 4
 CLIP_LOG = 0.7
 #: A plane is scored only when at least this share of its points is seen by MIN_VIEWS views.
 MIN_SEEN_SHARE = 0.2
-#: The face is found at a clear minimum: the highest score on each side of it is at least this
-#: many times the minimum. Chosen on the family (seeds 0-23, quick sizes): see the module notes
-#: and docs/spatial_family.md.
-MIN_CONTRAST = 1.5
-#: The contrast divides by the minimum plus this (ln^2 units: a spread of 0.1, 10 % in luminance,
-#: is the views' noise floor); beyond a smooth, weakly textured surface every plane scores ~0.001
-#: and a ratio of two such noises is no minimum. Chosen on the family (docs/spatial_family.md).
-SCORE_FLOOR = 0.01
+#: The face is found at a clear minimum: the highest score before it and within RISE_M after it
+#: are at least this many times the minimum (plus SCORE_FLOOR). On the family (seeds 0-23, quick
+#: sizes, all 144 sides swept) the best contrast of a minimum more than 30 cm from the true face
+#: was at most 1.13 (seed 4's zneg, 2 m off); the unsure sides' true minima 1.29 - 3.09
+#: (docs/spatial_family.md, "Room faces beyond the focal grid"). A narrow margin: said there.
+MIN_CONTRAST = 1.25
+#: The contrast divides by the minimum plus this (ln^2 units: a spread of 0.07, 7 % in luminance):
+#: beyond a smooth, weakly textured surface every plane scores ~0.001 and a ratio of two such
+#: noises is no minimum. On the family (seeds 0-23, quick sizes, every side swept: 144) 0 gave
+#: 3 wrong minima on right faces with contrasts up to 1.83; 0.005 none (docs/spatial_family.md).
+SCORE_FLOOR = 0.005
 #: A minimum is local within this many metres on either side...
 LOCAL_M = 0.3
 #: ...and its rise is measured within this many metres beyond it (a surface is the first
@@ -277,31 +283,25 @@ def sweep_face(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, axis: in
     """
     r = np.asarray(r, dtype=np.float64)
     base = _plane_points(np.asarray(lo, float), np.asarray(hi, float), axis)
-    n = max(int(math.floor(abs(stop - start) / step)) + 1, 2)
-    offs = np.linspace(start, stop, n)
-    scores = np.full(n, np.inf)
-    seen = np.zeros(n)
-    for i, c in enumerate(offs):
-        pts = base.copy()
-        pts[:, axis] = c
-        s, sh = plane_score(views, pts @ r.T)
-        if sh >= MIN_SEEN_SHARE:
-            scores[i], seen[i] = s, sh
+    offs = np.linspace(start, stop, max(int(math.floor(abs(stop - start) / step)) + 1, 2))
+    scores, seen = _curve(views, r, base, axis, offs)
     rec: dict[str, Any] = {"found": False, "offset": float("nan"), "contrast": float("nan"),
                            "score": float("nan"), "start": float(start), "stop": float(stop),
                            "offsets": offs.round(4).tolist(),
                            "scores": [float(x) if np.isfinite(x) else None for x in scores]}
-    fin = np.isfinite(scores)
-    if fin.sum() < 3:
+    if np.isfinite(scores).sum() < 3:
         rec["why"] = "the views see too little of the candidate planes"
         return rec
     k, contrast = first_clear_minimum(offs, scores)
-    off = float(offs[k])
-    if 0 < k < n - 1 and fin[k - 1] and fin[k + 1]:
-        a, b, c = scores[k - 1], scores[k], scores[k + 1]
-        den = a - 2 * b + c
-        if den > 0:
-            off += float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) * (offs[1] - offs[0])
+    # the minimum to FINE_STEP_M between its neighbours, then a parabola through the finest three
+    fine = np.linspace(offs[max(k - 1, 0)], offs[min(k + 1, len(offs) - 1)], 2 * int(round(step / FINE_STEP_M)) + 1)
+    fs_, _ = _curve(views, r, base, axis, fine)
+    j = int(np.argmin(fs_))
+    off = float(fine[j])
+    if 0 < j < len(fine) - 1 and np.all(np.isfinite(fs_[j - 1:j + 2])):
+        a, b, c = fs_[j - 1], fs_[j], fs_[j + 1]
+        if a - 2 * b + c > 0:
+            off += float(np.clip(0.5 * (a - c) / (a - 2 * b + c), -0.5, 0.5)) * (fine[1] - fine[0])
     rec.update(contrast=float(contrast), score=float(scores[k]), seen=float(seen[k]), minimum=off)
     if contrast < MIN_CONTRAST:
         rec["why"] = (f"no clear minimum of the views' spread (best contrast {contrast:.2f} < {MIN_CONTRAST}, at "
@@ -309,6 +309,19 @@ def sweep_face(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, axis: in
     else:
         rec.update(found=True, offset=off)
     return rec
+
+
+def _curve(views: ProbeViews, r: NDArray, base: NDArray, axis: int, offs: NDArray) -> tuple[NDArray, NDArray]:
+    """Scores (inf where too little is seen) and seen shares of the planes at ``offs``."""
+    scores = np.full(len(offs), np.inf)
+    seen = np.zeros(len(offs))
+    for i, c in enumerate(offs):
+        pts = base.copy()
+        pts[:, axis] = c
+        sc, sh = plane_score(views, pts @ r.T)
+        if sh >= MIN_SEEN_SHARE:
+            scores[i], seen[i] = sc, sh
+    return scores, seen
 
 
 def first_clear_minimum(offs: NDArray, scores: NDArray) -> tuple[int, float]:
@@ -360,11 +373,11 @@ def sweep_unsure_sides(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, 
     """Sweep every room side the point fit is unsure of on the probe images; move it where the
     views agree (``lo``, ``hi`` and ``room_stats`` updated in place).
 
-    A side without a plane (``unsupported``) takes the sweep's clear minimum when it is not
-    inside its extreme points (by more than ``tol``); a doubted plane (the focal volume ended
-    beyond it) is confirmed when the minimum is within 2 ``tol`` of it and moved out when the
-    minimum lies further out. Either way the side is no longer unsure; a side without a clear
-    minimum keeps its fallback and its unsure sentence, with the sweep's reason added.
+    A side without a plane (``unsupported``) takes the sweep's clear minimum; a doubted plane
+    (the focal volume ended beyond it) is confirmed when the minimum is within 2 ``tol`` of it
+    and moved to the minimum otherwise (the sweep starts :data:`START_BACK_M` inside the
+    side). Either way the side is no longer unsure; a side without a clear minimum keeps its
+    fallback and its unsure sentence, with the sweep's reason added.
 
     Returns
     -------
@@ -386,13 +399,10 @@ def sweep_unsure_sides(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, 
             rec["action"] = "kept"
         elif plane and abs(outward) <= 2 * tol:
             rec["action"] = "confirmed"
-        elif outward >= (2 * tol if plane else -tol):
+        else:   # the doubted plane or the extreme points give way to where the views agree
             rec["action"] = "moved"
+            rec["moved_m"] = float(outward)
             (hi if side else lo)[axis] = res["offset"]
-        else:
-            rec["action"] = "kept"
-            rec["why"] = (f"the views agree best {-outward:.2f} m inside the side's "
-                          + ("plane" if plane else "extreme points") + ": kept")
         out[name] = rec
         if rec["action"] == "kept":
             unsure = [u + f"; the probe-image sweep: {rec['why']}" if u.split(":")[0] == name else u for u in unsure]
