@@ -457,3 +457,25 @@ def test_a_light_steady_at_another_level_gets_one_value_and_no_time_samples(vide
                            name=lights2[3].name)
     res2 = _track(video, lights2)
     assert not res2.tracks[3].varies and not res2.tracks[3].steady_offset
+
+
+def test_a_light_too_small_in_the_frame_is_read_from_its_partly_covered_pixels(tmp_path):
+    # 32 x 16 frames of the moving probe (8 x 8 sub-pixel rays a pixel: its footprint's mean, as a
+    # camera's): the strip covers no pixel inside its inset shape, so before it was never seen;
+    # its partly covered pixels, less the surround they blend in, track the dimmer ramp
+    from usdibl_samples.lit_room_video import lit_room_video
+
+    _, cap = lit_room_video(tmp_path, frames=8, res=32, supersample=8, spatial=False, moving=True, seed=3)
+    truth = json.loads((cap.parent / "truth.json").read_text())
+    capture = load_capture(cap)
+    lights = [AreaLight(shape="rect", world_from_light=np.array(rec["world_from_light"], np.float64),
+                        width=rec["width"], height=rec["height"], radiance=np.array(rec["radiance"]), name=rec["name"])
+              for rec in truth["lights"]]
+    res = track_lights_in_frames(lights, [read_image(p) for p in capture.probe.images],
+                                 capture.probe.world_from_probe(), capture.probe.frames)
+    strip = next(t for t in res.tracks if t.name == "strip")
+    assert "partly-covered" in strip.flags and strip.measured.sum() >= 6, (strip.flags, strip.measured.sum())
+    want = np.array(truth["light_tracks"]["lights"]["strip"]["scale"])
+    m = strip.measured
+    assert np.abs(strip.scale[m] - want[m]).max() < TARGET, (strip.scale[m], want[m])
+    assert strip.varies and not strip.steady_offset

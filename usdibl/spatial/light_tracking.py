@@ -17,6 +17,10 @@ For every light (:class:`usdibl.spatial.light.AreaLight`) and every frame of a t
    further than :data:`ROBUST_MADS` scaled MADs from the median are rejected; over the rest the
    RGB sums (float64) give the ratio per channel: ``scale`` = its Rec.709 luminance ratio and
    ``colour`` = ratio / scale.
+   A light too small in the frame for that (no :data:`MIN_PIXELS` pixels inside the inset
+   shape before the occlusion test) is read from the pixels its whole shape covers at least :data:`MIN_COVERAGE`, each
+   corrected for the surround it blends in and divided by its coverage (flag
+   ``partly-covered``; such a light gets no steady offset from those frames alone).
 4. *Hidden frames.* A frame with fewer than :data:`MIN_PIXELS` covered pixels is not measured:
    its scale and colour are linearly interpolated between the nearest measured frames (held at
    the ends) and flagged. A light never seen keeps scale 1 and colour 1 and is flagged
@@ -42,7 +46,7 @@ from .light import AreaLight
 from .light_extraction.texture import local_to_texel
 
 __all__ = ["fill_unmeasured", "frame_pixel_dirs", "LightTrack", "TrackingResult", "track_lights_in_frames", "VARY_TOLERANCE", "EDGE_INSET",
-           "SUBPIXELS", "MIN_PIXELS", "FRAME_MISMATCH_SCALE", "NOISE_SIGMAS",
+           "SUBPIXELS", "MIN_PIXELS", "MIN_COVERAGE", "FRAME_MISMATCH_SCALE", "NOISE_SIGMAS",
            "OCCLUSION_MARGIN_M", "mesh_occluder", "ROBUST_MADS", "CONE_MARGIN_PX", "REC709_LUMA"]
 
 #: A light varies when its scale or a colour-ratio channel leaves its median over the video by
@@ -72,6 +76,19 @@ COLOUR_NOISE_FACTOR = 2.0
 #: Extra pixels around the light's bounding cone among which the candidates are searched.
 CONE_MARGIN_PX = 2.0
 #: When every light of the set stays under this fraction of its static radiance in every frame
+#: A light too small in a frame for :data:`MIN_PIXELS` pixels inside its inset shape is measured
+#: from the pixels its whole shape covers at least this much (share of the sub-pixel rays), each
+#: corrected for the surround it blends in (the median of the candidate pixels it does not
+#: cover) and divided by its coverage. The take's strip (1.2 x 0.3 m, 2 m off at 40 degrees
+#: elevation), seated flat on its ceiling, covers no 64 x 32 frame pixel inside its inset
+#: shape; tilted 12 degrees by the extraction it did. 0.5: a pixel at least half light, so the
+#: surround's share (1 - c) / c times its radiance over the light's stays under 1 % for a
+#: practical against its ceiling (0.5-2 % of its radiance).
+MIN_COVERAGE = 0.5
+#: Sub-pixel rays per axis that measure a partly covered pixel's coverage (8 x 8: the coverage to
+#: 1.6 %, where SUBPIXELS' 3 x 3 quantise it to 11 %).
+COVERAGE_SUBPIXELS = 8
+
 #: the lights project where the probe sees nothing bright: the temporal capture is in another
 #: world frame or units (:func:`usdibl.usd.light_tracks.track_lights` refuses it). 0.05: the sample
 #: rooms' walls read 0.1-2 % of their practicals' radiance, and a take with every light off
@@ -279,10 +296,11 @@ def _candidates(light: AreaLight, origin: NDArray[np.float64], world_dirs: NDArr
     return np.flatnonzero(world_dirs @ (to / dist) >= math.cos(min(half, math.pi)))
 
 
-def _subpixel_dirs(idx: NDArray[np.int64], width: int, height: int, rot: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(N, S*S, 3) world directions of the sub-pixel rays of flat pixel indices ``idx``."""
+def _subpixel_dirs(idx: NDArray[np.int64], width: int, height: int, rot: NDArray[np.float64],
+                   n: int = SUBPIXELS) -> NDArray[np.float64]:
+    """(N, n*n, 3) world directions of the sub-pixel rays of flat pixel indices ``idx``."""
     row, col = np.divmod(idx, width)
-    k = (np.arange(SUBPIXELS) + 0.5) / SUBPIXELS
+    k = (np.arange(n) + 0.5) / n
     u = (col[:, None, None] + k[None, None, :]) / width
     v = (row[:, None, None] + k[None, :, None]) / height
     u, v = np.broadcast_arrays(u, v)
@@ -316,27 +334,62 @@ def _robust_ratio(pix: NDArray[np.float64], ref: NDArray[np.float64]) -> tuple[N
 
 
 def _measure(light: AreaLight, image: NDArray, world_from_probe: NDArray[np.float64], world_dirs: NDArray,
-             occluded: Occluder | None) -> tuple[NDArray[np.float64], int]:
-    """((scale, colour RGB, standard error), pixels) of one light in one frame (pixels 0: not seen)."""
+             occluded: Occluder | None) -> tuple[NDArray[np.float64], int, bool]:
+    """((scale, colour RGB, standard error), pixels, read from partly covered pixels) of one light
+    in one frame (pixels 0: not seen)."""
     h, w = image.shape[:2]
     rot, origin = world_from_probe[:3, :3], world_from_probe[:3, 3]
     cand = _candidates(light, origin, world_dirs, math.pi / h)
     if cand.size == 0:
-        return np.ones(5), 0
+        return np.ones(5), 0, False
     sub = _subpixel_dirs(cand, w, h, rot)
     hit, _, xy = _light_hits(light, origin, sub.reshape(-1, 3), EDGE_INSET)
     full = hit.reshape(cand.size, -1).all(axis=1)
+    small = full.sum() < MIN_PIXELS   # too small in this frame (not hidden): read its partly covered pixels
     if occluded is not None and full.any():
         centre = world_dirs[cand[full]]
         h_c, t_c, _ = _light_hits(light, origin, centre, 0.0)
         blocked = np.asarray(occluded(np.broadcast_to(origin, centre.shape), centre, t_c), bool) | ~h_c
         full[np.flatnonzero(full)[blocked]] = False
-    if full.sum() < MIN_PIXELS:
-        return np.ones(5), 0
-    pix = np.asarray(image, np.float64).reshape(-1, image.shape[-1])[cand[full], :3]
-    ref = _reference(light, xy.reshape(cand.size, -1, 2)[full].reshape(-1, 2)).reshape(int(full.sum()), -1, 3)
-    ratio, kept = _robust_ratio(pix, ref.mean(axis=1))
-    return ratio, kept if kept >= MIN_PIXELS else 0
+    flat = np.asarray(image, np.float64).reshape(-1, image.shape[-1])
+    if small:
+        pix, ref = _partly_covered(light, flat, cand, _subpixel_dirs(cand, w, h, rot, COVERAGE_SUBPIXELS), origin,
+                                   occluded)
+    elif full.sum() < MIN_PIXELS:
+        return np.ones(5), 0, False
+    else:
+        pix = flat[cand[full], :3]
+        ref = _reference(light, xy.reshape(cand.size, -1, 2)[full].reshape(-1, 2)).reshape(int(full.sum()), -1, 3)
+        ref = ref.mean(axis=1)
+    if len(pix) < MIN_PIXELS:
+        return np.ones(5), 0, False
+    ratio, kept = _robust_ratio(pix, ref)
+    return ratio, kept if kept >= MIN_PIXELS else 0, bool(small)
+
+
+def _partly_covered(light: AreaLight, flat: NDArray[np.float64], cand: NDArray[np.int64], sub: NDArray,
+                    origin: NDArray[np.float64], occluded: Occluder | None) -> tuple[NDArray, NDArray]:
+    """(frame radiance of the light (N, 3), static radiance (N, 3)) from the candidate pixels its
+    whole shape covers at least :data:`MIN_COVERAGE`: each pixel less (1 - c) x the surround (the
+    median of the candidates it does not cover), over c; c the share of sub-rays that hit."""
+    hit, t, xy = _light_hits(light, origin, sub.reshape(-1, 3), 0.0)
+    hit, t = hit.reshape(cand.size, -1), t.reshape(cand.size, -1)
+    cov = hit.mean(axis=1)
+    use = np.flatnonzero(cov >= MIN_COVERAGE)
+    if use.size == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    if occluded is not None:
+        first = hit[use].argmax(axis=1)        # one sub-ray of the pixel that meets the light
+        d = sub.reshape(cand.size, -1, 3)[use, first]
+        use = use[~np.asarray(occluded(np.broadcast_to(origin, d.shape), d, t[use, first]), bool)]
+        if use.size == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+    ring = cov == 0
+    bg = np.median(flat[cand[ring], :3], axis=0) if ring.any() else np.zeros(3)
+    pix = (flat[cand[use], :3] - (1.0 - cov[use, None]) * bg) / cov[use, None]
+    ref = _reference(light, xy.reshape(cand.size, -1, 2)[use].reshape(-1, 2)).reshape(use.size, -1, 3)
+    w = hit[use][..., None]
+    return pix, (ref * w).sum(axis=1) / np.maximum(w.sum(axis=1), 1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -367,10 +420,13 @@ def fill_unmeasured(values: NDArray[np.float64], measured: NDArray[np.bool_]) ->
     return out
 
 
-def _finish(name: str, ratio: NDArray[np.float64], pixels: NDArray[np.int64], tolerance: float) -> LightTrack:
-    """Scale, colour, interpolation, flags and the varies decision of one light."""
+def _finish(name: str, ratio: NDArray[np.float64], pixels: NDArray[np.int64], tolerance: float,
+            partial: NDArray[np.bool_] | None = None) -> LightTrack:
+    """Scale, colour, interpolation, flags and the varies decision of one light (``partial``: the
+    frames read from partly covered pixels)."""
     measured = pixels > 0
-    flags: list[str] = []
+    partial = np.zeros_like(measured) if partial is None else np.asarray(partial, bool) & measured
+    flags: list[str] = ["partly-covered"] if partial.any() else []
     if not measured.any():
         flags.append("never-visible")
         ratio = np.ones_like(ratio)
@@ -390,7 +446,9 @@ def _finish(name: str, ratio: NDArray[np.float64], pixels: NDArray[np.int64], to
     # steady at another level than the static model's (dimmed for the whole take, or the
     # extraction's radiance a few percent off): one value; a light dark throughout keeps its
     # static value (flagged: more likely misplaced than off)
-    offset = bool(not varies and measured.any() and "dark-throughout" not in flags
+    # (not from partly covered pixels alone: their level carries the extracted shape's error, the
+    # take's accent read 11 % high from them while its changes stay right, the strip's within 1.3 %)
+    offset = bool(not varies and measured.any() and "dark-throughout" not in flags and not partial[measured].all()
                   and (abs(s_med - 1.0) > s_bound or float(np.max(np.abs(c_med - 1.0))) > c_bound))
     return LightTrack(name=name, scale=scale, colour=colour, pixels=pixels, measured=measured,
                       varies=varies, max_change=max(s_change, c_change), flags=tuple(flags), noise=noise,
@@ -435,16 +493,19 @@ def track_lights_in_frames(lights: Sequence[AreaLight], images: Sequence[NDArray
     frame_numbers = tuple(range(n)) if frames is None else tuple(int(f) for f in frames)
     ratios = np.ones((len(lights), n, 5))  # scale, colour RGB, standard error
     pixels = np.zeros((len(lights), n), np.int64)
+    partial = np.zeros((len(lights), n), bool)
     dirs_cache: dict[tuple[int, int], NDArray[np.float64]] = {}
     for k in range(n):
         img = np.asarray(images[k])
         h, w = img.shape[:2]
         world_dirs = frame_pixel_dirs(img, frame_numbers[k], dirs_cache) @ poses[k, :3, :3].T
         for j, light in enumerate(lights):
-            ratios[j, k], pixels[j, k] = _measure(light, img, poses[k], world_dirs, occluded)
-    tracks = tuple(_finish(l.name or f"Light_{j + 1}", ratios[j], pixels[j], tolerance) for j, l in enumerate(lights))
+            ratios[j, k], pixels[j, k], partial[j, k] = _measure(light, img, poses[k], world_dirs, occluded)
+    tracks = tuple(_finish(l.name or f"Light_{j + 1}", ratios[j], pixels[j], tolerance, partial[j])
+                   for j, l in enumerate(lights))
     return TrackingResult(tracks=tracks, frames=frame_numbers, tolerance=float(tolerance),
                           occlusion_tested=occluded is not None,
                           decisions={"edge_inset": EDGE_INSET, "subpixels": SUBPIXELS, "min_pixels": MIN_PIXELS,
+                                     "min_coverage": MIN_COVERAGE,
                                      "robust_mads": ROBUST_MADS, "noise_sigmas": NOISE_SIGMAS,
                                      "occlusion_margin_m": OCCLUSION_MARGIN_M if occluded is not None else None})
