@@ -41,7 +41,7 @@ NEAR_LIGHT_M = 0.3
 #: A point is "bright" when its radiance is this many times the room's median point luminance.
 BRIGHT_FACTOR = 10.0
 #: The cache format; bump when what inputs_NNNN.pkl holds changes.
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 
 
 def true_box(spec: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
@@ -157,10 +157,16 @@ def geometry_inputs(seed: int, cache: Path, sz: Mapping[str, Any]) -> dict[str, 
     vol = volume_phase(capture, sp.samples, settings, EditedInputs())
     lp = lights_phase(vol, EditedInputs())
     pc = point_cloud_phase(capture, sp.samples, vol.volume, settings, cache / f".sfm_{seed:04d}")
+    from ..spatial.geom.face_sweep import probe_views
+
+    probes = np.asarray(capture.probe.world_from_probe(), float)[:, :3, 3]
+    smp = sp.samples   # the probe images, as the stage passes them (spatial_stage.geometry_phase)
+    views = probe_views(smp.origins, smp.dirs, smp.radiance, smp.frame, working_space=settings.working_space,
+                        frame_positions=probes)
     lights = [{"centre": np.asarray(lt.centre, float).tolist(), "size": float(max(lt.width, lt.height)),
                "shape": lt.shape} for lt in lp.lights]
     data = {"version": CACHE_VERSION, "seed": seed, "spec": spec, "res": res, "cloud": pc.cloud,
-            "volume": vol.volume, "lights": lights, "probes": np.asarray(capture.probe.world_from_probe(), float)[:, :3, 3],
+            "volume": vol.volume, "lights": lights, "probes": probes, "views": views,
             "up": (0.0, 1.0, 0.0) if capture.up_axis == "Y" else (0.0, 0.0, 1.0),
             "seconds": time.perf_counter() - t}
     tmp = path.with_suffix(".tmp")
@@ -178,7 +184,7 @@ def fit_member(data: Mapping[str, Any], **fit_kwargs: Any) -> dict[str, Any]:
     t = time.perf_counter()
     rec: dict[str, Any] = {"seed": data["seed"], "size": spec["size"], "classes": spec["classes"]}
     try:
-        g = fit_geometry(cloud, up=data["up"], volume=data["volume"], viewpoints=data["probes"], **fit_kwargs)
+        g = fit_geometry(cloud, up=data["up"], volume=data["volume"], viewpoints=data.get("views", data["probes"]), **fit_kwargs)
     except UsdiblError as exc:
         rec["failed"] = f"{type(exc).__name__}: {exc}"
         return rec
@@ -215,7 +221,7 @@ def _world_face(room_side: str, world_from_room) -> str:
 def _small_stats(stats: Mapping[str, Any]) -> dict[str, Any]:
     room = stats.get("room", {})
     return {k: room[k] for k in ("unsupported", "unsure", "face_evidence", "photo", "volume_edge_points_dropped",
-                                 "outside_fraction") if k in room}
+                                 "outside_fraction", "beyond_grid") if k in room}
 
 
 def geometry_summary(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
