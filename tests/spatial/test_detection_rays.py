@@ -2,6 +2,7 @@
 meet, lights outside the room, fragments joined, and the ball-or-disk preference."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -268,6 +269,14 @@ def test_a_tilted_panel_at_the_ceiling_is_put_on_it():
     assert on.width == pytest.approx(0.6 * scale) and on.height == pytest.approx(0.3 * scale)
     assert on.custom["on_face"]["tilt_deg"] == pytest.approx(11.0)
     assert "on_face" in on.flags and "moved_inside_room" not in on.flags
+    # with the rays' view centroid it moves along the line from the views, as the cone's section:
+    # family seed 1 at 512 px, a flush panel fitted 9 cm above its ceiling and 12.6 cm off
+    high = _tilted_rect([2.357, 3.324, -0.276], 8.0, 0.0, depth=1.8)
+    high = dataclasses.replace(high, stats={**high.stats, "view_centroid": [0.0, 1.5, 0.0]})
+    (on,), _ = lights_inside_room([high], np.eye(3), [-4, 0, -3], [4, 3.233, 3])
+    t = (3.233 - SNAP_INSET_M - 1.5) / (3.324 - 1.5)
+    assert np.allclose(on.centre, [2.357 * t, 3.233 - SNAP_INSET_M, -0.276 * t], atol=1e-12)
+    assert on.width == pytest.approx(0.6 * t) and "moved_inside_room" in on.flags
 
 
 def test_rect_fit_survives_stray_bright_points():

@@ -57,6 +57,18 @@ GRAZING_PLANE_COS = math.cos(math.radians(70.0))
 #: radius, below a voxel).
 FACING_REFINE_ROUNDS = 2
 
+#: A plane found within AXIS_PLANE_DEG of a world axis (but more than AXIS_PLANE_MIN_DEG off
+#: it) is tried along that axis too, at its best offset, and the plane whose shapes explain the
+#: bright rays better is kept (flag ``plane-on-axis``). Ray agreement alone left large flush
+#: panels tilted above their ceilings at the issue's full sizes (512 px lat-longs; family seed 1:
+#: a 1.65 m^2 panel 8 degrees and 9 cm, seed 8: a 1.03 x 0.36 m panel 23 degrees and 10 cm,
+#: then dropped as outside the room) and the take room's at 128 px by 4 - 12 degrees. Sets are
+#: levelled and lamps mounted on their faces, but the rays decide: a tilted lamp keeps its tilt
+#: when it explains them better. 25 degrees: beyond the family's worst (23); 0.5 degrees: below
+#: the fine search's tilt step (0.03 rad).
+AXIS_PLANE_DEG = 25.0
+AXIS_PLANE_MIN_DEG = 0.5
+
 #: Fewest unclaimed bright rays near a region for a fit (3: a sphere's centre needs three lines).
 MIN_BRIGHT_RAYS = 3
 
@@ -85,7 +97,7 @@ OWN_REACH_WINDOWS = 2.0
 #: next to a flush panel took the panel's stray rays into its window, its triangulated centre
 #: moved 21 cm towards the panel (sphere residual 1.0) and a rect of residual 0.36 won; on its
 #: own rays it is a ball (residual 0.14, centre 2.6 cm off).
-RETRY_RESIDUAL = 0.3
+RETRY_RESIDUAL = 0.1
 
 #: A light fitted from fewer bright rays than this is flagged ``few-samples``.
 FEW_SAMPLES = 20
@@ -124,6 +136,31 @@ def _facing_plane(cost, m: NDArray, c0: NDArray, radius: float) -> tuple[NDArray
         best = min(offs, key=lambda o: cost(c0 + o * m, m, u, v))
         step = float(offs[1] - offs[0])
     return c0 + best * m, m
+
+
+def _fit_reach(fit: Any, shape: str, p0: NDArray) -> float:
+    """How far the fitted light reaches from the window's centre ``p0``: its centre's distance
+    plus its radius (a rect: half its diagonal). Until the fourth session the farthest bright
+    point was taken, and a stray bright ray (another lamp's, crossing the plane) always reaches
+    the rim: family seed 8's flush panel, fitted at 512 px in its first window (rect residual
+    0.02 on the ceiling), grew the window twice for the nearby ball's rays and ended 23 degrees
+    tilted above the ceiling (residual 0.26), then outside the room."""
+    if shape == "sphere":
+        c, r, _ = fit
+        return float(np.linalg.norm(np.asarray(c) - p0)) + float(r)
+    return float(np.linalg.norm(fit.centre)) + float(fit.radius)
+
+
+def _axis_planes(cost, n: NDArray, p0: NDArray, radius: float) -> list[tuple[NDArray, NDArray]]:
+    """The plane along the world axis nearest to ``n`` (within :data:`AXIS_PLANE_DEG`, and not
+    already on it), at its offset of least ``cost``: a candidate the shapes judge."""
+    j = int(np.argmax(np.abs(n)))
+    off = math.degrees(math.acos(min(1.0, abs(float(n[j])))))
+    if off > AXIS_PLANE_DEG or off < AXIS_PLANE_MIN_DEG:
+        return []
+    m = np.zeros(3)
+    m[j] = 1.0 if n[j] > 0 else -1.0
+    return [_facing_plane(cost, m, p0, radius)]
 
 
 def _search_window(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSettings, flags: list[str],
@@ -171,13 +208,21 @@ def _search_window(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightS
         if abs(float(np.dot(n, mean_dir))) < GRAZING_PLANE_COS:
             p0, n = _facing_plane(fine, mean_dir, c0, radius)
             flags = flags + ["plane-facing-view"]
-        if float(np.mean(rays.d[bright] @ n)) > 0:
-            n = -n     # emission towards the capture positions: bright rays arrive against n
-        fits, residuals, ab, br = shape_fits(rays, bright, clear, p0, n, radius, settings, smp.frame[rays.idx])
-        if not fits:
+        planes = [(p0, n)] + _axis_planes(fine, n, p0, radius)
+        tried = []
+        for p_k, n_k in planes:
+            if float(np.mean(rays.d[bright] @ n_k)) > 0:
+                n_k = -n_k     # emission towards the capture positions: bright rays arrive against n
+            f_k = shape_fits(rays, bright, clear, p_k, n_k, radius, settings, smp.frame[rays.idx])
+            if f_k[0]:
+                tried.append((min(f_k[1].values()), len(tried), p_k, n_k, f_k))
+        if not tried:
             return "no shape could be fitted to the bright rays"
+        _, k_best, p0, n, (fits, residuals, _, _) = min(tried, key=lambda q: (q[0], q[1]))
+        if k_best > 0:
+            flags = flags + ["plane-on-axis"]
         best = choose_shape(fits, residuals)
-        reach = float(np.max(np.linalg.norm(ab[br], axis=1))) if br.any() else 0.0
+        reach = _fit_reach(fits[best], best, p0)
         if reach < WINDOW_REACH * radius or attempt == WINDOW_ATTEMPTS - 1:
             if reach >= WINDOW_REACH * radius:
                 flags = flags + ["window-limited"]
@@ -252,8 +297,9 @@ def _emitter(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSetting
         flags = flags + ["border"]
     light = make_light(best, centre, n, ex, ey, w, hgt, r, tex, cand, int(s_in.size), share, s.residuals, flags)
     extra = _resolution(final, s_in, t_in, best, w, hgt, r)
-    if best != "sphere":     # the capture positions' median distance from the light's plane
+    if best != "sphere":     # the capture positions' median distance from the light's plane, their centroid
         extra["view_depth_m"] = float(np.median(t_in * np.abs(cos_in)))
+        extra["view_centroid"] = final.o[s_in].mean(axis=0).tolist()
     light = replace(light, stats={**light.stats, **extra})
     log.debug("light %s: residuals %s", light.describe(), s.residuals)
     return light, final.idx[s_in]

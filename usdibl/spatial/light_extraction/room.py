@@ -180,12 +180,7 @@ def _on_face(x: AreaLight, r: np.ndarray, lo: np.ndarray, hi: np.ndarray, c: np.
     turn = float(np.degrees(np.arccos(np.clip(abs(ex_room[j]), -1.0, 1.0))))
     ex = r[:, j] * np.sign(ex_room[j]) if turn <= FACE_SNAP_DEG else r @ ex_room   # the texture keeps its way up
     ey = np.cross(-n, ex)                             # (x, y, -n) right-handed
-    # the light moves along its normal: its extent, the cross-section of the views' cones, scales
-    # with the capture positions' distance from its plane (a panel fitted 1.5 cm above a ceiling
-    # 1.5 m above the probes is 2 % too large in area)
-    depth = float(x.stats.get("view_depth_m") or 0.0)
-    moved = float((r @ (on_face - c)) @ x.emission_direction)      # towards the views: > 0
-    scale = (depth - moved) / depth if depth > 0 and 0 < depth - moved else 1.0
+    on_face, scale = _along_views(x, r, c, on_face, axis)
     m = np.eye(4)
     m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = ex, ey, -n, r @ on_face
     snapped = dataclasses.replace(x, world_from_light=m, width=float(x.width) * scale, height=float(x.height) * scale,
@@ -199,3 +194,26 @@ def _on_face(x: AreaLight, r: np.ndarray, lo: np.ndarray, hi: np.ndarray, c: np.
     return snapped, (f"{x.name or x.shape} ({x.describe()}) put on a room face ({abs(dist[best]) * 100:.1f} cm {side} "
                      f"it, tilted {tilt:.1f} degrees): moved {np.linalg.norm(on_face - c) * 100:.1f} cm"
                      + (" inside the reconstructed room (it lay behind a fitted surface)" if dist[best] < 0 else ""))
+
+
+def _along_views(x: AreaLight, r: np.ndarray, c: np.ndarray, on_face: np.ndarray, axis: int
+                 ) -> tuple[np.ndarray, float]:
+    """Where a light fitted at ``c`` (room frame) lies on the face plane ``on_face[axis]``, and
+    the factor on its extent: the light is the cross-section of the cone of rays from the capture
+    positions, so it moves along the line from their centroid (``stats["view_centroid"]``, as
+    the rays that hit it see it) and its extent scales with the distance along that line (family
+    seed 1 at 512 px: a 1.65 m^2 flush panel fitted 9 cm above its ceiling, tilted 8 degrees,
+    12.6 cm off along the line from the probes). Without the centroid: along the light's normal,
+    the extent scaled by the views' distance from its plane (``stats["view_depth_m"]``)."""
+    v = x.stats.get("view_centroid")
+    if v is not None:
+        v = r.T @ np.asarray(v, dtype=np.float64)
+        denom = float(c[axis] - v[axis])
+        t = float((on_face[axis] - v[axis]) / denom) if abs(denom) > 1e-9 else 0.0
+        if t > 0:
+            p = v + t * (c - v)
+            p[axis] = on_face[axis]
+            return p, t
+    depth = float(x.stats.get("view_depth_m") or 0.0)
+    moved = float((r @ (on_face - c)) @ x.emission_direction)      # towards the views: > 0
+    return on_face, ((depth - moved) / depth if depth > 0 and 0 < depth - moved else 1.0)
