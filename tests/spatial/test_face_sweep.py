@@ -125,3 +125,17 @@ def test_probe_views_merge_frames_at_one_position_and_cap_a_moving_probe():
     o = np.repeat(np.linspace(0, 7, 70)[:, None] * [1.0, 0.0, 0.0], 400, axis=0)
     v = probe_views(o, np.tile(d, (70, 1)), np.ones((28000, 3), np.float32), np.repeat(np.arange(70), 400))
     assert len(v) == MAX_VIEWS and v.positions[0, 0] == 0.0 and v.positions[-1, 0] == 7.0
+
+
+def test_the_first_clear_minimum_outward_not_the_lowest():
+    """A periodic texture agrees again further out (family seed 19's checker floor, 4.9 m below
+    itself, 0.041 against the floor's 0.043): the first clear minimum is the face."""
+    from usdibl.spatial.geom.face_sweep import first_clear_minimum
+
+    offs = np.arange(0.0, 8.0, 0.1)
+    scores = 0.25 - 0.21 * np.exp(-((offs - 1.0) / 0.15) ** 2) - 0.215 * np.exp(-((offs - 5.9) / 0.6) ** 2)
+    k, c = first_clear_minimum(offs, scores)
+    assert abs(offs[k] - 1.0) < 1e-9 and c >= MIN_CONTRAST
+    # a flat, noisy curve (a textureless wall beyond the grid) has no clear minimum
+    flat = 0.001 + 1e-4 * np.random.default_rng(0).standard_normal(len(offs))
+    assert first_clear_minimum(offs, flat)[1] < MIN_CONTRAST
