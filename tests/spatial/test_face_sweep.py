@@ -139,3 +139,19 @@ def test_the_first_clear_minimum_outward_not_the_lowest():
     # a flat, noisy curve (a textureless wall beyond the grid) has no clear minimum
     flat = 0.001 + 1e-4 * np.random.default_rng(0).standard_normal(len(offs))
     assert first_clear_minimum(offs, flat)[1] < MIN_CONTRAST
+
+
+def test_outliers_beyond_the_wall_do_not_hide_it():
+    """Depth-from-focus outliers end the points beyond the true wall (the test take's ceiling at
+    4.55 m, true 3.0): the outward sweep finds nothing there, the inward pass finds the wall."""
+    rng = np.random.default_rng(2)
+    cloud = _cloud(rng)
+    out = rng.uniform([5.0, 0.5, -1.5], [6.5, 2.3, 1.5], (150, 3))   # 2 % of the points
+    p = np.concatenate([cloud.points, out])
+    cloud = PointCloud(p, np.zeros((len(p), 3), np.float32), np.full(len(p), SOURCE_FOCAL, np.int8),
+                       np.zeros(len(p), np.float32))
+    plain = fit_geometry(cloud, tolerance=0.05, viewpoints=probe_views(*_rays()).positions)
+    assert _world_xmax(plain) > 5.0                               # the outliers' end, flagged
+    g = fit_geometry(cloud, tolerance=0.05, viewpoints=probe_views(*_rays()))
+    assert abs(_world_xmax(g) - HI[0]) < FOUND_TOL_M
+    assert any(v.get("inner_pass") for v in g.stats["room"]["beyond_grid"].values())

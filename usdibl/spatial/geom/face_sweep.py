@@ -74,6 +74,10 @@ FINE_STEP_M = 0.02
 #: The sweep starts this far inside the side's fallback (a plane the fit has but doubts can be
 #: confirmed where it is).
 START_BACK_M = 0.5
+#: Where a side without a plane finds no clear minimum outward, it is swept again inward from
+#: its extreme points (depth-from-focus outliers may lie far beyond the face: the test take's
+#: ceiling ended at 4.55 m, the true one at 3.0) down to this far beyond the capture positions.
+START_CLEAR_M = 0.3
 #: Points on a candidate plane every this many metres in each in-plane axis...
 POINT_SPACING_M = 0.2
 #: ...at most this many per axis (576 points a plane: the pooled spread's noise is far below
@@ -365,7 +369,8 @@ def _side_range(lo: NDArray, hi: NDArray, axis: int, side: int, centre: NDArray)
 
 
 def _summary(res: dict[str, Any]) -> dict[str, Any]:
-    return {k: res[k] for k in ("found", "offset", "minimum", "contrast", "score", "start", "stop", "why") if k in res}
+    return {k: res[k] for k in ("found", "offset", "minimum", "contrast", "score", "start", "stop", "why", "inner_pass")
+            if k in res}
 
 
 def sweep_unsure_sides(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, room_stats: dict[str, Any],
@@ -376,8 +381,10 @@ def sweep_unsure_sides(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, 
     A side without a plane (``unsupported``) takes the sweep's clear minimum; a doubted plane
     (the focal volume ended beyond it) is confirmed when the minimum is within 2 ``tol`` of it
     and moved to the minimum otherwise (the sweep starts :data:`START_BACK_M` inside the
-    side). Either way the side is no longer unsure; a side without a clear minimum keeps its
-    fallback and its unsure sentence, with the sweep's reason added.
+    side); a side without a plane that finds nothing outward is swept again inward, from its
+    extreme points to :data:`START_CLEAR_M` beyond the capture positions (outliers may end the
+    points beyond the face). Either way the side is no longer unsure; a side without a clear
+    minimum keeps its fallback and its unsure sentence, with the sweep's reason added.
 
     Returns
     -------
@@ -392,8 +399,15 @@ def sweep_unsure_sides(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, 
         start, stop = _side_range(lo, hi, axis, side, centre)
         res = sweep_face(views, r, lo, hi, axis, side, start, stop)
         cur = float(hi[axis] if side else lo[axis])
-        outward = (res["offset"] - cur) * (1 if side else -1) if res["found"] else float("nan")
         plane = name not in room_stats.get("unsupported", [])
+        if not res["found"] and not plane:   # the extreme points may be outliers beyond the face
+            q = views.positions @ np.asarray(r, dtype=np.float64)
+            inner = float(q[:, axis].max() + START_CLEAR_M if side else q[:, axis].min() - START_CLEAR_M)
+            if (cur - inner) * (1 if side else -1) > 2 * START_BACK_M:
+                res2 = sweep_face(views, r, lo, hi, axis, side, inner, cur)
+                if res2["found"]:
+                    res = dict(res2, inner_pass=True)
+        outward = (res["offset"] - cur) * (1 if side else -1) if res["found"] else float("nan")
         rec = _summary(res)
         if not res["found"]:
             rec["action"] = "kept"
