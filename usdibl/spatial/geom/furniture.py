@@ -228,9 +228,10 @@ def wall_points(qc: NDArray, room: RoomFrame) -> NDArray[np.bool_]:
 def candidate_clusters(q: NDArray, rest: NDArray, room: RoomFrame, cell: float, min_points: int,
                        out: FurnitureResult) -> list[NDArray]:
     """The clusters of ``q[rest]`` (indices into ``q``), each without a wall's points
-    (:func:`wall_points`; what is left is clustered again, and each new cluster takes back the
-    wall band's points below its top and over its footprint: the back of a cabinet against
-    the wall). The wall's points are counted in ``out.wall``."""
+    (:func:`wall_points`; what is left is clustered again, each new cluster that rests on the
+    floor is kept and takes back the wall band's points below its top and over its footprint:
+    the back of a cabinet against the wall; one that does not is the wall's too). The wall's
+    points are counted in ``out.wall``."""
     found = []
     band = WALL_BAND_TOLERANCES * room.tolerance
     for cl in clusters(q[rest], cell, min_points):
@@ -251,6 +252,9 @@ def candidate_clusters(q: NDArray, rest: NDArray, room: RoomFrame, cell: float, 
                     lo[axis] = room.lo[axis]
                 if room.hi[axis] - hi[axis] < band:
                     hi[axis] = room.hi[axis]
+            if np.percentile(qs[:, 1], BOX_PERCENTILES[0]) - room.lo[1] >= FLOOR_GAP_TOLERANCES * room.tolerance:
+                out.wall += len(sub)   # what stands against a wall rests on the floor: this is the wall's spread
+                continue
             back = ~taken & np.all((q[banded] >= lo) & (q[banded] <= hi), axis=1)
             taken |= back
             found.append(np.concatenate([sub, banded[back]]))
