@@ -134,10 +134,10 @@ def test_every_extracted_light_tracks_within_three_percent(run):
     assert "key" in seen
 
 
-@pytest.mark.xfail(strict=True, reason="issue 15 target: irradiance < 10 % at every point in every frame; "
-                   "measured worst 15 % below the switched-off key (the accent light extracted tilted 11 degrees: "
-                   "5 % with the lights snapped flat); demo configuration the same")
 def test_target_error_everywhere(run):
+    """Issue 15's target, met since the take's ceiling is found by the probe-image sweep (2.98 m, was
+    4.55 m at the extreme points), so the lights are snapped flat onto it (the worst point was 15 %
+    below the switched-off key with the accent tilted 11 degrees)."""
     assert run["result"]["summary"]["target_error_met"]
 
 
