@@ -294,13 +294,8 @@ def test_rect_fit_survives_stray_bright_points():
     fit = shape.fit_rect_2d(ab, bright)
     assert fit.extent == pytest.approx([1.03, 0.36], abs=0.02)
     assert fit.centre == pytest.approx([0.1, -0.05], abs=0.01)
-    old = shape.RECT_TRIM_PERCENTILES
-    try:
-        shape.RECT_TRIM_PERCENTILES = old[:1]
-        collapsed = shape.fit_rect_2d(ab, bright)
-    finally:
-        shape.RECT_TRIM_PERCENTILES = old
-    assert collapsed.errors > 2 * fit.errors
+    collapsed = shape._rect_from_trim(ab, bright, shape.RECT_TRIM_PERCENTILES[0], shape.RECT_ANGLE_STEP_DEG)
+    assert collapsed.errors > 2 * fit.errors            # the 0.5 - 99.5 % box alone, as before
 
 
 def test_ball_centre_recentred_past_another_lamps_rays():

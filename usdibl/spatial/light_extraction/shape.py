@@ -36,6 +36,12 @@ RECT_FINE_ANGLE_STEP_DEG = 0.25
 #: every angle, the rotation 18 degrees off and every edge collapsed (residual 0.999); the
 #: 5-95 % box alone turns the sample room's strip enough to misclassify 4 % of its rays (0.1 %).
 RECT_TRIM_PERCENTILES = ((0.5, 99.5), (5.0, 95.0))
+#: And (from 200 bright points on) the 5 - 95 % box of the RECT_CORE_SHARE (%) of the bright
+#: points nearest their median, for windows where another lamp's rays are a large share of the
+#: bright ones. No room of the quick family changes with it (lights only), but the small family
+#: of tests/samples/test_room_family.py (whole stage, 64 px) needs it: without it seed 13 (mirror
+#: ball) misses its single-probe target there (80: a fifth of the bright points as strays).
+RECT_CORE_SHARE = 80.0
 RECT_TRIM_MIN_POINTS = 200
 
 #: Rounds of edge-by-edge refinement of the rectangle (4: the edges stop moving after two or
@@ -137,12 +143,19 @@ def fit_rect_2d(ab: NDArray, bright: NDArray, angle_step_deg: float = RECT_ANGLE
         return None
     trims = RECT_TRIM_PERCENTILES if nb >= RECT_TRIM_MIN_POINTS else ((0.0, 100.0),)
     fits = [_rect_from_trim(ab, bright, q, angle_step_deg) for q in trims]
+    if nb >= RECT_TRIM_MIN_POINTS:
+        fits.append(_rect_from_trim(ab, bright, trims[-1], angle_step_deg, core=True))
     return min(fits, key=lambda f: f.errors)
 
 
-def _rect_from_trim(ab: NDArray, bright: NDArray, trim: tuple[float, float], angle_step_deg: float) -> Fit2D:
-    """:func:`fit_rect_2d` with one trim (percentiles) of the bright points' box."""
+def _rect_from_trim(ab: NDArray, bright: NDArray, trim: tuple[float, float], angle_step_deg: float,
+                    core: bool = False) -> Fit2D:
+    """:func:`fit_rect_2d` with one trim (percentiles) of the bright points' box; ``core``: of
+    the :data:`RECT_CORE_SHARE` of them nearest their median only."""
     pb = ab[bright]
+    if core:
+        d = np.linalg.norm(pb - np.median(pb, axis=0), axis=1)
+        pb = pb[d <= np.percentile(d, RECT_CORE_SHARE)]
     lo_q, hi_q = trim
 
     def area(theta: float) -> float:
@@ -166,8 +179,8 @@ def _rect_from_trim(ab: NDArray, bright: NDArray, trim: tuple[float, float], ang
     # covered pixels) widen the untrimmed one until each edge's band holds more dark points
     # beyond the light than it holds bright ones, and every edge collapses (family seed 8's
     # flush panel: residual 0.999 on the right plane)
-    x0, x1 = (float(q) for q in np.percentile(x[bright], [lo_q, hi_q]))
-    y0, y1 = (float(q) for q in np.percentile(y[bright], [lo_q, hi_q]))
+    x0, x1 = (float(q) for q in np.percentile(pb @ ex, [lo_q, hi_q]))
+    y0, y1 = (float(q) for q in np.percentile(pb @ ey, [lo_q, hi_q]))
     for _ in range(RECT_EDGE_ROUNDS):
         band = (y >= y0) & (y <= y1)
         m = band & (x <= x1)
