@@ -12,6 +12,7 @@ from numpy.typing import ArrayLike
 
 from ..geometry import SurfaceMesh
 from ..light import AreaLight
+from ..light_extraction.room import FACE_SNAP_DEG
 from .atlas import MeshAtlas
 from .caster import HIT_MESH, Caster
 
@@ -42,7 +43,7 @@ SEAT_REACH = 2.0
 
 
 def seat_lights(lights: Sequence[AreaLight], atlases: Sequence[MeshAtlas], *, tolerance: float,
-                offset: float = 0.002, max_tilt_deg: float = 10.0) -> tuple[list[AreaLight], list[dict[str, Any]]]:
+                offset: float = 0.002, max_tilt_deg: float = FACE_SNAP_DEG) -> tuple[list[AreaLight], list[dict[str, Any]]]:
     """Put each light just in front of the surface it hangs on.
 
     A light found in the focal volume and a surface fitted to points can disagree by a few
@@ -50,7 +51,11 @@ def seat_lights(lights: Sequence[AreaLight], atlases: Sequence[MeshAtlas], *, to
     renderer, and a light tilted by a degree against its ceiling dips behind it at one edge. A
     light whose centre lies within ``tolerance`` of a surface along its emission direction (in
     front of or behind it) is turned parallel to that surface when within ``max_tilt_deg`` of
-    it, and moved to ``offset`` in front of it.
+    it, and moved to ``offset`` in front of it. The tilt limit is the extraction's face snap
+    (:data:`~usdibl.spatial.light_extraction.room.FACE_SNAP_DEG`, 15 degrees): one rule for when a
+    panel is taken to lie on a surface. (At 10 degrees the take room's strip and accent, fitted
+    11-12 degrees off their ceiling on the true geometry, stayed tilted and delivered 0.73 of the
+    direct light on the +Z wall, so its reflectance read +34 %; docs/reflectance.md.)
 
     Returns
     -------
