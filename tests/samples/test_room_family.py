@@ -151,9 +151,9 @@ MEETS = frozenset({(7, "lights_found"), (7, "unmatched_power"), (7, "single_prob
 #: why a room misses the targets it misses at this test's size (each failing point's cause from
 #: usdibl.evaluation.family.point_cause)
 WHY = {
-    8: "at 64 px the fitted room box of seed 8 is 0.5 - 0.8 m too large at x min and z min (x -2.32, z -3.21; "
-       "true -1.84, -2.39): its flush panel is extracted 14 cm off and split into five rects, a box fitted 0.06 m "
-       "above near_light_0 hides it there (414 %), and the courtyard window is not cut",
+    8: "at 64 px seed 8's room box is right since the probe-image sweep (x min and z min moved 0.43 and 0.83 m "
+       "in, were 0.5 - 0.8 m too large) and its courtyard window is cut, but its flush panel is not found "
+       "(measured at 16:45: extracted 14 cm off and split into five rects): near_light_0 34 %",
     7: "seed 7 (one large flush rect, found): no furniture fitted, so 0.3 m over box 0 the floor is seen 0.89 m "
        "below instead of the cabinet top 0.30 m below (13 %; the single probe there: 728 %); the other eight "
        "points within 10 %",
@@ -165,10 +165,10 @@ WHY = {
        "the true one)",
 }
 
-#: the windows the stage cuts at 64 px (none on HEAD 9dfc8b5: seed 8's fitted wall_xpos is 12 cm and seed
-#: 3's 24 cm outside the true wall; before the room-face rule of 4bcca21 seed 8's was cut and its far
-#: field within 3.6 %)
-WINDOWS_CUT: frozenset = frozenset()
+#: the windows the stage cuts at 64 px (none on HEAD 9dfc8b5: seed 8's fitted wall_xpos was 12 cm and seed
+#: 3's 24 cm outside the true wall; seed 8's cut again since the probe-image sweep of the unsure room sides,
+#: geom/face_sweep.py, 04fd21e)
+WINDOWS_CUT: frozenset = frozenset({8})
 
 
 @pytest.fixture(scope="module")
