@@ -45,6 +45,14 @@ This module is the model's public face (every name is importable from here); the
 - :mod:`~usdibl.spatial.geom.planes`: RANSAC planes and the Manhattan frame;
 - :mod:`~usdibl.spatial.geom.meshes`: rectangles, boxes, hulls, the room's faces;
 - :mod:`~usdibl.spatial.geom.fit`: :func:`fit_geometry` and its steps;
+- :mod:`~usdibl.spatial.geom.room_faces`: which plane is the room's face on each side (the
+  planes the capture positions see);
+- :mod:`~usdibl.spatial.geom.face_sweep`: the sides the points leave unsure (walls beyond the
+  focal grid), placed by a plane sweep straight on the probe images;
+- :mod:`~usdibl.spatial.geom.photo_sweep`: a face confirmed or moved by the focal volume's
+  photo-consistency;
+- :mod:`~usdibl.spatial.geom.furniture` and :mod:`~usdibl.spatial.geom.carving`: boxes and hulls
+  of the points the room does not explain, clipped to the space the capture saw through;
 - :mod:`~usdibl.spatial.geom.openings`: :func:`with_openings`;
 - :mod:`~usdibl.spatial.geom.user`: user geometry and mesh validation.
 
