@@ -142,8 +142,9 @@ def test_target_error_everywhere(run):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 15 target: at most a third of the better of (b), (c) where the "
-                   "lights change; measured worst ratio 0.43-0.51 (below the lamp after its colour change, which "
-                   "keeps its luminance: (b) 6.5-9 %, (a) 3.3-3.9 %, the static error there)")
+                   "lights change; measured worst ratio 0.47 on the fourth session's final code (below the lamp after "
+                   "its colour change, which keeps its luminance: (b) 10.1 %, (a) 4.8 %, the static error there; "
+                   "0.14 in RGB)")
 def test_target_ratio_where_the_lights_change(run):
     assert run["result"]["summary"]["target_ratio_met"]
 
@@ -189,7 +190,8 @@ def test_the_wall_metric_reads_the_truth_against_itself_as_exact(run):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 15 target: reflectance median error on the walls < 5 % per ray; "
-                   "measured 16-19 % (the fitted walls 10-24 cm off; on the true geometry with the lights flat 6.5 %)")
+                   "measured 12.4 % on the fourth session's final code (registered rays 6.8 %: the fitted walls "
+                   "10-24 cm off; on the true geometry with the lights flat 6.5 %)")
 def test_target_wall_reflectance(run):
     assert _walls(run)["median_abs_error"] < 0.05
 
