@@ -108,6 +108,17 @@ def _snap_inside(x: AreaLight, r: np.ndarray, lo: np.ndarray, hi: np.ndarray, c:
                    "reconstructed room (it lay behind a fitted surface)")
 
 
+def _face_point(c: np.ndarray, lo: np.ndarray, hi: np.ndarray, k: int) -> tuple[int, np.ndarray, np.ndarray]:
+    """Face ``k`` of the box (0-2: the min faces x, y, z; 3-5: the max faces): its axis, its inward
+    normal (room frame) and the point ``c`` moved onto it, :data:`SNAP_INSET_M` inside."""
+    axis = k % 3
+    inward = np.zeros(3)
+    inward[axis] = 1.0 if k < 3 else -1.0
+    on_face = np.array(c, dtype=np.float64)
+    on_face[axis] = lo[axis] + SNAP_INSET_M if k < 3 else hi[axis] - SNAP_INSET_M   # just inside it
+    return axis, inward, on_face
+
+
 def _ball_on_face(x: AreaLight, r: np.ndarray, lo: np.ndarray, hi: np.ndarray, c: np.ndarray
                   ) -> tuple[AreaLight, str]:
     """A sphere ``x`` whose centre ``c`` (room frame) lies within :data:`BALL_FACE_RATIO` of its
@@ -119,11 +130,7 @@ def _ball_on_face(x: AreaLight, r: np.ndarray, lo: np.ndarray, hi: np.ndarray, c
     k = int(np.argmin(dist))
     if dist[k] >= BALL_FACE_RATIO * float(x.radius):
         return x, ""
-    axis = k % 3
-    inward = np.zeros(3)
-    inward[axis] = 1.0 if k < 3 else -1.0
-    on_face = c.copy()
-    on_face[axis] = lo[axis] + SNAP_INSET_M if k < 3 else hi[axis] - SNAP_INSET_M   # just inside it
+    axis, inward, on_face = _face_point(c, lo, hi, k)
     n = r @ inward                                    # world emission direction
     ex, ey, _, _ = canonical_axes(r[:, (axis + 1) % 3], r[:, (axis + 2) % 3], n, 1.0, 1.0)
     m = np.eye(4)
@@ -166,11 +173,7 @@ def _on_face(x: AreaLight, r: np.ndarray, lo: np.ndarray, hi: np.ndarray, c: np.
             best = k
     if best is None:
         return x, ""
-    axis = best % 3
-    inward = np.zeros(3)
-    inward[axis] = 1.0 if best < 3 else -1.0
-    on_face = c.copy()
-    on_face[axis] = lo[axis] + SNAP_INSET_M if best < 3 else hi[axis] - SNAP_INSET_M   # just inside it
+    axis, inward, on_face = _face_point(c, lo, hi, best)
     tilt = float(np.degrees(np.arccos(np.clip(n_room @ inward, -1.0, 1.0))))
     n = r @ inward
     ex_room = r.T @ x.x_axis
