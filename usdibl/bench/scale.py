@@ -393,7 +393,8 @@ def _driver_main(argv: list[str]) -> int:
     manifest, out, scheduler, chunk_frames = argv
     run_temporal(load_capture(manifest), out, TemporalSettings(**_TINY_SETTINGS), scheduler=scheduler,
                  chunk_frames=int(chunk_frames), command="usdibl bench scale (memory driver)")
-    print(json.dumps({"rc": 0, "peak_rss_kib": _peak_rss_kib(), "pid": os.getpid()}))
+    # one JSON line on stdout: the parent process reads it (the protocol, not a log line)
+    sys.stdout.write(json.dumps({"rc": 0, "peak_rss_kib": _peak_rss_kib(), "pid": os.getpid()}) + "\n")
     return 0
 
 
@@ -402,5 +403,5 @@ if __name__ == "__main__":
         sys.exit(_driver_main(sys.argv[2:]))
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     args = [a for a in sys.argv[1:] if not a.startswith("--")]
-    print(json.dumps(bench_scale(Path(args[0] if args else "docs/bench"), quick="--quick" in sys.argv)["summary"],
-                     indent=2))
+    sys.stdout.write(json.dumps(bench_scale(Path(args[0] if args else "docs/bench"), quick="--quick" in sys.argv)["summary"],
+                                indent=2) + "\n")

@@ -75,7 +75,6 @@ NOISE_SIGMAS = 3.0
 COLOUR_NOISE_FACTOR = 2.0
 #: Extra pixels around the light's bounding cone among which the candidates are searched.
 CONE_MARGIN_PX = 2.0
-#: When every light of the set stays under this fraction of its static radiance in every frame
 #: A light too small in a frame for :data:`MIN_PIXELS` pixels inside its inset shape is measured
 #: from the pixels its whole shape covers at least this much (share of the sub-pixel rays), each
 #: corrected for the surround it blends in (the median of the candidate pixels it does not
@@ -88,7 +87,7 @@ MIN_COVERAGE = 0.5
 #: Sub-pixel rays per axis that measure a partly covered pixel's coverage (8 x 8: the coverage to
 #: 1.6 %, where SUBPIXELS' 3 x 3 quantise it to 11 %).
 COVERAGE_SUBPIXELS = 8
-
+#: When every light of the set stays under this fraction of its static radiance in every frame
 #: the lights project where the probe sees nothing bright: the temporal capture is in another
 #: world frame or units (:func:`usdibl.usd.light_tracks.track_lights` refuses it). 0.05: the sample
 #: rooms' walls read 0.1-2 % of their practicals' radiance, and a take with every light off
