@@ -61,7 +61,7 @@ from .truth import TEXTURE_DIR, write_json
 
 __all__ = ["video_room", "light_states", "far_field_track", "frame_weights", "lit_room_video", "REC709_LUMA",
            "LIGHT_ROLES", "FIXED_PROBE", "FAR_FIELD", "TRUTHS", "ALBEDO_PER_NIT", "MAX_ALBEDO", "PT_SPP",
-           "PT_MAX_DEPTH", "CLOUD_END"]
+           "PT_MAX_DEPTH", "CLOUD_END", "TakeVariant", "take_variant", "BASE_TAKE"]
 
 log = logging.getLogger(__name__)
 
@@ -100,6 +100,68 @@ _X = np.array([1.0, 0.0, 0.0])
 _Z = np.array([0.0, 0.0, 1.0])
 
 
+@dataclasses.dataclass(frozen=True)
+class TakeVariant:
+    """What varies from take to take (:func:`take_variant`): the room's size, which light does
+    what, how far the dimmer goes, the colour the colour change reaches, the far field's change,
+    the probe (fixed where, or moving) and the frame count."""
+
+    seed: int = 0
+    size: tuple[float, float, float] = (6.0, 3.0, 5.0)
+    roles: tuple[tuple[str, str], ...] = tuple(LIGHT_ROLES.items())
+    dimmer_end: float = DIMMER_END
+    colour_target: tuple[float, float, float] = COLOUR_TARGET
+    cloud_end: float = CLOUD_END
+    moving: bool = False
+    probe: tuple[float, float, float] = FIXED_PROBE
+    frames: int = 4
+
+    def role_map(self) -> dict[str, str]:
+        """Light name -> role."""
+        return dict(self.roles)
+
+    def record(self) -> dict[str, Any]:
+        """JSON-able record (``truth.json`` ``variant``)."""
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}
+
+
+#: The take of the tests and the demo (seed 0 of :func:`take_variant`).
+BASE_TAKE = TakeVariant()
+#: The family's ranges (what real takes vary; the base take's value inside each): room size
+#: (m) per axis, the dimmer's end, the far field's end scale (a cloud dims, the sun comes out),
+#: the fixed probe's offset from the centre (m, horizontal; the capture grid spans +-0.5 m), the
+#: frame counts, the colour change's targets (cool from warm, warm from cool, a green-tinted
+#: gel) and the share of moving-probe takes.
+FAMILY_SIZE = ((5.0, 7.0), (2.7, 3.3), (4.2, 5.8))
+FAMILY_DIMMER_END = (0.1, 0.6)
+FAMILY_CLOUD_END = ((0.3, 0.7), (1.3, 1.6))
+FAMILY_PROBE_OFFSET_M = 0.4
+FAMILY_FRAMES = (4, 5, 6)
+FAMILY_COLOURS = (COLOUR_TARGET, (1.4, 1.0, 0.65), (0.85, 1.2, 0.8))
+FAMILY_MOVING_SHARE = 1.0 / 3.0
+
+
+def take_variant(seed: int) -> TakeVariant:
+    """The take of family seed ``seed``: seed 0 is :data:`BASE_TAKE`; other seeds draw the room
+    size, a permutation of the four roles over the lights, the dimmer's end, the colour target,
+    the far field's change (dimming or brightening), a fixed probe position or the moving path,
+    and the frame count from the ``FAMILY_*`` ranges (deterministic per seed)."""
+    if int(seed) == 0:
+        return BASE_TAKE
+    rng = np.random.default_rng([int(seed), 15])
+    size = tuple(round(float(rng.uniform(a, b)), 2) for a, b in FAMILY_SIZE)
+    names = list(LIGHT_ROLES)
+    roles = tuple(zip(names, (LIGHT_ROLES[n] for n in rng.permutation(names))))
+    lo, hi = FAMILY_CLOUD_END[int(rng.integers(len(FAMILY_CLOUD_END)))]
+    off = rng.uniform(-FAMILY_PROBE_OFFSET_M, FAMILY_PROBE_OFFSET_M, 2)
+    return TakeVariant(seed=int(seed), size=size, roles=roles,
+                       dimmer_end=round(float(rng.uniform(*FAMILY_DIMMER_END)), 3),
+                       colour_target=FAMILY_COLOURS[int(rng.integers(len(FAMILY_COLOURS)))],
+                       cloud_end=round(float(rng.uniform(lo, hi)), 3), moving=bool(rng.random() < FAMILY_MOVING_SHARE),
+                       probe=(round(float(off[0]), 2), round(float(rng.uniform(1.2, 1.6)), 2), round(float(off[1]), 2)),
+                       frames=int(FAMILY_FRAMES[int(rng.integers(len(FAMILY_FRAMES)))]))
+
+
 def video_room(texels_per_m: float = 32.0, size: Sequence[float] = (6.0, 3.0, 5.0)) -> Room:
     """The default room with two more ceiling lights: key, strip, lamp and accent."""
     room = default_room(size=size, texels_per_m=texels_per_m)
@@ -115,8 +177,11 @@ def _colour_ratio(base: NDArray[np.float64], target: NDArray[np.float64]) -> NDA
     return c * float(REC709_LUMA @ base) / float(REC709_LUMA @ (base * c))
 
 
-def light_states(room: Room, frames: int) -> dict[str, dict[str, NDArray[np.float64]]]:
+def light_states(room: Room, frames: int, variant: TakeVariant = BASE_TAKE) -> dict[str, dict[str, NDArray[np.float64]]]:
     """Per light: ``scale`` (F,) and ``colour`` (F, 3) of each frame of the take.
+
+    The roles, the dimmer's end and the colour target are ``variant``'s (default the base take:
+    :data:`LIGHT_ROLES`, :data:`DIMMER_END`, :data:`COLOUR_TARGET`).
 
     key: off over the middle third of the frames; strip: 1 for the first quarter, a linear ramp
     to :data:`DIMMER_END` by the third quarter, held; lamp: its colour moves linearly from the
@@ -129,27 +194,28 @@ def light_states(room: Room, frames: int) -> dict[str, dict[str, NDArray[np.floa
     for light in room.lights:
         scale = np.ones(frames)
         colour = np.ones((frames, 3))
-        role = LIGHT_ROLES.get(light.name, "constant")
+        role = variant.role_map().get(light.name, "constant")
         if role == "switch":
             scale[(k >= frames / 3) & (k < 2 * frames / 3)] = 0.0
         elif role == "dimmer":
             p = np.clip((k / n - 0.25) / 0.5, 0.0, 1.0)
-            scale = 1.0 + (DIMMER_END - 1.0) * p
+            scale = 1.0 + (float(variant.dimmer_end) - 1.0) * p
         elif role == "colour":
             p = np.clip((k / n - 1 / 3) * 3.0, 0.0, 1.0)
             base = np.asarray(light.radiance, np.float64)
-            target = _colour_ratio(base, COLOUR_TARGET)
+            target = _colour_ratio(base, np.asarray(variant.colour_target, np.float64))
             colour = np.stack([_colour_ratio(base, 1.0 + (target - 1.0) * q) for q in p])
         out[light.name] = {"scale": scale, "colour": colour}
     return out
 
 
-def far_field_track(frames: int) -> NDArray[np.float64]:
+def far_field_track(frames: int, end: float = CLOUD_END) -> NDArray[np.float64]:
     """The far field's scale (F,) per frame: 1, then a cloud over the sun dims it linearly to
-    :data:`CLOUD_END` between the half and three quarters of the take, held after."""
+    ``end`` (:data:`CLOUD_END`; above 1: the sun comes out) between the half and three quarters
+    of the take, held after."""
     k = np.arange(frames, dtype=np.float64)
     p = np.clip((k / max(frames - 1, 1) - 0.5) / 0.25, 0.0, 1.0)
-    return 1.0 + (CLOUD_END - 1.0) * p
+    return 1.0 + (float(end) - 1.0) * p
 
 
 def frame_weights(tracks: Mapping[str, Any]) -> dict[str, NDArray[np.float64]]:
@@ -280,10 +346,11 @@ def _frame_room(room: Room, states: Mapping[str, Mapping[str, NDArray]], k: int)
     return dataclasses.replace(room, lights=lights)
 
 
-def _track_record(room: Room, states: Mapping[str, Mapping[str, NDArray]], frames: Sequence[int]) -> dict[str, Any]:
+def _track_record(room: Room, states: Mapping[str, Mapping[str, NDArray]], frames: Sequence[int],
+                  roles: Mapping[str, str]) -> dict[str, Any]:
     return {"frames": [int(f) for f in frames],
             "definition": "radiance(frame) = base_radiance * scale * colour; scale = Rec.709 luminance ratio",
-            "lights": {l.name: {"role": LIGHT_ROLES.get(l.name, "constant"),
+            "lights": {l.name: {"role": roles.get(l.name, "constant"),
                                 "base_radiance": [float(c) for c in l.radiance],
                                 "scale": [float(s) for s in states[l.name]["scale"]],
                                 "colour": [[float(c) for c in row] for row in states[l.name]["colour"]]}
@@ -295,7 +362,7 @@ def lit_room_video(out_dir: str | os.PathLike, *, frames: int = 32, res: int = 1
                    supersample: int = 2, first_frame: int = 1001, fps: float = 24.0, seed: int = 0,
                    texels_per_m: float = 32.0, spatial: bool = True, sensor: Sensor | None = None,
                    projection: str = "latlong", truth: str = "emissive", spp: int = PT_SPP,
-                   threads: int | None = None) -> tuple[Path | None, Path]:
+                   threads: int | None = None, variant: TakeVariant = BASE_TAKE) -> tuple[Path | None, Path]:
     """Write ``spatial/`` and ``temporal/`` into ``out_dir``; returns both manifests.
 
     Parameters
@@ -324,6 +391,11 @@ def lit_room_video(out_dir: str | os.PathLike, *, frames: int = 32, res: int = 1
         light and one for the far field.
     spp, threads : int, int or None
         The interreflecting truth's paths per pixel and render threads.
+    variant : TakeVariant
+        The take of the family (:func:`take_variant`): room size, roles, dimmer end, colour
+        target, the far field's end scale, the fixed probe's position (the moving path's centre);
+        ``frames`` and ``moving`` stay the arguments (pass ``variant.frames``, ``variant.moving``).
+        Recorded in both ``truth.json`` files as ``variant``.
 
     Raises
     ------
@@ -335,7 +407,8 @@ def lit_room_video(out_dir: str | os.PathLike, *, frames: int = 32, res: int = 1
     if truth == "interreflecting" and projection != "latlong":
         raise ValueError(f"the interreflecting truth renders lat-long frames only, got projection {projection!r}")
     out = Path(out_dir)
-    room = video_room(texels_per_m)
+    room = video_room(texels_per_m, size=variant.size)
+    roles = variant.role_map()
     common = dict(projection="latlong", supersample=supersample, distance_over_radius=None, reflectance=0.6,
                   radius_m=0.05, fps=fps, sensor=sensor, tracking_noise=(0.0, 0.0), seed=seed,
                   write_clean=False, progress=False)
@@ -344,27 +417,30 @@ def lit_room_video(out_dir: str | os.PathLike, *, frames: int = 32, res: int = 1
                              rooms=[room] * len(s_poses), poses=s_poses, first_frame=first_frame,
                              res=spatial_res, parameters={"grid": list(grid), "extent_m": extent_m,
                                                           "texels_per_m": texels_per_m}, **common)
-    states = light_states(room, frames)
-    t_poses = (temporal_poses(frames) if moving else [pose(np.eye(3), FIXED_PROBE)] * frames)
+    states = light_states(room, frames, variant)
+    t_poses = (temporal_poses(frames, path_centre=variant.probe) if moving
+               else [pose(np.eye(3), variant.probe)] * frames)
     rooms = [_frame_room(room, states, k) for k in range(frames)]
     temporal = _probe_capture(out / "temporal", name="lit_room_video_temporal", kind="temporal", rooms=rooms,
                               poses=t_poses, first_frame=first_frame, res=res, **{**common, "projection": projection},
-                              parameters={"moving": moving, "light_roles": dict(LIGHT_ROLES),
+                              parameters={"moving": moving, "light_roles": roles,
                                           "texels_per_m": texels_per_m})
     truth_path = out / "temporal" / "truth.json"
     record = json.loads(truth_path.read_text(encoding="utf-8"))
-    record["light_tracks"] = _track_record(room, states, [first_frame + k for k in range(frames)])
+    record["light_tracks"] = _track_record(room, states, [first_frame + k for k in range(frames)], roles)
     record["truth"] = truth
+    record["variant"] = variant.record()
     if truth == "interreflecting":
         record["far_field_track"] = {"frames": record["light_tracks"]["frames"], "role": "cloud over the sun",
                                      "definition": "far-field radiance(frame) = base * scale",
-                                     "scale": [float(v) for v in far_field_track(frames)]}
+                                     "scale": [float(v) for v in far_field_track(frames, variant.cloud_end)]}
         record.update(_interreflecting(spatial, temporal, room, s_poses, t_poses, record, res=res,
                                        spatial_res=spatial_res, supersample=supersample, spp=spp,
                                        first_frame=first_frame, sensor=sensor, seed=seed, threads=threads))
         if spatial is not None:
             srec = json.loads((spatial.parent / "truth.json").read_text(encoding="utf-8"))
             srec["truth"] = truth
+            srec["variant"] = variant.record()
             srec["interreflection"] = record["interreflection"]
             write_json(spatial.parent / "truth.json", srec)
     write_json(truth_path, record)

@@ -18,12 +18,13 @@ __all__ = ["run_bench", "machine", "write_report", "SUITES", "ALL_SUITES"]
 
 
 #: every suite ``usdibl bench`` runs (``all`` runs :data:`ALL_SUITES`)
-SUITES = ("temporal", "render", "focal", "spatial", "tradeoff", "scale", "spatial-family", "geometry-family")
+SUITES = ("temporal", "render", "focal", "spatial", "tradeoff", "scale", "spatial-family", "geometry-family",
+          "takes-family")
 ALL_SUITES = ("temporal", "render", "focal")
 
 
 def run_bench(suite: str, out_dir: Path, quick: bool = False, *, family: int | None = None,
-              seed: int = 0) -> dict:
+              seed: int = 0, temporal_family: int | None = None) -> dict:
     """Run one suite (or ``all``) into ``out_dir``; its result, or all results with a summary.
 
     ``family`` (with ``spatial`` or ``spatial-family``): the number of seeded rooms of the room
@@ -35,6 +36,12 @@ def run_bench(suite: str, out_dir: Path, quick: bool = False, *, family: int | N
         For an unknown suite name, or ``family`` with another suite.
     """
     suites = SUITES
+    if temporal_family is not None or suite == "takes-family":   # issue 15's targets over seeded takes
+        if suite not in ("spatial", "takes-family"):
+            raise SettingsError(f"--temporal-family goes with the spatial suite, not {suite!r}")
+        from .takes_family import bench_takes_family
+
+        return bench_takes_family(out_dir, quick=quick, count=temporal_family or 6, seed=seed)
     if family is not None:
         if suite not in ("spatial", "spatial-family"):
             raise SettingsError(f"--family goes with the spatial suite, not {suite!r}")

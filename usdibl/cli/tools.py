@@ -30,7 +30,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from ..bench import ALL_SUITES, run_bench
 
     result = run_bench(args.suite, check_output_folder(args.output), quick=args.quick, family=args.family,
-                       seed=args.seed)
+                       seed=args.seed, temporal_family=args.temporal_family)
     print(json.dumps(result.get("summary", {}), indent=2))
     out = Path(args.output).absolute()
     names = ALL_SUITES if args.suite == "all" else (args.suite,)
@@ -60,6 +60,8 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--quick", action="store_true", help="smaller sizes, fewer repeats")
     p.add_argument("--family", type=positive_int, default=None, metavar="K",
                    help="with spatial: run K seeded rooms of the room family (docs/spatial_family.md)")
+    p.add_argument("--temporal-family", type=positive_int, default=None, metavar="K",
+                   help="with spatial: run K seeded takes of issue 15 (docs/bench/takes-family.md)")
     p.add_argument("--seed", type=int_range(0, 2**31 - 1), default=0, metavar="N",
                    help="with --family: the first room's seed (0: the sample room)")
     p.set_defaults(func=_cmd_bench)

@@ -70,16 +70,26 @@ def spatiotemporal_positions(room) -> dict[str, tuple[tuple[float, float, float]
     """Test points: ``BELOW_LIGHT_M`` below each of the room's lights, the floor corner and the centre.
 
     ``room`` is a :class:`usdibl_samples.room.Room` (or anything with ``lights`` carrying
-    ``name``, ``centre``, ``x_axis``, ``y_axis``); the corner and centre are those of
-    :data:`.irradiance.EVAL_POSITIONS` (and its point 0.5 m in front of the window).
+    ``name``, ``centre``, ``x_axis``, ``y_axis``); the corner, the point 0.5 m in front of the
+    window and the centre are those of :data:`.irradiance.EVAL_POSITIONS` in the default
+    6 x 3 x 5 m room and keep their places against the walls in another size (``bounds_min``,
+    ``bounds_max``: the take family's rooms): the corner 0.4 m from the -X and +Z walls and the
+    floor, the window point 0.5 m from the +X wall at the window's z (0.1 of the depth), both
+    it and the centre at half the height.
     """
     out: dict[str, tuple[tuple[float, float, float], str]] = {}
     for light in room.lights:
         emit = -np.cross(np.asarray(light.x_axis, np.float64), np.asarray(light.y_axis, np.float64))
         p = np.asarray(light.centre, np.float64) + BELOW_LIGHT_M * emit
         out[f"near_{light.name}"] = (tuple(float(v) for v in p), f"{BELOW_LIGHT_M:g} m below {light.name}")
+    lo = np.asarray(getattr(room, "bounds_min", (-3.0, 0.0, -2.5)), np.float64)
+    hi = np.asarray(getattr(room, "bounds_max", (3.0, 3.0, 2.5)), np.float64)
+    mid = (lo + hi) / 2
+    placed = {"corner": (lo[0] + 0.4, lo[1] + 0.4, hi[2] - 0.4),
+              "near_window": (hi[0] - 0.5, mid[1], lo[2] + 0.6 * (hi[2] - lo[2])),
+              "centre": (mid[0], mid[1], mid[2])}
     for name in ("corner", "near_window", "centre"):
-        out[name] = EVAL_POSITIONS[name]
+        out[name] = (tuple(round(float(v), 6) + 0.0 for v in placed[name]), EVAL_POSITIONS[name][1])
     return out
 
 
@@ -199,10 +209,11 @@ def _frame_rows(names, Ea, Es, changed: set[str], frame: int, k: int, ws: str) -
     rows = []
     for i, n in enumerate(names):
         a, b, c = (float(err[key][i]) for key in ("joined", "spatial", "temporal"))
+        ar, br, cr = (float(rgb[key][i]) for key in ("joined", "spatial", "temporal"))
         rows.append({"frame": frame, "index": k, "point": n, "truth_mean_Y": float((Ea[i] @ w).mean()),
                      **{f"{key}_error": float(err[key][i]) for key in MODELS if key in err},
                      **{f"{key}_rgb_error": float(rgb[key][i]) for key in MODELS if key in rgb},
-                     "ratio": a / max(min(b, c), 1e-12),
+                     "ratio": a / max(min(b, c), 1e-12), "ratio_rgb": ar / max(min(br, cr), 1e-12),
                      "changing": (n.startswith("near_") and n[len("near_"):] in changed)
                      or (n == "near_window" and "far_field" in changed)})
     return rows
@@ -212,9 +223,15 @@ def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     ch = [r for r in rows if r["changing"]]
     out = {f"{key}_worst_error": float(max(r[f"{key}_error"] for r in rows)) for key in MODELS
            if f"{key}_error" in rows[0]}
+    worst = max(rows, key=lambda r: r["joined_error"])
+    worst_ch = max(ch, key=lambda r: r["ratio"], default=None)
     return {**out, "worst_ratio_changing": float(max((r["ratio"] for r in ch), default=float("nan"))),
+            "worst_ratio_changing_rgb": float(max((r["ratio_rgb"] for r in ch), default=float("nan"))),
+            "worst_joined_at": [worst["frame"], worst["point"]],
+            "worst_ratio_at": None if worst_ch is None else [worst_ch["frame"], worst_ch["point"]],
             "target_error_met": bool(all(r["joined_error"] < TARGET_ERROR for r in rows)),
-            "target_ratio_met": bool(all(r["ratio"] <= TARGET_RATIO for r in ch))}
+            "target_ratio_met": bool(all(r["ratio"] <= TARGET_RATIO for r in ch)),
+            "target_ratio_met_rgb": bool(all(r["ratio_rgb"] <= TARGET_RATIO for r in ch))}
 
 
 def evaluate_spatiotemporal(room, states: Mapping[str, Mapping[str, np.ndarray]], joined_stage: str | os.PathLike,
