@@ -82,6 +82,7 @@ def run_take(seed: int, work: str | os.PathLike, sizes: Mapping[str, Any] | None
     from usdibl_samples.lit_room_video import light_states, take_variant, video_room
 
     from ..capture.manifest import load_capture
+    from ..errors import CaptureError
     from ..evaluation.spatiotemporal import MODEL_SPP, evaluate_spatiotemporal, wall_reflectance_error
     from ..spatial.spatial_stage import SpatialSettings, run_spatial
     from ..usd.light_tracks import track_lights
@@ -94,7 +95,13 @@ def run_take(seed: int, work: str | os.PathLike, sizes: Mapping[str, Any] | None
     t_take = time.perf_counter() - t0
     shutil.rmtree(work / "st", ignore_errors=True)
     sres = run_spatial(load_capture(static), work / "st", SpatialSettings(surfaces="both"), command="bench")
-    tracking, entry = track_lights(work / "st", take, surfaces="both")
+    try:
+        tracking, entry = track_lights(work / "st", take, surfaces="both")
+    except CaptureError as exc:   # the take refused (no light seen bright): the take fails every target
+        log.warning("takes family: take %d refused by the tracker: %s", seed, exc)
+        return {"seed": int(seed), "variant": variant.record(), "failed": f"tracking refused: {exc}",
+                "lights_extracted": len(sres.lights), "room_fit": _room_fit(sres.report),
+                "seconds": {"take": t_take, "stage": sres.wall_seconds, "total": time.perf_counter() - t0}}
     joined = write_cg_layer(work / "joined_reflectance.usda", entry, sphere=False, variant="reflectance")
     room = video_room(size=variant.size)
     n = variant.frames
@@ -111,11 +118,18 @@ def run_take(seed: int, work: str | os.PathLike, sizes: Mapping[str, Any] | None
     tracks = _track_errors(tracking, sres.lights, truth_t)
     return {"seed": int(seed), "variant": variant.record(), "frames_evaluated": frames,
             "lights_extracted": len(sres.lights), "lights_true": len(truth_t["lights"]),
+            "room_fit": _room_fit(sres.report),
             "tracks": tracks, "track_worst": max((t["worst_error"] for t in tracks.values()), default=float("nan")),
             "roles_tracked": sorted({t["role"] for t in tracks.values()}),
             "summary": res["summary"], "rows": res["rows"], "walls": walls,
             "seconds": {"take": t_take, "stage": sres.wall_seconds, "evaluation": res["summary"]["seconds"],
                         "total": time.perf_counter() - t0}}
+
+
+def _room_fit(report: Mapping[str, Any]) -> dict[str, Any]:
+    """The stage's fitted room box (its frame) from ``report.json``'s geometry."""
+    geo = report.get("geometry", {})
+    return {"min": geo.get("room_min"), "max": geo.get("room_max")}
 
 
 def _dist(values) -> dict[str, float]:
@@ -126,9 +140,12 @@ def _dist(values) -> dict[str, float]:
 
 
 def takes_summary(records) -> dict[str, Any]:
-    """Over the takes: how many meet each target, and each figure's median, best and worst."""
+    """Over the takes: how many meet each target, and each figure's median, best and worst (over
+    the takes the tracker joined; a refused take meets no target and is listed in ``failed``)."""
+    failed = [r["seed"] for r in records if "failed" in r]
+    records = [r for r in records if "failed" not in r]
     s = [r["summary"] for r in records]
-    return {"takes": len(records),
+    return {"takes": len(records) + len(failed), "failed": failed,
             "target_error_met": sum(x["target_error_met"] for x in s),
             "target_ratio_met": sum(x["target_ratio_met"] for x in s),
             "target_ratio_met_rgb": sum(x["target_ratio_met_rgb"] for x in s),
@@ -157,9 +174,15 @@ def takes_markdown(result: Mapping[str, Any]) -> str:
              "ratio where changing, Y (where) / RGB | tracks worst | walls per ray / registered |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in result["takes"]:
-        v, x = r["variant"], r["summary"]
+        v = r["variant"]
         roles = " / ".join(role for _, role in v["roles"])
         probe = "moving" if v["moving"] else "fixed " + ", ".join(f"{c:g}" for c in v["probe"])
+        if "failed" in r:
+            lines.append(f"| {r['seed']} | {' x '.join(f'{c:g}' for c in v['size'])} | {roles} | {probe} | "
+                         f"{v['frames']} | failed: {r['failed'][:160]} (room fit to y = "
+                         f"{(r['room_fit']['max'] or [0, float('nan')])[1]:.2f} m) | | | |")
+            continue
+        x = r["summary"]
         where = " ".join(str(w) for w in x["worst_joined_at"])
         rwhere = " ".join(str(w) for w in x["worst_ratio_at"]) if x["worst_ratio_at"] else "-"
         lines.append(f"| {r['seed']} | {' x '.join(f'{c:g}' for c in v['size'])} | {roles} | {probe} | "
@@ -167,7 +190,9 @@ def takes_markdown(result: Mapping[str, Any]) -> str:
                      f"({rwhere}) / {x['worst_ratio_changing_rgb']:.2f} | {r['track_worst']:.3f} | "
                      f"{_pct(r['walls']['median_abs_error'])} / {_pct(r['walls']['registered']['median_abs_error'])} |")
     n = sm["takes"]
-    lines += ["", "| target (takes of %d) | met | median | worst |" % n, "| --- | --- | --- | --- |",
+    lines += ["", f"Refused by the tracker (every target failed): {sm['failed'] or 'none'}; median and worst over "
+              "the others.", "",
+              "| target (takes of %d) | met | median | worst |" % n, "| --- | --- | --- | --- |",
               f"| irradiance < 10 % at every point and frame | {sm['target_error_met']} | "
               f"{_pct(sm['joined_worst_error']['median'])} | {_pct(sm['joined_worst_error']['worst'])} |",
               f"| a / min(b, c) <= 1/3 where the lights change (luminance) | {sm['target_ratio_met']} | "

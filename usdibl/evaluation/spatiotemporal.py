@@ -305,13 +305,13 @@ def spatiotemporal_table(result: Mapping[str, Any]) -> str:
     label = {"joined": "(a) joined", "joined_emissive": "(a') joined, emissive", "spatial": "(b) static spatial",
              "temporal": "(c) temporal dome"}
     lines = ["| frame | point | truth E (Y, mean of 6 faces) | " + " | ".join(label[k] for k in keys)
-             + " | a / min(b, c) | RGB error " + " / ".join(label[k].split()[0] for k in keys) + " |",
+             + " | a / min(b, c), luminance / RGB | RGB error " + " / ".join(label[k].split()[0] for k in keys) + " |",
              "| " + " | ".join(["---"] * (len(keys) + 5)) + " |"]
     for r in result["rows"]:
         errs = " | ".join(f"{100 * r[k + '_error']:.1f} %" for k in keys)
         rgbs = " / ".join(f"{100 * r[k + '_rgb_error']:.0f}" for k in keys)
         lines.append(f"| {r['frame']} | {r['point']}{' *' if r['changing'] else ''} | {r['truth_mean_Y']:.1f} | "
-                     f"{errs} | {r['ratio']:.2f} | {rgbs} % |")
+                     f"{errs} | {r['ratio']:.2f} / {r.get('ratio_rgb', float('nan')):.2f} | {rgbs} % |")
     return "\n".join(lines) + "\n"
 
 
