@@ -47,7 +47,8 @@ def _make_take(work: Path, variant, sz: Mapping[str, Any]) -> tuple[Path, Path]:
     root = work / "take"
     static, take = root / "spatial" / "capture.json", root / "temporal" / "capture.json"
     stamp = root / "made.json"
-    want = {"variant": variant.record(), "sizes": {k: sz[k] for k in ("res", "spatial_res", "supersample", "spp")}}
+    want = json.loads(json.dumps({"variant": variant.record(),
+                                  "sizes": {k: sz[k] for k in ("res", "spatial_res", "supersample", "spp")}}))
     if stamp.is_file() and json.loads(stamp.read_text()) == want and take.is_file():
         return static, take
     shutil.rmtree(root, ignore_errors=True)
