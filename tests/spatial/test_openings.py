@@ -120,3 +120,21 @@ def test_a_mirror_panel_is_not_a_window():
     samples.radiance[idx] = 0.6 * room.radiance(p[inside] + 1e-4 * n, refl)
     found = detect_openings(geom, atlases, [], samples=samples, hits=hits)
     assert wall not in found.openings, (found.openings, found.stats)
+
+
+def test_a_window_onto_a_dark_night_is_cut_and_flagged():
+    """A night 1e-6 of the sunset panorama (room_family's NIGHT_SCALE is 3e-3): every sample through
+    the pane is under DARK_SHARE of the walls, so its parallax says nothing; the dark, texture-poor
+    rectangle inside the wall is cut as an opening within ST_TOL of the true window and flagged
+    ``window_or_dark_panel`` (a night window or a dark panel: the light through it is the same)."""
+    spec = _spec("night")
+    spec["far_field"]["scale"] = 1e-6
+    geom, atlases, samples, hits = _capture(spec)
+    found = detect_openings(geom, atlases, [], samples=samples, hits=hits)
+    wall, st = _true_st(spec)
+    assert list(found.openings) == [wall], (found.openings, found.stats)
+    (got,) = found.openings[wall]
+    assert np.abs(np.asarray(got) - st).max() < ST_TOL, (got, st)
+    assert [u["kind"] for u in found.unsure] == ["window_or_dark_panel"]
+    assert found.unsure[0]["mesh"] == wall
+

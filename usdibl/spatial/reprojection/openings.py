@@ -49,7 +49,7 @@ from .gather import SurfaceTexture
 
 __all__ = ["find_openings", "detect_openings", "OpeningsResult", "direction_consistency", "direction_footprint",
            "far_source_lights", "unsure_summary", "FAR_RATIO",
-           "UNSURE_RATIO", "GROW_TOL", "DARK_SHARE"]
+           "UNSURE_RATIO", "GROW_TOL", "DARK_SHARE", "DARK_PANE_SHARE"]
 
 log = logging.getLogger("usdibl.spatial.reproject")
 
@@ -115,6 +115,23 @@ MIN_SEED_CELLS = 10
 #: family's rooms (windows on walls only) every ceiling "opening" was one of those. A
 #: skylight needs ``faces=`` with the ceiling.
 OPENING_FACES = ("wall_xneg", "wall_xpos", "wall_zneg", "wall_zpos")
+
+#: A wall region whose cells' median luminance is under this share of the face's median cell is
+#: *dark* (2 %: a factor 50). A window onto a night scene is sunset / 300 (room_family's
+#: NIGHT_SCALE, 0.1 - 0.2 % of the walls at the family's full sizes), often under DARK_SHARE and
+#: the sensor noise, so its parallax says nothing (the family's night windows were never cut at
+#: full size, seeds 16 and 20); a lit wall's darkest cells in the family stay above 10 %.
+DARK_PANE_SHARE = 0.02
+
+#: A dark region is a pane (a window onto a dark scene, or a dark panel) when it fills this share
+#: of its rectangle (a window is a rectangle; a furniture shadow is not)...
+DARK_PANE_FILL = 0.8
+
+#: ...and when this share of the judged cells of the one-cell ring around its rectangle (half of
+#: the ring at least judged) is lit wall: a window
+#: lies inside its wall (room_family: at least 0.7 m above the floor, 0.4 m under the ceiling,
+#: 0.5 m from the corners); a shadow cast by furniture reaches the floor or a corner.
+DARK_RING_LIT = 0.8
 
 
 @dataclass(frozen=True)
@@ -297,6 +314,57 @@ def _classify(cand: NDArray, ratio: NDArray, far_share: NDArray) -> tuple[NDArra
     return far, unsure
 
 
+def _dark_panes(face: _Face, judged: NDArray, taken: NDArray, min_area: float
+                ) -> list[tuple[float, float, float, float]]:
+    """Dark rectangles inside a wall (:data:`DARK_PANE_SHARE`, :data:`DARK_PANE_FILL`,
+    :data:`DARK_RING_LIT`) not already in ``taken`` (nv, nu): windows onto a dark scene, whose
+    parallax is under the noise floor, or dark panels."""
+    from scipy import ndimage
+
+    shape = (face.nv, face.nu)
+    med = _cell_median(face.ck, face.ly, face.nu * face.nv, 3).reshape(shape)
+    ok = judged.reshape(shape) & np.isfinite(med)
+    if ok.sum() < MIN_JUDGED_TEXELS:
+        return []
+    dark = ok & (med < float(np.median(med[ok])) + math.log(DARK_PANE_SHARE)) & ~taken
+    lab, _ = ndimage.label(ndimage.binary_closing(dark, structure=np.ones((3, 3))) | dark)   # unjudged gaps
+    panes = []
+    for k, (tj, si) in enumerate(ndimage.find_objects(lab), start=1):
+        region = lab[tj, si] == k
+        if tj.start == 0 or si.start == 0 or tj.stop == face.nv or si.stop == face.nu:
+            continue   # touches the wall's edge: a shadow, or a wall partly outside the room
+        if region.mean() < DARK_PANE_FILL or region.sum() * face.cu * face.cv < min_area:
+            continue
+        if min((si.stop - si.start) * face.cu, (tj.stop - tj.start) * face.cv) < MIN_OPENING_SIDE:
+            continue
+        ring = np.ones((tj.stop - tj.start + 2, si.stop - si.start + 2), bool)
+        ring[1:-1, 1:-1] = False
+        box = (slice(tj.start - 1, tj.stop + 1), slice(si.start - 1, si.stop + 1))
+        lit, seen = (ok[box] & ~dark[box])[ring].sum(), ok[box][ring].sum()
+        if seen < 0.5 * ring.sum() or lit < DARK_RING_LIT * seen:
+            continue
+        panes.append((si.start / face.nu, si.stop / face.nu, tj.start / face.nv, tj.stop / face.nv))
+    return panes
+
+
+_DARK_WHAT = ("a dark, texture-poor rectangle inside the wall (under DARK_PANE_SHARE of its median): a window onto a "
+              "dark scene, whose parallax is under the noise, or a dark panel; cut as an opening (the light through "
+              "it is the same either way)")
+
+
+def _pane_mask(face: _Face, holes: Sequence[tuple[float, float, float, float]]) -> NDArray:
+    m = np.zeros((face.nv, face.nu), bool)
+    for s0, s1, t0, t1 in holes:
+        m[int(round(t0 * face.nv)):int(round(t1 * face.nv)), int(round(s0 * face.nu)):int(round(s1 * face.nu))] = True
+    return m
+
+
+def _unsure_entry(face: _Face, st: Sequence[float], kind: str, what: str) -> dict[str, Any]:
+    area = (st[1] - st[0]) * (st[3] - st[2]) * face.nu * face.nv * face.cu * face.cv
+    return {"mesh": face.name, "st": list(st), "area": area, "kind": kind,
+            "reason": f"{face.name} at s {st[0]:.2f}-{st[1]:.2f}, t {st[2]:.2f}-{st[3]:.2f} ({area:.2f} m^2): {what}"}
+
+
 def _judge_face(face: _Face, n_probes: int, *, min_spread: float, min_probes: int, min_area: float,
                 min_fill: float, width: int) -> tuple[list, list, dict]:
     """Openings and unsure regions of one face from its samples."""
@@ -306,7 +374,9 @@ def _judge_face(face: _Face, n_probes: int, *, min_spread: float, min_probes: in
     cand = judged & (sd_c > min_spread)
     stats: dict[str, Any] = {"judged_cells": int(judged.sum()), "candidate_cells": int(cand.sum())}
     if cand.sum() < 2:
-        return [], [], stats
+        dark = _dark_panes(face, judged, np.zeros((face.nv, face.nu), bool), min_area)
+        stats["dark_panes"] = len(dark)
+        return dark, [_unsure_entry(face, st, "window_or_dark_panel", _DARK_WHAT) for st in dark], stats
     cs = cand[face.ck]
     n_d, sd_d, _ = _grouped_spread(face.dbin[cs], face.probe[cs], face.ly[cs], width * (width // 2), n_probes)
     per = sd_d[face.dbin[cs]]
@@ -322,14 +392,14 @@ def _judge_face(face: _Face, n_probes: int, *, min_spread: float, min_probes: in
     with np.errstate(invalid="ignore"):
         pane = pred | (cand & (ratio < UNSURE_RATIO)).reshape(shape)
     holes = _regions(grown, face, min_area, min_fill, inside=pane)
-    unsure = []
-    for st in _regions(unsure_cells & ~grown, face, min_area, min_fill):
-        area = (st[1] - st[0]) * (st[3] - st[2]) * ncell * face.cu * face.cv
-        unsure.append({"mesh": face.name, "st": list(st), "area": area, "kind": "window_or_glossy_panel",
-                       "reason": (f"{face.name} at s {st[0]:.2f}-{st[1]:.2f}, t {st[2]:.2f}-{st[3]:.2f} "
-                                  f"({area:.2f} m^2): "
-                                  "its radiance changes with the capture position but only partly follows the "
-                                  "direction (a window or a glossy panel); not cut")})
+    unsure = [_unsure_entry(face, st, "window_or_glossy_panel",
+                            "its radiance changes with the capture position but only partly follows the "
+                            "direction (a window or a glossy panel); not cut")
+              for st in _regions(unsure_cells & ~grown, face, min_area, min_fill)]
+    dark = _dark_panes(face, judged, grown | unsure_cells | _pane_mask(face, holes), min_area)
+    holes = holes + dark
+    unsure += [_unsure_entry(face, st, "window_or_dark_panel", _DARK_WHAT) for st in dark]
+    stats["dark_panes"] = len(dark)
     stats.update(far_cells=int(far.sum()), grown_cells=int(grown.sum()),
                  median_ratio=float(np.nanmedian(ratio[cand])) if np.isfinite(ratio[cand]).any() else None)
     return holes, unsure, stats
@@ -521,9 +591,10 @@ def unsure_summary(unsure_openings: Sequence[Mapping[str, Any]] = (), far_source
     ("" when nothing): unsure opening regions, lights flagged by the extraction
     (``custom["unsure"]``), lights judged far sources."""
     parts = []
-    if unsure_openings:
-        parts.append(f"{len(unsure_openings)} region(s) unsure (window or glossy panel: "
-                     + ", ".join(f"{u['mesh']} {u.get('area', 0.0):.2f} m^2" for u in unsure_openings) + ")")
+    for kind in dict.fromkeys(str(u.get("kind", "window_or_glossy_panel")) for u in unsure_openings):
+        regions = [u for u in unsure_openings if str(u.get("kind", "window_or_glossy_panel")) == kind]
+        parts.append(f"{len(regions)} region(s) unsure ({kind.replace('_', ' ')}: "
+                     + ", ".join(f"{u['mesh']} {u.get('area', 0.0):.2f} m^2" for u in regions) + ")")
     flagged = [lt for lt in lights if (getattr(lt, "custom", None) or {}).get("unsure")]
     if flagged:
         parts.append(f"{len(flagged)} light(s) unsure (" + ", ".join(
