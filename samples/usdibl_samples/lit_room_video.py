@@ -392,10 +392,9 @@ def lit_room_video(out_dir: str | os.PathLike, *, frames: int = 32, res: int = 1
     spp, threads : int, int or None
         The interreflecting truth's paths per pixel and render threads.
     variant : TakeVariant
-        The take of the family (:func:`take_variant`): room size, roles, dimmer end, colour
-        target, the far field's end scale, the fixed probe's position (the moving path's centre);
-        ``frames`` and ``moving`` stay the arguments (pass ``variant.frames``, ``variant.moving``).
-        Recorded in both ``truth.json`` files as ``variant``.
+        The family's take (:func:`take_variant`): room size, roles, dimmer end, colour target, the
+        far field's end scale, the fixed probe (the moving path's centre); ``frames`` and ``moving``
+        stay arguments (pass ``variant.frames``, ``variant.moving``); in both ``truth.json``.
 
     Raises
     ------
@@ -406,9 +405,7 @@ def lit_room_video(out_dir: str | os.PathLike, *, frames: int = 32, res: int = 1
         raise ValueError(f"truth must be one of {TRUTHS}, got {truth!r}")
     if truth == "interreflecting" and projection != "latlong":
         raise ValueError(f"the interreflecting truth renders lat-long frames only, got projection {projection!r}")
-    out = Path(out_dir)
-    room = video_room(texels_per_m, size=variant.size)
-    roles = variant.role_map()
+    out, room, roles = Path(out_dir), video_room(texels_per_m, size=variant.size), variant.role_map()
     common = dict(projection="latlong", supersample=supersample, distance_over_radius=None, reflectance=0.6,
                   radius_m=0.05, fps=fps, sensor=sensor, tracking_noise=(0.0, 0.0), seed=seed,
                   write_clean=False, progress=False)
@@ -423,8 +420,7 @@ def lit_room_video(out_dir: str | os.PathLike, *, frames: int = 32, res: int = 1
     rooms = [_frame_room(room, states, k) for k in range(frames)]
     temporal = _probe_capture(out / "temporal", name="lit_room_video_temporal", kind="temporal", rooms=rooms,
                               poses=t_poses, first_frame=first_frame, res=res, **{**common, "projection": projection},
-                              parameters={"moving": moving, "light_roles": roles,
-                                          "texels_per_m": texels_per_m})
+                              parameters={"moving": moving, "light_roles": roles, "texels_per_m": texels_per_m})
     truth_path = out / "temporal" / "truth.json"
     record = json.loads(truth_path.read_text(encoding="utf-8"))
     record["light_tracks"] = _track_record(room, states, [first_frame + k for k in range(frames)], roles)
@@ -437,11 +433,14 @@ def lit_room_video(out_dir: str | os.PathLike, *, frames: int = 32, res: int = 1
         record.update(_interreflecting(spatial, temporal, room, s_poses, t_poses, record, res=res,
                                        spatial_res=spatial_res, supersample=supersample, spp=spp,
                                        first_frame=first_frame, sensor=sensor, seed=seed, threads=threads))
-        if spatial is not None:
-            srec = json.loads((spatial.parent / "truth.json").read_text(encoding="utf-8"))
-            srec["truth"] = truth
-            srec["variant"] = variant.record()
-            srec["interreflection"] = record["interreflection"]
-            write_json(spatial.parent / "truth.json", srec)
+    if spatial is not None:
+        _stamp_spatial_truth(spatial.parent / "truth.json", record)
     write_json(truth_path, record)
     return spatial, temporal
+
+
+def _stamp_spatial_truth(path: Path, record: Mapping[str, Any]) -> None:
+    """The spatial capture's truth.json gains the take's truth kind, variant and render settings."""
+    srec = json.loads(path.read_text(encoding="utf-8"))
+    srec.update({k: record[k] for k in ("truth", "variant", "interreflection") if k in record})
+    write_json(path, srec)
