@@ -21,6 +21,11 @@ tuning numbers as named constants there; :func:`extract_lights` runs them in ord
    ``max_cv``, at least ``min_count`` rays): a voxel on an emitter is crossed by rays that all
    see the emitter, a voxel in a cone by a mixture. Or user seeds (world points, snapped to the
    brightest voxel within ``seed_snap_voxels``).
+   **Ray-convergence seeds** (``ray_seeds``), after every region of those seeds is grown: a lamp
+   about two voxels across half covers its voxels, so they are not photo-consistent; a bright
+   local maximum outside every region is a seed when the bright rays (>= tau) of most capture
+   positions that have a ray there pass within 1.5 voxels of it and meet within a voxel of it
+   (flag ``ray-seed``; how each light's seed was found is appended to its threshold provenance).
 3. **Region growing** (``regions``), 26-connected, over voxels with luminance >= ``max(tau, region_relative *
    Y_seed)`` not claimed by an earlier (brighter) region.
 4. **PCA** (``pca``) of the region's voxel centres weighted by luminance, with each voxel counted as a
@@ -121,6 +126,7 @@ from .light_extraction.energy import FAR_FIELD_CLAIM, accept_lights, volume_only
 from .light_extraction.merge import merge_fragments
 from .light_extraction.pca import region_pca
 from .light_extraction.rays import SampleSet
+from .light_extraction.ray_seeds import RAY_SEED_MAX_VOXELS, ray_seeds
 from .light_extraction.regions import grow_regions
 from .light_extraction.seeds import find_seeds
 from .light_extraction.settings import SHAPES, LightExtraction, LightSettings, SkippedRegion
@@ -207,7 +213,8 @@ def _annotated(x: AreaLight, provenance: str) -> AreaLight:
     if conv.get("ratio") is not None and conv["ratio"] < 2 * MIN_CONVERGENCE:
         unsure.append("light_or_far_source")
         why.append(f"its rays barely converge (k x distance {conv['ratio']:.2f})")
-    custom = {**x.custom, "threshold_provenance": provenance}
+    seed = x.custom.get("seed_provenance")
+    custom = {**x.custom, "threshold_provenance": provenance + (f"; seed: {seed}" if seed else "")}
     if unsure:
         custom.update({"unsure": unsure, "unsure_reason": "; ".join(why)})
     return replace(x, custom=custom)
@@ -271,6 +278,10 @@ def extract_lights(volume: FocalVolume, samples: Any | None = None,
     seeds = find_seeds(crop, tau, settings, skipped)                       # 2. seeds
     stats["seeds"] = len(seeds)
     candidates = grow_regions(crop, seeds, tau, settings, skipped)         # 3. regions, 4. PCA
+    late = ray_seeds(crop, tau, settings, smp)          # 2b. small lamps: bright rays that meet, outside every region
+    stats["ray_seeds"] = len(late)
+    candidates += grow_regions(crop, [(loc, False, how) for loc, how in late], tau, settings, skipped,
+                               first_id=len(candidates) + 1, max_voxels=RAY_SEED_MAX_VOXELS)
     accepted = accept_lights(crop, candidates, smp, settings, skipped)     # 5.-7. fits, 8. energy
     accepted, joined = merge_fragments(accepted, crop.h, w, settings.texture_max_res)   # one light, not fragments
     if smp is None:

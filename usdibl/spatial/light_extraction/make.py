@@ -17,7 +17,8 @@ def make_light(shape: str, centre: NDArray, n: NDArray, ex: NDArray, ey: NDArray
                radius: float, texture: NDArray, cand: Candidate, sample_count: int, share: float,
                residuals: Mapping[str, float], flags: Sequence[str]) -> AreaLight:
     """The extracted light of a fit: frame (x, y, -n, centre), size, texture and its mean, the
-    region's facts."""
+    region's facts (``custom["seed_provenance"]``: how its seed was found; flag ``ray-seed`` for a
+    ray-convergence seed, :mod:`.ray_seeds`)."""
     tex = np.ascontiguousarray(texture, dtype=np.float32)
     radiance = tex.reshape(-1, 3).astype(np.float64).mean(axis=0)
     m = np.eye(4)
@@ -25,6 +26,8 @@ def make_light(shape: str, centre: NDArray, n: NDArray, ex: NDArray, ey: NDArray
     m[:3, 1] = normalised(ey)
     m[:3, 2] = -normalised(n)
     m[:3, 3] = np.asarray(centre, np.float64)
+    if cand.seed_how.startswith("ray convergence"):
+        flags = [*flags, "ray-seed"]
     return AreaLight(shape=shape, world_from_light=m, width=float(w), height=float(hgt), radius=float(radius),
                      radiance=radiance, texture=tex, provenance="extracted",
                      seed=np.asarray(cand.seed_world, np.float64), threshold=float(cand.thr),
@@ -32,4 +35,5 @@ def make_light(shape: str, centre: NDArray, n: NDArray, ex: NDArray, ey: NDArray
                      sample_count=int(sample_count), energy_share=float(share),
                      fit_residual=float(residuals.get(shape, 0.0)),
                      residuals={k: float(v) for k, v in residuals.items()}, flags=tuple(dict.fromkeys(flags)),
-                     merged_seeds=(), region_voxels=int(cand.loc.shape[0]))
+                     merged_seeds=(), region_voxels=int(cand.loc.shape[0]),
+                     custom={"seed_provenance": cand.seed_how} if cand.seed_how else {})

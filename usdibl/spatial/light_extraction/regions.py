@@ -45,10 +45,11 @@ class Candidate:
     core_centroid: NDArray
     core_eigenvalues: NDArray
     core_axes: NDArray
+    seed_how: str = ""        # how the seed was found (provenance words; "" for a user seed)
 
 
 def make_candidate(crop: Crop, region_id: int, region: NDArray, seed_w: NDArray, y_seed: float, thr: float,
-                   settings: LightSettings) -> Candidate:
+                   settings: LightSettings, seed_how: str = "") -> Candidate:
     """PCA of the region and of its core (the photo-consistent voxels crossed by enough rays)."""
     h = crop.h
     pts = crop.world(region)
@@ -59,25 +60,33 @@ def make_candidate(crop: Crop, region_id: int, region: NDArray, seed_w: NDArray,
     if np.count_nonzero(core) == 0:
         core = np.ones(region.shape[0], dtype=bool)
     cc, cev, core_axes = region_pca(pts[core], yv[core], h)
-    return Candidate(region_id, seed_w, y_seed, thr, region, ev, axes, cc, cev, core_axes)
+    return Candidate(region_id, seed_w, y_seed, thr, region, ev, axes, cc, cev, core_axes, seed_how)
 
 
 
-def grow_regions(crop: Crop, seeds: list[tuple[NDArray, bool]], tau: float, settings: LightSettings,
-                 skipped: list[SkippedRegion]) -> list[Candidate]:
+def grow_regions(crop: Crop, seeds: list[tuple], tau: float, settings: LightSettings,
+                 skipped: list[SkippedRegion], first_id: int = 1, max_voxels: int | None = None
+                 ) -> list[Candidate]:
     """Grow every region, brightest seed first; a region claims its voxels (``crop.claimed``).
+
+    ``seeds``: (crop index, is a user seed) or (crop index, is a user seed, provenance words);
+    ``first_id``: the first region's id (regions grown earlier hold the ids below it);
+    ``max_voxels``: a region larger than this is skipped, unclaimed (a later seed in it too).
 
     A user seed's region keeps voxels >= ``region_relative * Y_seed`` (it may lie below tau);
     an automatic seed's >= ``max(tau, region_relative * Y_seed)``. Seeds already claimed are
     passed over; past ``max_regions`` the rest is skipped.
     """
     candidates: list[Candidate] = []
-    for loc, is_user in seeds:
-        if crop.claimed[tuple(loc)]:
+    too_large = np.zeros(crop.shape, dtype=bool) if max_voxels is not None else None
+    for item in seeds:
+        loc, is_user = item[0], item[1]
+        how = item[2] if len(item) > 2 else ""
+        if crop.claimed[tuple(loc)] or (too_large is not None and too_large[tuple(loc)]):
             continue
         seed_w = crop.world(loc)
         seed_t = tuple(float(x) for x in seed_w)
-        if len(candidates) >= settings.max_regions:
+        if len(candidates) + first_id - 1 >= settings.max_regions:
             skipped.append(SkippedRegion(seed_t, f"more than max_regions={settings.max_regions} regions"))
             log.info("stopping at max_regions=%d", settings.max_regions)
             break
@@ -87,7 +96,12 @@ def grow_regions(crop: Crop, seeds: list[tuple[NDArray, bool]], tau: float, sett
         if region.shape[0] == 0:
             skipped.append(SkippedRegion(seed_t, "seed voxel below the region threshold"))
             continue
-        region_id = len(candidates) + 1
+        if too_large is not None and region.shape[0] > max_voxels:
+            too_large[tuple(region.T)] = True
+            skipped.append(SkippedRegion(seed_t, f"region of {region.shape[0]} voxels from a seed that needs at most "
+                                                 f"{max_voxels} ({how.split(':')[0]})", None, int(region.shape[0])))
+            continue
+        region_id = len(candidates) + first_id
         crop.claimed[tuple(region.T)] = region_id
-        candidates.append(make_candidate(crop, region_id, region, seed_w, y_seed, thr, settings))
+        candidates.append(make_candidate(crop, region_id, region, seed_w, y_seed, thr, settings, how))
     return candidates

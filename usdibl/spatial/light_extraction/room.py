@@ -76,7 +76,7 @@ def lights_inside_room(lights: Sequence[AreaLight], world_from_room: Any, room_m
     for x in lights:
         c = r.T @ x.centre                                  # the centre in the room frame
         out = float(np.linalg.norm(np.maximum(np.maximum(lo - c, c - hi), 0.0)))
-        if out > ROOM_TOLERANCE_M:
+        if out > ROOM_TOLERANCE_M and not _ball_across_face(x, lo, hi, c):
             dropped.append(f"{x.name or x.shape} ({x.describe()}) dropped: {out:.2f} m outside the reconstructed room")
             continue
         for step in (_ball_on_face, _on_face):
@@ -89,6 +89,22 @@ def lights_inside_room(lights: Sequence[AreaLight], world_from_room: Any, room_m
             dropped.append(line)
         kept.append(moved)
     return kept, dropped
+
+
+def _ball_across_face(x: AreaLight, lo: np.ndarray, hi: np.ndarray, c: np.ndarray) -> bool:
+    """Whether a sphere ``x`` whose centre ``c`` (room frame) lies beyond the box lies beyond one
+    face only, by less than :data:`BALL_FACE_RATIO` of its radius: its front half is in the room,
+    so it is the disk on that face that :func:`_ball_on_face` makes of it, not a light outside the
+    room. Family seed 17 (quick sizes, the whole stage): its 1.26 m^2 wall disk, 3.6 m from the
+    probes and seen head-on, fitted as a ball of radius 0.62 m centred 9 cm beyond the true wall,
+    whose fitted position lies 4 cm inside the true one: 13 cm beyond the fitted face (0.21 of the
+    radius), so it was dropped as outside the room (tolerance 0.1 m), where against the true box it
+    became the disk (found, 0.6 cm off). The family's other balls lie 1.39 radii or more in front
+    of every face."""
+    if x.shape != "sphere" or x.radius <= 0:
+        return False
+    beyond = np.maximum(np.maximum(lo - c, c - hi), 0.0)
+    return int(np.count_nonzero(beyond > 0)) == 1 and float(beyond.max()) < BALL_FACE_RATIO * float(x.radius)
 
 
 def _snap_inside(x: AreaLight, r: np.ndarray, lo: np.ndarray, hi: np.ndarray, c: np.ndarray

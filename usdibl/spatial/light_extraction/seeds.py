@@ -15,7 +15,7 @@ from scipy import ndimage
 from .crop import Crop, min_consistency
 from .settings import LightSettings, SkippedRegion
 
-__all__ = ["auto_seeds", "snap_seed", "find_seeds"]
+__all__ = ["auto_seeds", "snap_seed", "find_seeds", "CONSISTENT_SEED"]
 
 log = logging.getLogger("usdibl.spatial.lights")
 
@@ -35,6 +35,9 @@ WELL_SEEN_COUNT = 8
 #: cv 0.27 - 0.31, against ``max_cv`` 0.25), plus the sensor's noise. 0.5 admits them; the ray
 #: fits, their convergence and the energy share judge what is grown from them.
 SPARSE_MAX_CV = 0.5
+
+#: The provenance words of a seed of :func:`auto_seeds`.
+CONSISTENT_SEED = "photo-consistent local maximum of voxel luminance"
 
 
 def auto_seeds(crop: Crop, tau: float, settings: LightSettings) -> NDArray:
@@ -70,13 +73,13 @@ def snap_seed(crop: Crop, p: NDArray, radius: int) -> NDArray | None:
 
 
 def find_seeds(crop: Crop, tau: float, settings: LightSettings, skipped: list[SkippedRegion]
-               ) -> list[tuple[NDArray, bool]]:
-    """The seeds to grow from, brightest first: (crop index, is a user seed).
+               ) -> list[tuple]:
+    """The seeds to grow from, brightest first: (crop index, is a user seed[, provenance words]).
 
     User seeds that find no voxel with radiance near them are recorded in ``skipped``.
     """
     if not settings.seeds:
-        return [(loc, False) for loc in auto_seeds(crop, tau, settings)]
+        return [(loc, False, CONSISTENT_SEED) for loc in auto_seeds(crop, tau, settings)]
     seeds: list[tuple[NDArray, bool]] = []
     for s in settings.seeds:
         loc = snap_seed(crop, np.asarray(s, dtype=np.float64), settings.seed_snap_voxels)
