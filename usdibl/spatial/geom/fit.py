@@ -265,6 +265,7 @@ def _geometry_stats(frame_stats: Mapping[str, Any], room_stats: Mapping[str, Any
             "room_noise_points": int(room_noise), "sparse_cluster_points_dropped": int(furniture.sparse),
             "unconfirmed_box_points_dropped": int(furniture.unconfirmed),
             "carved_points_dropped": int(furniture.carved), "wall_points_dropped": int(furniture.wall),
+            "stereo": furniture.stereo,
             "room_min": lo.tolist(), "room_max": hi.tolist()}
 
 
@@ -342,7 +343,7 @@ def fit_geometry(
                      min_points=max(MIN_CLUSTER_POINTS, min_in // 2),
                      room_density=_room_density(room, room_explained),
                      box_explained=box_explained, density_fraction=density_fraction, remainder=remainder,
-                     threads=threads, views=None if viewpoints is None else viewpoint_positions(viewpoints) @ r)
+                     threads=threads, viewpoints=viewpoints)
     lo, hi = room.lo, room.hi
     log.info("geometry: room %s..%s (room frame), %d boxes, %d remainder meshes",
              np.round(lo, 3).tolist(), np.round(hi, 3).tolist(), furn.boxes, furn.remainders)

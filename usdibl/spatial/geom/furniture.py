@@ -21,6 +21,8 @@ from .carving import carved, sight_rays
 from .meshes import FACE_DIRS, ROOM_FACES, box_meshes, concat_meshes, hull_mesh
 from .model import SurfaceMesh
 from .photo_sweep import SWEEP_SPAN_VOXELS, accept_shift, confirmed, photo_sweep
+from .face_sweep import viewpoint_positions
+from .stereo import protected, with_stereo_points
 
 __all__ = ["RoomFrame", "FurnitureResult", "clusters", "box_surface_distance", "cluster_box", "furniture",
            "CLUSTER_CELL_TOLERANCES", "MIN_CLUSTER_POINTS"]
@@ -64,6 +66,18 @@ CARVE_PAD_CELLS = 1.0
 #: default of :func:`furniture`'s ``carve``; docs/spatial_family.md, "Furniture: carving and
 #: clusters").
 CARVE = True
+#: A cluster with at least this many stereo points is fitted to them alone (:func:`furniture`).
+MIN_STEREO_POINTS = 20
+#: ...its box spans these percentiles of them, its bottom is at the floor within this many
+#: tolerances (a side's lowest part is seen by few probes, from steep angles)...
+STEREO_BOX_PERCENTILES = (5, 95)
+STEREO_FLOOR_GAP_TOLERANCES = 8.0
+#: ...and a point within this many tolerances of the box's surface is explained by it (the
+#: stereo points on the family's furniture lie a median 2.4 - 3.9 cm from it, the 90th
+#: percentile 9 - 10 cm: 1.5 - 1.7 tolerances; seeds 0 and 7, quick sizes).
+STEREO_EXPLAINED_TOLERANCES = 2.0
+#: Carving keeps the stereo points and the points within this many tolerances of one.
+STEREO_KEEP_TOLERANCES = 1.7
 #: A box's bottom is at the floor when within this of it, metres: that face is never seen.
 _ON_FLOOR_EPS = 1e-9
 
@@ -90,6 +104,7 @@ class FurnitureResult:
     unconfirmed: int = 0
     carved: int = 0
     wall: int = 0
+    stereo: dict[str, Any] = field(default_factory=dict)
 
 
 def clusters(points: NDArray, cell: float, min_points: int) -> list[NDArray]:
@@ -120,7 +135,8 @@ def box_surface_distance(q: NDArray, lo: NDArray, hi: NDArray) -> NDArray:
     return np.where(inside, d_in, d_out)
 
 
-def cluster_box(qc: NDArray, room: RoomFrame, centre: NDArray) -> tuple[NDArray, NDArray, list[str]]:
+def cluster_box(qc: NDArray, room: RoomFrame, centre: NDArray, percentiles: tuple[float, float] = BOX_PERCENTILES,
+                floor_gap: float = FLOOR_GAP_TOLERANCES) -> tuple[NDArray, NDArray, list[str]]:
     """The box (room frame) of a cluster's points, snapped to the floor and walls it is near.
 
     Furniture rests on the floor and stands against walls: gaps of a few tolerances are closed.
@@ -128,11 +144,11 @@ def cluster_box(qc: NDArray, room: RoomFrame, centre: NDArray) -> tuple[NDArray,
     all points), towards the wall behind; a flat patch becomes a box one tolerance thick.
     """
     lo, hi, tol = room.lo, room.hi, room.tolerance
-    blo = np.percentile(qc, BOX_PERCENTILES[0], axis=0)
-    bhi = np.percentile(qc, BOX_PERCENTILES[1], axis=0)
+    blo = np.percentile(qc, percentiles[0], axis=0)
+    bhi = np.percentile(qc, percentiles[1], axis=0)
     snapped = []
     for axis in range(3):
-        if blo[axis] - lo[axis] < (FLOOR_GAP_TOLERANCES if axis == 1 else WALL_GAP_TOLERANCES) * tol:
+        if blo[axis] - lo[axis] < (floor_gap if axis == 1 else WALL_GAP_TOLERANCES) * tol:
             blo[axis] = lo[axis]
             snapped.append(f"{'xyz'[axis]}min")
         if hi[axis] - bhi[axis] < WALL_GAP_TOLERANCES * tol and axis != 1:
@@ -264,24 +280,39 @@ def candidate_clusters(q: NDArray, rest: NDArray, room: RoomFrame, cell: float, 
 
 def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *, cell: float, min_points: int,
               room_density: float, box_explained: float, density_fraction: float, remainder: bool,
-              threads: int | None, views: NDArray | None = None, carve: bool | None = None) -> FurnitureResult:
+              threads: int | None, views: NDArray | None = None, carve: bool | None = None,
+              viewpoints: Any = None) -> FurnitureResult:
     """Boxes and remainder hulls of the clusters of the points the room does not explain.
 
     With capture positions ``views`` (room frame) and ``carve``, the points in space the
     capture saw through are dropped first (:func:`free_space`; counted in ``carved``; ``carve``
-    None: :data:`CARVE`).
+    None: :data:`CARVE`). ``viewpoints`` (world positions, or :class:`.face_sweep.ProbeViews`)
+    gives ``views`` when it is None; with images, the points plane-sweep stereo finds on them in
+    front of the room faces join the candidates (:func:`.stereo.with_stereo_points`): they and
+    the points next to them are never carved (:func:`.stereo.protected`), and a cluster with at
+    least :data:`MIN_STEREO_POINTS` of them is fitted to them alone (depth from focus scatters
+    a box's points; docs/spatial_family.md, "Furniture surfaces from the probe images").
     """
     out = FurnitureResult()
     tol = room.tolerance
     centre = np.median(q, axis=0)
+    if views is None and viewpoints is not None:
+        views = viewpoint_positions(viewpoints) @ np.asarray(room.world_from_room, dtype=np.float64)
+    p, q, rest, stereo, out.stereo = with_stereo_points(p, q, rest, room, viewpoints)
     if CARVE if carve is None else carve:
         free = free_space(q, rest, room, volume, views, cell=cell, min_points=min_points, threads=threads)
+        if stereo is not None and stereo.any():
+            free &= ~protected(q, stereo, STEREO_KEEP_TOLERANCES * tol)[rest]
         out.carved = int(free.sum())
         rest = rest[~free]
     for idx in candidate_clusters(q, rest, room, cell, min_points, out):
+        pct, gap, near = BOX_PERCENTILES, FLOOR_GAP_TOLERANCES, tol
+        if stereo is not None and np.count_nonzero(stereo[idx]) >= MIN_STEREO_POINTS:
+            idx, pct = idx[stereo[idx]], STEREO_BOX_PERCENTILES
+            gap, near = STEREO_FLOOR_GAP_TOLERANCES, STEREO_EXPLAINED_TOLERANCES * tol
         qc = q[idx]
-        blo, bhi, snapped = cluster_box(qc, room, centre)
-        frac = float(np.mean(box_surface_distance(qc, blo, bhi) <= tol))
+        blo, bhi, snapped = cluster_box(qc, room, centre, pct, gap)
+        frac = float(np.mean(box_surface_distance(qc, blo, bhi) <= near))
         bext = bhi - blo
         seen_area = bext[0] * bext[2] + 2.0 * bext[1] * (bext[0] + bext[2])  # top and sides
         if len(idx) < density_fraction * room_density * seen_area:
@@ -289,7 +320,9 @@ def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *,
             out.sparse += len(idx)
         elif frac >= box_explained:
             bfaces = [f for f in ROOM_FACES if not (f == "yneg" and blo[1] <= room.lo[1] + _ON_FLOOR_EPS)]
-            blo, bhi, bphoto = _refine_box(volume, room, blo, bhi, bfaces, threads)
+            # a stereo box's faces are not swept through the focal volume: its variance is what
+            # failed on them (the top seen from above, the sides from below, in every voxel)
+            blo, bhi, bphoto = ((blo, bhi, {}) if near > tol else _refine_box(volume, room, blo, bhi, bfaces, threads))
             if bphoto and not any(v.get("confirmed") for v in bphoto.values()):
                 # no face of it is where the samples agree: not an object the capture saw
                 out.unconfirmed += len(idx)

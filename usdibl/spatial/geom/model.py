@@ -20,6 +20,7 @@ __all__ = ["SOURCE_SFM", "SOURCE_FOCAL", "PointCloud", "Plane", "SurfaceMesh", "
 
 SOURCE_SFM = 0  #: a point triangulated from the ordinary HDR frames
 SOURCE_FOCAL = 1  #: a point found by depth from focus in the focal volume
+SOURCE_STEREO = 2  #: a point found by plane-sweep stereo on the probe images (:mod:`.stereo`)
 #: Smallest cross-product length a face normal is divided by: keeps a degenerate (zero-area)
 #: triangle's normal at zero instead of NaN.
 _NORMAL_EPS = 1e-300
