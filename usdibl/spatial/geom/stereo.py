@@ -99,29 +99,37 @@ def fibonacci_directions(n: int) -> NDArray[np.float64]:
     return np.stack([rad * np.cos(phi), y, rad * np.sin(phi)], axis=1)
 
 
-def _lookup(maps: NDArray, positions: NDArray, pts: NDArray) -> NDArray[np.float64]:
+def _lookup(maps: NDArray, positions: NDArray, pts: NDArray) -> NDArray[np.float32]:
     """Log luminance (V, P) each view (maps (V, H, W)) sees towards world points ``pts`` (P, 3),
-    bilinear, unseen texels left out; NaN where none is seen."""
+    bilinear, unseen texels left out; NaN where none is seen. The lat-long convention of
+    :func:`usdibl.probe.latlong.world_to_latlong`, in float32 (the maps' precision)."""
     nv, h, w = maps.shape
-    u, v = world_to_latlong(pts[None, :, :] - positions[:, None, :])
-    x = u * w - 0.5
+    dv = (pts[None, :, :] - positions[:, None, :]).astype(np.float32)
+    x, y, z = dv[..., 0], dv[..., 1], dv[..., 2]
+    n = np.sqrt(x * x + y * y + z * z)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lat = np.arcsin(np.clip(np.where(n > 0, y / np.where(n > 0, n, 1), 0), -1, 1))
+    u = np.mod((np.float32(math.pi) - np.arctan2(x, np.where(n > 0, z, 1))) / np.float32(2 * math.pi), 1)
+    v = (np.float32(0.5 * math.pi) - lat) / np.float32(math.pi)
+    fxx = u * w - 0.5
     yy = np.clip(v * h - 0.5, 0.0, h - 1.0)
-    x0 = np.floor(x).astype(np.int64)
+    x0 = np.floor(fxx).astype(np.int64)
     y0 = np.minimum(np.floor(yy).astype(np.int64), h - 1)
-    fx, fy = x - x0, yy - y0
-    k = np.arange(nv)[:, None]
-    acc = np.zeros(x.shape)
-    wsum = np.zeros(x.shape)
+    fx, fy = fxx - x0, yy - y0
+    base = (np.arange(nv) * h)[:, None]
+    val0 = np.nan_to_num(maps, nan=0.0).ravel()
+    ok0 = np.isfinite(maps).astype(np.float32).ravel()
+    acc = np.zeros(x.shape, np.float32)
+    wsum = np.zeros(x.shape, np.float32)
     for dy, wy in ((0, 1.0 - fy), (1, fy)):
-        rr = np.minimum(y0 + dy, h - 1)
+        row = (base + np.minimum(y0 + dy, h - 1)) * w
         for dx, wx in ((0, 1.0 - fx), (1, fx)):
-            val = maps[k, rr, np.mod(x0 + dx, w)].astype(np.float64)
-            ok = np.isfinite(val)
-            wt = wy * wx * ok
-            acc += np.where(ok, val, 0.0) * wt
+            idx = row + np.mod(x0 + dx, w)
+            wt = wy * wx * ok0[idx]
+            acc += val0[idx] * wt
             wsum += wt
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(wsum > 1e-6, acc / np.maximum(wsum, 1e-12), np.nan)
+        return np.where(wsum > 1e-6, acc / np.maximum(wsum, 1e-12), np.nan).astype(np.float32)
 
 
 def _best_k(maps: NDArray, positions: NDArray, ref: int, o: NDArray, d: NDArray, t: NDArray, lref: NDArray
