@@ -27,18 +27,29 @@ PERIOD_M = 1.0
 FOUND_TOL_M = 0.12
 
 
-def _texture(face: str, u: np.ndarray, v: np.ndarray, flat_xpos: bool) -> np.ndarray:
+#: A window onto a dark night in the +X wall (in-plane y, z ranges, m): 1e-6 of the wall...
+DARK_WINDOW = ((1.0, 2.2), (-1.0, 1.0))
+#: ...moves the found wall at most this far (m; measured 0.15 m in at 128 px: its clipped edge).
+DARK_WINDOW_TOL_M = 0.2
+
+
+def _texture(face: str, u: np.ndarray, v: np.ndarray, flat_xpos: bool, dark_window: bool = False) -> np.ndarray:
     """Radiance (nits) on a face at in-plane coordinates u, v (m): soft checkers of PERIOD_M, a
-    different brightness per face; the +X wall constant when ``flat_xpos``."""
+    different brightness per face; the +X wall constant when ``flat_xpos``; with ``dark_window``
+    the +X wall has :data:`DARK_WINDOW`, a black pane."""
     base = {"xneg": 0.3, "xpos": 0.5, "yneg": 0.2, "ypos": 0.7, "zneg": 0.4, "zpos": 0.35}[face]
     if face == "xpos" and flat_xpos:
         return np.full(u.shape, base)
     w = 0.5 * (1 + np.tanh(3 * np.sin(2 * np.pi * u / PERIOD_M) * np.sin(2 * np.pi * v / PERIOD_M)))
-    return base * (0.4 + 1.2 * w)
+    out = base * (0.4 + 1.2 * w)
+    if face == "xpos" and dark_window:
+        (y0, y1), (z0, z1) = DARK_WINDOW
+        out = np.where((u > y0) & (u < y1) & (v > z0) & (v < z1), 1e-6 * base, out)
+    return out
 
 
 @functools.lru_cache(maxsize=2)
-def _rays(flat_xpos: bool = False, width: int = 128):
+def _rays(flat_xpos: bool = False, width: int = 128, dark_window: bool = False):
     """Samples of a 3 x 2 x 3 probe grid (0.6 m) near the -X wall, cast against the box."""
     g = np.stack(np.meshgrid([-1.4, -0.8, -0.2], [1.0, 1.6], [-0.6, 0.0, 0.6], indexing="ij"), -1).reshape(-1, 3)
     d = latlong_directions(width).reshape(-1, 3).astype(np.float64)
@@ -56,7 +67,7 @@ def _rays(flat_xpos: bool = False, width: int = 128):
         for sign, name in ((1, "pos"), (-1, "neg")):
             m = (axis == a) & (np.sign(dd[:, a]) == sign)
             others = [k for k in range(3) if k != a]
-            lum[m] = _texture(f"{'xyz'[a]}{name}", hit[m, others[0]], hit[m, others[1]], flat_xpos)
+            lum[m] = _texture(f"{'xyz'[a]}{name}", hit[m, others[0]], hit[m, others[1]], flat_xpos, dark_window)
     frame = np.repeat(np.arange(len(g)), len(d))
     return o, dd, np.repeat(lum[:, None], 3, axis=1).astype(np.float32), frame
 
@@ -155,3 +166,26 @@ def test_outliers_beyond_the_wall_do_not_hide_it():
     g = fit_geometry(cloud, tolerance=0.05, viewpoints=probe_views(*_rays()))
     assert abs(_world_xmax(g) - HI[0]) < FOUND_TOL_M
     assert any(v.get("inner_pass") for v in g.stats["room"]["beyond_grid"].values())
+
+
+def test_a_dark_window_pulls_the_wall_in_at_most_a_little():
+    """The +X wall, 5 m from the probes, with a window onto a dark night (DARK_WINDOW, 2.4 m^2, 20 %
+    of the wall): the sweep still finds the wall, within DARK_WINDOW_TOL_M (the pane's clipped edge
+    pulls the minimum 0.15 m in at 128 px); with the dark samples unseen in the maps
+    (DARK_UNSEEN_FRACTION 0.01, off by default: on the family the pane's edge is what places a
+    weakly textured wall) within FOUND_TOL_M, as without the window."""
+    from usdibl.spatial.geom import face_sweep
+
+    lo, hi = LO.copy(), HI.copy()
+    hi[0] = CLOUD_END_X
+    res = sweep_face(probe_views(*_rays(dark_window=True)), np.eye(3), lo, hi, 0, 1, CLOUD_END_X - 0.5, 9.0)
+    assert res["found"], res.get("why")
+    assert abs(res["offset"] - HI[0]) < DARK_WINDOW_TOL_M
+    keep = face_sweep.DARK_UNSEEN_FRACTION
+    try:
+        face_sweep.DARK_UNSEEN_FRACTION = 0.01
+        unseen = sweep_face(probe_views(*_rays(dark_window=True)), np.eye(3), lo, hi, 0, 1, CLOUD_END_X - 0.5, 9.0)
+    finally:
+        face_sweep.DARK_UNSEEN_FRACTION = keep
+    assert unseen["found"] and abs(unseen["offset"] - HI[0]) < FOUND_TOL_M
+    assert abs(unseen["offset"] - HI[0]) < abs(res["offset"] - HI[0])

@@ -59,6 +59,16 @@ SAME_POSITION_M = 0.01
 #: Luminance below this many times the capture's median is clamped before the log (black sky,
 #: masked pixels: their log would dominate the spread).
 LUM_FLOOR_FRACTION = 1e-3
+#: Samples darker than this many times the capture's median can be left out of the maps (a texel
+#: with nothing else is then unseen): a window onto a dark night reads black from every position
+#: at every candidate plane. Off (0: every sample kept), measured both ways: in the analytic room
+#: of tests/spatial/test_face_sweep.py a 2.4 m^2 black pane in the +X wall pulls the minimum
+#: 0.15 m in (contrast 1.50; 0.01 here: 0.04 m out, 2.48; no pane: 0.05 m out, 2.86), but on the
+#: family the pane's edge is the wall's one sharp feature: seed 16's +X wall (night window, 15 %
+#: of the wall) at 512 px is found 0.18 m in at contrast 1.27 with the dark samples and not at
+#: all without them (1.06); at quick sizes 0.01 changed no face of the 13 rooms with unsure sides
+#: (docs/spatial_family.md, fifth session, HC).
+DARK_UNSEEN_FRACTION = 0.0
 #: Whether the views are compared in log RGB (True) or log luminance (False). On the family's
 #: hard sides (seeds 1, 4, 15, 16) RGB changed the contrasts by at most 0.08 and found the same
 #: faces at twice the cost: luminance.
@@ -188,14 +198,15 @@ def probe_views(origins: ArrayLike, dirs: ArrayLike, radiance: ArrayLike, frame:
     u, v = world_to_latlong(d)
     col = np.clip((u * width).astype(np.int64), 0, width - 1)
     row = np.clip((v * h).astype(np.int64), 0, h - 1)
-    floor = LUM_FLOOR_FRACTION * max(float(np.median(y)), 1e-30)
+    med = max(float(np.median(y)), 1e-30)
     rgb = np.asarray(radiance, dtype=np.float64).reshape(-1, 3)[ok]
-    lg = np.log(np.maximum(rgb if COLOUR else y[:, None], floor))
+    lg = np.log(np.maximum(rgb if COLOUR else y[:, None], LUM_FLOOR_FRACTION * med))
+    lit = (y >= DARK_UNSEEN_FRACTION * med).astype(np.float64)
     key = (view * h + row) * width + col
-    c = np.bincount(key, minlength=nv * h * width)
+    c = np.bincount(key, weights=lit, minlength=nv * h * width)
     maps = np.empty((nv, h, width, lg.shape[1]), np.float32)
     for ch in range(lg.shape[1]):
-        sm = np.bincount(key, weights=lg[:, ch], minlength=nv * h * width)
+        sm = np.bincount(key, weights=lg[:, ch] * lit, minlength=nv * h * width)
         with np.errstate(invalid="ignore", divide="ignore"):
             maps[..., ch] = np.where(c > 0, sm / np.maximum(c, 1), np.nan).reshape(nv, h, width)
     return ProbeViews(pos, maps)
