@@ -51,9 +51,12 @@ RAY_SEED_RADIUS_VOXELS = 1.5
 #: near a crossing of two cones; a third must agree).
 RAY_SEED_MIN_VIEWS = 3
 #: Least share of the capture positions with a ray there whose rays there are bright.
-#: From the quick family (seeds 0 - 23, see docs/spatial_family.md, fifth session): the failed
-#: maxima by a true light are seen bright by 0.67 - 1.0 of the positions, those elsewhere
-#: (cones, their crossings) by 0.04 - 0.33; 0.5 lies between.
+#: From the quick family (seeds 0 - 23, docs/spatial_family.md, fifth session), failed maxima
+#: whose positions' lines meet (the two tests below): within a voxel of a true light 17 of 19
+#: have a share >= 0.5 (27 of 27 positions for the small lamps of seeds 18 and 23); farther off,
+#: median 0.26, 90th percentile 0.59: 508 of 3045 reach 0.5, 445 of them on the rims of the
+#: family's four largest lamps (seeds 7, 10, 13, 16), which :data:`RAY_SEED_CLEAR_VOXELS` and
+#: :data:`RAY_SEED_MAX_VOXELS` exclude; on the family no ray seed gave a light but at a true lamp.
 RAY_SEED_VIEW_SHARE = 0.5
 #: The positions' lines meet within this many voxels of the candidate's centre (1: the point is in
 #: or next to the voxel; a point near a lamp seen from a cone's voxel is metres away).
