@@ -142,11 +142,23 @@ def test_target_error_everywhere(run):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 15 target: at most a third of the better of (b), (c) where the "
-                   "lights change; measured worst ratio 0.47 on the fourth session's final code (below the lamp after "
-                   "its colour change, which keeps its luminance: (b) 10.1 %, (a) 4.8 %, the static error there; "
-                   "0.14 in RGB)")
+                   "lights change (luminance, as every irradiance target here); measured worst ratio 0.47 (fifth "
+                   "session, 88612b1): below the lamp after its colour change, which keeps its luminance: (b) 10.1 %, "
+                   "(a) 4.8 %, the static error there. Cause: the fitted ceiling 1.6 cm low (2.984 m) with the lamp "
+                   "seated on it (and 8 mm off in x); with the ceiling and lights at the truth (an over-layer) (a) "
+                   "there is 1.8 % (was 3.4 %, same seeds), a ratio of about 0.2")
 def test_target_ratio_where_the_lights_change(run):
     assert run["result"]["summary"]["target_ratio_met"]
+
+
+def test_the_ratio_in_rgb_where_the_lights_change(run):
+    # the same ratio on the worst channel's error (not the issue's metric: a colour change that keeps
+    # the luminance is invisible to the luminance error; reported beside it). Measured worst 0.14
+    # (below the lamp after its colour change: 5 % against 35 %), 0.02-0.12 elsewhere
+    s = run["result"]["summary"]
+    assert s["worst_ratio_changing_rgb"] <= 1 / 3 and s["target_ratio_met_rgb"]
+    r = _row(run, AFTER, "near_lamp")
+    assert r["ratio_rgb"] < r["ratio"]    # the luminance ratio there is the static error's, not the colour's
 
 
 def _walls(run) -> dict:
@@ -190,8 +202,10 @@ def test_the_wall_metric_reads_the_truth_against_itself_as_exact(run):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 15 target: reflectance median error on the walls < 5 % per ray; "
-                   "measured 12.4 % on the fourth session's final code (registered rays 6.8 %: the fitted walls "
-                   "10-24 cm off; on the true geometry with the lights flat 6.5 %)")
+                   "measured 12.4 % (fifth session; registered rays 6.8 %: the fitted walls 10-24 cm off). On the "
+                   "true geometry 6.5 %: the irradiance estimate is within 1.6 %, the texel radiance 5.2 % off the "
+                   "truth's over the texel: the 128 px panoramas' pixels are 15 cm on the walls (the texel 8.4, the "
+                   "pattern 3 cm); against the truth over the pixel's footprint 4.3 % (docs/reflectance.md)")
 def test_target_wall_reflectance(run):
     assert _walls(run)["median_abs_error"] < 0.05
 
