@@ -220,6 +220,19 @@ def _annotated(x: AreaLight, provenance: str) -> AreaLight:
     return replace(x, custom=custom)
 
 
+def _regions(crop: Crop, tau: float, settings: LightSettings, smp: SampleSet | None,
+             skipped: list[SkippedRegion], stats: dict[str, Any]) -> list:
+    """Steps 2 - 4: the regions of the photo-consistent (or user) seeds, then those of the
+    ray-convergence seeds outside them (small lamps: bright rays that meet)."""
+    seeds = find_seeds(crop, tau, settings, skipped)
+    stats["seeds"] = len(seeds)
+    candidates = grow_regions(crop, seeds, tau, settings, skipped)
+    late = ray_seeds(crop, tau, settings, smp)
+    stats["ray_seeds"] = len(late)
+    return candidates + grow_regions(crop, [(loc, False, how) for loc, how in late], tau, settings, skipped,
+                                     first_id=len(candidates) + 1, max_voxels=RAY_SEED_MAX_VOXELS)
+
+
 def extract_lights(volume: FocalVolume, samples: Any | None = None,
                    settings: LightSettings = LightSettings(), *, weights: ArrayLike | None = None
                    ) -> LightExtraction:
@@ -275,13 +288,7 @@ def extract_lights(volume: FocalVolume, samples: Any | None = None,
         return LightExtraction((), (), tau, {**stats, "seeds": 0, "regions": 0},
                                None if smp is None else np.zeros(0, np.int64))
     skipped: list[SkippedRegion] = []
-    seeds = find_seeds(crop, tau, settings, skipped)                       # 2. seeds
-    stats["seeds"] = len(seeds)
-    candidates = grow_regions(crop, seeds, tau, settings, skipped)         # 3. regions, 4. PCA
-    late = ray_seeds(crop, tau, settings, smp)          # 2b. small lamps: bright rays that meet, outside every region
-    stats["ray_seeds"] = len(late)
-    candidates += grow_regions(crop, [(loc, False, how) for loc, how in late], tau, settings, skipped,
-                               first_id=len(candidates) + 1, max_voxels=RAY_SEED_MAX_VOXELS)
+    candidates = _regions(crop, tau, settings, smp, skipped, stats)       # 2. seeds, 3. regions, 4. PCA
     accepted = accept_lights(crop, candidates, smp, settings, skipped)     # 5.-7. fits, 8. energy
     accepted, joined = merge_fragments(accepted, crop.h, w, settings.texture_max_res)   # one light, not fragments
     if smp is None:
