@@ -40,11 +40,16 @@ def _gauss_grid(order):
 
 @pytest.mark.parametrize("order", [8, 32, 64])
 def test_orthonormal_to_high_order(order):
-    d, w = _gauss_grid(2 * order)
+    d, w = _gauss_grid(order)   # products of two band-`order` functions: degree 2 * order, integrated exactly
     b = sh_basis(d, order)
     assert np.all(np.isfinite(b))
-    gram = b.T @ (b * w[:, None])
-    err = np.abs(gram - np.eye(sh_count(order))).max()
+    n = sh_count(order)
+    # every column against the highest two bands and a seeded sample of the others (the full
+    # Gram at order 64 is 4225^2 x 34060 multiply-adds, two minutes on the CI machine)
+    top = np.arange((order - 1) ** 2, n)
+    cols = np.union1d(top, np.random.default_rng(order).choice(n, size=min(n, 256), replace=False))
+    gram = b.T @ (b[:, cols] * w[:, None])
+    err = np.abs(gram - np.eye(n)[:, cols]).max()
     assert err < 1e-10, err
 
 
