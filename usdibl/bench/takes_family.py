@@ -180,8 +180,8 @@ def takes_markdown(result: Mapping[str, Any]) -> str:
         probe = "moving" if v["moving"] else "fixed " + ", ".join(f"{c:g}" for c in v["probe"])
         if "failed" in r:
             lines.append(f"| {r['seed']} | {' x '.join(f'{c:g}' for c in v['size'])} | {roles} | {probe} | "
-                         f"{v['frames']} | failed: {r['failed'][:160]} (room fit to y = "
-                         f"{(r['room_fit']['max'] or [0, float('nan')])[1]:.2f} m) | | | |")
+                         f"{v['frames']} | failed: {r['failed'].split(': ', 2)[-1][:100]} (ceiling fitted at y = "
+                         f"{(r['room_fit']['max'] or [0, float('nan')])[1]:.2f} m, true {v['size'][1]:g}) | | | |")
             continue
         x = r["summary"]
         where = " ".join(str(w) for w in x["worst_joined_at"])
