@@ -306,5 +306,5 @@ def extract_lights(volume: FocalVolume, samples: Any | None = None,
                       "far_field_energy_share": float(smp.energy[far].sum() / smp.total_energy)
                       if smp.total_energy > 0 else 0.0})
     log.info("extracted %d light(s) from %d region(s) (threshold %.4g nits, %d seeds)", len(lights),
-             len(candidates), tau, len(seeds))
+             len(candidates), tau, stats["seeds"] + stats["ray_seeds"])
     return LightExtraction(tuple(lights), tuple(skipped), tau, stats, far)
