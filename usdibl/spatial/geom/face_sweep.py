@@ -110,6 +110,10 @@ MIN_SEEN_SHARE = 0.2
 #: sizes, all 144 sides swept) the best contrast of a minimum more than 30 cm from the true face
 #: was at most 1.13 (seed 4's zneg, 2 m off); the unsure sides' true minima 1.29 - 3.09
 #: (docs/spatial_family.md, "Room faces beyond the focal grid"). A narrow margin: said there.
+#: At the issue's full sizes (512 px lat-longs, 256 px mirror balls; seeds 1, 2, 4, 5, 9, 16, 19,
+#: 20, 21, 23, every side swept on the quick fit's box) the unsure sides' true minima had 1.27 -
+#: 3.11 (5 of 14 placed, all within 0.18 m) and their best wrong one 1.13 (seed 20's +X wall):
+#: the same bar from both sizes (docs/spatial_family.md, fifth session, HC).
 MIN_CONTRAST = 1.25
 #: The contrast divides by the minimum plus this (ln^2 units: a spread of 0.07, 7 % in luminance):
 #: beyond a smooth, weakly textured surface every plane scores ~0.001 and a ratio of two such
