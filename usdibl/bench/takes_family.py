@@ -59,12 +59,16 @@ def _make_take(work: Path, variant, sz: Mapping[str, Any]) -> tuple[Path, Path]:
     return static, take
 
 
-def _track_errors(tracking, lights, truth: Mapping[str, Any]) -> dict[str, Any]:
+def _track_errors(tracking, lights_layer: Path, truth: Mapping[str, Any]) -> dict[str, Any]:
     """Per tracked light, the worst error of the intensity the joined model carries (time samples
-    where it varies, its steady value, else the static model's 1) against the true scale."""
+    where it varies, its steady value, else the static model's 1) against the true scale of the
+    nearest true light (centres from the lights layer the tracker read: it can hold more lights
+    than the extraction's list, e.g. a ceiling emitter)."""
+    from ..usd.read import read_lights
+
     true_c = {t["name"]: np.asarray(t["centre"], np.float64) for t in truth["lights"]}
     tracks = truth["light_tracks"]["lights"]
-    centres = {l.name: np.asarray(l.centre, np.float64) for l in lights}
+    centres = {l["name"]: np.asarray(l["world_from_light"], np.float64)[:3, 3] for l in read_lights(lights_layer)}
     out = {}
     for tr in tracking.tracks:
         name = min(true_c, key=lambda k: float(np.linalg.norm(true_c[k] - centres[tr.name])))
@@ -116,7 +120,7 @@ def run_take(seed: int, work: str | os.PathLike, sizes: Mapping[str, Any] | None
     texel = float(sres.report["decisions"]["texel_size"]["value"])
     walls = wall_reflectance_error(Path(static).parent / "truth.usda", joined, origins, truth_s["room"]["min"],
                                    truth_s["room"]["max"], rays=sz["wall_rays"], footprint_m=texel)
-    tracks = _track_errors(tracking, sres.lights, truth_t)
+    tracks = _track_errors(tracking, work / "st" / "lights.usda", truth_t)
     return {"seed": int(seed), "variant": variant.record(), "frames_evaluated": frames,
             "lights_extracted": len(sres.lights), "lights_true": len(truth_t["lights"]),
             "room_fit": _room_fit(sres.report),
