@@ -133,6 +133,13 @@ DARK_PANE_FILL = 0.8
 #: 0.5 m from the corners); a shadow cast by furniture reaches the floor or a corner.
 DARK_RING_LIT = 0.8
 
+#: A dark pane is cut this many cells inside its dark cells' rectangle: its edge cells are partly
+#: wall (a cell is dark when most of its samples are), and the wall's samples through the cut
+#: would feed the far-field dome, whose truth there is a night (family seed 20 at quick sizes,
+#: the rectangle itself: area x1.11 of the true window, dome 4.3 % of the wall luminance where
+#: the truth has 0.08 %).
+DARK_PANE_INSET_CELLS = 1
+
 
 @dataclass(frozen=True)
 class OpeningsResult:
@@ -343,7 +350,8 @@ def _dark_panes(face: _Face, judged: NDArray, taken: NDArray, min_area: float
         lit, seen = (ok[box] & ~dark[box])[ring].sum(), ok[box][ring].sum()
         if seen < 0.5 * ring.sum() or lit < DARK_RING_LIT * seen:
             continue
-        panes.append((si.start / face.nu, si.stop / face.nu, tj.start / face.nv, tj.stop / face.nv))
+        i = DARK_PANE_INSET_CELLS   # cut inside the pane: no lit wall sample escapes to the dome
+        panes.append(((si.start + i) / face.nu, (si.stop - i) / face.nu, (tj.start + i) / face.nv, (tj.stop - i) / face.nv))
     return panes
 
 
