@@ -138,3 +138,23 @@ def test_a_window_onto_a_dark_night_is_cut_and_flagged():
     assert [u["kind"] for u in found.unsure] == ["window_or_dark_panel"]
     assert found.unsure[0]["mesh"] == wall
 
+
+
+def test_a_dark_shadow_reaching_the_floor_is_not_a_window():
+    """The room without its window, a 1.5 x 1.2 m black patch on wall_xpos from the floor up (a
+    furniture shadow in a room without interreflection): dark like a night window, but it touches
+    the wall's edge, so it is neither cut nor flagged; the same patch raised 1 m inside the wall is."""
+    spec = copy.deepcopy(rf.room_spec(SEED))
+    spec["windows"] = []
+    geom, atlases, samples, hits = _capture(spec)
+    lit = samples.radiance.copy()
+    k = [a.name for a in atlases].index("wall_xpos")
+    on = (hits.kind == 0) & (hits.target == k)
+    p = samples.origins[on] + samples.dirs[on] * hits.distance[on, None]
+    for bottom, cut in ((0.0, False), (1.0, True)):
+        patch = (p[:, 1] >= bottom) & (p[:, 1] < bottom + 1.2) & (np.abs(p[:, 2]) < 0.75)
+        samples.radiance = lit.copy()
+        samples.radiance[np.nonzero(on)[0][patch]] = 0.0
+        found = detect_openings(geom, atlases, [], samples=samples, hits=hits)
+        assert bool(found.openings) == cut, (bottom, found.openings)
+        assert [u["kind"] for u in found.unsure] == (["window_or_dark_panel"] if cut else []), found.unsure
