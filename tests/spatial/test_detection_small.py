@@ -144,3 +144,27 @@ def test_ball_across_a_fitted_wall_is_the_disk_on_it_not_dropped():
     truth = np.array([4.3179, 1.6966, 0.1055])                        # the true disk (room_spec(17))
     assert np.linalg.norm(disk.centre - truth) < 0.05                 # the match's 5 cm (4.2 cm: the wall's fit)
     assert abs(disk.area / (math.pi * 0.6326 ** 2) - 1) < 0.25        # area within 25 % (-4 %)
+
+
+def test_unresolved_lamps_radiance_from_its_pixels_flux():
+    """A 10 cm ball 1.3 - 2.3 m from 27 lat-longs of 64 px (1.4 - 2.6 px): the pixels that see
+    it cover it in part, so their mean is far below its radiance; the flux they carry, over the
+    ball's projected area, gives it back (the light then sends each position the power it saw)."""
+    from usdibl.spatial.light_extraction.flux import flux_radiance
+    from usdibl.spatial.light_extraction.rays import SampleSet
+
+    global WIDTH
+    keep = WIDTH
+    WIDTH = 64
+    try:
+        s = _capture(highlight=False)
+    finally:
+        WIDTH = keep
+    smp = SampleSet(s, LUM)
+    # the capture's ball is LAMP_R = 10 cm; at 64 px a pixel spans 5.6 degrees
+    hit = smp.near(LAMP_C, LAMP_R)
+    assert hit.y.mean() < 0.75 * LAMP_Y                       # the pixels' mean: partly covered (0.68)
+    got = flux_radiance(smp, "sphere", LAMP_C, np.array([0.0, -1.0, 0.0]), 2 * LAMP_R, 2 * LAMP_R, LAMP_R,
+                        0.5 * LAMP_Y * 0.1)
+    assert got is not None
+    assert abs(float(got @ LUM) / LAMP_Y - 1) < 0.1           # measured within a few percent

@@ -123,6 +123,7 @@ from .light import AreaLight
 from .light_extraction.converge import MIN_CONVERGENCE
 from .light_extraction.crop import CROP_PAD_VOXELS, Crop, crop_bounds
 from .light_extraction.energy import FAR_FIELD_CLAIM, accept_lights, volume_only_shares
+from .light_extraction.flux import UNRESOLVED_PX as FLUX_UNRESOLVED_PX
 from .light_extraction.merge import merge_fragments
 from .light_extraction.pca import region_pca
 from .light_extraction.rays import SampleSet
@@ -181,12 +182,10 @@ def _sample_set(samples: Any | None, weights: NDArray) -> SampleSet | None:
 UNSURE_RESIDUAL = 0.3
 
 
-#: A light spanning fewer pixels than this in its nearest view is flagged "unresolved": its
-#: size, shape and facing are not fixed by the rays. From the family (seeds 0 - 23, quick sizes:
-#: 128 px lat-longs, 96 px mirror balls): every extracted light under 3.6 px matched no true light
-#: (1.2, 1.4, 1.9, 2.7, 3.4, 3.5 px: area 19 - 74 % or centre 6 - 25 cm off), every one matched
-#: spans 3.8 px or more; 3.7 lies between.
-UNRESOLVED_PX = 3.7
+#: A light spanning fewer pixels than this in its nearest view is flagged "unresolved" (defined,
+#: with the family's numbers, in :mod:`usdibl.spatial.light_extraction.flux`, which also takes
+#: such a light's radiance from its pixels' flux).
+UNRESOLVED_PX = FLUX_UNRESOLVED_PX
 
 
 def _annotated(x: AreaLight, provenance: str) -> AreaLight:

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from ..light import AreaLight
 from .crop import Crop
+from .flux import FLUX_MAX_RATIO, UNRESOLVED_PX, flux_radiance
 from .make import make_light
 from .ownership import foreign_rays, triangulate
 from .plane import (EDGE_OFFSET_VOXELS, EDGE_TILT_STEP, FINE_OFFSET_VOXELS, FINE_TILT_STEP, OFFSET_SCAN_SPAN,
@@ -297,12 +298,32 @@ def _emitter(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSetting
         flags = flags + ["border"]
     light = make_light(best, centre, n, ex, ey, w, hgt, r, tex, cand, int(s_in.size), share, s.residuals, flags)
     extra = _resolution(final, s_in, t_in, best, w, hgt, r)
+    if extra["resolution_px"] < UNRESOLVED_PX:       # a pixel or two: its pixels' flux, not their mean
+        light = _flux_corrected(light, smp, settings.bright_relative * cand.seed_y, extra)
     if best != "sphere":     # the capture positions' median distance from the light's plane, their centroid
         extra["view_depth_m"] = float(np.median(t_in * np.abs(cos_in)))
         extra["view_centroid"] = final.o[s_in].mean(axis=0).tolist()
     light = replace(light, stats={**light.stats, **extra})
     log.debug("light %s: residuals %s", light.describe(), s.residuals)
     return light, final.idx[s_in]
+
+
+def _flux_corrected(light: AreaLight, smp: SampleSet, dark_below: float, extra: dict) -> AreaLight:
+    """An unresolved light with the radiance of its pixels' flux (:mod:`.flux`; flag
+    ``flux-radiance``, the factor in ``extra["flux_factor"]``), or as it was when the flux is not
+    measurable or lies more than :data:`.flux.FLUX_MAX_RATIO` from the fitted radiance."""
+    got = flux_radiance(smp, light.shape, light.centre, light.emission_direction, light.width, light.height,
+                        light.radius, dark_below)
+    old = np.asarray(light.radiance, dtype=np.float64)
+    if got is None or not np.all(old > 0):
+        return light
+    ratio = got / old
+    lum = float(np.mean(ratio))
+    if not (1.0 / FLUX_MAX_RATIO <= lum <= FLUX_MAX_RATIO):
+        return light
+    extra["flux_factor"] = lum
+    tex = (np.asarray(light.texture, dtype=np.float64) * ratio).astype(np.float32)
+    return replace(light, texture=tex, radiance=got, flags=tuple(dict.fromkeys((*light.flags, "flux-radiance"))))
 
 
 def _resolution(final: RaySet, s_in: NDArray, t_in: NDArray, shape: str, w: float, hgt: float, r: float
