@@ -22,7 +22,7 @@ from .meshes import FACE_DIRS, ROOM_FACES, box_meshes, concat_meshes, hull_mesh
 from .model import SurfaceMesh
 from .photo_sweep import SWEEP_SPAN_VOXELS, accept_shift, confirmed, photo_sweep
 from .face_sweep import viewpoint_positions
-from .stereo import protected, with_stereo_points
+from .stereo import with_stereo_points
 
 __all__ = ["RoomFrame", "FurnitureResult", "clusters", "box_surface_distance", "cluster_box", "furniture",
            "CLUSTER_CELL_TOLERANCES", "MIN_CLUSTER_POINTS"]
@@ -66,9 +66,7 @@ CARVE_PAD_CELLS = 1.0
 #: default of :func:`furniture`'s ``carve``; docs/spatial_family.md, "Furniture: carving and
 #: clusters").
 CARVE = True
-#: A cluster with at least this many stereo points is fitted to them alone (:func:`furniture`).
-MIN_STEREO_POINTS = 20
-#: ...its box spans these percentiles of them, its bottom is at the floor within this many
+#: A cluster of stereo points (:func:`furniture`): its box spans these percentiles of them, its bottom is at the floor within this many
 #: tolerances (a side's lowest part is seen by few probes, from steep angles)...
 STEREO_BOX_PERCENTILES = (5, 95)
 STEREO_FLOOR_GAP_TOLERANCES = 8.0
@@ -76,8 +74,6 @@ STEREO_FLOOR_GAP_TOLERANCES = 8.0
 #: stereo points on the family's furniture lie a median 2.4 - 3.9 cm from it, the 90th
 #: percentile 9 - 10 cm: 1.5 - 1.7 tolerances; seeds 0 and 7, quick sizes).
 STEREO_EXPLAINED_TOLERANCES = 2.0
-#: Carving keeps the stereo points and the points within this many tolerances of one.
-STEREO_KEEP_TOLERANCES = 1.7
 #: A box's bottom is at the floor when within this of it, metres: that face is never seen.
 _ON_FLOOR_EPS = 1e-9
 
@@ -278,6 +274,22 @@ def candidate_clusters(q: NDArray, rest: NDArray, room: RoomFrame, cell: float, 
     return found
 
 
+def _stereo_clusters(q: NDArray, rest: NDArray, stereo: NDArray | None, cell: float, min_points: int
+                     ) -> tuple[list[NDArray], NDArray]:
+    """The clusters of the stereo points among ``rest`` (indices into ``q``), and the other
+    candidates without those inside a stereo cluster's bounds grown by a ``cell`` (its own
+    scattered depth-from-focus points)."""
+    if stereo is None:
+        return [], rest
+    st, own = rest[stereo[rest]], rest[~stereo[rest]]
+    found = [st[c] for c in clusters(q[st], cell, min_points)]
+    inside = np.zeros(len(own), bool)
+    for idx in found:
+        lo, hi = q[idx].min(axis=0) - cell, q[idx].max(axis=0) + cell
+        inside |= np.all((q[own] >= lo) & (q[own] <= hi), axis=1)
+    return found, own[~inside]
+
+
 def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *, cell: float, min_points: int,
               room_density: float, box_explained: float, density_fraction: float, remainder: bool,
               threads: int | None, views: NDArray | None = None, carve: bool | None = None,
@@ -288,10 +300,12 @@ def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *,
     capture saw through are dropped first (:func:`free_space`; counted in ``carved``; ``carve``
     None: :data:`CARVE`). ``viewpoints`` (world positions, or :class:`.face_sweep.ProbeViews`)
     gives ``views`` when it is None; with images, the points plane-sweep stereo finds on them in
-    front of the room faces join the candidates (:func:`.stereo.with_stereo_points`): they and
-    the points next to them are never carved (:func:`.stereo.protected`), and a cluster with at
-    least :data:`MIN_STEREO_POINTS` of them is fitted to them alone (depth from focus scatters
-    a box's points; docs/spatial_family.md, "Furniture surfaces from the probe images").
+    front of the room faces are clustered on their own (:func:`.stereo.with_stereo_points`,
+    :func:`_stereo_clusters`): they are never carved, and the other points inside a stereo
+    cluster's bounds are its (depth from focus scatters a box's points; docs/
+    spatial_family.md, "Furniture surfaces from the probe images"). Mixed into the other
+    points, a few stereo points by a light joined the family's seed 1's ceiling halos into one
+    4 - 8 m^3 box.
     """
     out = FurnitureResult()
     tol = room.tolerance
@@ -299,17 +313,16 @@ def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *,
     if views is None and viewpoints is not None:
         views = viewpoint_positions(viewpoints) @ np.asarray(room.world_from_room, dtype=np.float64)
     p, q, rest, stereo, out.stereo = with_stereo_points(p, q, rest, room, viewpoints)
+    st_clusters, rest = _stereo_clusters(q, rest, stereo, cell, min_points)
     if CARVE if carve is None else carve:
+        # the stereo points are visibility-aware already: only the others are carved
         free = free_space(q, rest, room, volume, views, cell=cell, min_points=min_points, threads=threads)
-        if stereo is not None and stereo.any():
-            free &= ~protected(q, stereo, STEREO_KEEP_TOLERANCES * tol)[rest]
         out.carved = int(free.sum())
         rest = rest[~free]
-    for idx in candidate_clusters(q, rest, room, cell, min_points, out):
+    for idx in st_clusters + candidate_clusters(q, rest, room, cell, min_points, out):
         pct, gap, near = BOX_PERCENTILES, FLOOR_GAP_TOLERANCES, tol
-        if stereo is not None and np.count_nonzero(stereo[idx]) >= MIN_STEREO_POINTS:
-            idx, pct = idx[stereo[idx]], STEREO_BOX_PERCENTILES
-            gap, near = STEREO_FLOOR_GAP_TOLERANCES, STEREO_EXPLAINED_TOLERANCES * tol
+        if stereo is not None and stereo[idx].all():
+            pct, gap, near = STEREO_BOX_PERCENTILES, STEREO_FLOOR_GAP_TOLERANCES, STEREO_EXPLAINED_TOLERANCES * tol
         qc = q[idx]
         blo, bhi, snapped = cluster_box(qc, room, centre, pct, gap)
         frac = float(np.mean(box_surface_distance(qc, blo, bhi) <= near))

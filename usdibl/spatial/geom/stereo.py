@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 
 from ...probe.latlong import world_to_latlong
 
-__all__ = ["stereo_points", "with_stereo_points", "protected", "sweep_rays", "fibonacci_directions", "DIRECTIONS", "K_BEST", "MAX_SCORE",
+__all__ = ["stereo_points", "with_stereo_points", "sweep_rays", "fibonacci_directions", "DIRECTIONS", "K_BEST", "MAX_SCORE",
            "MIN_CONTRAST", "MIN_PARALLAX_DEG"]
 
 log = logging.getLogger(__name__)
@@ -68,6 +68,10 @@ CLIP_LOG = 0.7
 #: A ray brighter than this many times the maps' median is a light or a window, not furniture
 #: (the family's lights are 20 - 10^4 times the walls; its brightest furniture top ~6 times).
 MAX_BRIGHTNESS = 12.0
+#: ...and so is a ray within this many texels of such a one (a light's edge blends it with the
+#: ceiling in the bilinear lookups: on the family's seed 1 the stereo points next to its ceiling
+#: lights grew the ceiling halo's box from 1.2 to 4.0 m^3 of false volume).
+BRIGHT_MARGIN_TEXELS = 2
 #: A ray the room face explains (score at most this) is not swept.
 ROOM_EXPLAINED = 0.01
 #: A point's score is at most this (ln^2: a 15 % spread)...
@@ -154,6 +158,17 @@ def _best_k(maps: NDArray, positions: NDArray, ref: int, o: NDArray, d: NDArray,
     return np.where(n >= k, out, np.inf).reshape(r, nt)
 
 
+def _bright_margin(maps: NDArray) -> NDArray[np.float32]:
+    """1 where a map's texel is brighter than :data:`MAX_BRIGHTNESS` times the maps' median, or
+    within :data:`BRIGHT_MARGIN_TEXELS` of such a texel (its row wraps around), else 0."""
+    from scipy import ndimage
+
+    bright = np.nan_to_num(maps, nan=-np.inf) > math.log(MAX_BRIGHTNESS) + float(np.nanmedian(maps))
+    k = 2 * BRIGHT_MARGIN_TEXELS + 1
+    out = ndimage.maximum_filter(bright.astype(np.uint8), size=(1, k, k), mode="wrap")
+    return out.astype(np.float32)
+
+
 def _room_exit(o: NDArray, d: NDArray, lo: NDArray, hi: NDArray) -> NDArray[np.float64]:
     """Distance along room-frame rays from ``o`` (inside [lo, hi]) to the box's surface."""
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -169,8 +184,8 @@ def sweep_rays(maps: NDArray, positions: NDArray, ref: int, dirs: NDArray, t_fac
     lref = _lookup(maps[ref:ref + 1], o[None], o[None] + dirs)[0]
     depth, score = np.full(len(dirs), np.nan), np.full(len(dirs), np.nan)
     counts = {"rays": len(dirs), "swept": 0}
-    bright = math.log(MAX_BRIGHTNESS) + float(np.nanmedian(maps))
-    cand = np.flatnonzero(np.isfinite(lref) & (lref < bright) & (t_face > T_MIN_M + FRONT_MARGIN_TOL * tol * 2))
+    glare = _lookup(_bright_margin(maps[ref:ref + 1]), o[None], o[None] + dirs)[0] > 0
+    cand = np.flatnonzero(np.isfinite(lref) & ~glare & (t_face > T_MIN_M + FRONT_MARGIN_TOL * tol * 2))
     if not len(cand):
         return depth, score, counts
     s_room = _best_k(maps, positions, ref, o, dirs[cand], t_face[cand, None], lref[cand])[:, 0]
@@ -261,18 +276,6 @@ def confirmed_points(points: NDArray, refs: NDArray, radius: float) -> NDArray[n
         return np.zeros(0, bool)
     nb = cKDTree(points).query_ball_point(points, radius)
     return np.array([len(set(refs[n].tolist()) - {int(refs[i])}) >= MIN_OTHER_REFS for i, n in enumerate(nb)], bool)
-
-
-def protected(q: NDArray, is_stereo: NDArray, radius: float) -> NDArray[np.bool_]:
-    """The stereo points and every point within ``radius`` of one: carving keeps them (the
-    stereo points are visibility-aware; the focal points next to them are the same object's)."""
-    from scipy.spatial import cKDTree
-
-    out = np.asarray(is_stereo, bool).copy()
-    if out.any() and (~out).any():
-        d, _ = cKDTree(q[out]).query(q[~out], k=1, distance_upper_bound=radius)
-        out[np.flatnonzero(~out)[np.isfinite(d)]] = True
-    return out
 
 
 def with_stereo_points(p: NDArray, q: NDArray, rest: NDArray, room, viewpoints
