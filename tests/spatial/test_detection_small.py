@@ -168,3 +168,28 @@ def test_unresolved_lamps_radiance_from_its_pixels_flux():
                         0.5 * LAMP_Y * 0.1)
     assert got is not None
     assert abs(float(got @ LUM) / LAMP_Y - 1) < 0.1           # measured within a few percent
+
+
+def test_unresolved_wall_lamp_tilted_32_degrees_is_put_on_its_wall():
+    """Family seed 23's 16 x 10 cm wall lamp (2.1 px at 96 px) came out 32 degrees off its wall,
+    its centre 3 mm from it: flagged unresolved, its facing is not fixed by the rays, so it is put
+    on the wall (``UNRESOLVED_SNAP_DEG``); a resolved panel so tilted keeps its tilt (15 degrees)."""
+    from usdibl.spatial.light import AreaLight
+    from usdibl.spatial.light_extraction.room import lights_inside_room
+
+    def lamp(unsure):
+        t = math.radians(32.0)
+        n = np.array([math.cos(t), math.sin(t), 0.0])              # emission: into the room (+x), tilted
+        ex = np.array([0.0, 0.0, 1.0])
+        m = np.eye(4)
+        m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = ex, np.cross(-n, ex), -n, [-3.295, 2.48, 1.21]
+        return AreaLight(shape="rect", world_from_light=m, width=0.166, height=0.126,
+                         radius=0.5 * math.hypot(0.166, 0.126), radiance=np.full(3, 100.0),
+                         texture=np.full((2, 2, 3), 100.0, np.float32),
+                         custom={"unsure": ["unresolved"]} if unsure else {})
+    lo, hi = [-3.2976, 0.0, -3.81], [3.2976, 3.42, 3.81]
+    (on,), _ = lights_inside_room([lamp(True)], np.eye(3), lo, hi)
+    (kept,), _ = lights_inside_room([lamp(False)], np.eye(3), lo, hi)
+    assert "on_face" in on.flags and np.allclose(on.emission_direction, [1.0, 0.0, 0.0])
+    assert abs(on.centre[0] - (-3.2976 + 0.002)) < 1e-9
+    assert "on_face" not in kept.flags and kept.emission_direction[0] < 0.9

@@ -17,7 +17,8 @@ import numpy as np
 from ..light import AreaLight
 from .vectors import canonical_axes, normalised
 
-__all__ = ["ROOM_TOLERANCE_M", "SNAP_INSET_M", "BALL_FACE_RATIO", "FACE_SNAP_M", "FACE_SNAP_DEG", "outside_room",
+__all__ = ["ROOM_TOLERANCE_M", "SNAP_INSET_M", "BALL_FACE_RATIO", "FACE_SNAP_M", "FACE_SNAP_DEG", "UNRESOLVED_SNAP_DEG",
+           "outside_room",
            "lights_inside_room"]
 
 #: How far outside the room box a light's centre may lie, metres (0.1: the box is estimated
@@ -51,6 +52,12 @@ BALL_FACE_RATIO = 0.5
 #: 25 cm across (0.5 x 0.25 m x sin 15 degrees).
 FACE_SNAP_M = 0.03
 FACE_SNAP_DEG = 15.0
+#: The angle of the face snap for a light flagged ``unresolved`` (a pixel or two of its nearest
+#: view: its rays fix its centre and power, not its facing). The family's unresolved wall lamps
+#: within 3 cm of their wall came out 32 - 35 degrees off it (seeds 15 and 23 at quick sizes, the
+#: latter 100 % of the room's light: left tilted, the room's worst point 42 %, on the wall 33 %
+#: or less); 60 degrees takes them and leaves a light seen nearly edge-on alone.
+UNRESOLVED_SNAP_DEG = 60.0
 
 
 def outside_room(light: AreaLight, bounds: Sequence[Sequence[float]] | None) -> float:
@@ -179,7 +186,8 @@ def _on_face(x: AreaLight, r: np.ndarray, lo: np.ndarray, hi: np.ndarray, c: np.
         return x, ""
     n_room = r.T @ x.emission_direction
     dist = np.concatenate([c - lo, hi - c])           # to the faces x-, y-, z-, x+, y+, z+
-    cos_lim = np.cos(np.radians(FACE_SNAP_DEG))
+    unresolved = "unresolved" in (x.custom or {}).get("unsure", ())
+    cos_lim = np.cos(np.radians(UNRESOLVED_SNAP_DEG if unresolved else FACE_SNAP_DEG))
     best = None
     for k in range(6):
         axis = k % 3
