@@ -73,6 +73,7 @@ from .focal_stage import (
 )
 from .focal_volume import FocalVolume, read_focal_volume_vdb
 from .reflectance import HALO_TEXELS, SURFACE_MODES, ReflectanceResult, estimate_reflectance
+from .geom.emitter_faces import faces_behind_emitters
 from .geom.face_sweep import probe_views
 from .geometry import (
     PointCloud,
@@ -86,7 +87,7 @@ from .geometry import (
     with_openings,
 )
 from .light import AreaLight, light_from_record
-from .light_extraction.room import lights_inside_room
+from .light_extraction.room import FACE_SNAP_DEG, lights_inside_room
 from .lights import LightSettings
 from .radiance_samples import RadianceSamples, radiance_samples
 from .reprojection.openings import detect_openings, far_source_lights, unsure_summary
@@ -597,6 +598,27 @@ def geometry_phase(capture: Capture, cloud: PointCloud | None, volume: FocalVolu
     return GeometryPhase(geometry, time.perf_counter() - t)
 
 
+def faces_from_lights(gp: GeometryPhase, lights: Sequence[AreaLight], inputs: EditedInputs, settings: SpatialSettings,
+                      decisions: dict[str, Any]) -> GeometryPhase:
+    """A weak room face fitted in front of agreeing flush panels moved out to them
+    (:func:`.geom.emitter_faces.faces_behind_emitters`); fitted geometry only."""
+    if inputs.edited is not None or (inputs.user_meshes and settings.user_geometry_mode == "replace") or not lights:
+        return gp
+    g, moves = faces_behind_emitters(gp.geometry, [x.centre for x in lights],
+                                     [x.emission_direction for x in lights],
+                                     [x.shape in ("rect", "disk") for x in lights], [x.name for x in lights],
+                                     max_tilt_deg=FACE_SNAP_DEG)
+    if not moves:
+        return gp
+    decisions["room_faces_from_lights"] = [
+        f"{m['face']} moved out {m['moved_m'] * 100:.1f} cm ({m['from_m']:.3f} -> {m['to_m']:.3f} m, room frame) to the "
+        f"plane of {', '.join(m['emitters'])} (its plane held {m['density_share']:.2f} of the room's points per m^2)"
+        for m in moves]
+    for line in decisions["room_faces_from_lights"]:
+        log.info("spatial: room face %s", line)
+    return replace(gp, geometry=g)
+
+
 def _atlases(meshes: Sequence[SurfaceMesh], texel: float, flag: str | None = None) -> list[MeshAtlas]:
     check_atlas_budget(meshes, texel, flag=flag)
     return [build_atlas(m, texel) for m in meshes]
@@ -1060,6 +1082,7 @@ def _run_phases(staging: Path, out: Path, capture: Capture, settings: SpatialSet
     timings["point_cloud"] = pc.seconds if pc is not None else 0.0
     step(1)
     gp = geometry_phase(capture, pc.cloud if pc is not None else None, vol.volume, settings, inputs, samples)
+    gp = faces_from_lights(gp, lp.lights, inputs, settings, decisions)
     step(1)
     report["geometry"] = _json_safe(gp.geometry.stats)
     if gp.geometry.stats.get("room", {}).get("unsure"):   # room sides no plane the capture saw supports
