@@ -53,6 +53,8 @@ This module is the model's public face (every name is importable from here); the
   photo-consistency;
 - :mod:`~usdibl.spatial.geom.furniture` and :mod:`~usdibl.spatial.geom.carving`: boxes and hulls
   of the points the room does not explain, clipped to the space the capture saw through;
+- :mod:`~usdibl.spatial.geom.emitter_faces`: a weak room face fitted in front of agreeing flush
+  panels moved out to their plane (the stage applies it once the lights are extracted);
 - :mod:`~usdibl.spatial.geom.openings`: :func:`with_openings`;
 - :mod:`~usdibl.spatial.geom.user`: user geometry and mesh validation.
 
