@@ -146,7 +146,10 @@ TARGETS = ("lights_found", "unmatched_power", "irradiance_error", "single_probe_
 #: test on HEAD 9dfc8b5 at 16:45, docs/spatial_family.md; unchanged on the fourth session's c86a03d); every other pair is a strict xfail with
 #: its reason below (the geometry fit and the light extraction changed during the session: re-measure)
 MEETS = frozenset({(7, "lights_found"), (7, "unmatched_power"), (7, "single_probe_ratio"),
-                   (13, "unmatched_power"), (13, "single_probe_ratio")})
+                   (13, "unmatched_power"), (13, "single_probe_ratio"),
+                   # seed 8 since the stereo furniture points (geom/stereo.py, fifth session, HB):
+                   # near_light_0 34.4 -> 9.7 %, every point under 10 % (measured at 22:55)
+                   (8, "irradiance_error"), (8, "single_probe_ratio")})
 
 #: why a room misses the targets it misses at this test's size (each failing point's cause from
 #: usdibl.evaluation.family.point_cause)
@@ -154,7 +157,8 @@ WHY = {
     8: "at 64 px seed 8's room box is right since the probe-image sweep (x min and z min moved 0.43 and 0.83 m "
        "in, were 0.5 - 0.8 m too large) and its courtyard window is cut (far field 5.3 %), but its flush panel "
        "(74 % of the energy) is extracted 7.7 cm off and split into two rects, and the hanging sphere as a rect "
-       "0.47 m off (measured at 20:30, fourth session): near_light_0 34 %, the other points within 8.5 %",
+       "0.47 m off (measured at 20:30, fourth session); its irradiance targets are met since the stereo "
+       "furniture points (near_light_0 34 -> 9.7 %, fifth session), its light targets not",
     7: "seed 7 (one large flush rect, found): no furniture fitted, so 0.3 m over box 0 the floor is seen 0.89 m "
        "below instead of the cabinet top 0.30 m below (13 %; the single probe there: 728 %); the other eight "
        "points within 10 %",
