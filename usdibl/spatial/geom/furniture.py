@@ -66,7 +66,8 @@ CARVE_PAD_CELLS = 1.0
 #: default of :func:`furniture`'s ``carve``; docs/spatial_family.md, "Furniture: carving and
 #: clusters").
 CARVE = True
-#: A cluster of stereo points (:func:`furniture`): its box spans these percentiles of them, its bottom is at the floor within this many
+#: A cluster of stereo points (:func:`furniture`): its box spans these percentiles of them (2 - 98
+#: left family seed 0's cabinet front 23 cm out), its bottom is at the floor within this many
 #: tolerances (a side's lowest part is seen by few probes, from steep angles)...
 STEREO_BOX_PERCENTILES = (5, 95)
 STEREO_FLOOR_GAP_TOLERANCES = 8.0

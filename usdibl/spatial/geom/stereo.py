@@ -15,12 +15,16 @@ For each capture position (the *reference*) and each of :data:`DIRECTIONS` direc
    :data:`FRONT_MARGIN_TOL` tolerances in front of the room face); at each depth the point is
    looked up in every other view that sees it from an angle of at least
    :data:`MIN_PARALLAX_DEG` (a view along the same ray agrees at every depth), and the score is
-   the mean of the :data:`K_BEST` smallest clipped squared log-luminance differences to the
-   reference (*best-k*: the views an object hides disagree but do not veto;
-   Kang, Szeliski and Chai 2001);
+   the mean of the best-agreeing :data:`BEST_SHARE` (at least :data:`K_BEST`) of the clipped
+   squared log-luminance differences to the reference (the views an object hides disagree but
+   do not veto; Kang, Szeliski and Chai 2001);
 3. a surface point is the depth of the lowest score where it is a clear minimum: at most
    :data:`MAX_SCORE`, and :data:`MIN_CONTRAST` times below both the ray's median score and the
-   room face's.
+   room face's;
+4. a point is kept only where points found from :data:`MIN_OTHER_REFS` other positions lie
+   near it (:func:`confirmed_points`).
+
+Rays at or next to a light (:data:`MAX_BRIGHTNESS`, :data:`BRIGHT_MARGIN_TEXELS`) are not swept.
 
 References
 ----------
@@ -40,8 +44,8 @@ from numpy.typing import NDArray
 
 from ...probe.latlong import world_to_latlong
 
-__all__ = ["stereo_points", "with_stereo_points", "sweep_rays", "fibonacci_directions", "DIRECTIONS", "K_BEST", "MAX_SCORE",
-           "MIN_CONTRAST", "MIN_PARALLAX_DEG"]
+__all__ = ["stereo_points", "with_stereo_points", "sweep_rays", "fibonacci_directions", "confirmed_points",
+           "DIRECTIONS", "K_BEST", "BEST_SHARE", "MAX_SCORE", "MIN_CONTRAST", "MIN_PARALLAX_DEG", "STEREO"]
 
 log = logging.getLogger(__name__)
 
