@@ -155,20 +155,25 @@ def test_lights_are_seated_in_front_of_their_surface():
     assert np.all(s.corners[:, 1] > 0.0)
 
 
-@pytest.mark.parametrize("tilt_deg,seated_flat", [(12.0, True), (14.5, True), (16.0, False)])
-def test_a_panel_within_the_face_snap_angle_is_seated_flat(tilt_deg, seated_flat):
+@pytest.mark.parametrize("tilt_deg,size,seated_flat", [(12.0, 0.6, True), (14.5, 0.6, True), (16.0, 0.1, False),
+                                                      (16.0, 0.6, True), (30.0, 0.6, True), (50.0, 0.6, False)])
+def test_a_panel_on_its_surface_is_seated_flat(tilt_deg, size, seated_flat):
     """The take room's strip and accent came out 11-12 degrees off their ceiling: within the
-    extraction's face snap (15 degrees) a panel is turned flat; beyond it, it is left as found."""
+    extraction's face snap (15 degrees) a panel is turned flat. Beyond it a panel is flattened
+    only when, left tilted, its rim would pass through the surface by more than the tolerance
+    (a 0.6 m panel: 0.42 m x sin 16 = 12 cm > 5 cm; a 0.1 m one: 2 cm), up to 45 degrees."""
     atlas = build_atlas(_plane(2.0), 0.1)
     m = np.eye(4)
     tilt = np.radians(tilt_deg)
     z = np.array([0.0, -np.cos(tilt), np.sin(tilt)])
     x = np.array([1.0, 0.0, 0.0])
     m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, np.cross(z, x), z, [0.1, -0.004, 0.0]
-    seated, moves = seat_lights([AreaLight(name="L", world_from_light=m, width=0.6, height=0.6)], [atlas], tolerance=0.05)
+    light = AreaLight(name="L", world_from_light=m, width=size, height=size)
+    seated, moves = seat_lights([light], [atlas], tolerance=0.05)
     up = float(seated[0].emission_direction @ np.array([0.0, 1.0, 0.0]))
     if seated_flat:
         assert up == pytest.approx(1.0, abs=1e-9) and moves[0]["tilt_removed_deg"] == pytest.approx(tilt_deg, abs=1e-6)
+        assert np.all(seated[0].corners[:, 1] > 0.0)        # whole, in front of its surface
     else:
         assert up == pytest.approx(np.cos(tilt), abs=1e-9)
 

@@ -41,6 +41,27 @@ LIGHT_CONTACT_M = 0.05
 #: up to ``tolerance`` behind it, and the ray starts ``tolerance`` in front).
 SEAT_REACH = 2.0
 
+#: A seated light tilted by more than the face snap's angle but by at most this many degrees
+#: is still turned parallel to its surface when, left tilted, its rim would dip more than the
+#: tolerance behind that surface: a panel whose centre lies on a ceiling cannot pass through it,
+#: so the tilt is the fit's error, not the lamp's. (The lit room of usdibl_samples.lit_room at
+#: the test's 64 px: its 0.4 m panel, found by the ray-convergence seeds, came out 19.4 degrees
+#: off the ceiling, its centre 2 mm below it: half of it above the ceiling, the floor's
+#: median reflectance +5.7 %; flat, -2.4 to -3.4 % (the panel 17 % too large). Before the ray
+#: seeds it was not found at all and its ceiling texels emitted in its place: +0.9 %.) Beyond 45 degrees a
+#: panel faces along its surface more than away from it: it is not on that surface.
+CUT_MAX_TILT_DEG = 45.0
+
+
+def _flatten(light: AreaLight, tilt_deg: float, max_tilt_deg: float, tolerance: float) -> bool:
+    """Turn the light parallel to its surface: within the face snap's tilt, or tilted so far
+    (up to :data:`CUT_MAX_TILT_DEG`) that its rim (a rect's half diagonal, a disk's radius) would
+    pass through the surface by more than ``tolerance``."""
+    if tilt_deg <= max_tilt_deg:
+        return True
+    rim = 0.5 * math.hypot(light.width, light.height) if light.shape == "rect" else float(light.radius)
+    return tilt_deg <= CUT_MAX_TILT_DEG and rim * math.sin(math.radians(tilt_deg)) > tolerance
+
 
 def seat_lights(lights: Sequence[AreaLight], atlases: Sequence[MeshAtlas], *, tolerance: float,
                 offset: float = 0.002, max_tilt_deg: float = FACE_SNAP_DEG) -> tuple[list[AreaLight], list[dict[str, Any]]]:
@@ -51,7 +72,8 @@ def seat_lights(lights: Sequence[AreaLight], atlases: Sequence[MeshAtlas], *, to
     renderer, and a light tilted by a degree against its ceiling dips behind it at one edge. A
     light whose centre lies within ``tolerance`` of a surface along its emission direction (in
     front of or behind it) is turned parallel to that surface when within ``max_tilt_deg`` of
-    it, and moved to ``offset`` in front of it. The tilt limit is the extraction's face snap
+    it (or when, left tilted, it would pass through the surface: :data:`CUT_MAX_TILT_DEG`), and
+    moved to ``offset`` in front of it. The tilt limit is the extraction's face snap
     (:data:`~usdibl.spatial.light_extraction.room.FACE_SNAP_DEG`, 15 degrees): one rule for when a
     panel is taken to lie on a surface. (At 10 degrees the take room's strip and accent, fitted
     11-12 degrees off their ceiling on the true geometry, stayed tilted and delivered 0.73 of the
@@ -84,7 +106,8 @@ def seat_lights(lights: Sequence[AreaLight], atlases: Sequence[MeshAtlas], *, to
         if n @ e < 0:
             n = -n  # the surface's side the light shines into
         tilt = math.degrees(math.acos(float(np.clip(n @ e, -1.0, 1.0))))
-        if tilt <= max_tilt_deg:
+        flat = _flatten(light, tilt, max_tilt_deg, float(tolerance))
+        if flat:
             # parallel to its surface: emission along the surface normal, axes re-orthonormalised
             z = -n
             x = m[:3, 0] - (m[:3, 0] @ z) * z
@@ -101,10 +124,10 @@ def seat_lights(lights: Sequence[AreaLight], atlases: Sequence[MeshAtlas], *, to
             continue
         m[:3, 3] = target
         out.append(replace(light, world_from_light=m, stats={**dict(light.stats), "seated_shift_m": shift,
-                                                             "seated_tilt_deg": tilt if tilt <= max_tilt_deg else 0.0}))
-        moves.append({"light": light.name, "shift_m": shift, "tilt_removed_deg": tilt if tilt <= max_tilt_deg else 0.0})
+                                                             "seated_tilt_deg": tilt if flat else 0.0}))
+        moves.append({"light": light.name, "shift_m": shift, "tilt_removed_deg": tilt if flat else 0.0})
         log.info("light %s moved %.4f m along its emission (tilt %.2f deg removed) to sit %.3f m in front of "
-                 "its surface", light.name, shift, tilt if tilt <= max_tilt_deg else 0.0, offset)
+                 "its surface", light.name, shift, tilt if flat else 0.0, offset)
     return out, moves
 
 
