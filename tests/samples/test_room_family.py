@@ -159,15 +159,16 @@ WHY = {
        "(74 % of the energy) is extracted 7.7 cm off and split into two rects, and the hanging sphere as a rect "
        "0.47 m off (measured at 20:30, fourth session); its irradiance targets are met since the stereo "
        "furniture points (near_light_0 34 -> 9.7 %, fifth session), its light targets not",
-    7: "seed 7 (one large flush rect, found): no furniture fitted, so 0.3 m over box 0 the floor is seen 0.89 m "
-       "below instead of the cabinet top 0.30 m below (13 %; the single probe there: 728 %); the other eight "
-       "points within 10 %",
+    7: "seed 7 (one large flush rect, found): at 64 px no furniture fitted (at 128 px the stereo points fit it "
+       "and the room meets every target), so 0.3 m over box 0 the floor is seen 0.89 m below instead of the "
+       "cabinet top 0.30 m below (14 %; the single probe there: 728 %; fifth session, cd3167a); the other "
+       "eight points within 10 %",
     13: "mirror ball at 64 px: the hanging disk light_4 (2 % of the energy) is not found; near_light_1 19 %, "
-        "corner_2 53 % (other geometry: wall_xneg fitted 9 cm off), over boxes 0 and 1 12 - 13 % (no furniture "
-        "fitted), centre 13 %",
-    3: "seed 3's wall sphere (all the energy) is extracted as a rect 24 cm off with 65 % too much radiance "
-       "(near_light_0 64 %), and at 64 px its overcast window is not cut (the fitted wall_xpos 24 cm outside "
-       "the true one)",
+        "corner_2 51 % (other geometry: wall_xneg), over boxes 0 and 1 12 % (no furniture fitted: the floor "
+        "seen 0.97 m below), centre 13 %, corner_0 10 % (fifth session, cd3167a)",
+    3: "seed 3's wall sphere (all the energy) is extracted as a rect 1 cm off with 57 % of its area off and "
+       "32 % off in radiance (near_light_0 44 %, corner_0 28 %, over_shape_0 24 %), and at 64 px its overcast "
+       "window is not cut (far field 100 % off; fifth session, cd3167a)",
 }
 
 #: the windows the stage cuts at 64 px (none on HEAD 9dfc8b5: seed 8's fitted wall_xpos was 12 cm and seed
