@@ -60,7 +60,8 @@ from .room import LIGHT_OFFSET_M, AreaLight, Room, default_room
 from .truth import TEXTURE_DIR, write_json
 
 __all__ = ["video_room", "light_states", "far_field_track", "frame_weights", "lit_room_video", "REC709_LUMA",
-           "LIGHT_ROLES", "FIXED_PROBE", "FAR_FIELD", "TRUTHS", "ALBEDO_PER_NIT", "MAX_ALBEDO", "PT_SPP",
+           "LIGHT_ROLES", "FIXED_PROBE", "FAR_FIELD", "FAR_FIELD_SUPERSAMPLE", "LIGHT_SUPERSAMPLE", "TRUTHS",
+           "ALBEDO_PER_NIT", "MAX_ALBEDO", "PT_SPP",
            "PT_MAX_DEPTH", "CLOUD_END", "TakeVariant", "take_variant", "BASE_TAKE"]
 
 log = logging.getLogger(__name__)
@@ -96,6 +97,18 @@ MAX_ALBEDO = 0.9
 #: < 0.5 %; the per-pixel Monte Carlo noise at 16 paths is measured in docs/reflectance.md.
 PT_SPP = 16
 PT_MAX_DEPTH = 8
+#: Sub-pixel rays per axis of the take's far-field basis (the sky seen through the window), one
+#: path each: a real camera integrates its pixels, and 2 x 2 point samples of the 1024-px sky (a
+#: sun under a 64-px frame's 5.6-degree pixel) alias. On the moving takes (seeds 1, 4, 6, 7 of
+#: take_variant, 64 x 32 frames, the true window) the window's sky per frame against a 24 x 24
+#: integration: 2 x 2 up to 28 % off, 4 x 4 25 %, 6 x 6 12 %, 8 x 8 7.6 % (a fixed probe repeats
+#: the same points every frame, so its changes were exact; a moving probe's were not).
+FAR_FIELD_SUPERSAMPLE = 8
+#: Sub-pixel rays per axis (one path each) of the take's light bases: the tracker reads a light
+#: small in the frame from the pixels it partly covers, their coverage integrated over the pixel
+#: (8 x 8 sub-rays), which 2 x 2 point samples do not match. Seed 6 of take_variant (moving):
+#: the accent's track 0.162 off at 2 x 2, 0.038 at 4 x 4 (the strip 0.077 -> 0.043); cost 2x.
+LIGHT_SUPERSAMPLE = 4
 _X = np.array([1.0, 0.0, 0.0])
 _Z = np.array([0.0, 0.0, 1.0])
 
@@ -326,8 +339,10 @@ def _interreflecting(spatial: Path | None, temporal: Path, room: Room, s_poses: 
     for k, m in enumerate(t_poses):
         key = np.asarray(m, np.float64).tobytes()
         if key not in cache:
-            cache[key] = {b: _path_traced(p, m, res, supersample, spp, seed * 1000 + 500 + 7 * len(cache) + j,
-                                          threads) for j, (b, p) in enumerate(basis.items())}
+            cache[key] = {b: _path_traced(p, m, res, max(supersample, FAR_FIELD_SUPERSAMPLE if b == FAR_FIELD
+                                                         else LIGHT_SUPERSAMPLE), spp,
+                                          seed * 1000 + 500 + 7 * len(cache) + j, threads)
+                          for j, (b, p) in enumerate(basis.items())}
         frames.append(sum(weights[b][k] * img for b, img in cache[key].items()))
     _rewrite_frames(temporal, frames, first_frame, sensor, seed)
     log.info("lit room video (interreflecting): spatial %.1f s, %d basis renders %.1f s",
@@ -335,6 +350,8 @@ def _interreflecting(spatial: Path | None, temporal: Path, room: Room, s_poses: 
     return {"basis": {b: os.path.relpath(p, temporal.parent) for b, p in basis.items()},
             "interreflection": {"renderer": "usdibl_hydra radiance_along", "spp": int(spp),
                                 "supersample": int(supersample), "max_depth": PT_MAX_DEPTH,
+                                "far_field_supersample": max(int(supersample), FAR_FIELD_SUPERSAMPLE),
+                                "light_supersample": max(int(supersample), LIGHT_SUPERSAMPLE),
                                 "albedo_per_nit": ALBEDO_PER_NIT, "max_albedo": MAX_ALBEDO,
                                 "basis_renders": len(cache) * len(basis),
                                 "definition": "frame = sum_b basis_b * weight_b (frame_weights)"}}

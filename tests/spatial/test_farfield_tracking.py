@@ -256,3 +256,32 @@ def test_a_static_dome_off_per_texel_does_not_hide_a_dimming_from_a_fixed_probe(
     pos = [np.array([0.3 * np.sin(k), 1.5, 0.3 * np.cos(k)]) for k in range(4)]
     moving = track_far_field(biased, mask, [WINDOW], [frame(p, 1.0) for p in pos], _poses(pos))
     assert moving.noise > 0.01 and not moving.varies
+
+
+def test_a_moving_probes_levels_are_solved_over_the_texels_its_frames_share():
+    # a moving probe sees a sliding set of 6 texels per frame (2 new each frame); the static dome
+    # is off by a fixed factor per texel (up to 25 %: the static capture's point samples), the
+    # frames agree with each other (integrated pixels). Each frame's own ratio carries the mean
+    # error of the texels it happens to see; the joint solve over the shared texels removes it
+    # from frame to frame (the levels relative to the first frame; the common level stays the
+    # static dome's).
+    from usdibl.spatial.farfield_tracking import _joint_levels
+
+    rng = np.random.default_rng(3)
+    levels = np.array([1.0, 1.0, 0.8, 0.6, 0.6, 0.9])
+    bias = 1 + 0.25 * rng.uniform(-1, 1, 16)
+    weight = rng.uniform(0.5, 2.0, 16)
+    kept, own = [], np.zeros((len(levels), 3))
+    for k, level in enumerate(levels):
+        tex = np.arange(2 * k, 2 * k + 6)
+        y = level * bias[tex]
+        kept.append((tex, y, weight[tex]))
+        own[k] = (y * weight[tex]).sum() / weight[tex].sum()  # the frame's own ratio (grey)
+    solved = _joint_levels(own, kept) @ LUMA
+    rel_own, rel = (own @ LUMA) / (own[0] @ LUMA), solved / solved[0]
+    assert np.abs(rel_own / levels - 1).max() > 0.05, rel_own  # what a per-frame ratio gives
+    assert np.abs(rel / levels - 1).max() < 0.02, rel  # 1.7 %: the prior's pull on the new texels
+    # a fixed probe (the same texels in every frame) is left as it was
+    fixed = [(np.arange(6), lv * bias[:6], weight[:6]) for lv in levels]
+    ratio = np.outer(levels, np.ones(3))
+    assert np.array_equal(_joint_levels(ratio, fixed), ratio)

@@ -42,13 +42,14 @@ WALL_TARGET = 0.05
 
 def _make_take(work: Path, variant, sz: Mapping[str, Any]) -> tuple[Path, Path]:
     """The take's two manifests, made once per variant and size (reused when ``work`` has it)."""
-    from usdibl_samples.lit_room_video import lit_room_video
+    from usdibl_samples.lit_room_video import FAR_FIELD_SUPERSAMPLE, LIGHT_SUPERSAMPLE, lit_room_video
 
     root = work / "take"
     static, take = root / "spatial" / "capture.json", root / "temporal" / "capture.json"
     stamp = root / "made.json"
     want = json.loads(json.dumps({"variant": variant.record(),
-                                  "sizes": {k: sz[k] for k in ("res", "spatial_res", "supersample", "spp")}}))
+                                  "sizes": {k: sz[k] for k in ("res", "spatial_res", "supersample", "spp")},
+                                  "frames_supersample": [LIGHT_SUPERSAMPLE, FAR_FIELD_SUPERSAMPLE]}))
     if stamp.is_file() and json.loads(stamp.read_text()) == want and take.is_file():
         return static, take
     shutil.rmtree(root, ignore_errors=True)

@@ -76,6 +76,15 @@ EDGE_MARGIN_PX = 1.0
 #: frames of the take's 1.5 x 1.2 m window at 3 m leave 3 blocks inside the margins, and they
 #: track its sky within 0.7 %.
 MIN_TEXELS = 2
+#: Sub-pixel rays per axis over which a frame pixel's static reference is integrated
+#: (:func:`_footprint_reference`): 4, the frames' pixel spans 4 x 4 texels of the take's 256-px
+#: dome at 64 px.
+FOOTPRINT_SUBRAYS = 4
+#: Weight of the prior "the static dome is right at this texel" in :func:`_joint_levels`, per
+#: unit of the texel's own weight: (frame noise / static-dome error)^2, (5 % / 20 %)^2 on the
+#: take family's moving takes (64 x 32 frames integrated over their pixels; the 256-px dome from
+#: 128-px point-sampled panoramas).
+STATIC_PRIOR = 0.0625
 #: Scaled MADs beyond which a texel's ratio is rejected from the frame's global ratio (3 sigma).
 ROBUST_MADS = 3.0
 #: Standard errors of the per-frame ratio added to the tolerance (as the lights' NOISE_SIGMAS).
@@ -285,20 +294,84 @@ def _measure_frames(static: NDArray, mask: NDArray[np.bool_], observed: NDArray[
         cand = np.flatnonzero(mask.reshape(-1)[texel])
         ok = seen_through_openings(world[cand], poses[k, :3, 3], openings, math.pi / fh, occluded)
         pix, tex = cand[ok], texel[cand[ok]]
+        pred, valid = _footprint_reference(flat_static, flat_observed, pix, fh, fw, poses[k, :3, :3], w, h)
         counts = np.bincount(tex, minlength=h * w)
         idx = np.flatnonzero(counts)
         rgb = np.stack([np.bincount(tex, weights=img.reshape(-1, img.shape[-1])[pix, c].astype(np.float64),
                                     minlength=h * w)[idx] for c in range(3)], axis=1) / counts[idx, None]
-        obs = flat_observed[idx]
+        n_valid = np.bincount(tex, weights=valid.astype(np.float64), minlength=h * w)[idx]
+        ref = np.stack([np.bincount(tex, weights=np.where(valid, pred[:, c], 0.0), minlength=h * w)[idx]
+                        for c in range(3)], axis=1) / np.maximum(n_valid, 1.0)[:, None]
+        obs = n_valid == counts[idx]
         seen[k] = int(obs.sum())
         outlier = np.ones(idx.size, bool)
         kept.append(None)
         if seen[k] >= MIN_TEXELS:
-            ratio[k], sem[k], outlier[obs], (pos, y, wt) = _frame_ratio(rgb[obs], flat_static[idx[obs]],
-                                                                       sa[idx[obs]])
+            ratio[k], sem[k], outlier[obs], (pos, y, wt) = _frame_ratio(rgb[obs], ref[obs], sa[idx[obs]])
             kept[k] = (idx[obs][pos], y, wt)
         per_frame.append((idx[outlier], rgb[outlier]))
-    return ratio, _change_noise(sem, kept), seen, per_frame
+    return ratio, _change_noise(sem, kept), seen, per_frame, kept
+
+
+def _joint_levels(ratio: NDArray[np.float64], kept: Sequence[tuple[NDArray, NDArray, NDArray] | None]
+                  ) -> NDArray[np.float64]:
+    """The frames' far-field levels solved jointly over the texels they share (a moving probe).
+
+    A texel's luminance ratio in frame k is the frame's level times the static dome's own error
+    there (its capture's pixels binned and point-sampled differently from the take's: 10-25 %
+    per texel on the take family's moving takes, where the take's frames agree with each other
+    within a few per cent). A fixed probe keeps the same texels in every frame and its ratio of
+    sums cancels that error from frame to frame; a moving probe sees other texels in each frame,
+    and its ratio moved with them (seed 6: 1.57 where the sky was unchanged). Here, in logs, the
+    weighted least squares ``log y_kt = a_k + b_t`` with a prior ``b_t ~ 0`` of weight
+    :data:`STATIC_PRIOR` (relative to the texel's own weight: the frames' noise over the static
+    dome's, squared) gives each frame's level ``exp(a_k)``; the per-channel ratio keeps its
+    colour and takes that luminance. Unchanged when every measured frame kept the same texels.
+    """
+    frames = [k for k, t in enumerate(kept) if t is not None and len(t[0])]
+    if len(frames) < 2 or all(np.array_equal(np.sort(kept[k][0]), np.sort(kept[frames[0]][0])) for k in frames):
+        return ratio
+    tex = np.concatenate([kept[k][0] for k in frames])
+    ly = np.log(np.maximum(np.concatenate([kept[k][1] for k in frames]), 1e-12))
+    wt = np.maximum(np.concatenate([kept[k][2] for k in frames]), 1e-300)
+    fr = np.concatenate([np.full(len(kept[k][0]), i) for i, k in enumerate(frames)])
+    uniq, ti = np.unique(tex, return_inverse=True)
+    prior = STATIC_PRIOR * np.bincount(ti, weights=wt, minlength=uniq.size) / np.bincount(ti, minlength=uniq.size)
+    nf, nt = len(frames), uniq.size
+    rows = np.zeros((tex.size + nt, nf + nt))
+    rows[np.arange(tex.size), fr] = 1.0
+    rows[np.arange(tex.size), nf + ti] = 1.0
+    rows[tex.size + np.arange(nt), nf + np.arange(nt)] = 1.0
+    sw = np.sqrt(np.concatenate([wt, prior]) / float(wt.max()))
+    a = np.linalg.lstsq(rows * sw[:, None], np.concatenate([ly, np.zeros(nt)]) * sw, rcond=None)[0][:nf]
+    out = np.array(ratio, np.float64)
+    for i, k in enumerate(frames):
+        lum = float(out[k] @ REC709_LUMA)
+        if lum > 0:
+            out[k] *= math.exp(a[i]) / lum
+    return out
+
+
+def _footprint_reference(flat_static: NDArray[np.float64], flat_observed: NDArray[np.bool_], pix: NDArray[np.int64],
+                         fh: int, fw: int, rot: NDArray[np.float64], w: int, h: int
+                         ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """The static dome over each frame pixel's footprint: the mean of the dome (at the frames'
+    resolution) along :data:`FOOTPRINT_SUBRAYS` x :data:`FOOTPRINT_SUBRAYS` sub-pixel rays of
+    the pixels ``pix`` (rotated to world by ``rot``), and whether at least half of them meet an
+    observed texel (the mean is over those). A frame pixel integrates its footprint; a rotated
+    or moved probe's pixel straddles the dome's texels, so comparing it with the one texel of
+    its centre (as a fixed, axis-aligned probe may) mixes the sky's gradient into the ratio."""
+    row, col = np.divmod(pix, fw)
+    acc, cnt = np.zeros((pix.size, 3)), np.zeros(pix.size)
+    n = FOOTPRINT_SUBRAYS
+    for a in range(n):
+        for b in range(n):
+            d = np.asarray(latlong_to_world((col + (a + 0.5) / n) / fw, (row + (b + 0.5) / n) / fh), np.float64)
+            t = _texel_of(d @ rot.T, w, h)
+            seen = flat_observed[t]
+            acc[seen] += flat_static[t[seen]]
+            cnt += seen
+    return acc / np.maximum(cnt, 1.0)[:, None], 2 * cnt >= n * n
 
 
 def _block_factor(dome_width: int, frame_width: int) -> int:
@@ -407,7 +480,8 @@ def track_far_field(static: NDArray, mask: NDArray[np.bool_], openings: Sequence
         raise CaptureError(f"far field: observed {observed.shape} and mask {mask.shape} differ in size")
     f = _block_factor(mask.shape[1], np.asarray(images[0]).shape[1]) if len(images) else 1
     coarse = _coarse(static, mask, observed, f)
-    ratio, sem, seen, per_frame = _measure_frames(*coarse, openings, images, poses, frame_numbers, occluded)
+    ratio, sem, seen, per_frame, kept = _measure_frames(*coarse, openings, images, poses, frame_numbers, occluded)
+    ratio = _joint_levels(ratio, kept)
     per_frame = [_to_fine(idx, rgb, f, mask) for idx, rgb in per_frame]
     measured = (seen >= MIN_TEXELS) & np.isfinite(sem)  # sem NaN: too few texels with a static radiance
     ratio = fill_unmeasured(ratio, measured)
