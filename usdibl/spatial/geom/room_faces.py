@@ -32,8 +32,8 @@ from numpy.typing import NDArray
 from .model import Plane
 from .planes import snap
 
-__all__ = ["SideCandidate", "side_candidates", "visible_share", "side_faces", "volume_edge_points",
-           "SIDE_SUPPORT_SHARE", "MIN_VISIBLE_SHARE", "EDGE_VOXELS"]
+__all__ = ["SideCandidate", "side_candidates", "visible_share", "furniture_side", "side_faces", "volume_edge_points",
+           "SIDE_SUPPORT_SHARE", "MIN_VISIBLE_SHARE", "MIN_HEIGHT_SHARE", "EDGE_VOXELS"]
 
 #: A plane can bound the room on its side when it has at least this share of the support of the
 #: best plane on the same side (smaller ones are furniture sides or clutter); the axis-wide
@@ -57,6 +57,25 @@ OCCUPANCY_DILATE = 1
 #: rays and are weaker than it, in front of it (seed 9's wall: 92 and 140 points in front of
 #: 269) as behind it (seed 12's ceiling: 544 and 453 behind 956).
 OCCLUDER_GAP_TOLERANCES = 2.0
+#: The room frame's up axis (:func:`.planes.manhattan_frame`: columns x, up, z).
+UP_AXIS = 1
+#: A wall candidate is a furniture side, not the room's face, when its points span less than
+#: this share of the room's height (floor to ceiling: the side of a table or cabinet ends at its
+#: top)...
+MIN_HEIGHT_SHARE = 0.5
+#: ...**and** the floor's and ceiling's points more than this many tolerances beyond it...
+BEYOND_TOLERANCES = 3.0
+#: ...number at least this share of its own support (a wall ends the floor and the ceiling where
+#: it stands). From the family (docs/spatial_family.md, "Sure faces the probe images contradict",
+#: sixth session, HC): at full size the wrong sure +X face of seed 16 (a table's side 3.9 m
+#: inside the wall, 382 points) spans 0.38 of the height with 1.25 x its support of floor and
+#: ceiling points beyond it; over the 24 quick rooms the chosen walls span 0.33 (seed 12's -Z
+#: wall, a window above its points) to 0.98 of the height with at most 0.07 x their support
+#: beyond. Height alone would drop seed 12's right wall; the points beyond alone are the
+#: stronger sign, the pair is required.
+BEYOND_SHARE = 0.5
+#: The span of a candidate's points along the up axis: these percentiles (outliers left out).
+HEIGHT_PERCENTILES = (2.0, 98.0)
 #: At most this many viewpoints (probe positions) are used, evenly taken (27 in the family).
 MAX_VIEWPOINTS = 32
 #: At most this many points of a candidate are tested for visibility (evenly taken).
@@ -162,9 +181,13 @@ def visible_share(q: NDArray, cand: SideCandidate, nearer: Sequence[SideCandidat
     return float(seen.mean())
 
 
-def _choose(q: NDArray, cands: Sequence[SideCandidate], views: NDArray, centre: NDArray, tol: float
-            ) -> tuple[SideCandidate | None, list[dict[str, Any]]]:
-    """The outermost strong candidate of one side that the viewpoints see; what was tried."""
+def _choose(q: NDArray, cands: Sequence[SideCandidate], views: NDArray, centre: NDArray, tol: float,
+            ends: Sequence[SideCandidate | None] = ()) -> tuple[SideCandidate | None, list[dict[str, Any]]]:
+    """The outermost strong candidate of one side that the viewpoints see; what was tried.
+
+    With the room's floor and ceiling (``ends``: the faces chosen on the up axis) a wall
+    candidate the room's own surfaces contradict (:func:`furniture_side`) is skipped as a
+    face; it still occludes what lies behind it."""
     if not cands:
         return None, []
     best = max(c.support for c in cands)
@@ -175,10 +198,43 @@ def _choose(q: NDArray, cands: Sequence[SideCandidate], views: NDArray, centre: 
         nearer = [o for o in cands if dist[id(o)] < dist[id(c)] - OCCLUDER_GAP_TOLERANCES * tol
                   and o.support >= c.support]
         vis = visible_share(q, c, nearer, views)
-        tried.append({"offset": c.offset, "support": c.support, "visible": vis})
-        if vis >= MIN_VISIBLE_SHARE:
-            return c, tried
+        rec: dict[str, Any] = {"offset": c.offset, "support": c.support, "visible": vis}
+        tried.append(rec)
+        if vis < MIN_VISIBLE_SHARE:
+            continue
+        if c.axis != UP_AXIS and any(e is not None for e in ends):
+            why = furniture_side(q, c, ends, tol, rec)
+            if why:
+                rec["rejected"] = why
+                continue
+        return c, tried
     return None, tried
+
+
+def furniture_side(q: NDArray, cand: SideCandidate, ends: Sequence[SideCandidate | None], tol: float,
+                   rec: dict[str, Any] | None = None) -> str:
+    """Why a wall candidate is the side of a piece of furniture, not the room's wall ("" when it
+    may be the wall): its points end low (they span under :data:`MIN_HEIGHT_SHARE` of the
+    height between the floor and the ceiling, ``ends``) **and** the floor or the ceiling goes on
+    beyond it (their points more than :data:`BEYOND_TOLERANCES` tolerances past it number at
+    least :data:`BEYOND_SHARE` of its support). A wall reaches the ceiling, or ends the floor
+    and the ceiling where it stands; a table's side does neither. ``rec`` gets the measures."""
+    floor_ceiling = [e for e in ends if e is not None]
+    y = q[cand.inliers, UP_AXIS]
+    lo = ends[0].offset if ends[0] is not None else float(np.percentile(q[:, UP_AXIS], 0.5))
+    hi = ends[1].offset if len(ends) > 1 and ends[1] is not None else float(np.percentile(q[:, UP_AXIS], 99.5))
+    a, b = np.percentile(y, HEIGHT_PERCENTILES)
+    share = float(max(0.0, min(b, hi) - max(a, lo)) / (hi - lo)) if hi > lo else 1.0
+    sign = 1.0 if cand.side else -1.0
+    beyond = sum(int(np.count_nonzero(sign * (q[e.inliers, cand.axis] - cand.offset) > BEYOND_TOLERANCES * tol))
+                 for e in floor_ceiling)
+    ratio = beyond / max(cand.support, 1)
+    if rec is not None:
+        rec.update(height_share=share, beyond_share=ratio)
+    if share < MIN_HEIGHT_SHARE and ratio >= BEYOND_SHARE:
+        return (f"its points span {share:.2f} of the room's height (< {MIN_HEIGHT_SHARE}) and the floor and ceiling "
+                f"go on beyond it ({beyond} points, {ratio:.2f} of its support): a furniture side, not the wall")
+    return ""
 
 
 def side_faces(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, tol: float,
@@ -195,8 +251,9 @@ def side_faces(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float,
     cands, other = side_candidates(q, planes, r, snap_deg, tol, centre, views)
     chosen: dict[tuple[int, int], SideCandidate | None] = {}
     evidence: dict[str, Any] = {}
-    for key, cs in cands.items():
-        c, tried = _choose(q, cs, views, centre, tol)
+    for key in sorted(cands, key=lambda k: (k[0] != UP_AXIS, k)):   # the floor and the ceiling first
+        ends = [chosen.get((UP_AXIS, s)) for s in (0, 1)] if key[0] != UP_AXIS else []
+        c, tried = _choose(q, cands[key], views, centre, tol, ends)
         chosen[key] = c
         evidence[f"{'xyz'[key[0]]}{('min', 'max')[key[1]]}"] = {"tried": tried,
                                                                "chosen": None if c is None else c.offset}
