@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .depth_from_focus import depth_steps, ray_minima
+from .stereo import fibonacci_directions
 
 __all__ = ["SightRays", "sight_rays", "carved", "fibonacci_dirs", "CARVE_DIRECTIONS", "CARVE_MARGIN_TOLERANCES", "CARVE_MIN_RAYS"]
 
@@ -73,12 +74,10 @@ class SightRays:
 
 
 def fibonacci_dirs(n: int) -> NDArray[np.float64]:
-    """``n`` unit vectors spread evenly over the sphere (the Fibonacci lattice)."""
-    k = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * k / n
-    phi = np.pi * (1.0 + 5.0 ** 0.5) * k
-    s = np.sqrt(np.maximum(0.0, 1.0 - z * z))
-    return np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=1)
+    """``n`` unit vectors spread evenly over the sphere: :func:`.stereo.fibonacci_directions`'
+    lattice about the z axis (``z = 1 - 2 (k + 0.5) / n``, which :func:`sight_rays` inverts)."""
+    d = fibonacci_directions(n)
+    return np.stack([d[:, 0], -d[:, 2], d[:, 1]], axis=1)
 
 
 def _meets_boxes(o: NDArray, d: NDArray, boxes: Sequence[tuple[NDArray, NDArray]]) -> NDArray[np.bool_]:

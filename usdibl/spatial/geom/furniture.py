@@ -12,7 +12,7 @@ the tolerance) otherwise. Each box's seen faces are checked, and moved, by photo
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,7 +24,7 @@ from .photo_sweep import SWEEP_SPAN_VOXELS, accept_shift, confirmed, photo_sweep
 from .face_sweep import viewpoint_positions
 from .stereo import with_stereo_points
 
-__all__ = ["RoomFrame", "FurnitureResult", "clusters", "box_surface_distance", "cluster_box", "furniture",
+__all__ = ["RoomFrame", "FurnitureResult", "clusters", "box_surface_distance", "cluster_box", "furniture", "height_pieces",
            "CLUSTER_CELL_TOLERANCES", "MIN_CLUSTER_POINTS"]
 
 #: Default clustering cell, in tolerances.
@@ -75,6 +75,17 @@ STEREO_FLOOR_GAP_TOLERANCES = 8.0
 #: stereo points on the family's furniture lie a median 2.4 - 3.9 cm from it, the 90th
 #: percentile 9 - 10 cm: 1.5 - 1.7 tolerances; seeds 0 and 7, quick sizes).
 STEREO_EXPLAINED_TOLERANCES = 2.0
+#: A stereo cluster no box explains is split into pieces of one height before it becomes a
+#: convex hull (:func:`height_pieces`): columns (a clustering cell square, seen from above) whose
+#: tops differ by more than this many tolerances belong to different pieces. The hull of two
+#: neighbouring boxes of different heights fills the space above the lower one (family seed 8:
+#: a 0.69 m and a 1.15 m cabinet 12 cm apart, one hull over both, the test point 0.3 m above the
+#: lower one inside it, 56 % off at full size); the stereo tops of one box lie within 1.5 - 1.7
+#: tolerances of it (90th percentile, seeds 0 and 7), the family's neighbouring pieces differ by
+#: 0.2 - 0.8 m (3 - 13 tolerances at quick sizes).
+STEREO_SPLIT_TOLERANCES = 4.0
+#: Whether :func:`furniture` splits such clusters (off: one hull, as in the fifth session).
+STEREO_SPLIT = True
 #: A box's bottom is at the floor when within this of it, metres: that face is never seen.
 _ON_FLOOR_EPS = 1e-9
 
@@ -275,15 +286,60 @@ def candidate_clusters(q: NDArray, rest: NDArray, room: RoomFrame, cell: float, 
     return found
 
 
-def _stereo_clusters(q: NDArray, rest: NDArray, stereo: NDArray | None, cell: float, min_points: int
-                     ) -> tuple[list[NDArray], NDArray]:
-    """The clusters of the stereo points among ``rest`` (indices into ``q``), and the other
-    candidates without those inside a stereo cluster's bounds grown by a ``cell`` (its own
-    scattered depth-from-focus points)."""
+def _two_heights(top: NDArray) -> float | None:
+    """The threshold that splits column tops ``top`` into two classes with the largest
+    between-class variance (Otsu 1979); None for fewer than two distinct tops."""
+    t = np.sort(top)
+    if len(t) < 2 or t[0] == t[-1]:
+        return None
+    k = np.arange(1, len(t))
+    c = np.cumsum(t)
+    m0, m1 = c[:-1] / k, (c[-1] - c[:-1]) / (len(t) - k)
+    best = int(np.argmax(k * (len(t) - k) * (m1 - m0) ** 2))
+    return 0.5 * (t[best] + t[best + 1])
+
+
+def height_pieces(qc: NDArray, cell: float, step: float, min_points: int) -> list[NDArray]:
+    """Indices of the pieces of one height of a cluster's points ``qc`` (room frame, y up): the
+    points are binned into columns ``cell`` square (x, z) whose top is their highest point; the
+    tops are split in two classes (:func:`_two_heights`) when the classes' mean tops differ by
+    more than ``step``, and each class's 8-connected columns are a piece. Pieces of fewer than
+    ``min_points`` are left out; fewer than two pieces left: the whole cluster, one piece."""
+    from scipy import ndimage
+
+    whole = [np.arange(len(qc))]
+    ij = np.floor((qc[:, [0, 2]] - qc[:, [0, 2]].min(axis=0)) / cell).astype(np.int64)
+    cols, col_of = np.unique(ij, axis=0, return_inverse=True)
+    col_of = col_of.ravel()
+    top = np.full(len(cols), -np.inf)
+    np.maximum.at(top, col_of, qc[:, 1])
+    cut = _two_heights(top)
+    if cut is None or top[top > cut].mean() - top[top <= cut].mean() <= step:
+        return whole
+    pieces = []
+    for high in (False, True):
+        grid = np.zeros(cols.max(axis=0) + 1, bool)
+        sel = (top > cut) == high
+        grid[cols[sel, 0], cols[sel, 1]] = True
+        lab, _ = ndimage.label(grid, structure=np.ones((3, 3)))
+        col_lab = np.where(sel, lab[cols[:, 0], cols[:, 1]], 0)
+        for g in np.unique(col_lab[sel]):
+            pieces.append(np.flatnonzero(sel[col_of] & (col_lab[col_of] == g)))
+    pieces = [x for x in pieces if len(x) >= min_points]
+    return sorted(pieces, key=len, reverse=True) if len(pieces) >= 2 else whole
+
+
+def _stereo_clusters(q: NDArray, rest: NDArray, stereo: NDArray | None, cell: float, min_points: int,
+                     split: Callable[[NDArray], list[NDArray]] | None = None) -> tuple[list[NDArray], NDArray]:
+    """The clusters of the stereo points among ``rest`` (indices into ``q``; each cut by
+    ``split`` when given), and the other candidates without those inside a stereo cluster's
+    bounds grown by a ``cell`` (its own scattered depth-from-focus points)."""
     if stereo is None:
         return [], rest
     st, own = rest[stereo[rest]], rest[~stereo[rest]]
     found = [st[c] for c in clusters(q[st], cell, min_points)]
+    if STEREO_SPLIT and split is not None:
+        found = [piece for idx in found for piece in split(idx)]
     inside = np.zeros(len(own), bool)
     for idx in found:
         lo, hi = q[idx].min(axis=0) - cell, q[idx].max(axis=0) + cell
@@ -314,7 +370,18 @@ def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *,
     if views is None and viewpoints is not None:
         views = viewpoint_positions(viewpoints) @ np.asarray(room.world_from_room, dtype=np.float64)
     p, q, rest, stereo, out.stereo = with_stereo_points(p, q, rest, room, viewpoints)
-    st_clusters, rest = _stereo_clusters(q, rest, stereo, cell, min_points)
+
+    def split(idx: NDArray) -> list[NDArray]:
+        # a stereo cluster no box explains: its pieces of one height (STEREO_SPLIT_TOLERANCES;
+        # one that a box explains is kept whole: a box's side seen from below tops out short of
+        # its top, and its columns would make a second piece)
+        blo, bhi, _ = cluster_box(q[idx], room, centre, STEREO_BOX_PERCENTILES, STEREO_FLOOR_GAP_TOLERANCES)
+        if np.mean(box_surface_distance(q[idx], blo, bhi) <= STEREO_EXPLAINED_TOLERANCES * tol) >= box_explained:
+            return [idx]
+        return [idx[x] for x in height_pieces(q[idx], cell, STEREO_SPLIT_TOLERANCES * tol, min_points)]
+
+    st_clusters, rest = _stereo_clusters(q, rest, stereo, cell, min_points, split)
+    out.stereo["pieces"] = len(st_clusters)
     if CARVE if carve is None else carve:
         # the stereo points are visibility-aware already: only the others are carved
         free = free_space(q, rest, room, volume, views, cell=cell, min_points=min_points, threads=threads)
