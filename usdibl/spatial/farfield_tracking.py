@@ -13,7 +13,9 @@ frame, ``world_from_probe`` per frame):
    The far field is distant: its radiance depends on direction alone, so each seen pixel is
    binned into the dome texel of its world direction (as the static stage bins its samples;
    a point read at texel centres put the take's mean 3.7 % off, bilinear reads over a texel
-   up to 3x off a texel next to the sun) and a texel's radiance is its pixels' mean. Frames
+   up to 3x off a texel next to the sun) and a texel's radiance is its pixels' mean; its
+   static reference is the dome over each of its pixels' footprints
+   (:func:`_footprint_reference`: a rotated or moved probe's pixel straddles texels). Frames
    coarser than the dome are compared with it at their own resolution (the dome averaged over
    blocks of texels, a power of two a side, so each frame pixel meets the dome over its own
    footprint).
@@ -23,7 +25,9 @@ frame, ``world_from_probe`` per frame):
    times that ratio (a cloud dims all of it; the static dome, a mean over the spatial capture's
    samples, is the better estimate where the ratio explains the frame), and the seen texels the
    ratio does not explain (the rejected ones) take the frame's own radiance (a car passing
-   changes only what it covers).
+   changes only what it covers). A moving probe sees other texels in each frame, and the
+   static dome's own per-texel error moved its ratio with them: the frames' levels are solved
+   jointly over the texels they share (:func:`_joint_levels`).
    Only texels the static capture observed enter the ratio: a texel the static stage filled by
    pull-push (no capture position saw it) is no reference, and where the take sees it the
    frame's dome takes the frame's radiance.
