@@ -99,7 +99,7 @@ def test_a_table_side_is_not_the_wall_and_the_sweep_finds_the_wall(monkeypatch):
     assert g.stats["room"]["beyond_grid"]["xmax"]["action"] == "moved"
     # without the rule the table's side is the room's sure +X face, 3.3 m inside the wall
     monkeypatch.setattr(room_faces, "MIN_HEIGHT_SHARE", 0.0)
-    old = fit_geometry(cloud, tolerance=0.05, viewpoints=_views())
+    old = fit_geometry(cloud, tolerance=0.05, viewpoints=_views().positions)
     assert abs(_world_xmax(old) - TABLE_X) < 0.05
     assert not any(u.startswith("xmax") for u in old.stats["room"]["unsure"])
 

@@ -67,13 +67,13 @@ MIN_HEIGHT_SHARE = 0.5
 BEYOND_TOLERANCES = 3.0
 #: ...number at least this share of its own support (a wall ends the floor and the ceiling where
 #: it stands). From the family (docs/spatial_family.md, "Sure faces the probe images contradict",
-#: sixth session, HC): at full size the wrong sure +X face of seed 16 (a table's side 3.9 m
-#: inside the wall, 382 points) spans 0.38 of the height with 1.25 x its support of floor and
-#: ceiling points beyond it; over the 24 quick rooms the chosen walls span 0.33 (seed 12's -Z
-#: wall, a window above its points) to 0.98 of the height with at most 0.07 x their support
-#: beyond. Height alone would drop seed 12's right wall; the points beyond alone are the
-#: stronger sign, the pair is required.
-BEYOND_SHARE = 0.5
+#: sixth session, HC): at full size the wrong sure +X faces of seeds 16 and 20 (tables' sides
+#: 3.9 and 3.7 m inside the wall, 382 and 795 points) span 0.38 and 0.33 of the height with 1.25
+#: and 0.45 x their support of floor and ceiling points beyond them; over the 24 quick rooms the
+#: chosen walls span 0.33 (seed 12's -Z wall, a window above its points) to 0.98 of the height
+#: with at most 0.07 x their support beyond. So 0.2, between 0.07 and 0.45 (a factor 2 - 3 from
+#: each); height alone would drop seed 12's right wall, so the pair is required.
+BEYOND_SHARE = 0.2
 #: The span of a candidate's points along the up axis: these percentiles (outliers left out).
 HEIGHT_PERCENTILES = (2.0, 98.0)
 #: At most this many viewpoints (probe positions) are used, evenly taken (27 in the family).
