@@ -333,3 +333,33 @@ def test_ball_centre_recentred_past_another_lamps_rays():
     finally:
         shape.SPHERE_RECENTRE_ROUNDS = old
     assert np.linalg.norm(c0 - centre) > 0.05 and e0 > 2 * errors
+
+
+def test_a_ball_made_a_disk_lies_where_its_rays_agree_not_on_a_misfitted_face():
+    """Family seed 17 at 512 px through the whole stage: the head-on wall disk (true centre x =
+    4.318) fitted as a ball centred at x = 4.397, its +X wall fitted at 4.387 (6.7 cm outside the
+    true one): put on that face the disk lay 6.7 cm off (the match allows 5). The plane where its
+    bright rays agree (its window's disk fit) lies at x = 4.325: the disk is put there. On the true
+    box (that plane 0.7 cm behind the wall) it stays on the face; a plane tilted more than the face
+    snap's angle, or none, leaves it on the face as before."""
+    from usdibl.spatial.light_extraction.room import lights_inside_room
+
+    truth = np.array([4.3179, 1.6966, 0.1055])
+    alt = {"centre": [4.3248, 1.6902, 0.0807], "normal": [-0.99934, 0.00734, 0.03565], "radius": 0.636}
+
+    def ball(stats):
+        b = _ball([4.397, 1.697, 0.098], 0.63)
+        return dataclasses.replace(b, stats={**b.stats, **stats})
+
+    lo, hi = [-4.3, 0.0, -1.9], [4.387, 2.7, 1.9]                      # the stage's fitted +X wall
+    fitted, = lights_inside_room([ball({"disk_alternative": alt})], np.eye(3), lo, hi)[0]
+    old, = lights_inside_room([ball({})], np.eye(3), lo, hi)[0]
+    assert fitted.shape == old.shape == "disk" and "ball_on_face" in fitted.flags
+    assert np.linalg.norm(fitted.centre - truth) < 0.015                # measured 0.9 cm
+    assert np.linalg.norm(old.centre - truth) > 0.06                    # on the fitted face: 6.7 cm
+    assert np.allclose(fitted.emission_direction, [-1.0, 0.0, 0.0])
+    true_box, = lights_inside_room([ball({"disk_alternative": alt})], np.eye(3), lo, [4.3179, 2.7, 1.9])[0]
+    assert true_box.centre[0] == pytest.approx(4.3179 - 0.002)          # its plane lies behind: on the face
+    tilted = {**alt, "normal": [-0.94, 0.342, 0.0]}                     # 20 degrees off the face
+    on_face, = lights_inside_room([ball({"disk_alternative": tilted})], np.eye(3), lo, hi)[0]
+    assert on_face.centre[0] == pytest.approx(4.387 - 0.002)

@@ -28,7 +28,7 @@ from .plane import (EDGE_OFFSET_VOXELS, EDGE_TILT_STEP, FINE_OFFSET_VOXELS, FINE
 from .rays import RaySet, SampleSet, subsample_rays
 from .regions import Candidate
 from .settings import LightSettings
-from .shape import choose_shape, fit_to_world, prefer_sphere, rays_inside, shape_fits
+from .shape import choose_shape, fit_to_world, prefer_sphere, rays_inside, shape_fits, span_px
 from .texture import FOOTPRINT_MIN_COS, MIN_INTERIOR_SAMPLES, texture_from_rays
 from .vectors import normalised, outline, perp_frame, sphere_frame
 
@@ -119,6 +119,7 @@ class _Search:
     residuals: dict[str, float]
     best: str
     flags: list[str]
+    n_agree: NDArray | None = None    # the ray-agreement plane's normal (before the axis candidate)
 
 
 def _grazing(n: NDArray, m: NDArray) -> bool:
@@ -219,6 +220,7 @@ def _search_window(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightS
                 tried.append((min(f_k[1].values()), len(tried), p_k, n_k, f_k))
         if not tried:
             return "no shape could be fitted to the bright rays"
+        n_agree = tried[0][3] if tried[0][1] == 0 else None
         _, k_best, p0, n, (fits, residuals, _, _) = min(tried, key=lambda q: (q[0], q[1]))
         if k_best > 0:
             flags = flags + ["plane-on-axis"]
@@ -229,7 +231,7 @@ def _search_window(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightS
                 flags = flags + ["window-limited"]
             break
         radius *= WINDOW_GROWTH
-    return _Search(rays, bright, clear, nb, radius, p0, n, fits, residuals, best, flags)
+    return _Search(rays, bright, clear, nb, radius, p0, n, fits, residuals, best, flags, n_agree)
 
 
 def _refine_on_edges(s: _Search, smp: SampleSet, h: float, settings: LightSettings) -> None:
@@ -364,16 +366,37 @@ def _fit_once(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSettin
     if search.best != "sphere":
         _refine_on_edges(search, smp, crop.h, settings)
     facing = _facing_deg(search)
-    search.best = prefer_sphere(search.best, search.residuals, facing)
+    facing_agree = facing if search.n_agree is None else _facing_deg(search, search.n_agree)
+    span = _span_px(search)
+    # a ball's disk faces the views on the plane where its rays agree; the axis candidate turns it
+    search.best = prefer_sphere(search.best, search.residuals, min(facing, facing_agree), span)
     out = _emitter(crop, cand, smp, settings, search)
     if isinstance(out, str):
         return out
     light, idx = out
-    return replace(light, stats={**light.stats, "facing_deg": facing}), idx
+    stats = {**light.stats, "facing_deg": facing, "facing_agree_deg": facing_agree, "span_px_disk": span}
+    if "disk" in search.fits:        # the planar alternative of a ball (where the rays' plane puts its disk)
+        u, v = perp_frame(search.n)
+        d = search.fits["disk"]
+        stats["disk_alternative"] = {"centre": (search.p0 + d.centre[0] * u + d.centre[1] * v).tolist(),
+                                     "normal": search.n.tolist(), "radius": float(d.radius)}
+    return replace(light, stats=stats), idx
 
 
-def _facing_deg(s: _Search) -> float:
-    """Angle (degrees) between the fitted plane's normal and the bright rays' mean direction
-    (reversed): a disk fitted to a ball faces the capture positions (about 0)."""
+def _span_px(s: _Search) -> float | None:
+    """How many pixels the disk fit of the search spans in its nearest view (its diameter over
+    the nearest bright ray's distance, in pixel angles: the square root of the bright rays'
+    median solid angle), or None without a disk fit."""
+    if "disk" not in s.fits or not np.any(s.bright):
+        return None
+    u, v = perp_frame(s.n)
+    d = s.fits["disk"]
+    return span_px(s.rays, s.bright, s.p0 + d.centre[0] * u + d.centre[1] * v, float(d.radius))
+
+
+def _facing_deg(s: _Search, n: NDArray | None = None) -> float:
+    """Angle (degrees) between the fitted plane's normal (or ``n``) and the bright rays' mean
+    direction (reversed): a disk fitted to a ball faces the capture positions (about 0)."""
     m = -normalised(s.rays.d[s.bright].mean(axis=0))
-    return float(np.degrees(np.arccos(np.clip(abs(float(np.dot(m, s.n))), -1.0, 1.0))))
+    n = s.n if n is None else n
+    return float(np.degrees(np.arccos(np.clip(abs(float(np.dot(m, n))), -1.0, 1.0))))

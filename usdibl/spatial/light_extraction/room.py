@@ -154,6 +154,7 @@ def _ball_on_face(x: AreaLight, r: np.ndarray, lo: np.ndarray, hi: np.ndarray, c
     if dist[k] >= BALL_FACE_RATIO * float(x.radius):
         return x, ""
     axis, inward, on_face = _face_point(c, lo, hi, k)
+    on_face = _rays_plane(x, r, on_face, axis, inward)
     n = r @ inward                                    # world emission direction
     ex, ey, _, _ = canonical_axes(r[:, (axis + 1) % 3], r[:, (axis + 2) % 3], n, 1.0, 1.0)
     m = np.eye(4)
@@ -175,6 +176,30 @@ def _ball_on_face(x: AreaLight, r: np.ndarray, lo: np.ndarray, hi: np.ndarray, c
     where = f"{dist[k] * 100:.1f} cm in front of" if dist[k] >= 0 else f"{-dist[k] * 100:.1f} cm behind"
     return disk, (f"{x.name or x.shape} ({x.describe()}) is a disk on a room face: a ball of its radius centred "
                   f"{where} the face would cut it")
+
+
+def _rays_plane(x: AreaLight, r: np.ndarray, on_face: np.ndarray, axis: int, inward: np.ndarray) -> np.ndarray:
+    """Where along the face's normal the disk made of the ball ``x`` lies: on the plane where its
+    bright rays agree (``stats["disk_alternative"]``, the disk fit of its window) when that plane
+    is within :data:`FACE_SNAP_DEG` of the face and lies in front of it by more than
+    :data:`FACE_SNAP_M` (nearer, a planar light is put on the face too) and at most
+    :data:`ROOM_TOLERANCE_M`; on the face (``on_face``, room frame) otherwise (behind it, or no
+    alternative). The fitted face is an estimate too: family seed 17 at 512 px, the whole stage,
+    its +X wall fitted 6.7 cm outside the true one, put the head-on wall disk 6.7 cm off; its rays
+    agree 0.7 cm from the true wall there (1.4 cm in front of it at 128 px)."""
+    alt = (x.stats or {}).get("disk_alternative")
+    if not alt:
+        return on_face
+    n_alt = r.T @ np.asarray(alt["normal"], dtype=np.float64)
+    c_alt = r.T @ np.asarray(alt["centre"], dtype=np.float64)
+    if abs(float(n_alt @ inward)) < np.cos(np.radians(FACE_SNAP_DEG)):
+        return on_face
+    ahead = float((c_alt[axis] - on_face[axis]) * inward[axis])        # > 0: in front of the face
+    if not FACE_SNAP_M < ahead <= ROOM_TOLERANCE_M:     # within the face snap's reach: the face
+        return on_face
+    out = np.array(on_face, dtype=np.float64)
+    out[axis] = c_alt[axis]
+    return out
 
 
 def _on_face(x: AreaLight, r: np.ndarray, lo: np.ndarray, hi: np.ndarray, c: np.ndarray

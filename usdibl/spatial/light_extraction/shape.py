@@ -18,7 +18,7 @@ from .rays import RaySet, line_distance, plane_hits
 from .settings import SHAPES, LightSettings
 from .vectors import canonical_axes, perp_frame
 
-__all__ = ["Fit2D", "prefer_sphere", "best_threshold", "fit_rect_2d", "fit_disk_2d", "planar_fits", "choose_shape", "fit_to_world",
+__all__ = ["Fit2D", "prefer_sphere", "span_px", "best_threshold", "fit_rect_2d", "fit_disk_2d", "planar_fits", "choose_shape", "fit_to_world",
            "sphere_fit_rays", "rays_inside", "shape_fits"]
 
 #: Rotation search of the rectangle: coarse steps of 3 degrees over 90, then 0.25 degree steps
@@ -76,6 +76,21 @@ SPHERE_MAX_CONDITION = 1e8
 #: seen head-on 3.6 m away (seed 17, ratio 1.6) becomes a ball at 3.5: docs/spatial_family.md.
 FACING_DEG = 15.0
 SPHERE_RESIDUAL_RATIO = 3.5
+#: ... and only when the sphere itself explains the rays to within its outline's pixels: a shape
+#: that fits misclassifies about the rays of the pixels along its edge, a ring one pixel wide
+#: around a light D pixels across, 4 / D of its area (about half of them on the wrong side), so
+#: a sphere leaving more than SPHERE_EDGE_PX / D of the bright rays unexplained is no ball the
+#: pixels cannot tell from a disk. The ratio alone depends on the resolution: a true disk's
+#: residual falls with the pixels and a ball fitted to it does not, so at the issue's full size
+#: (512 px) family seed 14's hanging 0.81 m disk, 112 px across, became a ball (sphere 0.319,
+#: disk 0.140: ratio 2.3; at 128 px 4.6) and was lost (docs/spatial_family.md, sixth session).
+SPHERE_EDGE_PX = 2.0
+#: The span rule keeps a disk only where the disk itself is a sure fit: its residual under 0.3,
+#: the level at which a light is flagged ``light_or_bright_wall``
+#: (:data:`usdibl.spatial.lights.UNSURE_RESIDUAL`). A bright spot no shape explains (the sample
+#: room's empty middle, seeded by hand: disk 0.45, sphere 0.57) is still judged as a ball, and
+#: dropped for its residual (``max_residual``), as before.
+SURE_DISK_RESIDUAL = 0.3
 
 #: Smallest |cos| of a ray that hits the fitted light (1e-3: only rays in the light's plane are
 #: left out; the plane search's :data:`usdibl.spatial.light_extraction.rays.GRAZING_COS` is stricter).
@@ -238,17 +253,32 @@ def choose_shape(fits: Mapping[str, Any], residuals: Mapping[str, float]) -> str
     return min(fits, key=lambda k: (residuals[k], SHAPES.index(k)))
 
 
-def prefer_sphere(best: str, residuals: Mapping[str, float], facing_deg: float) -> str:
+def prefer_sphere(best: str, residuals: Mapping[str, float], facing_deg: float, span_px: float | None = None) -> str:
     """A disk that faces the capture positions and is explained nearly as well by a sphere is a
     sphere: seen from one side a ball and a disk facing the viewer cast the same bright rays, and
     only the oblique views separate them (a little). The disk is kept where the sphere's residual
     exceeds :data:`SPHERE_RESIDUAL_RATIO` x the disk's, or the disk is turned more than
-    :data:`FACING_DEG` from the mean view (a disk on a ceiling or wall seen obliquely)."""
+    :data:`FACING_DEG` from the mean view (a disk on a ceiling or wall seen obliquely), or (given
+    ``span_px``, the disk's extent in pixels of its nearest view) the sphere leaves more than
+    :data:`SPHERE_EDGE_PX` / ``span_px`` of the bright rays unexplained (the pixels resolve it)
+    while the disk is a sure fit (:data:`SURE_DISK_RESIDUAL`)."""
     if best != "disk" or "sphere" not in residuals:
+        return best
+    if (span_px is not None and span_px > 0 and residuals["sphere"] > SPHERE_EDGE_PX / span_px
+            and residuals["disk"] < SURE_DISK_RESIDUAL):
         return best
     if facing_deg <= FACING_DEG and residuals["sphere"] <= SPHERE_RESIDUAL_RATIO * residuals["disk"]:
         return "sphere"
     return best
+
+
+def span_px(rays: RaySet, bright: NDArray, centre: NDArray, radius: float) -> float:
+    """How many pixels a light of ``radius`` at ``centre`` spans in its nearest view: its diameter
+    over the nearest bright ray's origin distance, in pixel angles (the square root of the bright
+    rays' median solid angle)."""
+    near = float(np.min(np.linalg.norm(rays.o[bright] - np.asarray(centre), axis=1)))
+    pixel = float(np.sqrt(np.median(rays.sa[bright])))
+    return 2.0 * float(radius) / max(near, 1e-9) / max(pixel, 1e-12)
 
 
 def fit_to_world(fit: Fit2D, p0: NDArray, u: NDArray, v: NDArray, n: NDArray
