@@ -393,7 +393,7 @@ def lit_room_video(out_dir: str | os.PathLike, *, frames: int = 32, res: int = 1
         False: the probe stays at :data:`FIXED_PROBE`; True: the arc-and-yaw path of
         :func:`usdibl_samples.captures.temporal_poses` (poses in the manifest).
     supersample : int
-        Sub-pixel samples per axis of both captures.
+        Sub-pixel samples per axis of both captures (the take's bases: :data:`LIGHT_SUPERSAMPLE`).
     spatial : bool
         False: the temporal capture only (the first manifest is then None).
     sensor : Sensor, optional

@@ -143,12 +143,14 @@ def test_walls_respond_to_the_lights(interreflecting):
 
 
 def test_a_frame_is_the_whole_scene_rendered_at_its_states(interreflecting):
-    # linearity: frame 0 (all at base) composed from the basis = truth.usda path traced directly
-    from usdibl_samples.lit_room_video import _path_traced
+    # linearity: frame 0 (all at base) composed from the basis = truth.usda path traced directly,
+    # at the lights' bases' sub-pixel rays (a pixel partly covering a light blends it the same way)
+    from usdibl_samples.lit_room_video import LIGHT_SUPERSAMPLE, _path_traced
 
     _, temporal, _ = interreflecting
     t = load_capture(temporal)
-    direct = _path_traced(temporal.parent / "truth.usda", t.probe.world_from_probe()[0], 32, 1, 32, 99, None)
+    direct = _path_traced(temporal.parent / "truth.usda", t.probe.world_from_probe()[0], 32, LIGHT_SUPERSAMPLE, 32, 99,
+                          None)
     comp = _frame(temporal, 0)
     y = REC709_LUMA
     lit = (direct @ y) < 100.0  # surfaces, not the lights themselves
