@@ -55,6 +55,8 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+import scipy.sparse
+import scipy.sparse.linalg
 from numpy.typing import NDArray
 
 from ..errors import CaptureError
@@ -341,13 +343,15 @@ def _joint_levels(ratio: NDArray[np.float64], kept: Sequence[tuple[NDArray, NDAr
     fr = np.concatenate([np.full(len(kept[k][0]), i) for i, k in enumerate(frames)])
     uniq, ti = np.unique(tex, return_inverse=True)
     prior = STATIC_PRIOR * np.bincount(ti, weights=wt, minlength=uniq.size) / np.bincount(ti, minlength=uniq.size)
-    nf, nt = len(frames), uniq.size
-    rows = np.zeros((tex.size + nt, nf + nt))
-    rows[np.arange(tex.size), fr] = 1.0
-    rows[np.arange(tex.size), nf + ti] = 1.0
-    rows[tex.size + np.arange(nt), nf + np.arange(nt)] = 1.0
+    nf, nt, m = len(frames), uniq.size, tex.size
+    # the design matrix is sparse (two ones a measurement, one a prior row): a long take's
+    # frames x texels would not fit densely
     sw = np.sqrt(np.concatenate([wt, prior]) / float(wt.max()))
-    a = np.linalg.lstsq(rows * sw[:, None], np.concatenate([ly, np.zeros(nt)]) * sw, rcond=None)[0][:nf]
+    r = np.concatenate([np.arange(m), np.arange(m), m + np.arange(nt)])
+    c = np.concatenate([fr, nf + ti, nf + np.arange(nt)])
+    design = scipy.sparse.csr_matrix((sw[r], (r, c)), shape=(m + nt, nf + nt))
+    a = scipy.sparse.linalg.lsqr(design, np.concatenate([ly, np.zeros(nt)]) * sw, atol=1e-12, btol=1e-12,
+                                 iter_lim=20 * (nf + nt))[0][:nf]
     out = np.array(ratio, np.float64)
     for i, k in enumerate(frames):
         lum = float(out[k] @ REC709_LUMA)
