@@ -368,6 +368,8 @@ def _lights_from_extraction(extraction, texture_scales: Sequence[Any]) -> list[A
     out = []
     for i, (x, scale) in enumerate(zip(extraction.lights, texture_scales), start=1):
         st: dict[str, Any] = {"energy_share": float(x.energy_share), "flags": list(x.flags)}
+        if "disk_alternative" in x.stats:   # where a ball's rays agree: the room step's disk lies there
+            st["disk_alternative"] = x.stats["disk_alternative"]
         if x.shape == "rect":
             st["texture_file"] = f"Light_{i}.exr"  # written by the focal stage into lights/
             st["texture_scale"] = scale           # and the scale its prim carries
