@@ -142,7 +142,7 @@ def fits():
     cabinets (the stereo sweep itself is tests/spatial/test_stereo.py's): without the split and
     with it."""
     pts = _seen_points(np.random.default_rng(2))
-    orig = stereo_mod.stereo_points
+    orig, default = stereo_mod.stereo_points, furniture_mod.STEREO_SPLIT
     stereo_mod.stereo_points = lambda *a, **k: (pts, np.zeros(len(pts)), {"points": len(pts)})
     try:
         cloud, out = _room_cloud(), {}
@@ -151,7 +151,7 @@ def fits():
             out[split] = fit_geometry(cloud, viewpoints=_views())
     finally:
         stereo_mod.stereo_points = orig
-        furniture_mod.STEREO_SPLIT = True
+        furniture_mod.STEREO_SPLIT = default
     return out
 
 

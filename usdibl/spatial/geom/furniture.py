@@ -84,8 +84,12 @@ STEREO_EXPLAINED_TOLERANCES = 2.0
 #: tolerances of it (90th percentile, seeds 0 and 7), the family's neighbouring pieces differ by
 #: 0.2 - 0.8 m (3 - 13 tolerances at quick sizes).
 STEREO_SPLIT_TOLERANCES = 4.0
-#: Whether :func:`furniture` splits such clusters (off: one hull, as in the fifth session).
-STEREO_SPLIT = True
+#: Whether :func:`furniture` splits such clusters. Off by default: on, family seed 8 meets every
+#: target at full size (over_box_0 56.4 -> 3.1 %) and the quick family's false furniture volume
+#: falls 45.6 -> 44.2 m^3, but at 64 px (`make test`'s small family) seed 13's split cluster
+#: keeps a new box below its light and its single-probe ratio target is lost (near_light_2 9.0 ->
+#: 11.7 %, corner_3 3.2 -> 5.8 %; docs/spatial_family.md, "Furniture at the issue's full sizes").
+STEREO_SPLIT = False
 #: A box's bottom is at the floor when within this of it, metres: that face is never seen.
 _ON_FLOOR_EPS = 1e-9
 
@@ -338,12 +342,15 @@ def _stereo_clusters(q: NDArray, rest: NDArray, stereo: NDArray | None, cell: fl
         return [], rest
     st, own = rest[stereo[rest]], rest[~stereo[rest]]
     found = [st[c] for c in clusters(q[st], cell, min_points)]
-    if STEREO_SPLIT and split is not None:
-        found = [piece for idx in found for piece in split(idx)]
     inside = np.zeros(len(own), bool)
     for idx in found:
         lo, hi = q[idx].min(axis=0) - cell, q[idx].max(axis=0) + cell
         inside |= np.all((q[own] >= lo) & (q[own] <= hi), axis=1)
+    if STEREO_SPLIT and split is not None:
+        # after the bounds: the split changes how the stereo points are meshed, not which other
+        # points are theirs (with the pieces' bounds, family seed 8 at 64 px kept 560 more
+        # depth-from-focus points to carve, and a box by its hanging light became an emitter)
+        found = [piece for idx in found for piece in split(idx)]
     return found, own[~inside]
 
 
