@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from .rays import SampleSet
+from .rays import RaySet, SampleSet
 
 __all__ = ["UNRESOLVED_PX", "FLUX_MARGIN_PX", "FLUX_MIN_VIEWS", "flux_radiance"]
 
@@ -30,6 +30,27 @@ UNRESOLVED_PX = 3.7
 #: A pixel sees part of the lamp when its ray passes within the lamp's radius plus this many of
 #: its pixel's widths (0.75: the half-diagonal of a square pixel, 0.71, rounded up).
 FLUX_MARGIN_PX = 0.75
+#: The rays gathered around the lamp reach this many pixel widths (``sqrt(sa)``) past it, so that a
+#: pixel stretched along one axis still falls in the set: a mirror-ball pixel at polar angle theta
+#: from the camera axis is 1 / cos(theta / 2) times longer radially than ``sqrt(sa)`` (2.9 at 140
+#: degrees, 3.9 at 150, 5.8 at the 160-degree mask): 4 holds the half-length (2.9) of the longest.
+FLUX_GATHER_PX = 4.0
+#: A position's view of the lamp counts only if its rays cover at least this share of the cone of
+#: the lamp's angular radius plus a pixel footprint (:func:`_cover`): a lamp behind a mirror ball
+#: crosses the rim band and the 160-degree mask, and a view missing part of it carries that part's
+#: flux short. Family seed 4 at 256 px (the 34 cm wall ball 149 - 164 degrees from the camera axis
+#: in all 13 frames, its true centre and radius): 6 frames cover 0.98 - 1.0 (their flux 0.79 - 0.94
+#: of the truth), 5 cover 0 - 0.36 (flux 0 - 0.13: dropped), 2 cover 0.92 / 0.97 with flux 0.58 /
+#: 0.55 (kept: a lamp grazing the mask by under a pixel is not seen to); the analytic lamp's whole
+#: views cover 1.0 (tests/probe/test_mirrorball_flux.py).
+FLUX_MIN_COVER = 0.9
+#: Test directions over the cover cone (a Fibonacci disc): the cover's step is 1 / 64.
+FLUX_COVER_DIRS = 64
+#: A test direction is covered within this many footprint half-diagonals of a ray: the footprint
+#: (:meth:`SampleSet.footprint`) is a rectangle's, and a mirror ball's pixel near the rim is a
+#: sheared one (its long axis along the ball's radius, the grid's along the image's): at 1.0 whole
+#: views of the analytic ball lamp at 148 - 152 degrees covered 0.875 - 0.97.
+FLUX_COVER_SLACK = 1.5
 #: Fewest capture positions that see the lamp bright for the flux to be used.
 FLUX_MIN_VIEWS = 3
 #: The flux radiance replaces the fitted one only within this factor of it (10: beyond it the
@@ -45,6 +66,37 @@ def _projected_area(shape: str, normal: NDArray, w: float, h: float, r: float, t
     return area * np.abs(to_view @ np.asarray(normal, dtype=np.float64))
 
 
+def _cover(rays: RaySet, foot: NDArray, in_frame: NDArray, c: NDArray, reach: float) -> float:
+    """Share of the directions in the cone around the lamp (its angular radius plus the median
+    pixel footprint, from one capture position) within the footprint (``foot``, half-diagonal) of
+    one of the position's rays: 1 for a whole view, less where the lamp runs off the measured pixels."""
+    from scipy.spatial import cKDTree
+
+    k = np.flatnonzero(in_frame)
+    if k.size < 2:
+        return 0.0
+    origin = rays.o[k].mean(axis=0)
+    to = c - origin
+    dist = float(np.linalg.norm(to))
+    axis = to / max(dist, 1e-12)
+    rho = math.asin(min(1.0, reach / max(dist, 1e-12))) + float(np.median(foot[k]))
+    u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    n = FLUX_COVER_DIRS
+    rad = rho * np.sqrt((np.arange(n) + 0.5) / n)          # a uniform disc of test directions
+    phi = np.arange(n) * math.pi * (3.0 - math.sqrt(5.0))
+    q = axis + rad[:, None] * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    # each ray as seen from the position's mean origin where it passes the lamp (a mirror ball's
+    # rays leave its surface: up to its radius of parallax, 0.6 pixel at 5 m for a 5 cm ball)
+    t = np.einsum("ij,ij->i", c - rays.o[k], rays.d[k])
+    seen = rays.o[k] + t[:, None] * rays.d[k] - origin
+    seen /= np.maximum(np.linalg.norm(seen, axis=1, keepdims=True), 1e-12)
+    gap, j = cKDTree(seen).query(q)
+    return float(np.mean(gap <= FLUX_COVER_SLACK * foot[k][j]))
+
+
 def flux_radiance(smp: SampleSet, shape: str, centre: NDArray, normal: NDArray, w: float, h: float, r: float,
                   dark_below: float) -> NDArray | None:
     """RGB radiance from the flux of the pixels that see the lamp (module notes), or None when
@@ -57,17 +109,22 @@ def flux_radiance(smp: SampleSet, shape: str, centre: NDArray, normal: NDArray, 
         return None
     t_med = float(np.median(np.einsum("ij,ij->i", c - hit.o, hit.d)))
     pix = float(np.sqrt(np.median(hit.sa)))
-    rays = smp.near(c, reach + 2.0 * FLUX_MARGIN_PX * t_med * pix)
+    rays = smp.near(c, reach + FLUX_GATHER_PX * t_med * pix)
     wv = c - rays.o
     t = np.einsum("ij,ij->i", wv, rays.d)
     dist = np.sqrt(np.maximum(np.einsum("ij,ij->i", wv, wv) - t * t, 0.0))
-    sees = dist <= reach + FLUX_MARGIN_PX * t * np.sqrt(rays.sa)
+    # a pixel's reach: its footprint's half-diagonal (long side = solid angle / nearest-neighbour
+    # spacing: a mirror-ball pixel near the rim, a lat-long pixel near a pole), at least the margin
+    foot = np.maximum(smp.footprint(rays.idx), FLUX_MARGIN_PX * np.sqrt(rays.sa))
+    sees = dist <= reach + t * foot
     dark = ~sees & (rays.y < dark_below)
     bg = np.median(rays.rgb[dark], axis=0) if np.any(dark) else np.zeros(3)
     frame = smp.frame[rays.idx]
     out = []
     for f in np.unique(frame[sees & (rays.y >= dark_below)]):
         k = np.flatnonzero(sees & (frame == f))
+        if _cover(rays, foot, frame == f, c, reach) < FLUX_MIN_COVER:
+            continue
         flux = (np.maximum(rays.rgb[k] - bg, 0.0) * rays.sa[k, None]).sum(axis=0)
         to_view = -np.mean(rays.d[k], axis=0)
         to_view /= max(float(np.linalg.norm(to_view)), 1e-12)
