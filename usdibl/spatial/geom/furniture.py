@@ -17,7 +17,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from .carving import carved, sight_rays
+from .carving import SightRays, carved, sight_rays
 from .meshes import FACE_DIRS, ROOM_FACES, box_meshes, concat_meshes, hull_mesh
 from .model import SurfaceMesh
 from .photo_sweep import SWEEP_SPAN_VOXELS, accept_shift, confirmed, photo_sweep
@@ -25,7 +25,7 @@ from .face_sweep import viewpoint_positions
 from .stereo import with_stereo_points
 
 __all__ = ["RoomFrame", "FurnitureResult", "clusters", "box_surface_distance", "cluster_box", "furniture", "height_pieces",
-           "CLUSTER_CELL_TOLERANCES", "MIN_CLUSTER_POINTS"]
+           "grow_depth", "slab_evidence", "CLUSTER_CELL_TOLERANCES", "MIN_CLUSTER_POINTS"]
 
 #: Default clustering cell, in tolerances.
 CLUSTER_CELL_TOLERANCES = 3.0
@@ -90,6 +90,23 @@ STEREO_SPLIT_TOLERANCES = 4.0
 #: keeps a new box below its light and its single-probe ratio target is lost (near_light_2 9.0 ->
 #: 11.7 %, corner_3 3.2 -> 5.8 %; docs/spatial_family.md, "Furniture at the issue's full sizes").
 STEREO_SPLIT = False
+#: Whether a stereo box's vertical faces are grown through the space no probe sees through (away
+#: from the views that see its front; :func:`grow_depth`; docs/spatial_family.md, "Box depth from
+#: free space"). Off by default: on family seed 9 (quick and full size) the evidence does not
+#: tell the cabinet's unseen top from the free floor before it (measured there).
+GROW_DEPTH = False
+#: ...by at most this much beyond its fitted depth, metres (the family's furniture is 0.3 - 1.2 m
+#: deep; family seed 9's 1.2 m cabinet fitted 0.36 m deep at full size)...
+GROW_MAX_M = 1.0
+#: ...one slab of a clustering cell at a time, while rays from the capture positions find their
+#: surface on the slab within this many tolerances of the box's top (the carving margin,
+#: :data:`.carving.CARVE_MARGIN_TOLERANCES`: a surface's points scatter about a tolerance along
+#: the ray; the stereo tops lie within 1.5 - 1.7 tolerances of the true one)...
+GROW_BAND_TOLERANCES = 3.0
+#: ...and fewer than this share of the rays that meet the slab see through it (their surface
+#: below the top's band or beyond it): the carving rule (:func:`.carving.carved`: more rays
+#: through a point than end at it).
+GROW_FREE_SHARE = 0.5
 #: A box's bottom is at the floor when within this of it, metres: that face is never seen.
 _ON_FLOOR_EPS = 1e-9
 
@@ -217,6 +234,137 @@ def _box_mesh(out: FurnitureResult, room: RoomFrame, blo: NDArray, bhi: NDArray,
         "support_points": int(support), "explained_fraction": frac, "lo_room": blo.tolist(),
         "hi_room": bhi.tolist(), "faces": list(bfaces), "photo": bphoto, "snapped": snapped}))
     out.boxes += 1
+
+
+def slab_evidence(rays: SightRays, lo: NDArray, hi: NDArray, band: float, margin: float) -> tuple[int, int]:
+    """What the rays say of the slab [lo, hi] (room frame) as the top of a box at ``hi[1]``:
+    ``(top, through)``, how many rays find their surface in its footprint within ``band`` of
+    that top, and how many see through it: their surface in the footprint more than ``band``
+    below the top, or beyond the slab after crossing it below the top's band (more than
+    ``margin`` before their surface)."""
+    ok = np.isfinite(rays.depth)
+    o, d, t = rays.origins[ok], rays.dirs[ok], rays.depth[ok]
+    if not len(t):
+        return 0, 0
+    hit = o + t[:, None] * d
+    foot = np.all((hit[:, [0, 2]] >= lo[[0, 2]]) & (hit[:, [0, 2]] <= hi[[0, 2]]), axis=1)
+    top = foot & (np.abs(hit[:, 1] - hi[1]) <= band)
+    below = foot & (hit[:, 1] < hi[1] - band)
+    blo, bhi = lo.copy(), hi.copy()
+    bhi[1] = hi[1] - band
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0, t1 = (blo - o) / d, (bhi - o) / d
+        tn = np.maximum(np.nanmax(np.minimum(t0, t1), axis=1), 0.0)
+        tf = np.nanmin(np.maximum(t0, t1), axis=1)
+    crossed = (bhi[1] > blo[1]) & (tn < np.minimum(tf, t - margin))
+    return int(np.count_nonzero(top & ~crossed)), int(np.count_nonzero(below | crossed))
+
+
+def _limit(blo: NDArray, bhi: NDArray, room: RoomFrame, others: Sequence[tuple[NDArray, NDArray]], axis: int,
+           sign: int) -> float:
+    """How far the face of a box on side ``sign`` of ``axis`` may move: the room, the near face
+    of another box it overlaps across, :data:`GROW_MAX_M`."""
+    other = 2 - axis
+    limit = room.lo[axis] if sign < 0 else room.hi[axis]
+    for olo, ohi in others:
+        if olo[other] < bhi[other] and ohi[other] > blo[other] and olo[1] < bhi[1] and ohi[1] > blo[1]:
+            if sign < 0 and ohi[axis] <= blo[axis]:
+                limit = max(limit, ohi[axis])
+            elif sign > 0 and olo[axis] >= bhi[axis]:
+                limit = min(limit, olo[axis])
+    face = blo[axis] if sign < 0 else bhi[axis]
+    return face + sign * min(max(sign * (limit - face), 0.0), GROW_MAX_M)
+
+
+def photo_evidence(viewpoints, room: RoomFrame, lo: NDArray, hi: NDArray, step: float, band: float
+                   ) -> tuple[int, int]:
+    """:func:`slab_evidence` from the probe images: the rays of the capture positions above the
+    top towards points on the slab's top (``step`` / 2 apart) and where each finds its surface
+    photo-consistently (:func:`.stereo.sight_depths`; a room face that explains the ray is its
+    surface): ``(top, through)``, the rays whose surface lies within ``band`` of the top's
+    height over the slab (within half a ``step``; not on a wall: the box's fitted top may be a
+    little high, and a shallow ray then finds the true top a slab or two on), and those whose surface lies beyond the point more
+    than ``band`` below the top (the floor) or on a wall."""
+    from .stereo import sight_depths
+
+    h = 0.5 * step
+    u = np.arange(lo[0] + 0.5 * h, hi[0], h)
+    w = np.arange(lo[2] + 0.5 * h, hi[2], h)
+    uu, ww = np.meshgrid(u if len(u) else [0.5 * (lo[0] + hi[0])], w if len(w) else [0.5 * (lo[2] + hi[2])])
+    pts = np.stack([uu.ravel(), np.full(uu.size, hi[1]), ww.ravel()], axis=1)
+    depth, dist = sight_depths(viewpoints, room.world_from_room, room.lo, room.hi, room.tolerance, pts)
+    above = (viewpoint_positions(viewpoints) @ np.asarray(room.world_from_room, float))[:, 1] > hi[1] + room.tolerance
+    depth, dist, vq = depth[above], dist[above], (viewpoint_positions(viewpoints) @ np.asarray(
+        room.world_from_room, float))[above]
+    ok = np.isfinite(depth)
+    dirs = (pts[None] - vq[:, None]) / np.maximum(dist, 1e-12)[..., None]
+    hit = vq[:, None] + np.where(ok, depth, 0.0)[..., None] * dirs
+    wall = np.min(np.minimum(np.abs(hit[..., [0, 2]] - room.lo[[0, 2]]), np.abs(room.hi[[0, 2]] - hit[..., [0, 2]])),
+                  axis=-1) <= band
+    foot = np.all((hit[..., [0, 2]] >= lo[[0, 2]] - h) & (hit[..., [0, 2]] <= hi[[0, 2]] + h), axis=-1)
+    top = ok & ~wall & foot & (np.abs(hit[..., 1] - hi[1]) <= band)
+    through = ok & (wall | (hit[..., 1] < hi[1] - band)) & (depth > dist - band)
+    return int(top.sum()), int(through.sum())
+
+
+def grow_depth(blo: NDArray, bhi: NDArray, room: RoomFrame, evidence: Callable[[NDArray, NDArray], tuple[int, int]],
+               others: Sequence[tuple[NDArray, NDArray]], *, step: float
+               ) -> tuple[NDArray, NDArray, dict[str, Any]]:
+    """A box fitted to the points of the faces the capture saw, grown to its unseen extent.
+
+    Each vertical face is moved outwards one slab (``step`` thick) at a time while the capture
+    positions' rays see the box's top on the slab and fewer than :data:`GROW_FREE_SHARE` of
+    those meeting it see through it (``evidence(lo, hi)`` of the slab: ``(top, through)`` ray
+    counts, :func:`slab_evidence` or :func:`photo_evidence`), at most :data:`GROW_MAX_M`, never beyond the
+    room or into another box ``others`` it overlaps across (:func:`_limit`). A face the probes
+    see (its front; a back seen from behind) has free space before it and stays where it is.
+    """
+    info: dict[str, Any] = {"grown_m": {}}
+    out_lo, out_hi = blo.copy(), bhi.copy()
+    for axis in (0, 2):
+        for sign in (-1, 1):
+            face = blo[axis] if sign < 0 else bhi[axis]
+            limit, new = _limit(blo, bhi, room, others, axis, sign), face
+            while sign * (limit - new) >= 0.5 * step:
+                nxt = new + sign * min(step, sign * (limit - new))
+                slo, shi = blo.copy(), bhi.copy()
+                slo[axis], shi[axis] = min(new, nxt), max(new, nxt)
+                top, through = evidence(slo, shi)
+                if top == 0 or through >= GROW_FREE_SHARE * (top + through):
+                    break
+                new = nxt
+            (out_lo if sign < 0 else out_hi)[axis] = new
+            if new != face:
+                info["grown_m"]["xyz"[axis] + "-+"[sign > 0]] = float(abs(new - face))
+    return out_lo, out_hi, info
+
+
+def _grown(blo: NDArray, bhi: NDArray, room: RoomFrame, volume, views: NDArray | None, viewpoints: Any,
+           others: Sequence[tuple[NDArray, NDArray]], cell: float, threads: int | None
+           ) -> tuple[NDArray, NDArray, dict[str, Any]]:
+    """:func:`grow_depth` with the probe images' evidence (:func:`photo_evidence`) where
+    ``viewpoints`` has them, else the carving rays' (:func:`.carving.sight_rays` cast at the
+    space the box could grow into, itself grown by :data:`GROW_MAX_M` across); the box unchanged
+    without either."""
+    from .face_sweep import ProbeViews
+
+    band = GROW_BAND_TOLERANCES * room.tolerance
+    if not GROW_DEPTH:
+        return blo, bhi, {}
+    if isinstance(viewpoints, ProbeViews) and len(viewpoints):
+        def evidence(lo: NDArray, hi: NDArray) -> tuple[int, int]:
+            return photo_evidence(viewpoints, room, lo, hi, cell, band)
+    elif views is not None and len(views) and volume is not None and len(volume):
+        rlo, rhi = blo.copy(), bhi.copy()
+        rlo[[0, 2]] = np.maximum(room.lo[[0, 2]], blo[[0, 2]] - GROW_MAX_M)
+        rhi[[0, 2]] = np.minimum(room.hi[[0, 2]], bhi[[0, 2]] + GROW_MAX_M)
+        rays = sight_rays(volume, room.world_from_room, views, [(rlo, rhi)], threads=threads)
+
+        def evidence(lo: NDArray, hi: NDArray) -> tuple[int, int]:
+            return slab_evidence(rays, lo, hi, band, band)
+    else:
+        return blo, bhi, {}
+    return grow_depth(blo, bhi, room, evidence, others, step=cell)
 
 
 def free_space(q: NDArray, rest: NDArray, room: RoomFrame, volume, views: NDArray | None, *, cell: float,
@@ -394,6 +542,7 @@ def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *,
         free = free_space(q, rest, room, volume, views, cell=cell, min_points=min_points, threads=threads)
         out.carved = int(free.sum())
         rest = rest[~free]
+    st_bounds = [(np.percentile(q[i], 5, axis=0), np.percentile(q[i], 95, axis=0)) for i in st_clusters]
     for idx in st_clusters + candidate_clusters(q, rest, room, cell, min_points, out):
         pct, gap, near = BOX_PERCENTILES, FLOOR_GAP_TOLERANCES, tol
         if stereo is not None and stereo[idx].all():
@@ -411,6 +560,9 @@ def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *,
             # a stereo box's faces are not swept through the focal volume: its variance is what
             # failed on them (the top seen from above, the sides from below, in every voxel)
             blo, bhi, bphoto = ((blo, bhi, {}) if near > tol else _refine_box(volume, room, blo, bhi, bfaces, threads))
+            if near > tol:   # a stereo box: as deep as the free space behind its seen faces allows
+                blo, bhi, snapped_grow = _grown(blo, bhi, room, volume, views, viewpoints, st_bounds, cell, threads)
+                snapped = snapped + [f"grown_{k}" for k in snapped_grow.get("grown_m", {})]
             if bphoto and not any(v.get("confirmed") for v in bphoto.values()):
                 # no face of it is where the samples agree: not an object the capture saw
                 out.unconfirmed += len(idx)

@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 
 from ...probe.latlong import world_to_latlong
 
-__all__ = ["stereo_points", "with_stereo_points", "sweep_rays", "fibonacci_directions", "confirmed_points",
+__all__ = ["sight_depths", "stereo_points", "with_stereo_points", "sweep_rays", "fibonacci_directions", "confirmed_points",
            "DIRECTIONS", "K_BEST", "BEST_SHARE", "MAX_SCORE", "MIN_CONTRAST", "MIN_PARALLAX_DEG", "STEREO"]
 
 log = logging.getLogger(__name__)
@@ -211,6 +211,37 @@ def sweep_rays(maps: NDArray, positions: NDArray, ref: int, dirs: NDArray, t_fac
         depth[c[ok]] = ts[np.flatnonzero(ok), k[ok]]
         score[c[ok]] = best[ok]
     return depth, score, counts
+
+
+def sight_depths(views, r: NDArray, lo: NDArray, hi: NDArray, tol: float, targets: NDArray
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Where each capture position's ray towards each of the room-frame ``targets`` finds its
+    surface photo-consistently: depths (V, P) along the ray (m; the room face's distance where
+    the face explains the ray, :data:`ROOM_EXPLAINED`; NaN: no clear minimum, or the view
+    outside the room) and the targets' distances (V, P). Steps 1 - 3 of the module's
+    description on those rays only."""
+    r = np.asarray(r, dtype=np.float64)
+    maps = np.asarray(views.log_lum[..., 0], dtype=np.float32)
+    pos = np.asarray(views.positions, dtype=np.float64)
+    tq = np.asarray(targets, dtype=np.float64).reshape(-1, 3)
+    depth = np.full((len(pos), len(tq)), np.nan)
+    dist = np.full((len(pos), len(tq)), np.nan)
+    if len(pos) <= K_BEST or not len(tq):
+        return depth, dist
+    for v in range(len(pos)):
+        oq = pos[v] @ r
+        if np.any(oq <= lo) or np.any(oq >= hi):
+            continue
+        rel = tq - oq
+        dist[v] = np.linalg.norm(rel, axis=1)
+        dq = rel / np.maximum(dist[v], 1e-12)[:, None]
+        t_face = _room_exit(np.broadcast_to(oq, dq.shape), dq, lo, hi)
+        dw = dq @ r.T
+        lref = _lookup(maps[v:v + 1], pos[v][None], pos[v] + dw)[0]
+        s_room = _best_k(maps, pos, v, pos[v], dw, t_face[:, None], lref)[:, 0]
+        found, _, _ = sweep_rays(maps, pos, v, dw, t_face, tol)
+        depth[v] = np.where(s_room <= ROOM_EXPLAINED, t_face, found)
+    return depth, dist
 
 
 def stereo_points(views, r: NDArray, lo: NDArray, hi: NDArray, tol: float, *, directions: int = DIRECTIONS
