@@ -299,7 +299,7 @@ def _emitter(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSetting
     if crop.near_border(outline(best, centre, ex, ey, w, hgt, r)):
         flags = flags + ["border"]
     light = make_light(best, centre, n, ex, ey, w, hgt, r, tex, cand, int(s_in.size), share, s.residuals, flags)
-    extra = _resolution(final, s_in, t_in, best, w, hgt, r)
+    extra = _resolution(final, s_in, t_in, best, w, hgt, r, smp)
     if extra["resolution_px"] < UNRESOLVED_PX:       # a pixel or two: its pixels' flux, not their mean
         light = _flux_corrected(light, smp, settings.bright_relative * cand.seed_y, extra)
     if best != "sphere":     # the capture positions' median distance from the light's plane, their centroid
@@ -328,13 +328,17 @@ def _flux_corrected(light: AreaLight, smp: SampleSet, dark_below: float, extra: 
     return replace(light, texture=tex, radiance=got, flags=tuple(dict.fromkeys((*light.flags, "flux-radiance"))))
 
 
-def _resolution(final: RaySet, s_in: NDArray, t_in: NDArray, shape: str, w: float, hgt: float, r: float
-                ) -> dict[str, float]:
+def _resolution(final: RaySet, s_in: NDArray, t_in: NDArray, shape: str, w: float, hgt: float, r: float,
+                smp: SampleSet | None = None) -> dict[str, float]:
     """How many pixels the light spans in its nearest view: its extent (a rect's sqrt(w h), a
     disk's or sphere's diameter) over the distance of its nearest hit, in pixel angles (the square
-    root of the median solid angle of its rays)."""
+    root of the median solid angle of its rays; with ``smp``, at least the RMS of their pixels' two
+    sides, ``SampleSet.footprint``: a mirror ball's pixel near the rim is up to 5.8x longer along
+    the ball's radius, and a lamp there spans a pixel or two radially however wide it is across)."""
     extent = math.sqrt(max(w * hgt, 0.0)) if shape == "rect" else 2.0 * r
     pixel = float(np.sqrt(np.median(final.sa[s_in])))
+    if smp is not None and s_in.size:
+        pixel = max(pixel, math.sqrt(2.0) * float(np.median(smp.footprint(final.idx[s_in]))))
     near = float(np.min(t_in)) if t_in.size else float("inf")
     px = extent / max(near, 1e-9) / max(pixel, 1e-12)
     return {"resolution_px": float(px), "nearest_view_m": near, "pixel_rad": pixel}
