@@ -13,7 +13,9 @@ import pytest
 
 from usdibl.probe.latlong import latlong_directions
 from usdibl.spatial.geom.face_sweep import MIN_CONTRAST, probe_views, sweep_face
-from usdibl.spatial.geometry import SOURCE_FOCAL, PointCloud, fit_geometry
+from usdibl.spatial.geometry import PointCloud, fit_geometry
+
+from box_room import face_points, focal_cloud, world_xmax
 
 #: The true room (world, metres): the far +X wall at 4.1 m, 5 m from the probes.
 LO = np.array([-2.0, 0.0, -2.2])
@@ -74,20 +76,10 @@ def _rays(flat_xpos: bool = False, width: int = 128, dark_window: bool = False):
 
 def _cloud(rng) -> PointCloud:
     """Points on the floor, ceiling and walls the focal grid holds: nothing beyond x = 2.0."""
-    pts = []
-    for axis, val in ((0, LO[0]), (1, LO[1]), (1, HI[1]), (2, LO[2]), (2, HI[2])):
-        p = rng.uniform(LO, [CLOUD_END_X, HI[1], HI[2]], (1500, 3))
-        p[:, axis] = val
-        pts.append(p)
+    pts = face_points(rng, LO, np.array([CLOUD_END_X, HI[1], HI[2]]),
+                      ((0, LO[0]), (1, LO[1]), (1, HI[1]), (2, LO[2]), (2, HI[2])), 1500)
     p = np.concatenate(pts)
-    return PointCloud(p, np.zeros((len(p), 3), np.float32), np.full(len(p), SOURCE_FOCAL, np.int8),
-                      np.zeros(len(p), np.float32))
-
-
-def _world_xmax(g) -> float:
-    r = np.asarray(g.world_from_room)
-    corners = np.array([[(g.room_min, g.room_max)[(k >> a) & 1][a] for a in range(3)] for k in range(8)]) @ r.T
-    return float(corners[:, 0].max())
+    return focal_cloud(p)
 
 
 @pytest.mark.parametrize("flat", [False, True])
@@ -109,15 +101,15 @@ def test_fit_places_a_wall_beyond_the_cloud_and_flags_a_textureless_one():
     rng = np.random.default_rng(0)
     cloud = _cloud(rng)
     plain = fit_geometry(cloud, tolerance=0.05, viewpoints=probe_views(*_rays()).positions)
-    assert abs(_world_xmax(plain) - CLOUD_END_X) < 0.05           # without images: the points' end...
+    assert abs(world_xmax(plain) - CLOUD_END_X) < 0.05           # without images: the points' end...
     assert any("max" in u for u in plain.stats["room"]["unsure"])  # ...said
     g = fit_geometry(cloud, tolerance=0.05, viewpoints=probe_views(*_rays()))
-    assert abs(_world_xmax(g) - HI[0]) < FOUND_TOL_M
+    assert abs(world_xmax(g) - HI[0]) < FOUND_TOL_M
     assert not g.stats["room"]["unsure"]
     moved = [v for v in g.stats["room"]["beyond_grid"].values() if v["action"] == "moved"]
     assert len(moved) == 1
     flat = fit_geometry(cloud, tolerance=0.05, viewpoints=probe_views(*_rays(flat_xpos=True)))
-    assert abs(_world_xmax(flat) - CLOUD_END_X) < 0.05
+    assert abs(world_xmax(flat) - CLOUD_END_X) < 0.05
     assert any("probe-image sweep" in u for u in flat.stats["room"]["unsure"])
 
 
@@ -159,12 +151,11 @@ def test_outliers_beyond_the_wall_do_not_hide_it():
     cloud = _cloud(rng)
     out = rng.uniform([5.0, 0.5, -1.5], [6.5, 2.3, 1.5], (150, 3))   # 2 % of the points
     p = np.concatenate([cloud.points, out])
-    cloud = PointCloud(p, np.zeros((len(p), 3), np.float32), np.full(len(p), SOURCE_FOCAL, np.int8),
-                       np.zeros(len(p), np.float32))
+    cloud = focal_cloud(p)
     plain = fit_geometry(cloud, tolerance=0.05, viewpoints=probe_views(*_rays()).positions)
-    assert _world_xmax(plain) > 5.0                               # the outliers' end, flagged
+    assert world_xmax(plain) > 5.0                               # the outliers' end, flagged
     g = fit_geometry(cloud, tolerance=0.05, viewpoints=probe_views(*_rays()))
-    assert abs(_world_xmax(g) - HI[0]) < FOUND_TOL_M
+    assert abs(world_xmax(g) - HI[0]) < FOUND_TOL_M
     assert any(v.get("inner_pass") for v in g.stats["room"]["beyond_grid"].values())
 
 

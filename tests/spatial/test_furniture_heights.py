@@ -20,7 +20,9 @@ import usdibl.spatial.geom.stereo as stereo_mod
 from usdibl.probe.latlong import latlong_directions
 from usdibl.spatial.geom.face_sweep import probe_views
 from usdibl.spatial.geom.furniture import height_pieces
-from usdibl.spatial.geometry import SOURCE_FOCAL, PointCloud, fit_geometry
+from usdibl.spatial.geometry import PointCloud, fit_geometry
+
+from box_room import box_hit, face_points, focal_cloud, soft_checker
 
 LO = np.array([-2.5, 0.0, -2.5])
 HI = np.array([2.5, 2.8, 2.5])
@@ -41,31 +43,17 @@ TOP_TOL_M = 0.15
 def _texture(name: str, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     base = {"xneg": 0.3, "xpos": 0.5, "yneg": 0.2, "ypos": 0.7, "zneg": 0.4, "zpos": 0.35,
             "top": 1.2, "side": 0.15}[name]
-    period = 0.35 if name in ("top", "side") else 1.0
-    w = 0.5 * (1 + np.tanh(3 * np.sin(2 * np.pi * u / period) * np.sin(2 * np.pi * v / period)))
-    return base * (0.4 + 1.2 * w)
-
-
-def _hit(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray, inside: bool):
-    """Distance to box [lo, hi] (inside: where the rays leave it) and the axis of the face hit."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1, t2 = (lo - o) / d, (hi - o) / d
-    tmin = np.where(np.isnan(t1), -np.inf, np.minimum(t1, t2))
-    tmax = np.where(np.isnan(t1), np.inf, np.maximum(t1, t2))
-    if inside:
-        return tmax.min(axis=1), np.argmin(tmax, axis=1)
-    tn, tf = tmin.max(axis=1), tmax.min(axis=1)
-    return np.where((tn <= tf) & (tn > 0), tn, np.inf), np.argmax(tmin, axis=1)
+    return soft_checker(base, 0.35 if name in ("top", "side") else 1.0, u, v)
 
 
 @functools.lru_cache(maxsize=1)
 def _views():
     d = latlong_directions(WIDTH).reshape(-1, 3).astype(np.float64)
     o, dd = np.repeat(GRID, len(d), axis=0), np.tile(d, (len(GRID), 1))
-    t, axis = _hit(o, dd, LO, HI, True)
+    t, axis = box_hit(o, dd, LO, HI, True)
     on_cab = np.zeros(len(o), bool)
     for lo, hi in (LOW, HIGH):
-        tc, ac = _hit(o, dd, lo, hi, False)
+        tc, ac = box_hit(o, dd, lo, hi, False)
         near = tc < t
         t, axis, on_cab = np.where(near, tc, t), np.where(near, ac, axis), on_cab | near
     p = o + t[:, None] * dd
@@ -85,16 +73,11 @@ def _views():
 def _room_cloud() -> PointCloud:
     """Depth-from-focus points on the room's faces only (none on the cabinets)."""
     rng = np.random.default_rng(0)
-    pts = []
-    for axis, val in ((0, LO[0]), (0, HI[0]), (1, LO[1]), (1, HI[1]), (2, LO[2]), (2, HI[2])):
-        p = rng.uniform(LO, HI, (1200, 3))
-        p[:, axis] = val
-        pts.append(p)
-    p = np.concatenate(pts)
+    faces = ((0, LO[0]), (0, HI[0]), (1, LO[1]), (1, HI[1]), (2, LO[2]), (2, HI[2]))
+    p = np.concatenate(face_points(rng, LO, HI, faces, 1200))
     for lo, hi in (LOW, HIGH):
         p = p[~np.all((p >= lo - 0.01) & (p <= hi + 0.01), axis=1)]
-    return PointCloud(p, np.full((len(p), 3), 0.5, np.float32), np.full(len(p), SOURCE_FOCAL, np.int8),
-                      np.zeros(len(p), np.float32), {})
+    return focal_cloud(p, 0.5)
 
 
 def _top_over(g, lo: np.ndarray, hi: np.ndarray, margin: float = 0.05) -> float:

@@ -20,7 +20,9 @@ import pytest
 from usdibl.probe.latlong import latlong_directions
 from usdibl.spatial.geom import room_faces
 from usdibl.spatial.geom.face_sweep import probe_views
-from usdibl.spatial.geometry import SOURCE_FOCAL, PointCloud, fit_geometry
+from usdibl.spatial.geometry import PointCloud, fit_geometry
+
+from box_room import face_points, focal_cloud, world_xmax
 
 #: The true room (world, metres): the +X wall at 4.1 m, 4.3 - 5.5 m from the probes.
 LO = np.array([-2.0, 0.0, -2.2])
@@ -67,11 +69,8 @@ def _cloud(rng, *, table: bool = True, low_wall: bool = False) -> PointCloud:
     """Floor, ceiling, -X and z walls up to CLOUD_END_X; the table's near side and top; with
     ``low_wall`` the +X wall moved to CLOUD_END_X with points only in its lowest 0.3 of the height."""
     end = CLOUD_END_X
-    pts = []
-    for axis, val in ((0, LO[0]), (1, LO[1]), (1, HI[1]), (2, LO[2]), (2, HI[2])):
-        p = rng.uniform(LO, [end, HI[1], HI[2]], (1500, 3))
-        p[:, axis] = val
-        pts.append(p)
+    pts = face_points(rng, LO, np.array([end, HI[1], HI[2]]),
+                      ((0, LO[0]), (1, LO[1]), (1, HI[1]), (2, LO[2]), (2, HI[2])), 1500)
     if table:
         side = rng.uniform([TABLE_X, 0.0, TABLE_Z[0]], [TABLE_X, TABLE_TOP, TABLE_Z[1]], (300, 3))
         top = rng.uniform([TABLE_X, TABLE_TOP, TABLE_Z[0]], [TABLE_X + 0.8, TABLE_TOP, TABLE_Z[1]], (200, 3))
@@ -79,14 +78,7 @@ def _cloud(rng, *, table: bool = True, low_wall: bool = False) -> PointCloud:
     if low_wall:
         pts.append(rng.uniform([end, 0.0, LO[2]], [end, 0.3 * HI[1], HI[2]], (400, 3)))
     p = np.concatenate(pts)
-    return PointCloud(p, np.zeros((len(p), 3), np.float32), np.full(len(p), SOURCE_FOCAL, np.int8),
-                      np.zeros(len(p), np.float32))
-
-
-def _world_xmax(g) -> float:
-    r = np.asarray(g.world_from_room)
-    corners = np.array([[(g.room_min, g.room_max)[(k >> a) & 1][a] for a in range(3)] for k in range(8)]) @ r.T
-    return float(corners[:, 0].max())
+    return focal_cloud(p)
 
 
 def test_a_table_side_is_not_the_wall_and_the_sweep_finds_the_wall(monkeypatch):
@@ -95,12 +87,12 @@ def test_a_table_side_is_not_the_wall_and_the_sweep_finds_the_wall(monkeypatch):
     ev = g.stats["room"]["face_evidence"]["xmax"]
     assert ev["chosen"] is None and "furniture side" in ev["tried"][0]["rejected"]
     assert ev["tried"][0]["height_share"] < room_faces.MIN_HEIGHT_SHARE
-    assert abs(_world_xmax(g) - HI[0]) < FOUND_TOL_M                 # the sweep's wall, not the table
+    assert abs(world_xmax(g) - HI[0]) < FOUND_TOL_M                 # the sweep's wall, not the table
     assert g.stats["room"]["beyond_grid"]["xmax"]["action"] == "moved"
     # without the rule the table's side is the room's sure +X face, 3.3 m inside the wall
     monkeypatch.setattr(room_faces, "MIN_HEIGHT_SHARE", 0.0)
     old = fit_geometry(cloud, tolerance=0.05, viewpoints=_views().positions)
-    assert abs(_world_xmax(old) - TABLE_X) < 0.05
+    assert abs(world_xmax(old) - TABLE_X) < 0.05
     assert not any(u.startswith("xmax") for u in old.stats["room"]["unsure"])
 
 
@@ -111,6 +103,6 @@ def test_a_true_wall_with_low_points_stays(table):
     cloud = _cloud(np.random.default_rng(1), table=table, low_wall=True)
     g = fit_geometry(cloud, tolerance=0.05, viewpoints=_views().positions)
     ev = g.stats["room"]["face_evidence"]["xmax"]
-    assert ev["chosen"] is not None and abs(_world_xmax(g) - CLOUD_END_X) < 0.05
+    assert ev["chosen"] is not None and abs(world_xmax(g) - CLOUD_END_X) < 0.05
     assert ev["tried"][0]["height_share"] < room_faces.MIN_HEIGHT_SHARE      # low, yet kept: nothing beyond
     assert ev["tried"][0]["beyond_share"] < room_faces.BEYOND_SHARE

@@ -15,7 +15,9 @@ import numpy as np
 from usdibl.probe.latlong import latlong_directions
 from usdibl.spatial.geom.face_sweep import probe_views
 from usdibl.spatial.geom.stereo import stereo_points
-from usdibl.spatial.geometry import SOURCE_FOCAL, PointCloud, fit_geometry
+from usdibl.spatial.geometry import fit_geometry
+
+from box_room import box_hit, face_points, focal_cloud, soft_checker
 
 #: The room and the cabinet (world, metres; the cabinet stands free on the floor).
 LO = np.array([-2.5, 0.0, -2.5])
@@ -37,22 +39,7 @@ def _texture(face: str, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Radiance on a face at in-plane coordinates u, v (m): soft checkers, a brightness per face."""
     base = {"xneg": 0.3, "xpos": 0.5, "yneg": 0.2, "ypos": 0.7, "zneg": 0.4, "zpos": 0.35,
             "cab_top": 1.2, "cab_side": 0.15}[face]
-    period = 0.35 if face.startswith("cab") else 1.0
-    w = 0.5 * (1 + np.tanh(3 * np.sin(2 * np.pi * u / period) * np.sin(2 * np.pi * v / period)))
-    return base * (0.4 + 1.2 * w)
-
-
-def _faces(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray, inside: bool):
-    """Distance to the box and the axis of the face hit (inside: leaving it; else entering)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1, t2 = (lo - o) / d, (hi - o) / d
-    tmin, tmax = np.minimum(t1, t2), np.maximum(t1, t2)
-    if inside:
-        t = np.where(np.isnan(tmax), np.inf, tmax)
-        return t.min(axis=1), np.argmin(t, axis=1)
-    tmin = np.where(np.isnan(tmin), -np.inf, tmin)
-    tn, tf = tmin.max(axis=1), np.nanmin(np.where(np.isnan(tmax), np.inf, tmax), axis=1)
-    return np.where((tn <= tf) & (tn > 0), tn, np.inf), np.argmax(tmin, axis=1)
+    return soft_checker(base, 0.35 if face.startswith("cab") else 1.0, u, v)
 
 
 @functools.lru_cache(maxsize=1)
@@ -60,8 +47,8 @@ def _views():
     d = latlong_directions(WIDTH).reshape(-1, 3).astype(np.float64)
     o = np.repeat(GRID, len(d), axis=0)
     dd = np.tile(d, (len(GRID), 1))
-    t_room, a_room = _faces(o, dd, LO, HI, True)
-    t_cab, a_cab = _faces(o, dd, CAB_LO, CAB_HI, False)
+    t_room, a_room = box_hit(o, dd, LO, HI, True)
+    t_cab, a_cab = box_hit(o, dd, CAB_LO, CAB_HI, False)
     cab = t_cab < t_room
     t, axis = np.where(cab, t_cab, t_room), np.where(cab, a_cab, a_room)
     hit = o + t[:, None] * dd
@@ -102,15 +89,10 @@ def test_stereo_points_lie_on_the_cabinet_top_and_front():
 
 def test_fit_geometry_with_probe_images_fits_the_cabinet_as_a_box():
     rng = np.random.default_rng(0)
-    pts = []
-    for axis, val in ((0, LO[0]), (0, HI[0]), (1, LO[1]), (1, HI[1]), (2, LO[2]), (2, HI[2])):
-        p = rng.uniform(LO, HI, (1200, 3))
-        p[:, axis] = val
-        pts.append(p)
-    p = np.concatenate(pts)
+    faces = ((0, LO[0]), (0, HI[0]), (1, LO[1]), (1, HI[1]), (2, LO[2]), (2, HI[2]))
+    p = np.concatenate(face_points(rng, LO, HI, faces, 1200))
     p = p[~np.all((p >= CAB_LO - 0.01) & (p <= CAB_HI + 0.01), axis=1)]
-    cloud = PointCloud(p, np.full((len(p), 3), 0.5, np.float32), np.full(len(p), SOURCE_FOCAL, np.int8),
-                       np.zeros(len(p), np.float32), {})
+    cloud = focal_cloud(p, 0.5)
     without = fit_geometry(cloud, viewpoints=GRID)
     assert without.stats["boxes"] == 0   # no point of the cloud is on the cabinet
     g = fit_geometry(cloud, viewpoints=_views())
