@@ -293,9 +293,9 @@ def photo_evidence(viewpoints, room: RoomFrame, lo: NDArray, hi: NDArray, step: 
     uu, ww = np.meshgrid(u if len(u) else [0.5 * (lo[0] + hi[0])], w if len(w) else [0.5 * (lo[2] + hi[2])])
     pts = np.stack([uu.ravel(), np.full(uu.size, hi[1]), ww.ravel()], axis=1)
     depth, dist = sight_depths(viewpoints, room.world_from_room, room.lo, room.hi, room.tolerance, pts)
-    above = (viewpoint_positions(viewpoints) @ np.asarray(room.world_from_room, float))[:, 1] > hi[1] + room.tolerance
-    depth, dist, vq = depth[above], dist[above], (viewpoint_positions(viewpoints) @ np.asarray(
-        room.world_from_room, float))[above]
+    vq = viewpoint_positions(viewpoints) @ np.asarray(room.world_from_room, float)
+    above = vq[:, 1] > hi[1] + room.tolerance
+    depth, dist, vq = depth[above], dist[above], vq[above]
     ok = np.isfinite(depth)
     dirs = (pts[None] - vq[:, None]) / np.maximum(dist, 1e-12)[..., None]
     hit = vq[:, None] + np.where(ok, depth, 0.0)[..., None] * dirs
@@ -348,9 +348,9 @@ def _grown(blo: NDArray, bhi: NDArray, room: RoomFrame, volume, views: NDArray |
     without either."""
     from .face_sweep import ProbeViews
 
-    band = GROW_BAND_TOLERANCES * room.tolerance
     if not GROW_DEPTH:
         return blo, bhi, {}
+    band = GROW_BAND_TOLERANCES * room.tolerance
     if isinstance(viewpoints, ProbeViews) and len(viewpoints):
         def evidence(lo: NDArray, hi: NDArray) -> tuple[int, int]:
             return photo_evidence(viewpoints, room, lo, hi, cell, band)
@@ -542,7 +542,9 @@ def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *,
         free = free_space(q, rest, room, volume, views, cell=cell, min_points=min_points, threads=threads)
         out.carved = int(free.sum())
         rest = rest[~free]
-    st_bounds = [(np.percentile(q[i], 5, axis=0), np.percentile(q[i], 95, axis=0)) for i in st_clusters]
+    # the stereo clusters' bounds, which a growing box may not enter (wanted only with GROW_DEPTH)
+    st_bounds = [(np.percentile(q[i], 5, axis=0), np.percentile(q[i], 95, axis=0))
+                 for i in (st_clusters if GROW_DEPTH else [])]
     for idx in st_clusters + candidate_clusters(q, rest, room, cell, min_points, out):
         pct, gap, near = BOX_PERCENTILES, FLOOR_GAP_TOLERANCES, tol
         if stereo is not None and stereo[idx].all():

@@ -380,11 +380,16 @@ def _fit_once(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSettin
     light, idx = out
     stats = {**light.stats, "facing_deg": facing, "facing_agree_deg": facing_agree, "span_px_disk": span}
     if "disk" in search.fits:        # the planar alternative of a ball (where the rays' plane puts its disk)
-        u, v = perp_frame(search.n)
-        d = search.fits["disk"]
-        stats["disk_alternative"] = {"centre": (search.p0 + d.centre[0] * u + d.centre[1] * v).tolist(),
-                                     "normal": search.n.tolist(), "radius": float(d.radius)}
+        stats["disk_alternative"] = {"centre": _disk_centre(search).tolist(), "normal": search.n.tolist(),
+                                     "radius": float(search.fits["disk"].radius)}
     return replace(light, stats=stats), idx
+
+
+def _disk_centre(s: _Search) -> NDArray:
+    """The world centre of the search's disk fit (its plane's in-plane coordinates)."""
+    u, v = perp_frame(s.n)
+    d = s.fits["disk"]
+    return s.p0 + d.centre[0] * u + d.centre[1] * v
 
 
 def _span_px(s: _Search) -> float | None:
@@ -393,9 +398,7 @@ def _span_px(s: _Search) -> float | None:
     median solid angle), or None without a disk fit."""
     if "disk" not in s.fits or not np.any(s.bright):
         return None
-    u, v = perp_frame(s.n)
-    d = s.fits["disk"]
-    return span_px(s.rays, s.bright, s.p0 + d.centre[0] * u + d.centre[1] * v, float(d.radius))
+    return span_px(s.rays, s.bright, _disk_centre(s), float(s.fits["disk"].radius))
 
 
 def _facing_deg(s: _Search, n: NDArray | None = None) -> float:
