@@ -145,6 +145,10 @@ def test_the_furniture_over_the_low_cabinet_tops_out_at_its_top(fits):
     # split by height: the piece over the low cabinet ends at its top
     assert abs(_top_over(fits[True], *LOW) - LOW[1][1]) <= TOP_TOL_M, _top_over(fits[True], *LOW)
     assert fits[True].stats["stereo"]["pieces"] == 2
+    # the two pieces name the cluster they were cut from (dropped together: test_furniture_sight)
+    groups = [m.stats.get(furniture_mod.PIECE_OF_STAT) for m in fits[True].meshes if m.kind in ("box", "remainder")]
+    assert len(groups) == 2 and groups[0] is not None and groups[0] == groups[1], groups
+    assert all(furniture_mod.PIECE_OF_STAT not in m.stats for m in fits[False].meshes)
 
 
 def test_the_high_cabinet_keeps_its_top(fits):

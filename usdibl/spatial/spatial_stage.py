@@ -630,7 +630,9 @@ def _seat_and_size(capture: Capture, samples: RadianceSamples, geometry: SceneGe
                    settings: SpatialSettings, edited: bool, decisions: dict[str, Any]):
     """Clear the probes' lines of sight, seat the lights on their surfaces, choose the texel."""
     if not edited:
-        kept, dropped = clear_lines_of_sight(geometry.meshes, lights, _probe_positions(capture))
+        w = luminance_weights(settings.working_space)   # only the lines each probe saw the light along
+        kept, dropped = clear_lines_of_sight(geometry.meshes, lights, _probe_positions(capture),
+                                             sight=(samples.dirs, samples.radiance @ w, samples.frame, w))
         if dropped:
             geometry = replace(geometry, meshes=tuple(kept))
             decisions["meshes_dropped"] = dropped

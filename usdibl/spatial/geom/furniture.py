@@ -25,7 +25,7 @@ from .face_sweep import viewpoint_positions
 from .stereo import with_stereo_points
 
 __all__ = ["RoomFrame", "FurnitureResult", "clusters", "box_surface_distance", "cluster_box", "furniture", "height_pieces",
-           "grow_depth", "slab_evidence", "CLUSTER_CELL_TOLERANCES", "MIN_CLUSTER_POINTS"]
+           "grow_depth", "slab_evidence", "CLUSTER_CELL_TOLERANCES", "MIN_CLUSTER_POINTS", "PIECE_OF_STAT"]
 
 #: Default clustering cell, in tolerances.
 CLUSTER_CELL_TOLERANCES = 3.0
@@ -107,6 +107,9 @@ GROW_BAND_TOLERANCES = 3.0
 #: below the top's band or beyond it): the carving rule (:func:`.carving.carved`: more rays
 #: through a point than end at it).
 GROW_FREE_SHARE = 0.5
+#: The stats key of a furniture mesh cut from a stereo cluster by :func:`height_pieces`: the
+#: index of that cluster (its pieces share it).
+PIECE_OF_STAT = "stereo_piece_of"
 #: A box's bottom is at the floor when within this of it, metres: that face is never seen.
 _ON_FLOOR_EPS = 1e-9
 
@@ -225,14 +228,23 @@ def _refine_box(volume, room: RoomFrame, blo: NDArray, bhi: NDArray, bfaces: Seq
     return blo, bhi, bphoto
 
 
+def _piece_stats(piece_of: int | None) -> dict[str, int]:
+    """The stats entry naming the stereo cluster a piece was cut from (:func:`height_pieces`):
+    the pieces of one cluster are one body of evidence, dropped together when one of them hides
+    a light (:func:`usdibl.spatial.reprojection.seating.clear_lines_of_sight`)."""
+    return {} if piece_of is None else {PIECE_OF_STAT: int(piece_of)}
+
+
 def _box_mesh(out: FurnitureResult, room: RoomFrame, blo: NDArray, bhi: NDArray, bfaces: Sequence[str],
-              support: int, frac: float, bphoto: Mapping[str, Any], snapped: Sequence[str]) -> None:
+              support: int, frac: float, bphoto: Mapping[str, Any], snapped: Sequence[str],
+              piece_of: int | None = None) -> None:
     """Append the mesh of one furniture box (its seen faces) to ``out``."""
     bm = box_meshes(blo, bhi, room.world_from_room, inward=False, faces=bfaces)
     pts, tri = concat_meshes([bm[f][:2] for f in bfaces])
     out.meshes.append(SurfaceMesh(f"box_{out.boxes:02d}", pts, tri, "box", {
         "support_points": int(support), "explained_fraction": frac, "lo_room": blo.tolist(),
-        "hi_room": bhi.tolist(), "faces": list(bfaces), "photo": bphoto, "snapped": snapped}))
+        "hi_room": bhi.tolist(), "faces": list(bfaces), "photo": bphoto, "snapped": snapped,
+        **_piece_stats(piece_of)}))
     out.boxes += 1
 
 
@@ -482,10 +494,13 @@ def height_pieces(qc: NDArray, cell: float, step: float, min_points: int) -> lis
 
 
 def _stereo_clusters(q: NDArray, rest: NDArray, stereo: NDArray | None, cell: float, min_points: int,
-                     split: Callable[[NDArray], list[NDArray]] | None = None) -> tuple[list[NDArray], NDArray]:
+                     split: Callable[[NDArray], list[NDArray]] | None = None,
+                     groups: list[int | None] | None = None) -> tuple[list[NDArray], NDArray]:
     """The clusters of the stereo points among ``rest`` (indices into ``q``; each cut by
     ``split`` when given), and the other candidates without those inside a stereo cluster's
-    bounds grown by a ``cell`` (its own scattered depth-from-focus points)."""
+    bounds grown by a ``cell`` (its own scattered depth-from-focus points). ``groups``, when
+    given, receives for each cluster returned the index of the whole it was cut from (None for
+    a cluster left whole)."""
     if stereo is None:
         return [], rest
     st, own = rest[stereo[rest]], rest[~stereo[rest]]
@@ -498,7 +513,12 @@ def _stereo_clusters(q: NDArray, rest: NDArray, stereo: NDArray | None, cell: fl
         # after the bounds: the split changes how the stereo points are meshed, not which other
         # points are theirs (with the pieces' bounds, family seed 8 at 64 px kept 560 more
         # depth-from-focus points to carve, and a box by its hanging light became an emitter)
-        found = [piece for idx in found for piece in split(idx)]
+        cut = [split(idx) for idx in found]
+        found = [piece for pieces in cut for piece in pieces]
+        if groups is not None:
+            groups.extend(g if len(pieces) > 1 else None for g, pieces in enumerate(cut) for _ in pieces)
+    elif groups is not None:
+        groups.extend([None] * len(found))
     return found, own[~inside]
 
 
@@ -535,7 +555,8 @@ def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *,
             return [idx]
         return [idx[x] for x in height_pieces(q[idx], cell, STEREO_SPLIT_TOLERANCES * tol, min_points)]
 
-    st_clusters, rest = _stereo_clusters(q, rest, stereo, cell, min_points, split)
+    groups: list[int | None] = []
+    st_clusters, rest = _stereo_clusters(q, rest, stereo, cell, min_points, split, groups)
     out.stereo["pieces"] = len(st_clusters)
     if CARVE if carve is None else carve:
         # the stereo points are visibility-aware already: only the others are carved
@@ -545,7 +566,8 @@ def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *,
     # the stereo clusters' bounds, which a growing box may not enter (wanted only with GROW_DEPTH)
     st_bounds = [(np.percentile(q[i], 5, axis=0), np.percentile(q[i], 95, axis=0))
                  for i in (st_clusters if GROW_DEPTH else [])]
-    for idx in st_clusters + candidate_clusters(q, rest, room, cell, min_points, out):
+    for k, idx in enumerate(st_clusters + candidate_clusters(q, rest, room, cell, min_points, out)):
+        piece_of = groups[k] if k < len(groups) else None
         pct, gap, near = BOX_PERCENTILES, FLOOR_GAP_TOLERANCES, tol
         if stereo is not None and stereo[idx].all():
             pct, gap, near = STEREO_BOX_PERCENTILES, STEREO_FLOOR_GAP_TOLERANCES, STEREO_EXPLAINED_TOLERANCES * tol
@@ -569,13 +591,13 @@ def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *,
                 # no face of it is where the samples agree: not an object the capture saw
                 out.unconfirmed += len(idx)
                 continue
-            _box_mesh(out, room, blo, bhi, bfaces, len(idx), frac, bphoto, snapped)
+            _box_mesh(out, room, blo, bhi, bfaces, len(idx), frac, bphoto, snapped, piece_of)
         elif remainder and len(idx) >= MIN_HULL_POINTS:
             pts, tri = hull_mesh(p[idx], tol)
             out.meshes.append(SurfaceMesh(f"remainder_{out.remainders:02d}", pts, tri, "remainder", {
                 "support_points": int(len(idx)), "box_explained_fraction": frac,
                 "library": "scipy.spatial.ConvexHull (Qhull), facets merged within the tolerance",
-                "simplification_error_m": tol}))
+                "simplification_error_m": tol, **_piece_stats(piece_of)}))
             out.remainders += 1
         else:
             out.dropped += len(idx)

@@ -8,8 +8,9 @@ from dataclasses import replace
 from typing import Any, Sequence
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
+from ..geom.furniture import PIECE_OF_STAT
 from ..geometry import SurfaceMesh
 from ..light import AreaLight
 from ..light_extraction.room import FACE_SNAP_DEG
@@ -36,6 +37,19 @@ MAX_BLOCKED_SHARE = 0.1
 #: box_00 straddled its hanging disk's plane, 1 cm below and 6 cm above it, and hid the disk's
 #: middle from a point 0.5 m below: irradiance 11 % off there, 0.08 sr of 6.5 lux-like missing).
 LIGHT_CONTACT_M = 0.05
+
+#: A line of sight from a capture position to a point on a light counts only when that
+#: position's probe image saw the light along it: its brightest sample among the
+#: :data:`SIGHT_NEIGHBOURS` nearest in direction is at least this share of the light's radiance.
+#: The family's lamps are 20 - 10^4 times brighter than the walls (usdibl_samples.room_family),
+#: so a sample under a twentieth of the lamp sees a surface in front of it: that position did
+#: not see the lamp, and a fitted mesh on the line is no evidence against the mesh (family seed 9
+#: at full size: the cabinet grown to its true depth, x -2.26 .. -1.15 m, hid the lamp from the
+#: low probes the true cabinet hides it from, 83 of 675 lines, and was dropped).
+SIGHT_SEEN_SHARE = 0.05
+#: ...(the nearest samples' maximum: a small lamp is a pixel or two wide at 64 px; 9 samples are
+#: a probe pixel's 3 x 3 neighbourhood).
+SIGHT_NEIGHBOURS = 9
 
 #: How far beyond ``tolerance`` the seating ray may find the surface (twice: the light may be
 #: up to ``tolerance`` behind it, and the ray starts ``tolerance`` in front).
@@ -131,8 +145,42 @@ def seat_lights(lights: Sequence[AreaLight], atlases: Sequence[MeshAtlas], *, to
     return out, moves
 
 
+def _light_targets(light: AreaLight, grid: int) -> NDArray:
+    """The ``grid`` x ``grid`` points on a light (world) that the lines of sight aim at."""
+    f = (np.arange(grid) + 0.5) / grid - 0.5
+    m = np.asarray(light.world_from_light, dtype=np.float64)
+    if light.shape == "rect":
+        gx, gy = np.meshgrid(f * light.width, f * light.height)
+    else:
+        gx, gy = np.meshgrid(f * 2 * light.radius * ROUND_PROBE_SHARE, f * 2 * light.radius * ROUND_PROBE_SHARE)
+    local = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
+    return local @ m[:3, :3].T + m[:3, 3]
+
+
+def _seen_lines(sight: Any, light: AreaLight, position_index: NDArray, dirs: NDArray) -> NDArray:
+    """Which lines of sight (unit ``dirs`` from the capture positions ``position_index``) the
+    probe images saw ``light`` along (:data:`SIGHT_SEEN_SHARE`); all without ``sight``
+    (``(directions, luminance, position index, RGB luminance weights)`` of the samples) or
+    without the light's radiance."""
+    if sight is None or light.radiance is None:
+        return np.ones(len(dirs), bool)
+    from scipy.spatial import cKDTree
+
+    sdirs, slum, sframe, weights = sight
+    level = SIGHT_SEEN_SHARE * float(np.asarray(light.radiance, np.float64) @ np.asarray(weights, np.float64))
+    seen = np.ones(len(dirs), bool)
+    for i in np.unique(position_index):
+        own = np.flatnonzero(sframe == i)
+        if len(own) < SIGHT_NEIGHBOURS:
+            continue
+        sel = position_index == i
+        _, nn = cKDTree(sdirs[own]).query(dirs[sel], k=SIGHT_NEIGHBOURS)
+        seen[sel] = slum[own][nn].max(axis=1) >= level
+    return seen
+
+
 def clear_lines_of_sight(meshes: Sequence[SurfaceMesh], lights: Sequence[AreaLight], positions: ArrayLike, *,
-                         kinds: Sequence[str] = ("box", "remainder"), grid: int = 5
+                         kinds: Sequence[str] = ("box", "remainder"), grid: int = 5, sight: Any = None
                          ) -> tuple[list[SurfaceMesh], list[dict[str, Any]]]:
     """Drop fitted meshes that hide a light from the capture positions, or enclose one.
 
@@ -142,7 +190,11 @@ def clear_lines_of_sight(meshes: Sequence[SurfaceMesh], lights: Sequence[AreaLig
     lines from the positions to a ``grid`` x ``grid`` of points on each light, that contain a
     capture position, or whose bounds come within :data:`LIGHT_CONTACT_M` of one of those points
     on a light (a cluster of the light's own depth points or its halo: furniture does not touch
-    the lamps) are dropped with a warning; room faces and user meshes are not judged.
+    the lamps) are dropped with a warning; room faces and user meshes are not judged. With
+    ``sight`` (the radiance samples' ``(directions, luminance, capture position index, RGB
+    luminance weights)``), only the lines along which a position's probe image saw the light are
+    counted (:data:`SIGHT_SEEN_SHARE`): a position the true furniture hides a lamp from says
+    nothing against a box fitted there.
 
     Returns
     -------
@@ -173,42 +225,54 @@ def clear_lines_of_sight(meshes: Sequence[SurfaceMesh], lights: Sequence[AreaLig
     blocked = np.zeros(len(meshes))
     total = 0
     outline = []
-    f = (np.arange(grid) + 0.5) / grid - 0.5
     for light in lights:
-        m = np.asarray(light.world_from_light, dtype=np.float64)
-        if light.shape == "rect":
-            gx, gy = np.meshgrid(f * light.width, f * light.height)
-        else:
-            gx, gy = np.meshgrid(f * 2 * light.radius * ROUND_PROBE_SHARE, f * 2 * light.radius * ROUND_PROBE_SHARE)
-        local = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
-        targets = local @ m[:3, :3].T + m[:3, 3]
+        targets = _light_targets(light, grid)
         outline.append(targets)
         o = np.repeat(pos, len(targets), axis=0)
         tg = np.tile(targets, (len(pos), 1))
         d = tg - o
         dist = np.linalg.norm(d, axis=1)
         d /= dist[:, None]
+        seen = _seen_lines(sight, light, np.repeat(np.arange(len(pos)), len(targets)), d)
+        o, d, dist = o[seen], d[seen], dist[seen]
         res = scene.run(o.astype(np.float32), d.astype(np.float32), dists=(dist - SIGHT_STOP_SHORT_M).astype(np.float32), output=1)
         prim = np.asarray(res["primID"]).astype(np.int64)
         hit = prim >= 0
         np.add.at(blocked, own[prim[hit]], 1.0)
         total += len(o)
-    kept = []
+    reasons: dict[int, str] = {}
     for i, mesh in enumerate(meshes):
         if mesh.kind not in kinds:
-            kept.append(mesh)
             continue
-        reason = None
         if total and blocked[i] > MAX_BLOCKED_SHARE * total / max(len(lights), 1):
-            reason = f"hides a light from the capture positions ({int(blocked[i])} of {total} lines of sight)"
-        else:
-            reason = _bounds_reason(mesh, pos, np.concatenate(outline) if outline else np.zeros((0, 3)))
-        if reason:
-            dropped.append({"mesh": mesh.name, "reason": reason})
-            log.warning("fitted mesh %s dropped: it %s", mesh.name, reason)
+            reasons[i] = f"hides a light from the capture positions ({int(blocked[i])} of {total} lines of sight)"
+        elif (why := _bounds_reason(mesh, pos, np.concatenate(outline) if outline else np.zeros((0, 3)))):
+            reasons[i] = why
+    _siblings_condemned(meshes, reasons, kinds)
+    kept = []
+    for i, mesh in enumerate(meshes):
+        if i in reasons:
+            dropped.append({"mesh": mesh.name, "reason": reasons[i]})
+            log.warning("fitted mesh %s dropped: it %s", mesh.name, reasons[i])
             continue
         kept.append(mesh)
     return kept, dropped
+
+
+def _siblings_condemned(meshes: Sequence[SurfaceMesh], reasons: dict[int, str], kinds: Sequence[str]) -> None:
+    """Add to ``reasons`` the pieces cut from the same stereo cluster as a condemned mesh
+    (:data:`~usdibl.spatial.geom.furniture.PIECE_OF_STAT`): the pieces are one cluster's
+    evidence, cut only to mesh it, and the whole cluster would have been dropped. (At 64 px,
+    `make test`'s family seed 13's cluster of chance agreements, 3.5 x 1.8 x 4.1 m, was cut in
+    two: the low piece hid the lamp and was dropped, the high piece by the -Z wall stayed as a
+    floating box 0.95 - 1.92 m high where nothing stands, and the single-probe ratio target was
+    lost: near_light_2 9.0 -> 11.7 %.)"""
+    bad = {meshes[i].stats.get(PIECE_OF_STAT) for i in reasons} - {None}
+    for i, mesh in enumerate(meshes):
+        group = mesh.stats.get(PIECE_OF_STAT)
+        if i not in reasons and mesh.kind in kinds and group is not None and group in bad:
+            first = next(meshes[j].name for j in sorted(reasons) if meshes[j].stats.get(PIECE_OF_STAT) == group)
+            reasons[i] = f"is a piece of the stereo cluster of {first}, which was dropped"
 
 
 def _bounds_reason(mesh: SurfaceMesh, positions: np.ndarray, light_points: np.ndarray) -> str | None:
