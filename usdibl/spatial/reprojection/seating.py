@@ -157,11 +157,12 @@ def _light_targets(light: AreaLight, grid: int) -> NDArray:
     return local @ m[:3, :3].T + m[:3, 3]
 
 
-def _seen_lines(sight: Any, light: AreaLight, position_index: NDArray, dirs: NDArray) -> NDArray:
+def _seen_lines(sight: Any, light: AreaLight, position_index: NDArray, dirs: NDArray,
+                trees: dict[int, Any]) -> NDArray:
     """Which lines of sight (unit ``dirs`` from the capture positions ``position_index``) the
     probe images saw ``light`` along (:data:`SIGHT_SEEN_SHARE`); all without ``sight``
     (``(directions, luminance, position index, RGB luminance weights)`` of the samples) or
-    without the light's radiance."""
+    without the light's radiance. ``trees`` caches each position's samples (kd-tree, luminance)."""
     if sight is None or light.radiance is None:
         return np.ones(len(dirs), bool)
     from scipy.spatial import cKDTree
@@ -170,12 +171,15 @@ def _seen_lines(sight: Any, light: AreaLight, position_index: NDArray, dirs: NDA
     level = SIGHT_SEEN_SHARE * float(np.asarray(light.radiance, np.float64) @ np.asarray(weights, np.float64))
     seen = np.ones(len(dirs), bool)
     for i in np.unique(position_index):
-        own = np.flatnonzero(sframe == i)
-        if len(own) < SIGHT_NEIGHBOURS:
+        if int(i) not in trees:
+            own = np.flatnonzero(sframe == i)
+            trees[int(i)] = (cKDTree(sdirs[own]), slum[own]) if len(own) >= SIGHT_NEIGHBOURS else None
+        if trees[int(i)] is None:
             continue
+        tree, lum = trees[int(i)]
         sel = position_index == i
-        _, nn = cKDTree(sdirs[own]).query(dirs[sel], k=SIGHT_NEIGHBOURS)
-        seen[sel] = slum[own][nn].max(axis=1) >= level
+        _, nn = tree.query(dirs[sel], k=SIGHT_NEIGHBOURS)
+        seen[sel] = lum[nn].max(axis=1) >= level
     return seen
 
 
@@ -224,7 +228,7 @@ def clear_lines_of_sight(meshes: Sequence[SurfaceMesh], lights: Sequence[AreaLig
     TriangleMesh(scene, tri)
     blocked = np.zeros(len(meshes))
     total = 0
-    outline = []
+    outline, trees = [], {}
     for light in lights:
         targets = _light_targets(light, grid)
         outline.append(targets)
@@ -233,7 +237,7 @@ def clear_lines_of_sight(meshes: Sequence[SurfaceMesh], lights: Sequence[AreaLig
         d = tg - o
         dist = np.linalg.norm(d, axis=1)
         d /= dist[:, None]
-        seen = _seen_lines(sight, light, np.repeat(np.arange(len(pos)), len(targets)), d)
+        seen = _seen_lines(sight, light, np.repeat(np.arange(len(pos)), len(targets)), d, trees)
         o, d, dist = o[seen], d[seen], dist[seen]
         res = scene.run(o.astype(np.float32), d.astype(np.float32), dists=(dist - SIGHT_STOP_SHORT_M).astype(np.float32), output=1)
         prim = np.asarray(res["primID"]).astype(np.int64)
