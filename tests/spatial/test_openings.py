@@ -16,6 +16,7 @@ from usdibl.spatial.geom.meshes import FACE_DIRS, room_face_mesh
 from usdibl.spatial.geometry import SceneGeometry
 from usdibl.spatial.reprojection.atlas import build_atlas
 from usdibl.spatial.reprojection.caster import Caster
+from usdibl.spatial.reprojection import openings as op
 from usdibl.spatial.reprojection.openings import detect_openings, direction_footprint, far_source_lights
 from usdibl_samples import room_family as rf
 
@@ -158,3 +159,50 @@ def test_a_dark_shadow_reaching_the_floor_is_not_a_window():
         found = detect_openings(geom, atlases, [], samples=samples, hits=hits)
         assert bool(found.openings) == cut, (bottom, found.openings)
         assert [u["kind"] for u in found.unsure] == (["window_or_dark_panel"] if cut else []), found.unsure
+
+
+# Windows at their true size whatever is behind them (seventh session): a night window (cut as a
+# dark pane) and a window onto the bundled studio panorama (cut by parallax).
+#: The found window's area within this share of the true one (the family's other windows at full
+#: size: 0.95 - 1.12; the night windows were 0.63 - 0.69 with the one-cell inset)...
+AREA_TOL = 0.08
+#: ...and each edge within this share of its face (2 %: 9 cm on the 4.7 m wall, 7 cm of its height).
+EDGE_TOL = 0.02
+
+
+def _area(st):
+    return (st[1] - st[0]) * (st[3] - st[2])
+
+
+def _found(spec):
+    geom, atlases, samples, hits = _capture(spec)
+    found = detect_openings(geom, atlases, [], samples=samples, hits=hits)
+    wall, st = _true_st(spec)
+    assert list(found.openings) == [wall], (found.openings, found.stats)
+    (got,) = found.openings[wall]
+    return np.asarray(got), st, found
+
+
+def test_a_night_window_is_cut_at_its_true_size(monkeypatch):
+    """The night 1e-6 of the sunset panorama (every sample through it under DARK_SHARE): the dark
+    pane's edges are where the lit wall's samples end, not a cell inside its cells' rectangle."""
+    spec = _spec("night")
+    spec["far_field"]["scale"] = 1e-6
+    got, st, found = _found(spec)
+    assert abs(_area(got) / _area(st) - 1.0) < AREA_TOL, (got, st)
+    assert np.abs(got - st).max() < EDGE_TOL, (got, st)
+    assert [u["kind"] for u in found.unsure] == ["window_or_dark_panel"]
+    monkeypatch.setattr(op, "PANE_EDGE_FROM_SAMPLES", False)   # the one-cell inset: the window too small
+    old, _, _ = _found(spec)
+    assert _area(old) / _area(st) < 1.0 - AREA_TOL, (old, st)
+
+
+@pytest.mark.parametrize("kind", ["studio"])
+def test_a_studio_window_is_cut_at_its_true_size(kind):
+    """The window onto the bundled studio panorama (a lit interior: near-looking, low contrast)."""
+    spec = _spec("overcast")
+    spec["far_field"] = {"kind": kind, "panorama": kind}
+    got, st, found = _found(spec)
+    assert abs(_area(got) / _area(st) - 1.0) < AREA_TOL, (got, st)
+    assert np.abs(got - st).max() < 0.04, (got, st)
+    assert found.unsure == ()

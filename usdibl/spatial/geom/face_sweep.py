@@ -32,7 +32,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -128,6 +128,10 @@ RISE_M = 1.0
 #: A face moved by the sweep may lie at most this close (metres) to the sweep's ends: a minimum
 #: at an end is the sweep's range, not a surface.
 END_MARGIN_M = 0.12
+#: Whether a side's sweep leaves out the views' rays that cross the furniture the point fit
+#: rejected as a wall (:func:`furniture_occluders`): the furniture's own edges and texture, seen
+#: in front of the wall by some views and not by others, score against the wall's faint gradient.
+SWEEP_SKIPS_FURNITURE = True
 
 
 @dataclass(frozen=True)
@@ -258,11 +262,32 @@ def _plane_points(lo: NDArray, hi: NDArray, axis: int) -> NDArray[np.float64]:
     return pts
 
 
-def plane_score(views: ProbeViews, world: NDArray) -> tuple[float, float]:
+def occluded(views_room: NDArray, pts_room: NDArray, boxes: Sequence[Mapping[str, Any]]) -> NDArray[np.bool_]:
+    """(V, P): whether the segment from each view to each point (room frame) crosses one of
+    ``boxes`` (``{"lo": [3], "hi": [3]}``, None unbounded: :func:`.room_faces.furniture_box`)."""
+    out = np.zeros((len(views_room), len(pts_room)), bool)
+    v = np.asarray(views_room, dtype=np.float64)[:, None, :]
+    d = np.asarray(pts_room, dtype=np.float64)[None, :, :] - v
+    for b in boxes:
+        lo = np.array([-np.inf if x is None else x for x in b["lo"]], float)
+        hi = np.array([np.inf if x is None else x for x in b["hi"]], float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (lo - v) / d, (hi - v) / d
+        near = np.where(d == 0, np.where((v >= lo) & (v <= hi), -np.inf, np.inf), np.minimum(t1, t2))
+        far = np.where(d == 0, np.where((v >= lo) & (v <= hi), np.inf, -np.inf), np.maximum(t1, t2))
+        t0, t1_ = np.nanmax(near, axis=2), np.nanmin(far, axis=2)
+        out |= (t1_ >= np.maximum(t0, 0.0)) & (t0 <= 1.0)
+    return out
+
+
+def plane_score(views: ProbeViews, world: NDArray, hidden: NDArray | None = None) -> tuple[float, float]:
     """Robust spread of log radiance across the views at world points (P, 3): the pooled mean
     of clipped squared deviations from each point's median (per channel); and the share of
-    points seen by :data:`MIN_VIEWS` views or more."""
+    points seen by :data:`MIN_VIEWS` views or more. ``hidden`` (V, P): view-point pairs left out
+    (the rays cross furniture, :func:`occluded`)."""
     vals = _lookup(views, world)                       # (V, P, C)
+    if hidden is not None:
+        vals[hidden] = np.nan
     seen = np.isfinite(vals).all(axis=2)
     n = seen.sum(axis=0)
     good = n >= MIN_VIEWS
@@ -276,7 +301,8 @@ def plane_score(views: ProbeViews, world: NDArray) -> tuple[float, float]:
 
 
 def sweep_face(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, axis: int, side: int,
-               start: float, stop: float, *, step: float = STEP_M) -> dict[str, Any]:
+               start: float, stop: float, *, step: float = STEP_M,
+               occluders: Sequence[Mapping[str, Any]] = ()) -> dict[str, Any]:
     """Sweep the face of one side of a room axis from ``start`` to ``stop`` (room-frame offsets).
 
     Parameters
@@ -291,6 +317,9 @@ def sweep_face(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, axis: in
         The room axis and side (0: min, 1: max) swept.
     start, stop : float
         The sweep's range along the axis, room frame (``start`` nearer the capture).
+    occluders : sequence of mapping
+        Room-frame boxes (furniture the point fit rejected as a wall, :func:`.room_faces.furniture_box`):
+        a view's ray to a point that crosses one is left out of that point's spread.
 
     Returns
     -------
@@ -303,7 +332,7 @@ def sweep_face(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, axis: in
     r = np.asarray(r, dtype=np.float64)
     base = _plane_points(np.asarray(lo, float), np.asarray(hi, float), axis)
     offs = np.linspace(start, stop, max(int(math.floor(abs(stop - start) / step)) + 1, 2))
-    scores, seen = _curve(views, r, base, axis, offs)
+    scores, seen = _curve(views, r, base, axis, offs, occluders)
     rec: dict[str, Any] = {"found": False, "offset": float("nan"), "contrast": float("nan"),
                            "score": float("nan"), "start": float(start), "stop": float(stop),
                            "offsets": offs.round(4).tolist(),
@@ -314,7 +343,7 @@ def sweep_face(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, axis: in
     k, contrast = first_clear_minimum(offs, scores)
     # the minimum to FINE_STEP_M between its neighbours, then a parabola through the finest three
     fine = np.linspace(offs[max(k - 1, 0)], offs[min(k + 1, len(offs) - 1)], 2 * int(round(step / FINE_STEP_M)) + 1)
-    fs_, _ = _curve(views, r, base, axis, fine)
+    fs_, _ = _curve(views, r, base, axis, fine, occluders)
     j = int(np.argmin(fs_))
     off = float(fine[j])
     if 0 < j < len(fine) - 1 and np.all(np.isfinite(fs_[j - 1:j + 2])):
@@ -330,14 +359,17 @@ def sweep_face(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, axis: in
     return rec
 
 
-def _curve(views: ProbeViews, r: NDArray, base: NDArray, axis: int, offs: NDArray) -> tuple[NDArray, NDArray]:
-    """Scores (inf where too little is seen) and seen shares of the planes at ``offs``."""
+def _curve(views: ProbeViews, r: NDArray, base: NDArray, axis: int, offs: NDArray,
+           occluders: Sequence[Mapping[str, Any]] = ()) -> tuple[NDArray, NDArray]:
+    """Scores (inf where too little is seen) and seen shares of the planes at ``offs``, the
+    views' rays through ``occluders`` (room-frame boxes) left out."""
     scores = np.full(len(offs), np.inf)
     seen = np.zeros(len(offs))
+    vr = views.positions @ r
     for i, c in enumerate(offs):
         pts = base.copy()
         pts[:, axis] = c
-        sc, sh = plane_score(views, pts @ r.T)
+        sc, sh = plane_score(views, pts @ r.T, occluded(vr, pts, occluders) if occluders else None)
         if sh >= MIN_SEEN_SHARE:
             scores[i], seen[i] = sc, sh
     return scores, seen
@@ -388,6 +420,13 @@ def _summary(res: dict[str, Any]) -> dict[str, Any]:
             if k in res}
 
 
+def furniture_occluders(room_stats: Mapping[str, Any]) -> list[Mapping[str, Any]]:
+    """The boxes of the wall candidates the point fit rejected as furniture sides
+    (``face_evidence[side]["tried"][k]["occluder"]``, :func:`.room_faces.furniture_box`)."""
+    return [t["occluder"] for ev in room_stats.get("face_evidence", {}).values() for t in ev.get("tried", [])
+            if t.get("occluder")]
+
+
 def sweep_unsure_sides(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, room_stats: dict[str, Any],
                        centre: NDArray, tol: float) -> dict[str, dict[str, Any]]:
     """Sweep every room side the point fit is unsure of on the probe images; move it where the
@@ -409,17 +448,18 @@ def sweep_unsure_sides(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, 
     """
     out: dict[str, dict[str, Any]] = {}
     unsure = list(room_stats.get("unsure", []))
+    occ = furniture_occluders(room_stats) if SWEEP_SKIPS_FURNITURE else []
     for name in sorted({u.split(":")[0] for u in unsure}):
         axis, side = "xyz".index(name[0]), int(name[1:] == "max")
         start, stop = _side_range(lo, hi, axis, side, centre)
-        res = sweep_face(views, r, lo, hi, axis, side, start, stop)
+        res = sweep_face(views, r, lo, hi, axis, side, start, stop, occluders=occ)
         cur = float(hi[axis] if side else lo[axis])
         plane = name not in room_stats.get("unsupported", [])
         if not res["found"] and not plane:   # the extreme points may be outliers beyond the face
             q = views.positions @ np.asarray(r, dtype=np.float64)
             inner = float(q[:, axis].max() + START_CLEAR_M if side else q[:, axis].min() - START_CLEAR_M)
             if (cur - inner) * (1 if side else -1) > 2 * START_BACK_M:
-                res2 = sweep_face(views, r, lo, hi, axis, side, inner, cur)
+                res2 = sweep_face(views, r, lo, hi, axis, side, inner, cur, occluders=occ)
                 if res2["found"]:
                     res = dict(res2, inner_pass=True)
         outward = (res["offset"] - cur) * (1 if side else -1) if res["found"] else float("nan")

@@ -32,8 +32,8 @@ from numpy.typing import NDArray
 from .model import Plane
 from .planes import snap
 
-__all__ = ["SideCandidate", "side_candidates", "visible_share", "furniture_side", "side_faces", "volume_edge_points",
-           "SIDE_SUPPORT_SHARE", "MIN_VISIBLE_SHARE", "MIN_HEIGHT_SHARE", "EDGE_VOXELS"]
+__all__ = ["SideCandidate", "side_candidates", "visible_share", "furniture_side", "furniture_box", "side_faces",
+           "volume_edge_points", "SIDE_SUPPORT_SHARE", "MIN_VISIBLE_SHARE", "MIN_HEIGHT_SHARE", "EDGE_VOXELS"]
 
 #: A plane can bound the room on its side when it has at least this share of the support of the
 #: best plane on the same side (smaller ones are furniture sides or clutter); the axis-wide
@@ -76,6 +76,9 @@ BEYOND_TOLERANCES = 3.0
 BEYOND_SHARE = 0.2
 #: The span of a candidate's points along the up axis: these percentiles (outliers left out).
 HEIGHT_PERCENTILES = (2.0, 98.0)
+#: A rejected furniture side's box (:func:`furniture_box`) is widened by this many tolerances on
+#: each side (the depth-from-focus points' scatter about the furniture's true edges).
+OCCLUDER_MARGIN_TOLERANCES = 2.0
 #: At most this many viewpoints (probe positions) are used, evenly taken (27 in the family).
 MAX_VIEWPOINTS = 32
 #: At most this many points of a candidate are tested for visibility (evenly taken).
@@ -206,6 +209,7 @@ def _choose(q: NDArray, cands: Sequence[SideCandidate], views: NDArray, centre: 
             why = furniture_side(q, c, ends, tol, rec)
             if why:
                 rec["rejected"] = why
+                rec["occluder"] = furniture_box(q, c, tol)
                 continue
         return c, tried
     return None, tried
@@ -235,6 +239,25 @@ def furniture_side(q: NDArray, cand: SideCandidate, ends: Sequence[SideCandidate
         return (f"its points span {share:.2f} of the room's height (< {MIN_HEIGHT_SHARE}) and the floor and ceiling "
                 f"go on beyond it ({beyond} points, {ratio:.2f} of its support): a furniture side, not the wall")
     return ""
+
+
+def furniture_box(q: NDArray, cand: SideCandidate, tol: float) -> dict[str, list[float]]:
+    """The room-frame box a rejected furniture side (:func:`furniture_side`) stands for: from its
+    plane outward (away from the capture) to the room's end, down to the floor, and across its
+    points' :data:`HEIGHT_PERCENTILES` span in the two other axes, widened by
+    :data:`OCCLUDER_MARGIN_TOLERANCES` tolerances. The probe-image sweep leaves the views' rays
+    that cross it out (:func:`.face_sweep.occluded`): they see the furniture, not the wall."""
+    p = q[cand.inliers]
+    lo = np.full(3, -np.inf)
+    hi = np.full(3, np.inf)
+    m = OCCLUDER_MARGIN_TOLERANCES * tol
+    for a in _other(cand.axis):
+        a0, a1 = np.percentile(p[:, a], HEIGHT_PERCENTILES)
+        lo[a], hi[a] = a0 - m, a1 + m
+    lo[UP_AXIS] = -np.inf   # a table or cabinet stands on the floor
+    (lo if cand.side else hi)[cand.axis] = cand.offset - m if cand.side else cand.offset + m
+    return {"lo": [float(x) if np.isfinite(x) else None for x in lo],
+            "hi": [float(x) if np.isfinite(x) else None for x in hi]}
 
 
 def side_faces(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, tol: float,

@@ -140,6 +140,20 @@ DARK_RING_LIT = 0.8
 #: the truth has 0.08 %).
 DARK_PANE_INSET_CELLS = 1
 
+#: Whether a dark pane's edges are placed from its samples (:func:`_pane_edges`: where the lit
+#: wall's samples end) instead of the cells' rectangle inset by DARK_PANE_INSET_CELLS. The inset
+#: cuts 10 cm off each edge: at the issue's full sizes every night window was found at 0.63 -
+#: 0.69 of its true area (seeds 5, 10, 16, 20; docs/spatial_family.md, seventh session, HC).
+PANE_EDGE_FROM_SAMPLES = True
+#: An edge is searched within this many cells of the dark cells' rectangle's edge (a cell is
+#: dark when most of its samples are: the true edge is within half a cell of it)...
+PANE_EDGE_BAND_CELLS = 1.5
+#: ...this share of the lit samples there may lie inside the cut (stray bright samples: sensor
+#: noise, a reflection)...
+PANE_EDGE_LIT_QUANTILE = 0.01
+#: ...and an edge with fewer lit samples than this in its band keeps the inset cells' edge.
+MIN_PANE_EDGE_SAMPLES = 8
+
 
 @dataclass(frozen=True)
 class OpeningsResult:
@@ -207,6 +221,7 @@ class _Face:
     dbin: NDArray
     cbin: NDArray  # coarse direction bin (GROW_DOME_WIDTH)
     far: NDArray  # the extraction's far-field rays (bright, converging on nothing in the room)
+    st: NDArray | None = None  # (N, 2) face coordinates of each sample
 
 
 def _face_samples(geometry: SceneGeometry, name: str, index: int, hits: Hits, origins: NDArray, dirs: NDArray,
@@ -224,7 +239,7 @@ def _face_samples(geometry: SceneGeometry, name: str, index: int, hits: Hits, or
     iu = np.clip((st[:, 0] * nu).astype(np.int64), 0, nu - 1)
     iv = np.clip((st[:, 1] * nv).astype(np.int64), 0, nv - 1)
     return _Face(name, nu, nv, lu / nu, lv / nv, iv * nu + iu, probe[sel], ly[sel], _dir_bins(dirs[sel], width),
-                 _dir_bins(dirs[sel], GROW_DOME_WIDTH), far[sel])
+                 _dir_bins(dirs[sel], GROW_DOME_WIDTH), far[sel], st)
 
 
 def _cell_median(keys: NDArray, values: NDArray, n_keys: int, min_count: int) -> NDArray:
@@ -350,9 +365,38 @@ def _dark_panes(face: _Face, judged: NDArray, taken: NDArray, min_area: float
         lit, seen = (ok[box] & ~dark[box])[ring].sum(), ok[box][ring].sum()
         if seen < 0.5 * ring.sum() or lit < DARK_RING_LIT * seen:
             continue
-        i = DARK_PANE_INSET_CELLS   # cut inside the pane: no lit wall sample escapes to the dome
-        panes.append(((si.start + i) / face.nu, (si.stop - i) / face.nu, (tj.start + i) / face.nv, (tj.stop - i) / face.nv))
+        panes.append(_pane_edges(face, tj, si, float(np.median(med[ok])) + math.log(DARK_PANE_SHARE)))
     return panes
+
+
+def _pane_edges(face: _Face, tj: slice, si: slice, dark_log: float) -> tuple[float, float, float, float]:
+    """A dark pane's rectangle (s0, s1, t0, t1) from its cells (rows ``tj``, columns ``si``): each
+    edge where the lit samples (ln luminance over ``dark_log``) end, within
+    :data:`PANE_EDGE_BAND_CELLS` of the cells' edge and across the pane's inner rows (columns),
+    :data:`PANE_EDGE_LIT_QUANTILE` of them left out; no lit wall sample then escapes through the cut
+    to the far-field dome, and the pane keeps its size (the cells' rectangle inset by a cell, where
+    too few samples say: :data:`DARK_PANE_INSET_CELLS`)."""
+    i = DARK_PANE_INSET_CELLS
+    cells = [(si.start + i) / face.nu, (si.stop - i) / face.nu, (tj.start + i) / face.nv, (tj.stop - i) / face.nv]
+    if face.st is None or not PANE_EDGE_FROM_SAMPLES:
+        return tuple(cells)   # type: ignore[return-value]
+    lit = face.ly > dark_log
+    out = list(cells)
+    b = PANE_EDGE_BAND_CELLS
+    for k, (axis, edge, n, n_other, inner, sign) in enumerate((
+            (0, si.start, face.nu, face.nv, (tj.start + 1, tj.stop - 1), 1),
+            (0, si.stop, face.nu, face.nv, (tj.start + 1, tj.stop - 1), -1),
+            (1, tj.start, face.nv, face.nu, (si.start + 1, si.stop - 1), 1),
+            (1, tj.stop, face.nv, face.nu, (si.start + 1, si.stop - 1), -1))):
+        a, o = face.st[:, axis], face.st[:, 1 - axis]
+        band = (np.abs(a - edge / n) <= b / n) & (o >= inner[0] / n_other) & (o <= inner[1] / n_other) & lit
+        if np.count_nonzero(band) < MIN_PANE_EDGE_SAMPLES:
+            continue
+        q = 100.0 * (1.0 - PANE_EDGE_LIT_QUANTILE) if sign > 0 else 100.0 * PANE_EDGE_LIT_QUANTILE
+        out[k] = float(np.percentile(a[band], q))
+    if out[1] - out[0] < MIN_OPENING_SIDE / (face.nu * face.cu) or out[3] - out[2] < MIN_OPENING_SIDE / (face.nv * face.cv):
+        return tuple(cells)   # type: ignore[return-value]
+    return tuple(out)   # type: ignore[return-value]
 
 
 _DARK_WHAT = ("a dark, texture-poor rectangle inside the wall (under DARK_PANE_SHARE of its median): a window onto a "
