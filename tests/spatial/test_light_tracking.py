@@ -479,3 +479,30 @@ def test_a_light_too_small_in_the_frame_is_read_from_its_partly_covered_pixels(t
     m = strip.measured
     assert np.abs(strip.scale[m] - want[m]).max() < TARGET, (strip.scale[m], want[m])
     assert strip.varies and not strip.steady_offset
+
+
+@pytest.mark.parametrize("height_factor", [0.93, 1.07])
+def test_a_partly_covered_lights_level_carries_no_more_than_its_shapes_area_error(tmp_path, height_factor):
+    # the take family's extracted strips are 7 % short or long across (docs/tracking.md, seventh
+    # session): read only from partly covered pixels, the level then lies between the radiance
+    # ratio and the power ratio (1 / area factor); it must not exceed the area error by more than
+    # the pixels' own 1.5 % (dividing each pixel by its coverage, the estimator before, amplified
+    # the shape's error on the pixels the light barely covers), and the changes stay right
+    from usdibl_samples.lit_room_video import lit_room_video
+
+    _, cap = lit_room_video(tmp_path, frames=8, res=32, supersample=8, spatial=False, moving=True, seed=3)
+    truth = json.loads((cap.parent / "truth.json").read_text())
+    capture = load_capture(cap)
+    lights = [AreaLight(shape="rect", world_from_light=np.array(rec["world_from_light"], np.float64),
+                        width=rec["width"], height=rec["height"] * height_factor, radiance=np.array(rec["radiance"]),
+                        name=rec["name"]) for rec in truth["lights"]]
+    res = track_lights_in_frames(lights, [read_image(p) for p in capture.probe.images],
+                                 capture.probe.world_from_probe(), capture.probe.frames)
+    strip = next(t for t in res.tracks if t.name == "strip")
+    m = strip.measured
+    assert "partly-covered" in strip.flags and m.sum() >= 6
+    level = strip.scale[m] / np.array(truth["light_tracks"]["lights"]["strip"]["scale"])[m]
+    area_error = abs(1.0 / height_factor - 1.0)
+    assert np.abs(level - 1.0).max() < area_error + 0.015, (level, area_error)
+    # on the side of the power ratio: a short shape reads high, a long one low
+    assert np.all(np.sign(level - 1.0) == np.sign(1.0 / height_factor - 1.0)), level

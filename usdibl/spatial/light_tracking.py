@@ -19,7 +19,7 @@ For every light (:class:`usdibl.spatial.light.AreaLight`) and every frame of a t
    ``colour`` = ratio / scale.
    A light too small in the frame for that (no :data:`MIN_PIXELS` pixels inside the inset
    shape before the occlusion test) is read from the pixels its whole shape covers at least :data:`MIN_COVERAGE`, each
-   corrected for the surround it blends in and divided by its coverage (flag
+   less the surround it blends in and compared with its coverage x the static radiance (flag
    ``partly-covered``; such a light gets no steady offset from those frames alone).
 4. *Hidden frames.* A frame with fewer than :data:`MIN_PIXELS` covered pixels is not measured:
    its scale and colour are linearly interpolated between the nearest measured frames (held at
@@ -368,9 +368,16 @@ def _measure(light: AreaLight, image: NDArray, world_from_probe: NDArray[np.floa
 
 def _partly_covered(light: AreaLight, flat: NDArray[np.float64], cand: NDArray[np.int64], sub: NDArray,
                     origin: NDArray[np.float64], occluded: Occluder | None) -> tuple[NDArray, NDArray]:
-    """(frame radiance of the light (N, 3), static radiance (N, 3)) from the candidate pixels its
-    whole shape covers at least :data:`MIN_COVERAGE`: each pixel less (1 - c) x the surround (the
-    median of the candidates it does not cover), over c; c the share of sub-rays that hit."""
+    """(the light's share of each pixel (N, 3), the static model's (N, 3)) for the candidate pixels
+    its whole shape covers at least :data:`MIN_COVERAGE`: each pixel less (1 - c) x the surround
+    (the median of the candidates it does not cover), against c x the static radiance over the
+    hits; c the share of sub-rays that hit.
+
+    Both sides keep the coverage (a ratio of sums weighted by c), not each pixel divided by its c:
+    the coverage carries the extracted shape's error (its edges a few centimetres off), and
+    dividing by c amplified it on the pixels the light barely covers. On the 8 takes of the
+    family (docs/tracking.md, seventh session) the worst track per take fell or stayed on every
+    take (median 0.032 -> 0.029)."""
     hit, t, xy = _light_hits(light, origin, sub.reshape(-1, 3), 0.0)
     hit, t = hit.reshape(cand.size, -1), t.reshape(cand.size, -1)
     cov = hit.mean(axis=1)
@@ -385,10 +392,10 @@ def _partly_covered(light: AreaLight, flat: NDArray[np.float64], cand: NDArray[n
             return np.zeros((0, 3)), np.zeros((0, 3))
     ring = cov == 0
     bg = np.median(flat[cand[ring], :3], axis=0) if ring.any() else np.zeros(3)
-    pix = (flat[cand[use], :3] - (1.0 - cov[use, None]) * bg) / cov[use, None]
+    pix = flat[cand[use], :3] - (1.0 - cov[use, None]) * bg
     ref = _reference(light, xy.reshape(cand.size, -1, 2)[use].reshape(-1, 2)).reshape(use.size, -1, 3)
     w = hit[use][..., None]
-    return pix, (ref * w).sum(axis=1) / np.maximum(w.sum(axis=1), 1)
+    return pix, (ref * w).sum(axis=1) / np.maximum(w.sum(axis=1), 1) * cov[use, None]
 
 
 # --------------------------------------------------------------------------------------------
