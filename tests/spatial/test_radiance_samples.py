@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 from usdibl.capture.frames import write_exr
 from usdibl.capture.manifest import load_capture
 from usdibl.probe.latlong import latlong_directions, latlong_solid_angles
-from usdibl.spatial.radiance_samples import radiance_samples
+from usdibl.spatial.radiance_samples import concatenate_samples, radiance_samples
 
 W_LL, H_LL = 64, 32
 N_BALL, R_BALL = 48, 22.0
@@ -150,6 +150,24 @@ def test_mirrorball_radiance_divided_by_reflectance_and_counts(ball):
     # covers 4 pi r_max^2 of the sphere (equal-area map), up to the pixelation of its edge
     r_max = min(lim, math.sin(math.radians(80.0)))
     assert float(s.solid_angle[sel].astype(np.float64).sum()) == pytest.approx(4 * math.pi * r_max ** 2, rel=0.03)
+
+
+def test_mirrorball_footprint_is_the_pixels_radial_length(ball, latlong):
+    """Each ball sample carries its pixel's long side: 2 / (R sqrt(1 - r^2)) radians at disc radius r,
+    i.e. sqrt(solid angle) / cos(theta / 2) at polar angle theta from the camera axis (1 at the
+    centre, 3.9 at 150 degrees); the halo test's footprint solid angle is its square. A lat-long
+    sample's footprint is sqrt(solid angle) and its footprint solid angle its solid angle."""
+    s = radiance_samples(ball, frames=[1])
+    rot, _ = POSES[1]
+    w_probe = s.dirs.astype(np.float64) @ rot                  # directions in the probe frame
+    cos_half = np.sqrt((1.0 + w_probe[:, 2]) / 2.0)           # cos(theta / 2), theta from +Z
+    np.testing.assert_allclose(s.footprint, np.sqrt(s.solid_angle) / cos_half, rtol=1e-4)
+    np.testing.assert_allclose(s.footprint_solid_angle, s.solid_angle / cos_half ** 2, rtol=2e-4)
+    assert s.footprint.max() / math.sqrt(4.0 / R_BALL ** 2) > 2.5   # to 137 deg: the 1.5 px inset of a 22 px ball
+    both = concatenate_samples([s, radiance_samples(latlong, frames=[0])])
+    ll = both.frame == 0
+    np.testing.assert_allclose(both.footprint_solid_angle[ll], both.solid_angle[ll], rtol=1e-6)
+    assert both.footprint.shape == (len(both),)
 
 
 def test_mirrorball_without_radius_has_origins_at_the_centre(tmp_path):

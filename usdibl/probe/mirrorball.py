@@ -36,6 +36,7 @@ __all__ = [
     "pixel_to_disc",
     "disc_to_pixel",
     "mirrorball_origins",
+    "mirrorball_pixel_sides",
 ]
 
 
@@ -139,6 +140,34 @@ def mirrorball_solid_angle(x: ArrayLike, y: ArrayLike, pixel_area: float, distan
     wx = mirrorball_to_world(x + h, y, distance_over_radius) - w0
     wy = mirrorball_to_world(x, y + h, distance_over_radius) - w0
     return np.nan_to_num(np.linalg.norm(np.cross(wx, wy), axis=-1) / (h * h)) * pixel_area
+
+
+def mirrorball_pixel_sides(x: ArrayLike, y: ArrayLike, pixel_size: float,
+                           distance_over_radius: float | None = None) -> tuple[NDArray, NDArray]:
+    """Angular lengths (radians) of a square disc-coordinate pixel of side ``pixel_size`` at (x, y):
+    its long side (along the ball's radius) and its short side (around it).
+
+    Orthographic: the polar angle is theta = 2 asin(r), so a step dr turns the direction by
+    2 dr / sqrt(1 - r^2) radially and by sin(theta) dr / r = 2 dr sqrt(1 - r^2) tangentially: the
+    pixel is 1 / cos(theta / 2) times longer than sqrt(solid angle) along the radius (2.9 at 140
+    degrees from +Z, 3.9 at 150, 5.8 at 160) and as much shorter across; their product is the solid
+    angle, 4 pixel_size^2. Perspective: the singular values of the map's Jacobian (central
+    differences), times ``pixel_size``. NaN outside the disc.
+    """
+    _check_distance(distance_over_radius)
+    x, y = _float(x), _float(y)
+    xf, yf = x.astype(np.float64), y.astype(np.float64)
+    if distance_over_radius is None:
+        c = np.sqrt(np.where(xf * xf + yf * yf <= 1.0, 1.0 - (xf * xf + yf * yf), np.nan))
+        return 2.0 * pixel_size / np.maximum(c, 1e-12), 2.0 * pixel_size * c
+    h = 1e-5
+    w0 = mirrorball_to_world(xf, yf, distance_over_radius)
+    jx = (mirrorball_to_world(xf + h, yf, distance_over_radius) - w0) / h
+    jy = (mirrorball_to_world(xf, yf + h, distance_over_radius) - w0) / h
+    a, b, cc = np.sum(jx * jx, -1), np.sum(jx * jy, -1), np.sum(jy * jy, -1)
+    root = np.sqrt(np.maximum((a - cc) ** 2 + 4.0 * b * b, 0.0))
+    return (np.sqrt(np.maximum(0.5 * (a + cc + root), 0.0)) * pixel_size,
+            np.sqrt(np.maximum(0.5 * (a + cc - root), 0.0)) * pixel_size)
 
 
 def blind_cone_half_angle(distance_over_radius: float | None) -> float:

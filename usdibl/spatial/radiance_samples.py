@@ -9,6 +9,12 @@ The mirror ball's rim band and blind cone are not trusted (polar angle from the 
 above ``mask_polar_deg``, and bilinear-free here: the pixel centre must lie 1.5 px inside the
 silhouette), and no pixel is resampled: each sample is exactly one pixel, its direction and
 origin those of the pixel centre, its radiance the pixel divided by the mirror reflectance.
+
+A mirror-ball pixel near the rim is long and thin: at polar angle theta from the camera axis it
+spans 1 / cos(theta / 2) times ``sqrt(solid_angle)`` along the ball's radius (3.9 at 150 degrees)
+and as much less across (:func:`usdibl.probe.mirrorball.mirrorball_pixel_sides`). ``footprint``
+carries each sample's long side, so that a test of "did this pixel also see that light" reaches as
+far as the pixel does (:attr:`RadianceSamples.footprint_solid_angle`).
 """
 from __future__ import annotations
 
@@ -23,7 +29,8 @@ from ..capture.manifest import Capture
 from ..capture.mask import probe_keep
 from ..errors import SettingsError
 from ..probe.latlong import latlong_directions, latlong_solid_angles
-from ..probe.mirrorball import mirrorball_origins, mirrorball_solid_angle, mirrorball_to_world, pixel_to_disc
+from ..probe.mirrorball import (mirrorball_origins, mirrorball_pixel_sides, mirrorball_solid_angle, mirrorball_to_world,
+                                pixel_to_disc)
 from ..probe.resample import DEFAULT_MASK_POLAR_DEG, mask_polar_for
 
 __all__ = ["RadianceSamples", "radiance_samples", "concatenate_samples", "RIM_INSET_PX"]
@@ -40,7 +47,9 @@ MASK_KEEP_MIN = 0.5
 class RadianceSamples:
     """N rays: world origins (float64, metres), unit world directions (float32), RGB radiance
     (float32, nits, working space), solid angle each pixel covers (float32, sr) and the
-    capture frame index it came from (int32)."""
+    capture frame index it came from (int32); ``footprint`` (float32, radians, optional): the
+    angular length of each pixel's long side (a mirror-ball pixel's radial length; None: square
+    pixels, ``sqrt(solid_angle)``)."""
 
     origins: np.ndarray
     dirs: np.ndarray
@@ -48,18 +57,32 @@ class RadianceSamples:
     solid_angle: np.ndarray
     frame: np.ndarray
     report: PixelReport = PixelReport()
+    footprint: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.origins.shape[0])
+
+    @property
+    def footprint_solid_angle(self) -> np.ndarray:
+        """The solid angle of a square pixel as long as each sample's pixel (``footprint^2``;
+        ``solid_angle`` without a footprint): what a halo test that takes ``sqrt(solid_angle)`` as
+        a pixel's width must be given for a pixel stretched along one axis."""
+        if self.footprint is None:
+            return self.solid_angle
+        return np.maximum(np.square(self.footprint), self.solid_angle).astype(np.float32)
 
 
 def concatenate_samples(parts: Sequence[RadianceSamples]) -> RadianceSamples:
     """One set of samples of several (in order; the pixel reports added)."""
     if not parts:
         raise SettingsError("no radiance samples to concatenate (no frames selected)")
+    foot = None
+    if any(p.footprint is not None for p in parts):
+        foot = np.concatenate([p.footprint if p.footprint is not None else np.sqrt(p.solid_angle) for p in parts])
     return RadianceSamples(*(np.concatenate([getattr(p, f) for p in parts]) for f in
                              ("origins", "dirs", "radiance", "solid_angle", "frame")),
-                           report=sum((p.report for p in parts), PixelReport()))
+                           report=sum((p.report for p in parts), PixelReport()),
+                           footprint=None if foot is None else foot.astype(np.float32))
 
 
 def _luminance(rgb: np.ndarray, working_space: str = WORKING_SPACE) -> np.ndarray:
@@ -89,6 +112,7 @@ def _frame_samples(capture: Capture, index: int, img: np.ndarray, world_from_pro
         x, y, rr, cc, dirs = x[keep], y[keep], rr[keep], cc[keep], dirs[keep]
         origins = mirrorball_origins(x, y, mb.radius_m or 0.0, mb.distance_over_radius)
         sa = mirrorball_solid_angle(x, y, (stride / mb.radius_px) ** 2, mb.distance_over_radius)
+        foot = mirrorball_pixel_sides(x, y, stride / mb.radius_px, mb.distance_over_radius)[0]
         radiance = img[rr, cc] / np.asarray(mb.reflectance, dtype=np.float32)
     else:
         d = latlong_directions(w, h, np.float64)
@@ -96,11 +120,13 @@ def _frame_samples(capture: Capture, index: int, img: np.ndarray, world_from_pro
         origins = np.zeros_like(dirs)
         sa = np.broadcast_to(latlong_solid_angles(w, h), (h, w))[rr, cc].reshape(-1) * stride * stride
         radiance = img[rr, cc].reshape(-1, 3)
+        foot = None  # square enough: the halo reach stays sqrt(solid angle), as before
     rot = world_from_probe[:3, :3]
     dirs_world = dirs @ rot.T
     dirs_world /= np.linalg.norm(dirs_world, axis=1, keepdims=True)
     origins_world = origins @ rot.T + world_from_probe[:3, 3]
-    return origins_world, dirs_world.astype(np.float32), radiance.astype(np.float32), np.asarray(sa, np.float32)
+    return (origins_world, dirs_world.astype(np.float32), radiance.astype(np.float32), np.asarray(sa, np.float32),
+            None if foot is None else np.asarray(foot, np.float32))
 
 
 def radiance_samples(capture: Capture, *, frames: Sequence[int] | None = None, stride: int = 1,
@@ -144,10 +170,11 @@ def radiance_samples(capture: Capture, *, frames: Sequence[int] | None = None, s
             shape = img.shape[:2]
             if capture.probe.projection == "mirrorball":
                 check_ball_fits(capture, shape)
-        o, d, L, sa = _frame_samples(capture, i, img, poses[i], stride, mask_polar_deg)
+        o, d, L, sa, foot = _frame_samples(capture, i, img, poses[i], stride, mask_polar_deg)
         if min_luminance_percentile is not None and len(L):
             lum = _luminance(L, working_space)
             keep = lum >= np.percentile(lum, min_luminance_percentile)
             o, d, L, sa = o[keep], d[keep], L[keep], sa[keep]
-        parts.append(RadianceSamples(o, d, L, sa, np.full(len(o), i, np.int32), report))
+            foot = None if foot is None else foot[keep]
+        parts.append(RadianceSamples(o, d, L, sa, np.full(len(o), i, np.int32), report, foot))
     return concatenate_samples(parts)

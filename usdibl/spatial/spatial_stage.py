@@ -672,8 +672,9 @@ def reprojection_phase(capture: Capture, samples: RadianceSamples, geometry: Sce
     luminance = luminance_weights(settings.working_space)
 
     def cast(atl: Sequence[MeshAtlas], lts: Sequence[AreaLight]) -> Reprojection:
+        # the halo test's pixel width is a pixel's long side (a mirror-ball rim pixel's radial length)
         return reproject(atl, lts, samples.origins, samples.dirs, samples.radiance, samples.frame,
-                         reject_k=settings.reject_k, solid_angle=samples.solid_angle, luminance=luminance)
+                         reject_k=settings.reject_k, solid_angle=samples.footprint_solid_angle, luminance=luminance)
 
     rep, timings["reproject"] = _timed(cast, atlases, lights)
     t = time.perf_counter()
