@@ -65,7 +65,7 @@ def _views():
     return probe_views(o, dd, np.repeat(lum[:, None], 3, axis=1).astype(np.float32), np.repeat(np.arange(len(g)), len(d)))
 
 
-def _cloud(rng, *, table: bool = True, low_wall: bool = False) -> PointCloud:
+def _cloud(rng, *, table: bool = True, low_wall: bool = False, inner_x: float | None = None) -> PointCloud:
     """Floor, ceiling, -X and z walls up to CLOUD_END_X; the table's near side and top; with
     ``low_wall`` the +X wall moved to CLOUD_END_X with points only in its lowest 0.3 of the height."""
     end = CLOUD_END_X
@@ -77,6 +77,8 @@ def _cloud(rng, *, table: bool = True, low_wall: bool = False) -> PointCloud:
         pts += [side, top]
     if low_wall:
         pts.append(rng.uniform([end, 0.0, LO[2]], [end, 0.3 * HI[1], HI[2]], (400, 3)))
+    if inner_x is not None:   # a wall-high plane inside the room (family seeds 1, 19 at full size)
+        pts.append(rng.uniform([inner_x, 0.0, -1.0], [inner_x, HI[1], 1.0], (600, 3)))
     p = np.concatenate(pts)
     return focal_cloud(p)
 
@@ -91,6 +93,7 @@ def test_a_table_side_is_not_the_wall_and_the_sweep_finds_the_wall(monkeypatch):
     assert g.stats["room"]["beyond_grid"]["xmax"]["action"] == "moved"
     # without the rule the table's side is the room's sure +X face, 3.3 m inside the wall
     monkeypatch.setattr(room_faces, "MIN_HEIGHT_SHARE", 0.0)
+    monkeypatch.setattr(room_faces, "BEYOND_ALONE_SHARE", np.inf)
     old = fit_geometry(cloud, tolerance=0.05, viewpoints=_views().positions)
     assert abs(world_xmax(old) - TABLE_X) < 0.05
     assert not any(u.startswith("xmax") for u in old.stats["room"]["unsure"])
@@ -106,3 +109,21 @@ def test_a_true_wall_with_low_points_stays(table):
     assert ev["chosen"] is not None and abs(world_xmax(g) - CLOUD_END_X) < 0.05
     assert ev["tried"][0]["height_share"] < room_faces.MIN_HEIGHT_SHARE      # low, yet kept: nothing beyond
     assert ev["tried"][0]["beyond_share"] < room_faces.BEYOND_SHARE
+
+
+def test_a_wall_high_plane_the_floor_runs_past_is_not_the_wall(monkeypatch):
+    """A plane over the room's whole height 2.6 m inside the +X wall (600 points, as the inner +X
+    planes full-size seeds 1 and 19 chose, 0.35 - 0.53 m inside theirs), the floor and ceiling
+    running on past it to CLOUD_END_X: high, so not a furniture side, but the room goes on beyond
+    it (BEYOND_ALONE_SHARE), so it is not the face; the probe-image sweep finds the wall. With the
+    rule off it is the sure +X face."""
+    cloud = _cloud(np.random.default_rng(2), table=False, inner_x=1.5)
+    g = fit_geometry(cloud, tolerance=0.05, viewpoints=_views())
+    ev = g.stats["room"]["face_evidence"]["xmax"]
+    inner = [t for t in ev["tried"] if abs(t["offset"] - 1.5) < 0.05]
+    assert inner and inner[0]["height_share"] > room_faces.MIN_HEIGHT_SHARE and "inside the room" in inner[0]["rejected"]
+    assert "occluder" not in inner[0]                                 # no furniture box: the sweep sees past it
+    assert abs(world_xmax(g) - HI[0]) < FOUND_TOL_M
+    monkeypatch.setattr(room_faces, "BEYOND_ALONE_SHARE", np.inf)
+    old = fit_geometry(cloud, tolerance=0.05, viewpoints=_views().positions)
+    assert abs(world_xmax(old) - 1.5) < 0.05

@@ -74,6 +74,14 @@ BEYOND_TOLERANCES = 3.0
 #: with at most 0.07 x their support beyond. So 0.2, between 0.07 and 0.45 (a factor 2 - 3 from
 #: each); height alone would drop seed 12's right wall, so the pair is required.
 BEYOND_SHARE = 0.2
+#: A wall candidate of any height is not the room's face when the floor's and ceiling's points
+#: beyond it number at least this share of its support. From the family (docs/spatial_family.md,
+#: seventh session, HC): the right walls (within 0.3 m of the truth) have at most 0.072 x their
+#: support beyond them (80 quick candidates, seeds 0-23: seed 17's +X wall) and 0.047 at full
+#: size (59 candidates of 20 rooms' reports); the wall-high planes 0.35 - 0.53 m inside the true
+#: +X walls that full-size seeds 1 and 19 chose have 0.135 and 0.158. So 0.1, between them (a
+#: factor 1.4 from each: a narrow margin, said there).
+BEYOND_ALONE_SHARE = 0.1
 #: The span of a candidate's points along the up axis: these percentiles (outliers left out).
 HEIGHT_PERCENTILES = (2.0, 98.0)
 #: A rejected furniture side's box (:func:`furniture_box`) is widened by this many tolerances on
@@ -209,7 +217,8 @@ def _choose(q: NDArray, cands: Sequence[SideCandidate], views: NDArray, centre: 
             why = furniture_side(q, c, ends, tol, rec)
             if why:
                 rec["rejected"] = why
-                rec["occluder"] = furniture_box(q, c, tol)
+                if rec["height_share"] < MIN_HEIGHT_SHARE:   # furniture: its box hides the wall behind it
+                    rec["occluder"] = furniture_box(q, c, tol)
                 continue
         return c, tried
     return None, tried
@@ -238,6 +247,9 @@ def furniture_side(q: NDArray, cand: SideCandidate, ends: Sequence[SideCandidate
     if share < MIN_HEIGHT_SHARE and ratio >= BEYOND_SHARE:
         return (f"its points span {share:.2f} of the room's height (< {MIN_HEIGHT_SHARE}) and the floor and ceiling "
                 f"go on beyond it ({beyond} points, {ratio:.2f} of its support): a furniture side, not the wall")
+    if ratio >= BEYOND_ALONE_SHARE:
+        return (f"the floor and ceiling go on beyond it ({beyond} points, {ratio:.2f} of its support, >= "
+                f"{BEYOND_ALONE_SHARE}): a surface inside the room, not the wall")
     return ""
 
 
