@@ -42,7 +42,8 @@ __all__ = ["MIN_ENERGY_SHARE", "CENTRE_TOLERANCE_M", "NORMAL_TOLERANCE_DEG", "AR
            "RADIANCE_TOLERANCE", "MAX_UNMATCHED_POWER", "extracted_lights", "match_lights", "far_field_error",
            "single_probe_for_member", "evaluate_member", "member_targets", "opening_matches",
            "OPENING_CENTRE_TOLERANCE_M", "point_geometry", "GEOMETRY_DEPTH_TOLERANCE_M",
-           "GEOMETRY_DEPTH_TOLERANCE", "point_cause", "OUTSIDE_SHARE", "MISMATCH_SHARE"]
+           "GEOMETRY_DEPTH_TOLERANCE", "point_cause", "OUTSIDE_SHARE", "MISMATCH_SHARE",
+           "point_views", "PAINTED_SHARE"]
 
 #: a true light must carry at least this share of the light energy (the far field excluded) to count
 MIN_ENERGY_SHARE = 0.01
@@ -300,6 +301,63 @@ def _point_view(scene, owner: np.ndarray, room, p: np.ndarray, d: np.ndarray, sa
             "mismatch_mesh": mesh, "nearest_stage_m": float(np.min(t_stage)), "nearest_truth_m": float(np.min(t_true))}
 
 
+#: a point's surface counts as "painted" when at least this share of the capture positions that
+#: see it in the stage's model are hidden from it in the truth (half: those samples carry an
+#: occluder's radiance the model lacks; in the full-size seeds 1 and 14 such directions carried
+#: 65 % of their corner points' error, the directions no probe's view contradicts 0.1 %)
+PAINTED_SHARE = 0.5
+
+
+def point_views(room, stage: str | os.PathLike, points: np.ndarray, probes: np.ndarray,
+                width: int = _GEOMETRY_WIDTH) -> list[dict[str, Any]]:
+    """What the capture could have told the stage about each test point's surroundings.
+
+    Two shares of the point's sphere (solid-angle weighted, over a ``width`` lat-long): the
+    directions leaving through a true window in a direction no capture position in ``probes``
+    (K, 3) sees through a true window (``window_unseen_share``: the far field there is the
+    dome's fill, nothing was observed), and the directions whose first surface is the truth's
+    (within the depth tolerances of :func:`point_geometry`) but which, from at least
+    :data:`PAINTED_SHARE` of the capture positions that see that surface point in the stage's
+    model, is hidden in the truth (``painted_share``: those positions' samples there carry an
+    occluder's radiance that the model lacks, a missing or too small piece of furniture or a
+    lamp). A diagnostic: it changes no target.
+    """
+    from usdibl_hydra.scene import load_scene
+    from usdibl_samples.room import HIT_SURFACE, HIT_WINDOW
+
+    from ..probe.latlong import latlong_directions, latlong_solid_angles
+
+    scene = load_scene(os.fspath(stage))
+    h = width // 2
+    d = latlong_directions(width, h, np.float64).reshape(-1, 3)
+    sa = np.broadcast_to(latlong_solid_angles(width, h).reshape(h, -1), (h, width)).reshape(-1)
+    sa = sa / sa.sum()
+    q = np.asarray(probes, dtype=np.float64).reshape(-1, 3)
+    seen = np.zeros(len(d), bool)
+    for c in q:
+        seen |= room.trace(c[None], d).kind == HIT_WINDOW
+    out = []
+    for p in np.asarray(points, dtype=np.float64).reshape(-1, 3):
+        ht = room.trace(p[None], d)
+        hs = scene.intersect(np.repeat(p[None], len(d), axis=0), d)
+        same = (hs.valid & (ht.kind == HIT_SURFACE) & (np.abs(hs.t - ht.distance) <=
+                np.maximum(GEOMETRY_DEPTH_TOLERANCE_M, GEOMETRY_DEPTH_TOLERANCE * ht.distance)))
+        x = hs.p[same] + 1e-3 * hs.ng[same] * np.sign(-np.einsum("ij,ij->i", hs.ng[same], d[same]))[:, None]
+        vis = np.zeros(len(x)); hidden = np.zeros(len(x))
+        for c in q:
+            v = x - c
+            dist = np.linalg.norm(v, axis=1)
+            u = v / np.maximum(dist, 1e-12)[:, None]
+            sh = scene.intersect(np.repeat(c[None], len(x), axis=0), u)
+            in_model = ~(sh.valid & (sh.t < dist - 0.02))
+            vis += in_model
+            hidden += in_model & (room.trace(c[None], u).distance < dist - 0.02)
+        painted = np.zeros(len(d), bool)
+        painted[np.flatnonzero(same)] = (vis > 0) & (hidden >= PAINTED_SHARE * vis)
+        out.append({"window_unseen_share": float(sa[(ht.kind == HIT_WINDOW) & ~seen].sum()),
+                    "painted_share": float(sa[painted].sum())})
+    return out
+
 def point_cause(geometry: Mapping[str, Any] | None) -> str:
     """The likely cause class of a test point's error from :func:`point_geometry`:
     ``outside_model`` (the fitted room does not contain it and much of its sphere leaves the
@@ -376,8 +434,10 @@ def evaluate_member(member_dir: str | os.PathLike, stage_dir: str | os.PathLike,
     irr = evaluate_irradiance(room, stage, single, positions, spp=spp, width=width, threads=threads,
                               working_space=space)
     geo = point_geometry(room, stage, np.array([r["position"] for r in irr["rows"]]))
-    for row, g in zip(irr["rows"], geo):
-        row["geometry"] = g
+    views = point_views(room, stage, np.array([r["position"] for r in irr["rows"]]),
+                        np.asarray(capture.probe.world_from_probe(), dtype=np.float64)[:, :3, 3])
+    for row, g, v in zip(irr["rows"], geo, views):
+        row["geometry"] = {**g, **v}
     ff = far_field_error(room, stage_dir, truth["family"]["probe"]["centre"], space,
                          reference_y=truth["family"].get("wall_luminance"))
     res = {"seed": truth["family"]["seed"], "classes": truth["family"]["classes"], "lights": lights,
