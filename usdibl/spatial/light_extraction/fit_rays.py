@@ -21,6 +21,7 @@ from ..light import AreaLight
 from .crop import Crop
 from .flux import FLUX_MAX_RATIO, UNRESOLVED_PX, flux_radiance
 from .make import make_light
+from .outline import ball_or_disk, outline_slope
 from .ownership import foreign_rays, triangulate
 from .plane import (EDGE_OFFSET_VOXELS, EDGE_TILT_STEP, FINE_OFFSET_VOXELS, FINE_TILT_STEP, OFFSET_SCAN_SPAN,
                     OFFSET_SCAN_STEPS, WINDOW_ATTEMPTS, WINDOW_GROWTH, WINDOW_REACH, inconsistency, nelder_mead_plane,
@@ -28,7 +29,7 @@ from .plane import (EDGE_OFFSET_VOXELS, EDGE_TILT_STEP, FINE_OFFSET_VOXELS, FINE
 from .rays import RaySet, SampleSet, subsample_rays
 from .regions import Candidate
 from .settings import LightSettings
-from .shape import choose_shape, fit_to_world, prefer_sphere, rays_inside, shape_fits, span_px
+from .shape import FACING_DEG, choose_shape, fit_to_world, prefer_sphere, rays_inside, shape_fits, span_px
 from .texture import FOOTPRINT_MIN_COS, MIN_INTERIOR_SAMPLES, texture_from_rays
 from .vectors import normalised, outline, perp_frame, sphere_frame
 
@@ -374,6 +375,9 @@ def _fit_once(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSettin
     span = _span_px(search)
     # a ball's disk faces the views on the plane where its rays agree; the axis candidate turns it
     search.best = prefer_sphere(search.best, search.residuals, min(facing, facing_agree), span)
+    evidence = _outline(search, smp)
+    search.best = ball_or_disk(search.best, evidence, list(search.fits), min(facing, facing_agree), search.n,
+                               FACING_DEG)      # the views' outlines, or a facing disk off the room's axes
     out = _emitter(crop, cand, smp, settings, search)
     if isinstance(out, str):
         return out
@@ -382,7 +386,17 @@ def _fit_once(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSettin
     if "disk" in search.fits:        # the planar alternative of a ball (where the rays' plane puts its disk)
         stats["disk_alternative"] = {"centre": _disk_centre(search).tolist(), "normal": search.n.tolist(),
                                      "radius": float(search.fits["disk"].radius)}
+    if evidence is not None:
+        stats["outline"] = evidence
     return replace(light, stats=stats), idx
+
+
+def _outline(s: _Search, smp: SampleSet) -> dict[str, float] | None:
+    """The views' outline evidence (:func:`.outline.outline_slope`) on the search's disk fit, or
+    None without one."""
+    if "disk" not in s.fits:
+        return None
+    return outline_slope(s.rays, s.bright, smp.frame[s.rays.idx], _disk_centre(s), s.n, float(s.fits["disk"].radius))
 
 
 def _disk_centre(s: _Search) -> NDArray:
