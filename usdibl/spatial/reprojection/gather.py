@@ -24,7 +24,7 @@ from ..light import AreaLight
 from .atlas import MeshAtlas
 from .caster import HIT_LIGHT, HIT_MESH, HIT_NONE, Caster, Hits
 from .fill import pull_push
-from .robust import robust_means
+from .robust import group_inliers, robust_means
 
 __all__ = ["SurfaceTexture", "Reprojection", "reproject"]
 
@@ -38,6 +38,18 @@ HALO_MIN_COS = 0.1
 #: a millimetre (the plane crossing and the hit are both a footprint wide).
 HALO_DEPTH_FOOTPRINTS = 2.0
 HALO_DEPTH_SLACK = 1e-3
+
+#: Reject, before the per-texel means, the samples of a capture frame whose view of a block of
+#: texels disagrees with the other frames' (:func:`usdibl.spatial.reprojection.robust.group_inliers`):
+#: a probe that sees a surface through an occluder the model lacks paints the occluder's
+#: radiance on it. Off by default: at the issue's full sizes such "painted" directions carry
+#: 40 - 54 % of the error of seeds 1 corner_2 and 9 corner_1 where only some probes see the
+#: occluder, but the rule is measured on a few rooms only (docs/spatial_family.md, seventh
+#: session, HG); it wants the whole family before it is switched on.
+CROSS_FRAME_REJECT = False
+#: ... the block's side in texels (4: about 6 cm at the full-size texel of 1.4 cm, the size of
+#: the painted patches behind a missed box edge; a texel alone has 1 - 3 samples there)
+CROSS_FRAME_BLOCK = 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,8 +105,9 @@ def _halo(lights: Sequence[AreaLight], o: NDArray, d: NDArray, hits: Hits, on_me
     return halo
 
 
-def _texel_keys(atlases: Sequence[MeshAtlas], hits: Hits, idx: NDArray, offsets: NDArray) -> NDArray:
-    """The atlas texel (a key over all atlases, offset by ``offsets``) of each used hit."""
+def _texel_keys(atlases: Sequence[MeshAtlas], hits: Hits, idx: NDArray, offsets: NDArray, block: int = 1) -> NDArray:
+    """The atlas texel (a key over all atlases, offset by ``offsets``) of each used hit; with
+    ``block`` > 1 the block of ``block`` x ``block`` texels (``offsets`` then count blocks)."""
     keys = np.zeros(len(idx), np.int64)
     for i, a in enumerate(atlases):
         sel = hits.target[idx] == i
@@ -104,9 +117,9 @@ def _texel_keys(atlases: Sequence[MeshAtlas], hits: Hits, idx: NDArray, offsets:
         f = a.faces[hits.tri[j]]
         u, v = hits.bary[j, 0:1].astype(np.float64), hits.bary[j, 1:2].astype(np.float64)
         uv = (1.0 - u - v) * a.uv[f[:, 0]] + u * a.uv[f[:, 1]] + v * a.uv[f[:, 2]]
-        ix = np.clip(np.floor(uv[:, 0] * a.width).astype(np.int64), 0, a.width - 1)
-        iy = np.clip(np.floor(uv[:, 1] * a.height).astype(np.int64), 0, a.height - 1)
-        keys[sel] = offsets[i] + iy * a.width + ix
+        ix = np.clip(np.floor(uv[:, 0] * a.width).astype(np.int64), 0, a.width - 1) // block
+        iy = np.clip(np.floor(uv[:, 1] * a.height).astype(np.int64), 0, a.height - 1) // block
+        keys[sel] = offsets[i] + iy * -(-a.width // block) + ix
     return keys
 
 
@@ -217,6 +230,12 @@ def reproject(
     halo = _halo(lights, o, d, hits, on_mesh, solid_angle, footprint_factor)
     on_mesh &= ~halo
     idx = np.flatnonzero(on_mesh)
+    if CROSS_FRAME_REJECT and len(idx):
+        b = CROSS_FRAME_BLOCK
+        boff = np.cumsum([0] + [-(-a.width // b) * -(-a.height // b) for a in atlases])
+        keep = group_inliers(_texel_keys(atlases, hits, idx, boff, block=b), rad[idx], fr[idx],
+                             reject_k=reject_k, luminance=luminance)
+        idx = idx[keep]
     keys = _texel_keys(atlases, hits, idx, offsets)
     stats = robust_means(keys, rad[idx], hits.cos[idx], int(offsets[-1]), reject_k=reject_k, groups=fr[idx],
                          luminance=luminance)

@@ -6,7 +6,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ...capture.colour import luminance_weights
 
-__all__ = ["robust_means", "MAD_TO_SIGMA", "LOG_FLOOR"]
+__all__ = ["robust_means", "group_inliers", "MAD_TO_SIGMA", "LOG_FLOOR"]
 
 #: 1.4826 MAD estimates the standard deviation of normally distributed values (1 / Phi^-1(3/4)).
 MAD_TO_SIGMA = 1.4826
@@ -90,3 +90,45 @@ def robust_means(keys: ArrayLike, rgb: ArrayLike, weights: ArrayLike, n_keys: in
         out["probes"] = np.bincount(pair // (int(g.max()) + 1), minlength=n).astype(np.float64)
     return out
 
+
+
+def _bin_medians(keys: NDArray, vals: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """Unique keys, their counts and the median of ``vals`` in each (keys int64, vals float64)."""
+    order = np.lexsort((vals, keys))
+    ks, vs = keys[order], vals[order]
+    uk, start, cnt = np.unique(ks, return_index=True, return_counts=True)
+    return uk, cnt, 0.5 * (vs[start + (cnt - 1) // 2] + vs[start + cnt // 2])
+
+
+def group_inliers(keys: ArrayLike, rgb: ArrayLike, groups: ArrayLike, *, reject_k: float = 3.0,
+                  min_log_spread: float = 0.1, luminance: ArrayLike | None = None) -> NDArray[np.bool_]:
+    """Samples whose group (capture frame) agrees with the other groups in its bin.
+
+    Per bin (a block of texels), each group's median log luminance is compared with the median
+    over the bin's groups: a group further than ``reject_k`` * max(1.4826 MAD over the groups,
+    ``min_log_spread``) is an outlier and all its samples in the bin are rejected (bins seen by
+    fewer than :data:`MIN_REJECT_SAMPLES` groups reject nothing). A probe whose view of a
+    surface passes through an occluder the model lacks sees the occluder there, not the
+    surface; the probes that see the surface itself agree with each other.
+
+    Returns
+    -------
+    (N,) bool: True for the samples kept.
+    """
+    k = np.asarray(keys, dtype=np.int64).reshape(-1)
+    g = np.asarray(groups, dtype=np.int64).reshape(-1)
+    if len(k) == 0:
+        return np.ones(0, bool)
+    lum = luminance_weights() if luminance is None else np.asarray(luminance, dtype=np.float64)
+    ly = np.log(np.maximum(np.asarray(rgb, dtype=np.float64).reshape(-1, 3) @ lum, LOG_FLOOR))
+    ng = int(g.max()) + 1
+    pair_keys, pair_of = np.unique(k * ng + g, return_inverse=True)
+    _, _, pair_med = _bin_medians(pair_of.astype(np.int64), ly)
+    pair_bin = pair_keys // ng
+    ub, nb, bin_med = _bin_medians(pair_bin, pair_med)
+    at = np.searchsorted(ub, pair_bin)
+    dev = np.abs(pair_med - bin_med[at])
+    _, _, mad = _bin_medians(pair_bin, dev)
+    lim = float(reject_k) * np.maximum(mad * MAD_TO_SIGMA, float(min_log_spread))
+    pair_ok = (dev <= lim[at]) | (nb[at] < MIN_REJECT_SAMPLES)
+    return pair_ok[pair_of.reshape(-1)]
