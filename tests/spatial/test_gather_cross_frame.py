@@ -44,7 +44,8 @@ def _painted_scene():
 
 
 def _errors(monkeypatch, on):
-    """Relative error of every chart texel, and which lie beside the box in some probe's shadow of it."""
+    """Relative error of every chart texel; those hidden by the box from 1 - 2 of the 9 probes (a
+    minority the others outvote); those under it or hidden from more."""
     atlas, o, d, rad, frame, x, painted = _painted_scene()
     monkeypatch.setattr(gather, "CROSS_FRAME_REJECT", on)
     tex = reproject([atlas], [], o, d, rad, frames=frame).textures[0]
