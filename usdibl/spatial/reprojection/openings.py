@@ -148,9 +148,11 @@ PANE_EDGE_FROM_SAMPLES = True
 #: An edge is searched within this many cells of the dark cells' rectangle's edge (a cell is
 #: dark when most of its samples are: the true edge is within half a cell of it)...
 PANE_EDGE_BAND_CELLS = 1.5
-#: ...this share of the lit samples there may lie inside the cut (stray bright samples: sensor
-#: noise, a reflection)...
-PANE_EDGE_LIT_QUANTILE = 0.01
+#: ...this share of the lit samples there may lie inside the cut. None: a lit wall sample is ~1000 x
+#: a night's (room_family's NIGHT_SCALE), so the 1 % first tried fed the dome 2 - 3 x the night
+#: through full-size seed 20's two panes (far field 12 -> 212 % off); a stray bright sample can
+#: move an edge in by PANE_EDGE_BAND_CELLS at most (the old inset's size).
+PANE_EDGE_LIT_QUANTILE = 0.0
 #: ...and an edge with fewer lit samples than this in its band keeps the inset cells' edge.
 MIN_PANE_EDGE_SAMPLES = 8
 
