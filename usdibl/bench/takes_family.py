@@ -26,7 +26,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["TAKE_SIZES", "run_take", "bench_takes_family", "takes_summary", "takes_markdown"]
+__all__ = ["TAKE_SIZES", "run_take", "bench_takes_family", "takes_summary", "takes_markdown", "extent_area"]
 
 log = logging.getLogger(__name__)
 
@@ -68,17 +68,35 @@ def _track_errors(tracking, lights_layer: Path, truth: Mapping[str, Any]) -> dic
     from ..usd.read import read_lights
 
     true_c = {t["name"]: np.asarray(t["centre"], np.float64) for t in truth["lights"]}
+    true_area = {t["name"]: extent_area(t) for t in truth["lights"]}
     tracks = truth["light_tracks"]["lights"]
-    centres = {l["name"]: np.asarray(l["world_from_light"], np.float64)[:3, 3] for l in read_lights(lights_layer)}
+    recs = {l["name"]: l for l in read_lights(lights_layer)}
+    centres = {k: np.asarray(l["world_from_light"], np.float64)[:3, 3] for k, l in recs.items()}
     out = {}
     for tr in tracking.tracks:
         name = min(true_c, key=lambda k: float(np.linalg.norm(true_c[k] - centres[tr.name])))
         authored = (tr.scale if tr.varies else np.full(tr.scale.shape, tr.steady_scale)
                     if tr.steady_offset else np.ones(tr.scale.shape))
+        area = extent_area(recs[tr.name])
         out[tr.name] = {"truth": name, "role": tracks[name]["role"], "varies": bool(tr.varies),
                         "worst_error": float(np.max(np.abs(authored - np.asarray(tracks[name]["scale"])))),
-                        "flags": list(tr.flags)}
+                        "flags": list(tr.flags),
+                        # the extracted extent against the true light's: a partly covered light's
+                        # level carries it (docs/tracking.md, seventh session)
+                        "area_ratio": area / true_area[name] if area and true_area[name] else None}
     return out
+
+
+def extent_area(light: Mapping[str, Any]) -> float | None:
+    """Emitting area (m^2) of a light record (``width`` x ``height`` of a rect, pi r^2 of a disk,
+    4 pi r^2 of a sphere); None when the record names no size."""
+    shape = str(light.get("shape", "rect"))
+    if light.get("width") and light.get("height") and shape == "rect":
+        return float(light["width"]) * float(light["height"])
+    r = light.get("radius")
+    if not r:
+        return None
+    return float((4.0 if shape == "sphere" else 1.0) * np.pi * float(r) ** 2)
 
 
 def run_take(seed: int, work: str | os.PathLike, sizes: Mapping[str, Any] | None = None, *,
