@@ -123,6 +123,18 @@ def _texel_keys(atlases: Sequence[MeshAtlas], hits: Hits, idx: NDArray, offsets:
     return keys
 
 
+def _cross_frame(atlases: Sequence[MeshAtlas], hits: Hits, idx: NDArray, rad: NDArray, fr: NDArray,
+                 reject_k: float, luminance: ArrayLike | None) -> NDArray:
+    """The used hits ``idx`` less, with :data:`CROSS_FRAME_REJECT`, the frames that disagree with
+    the other frames over a block of :data:`CROSS_FRAME_BLOCK` texels (see the constant)."""
+    if not CROSS_FRAME_REJECT or not len(idx):
+        return idx
+    b = CROSS_FRAME_BLOCK
+    boff = np.cumsum([0] + [-(-a.width // b) * -(-a.height // b) for a in atlases])
+    keep = group_inliers(_texel_keys(atlases, hits, idx, boff, block=b), rad[idx], fr[idx],
+                         reject_k=reject_k, luminance=luminance)
+    return idx[keep]
+
 def _surface_textures(atlases: Sequence[MeshAtlas], stats: Mapping[str, Any], hits: Hits, idx: NDArray,
                       offsets: NDArray) -> list[SurfaceTexture]:
     """One filled texture per atlas from the robust means."""
@@ -229,13 +241,7 @@ def reproject(
     on_mesh = (hits.kind == HIT_MESH) & (hits.cos >= min_cos)
     halo = _halo(lights, o, d, hits, on_mesh, solid_angle, footprint_factor)
     on_mesh &= ~halo
-    idx = np.flatnonzero(on_mesh)
-    if CROSS_FRAME_REJECT and len(idx):
-        b = CROSS_FRAME_BLOCK
-        boff = np.cumsum([0] + [-(-a.width // b) * -(-a.height // b) for a in atlases])
-        keep = group_inliers(_texel_keys(atlases, hits, idx, boff, block=b), rad[idx], fr[idx],
-                             reject_k=reject_k, luminance=luminance)
-        idx = idx[keep]
+    idx = _cross_frame(atlases, hits, np.flatnonzero(on_mesh), rad, fr, reject_k, luminance)
     keys = _texel_keys(atlases, hits, idx, offsets)
     stats = robust_means(keys, rad[idx], hits.cos[idx], int(offsets[-1]), reject_k=reject_k, groups=fr[idx],
                          luminance=luminance)
