@@ -148,11 +148,11 @@ PANE_EDGE_FROM_SAMPLES = True
 #: An edge is searched within this many cells of the dark cells' rectangle's edge (a cell is
 #: dark when most of its samples are: the true edge is within half a cell of it)...
 PANE_EDGE_BAND_CELLS = 1.5
-#: ...this share of the lit samples there may lie inside the cut. None: a lit wall sample is ~1000 x
-#: a night's (room_family's NIGHT_SCALE), so the 1 % first tried fed the dome 2 - 3 x the night
-#: through full-size seed 20's two panes (far field 12 -> 212 % off); a stray bright sample can
-#: move an edge in by PANE_EDGE_BAND_CELLS at most (the old inset's size).
-PANE_EDGE_LIT_QUANTILE = 0.0
+#: ...this share of the lit samples there may lie inside the cut (stray bright samples: sensor
+#: noise, a reflection). Full-size seed 20 (docs/spatial_family.md, seventh session, HC): 0.01
+#: found its two night windows at 0.74 and 0.98 of their area, far field 212 % off; 0 (every lit
+#: sample out) at 0.65 and 0.97, far field 237 % off: the far field's excess is not these samples.
+PANE_EDGE_LIT_QUANTILE = 0.01
 #: ...and an edge with fewer lit samples than this in its band keeps the inset cells' edge.
 MIN_PANE_EDGE_SAMPLES = 8
 
