@@ -10,7 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from usdibl.probe.mirrorball import mirrorball_origins, mirrorball_solid_angle, mirrorball_to_world, pixel_to_disc
+from usdibl.probe.mirrorball import (mirrorball_origins, mirrorball_pixel_sides, mirrorball_solid_angle, mirrorball_to_world,
+                                     pixel_to_disc)
 from usdibl.probe.resample import DEFAULT_MASK_POLAR_DEG
 from usdibl.spatial.light_extraction.flux import flux_radiance
 from usdibl.spatial.light_extraction.rays import SampleSet
@@ -99,9 +100,10 @@ def _frame(lamp, pos, res, polar, supersample):
     return o, d @ m[:3, :3].T, img[rows, cols] / REFLECTANCE, mirrorball_solid_angle(xs, ys, 1.0 / radius ** 2)
 
 
-def _flux(res, polars_deg, radius_m, lum=1800.0, dist=5.0, supersample=8, seed=None):
+def _flux(res, polars_deg, radius_m, lum=1800.0, dist=5.0, supersample=8, seed=None, footprint=False):
     """The flux step's radiance over the truth; ``seed``: each position's azimuth and polar angle
-    jittered (0 - 0.3 rad, +- 3 degrees) by that seed, the lamp on other sub-pixel spots."""
+    jittered (0 - 0.3 rad, +- 3 degrees) by that seed, the lamp on other sub-pixel spots;
+    ``footprint``: the samples carry their pixels' long sides, as ``radiance_samples`` gives them."""
     lamp = _Ball([0.0, 0.0, 2.5], radius_m, lum, 2.0)
     rng = None if seed is None else np.random.default_rng(seed)
     parts = []
@@ -111,7 +113,10 @@ def _flux(res, polars_deg, radius_m, lum=1800.0, dist=5.0, supersample=8, seed=N
         pol = pol if rng is None else pol + rng.uniform(-3.0, 3.0)
         o, d, rad, sa = _frame(lamp, pos, res, math.radians(pol), supersample)
         parts.append((o, d, rad, sa, np.full(len(o), i)))
-    smp = SampleSet(RadianceSamples(*(np.concatenate([p[j] for p in parts]) for j in range(5))),
+    xs, ys = _stage_pixels(res)[:2]
+    foot = mirrorball_pixel_sides(xs, ys, 1.0 / _ball(res)[0])[0] if footprint else None
+    smp = SampleSet(RadianceSamples(*(np.concatenate([p[j] for p in parts]) for j in range(5)),
+                                    footprint=None if foot is None else np.tile(foot, len(parts))),
                     np.array([0.0, 1.0, 0.0]))
     got = flux_radiance(smp, "sphere", lamp.c, np.array([0.0, 0.0, 1.0]), 0.0, 0.0, radius_m, 0.5 * lum)
     return None if got is None else float(got[1]) / lum
@@ -129,6 +134,15 @@ def test_flux_step_recovers_the_lamp_through_the_ball(res, radius_m, polar_deg, 
     0.75-pixel margin; 8 x 8 sub-samples: 0.979 / 0.985 against 0.946 / 0.883)."""
     polars = [polar_deg - 2.0, polar_deg, polar_deg + 2.0] if seed is None else [polar_deg] * 3
     assert _flux(res, polars, radius_m, seed=seed, supersample=5) == pytest.approx(1.0, abs=tol)
+
+
+@pytest.mark.parametrize("polar_deg, tol", [(140.0, 0.035), (150.0, 0.03)])
+def test_flux_step_with_the_balls_pixel_sides(polar_deg, tol):
+    """The same lamp at 256 px with the samples' own pixel sides (``RadianceSamples.footprint``, the
+    flux step's footprint at least their half-diagonal): no worse than the neighbour-spacing footprint
+    here (measured 0.972 / 0.998, the same to 0.001; on family seed 4 at full size, whose 34 cm lamp
+    sits 149 - 164 degrees off every view's axis, the flux radiance rose 1321 -> 1423 nits, truth 1788)."""
+    assert _flux(256, [polar_deg] * 3, 0.17, seed=0, supersample=5, footprint=True) == pytest.approx(1.0, abs=tol)
 
 
 def test_flux_step_drops_a_view_that_loses_part_of_the_lamp():

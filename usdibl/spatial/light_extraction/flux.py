@@ -97,6 +97,19 @@ def _cover(rays: RaySet, foot: NDArray, in_frame: NDArray, c: NDArray, reach: fl
     return float(np.mean(gap <= FLUX_COVER_SLACK * foot[k][j]))
 
 
+def _footprint(smp: SampleSet, rays: RaySet) -> NDArray:
+    """Half-diagonal (radians) of each ray's pixel: from the nearest-neighbour spacing
+    (:meth:`SampleSet.footprint`), and at least that of the pixel's own sides where the samples carry
+    them (a mirror-ball pixel's radial length ``long_side`` and its solid angle over it: the spacing of
+    a sheared rim pixel's neighbours reads it short, 1.9 against 2.7 pixel widths at 150 degrees)."""
+    foot = smp.footprint(rays.idx)
+    long_side = getattr(smp, "long_side", None)
+    if long_side is None:
+        return foot
+    a = np.maximum(long_side[rays.idx], 1e-12)
+    return np.maximum(foot, 0.5 * np.sqrt(a * a + np.square(rays.sa / a)))
+
+
 def flux_radiance(smp: SampleSet, shape: str, centre: NDArray, normal: NDArray, w: float, h: float, r: float,
                   dark_below: float) -> NDArray | None:
     """RGB radiance from the flux of the pixels that see the lamp (module notes), or None when
@@ -115,7 +128,7 @@ def flux_radiance(smp: SampleSet, shape: str, centre: NDArray, normal: NDArray, 
     dist = np.sqrt(np.maximum(np.einsum("ij,ij->i", wv, wv) - t * t, 0.0))
     # a pixel's reach: its footprint's half-diagonal (long side = solid angle / nearest-neighbour
     # spacing: a mirror-ball pixel near the rim, a lat-long pixel near a pole), at least the margin
-    foot = np.maximum(smp.footprint(rays.idx), FLUX_MARGIN_PX * np.sqrt(rays.sa))
+    foot = np.maximum(_footprint(smp, rays), FLUX_MARGIN_PX * np.sqrt(rays.sa))
     sees = dist <= reach + t * foot
     dark = ~sees & (rays.y < dark_below)
     bg = np.median(rays.rgb[dark], axis=0) if np.any(dark) else np.zeros(3)

@@ -54,6 +54,8 @@ class SampleSet:
         frame = getattr(samples, "frame", None)
         self.frame = (np.zeros(n, np.int64) if frame is None
                       else np.ascontiguousarray(frame, dtype=np.int64).reshape(-1))
+        fp = getattr(samples, "footprint", None)  # a pixel's long side (radians; a mirror ball's rim), or None
+        self.long_side = None if fp is None else np.ascontiguousarray(fp, dtype=np.float64).reshape(-1)
 
     def __len__(self) -> int:
         return int(self.y.shape[0])
