@@ -84,17 +84,21 @@ STEREO_EXPLAINED_TOLERANCES = 2.0
 #: tolerances of it (90th percentile, seeds 0 and 7), the family's neighbouring pieces differ by
 #: 0.2 - 0.8 m (3 - 13 tolerances at quick sizes).
 STEREO_SPLIT_TOLERANCES = 4.0
-#: Whether :func:`furniture` splits such clusters. Off by default: on, family seed 8 meets every
-#: target at full size (over_box_0 56.4 -> 3.1 %) and the quick family's false furniture volume
-#: falls 45.6 -> 44.2 m^3, but at 64 px (`make test`'s small family) seed 13's split cluster
-#: keeps a new box below its light and its single-probe ratio target is lost (near_light_2 9.0 ->
-#: 11.7 %, corner_3 3.2 -> 5.8 %; docs/spatial_family.md, "Furniture at the issue's full sizes").
-STEREO_SPLIT = False
+#: Whether :func:`furniture` splits such clusters. On: family seed 8 meets every target at full
+#: size (over_box_0 56.4 -> 3.1 %), the quick family's false furniture volume falls 45.6 -> 44.6
+#: m^3; at 64 px (`make test`'s small family) seed 13's split cluster left a floating box below
+#: its light (its single-probe target lost) until a piece is dropped with its sibling that hides
+#: the lamp (:data:`PIECE_OF_STAT`; docs/spatial_family.md, "Furniture and the switches at full
+#: size").
+STEREO_SPLIT = True
 #: Whether a stereo box's vertical faces are grown through the space no probe sees through (away
 #: from the views that see its front; :func:`grow_depth`; docs/spatial_family.md, "Box depth from
-#: free space"). Off by default: on family seed 9 (quick and full size) the evidence does not
-#: tell the cabinet's unseen top from the free floor before it (measured there).
-GROW_DEPTH = False
+#: free space"). On: at full size family seed 9's boxes reach their true depth (over_box_1 12.6
+#: -> 1.0 %; over_box_0 28.9 -> 2.5 % once the light check counts only the lines the probes saw
+#: the lamp along), seed 0's cabinet (corner_3's geometry right); at quick size it grows 3 boxes
+#: of 28 (false volume 45.6 -> 45.9 m^3). Both switches measured on the full-size family
+#: (docs/spatial_family.md, "Furniture and the switches at full size").
+GROW_DEPTH = True
 #: ...by at most this much beyond its fitted depth, metres (the family's furniture is 0.3 - 1.2 m
 #: deep; family seed 9's 1.2 m cabinet fitted 0.36 m deep at full size)...
 GROW_MAX_M = 1.0
