@@ -20,6 +20,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ...capture.colour import luminance_weights
 from ..light import AreaLight
 from .atlas import MeshAtlas
 from .caster import HIT_LIGHT, HIT_MESH, HIT_NONE, Caster, Hits
@@ -38,6 +39,20 @@ HALO_MIN_COS = 0.1
 #: a millimetre (the plane crossing and the hit are both a footprint wide).
 HALO_DEPTH_FOOTPRINTS = 2.0
 HALO_DEPTH_SLACK = 1e-3
+
+#: A light's own pixels beyond its fitted outline (a disk fitted as a rect leaves four crescents; an
+#: outline a few centimetres small leaves a rim): a surface sample whose ray passes within
+#: LAMP_PIXEL_REACH light radii (a rect's: half its diagonal) of the light's centre, no later than
+#: that far past its hit, and whose luminance is at least LAMP_PIXEL_SHARE of the light's is left out
+#: like the halo. Kept, they paint the surface beside the light and the fill carries them under its
+#: outline, where a renderer adds them to the light (lights do not occlude): family seed 13 at full
+#: size, its 1.15 m disk as a rect, the ceiling under it read 14.6 nits against 1.2 beside it, 32 %
+#: of the error at near_light_1. 0.25: the issue's walls are 20 - 1e4 times darker than its lamps,
+#: and a wall 30 cm behind a 34 cm, 1800-nit ball reads about 16 % of it. Off until measured on the
+#: family (docs/spatial_family.md, seventh session, HE).
+LAMP_PIXELS = False
+LAMP_PIXEL_REACH = 1.5
+LAMP_PIXEL_SHARE = 0.25
 
 #: Reject, before the per-texel means, the samples of a capture frame whose view of a block of
 #: texels disagrees with the other frames' (:func:`usdibl.spatial.reprojection.robust.group_inliers`):
@@ -103,6 +118,29 @@ def _halo(lights: Sequence[AreaLight], o: NDArray, d: NDArray, hits: Hits, on_me
             halo[cand] |= _near_light(light, np.asarray(o[cand], np.float64), np.asarray(d[cand], np.float64),
                                       hits.distance[cand].astype(np.float64), sa[cand], footprint_factor)
     return halo
+
+
+def _lamp_pixels(lights: Sequence[AreaLight], o: NDArray, d: NDArray, hits: Hits, on_mesh: NDArray, rad: NDArray,
+                 luminance: ArrayLike | None) -> NDArray:
+    """Surface samples that are a light's own pixels beyond its outline (see :data:`LAMP_PIXELS`)."""
+    out = np.zeros(len(o), bool)
+    if not LAMP_PIXELS:
+        return out
+    w = luminance_weights() if luminance is None else np.asarray(luminance, dtype=np.float64)
+    y = np.asarray(rad, dtype=np.float64) @ w
+    for light in lights:
+        y_light = 0.0 if light.radiance is None else float(np.asarray(light.radiance, dtype=np.float64) @ w)
+        k = np.flatnonzero(on_mesh & ~out & (y >= LAMP_PIXEL_SHARE * y_light)) if y_light > 0 else []
+        if len(k) == 0:
+            continue
+        q = np.asarray(light.world_from_light, dtype=np.float64)[:3, 3] - np.asarray(o[k], np.float64)
+        t = np.einsum("ij,ij->i", q, np.asarray(d[k], np.float64))
+        miss = np.sqrt(np.maximum(np.einsum("ij,ij->i", q, q) - t * t, 0.0))
+        size = float(light.radius) if light.shape != "rect" else max(float(light.radius), 0.5 * float(np.hypot(
+            light.width, light.height)))
+        reach = LAMP_PIXEL_REACH * size
+        out[k] = (t > 0) & (t <= hits.distance[k] + reach) & (miss <= reach)
+    return out
 
 
 def _texel_keys(atlases: Sequence[MeshAtlas], hits: Hits, idx: NDArray, offsets: NDArray, block: int = 1) -> NDArray:
@@ -239,7 +277,8 @@ def reproject(
     fr = np.zeros(len(o), np.int64) if frames is None else np.asarray(frames, dtype=np.int64)
     offsets = np.cumsum([0] + [a.width * a.height for a in atlases])
     on_mesh = (hits.kind == HIT_MESH) & (hits.cos >= min_cos)
-    halo = _halo(lights, o, d, hits, on_mesh, solid_angle, footprint_factor)
+    halo = _halo(lights, o, d, hits, on_mesh, solid_angle, footprint_factor) | _lamp_pixels(lights, o, d, hits, on_mesh, rad,
+                                                                                        luminance)
     on_mesh &= ~halo
     idx = _cross_frame(atlases, hits, np.flatnonzero(on_mesh), rad, fr, reject_k, luminance)
     keys = _texel_keys(atlases, hits, idx, offsets)
