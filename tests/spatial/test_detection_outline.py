@@ -102,8 +102,19 @@ def test_a_facing_disk_seen_obliquely_is_a_disk(size):
     ev = _evidence("disk", c, r, pix)
     assert ev is not None and ev["views"] == 4
     assert abs(ev["slope"] - 1.0) < 0.2, ev                 # measured 0.91 (512 px), 1.01 (256 px)
-    assert ball_or_disk("sphere", ev, ("rect", "disk", "sphere")) == "disk"
-    assert ball_or_disk("rect", ev, ("rect", "disk", "sphere")) == "rect"     # rects are not its business
+    assert (ev["slope"] - 0.5) / ev["slope_se"] > OUTLINE_SURE, ev
+    shapes = ("rect", "disk", "sphere")
+    assert ball_or_disk("disk", ev, shapes, 0.0, WALL_N) == "disk"
+    # tilted 20 degrees off the wall and facing the views, the axis rule alone would make it a
+    # ball: its outline keeps it a disk
+    tilted = np.array([-math.cos(math.radians(20.0)), 0.0, math.sin(math.radians(20.0))])
+    rays, groups = _rays(PROBES, "disk", c, r, tilted, pix, 0.15)
+    bright = rays.y >= LightSettings().bright_relative * LAMP_Y
+    ev_t = outline_slope(rays, bright, groups, c, tilted, r)
+    assert ev_t is not None and (ev_t["slope"] - 0.5) / ev_t["slope_se"] > OUTLINE_SURE, ev_t
+    assert ball_or_disk("disk", ev_t, shapes, 5.0, tilted) == "disk"
+    assert ball_or_disk("disk", None, shapes, 5.0, tilted) == "sphere"
+    assert ball_or_disk("rect", ev, shapes, 0.0, tilted) == "rect"       # rects are not its business
 
 
 def test_views_all_head_on_decide_nothing():
@@ -112,7 +123,7 @@ def test_views_all_head_on_decide_nothing():
                          "disk", c, r, WALL_N, SIZES["512 px"][0], 0.0)
     bright = rays.y >= LightSettings().bright_relative * LAMP_Y
     ev = outline_slope(rays, bright, groups, c, WALL_N, r)
-    assert ev is None or ball_or_disk("sphere", ev, ("disk", "sphere")) == "sphere", ev
+    assert ev is None or ball_or_disk("disk", ev, ("disk", "sphere")) == "disk", ev
 
 
 def test_a_wall_ball_seen_from_one_side_is_a_ball():

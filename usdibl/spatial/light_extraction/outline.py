@@ -111,19 +111,20 @@ def off_axis_deg(normal: NDArray) -> float:
 
 def ball_or_disk(best: str, evidence: dict[str, float] | None, shapes: tuple[str, ...] | list[str],
                  facing_deg: float | None = None, normal: NDArray | None = None, facing_max: float = 15.0) -> str:
-    """``best`` turned into the ball or the disk the views' geometry says it is (both fitted, and
-    ``best`` one of them): by :func:`outline_slope`'s slope where it is sure; otherwise a disk
-    facing the views (``facing_deg`` <= ``facing_max``) on a plane :data:`LEVEL_DEG` or more off
-    every axis (``normal``) is a ball; ``best`` as it was otherwise."""
-    if best not in ("disk", "sphere") or not {"disk", "sphere"} <= set(shapes):
+    """``best`` turned into the ball the views' geometry says it is (both shapes fitted, ``best``
+    the disk): where :func:`outline_slope`'s slope is surely a ball's, or, unless it is surely a
+    disk's, where the disk faces the views (``facing_deg`` <= ``facing_max``) on a plane more than
+    :data:`LEVEL_DEG` off every axis (``normal``). ``best`` as it was otherwise. A ball is left a
+    ball even where the slope says disk: the room step turns a ball at a face into the disk on its
+    rays' plane (``room._ball_on_face``), which at the issue's full size put family seed 17's
+    66 % wall disk 1.0 cm from the truth; made a disk here it lay 2.7 cm off (the whole stage:
+    mean error 4.5 -> 5.1 %)."""
+    if best != "disk" or not {"disk", "sphere"} <= set(shapes):
         return best
-    if evidence is not None:
-        z = (evidence["slope"] - OUTLINE_SPLIT) / max(evidence["slope_se"], 1e-12)
-        if z > OUTLINE_SURE:
-            return "disk"
-        if z < -OUTLINE_SURE:
-            return "sphere"
-    if (best == "disk" and facing_deg is not None and normal is not None and facing_deg <= facing_max
+    z = 0.0 if evidence is None else (evidence["slope"] - OUTLINE_SPLIT) / max(evidence["slope_se"], 1e-12)
+    if z < -OUTLINE_SURE:
+        return "sphere"
+    if (z <= OUTLINE_SURE and facing_deg is not None and normal is not None and facing_deg <= facing_max
             and off_axis_deg(normal) > LEVEL_DEG):
         return "sphere"
     return best
