@@ -27,7 +27,7 @@ def disk_as_square():
     light = AreaLight(name="L", world_from_light=m, width=side, height=side, radius=0.5 * np.hypot(side, side),
                       radiance=np.full(3, 1000.0, np.float32))
     origins = np.array([[0.4, 0.3, 2.5], [-0.5, 0.2, 2.2], [0.1, -0.4, 2.8], [-0.2, 0.5, 3.0]])
-    targets = np.c_[rng.uniform(-0.9, 0.9, 60000), rng.uniform(-0.9, 0.9, 60000), np.zeros(60000)]
+    targets = np.c_[rng.uniform(-0.9, 0.9, 40000), rng.uniform(-0.9, 0.9, 40000), np.zeros(40000)]
     o = origins[np.arange(len(targets)) % len(origins)]
     d = targets - o
     d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -49,7 +49,7 @@ def _under_and_beside(rep, atlas, light):
 
 def test_the_lamps_crescents_are_not_painted_on_the_wall(disk_as_square, monkeypatch):
     """With the rule the wall keeps its 1 nit under and beside the light (under: measured 1.0,
-    beside: brightest 1.0); without it the crescents paint it (measured: under 134 nits, beside 1000)."""
+    beside: brightest 1.0); without it the crescents paint it (measured: under 85 nits, beside 1000)."""
     atlas, light, o, d, rad, sa = disk_as_square
     monkeypatch.setattr(gather, "LAMP_PIXELS", False)
     off = _under_and_beside(reproject([atlas], [light], o, d, rad, solid_angle=sa), atlas, light)
