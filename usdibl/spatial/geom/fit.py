@@ -145,7 +145,7 @@ def room_box(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, t
             unsure.append(f"{name}: no plane the capture saw there; the room ends at its extreme points "
                           f"({val:.2f} m)" + (f", and {beyond} depth-from-focus points at the focal volume's edge lie "
                                               "beyond: the room may go on past what the volume holds" if beyond else "")
-                          + (f"; the plane(s) at {', '.join(sides)} are furniture sides, not the wall" if sides else ""))
+                          + (f"; the plane(s) at {', '.join(sides)} are not the wall (furniture sides, or surfaces the floor and ceiling run past)" if sides else ""))
         (hi if side else lo)[axis] = val
     if np.any(hi - lo < MIN_ROOM_TOLERANCES * tol):
         raise GeometryError(f"{source_name}: the points do not enclose a room "
