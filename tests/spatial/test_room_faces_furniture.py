@@ -117,6 +117,7 @@ def test_a_wall_high_plane_the_floor_runs_past_is_not_the_wall(monkeypatch):
     running on past it to CLOUD_END_X: high, so not a furniture side, but the room goes on beyond
     it (BEYOND_ALONE_SHARE), so it is not the face; the probe-image sweep finds the wall. With the
     rule off it is the sure +X face."""
+    monkeypatch.setattr(room_faces, "BEYOND_ALONE_SHARE", room_faces.BEYOND_ALONE_SHARE_MEASURED)   # off by default
     cloud = _cloud(np.random.default_rng(2), table=False, inner_x=1.5)
     g = fit_geometry(cloud, tolerance=0.05, viewpoints=_views())
     ev = g.stats["room"]["face_evidence"]["xmax"]
