@@ -48,19 +48,21 @@ HALO_DEPTH_SLACK = 1e-3
 #: outline, where a renderer adds them to the light (lights do not occlude): family seed 13 at full
 #: size, its 1.15 m disk as a rect, the ceiling under it read 14.6 nits against 1.2 beside it, 32 %
 #: of the error at near_light_1. 0.25: the issue's walls are 20 - 1e4 times darker than its lamps,
-#: and a wall 30 cm behind a 34 cm, 1800-nit ball reads about 16 % of it. Off until measured on the
-#: family (docs/spatial_family.md, seventh session, HE).
-LAMP_PIXELS = False
+#: and a wall 30 cm behind a 34 cm, 1800-nit ball reads about 16 % of it. On: at full size seed 13's
+#: failing points 7 -> 3 (centre 14.0 -> 1.0 %), seed 4's 4 -> 1 (near_light_1 31.9 -> 3.7 %),
+#: lat-long seed 1 identical, the 64 px make-test family unchanged (docs/spatial_family.md, seventh
+#: session, HE; seeds 21 and 23 not yet run with it).
+LAMP_PIXELS = True
 LAMP_PIXEL_REACH = 1.5
 LAMP_PIXEL_SHARE = 0.25
 
 #: Reject, before the per-texel means, the samples of a capture frame whose view of a block of
 #: texels disagrees with the other frames' (:func:`usdibl.spatial.reprojection.robust.group_inliers`):
 #: a probe that sees a surface through an occluder the model lacks paints the occluder's
-#: radiance on it. Off by default: at the issue's full sizes such "painted" directions carry
-#: 40 - 54 % of the error of seeds 1 corner_2 and 9 corner_1 where only some probes see the
-#: occluder, but the rule is measured on a few rooms only (docs/spatial_family.md, seventh
-#: session, HG); it wants the whole family before it is switched on.
+#: radiance on it. Off: at the issue's full sizes it made seeds 9 and 14 worse (over_box_1
+#: 1.0 -> 13.3 %, over_box_0 2.5 -> 9.9 %, seed 14's over_box_2 4.5 -> 9.2 %; only seed 14's
+#: by_window_0 better, 26.4 -> 24.9 %): frames disagree over a block for good reasons too, a
+#: misfitted box's side seen from above and below (docs/spatial_family.md, seventh session, HG).
 CROSS_FRAME_REJECT = False
 #: ... the block's side in texels (4: about 6 cm at the full-size texel of 1.4 cm, the size of
 #: the painted patches behind a missed box edge; a texel alone has 1 - 3 samples there)
