@@ -61,8 +61,8 @@ LAMP_PIXEL_SHARE = 0.25
 #: a probe that sees a surface through an occluder the model lacks paints the occluder's
 #: radiance on it. Off: at the issue's full sizes it made seeds 9 and 14 worse (over_box_1
 #: 1.0 -> 13.3 %, over_box_0 2.5 -> 9.9 %, seed 14's over_box_2 4.5 -> 9.2 %; only seed 14's
-#: by_window_0 better, 26.4 -> 24.9 %): frames disagree over a block for good reasons too, a
-#: misfitted box's side seen from above and below (docs/spatial_family.md, seventh session, HG).
+#: by_window_0 better, 26.4 -> 24.9 %; not yet explained: perhaps frames that disagree over a
+#: block for good reasons, view-dependent misfits of a box; docs/spatial_family.md, seventh session, HG).
 CROSS_FRAME_REJECT = False
 #: ... the block's side in texels (4: about 6 cm at the full-size texel of 1.4 cm, the size of
 #: the painted patches behind a missed box edge; a texel alone has 1 - 3 samples there)
