@@ -378,7 +378,7 @@ def test_room_box_keeps_a_windowed_wall_and_the_wall_behind_weaker_layers_in_fro
     assert stats["unsure"] == []
 
 
-def test_room_box_says_where_the_focal_volume_ends_inside_the_room():
+def test_room_box_leaves_out_a_cabinet_front_the_floor_runs_past_where_the_focal_volume_ends():
     from usdibl.spatial.geom.fit import room_box
     from usdibl.spatial.geom.planes import ransac_planes
 
@@ -389,9 +389,12 @@ def test_room_box_says_where_the_focal_volume_ends_inside_the_room():
     edge = _layer(0, 2.2, [0, 0, -2], [0, 3, 2], 600, rng)                     # the grid ends at x = 2.2
     planes = ransac_planes(p, 0.03, min_inliers=50)
     blo, bhi, stats = room_box(p, planes, np.eye(3), 12.0, 0.03, "cap.json", views=_PROBES, edge_points=edge)
-    assert bhi[0] == pytest.approx(1.6, abs=0.02)          # the evidence, not a guess ...
-    assert any(u.startswith("xmax:") and "volume may end inside the room" in u for u in stats["unsure"])   # ... said unsure
-    assert stats["face_evidence"]["xmax"]["edge_points_beyond"] == 600
+    # the floor and ceiling run 1.4 m past the cabinet front (room_faces.BEYOND_ALONE_SHARE): it is
+    # not the wall, the room ends at its extreme points (the true wall at 3.0) ...
+    assert bhi[0] == pytest.approx(3.0, abs=0.05)
+    # ... said unsure, naming the plane left out
+    assert any(u.startswith("xmax:") and "1.60 m are not the wall" in u for u in stats["unsure"]), stats["unsure"]
+    assert stats["face_evidence"]["xmax"]["edge_points_beyond"] == 0      # the grid's end (2.2 m) is inside the side now
 
 
 def test_volume_edge_points_are_the_ones_within_one_and_a_half_voxels_of_the_bounds():

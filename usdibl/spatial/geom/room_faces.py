@@ -80,13 +80,12 @@ BEYOND_SHARE = 0.2
 #: support beyond them (80 quick candidates, seeds 0-23: seed 17's +X wall) and 0.047 at full
 #: size (59 candidates of 20 rooms' reports); the wall-high planes 0.35 - 0.53 m inside the true
 #: +X walls that full-size seeds 1 and 19 chose have 0.135 and 0.158. So 0.1, between them (a
-#: factor 1.4 from each: a narrow margin, said there). **Off** (inf) by default: it contradicts
-#: tests/spatial/test_geometry.py::test_room_box_says_where_the_focal_volume_ends_inside_the_room
-#: (a full-height "cabinet front" the floor and ceiling run 1.4 m past is the expected face there,
-#: flagged unsure; with the rule the side ends at the extreme points, 2.96 m, the test's true
-#: 3.0): the lead decides. Measured on (full-size seed 19: worst point 56.5 -> 18.1 %).
+#: factor 1.4 from each: a narrow margin, said there). On by default (the lead's call, seventh
+#: session): full-size seed 19's worst point 56.5 -> 18.1 %, seed 1's 19.4 -> 15.2 %; the older
+#: test_geometry case whose full-height "cabinet front" the floor and ceiling run 1.4 m past was
+#: the expected +X face now gets the true wall (2.96 m of 3.0, said unsure).
 BEYOND_ALONE_SHARE_MEASURED = 0.1
-BEYOND_ALONE_SHARE = float("inf")
+BEYOND_ALONE_SHARE = BEYOND_ALONE_SHARE_MEASURED
 #: The span of a candidate's points along the up axis: these percentiles (outliers left out).
 HEIGHT_PERCENTILES = (2.0, 98.0)
 #: A rejected furniture side's box (:func:`furniture_box`) is widened by this many tolerances on
