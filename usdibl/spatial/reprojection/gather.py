@@ -48,9 +48,10 @@ HALO_DEPTH_SLACK = 1e-3
 #: outline, where a renderer adds them to the light (lights do not occlude): family seed 13 at full
 #: size, its 1.15 m disk as a rect, the ceiling under it read 14.6 nits against 1.2 beside it, 32 %
 #: of the error at near_light_1. 0.25: the issue's walls are 20 - 1e4 times darker than its lamps,
-#: and a wall 30 cm behind a 34 cm, 1800-nit ball reads about 16 % of it. Off until measured on the
-#: family (docs/spatial_family.md, seventh session, HE).
-LAMP_PIXELS = False
+#: and a wall 30 cm behind a 34 cm, 1800-nit ball reads about 16 % of it. On (the lead's call,
+#: seventh session): full-size seed 13 centre 14.0 -> 1.0 %, seed 4 centre 17.8 -> 2.7 % (8 draws),
+#: lat-long seed 1 identical (docs/spatial_family.md, seventh session, HE); the final family checks it.
+LAMP_PIXELS = True
 LAMP_PIXEL_REACH = 1.5
 LAMP_PIXEL_SHARE = 0.25
 
