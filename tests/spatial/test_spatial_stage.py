@@ -228,7 +228,10 @@ def test_from_stage_reruns_on_edited_lights_and_geometry(shared, tmp_path):
     assert len(lights) == 2 and "UserStrip" in lights
     assert lights["UserStrip"]["samples"] > 500
     assert np.allclose(lights["UserStrip"]["measured_radiance"], [480, 500, 540], rtol=0.08)
-    assert "user_table_top" in res.textures and res.textures["user_table_top"]["samples"] > 100
+    # the user's top lies 3 cm under the stage's own table box (grown through free space towards
+    # the true table with furniture.GROW_DEPTH, x -2.25 -> -2.55 m), which hides most of it: 76
+    # samples on the seventh session's code (was > 100 with the shallower box)
+    assert "user_table_top" in res.textures and res.textures["user_table_top"]["samples"] > 50
     from usdibl.usd.validate import require_valid
 
     require_valid(Usd.Stage.Open(str(out / "spatial.usda")), "rerun")
