@@ -11,11 +11,10 @@ import numpy as np
 import pytest
 
 from usdibl.spatial.light_extraction.outline import OUTLINE_SURE, ball_or_disk, outline_slope
-from usdibl.spatial.light_extraction.rays import RaySet
 from usdibl.spatial.light_extraction.settings import LightSettings
-from usdibl.spatial.light_extraction.vectors import perp_frame
 
-LAMP_Y, WALL_Y = 100.0, 1.0
+from lamp_views import LAMP_Y, lamp_rays
+
 #: The issue's full-size lat-long (512 px) with a 15 cm lamp, and twice its pixels' angle (a 256 px
 #: lat-long) with a 30 cm one (with 25 cm the oblique view holds 9 pixels of it: slope 0.79 +- 0.17,
 #: no decision).
@@ -27,57 +26,10 @@ PROBES = np.array([[1.5, 1.6, 0.3], [1.5, 1.6, -0.7], [1.0, 1.6, -1.8], [1.5, 1.
 WALL_N = np.array([-1.0, 0.0, 0.0])
 
 
-def _hits(shape, o, d, c, r, n):
-    """Whether the rays (o, d) hit the ball, or the disk's front (normal n), of centre c, radius r."""
-    if shape == "sphere":
-        w = c - o
-        t = np.einsum("ij,ij->i", w, d)
-        return (t > 0) & (np.einsum("ij,ij->i", w, w) - t * t <= r * r)
-    dn = d @ n
-    t = ((c - o) @ n) / np.where(np.abs(dn) > 1e-12, dn, 1e-12)
-    return (t > 0) & (dn < 0) & (np.linalg.norm(o + t[:, None] * d - c, axis=1) <= r)
-
-
-def _rays(probes, shape, c, r, n, pix_deg, stray_share, seed=0):
-    """Each probe's pixels (2 x 2 supersampled) around its view of the light, 3 radii wide, with
-    ``stray_share`` x its bright pixels of stray bright rays 1.3 - 3 radii off; capture positions."""
-    rng = np.random.default_rng(seed)
-    a = math.radians(pix_deg)
-    o_all, d_all, y_all, f_all = [], [], [], []
-    for k, p in enumerate(probes):
-        w = c - p
-        dist = float(np.linalg.norm(w))
-        w = w / dist
-        u, v = perp_frame(w)
-        m = int(math.ceil(3.0 * r / dist / a))
-        gu, gv = (g.ravel() for g in np.meshgrid(np.arange(-m, m + 1) * a, np.arange(-m, m + 1) * a))
-
-        def dirs(du, dv, gu=gu, gv=gv, w=w, u=u, v=v):
-            d = w[None] + np.tan(gu + du * a)[:, None] * u + np.tan(gv + dv * a)[:, None] * v
-            return d / np.linalg.norm(d, axis=1, keepdims=True)
-
-        o = np.repeat(p[None], gu.size, 0)
-        cov = sum(_hits(shape, o, dirs(du, dv), c, r, n) for du in (-0.25, 0.25) for dv in (-0.25, 0.25)) / 4.0
-        y = cov * LAMP_Y + (1 - cov) * WALL_Y
-        d = dirs(0.0, 0.0)
-        rho = np.hypot(np.tan(gu), np.tan(gv)) * dist
-        ring = np.flatnonzero((rho > 1.3 * r) & (rho < 3.0 * r))
-        stray = rng.choice(ring, size=min(ring.size, int(stray_share * np.count_nonzero(cov > 0.5))), replace=False)
-        y[stray] = LAMP_Y
-        o_all.append(o)
-        d_all.append(d)
-        y_all.append(y)
-        f_all.append(np.full(y.size, k))
-    y = np.concatenate(y_all)
-    d = np.concatenate(d_all)
-    rays = RaySet(np.arange(y.size), np.concatenate(o_all), d, y, np.repeat(y[:, None], 3, 1), np.full(y.size, a * a))
-    return rays, np.concatenate(f_all)
-
-
 def _evidence(shape, c, r, pix_deg):
     """The outline evidence of a light on the plane facing the views' mean (a ball's disk fit)
     or on its own plane (a disk), as the extraction measures it."""
-    rays, groups = _rays(PROBES, shape, c, r, WALL_N, pix_deg, 0.15)
+    rays, groups = lamp_rays(PROBES, shape, c, r, WALL_N, pix_deg, 0.15)
     bright = rays.y >= LightSettings().bright_relative * LAMP_Y
     m = -rays.d[bright].mean(axis=0)
     m /= np.linalg.norm(m)
@@ -108,7 +60,7 @@ def test_a_facing_disk_seen_obliquely_is_a_disk(size):
     # tilted 20 degrees off the wall and facing the views, the axis rule alone would make it a
     # ball: its outline keeps it a disk
     tilted = np.array([-math.cos(math.radians(20.0)), 0.0, math.sin(math.radians(20.0))])
-    rays, groups = _rays(PROBES, "disk", c, r, tilted, pix, 0.15)
+    rays, groups = lamp_rays(PROBES, "disk", c, r, tilted, pix, 0.15)
     bright = rays.y >= LightSettings().bright_relative * LAMP_Y
     ev_t = outline_slope(rays, bright, groups, c, tilted, r)
     assert ev_t is not None and (ev_t["slope"] - 0.5) / ev_t["slope_se"] > OUTLINE_SURE, ev_t
@@ -119,7 +71,7 @@ def test_a_facing_disk_seen_obliquely_is_a_disk(size):
 
 def test_views_all_head_on_decide_nothing():
     c, r = np.array([3.46, 1.9, 0.3]), 0.15
-    rays, groups = _rays(PROBES[:1].repeat(3, 0) + np.array([[0, 0, 0], [0, 0.05, 0], [0, -0.05, 0]]),
+    rays, groups = lamp_rays(PROBES[:1].repeat(3, 0) + np.array([[0, 0, 0], [0, 0.05, 0], [0, -0.05, 0]]),
                          "disk", c, r, WALL_N, SIZES["512 px"][0], 0.0)
     bright = rays.y >= LightSettings().bright_relative * LAMP_Y
     ev = outline_slope(rays, bright, groups, c, WALL_N, r)
@@ -136,7 +88,7 @@ def test_a_wall_ball_seen_from_one_side_is_a_ball():
     probes = c + 0.9 * side + np.array([[0, 0, 0], [0.1, -0.1, 0.1], [-0.1, 0.1, -0.1], [0.1, 0.1, -0.1]])
     shapes = ("rect", "disk", "sphere")
     for shape, centre in (("sphere", c), ("disk", np.array([3.46, 1.9, 0.3]))):
-        rays, groups = _rays(probes, shape, centre, r, WALL_N, SIZES["512 px"][0], 0.0)
+        rays, groups = lamp_rays(probes, shape, centre, r, WALL_N, SIZES["512 px"][0], 0.0)
         bright = rays.y >= LightSettings().bright_relative * LAMP_Y
         m = -rays.d[bright].mean(axis=0)
         m /= np.linalg.norm(m)
