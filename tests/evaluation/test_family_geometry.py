@@ -10,14 +10,6 @@ from usdibl_samples import room_family as rf
 from usdibl_samples.room import move_box
 
 
-@pytest.fixture(scope="module")
-def sample_member(tmp_path_factory):
-    d = tmp_path_factory.mktemp("geo") / "m"
-    rf.make_member(d, 0, res=16, supersample=1, views=0, texels_per_m=8.0)
-    room, truth = rf.load_member(d)
-    return d, room, truth
-
-
 def test_truth_stage_sees_the_truth(sample_member):
     """The member's truth.usda seen from its own test points: nothing escapes (the window's
     directions are open in both), the first surfaces agree in (nearly) every direction."""

@@ -7,16 +7,7 @@ import numpy as np
 import pytest
 
 from usdibl.evaluation.family import point_views
-from usdibl_samples import room_family as rf
 from usdibl_samples.room import move_box
-
-
-@pytest.fixture(scope="module")
-def sample_member(tmp_path_factory):
-    d = tmp_path_factory.mktemp("views") / "m"
-    rf.make_member(d, 0, res=16, supersample=1, views=0, texels_per_m=8.0)
-    room, truth = rf.load_member(d)
-    return d, room, truth
 
 
 def test_window_directions_no_probe_sees(sample_member):
