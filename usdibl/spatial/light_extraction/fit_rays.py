@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..light import AreaLight
+from . import extent
 from .crop import Crop
 from .flux import FLUX_MAX_RATIO, UNRESOLVED_PX, flux_radiance
 from .make import make_light
@@ -382,6 +383,8 @@ def _fit_once(crop: Crop, cand: Candidate, smp: SampleSet, settings: LightSettin
     if isinstance(out, str):
         return out
     light, idx = out
+    if extent.EXTENT_FROM_COVERAGE:      # the outline scaled to its pixels' coverage area (off by default)
+        light = extent.rescaled_to_coverage(light, smp)
     stats = {**light.stats, "facing_deg": facing, "facing_agree_deg": facing_agree, "span_px_disk": span}
     if "disk" in search.fits:        # the planar alternative of a ball (where the rays' plane puts its disk)
         stats["disk_alternative"] = {"centre": _disk_centre(search).tolist(), "normal": search.n.tolist(),

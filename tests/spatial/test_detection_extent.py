@@ -1,0 +1,126 @@
+"""A planar light's extent from its pixels' coverage (light_extraction/extent.py, seventh session).
+
+An analytic rect lamp on a ceiling, seen by four probes as coarse (2.8 degree, a 128 px
+lat-long's) pixels, each 4 x 4 supersampled: a pixel's radiance is its covered share of the
+lamp's plus the rest of the ceiling's. The bright-threshold rect fit (shape.shape_fits on the
+true plane) is 5 - 10 % off in area here; the coverage sum is within 2 %.
+"""
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from usdibl.spatial.light import AreaLight
+from usdibl.spatial.light_extraction import extent
+from usdibl.spatial.light_extraction.rays import SampleSet
+from usdibl.spatial.light_extraction.settings import LightSettings
+from usdibl.spatial.light_extraction.shape import shape_fits
+from usdibl.spatial.light_extraction.vectors import perp_frame
+
+LAMP_Y, CEILING_Y = 12.0, 0.6           # the take family's contrast (lamps ~10 - 20 x the ceiling)
+CENTRE = np.array([0.3, 2.8, -0.2])     # the lamp's centre on the ceiling (y = 2.8), emitting down
+NORMAL = np.array([0.0, -1.0, 0.0])
+EX, EY = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+W, H = 0.62, 0.31                       # true extent, m
+PROBES = np.array([[0.0, 1.4, 0.0], [0.6, 1.3, -0.5], [-0.4, 1.5, -0.7], [0.9, 1.45, 0.4]])
+PIX_DEG = 2.8                           # 360 / 128
+SUB = 4
+
+
+def _on_lamp(o, d):
+    dn = d @ NORMAL
+    t = ((CENTRE - o) @ NORMAL) / dn
+    q = o + t[:, None] * d - CENTRE
+    return (t > 0) & (dn < 0) & (np.abs(q @ EX) <= 0.5 * W) & (np.abs(q @ EY) <= 0.5 * H)
+
+
+def _samples():
+    """The probes' pixels around the lamp (gnomonic grid of PIX_DEG steps, 3 lamp radii wide)."""
+    a = math.radians(PIX_DEG)
+    o_all, d_all, y_all, sa_all, f_all = [], [], [], [], []
+    for k, p in enumerate(PROBES):
+        w = CENTRE - p
+        dist = float(np.linalg.norm(w))
+        w = w / dist
+        u, v = perp_frame(w)
+        m = int(math.ceil(1.5 * math.hypot(W, H) / dist / a))
+        gu, gv = (g.ravel() for g in np.meshgrid(np.arange(-m, m + 1) * a, np.arange(-m, m + 1) * a))
+
+        def dirs(du, dv, gu=gu, gv=gv, w=w, u=u, v=v):
+            d = w[None] + np.tan(gu + du * a)[:, None] * u + np.tan(gv + dv * a)[:, None] * v
+            return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+        o = np.repeat(p[None], gu.size, 0)
+        offs = (np.arange(SUB) + 0.5) / SUB - 0.5
+        cov = sum(_on_lamp(o, dirs(du, dv)) for du in offs for dv in offs) / SUB ** 2
+        tu, tv = np.tan(gu), np.tan(gv)
+        sa = a * a / (np.cos(gu) ** 2 * np.cos(gv) ** 2) / (1 + tu * tu + tv * tv) ** 1.5
+        o_all.append(o)
+        d_all.append(dirs(0.0, 0.0))
+        y_all.append(cov * LAMP_Y + (1 - cov) * CEILING_Y)
+        sa_all.append(sa)
+        f_all.append(np.full(gu.size, k))
+    y = np.concatenate(y_all)
+    return SimpleNamespace(origins=np.concatenate(o_all), dirs=np.concatenate(d_all),
+                           radiance=np.repeat(y[:, None], 3, axis=1), solid_angle=np.concatenate(sa_all),
+                           frame=np.concatenate(f_all))
+
+
+@pytest.fixture(scope="module")
+def smp():
+    return SampleSet(_samples(), weights=np.full(3, 1.0 / 3.0))
+
+
+def _threshold_fit(smp):
+    """The extraction's bright-threshold rect fit on the true plane: (width, height) along EX/EY."""
+    rays = smp.near(CENTRE, 1.2 * math.hypot(W, H))
+    s = LightSettings()
+    bright = rays.y >= s.bright_relative * LAMP_Y
+    clear = np.abs(rays.y / LAMP_Y - s.bright_relative) > 0.05
+    fits, _, _, _ = shape_fits(rays, bright, clear, CENTRE, NORMAL, 1.2 * math.hypot(W, H), s, smp.frame[rays.idx])
+    f = fits["rect"]
+    u, v = perp_frame(NORMAL)
+    ax = f.axes[0, 0] * u + f.axes[0, 1] * v
+    w, h = (float(f.extent[0]), float(f.extent[1])) if abs(ax @ EX) > 0.7 else (float(f.extent[1]), float(f.extent[0]))
+    return w, h
+
+
+def test_coverage_area_is_within_2_percent_where_the_threshold_fit_is_off(smp):
+    w_fit, h_fit = _threshold_fit(smp)
+    fit_err = w_fit * h_fit / (W * H) - 1.0
+    assert abs(fit_err) > 0.04, f"the threshold fit is {fit_err:+.3f} off: the case tests nothing"
+    # measured on the threshold fit's outline (its own, wrong edges): the window still holds every lamp pixel
+    cov = extent.coverage_area(smp, "rect", CENTRE, NORMAL, EX, EY, w_fit, h_fit, 0.0)
+    assert cov is not None and cov.per_view.size == len(PROBES)
+    assert abs(cov.median / (W * H) - 1.0) < 0.02, (cov.median / (W * H), fit_err)
+    assert np.all(np.abs(cov.per_view / (W * H) - 1.0) < 0.03)
+    assert cov.agree
+    assert abs(cov.surround - CEILING_Y) < 1e-9
+
+
+def _light(w, h, flags=()):
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = EX, EY, -NORMAL, CENTRE
+    return AreaLight(shape="rect", world_from_light=m, width=w, height=h, radius=0.5 * math.hypot(w, h),
+                     radiance=np.full(3, LAMP_Y), texture=np.full((2, 2, 3), LAMP_Y, np.float32), flags=flags)
+
+
+def test_rescaled_light_keeps_centre_aspect_and_radiance_and_gets_the_true_area(smp):
+    w_fit, h_fit = _threshold_fit(smp)
+    got = extent.rescaled_to_coverage(_light(w_fit, h_fit), smp)
+    assert "extent-coverage" in got.flags
+    assert abs(got.width * got.height / (W * H) - 1.0) < 0.02
+    assert got.width / got.height == pytest.approx(w_fit / h_fit, rel=1e-9)
+    np.testing.assert_allclose(got.centre, CENTRE)
+    np.testing.assert_allclose(got.radiance, LAMP_Y)
+    assert got.stats["coverage"]["fitted_area_m2"] == pytest.approx(w_fit * h_fit)
+    # a light whose radiance came from its pixels' flux keeps its power (area x radiance)
+    fl = extent.rescaled_to_coverage(_light(w_fit, h_fit, ("flux-radiance",)), smp)
+    assert fl.width * fl.height * fl.radiance[0] == pytest.approx(w_fit * h_fit * LAMP_Y, rel=1e-9)
+
+
+def test_switch_is_off_by_default():
+    assert extent.EXTENT_FROM_COVERAGE is False

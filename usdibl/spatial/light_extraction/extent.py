@@ -1,0 +1,152 @@
+"""A planar light's extent from its pixels' coverage (issues 15 and 12; seventh session, HH).
+
+The fitted shape's edges sit where the rays cross the bright threshold
+(:attr:`~usdibl.spatial.light_extraction.settings.LightSettings.bright_relative`): with pixels
+whose footprint on the light is a few centimetres, that edge is a pixel off either way, and a
+0.6 m lamp's area 5 - 20 % off (the take family, HD7). A pixel that the light covers by a share
+c reads ``Y = c Y_light + (1 - c) Y_surround``; the light's area seen from one view is the sum,
+over that view's pixels that cross the light's plane near it, of ``c`` times the pixel's
+footprint on the plane (solid angle x t^2 / |cos|). A half-covered pixel counts half: the sum
+does not depend on any threshold.
+
+:func:`coverage_area` measures it per view; :func:`rescaled_to_coverage` scales a fitted rect or
+disk (centre, orientation and aspect kept) to the views' median when they agree.
+:data:`EXTENT_FROM_COVERAGE` switches the rule into the extraction (off by default).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..light import AreaLight
+from .rays import SampleSet, plane_hits
+from .vectors import perp_frame
+
+__all__ = ["EXTENT_FROM_COVERAGE", "Coverage", "coverage_area", "rescaled_to_coverage"]
+
+#: Whether the extraction rescales a planar light to its pixels' coverage area (off: built and
+#: measured in the seventh session, docs/spatial_family.md "A light's extent from its pixels'
+#: coverage"; the take family's final run was already under way on the old default).
+EXTENT_FROM_COVERAGE = False
+
+#: The window beyond the fitted outline in which pixels count, in pixel footprints on the plane
+#: (2: the fitted edge is within about one footprint of the true one, HD7's 1 - 5 cm at 2 - 4 cm
+#: footprints, plus the pixel's own width).
+MARGIN_FOOTPRINTS = 2.0
+#: The surround's level is the median of the pixels in the ring from the margin to twice it.
+SURROUND_FOOTPRINTS = 4.0
+#: Fewest views with a measurement (each with at least MIN_VIEW_PIXELS inside its window).
+MIN_VIEWS = 2
+MIN_VIEW_PIXELS = 4
+#: The views agree when their areas' interquartile range is within this share of the median
+#: (0.1: the per-view noise of a 0.36 m^2 lamp at 2 - 4 cm footprints is 1 - 4 %, HH7).
+AGREE_SPREAD = 0.1
+#: The rescale is applied only within this factor of the fitted area either way (1.5: the
+#: family's threshold fits are -10 .. +18 % off; a larger change is a neighbour in the window).
+MAX_AREA_RATIO = 1.5
+#: Smallest |cos| of a ray with the light's plane (0.2: 78 degrees; a grazing pixel's footprint
+#: is long and its coverage a sliver).
+MIN_COS = 0.2
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """The per-view coverage areas of a planar light (m^2), their median and spread."""
+
+    per_view: NDArray
+    median: float
+    spread: float
+    surround: float
+
+    @property
+    def agree(self) -> bool:
+        return self.per_view.size >= MIN_VIEWS and self.spread <= AGREE_SPREAD
+
+
+def _outside(shape: str, a: NDArray, b: NDArray, half_w: float, half_h: float, r: float) -> NDArray:
+    """How far each in-plane point lies outside the outline (negative inside), per point margin."""
+    if shape == "disk":
+        return np.hypot(a, b) - r
+    return np.maximum(np.abs(a) - half_w, np.abs(b) - half_h)
+
+
+def coverage_area(smp: SampleSet, shape: str, centre: NDArray, n: NDArray, ex: NDArray, ey: NDArray,
+                  w: float, hgt: float, r: float, y_light: float | None = None) -> Coverage | None:
+    """The light's area per view from its pixels' coverage; None when too few views measure it.
+
+    ``n`` is the emission direction (the views' rays arrive against it), ``ex``/``ey`` the
+    outline's axes (a rect's width and height), ``r`` a disk's radius, ``y_light`` the light's
+    luminance (None: the median of the pixels wholly inside the outline, at least
+    MIN_VIEW_PIXELS of them). Uses the unclaimed valid samples (:meth:`SampleSet.near`).
+    """
+    n = np.asarray(n, np.float64)
+    reach = (r if shape == "disk" else 0.5 * math.hypot(w, hgt))
+    rays = smp.near(np.asarray(centre, np.float64), 2.0 * reach)
+    if len(rays) == 0:
+        return None
+    sel, t, _, _, cos = plane_hits(rays, np.asarray(centre, np.float64), n, *perp_frame(n), min_cos=MIN_COS)
+    front = cos < 0
+    sel, t, cos = sel[front], t[front], cos[front]
+    hit = rays.o[sel] + t[:, None] * rays.d[sel] - np.asarray(centre, np.float64)
+    a, b = hit @ np.asarray(ex, np.float64), hit @ np.asarray(ey, np.float64)
+    area_px = rays.sa[sel] * t * t / np.abs(cos)
+    side = np.sqrt(area_px)
+    out = _outside(shape, a, b, 0.5 * w, 0.5 * hgt, r)
+    margin = MARGIN_FOOTPRINTS * side
+    inside = out <= margin
+    ring = (out > margin) & (out <= SURROUND_FOOTPRINTS * side)
+    if not ring.any() or not inside.any():
+        return None
+    y = rays.y[sel]
+    y_s = float(np.median(y[ring]))
+    if y_light is None:
+        interior = out <= -side
+        if np.count_nonzero(interior) < MIN_VIEW_PIXELS:
+            return None
+        y_light = float(np.median(y[interior]))
+    if y_light <= y_s:
+        return None
+    c = np.clip((y - y_s) / (y_light - y_s), 0.0, 1.0)
+    frames = smp.frame[rays.idx[sel]]
+    areas = []
+    for f in np.unique(frames[inside]):
+        k = inside & (frames == f)
+        if np.count_nonzero(k) >= MIN_VIEW_PIXELS:
+            areas.append(float(np.sum(c[k] * area_px[k], dtype=np.float64)))
+    if len(areas) < MIN_VIEWS:
+        return None
+    per_view = np.asarray(areas)
+    med = float(np.median(per_view))
+    q1, q3 = np.percentile(per_view, [25, 75])
+    return Coverage(per_view, med, float((q3 - q1) / med) if med > 0 else float("inf"), y_s)
+
+
+def rescaled_to_coverage(light: AreaLight, smp: SampleSet) -> AreaLight:
+    """The planar light scaled (centre, orientation, aspect kept; a disk its radius) to its
+    pixels' coverage area when the views agree, the measurement in ``stats["coverage"]``; a
+    sphere, or a light whose views disagree, as it was. A light whose radiance came from its
+    pixels' flux (flag ``flux-radiance``) keeps its power: its radiance scales by the inverse."""
+    if light.shape not in ("rect", "disk") or light.radiance is None:
+        return light
+    m = light.world_from_light
+    ex, ey, n = m[:3, 0], m[:3, 1], -m[:3, 2]
+    cov = coverage_area(smp, light.shape, m[:3, 3], n, ex, ey, light.width, light.height, light.radius)
+    fitted = light.width * light.height if light.shape == "rect" else math.pi * light.radius ** 2
+    if cov is None or fitted <= 0:
+        return light
+    stats = {**light.stats, "coverage": {"area_m2": cov.median, "fitted_area_m2": fitted, "spread": cov.spread,
+                                         "views": int(cov.per_view.size), "surround": cov.surround}}
+    ratio = cov.median / fitted
+    if not cov.agree or not (1.0 / MAX_AREA_RATIO <= ratio <= MAX_AREA_RATIO):
+        return replace(light, stats=stats)
+    k = math.sqrt(ratio)
+    out = replace(light, width=light.width * k, height=light.height * k, radius=light.radius * k, stats=stats,
+                  flags=tuple(dict.fromkeys((*light.flags, "extent-coverage"))))
+    if "flux-radiance" in light.flags:
+        tex = (np.asarray(light.texture, np.float64) / ratio).astype(np.float32)
+        out = replace(out, texture=tex, radiance=np.asarray(light.radiance, np.float64) / ratio)
+    return out
+
