@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from ..light import AreaLight
 from .rays import SampleSet, plane_hits
+from .room import FACE_SNAP_DEG
 from .vectors import perp_frame
 
 __all__ = ["EXTENT_FROM_COVERAGE", "Coverage", "coverage_area", "rescaled_to_coverage"]
@@ -47,6 +48,13 @@ AGREE_SPREAD = 0.1
 #: The rescale is applied only within this factor of the fitted area either way (1.5: the
 #: family's threshold fits are -10 .. +18 % off; a larger change is a neighbour in the window).
 MAX_AREA_RATIO = 1.5
+#: A fitted plane within FACE_SNAP_DEG of a world axis (but more than LEVEL_MIN_DEG off it) is
+#: measured levelled too, and the plane on which the views agree better is kept: the stage mounts
+#: such a light on its face later (room.FACE_SNAP_DEG, seating), keeping its width and height,
+#: and on a tilted plane the views' parallax makes them disagree (take family seed 6's strip,
+#: fitted 8.5 degrees off its ceiling: area 0.89 of the truth, views' spread 0.08; levelled 1.00,
+#: 0.02). 0.5 degrees: fit_rays.AXIS_PLANE_MIN_DEG.
+LEVEL_MIN_DEG = 0.5
 #: Smallest |cos| of a ray with the light's plane (0.2: 78 degrees; a grazing pixel's footprint
 #: is long and its coverage a sliver).
 MIN_COS = 0.2
@@ -131,14 +139,19 @@ def rescaled_to_coverage(light: AreaLight, smp: SampleSet) -> AreaLight:
     pixels' flux (flag ``flux-radiance``) keeps its power: its radiance scales by the inverse."""
     if light.shape not in ("rect", "disk") or light.radiance is None:
         return light
-    m = light.world_from_light
-    ex, ey, n = m[:3, 0], m[:3, 1], -m[:3, 2]
-    cov = coverage_area(smp, light.shape, m[:3, 3], n, ex, ey, light.width, light.height, light.radius)
+    m = np.asarray(light.world_from_light, np.float64)
+    centre = m[:3, 3]
+    covs = []
+    for plane, (n, ex, ey) in _planes(m):
+        cov = coverage_area(smp, light.shape, centre, n, ex, ey, light.width, light.height, light.radius)
+        if cov is not None:
+            covs.append((cov.spread, plane, cov))
     fitted = light.width * light.height if light.shape == "rect" else math.pi * light.radius ** 2
-    if cov is None or fitted <= 0:
+    if not covs or fitted <= 0:
         return light
+    _, plane, cov = min(covs, key=lambda q: q[0])
     stats = {**light.stats, "coverage": {"area_m2": cov.median, "fitted_area_m2": fitted, "spread": cov.spread,
-                                         "views": int(cov.per_view.size), "surround": cov.surround}}
+                                         "views": int(cov.per_view.size), "surround": cov.surround, "plane": plane}}
     ratio = cov.median / fitted
     if not cov.agree or not (1.0 / MAX_AREA_RATIO <= ratio <= MAX_AREA_RATIO):
         return replace(light, stats=stats)
@@ -150,3 +163,21 @@ def rescaled_to_coverage(light: AreaLight, smp: SampleSet) -> AreaLight:
         out = replace(out, texture=tex, radiance=np.asarray(light.radiance, np.float64) / ratio)
     return out
 
+
+
+def _planes(m: NDArray) -> list[tuple[str, tuple[NDArray, NDArray, NDArray]]]:
+    """The light's plane (emission direction, x and y axes) and, within FACE_SNAP_DEG of a world
+    axis, the levelled one (the axes projected onto it)."""
+    ex, ey = m[:3, 0] / np.linalg.norm(m[:3, 0]), m[:3, 1] / np.linalg.norm(m[:3, 1])
+    n = -m[:3, 2] / np.linalg.norm(m[:3, 2])
+    out = [("fitted", (n, ex, ey))]
+    j = int(np.argmax(np.abs(n)))
+    off = math.degrees(math.acos(min(1.0, abs(float(n[j])))))
+    if LEVEL_MIN_DEG <= off <= FACE_SNAP_DEG:
+        n2 = np.zeros(3)
+        n2[j] = math.copysign(1.0, float(n[j]))
+        ex2 = ex - (ex @ n2) * n2
+        ex2 /= np.linalg.norm(ex2)
+        ey2 = np.cross(n2, ex2)
+        out.append(("levelled", (n2, ex2, ey2 if ey2 @ ey >= 0 else -ey2)))
+    return out
