@@ -8,6 +8,7 @@ true plane) is 5 - 10 % off in area here; the coverage sum is within 2 %.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -124,3 +125,21 @@ def test_rescaled_light_keeps_centre_aspect_and_radiance_and_gets_the_true_area(
 
 def test_switch_is_off_by_default():
     assert extent.EXTENT_FROM_COVERAGE is False
+
+
+def test_a_light_fitted_tilted_off_its_ceiling_is_measured_levelled(smp):
+    """On a plane 8 degrees off the lamp's the views' parallax makes their areas disagree; the
+    levelled plane (where the stage mounts the light later) is kept and gives the true area."""
+    w_fit, h_fit = _threshold_fit(smp)
+    a = math.radians(8.0)
+    ey_t = math.cos(a) * EY + math.sin(a) * np.array([0.0, 1.0, 0.0])
+    n_t = np.cross(EX, ey_t)            # emission direction, 8 degrees off straight down
+    n_t = n_t if n_t @ NORMAL > 0 else -n_t
+    tilted = extent.coverage_area(smp, "rect", CENTRE, n_t, EX, ey_t, w_fit, h_fit, 0.0)
+    light = _light(w_fit, h_fit)
+    m = np.asarray(light.world_from_light).copy()
+    m[:3, 1], m[:3, 2] = ey_t, -n_t
+    got = extent.rescaled_to_coverage(replace(light, world_from_light=m), smp)
+    assert got.stats["coverage"]["plane"] == "levelled"
+    assert tilted is None or tilted.spread > got.stats["coverage"]["spread"]
+    assert abs(got.width * got.height / (W * H) - 1.0) < 0.02
