@@ -39,6 +39,9 @@ EXTENT_FROM_COVERAGE = False
 MARGIN_FOOTPRINTS = 2.0
 #: The surround's level is the median of the pixels in the ring from the margin to twice it.
 SURROUND_FOOTPRINTS = 4.0
+#: Each view's surround from its own ring pixels (at least MIN_VIEW_PIXELS; else all views'):
+#: behind a hanging lamp each view sees another background.
+PER_VIEW_SURROUND = True
 #: Fewest views with a measurement (each with at least MIN_VIEW_PIXELS inside its window).
 MIN_VIEWS = 2
 MIN_VIEW_PIXELS = 4
@@ -117,13 +120,18 @@ def coverage_area(smp: SampleSet, shape: str, centre: NDArray, n: NDArray, ex: N
         y_light = float(np.median(y[interior]))
     if y_light <= y_s:
         return None
-    c = np.clip((y - y_s) / (y_light - y_s), 0.0, 1.0)
     frames = smp.frame[rays.idx[sel]]
     areas = []
     for f in np.unique(frames[inside]):
         k = inside & (frames == f)
-        if np.count_nonzero(k) >= MIN_VIEW_PIXELS:
-            areas.append(float(np.sum(c[k] * area_px[k], dtype=np.float64)))
+        if np.count_nonzero(k) < MIN_VIEW_PIXELS:
+            continue
+        k_ring = ring & (frames == f)     # this view's surround (a hanging lamp's background differs per view)
+        y_f = float(np.median(y[k_ring])) if PER_VIEW_SURROUND and np.count_nonzero(k_ring) >= MIN_VIEW_PIXELS else y_s
+        if y_f >= y_light:
+            continue
+        c = np.clip((y[k] - y_f) / (y_light - y_f), 0.0, 1.0)
+        areas.append(float(np.sum(c * area_px[k], dtype=np.float64)))
     if len(areas) < MIN_VIEWS:
         return None
     per_view = np.asarray(areas)
