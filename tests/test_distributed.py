@@ -359,3 +359,31 @@ def test_cli_spatial_unreachable_scheduler_one_line_exit_2(room, tmp_path, comma
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"usdibl {command}: error: cannot reach the Dask scheduler")
     assert time.perf_counter() - t0 < 30.0 and not (tmp_path / "o").exists()
+
+
+def _cancel_own_task_once(x: int, marker: str) -> int:
+    """Task ``x`` (a Dask task): task 1, on its first run, has the cluster cancel it (as a
+    scheduler does with a task it lost under load), then returns; every run returns 10 x."""
+    if x == 1 and not os.path.exists(marker):
+        open(marker, "w").close()
+        c = distributed.get_client()
+        c.cancel([distributed.Future(distributed.get_worker().get_current_task(), c)], force=True)
+        time.sleep(1.0)
+    return 10 * x
+
+
+def test_a_task_the_cluster_cancels_is_submitted_again(cluster, tmp_path):
+    """A future the cluster cancels (not this client) comes back from ``as_completed`` as a
+    FutureCancelledError *result*: it must be run again, never returned as the task's result
+    (seen in a clean-clone `make test` at load 4: a chunk's outcome was the error object)."""
+    import cloudpickle
+
+    from usdibl.executor import DaskExecutor
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    marker = tmp_path / "cancelled"
+    with distributed.Client(cluster.scheduler_address, set_as_default=False) as client:
+        got = DaskExecutor(client, own=False).map(_cancel_own_task_once, [(i, str(marker)) for i in range(4)],
+                                                   lambda i: None, name="cancelled")
+    assert marker.exists()           # the cancellation happened ...
+    assert got == [0, 10, 20, 30]    # ... and task 1 was run again

@@ -20,6 +20,7 @@ import sys
 import threading
 import time
 import uuid
+from concurrent.futures import CancelledError
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
@@ -224,9 +225,17 @@ class DaskExecutor:
         futures = [self.submit(fn, *a, key=f"usdibl-{name}-{i:05d}") for i, a in enumerate(args)]
         index = {f.key: i for i, f in enumerate(futures)}
         results: dict[int, Any] = {}
+        lost = dict.fromkeys(range(len(args)), 0)
         try:
-            for fut, res in as_completed(futures, loop=self.client.loop, with_results=True):
+            pending = as_completed(futures, loop=self.client.loop, with_results=True)
+            for fut, res in pending:
                 i = index[fut.key]
+                if isinstance(res, CancelledError):
+                    # the cluster dropped the task (we cancel only in `finally`): submit it again
+                    futures.append(self._resubmit(fn, args[i], name, i, lost, res))
+                    index[futures[-1].key] = i
+                    pending.add(futures[-1])
+                    continue
                 results[i] = res
                 done(i)
                 fut.release()
@@ -237,6 +246,16 @@ class DaskExecutor:
                 if not f.done():
                     f.cancel()
         return [results[i] for i in range(len(args))]
+
+    def _resubmit(self, fn: Callable, args: tuple, name: str, i: int, lost: dict[int, int], why: BaseException):
+        """Task ``i`` again after the cluster cancelled it (a worker lost mid-task under load), at
+        most :data:`RETRIES` times; then a :class:`SchedulerError`."""
+        lost[i] += 1
+        if lost[i] > RETRIES:
+            raise SchedulerError(f"the Dask cluster cancelled {name} task {i} {lost[i]} times; giving up ({why})")
+        log.warning("%s task %d was cancelled by the cluster (%s); submitting it again (%d of %d)",
+                    name, i, why, lost[i], RETRIES)
+        return self.submit(fn, *args, key=f"usdibl-{name}-{i:05d}-again{lost[i]}")
 
     def close(self) -> None:
         if self.own:
