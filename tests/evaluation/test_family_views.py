@@ -60,3 +60,26 @@ def test_a_missing_occluder_paints_the_surfaces_behind_it(sample_member):
     assert expected > 0.1 and painted == pytest.approx(expected, abs=0.01), (painted, expected)
     assert point_views(room, d / "truth.usda", p[None], q[None])[0]["painted_share"] < 0.002
     assert point_views(moved, d / "truth.usda", p[None], p[None])[0]["painted_share"] < 0.005
+
+
+def test_a_point_whose_model_agrees_nowhere_has_nothing_painted(sample_member, tmp_path):
+    """A model whose only surface is a small quad far outside the room: no direction from the
+    point meets the truth's surface in it, so nothing can be painted (0.0) and the window share
+    is still the truth's (was a ValueError from the truth's ray caster on zero rays: full-size
+    family seed 16, a point outside its fitted room)."""
+    from pxr import Usd, UsdGeom
+
+    d, room, truth = sample_member
+    path = tmp_path / "far_quad.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    quad = UsdGeom.Mesh.Define(stage, "/World/far_quad")
+    quad.CreatePointsAttr([(100.0, 0.0, 0.0), (101.0, 0.0, 0.0), (101.0, 1.0, 0.0), (100.0, 1.0, 0.0)])
+    quad.CreateFaceVertexCountsAttr([4])
+    quad.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    stage.GetRootLayer().Save()
+    p = np.array([truth["test_points"]["by_window"]["position"]])
+    got = point_views(room, path, p, np.array([[0.0, 1.5, 0.0]]))[0]
+    assert got["painted_share"] == 0.0
+    assert got["window_unseen_share"] == pytest.approx(
+        point_views(room, d / "truth.usda", p, np.array([[0.0, 1.5, 0.0]]))[0]["window_unseen_share"])

@@ -344,7 +344,7 @@ def point_views(room, stage: str | os.PathLike, points: np.ndarray, probes: np.n
                 np.maximum(GEOMETRY_DEPTH_TOLERANCE_M, GEOMETRY_DEPTH_TOLERANCE * ht.distance)))
         x = hs.p[same] + 1e-3 * hs.ng[same] * np.sign(-np.einsum("ij,ij->i", hs.ng[same], d[same]))[:, None]
         vis = np.zeros(len(x)); hidden = np.zeros(len(x))
-        for c in q:
+        for c in q if len(x) else ():     # no direction sees the truth's surface: nothing painted
             v = x - c
             dist = np.linalg.norm(v, axis=1)
             u = v / np.maximum(dist, 1e-12)[:, None]
