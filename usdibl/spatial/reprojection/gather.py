@@ -174,6 +174,7 @@ def _cross_frame(atlases: Sequence[MeshAtlas], hits: Hits, idx: NDArray, rad: ND
                          reject_k=reject_k, luminance=luminance)
     return idx[keep]
 
+
 def _surface_textures(atlases: Sequence[MeshAtlas], stats: Mapping[str, Any], hits: Hits, idx: NDArray,
                       offsets: NDArray) -> list[SurfaceTexture]:
     """One filled texture per atlas from the robust means."""

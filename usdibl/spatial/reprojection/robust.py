@@ -91,7 +91,6 @@ def robust_means(keys: ArrayLike, rgb: ArrayLike, weights: ArrayLike, n_keys: in
     return out
 
 
-
 def _bin_medians(keys: NDArray, vals: NDArray) -> tuple[NDArray, NDArray, NDArray]:
     """Unique keys, their counts and the median of ``vals`` in each (keys int64, vals float64)."""
     order = np.lexsort((vals, keys))
