@@ -6,10 +6,12 @@ Gortler, S. J., Grzeszczuk, R., Szeliski, R., Cohen, M. F. (1996). The lumigraph
 """
 from __future__ import annotations
 
+from typing import Any, Sequence
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["pull_push"]
+__all__ = ["pull_push", "relight_fill", "RELIGHT_FILL"]
 
 
 def pull_push(image: ArrayLike, weight: ArrayLike) -> NDArray[np.float32]:
@@ -72,3 +74,158 @@ def pull_push(image: ArrayLike, weight: ArrayLike) -> NDArray[np.float32]:
     out[keep] = img[keep].astype(np.float32)
     return out
 
+
+
+#: Re-light the texels no probe saw instead of pull-pushing them from their atlas neighbours
+#: (:func:`relight_fill`). A box side that faces a wall a few decimetres away is seen by no
+#: probe of a 0.5 - 1.5 m grid; pull-push fills it from the nearest charts in the atlas (the
+#: box's lamp-lit top), not from what lights it: family seed 0 (the sample room) at full size,
+#: its cabinet's +x side filled at 0.84 nits where the truth is 0.19, 94 % of corner_3's 69 %
+#: error (docs/spatial_family.md, eighth session, HG). Off until measured on the family.
+RELIGHT_FILL = False
+#: Cosine-distributed rays per re-lit point (64: the irradiance of a diffuse surface in a
+#: room of a few bright patches to about 10 %, which the albedo's ratio shares).
+RELIGHT_RAYS = 64
+#: Rays a side when choosing the side of the surface the room is on (fewer escapes and fewer
+#: hits on the point's own mesh: a wall's inside, a box's outside).
+RELIGHT_SIDE_RAYS = 8
+#: Re-lit points on a grid of this many texels (3: about 4 cm at the full-size texel of
+#: 1.4 cm; pull-push interpolates between them).
+RELIGHT_STRIDE = 3
+#: Only texels at least this far (texels) from any observed texel are re-lit: pull-push
+#: interpolates well across small holes and seams.
+RELIGHT_MIN_GAP = 4.0
+#: Observed texels a mesh (at most) that estimate its albedo (pi L / E, the median).
+RELIGHT_ALBEDO_POINTS = 800
+#: A mesh with fewer observed texels than this keeps its pull-push fill (no albedo to go on).
+RELIGHT_MIN_OBSERVED = 50
+#: Offset of a re-lit ray's origin along the normal, metres (1 mm: clear of the surface).
+RELIGHT_EPS = 1e-3
+#: Passes (2: the second re-lights with the first's fill, a box side that faces a filled wall).
+RELIGHT_PASSES = 2
+
+
+def _cosine_dirs(normals: NDArray, k: int, rng: np.random.Generator) -> NDArray:
+    """(M, k, 3) cosine-distributed unit directions about unit ``normals`` (M, 3), stratified."""
+    m = len(normals)
+    s = int(np.ceil(np.sqrt(k)))
+    cells = np.stack(np.meshgrid(np.arange(s), np.arange(s), indexing="ij"), -1).reshape(-1, 2)[:k]
+    u = (cells[None, :, 0] + rng.random((m, k))) / s
+    v = (cells[None, :, 1] + rng.random((m, k))) / s
+    r, phi = np.sqrt(u), 2.0 * np.pi * v
+    loc = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(1.0 - u, 0.0))], -1)
+    n = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    a = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    t = np.cross(n, a)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    b = np.cross(n, t)
+    return loc[..., :1] * t[:, None] + loc[..., 1:2] * b[:, None] + loc[..., 2:] * n[:, None]
+
+
+def _lookup(atlases: Sequence[Any], flat: NDArray, offsets: NDArray, lights: Sequence[Any], escape: NDArray,
+            hits: Any) -> NDArray:
+    """(N, 3) radiance along cast rays: a mesh's current texel, a light's radiance, else ``escape``."""
+    from .caster import HIT_LIGHT, HIT_MESH
+    out = np.repeat(np.asarray(escape, np.float64)[None], len(hits.kind), 0)
+    for i, light in enumerate(lights):
+        sel = (hits.kind == HIT_LIGHT) & (hits.target == i)
+        if light.radiance is not None:
+            out[sel] = np.asarray(light.radiance, np.float64)
+    for i, a in enumerate(atlases):
+        j = np.flatnonzero((hits.kind == HIT_MESH) & (hits.target == i))
+        if not len(j):
+            continue
+        f = a.faces[hits.tri[j]]
+        u, v = hits.bary[j, 0:1].astype(np.float64), hits.bary[j, 1:2].astype(np.float64)
+        uv = (1.0 - u - v) * a.uv[f[:, 0]] + u * a.uv[f[:, 1]] + v * a.uv[f[:, 2]]
+        ix = np.clip(np.floor(uv[:, 0] * a.width).astype(np.int64), 0, a.width - 1)
+        iy = np.clip(np.floor(uv[:, 1] * a.height).astype(np.int64), 0, a.height - 1)
+        out[j] = flat[offsets[i] + iy * a.width + ix]
+    return out
+
+
+def _irradiance(caster: Any, own: int, x: NDArray, n: NDArray, look: Any, rng: np.random.Generator) -> NDArray:
+    """(M, 3) irradiance at points ``x`` of mesh ``own`` on the side of normals ``n`` the room is on."""
+    from .caster import HIT_MESH, HIT_NONE
+    if not len(x):
+        return np.zeros((0, 3))
+    score = []
+    for sgn in (1.0, -1.0):
+        d = _cosine_dirs(sgn * n, RELIGHT_SIDE_RAYS, rng).reshape(-1, 3)
+        h = caster.cast(np.repeat(x + sgn * RELIGHT_EPS * n, RELIGHT_SIDE_RAYS, 0), d)
+        bad = 2.0 * (h.kind == HIT_NONE) + ((h.kind == HIT_MESH) & (h.target == own))
+        score.append(bad.reshape(len(x), -1).sum(1))
+    side = np.where(score[0] <= score[1], 1.0, -1.0)[:, None]
+    d = _cosine_dirs(side * n, RELIGHT_RAYS, rng).reshape(-1, 3)
+    h = caster.cast(np.repeat(x + side * RELIGHT_EPS * n, RELIGHT_RAYS, 0), d)
+    return np.pi * look(h).reshape(len(x), RELIGHT_RAYS, 3).mean(1)
+
+
+def relight_fill(atlases: Sequence[Any], radiance: Sequence[NDArray], observed: Sequence[NDArray], caster: Any,
+                 lights: Sequence[Any], escape: ArrayLike, *, seed: int = 0) -> tuple[list[NDArray], list[int]]:
+    """Texels far from every observation re-lit from the model: L = albedo * E / pi.
+
+    For each mesh, E is the irradiance the model (its current textures, its lights, ``escape``
+    for rays that leave it) gives a texel on the side the room is on, from
+    :data:`RELIGHT_RAYS` cosine-distributed rays; the albedo is the median of pi L / E over up to
+    :data:`RELIGHT_ALBEDO_POINTS` of the mesh's observed texels (per channel). Texels at least
+    :data:`RELIGHT_MIN_GAP` texels from an observed one are re-lit on a grid of
+    :data:`RELIGHT_STRIDE`; pull-push fills between them and the observed texels.
+
+    Parameters
+    ----------
+    atlases : sequence of MeshAtlas
+    radiance : sequence of (H, W, 3)
+        Each mesh's filled texture (the first pass's lookups).
+    observed : sequence of (H, W) bool
+    caster : Caster
+        Of exactly these atlases and ``lights``.
+    escape : (3,) array_like
+        Radiance of a ray that leaves the model.
+
+    Returns
+    -------
+    (textures, relit): the new float32 textures and the number of re-lit points of each mesh.
+    """
+    from scipy import ndimage
+    rng = np.random.default_rng(seed)
+    esc = np.asarray(escape, dtype=np.float64).reshape(3)
+    offsets = np.cumsum([0] + [a.width * a.height for a in atlases])
+    out = [np.asarray(r, np.float32) for r in radiance]
+    relit = [0] * len(atlases)
+    for _ in range(RELIGHT_PASSES):
+        flat = np.concatenate([r.reshape(-1, 3) for r in out]).astype(np.float64)
+
+        def look(h: Any) -> NDArray:
+            return _lookup(atlases, flat, offsets, lights, esc, h)
+
+        new = []
+        for i, a in enumerate(atlases):
+            obs = np.asarray(observed[i], bool) & a.chart
+            far = ndimage.distance_transform_edt(~obs) >= RELIGHT_MIN_GAP if obs.any() else a.chart
+            yy, xx = np.mgrid[0:a.height, 0:a.width]
+            tgt = a.chart & ~obs & far & (yy % RELIGHT_STRIDE == 0) & (xx % RELIGHT_STRIDE == 0)
+            if obs.sum() < RELIGHT_MIN_OBSERVED or not tgt.any():
+                new.append(out[i])
+                continue
+            oy, ox = np.nonzero(obs)
+            pick = rng.choice(len(oy), min(len(oy), RELIGHT_ALBEDO_POINTS), replace=False)
+            oy, ox = oy[pick], ox[pick]
+            e_obs = _irradiance(caster, i, a.texel_world[oy, ox].astype(np.float64),
+                                a.texel_normal[oy, ox].astype(np.float64), look, rng)
+            l_obs = np.asarray(radiance[i], np.float64)[oy, ox]
+            ok = e_obs > 1e-9
+            albedo = np.array([np.median(np.pi * l_obs[ok[:, c], c] / e_obs[ok[:, c], c]) if ok[:, c].any() else 0.0
+                               for c in range(3)])
+            ty, tx = np.nonzero(tgt)
+            e = _irradiance(caster, i, a.texel_world[ty, tx].astype(np.float64),
+                            a.texel_normal[ty, tx].astype(np.float64), look, rng)
+            img = np.where(obs[..., None], np.asarray(radiance[i], np.float64), 0.0)
+            img[ty, tx] = albedo * e / np.pi
+            w = (obs | tgt).astype(np.float64)
+            filled = pull_push(img, w)
+            filled[obs] = np.asarray(radiance[i], np.float32)[obs]
+            new.append(filled)
+            relit[i] = int(len(ty))
+        out = new
+    return out, relit

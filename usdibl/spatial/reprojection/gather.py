@@ -14,7 +14,7 @@ spatially varying image based lighting using HDR-video. EUSIPCO 2013, section 5.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -24,7 +24,8 @@ from ...capture.colour import luminance_weights
 from ..light import AreaLight
 from .atlas import MeshAtlas
 from .caster import HIT_LIGHT, HIT_MESH, HIT_NONE, Caster, Hits
-from .fill import pull_push
+from . import fill as fill_module
+from .fill import pull_push, relight_fill
 from .robust import group_inliers, robust_means
 
 __all__ = ["SurfaceTexture", "Reprojection", "reproject"]
@@ -199,6 +200,15 @@ def _surface_textures(atlases: Sequence[MeshAtlas], stats: Mapping[str, Any], hi
     return textures
 
 
+def _relit(atlases: Sequence[MeshAtlas], textures: Sequence[SurfaceTexture], caster: Caster,
+           lights: Sequence[AreaLight], escaped: NDArray) -> list[SurfaceTexture]:
+    """The textures with the texels far from every observation re-lit (:func:`relight_fill`)."""
+    escape = escaped.astype(np.float64).mean(0) if len(escaped) else np.zeros(3)
+    rad, relit = relight_fill(atlases, [t.radiance for t in textures], [t.observed for t in textures], caster,
+                              lights, escape)
+    return [replace(t, radiance=r, stats={**t.stats, "relit_points": n}) for t, r, n in zip(textures, rad, relit)]
+
+
 def _light_stats(lights: Sequence[AreaLight], hits: Hits, rad: NDArray, reject_k: float,
                  luminance: ArrayLike | None) -> list[dict[str, Any]]:
     """Per light: the samples that hit it and their robust mean radiance."""
@@ -287,6 +297,8 @@ def reproject(
     stats = robust_means(keys, rad[idx], hits.cos[idx], int(offsets[-1]), reject_k=reject_k, groups=fr[idx],
                          luminance=luminance)
     textures = _surface_textures(atlases, stats, hits, idx, offsets)
+    if fill_module.RELIGHT_FILL:
+        textures = _relit(atlases, textures, caster, lights, rad[hits.kind == HIT_NONE])
     light_stats = _light_stats(lights, hits, rad, reject_k, luminance)
     summary = {"samples": int(len(o)), "on_meshes": int(on_mesh.sum()),
                "grazing_dropped": int(((hits.kind == HIT_MESH) & (hits.cos < min_cos)).sum()),
