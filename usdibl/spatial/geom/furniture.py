@@ -111,6 +111,16 @@ GROW_BAND_TOLERANCES = 3.0
 #: below the top's band or beyond it): the carving rule (:func:`.carving.carved`: more rays
 #: through a point than end at it).
 GROW_FREE_SHARE = 0.5
+#: A face no capture position lies beyond (its plane between the box and every position: the
+#: back the probes never see) grows while fewer than this share of the slab's rays see through
+#: it (:func:`grow_depth`). Over a box's true top behind its seen front the probe images' rays
+#: find their surface through it 0.37 - 0.71 of the time (the top seen at a glancing angle, its
+#: photo-consistency spread along the ray); past its true back, 0.80 - 0.87 (full size, family
+#: seeds 9, 16, 19; docs/spatial_family.md, "Furniture tops at full size"): between the two. A
+#: front's first slab (free floor by the seen face, 0.41 - 0.68) keeps :data:`GROW_FREE_SHARE`.
+GROW_UNSEEN_FREE_SHARE = 0.75
+#: Whether an unseen face uses :data:`GROW_UNSEEN_FREE_SHARE` (else :data:`GROW_FREE_SHARE`).
+GROW_UNSEEN = False
 #: The stats key of a furniture mesh cut from a stereo cluster by :func:`height_pieces`: the
 #: index of that cluster (its pieces share it).
 PIECE_OF_STAT = "stereo_piece_of"
@@ -323,8 +333,17 @@ def photo_evidence(viewpoints, room: RoomFrame, lo: NDArray, hi: NDArray, step: 
     return int(top.sum()), int(through.sum())
 
 
+def _free_share(views: NDArray | None, axis: int, sign: int, face: float) -> float:
+    """The through share that stops a growing face: :data:`GROW_UNSEEN_FREE_SHARE` for a face
+    no capture position lies beyond (with :data:`GROW_UNSEEN`), else :data:`GROW_FREE_SHARE`."""
+    if not GROW_UNSEEN or views is None or not len(views):
+        return GROW_FREE_SHARE
+    seen = np.any(sign * (np.asarray(views, dtype=np.float64)[:, axis] - face) > 0.0)
+    return GROW_FREE_SHARE if seen else GROW_UNSEEN_FREE_SHARE
+
+
 def grow_depth(blo: NDArray, bhi: NDArray, room: RoomFrame, evidence: Callable[[NDArray, NDArray], tuple[int, int]],
-               others: Sequence[tuple[NDArray, NDArray]], *, step: float
+               others: Sequence[tuple[NDArray, NDArray]], *, step: float, views: NDArray | None = None
                ) -> tuple[NDArray, NDArray, dict[str, Any]]:
     """A box fitted to the points of the faces the capture saw, grown to its unseen extent.
 
@@ -334,6 +353,9 @@ def grow_depth(blo: NDArray, bhi: NDArray, room: RoomFrame, evidence: Callable[[
     counts, :func:`slab_evidence` or :func:`photo_evidence`), at most :data:`GROW_MAX_M`, never beyond the
     room or into another box ``others`` it overlaps across (:func:`_limit`). A face the probes
     see (its front; a back seen from behind) has free space before it and stays where it is.
+    With :data:`GROW_UNSEEN` and the capture positions ``views`` (room frame), a face none of
+    them lies beyond grows while fewer than :data:`GROW_UNSEEN_FREE_SHARE` of the rays see
+    through (:func:`_free_share`).
     """
     info: dict[str, Any] = {"grown_m": {}}
     out_lo, out_hi = blo.copy(), bhi.copy()
@@ -341,12 +363,13 @@ def grow_depth(blo: NDArray, bhi: NDArray, room: RoomFrame, evidence: Callable[[
         for sign in (-1, 1):
             face = blo[axis] if sign < 0 else bhi[axis]
             limit, new = _limit(blo, bhi, room, others, axis, sign), face
+            share = _free_share(views, axis, sign, face)
             while sign * (limit - new) >= 0.5 * step:
                 nxt = new + sign * min(step, sign * (limit - new))
                 slo, shi = blo.copy(), bhi.copy()
                 slo[axis], shi[axis] = min(new, nxt), max(new, nxt)
                 top, through = evidence(slo, shi)
-                if top == 0 or through >= GROW_FREE_SHARE * (top + through):
+                if top == 0 or through >= share * (top + through):
                     break
                 new = nxt
             (out_lo if sign < 0 else out_hi)[axis] = new
@@ -380,7 +403,7 @@ def _grown(blo: NDArray, bhi: NDArray, room: RoomFrame, volume, views: NDArray |
             return slab_evidence(rays, lo, hi, band, band)
     else:
         return blo, bhi, {}
-    return grow_depth(blo, bhi, room, evidence, others, step=cell)
+    return grow_depth(blo, bhi, room, evidence, others, step=cell, views=views)
 
 
 def free_space(q: NDArray, rest: NDArray, room: RoomFrame, volume, views: NDArray | None, *, cell: float,

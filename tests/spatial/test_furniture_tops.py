@@ -1,0 +1,92 @@
+"""A box's unseen back, grown under a top that the probes see only at a glancing angle.
+
+Analytic room (6 x 3 x 6 m) with one cabinet (x -2.0 .. -0.8, 0.9 m high); the capture
+positions stand in front of it (x 0 .. 1.6), above its top. The rays and the depth of their
+first surface are exact (ray-box intersection), except that a ray meeting the top at less than
+:data:`GLANCE_DEG` is given the surface beyond it (floor or wall): at a glancing angle the top's
+photo-consistency spreads along the ray, the full-size family's failure (seeds 16 and 19: over
+the true top 0.57 - 0.71 of the rays see through, past its back 0.80). The fitted box is its
+front's stereo points only, 0.3 m deep.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import usdibl.spatial.geom.furniture as furniture
+from usdibl.spatial.geom.carving import SightRays, fibonacci_dirs
+from usdibl.spatial.geom.furniture import GROW_BAND_TOLERANCES, RoomFrame, grow_depth, slab_evidence
+
+LO, HI, TOL = np.array([-3.0, 0.0, -3.0]), np.array([3.0, 3.0, 3.0]), 0.05
+STEP = 3 * TOL
+GLANCE_DEG = 12.0
+TRUE_LO, TRUE_HI = np.array([-2.0, 0.0, -0.5]), np.array([-0.8, 0.9, 0.5])
+FIT_LO, FIT_HI = np.array([-1.1, 0.0, -0.5]), np.array([-0.8, 0.9, 0.5])
+#: the irradiance test point over the back of the cabinet's top (0.3 m above it)
+POINT = np.array([-1.85, 1.2, 0.0])
+
+
+def _views() -> np.ndarray:
+    x, z = np.meshgrid([0.0, 0.8, 1.6], [-1.0, 0.0, 1.0], indexing="ij")
+    return np.stack([x.ravel(), np.full(x.size, 1.4), z.ravel()], axis=1)
+
+
+def _box_depth(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0, t1 = (lo - o) / d, (hi - o) / d
+        tn = np.nanmax(np.minimum(t0, t1), axis=1)
+        tf = np.nanmin(np.maximum(t0, t1), axis=1)
+    return np.where((tf >= tn) & (tn > 0), tn, np.inf)
+
+
+def _rays(cab_lo: np.ndarray, cab_hi: np.ndarray) -> SightRays:
+    dirs = fibonacci_dirs(4096)
+    o_all, d_all, t_all = [], [], []
+    for v in _views():
+        o = np.broadcast_to(v, dirs.shape)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            exit_room = np.nanmin(np.maximum((LO - o) / dirs, (HI - o) / dirs), axis=1)
+        t_box = _box_depth(o, dirs, cab_lo, cab_hi)
+        hit_y = o[:, 1] + np.where(np.isfinite(t_box), t_box, 0.0) * dirs[:, 1]
+        glancing = np.isfinite(t_box) & (np.abs(hit_y - cab_hi[1]) < 1e-6) & (
+            -dirs[:, 1] < np.sin(np.radians(GLANCE_DEG)))
+        o_all.append(o)
+        d_all.append(dirs)
+        t_all.append(np.where(glancing, exit_room, np.minimum(t_box, exit_room)))
+    return SightRays(np.concatenate(o_all), np.concatenate(d_all), np.concatenate(t_all))
+
+
+def _grow(rays: SightRays, unseen: bool, monkeypatch) -> tuple[np.ndarray, np.ndarray, dict]:
+    monkeypatch.setattr(furniture, "GROW_UNSEEN", unseen)
+    band = GROW_BAND_TOLERANCES * TOL
+    room = RoomFrame(np.eye(3), LO, HI, TOL)
+    return grow_depth(FIT_LO, FIT_HI, room, lambda lo, hi: slab_evidence(rays, lo, hi, band, band), [],
+                      step=STEP, views=_views())
+
+
+def _over_top(lo: np.ndarray, hi: np.ndarray) -> bool:
+    return bool(np.all(POINT[[0, 2]] >= lo[[0, 2]]) and np.all(POINT[[0, 2]] <= hi[[0, 2]]) and POINT[1] > hi[1])
+
+
+@pytest.fixture(scope="module")
+def cabinet_rays() -> SightRays:
+    return _rays(TRUE_LO, TRUE_HI)
+
+
+def test_unseen_back_reaches_the_true_back(cabinet_rays, monkeypatch):
+    # with the seen faces' share the growth stops where the glancing rays are most: the point over
+    # the back of the top sees past the box; with the unseen back's share the box reaches its back
+    lo0, hi0, _ = _grow(cabinet_rays, False, monkeypatch)
+    assert lo0[0] > TRUE_LO[0] + STEP and not _over_top(lo0, hi0), lo0
+    lo1, hi1, info = _grow(cabinet_rays, True, monkeypatch)
+    assert set(info["grown_m"]) == {"x-"}, info   # the front (and the sides) are seen: they stay
+    assert abs(lo1[0] - TRUE_LO[0]) <= STEP + TOL, lo1
+    assert _over_top(lo1, hi1) and abs(hi1[1] - TRUE_HI[1]) <= TOL   # the top under the point, at its height
+    np.testing.assert_allclose(hi1, FIT_HI)
+
+
+def test_shallow_box_with_unseen_back_stays_shallow(monkeypatch):
+    # the cabinet really is 0.3 m deep: the floor behind it is seen, the back does not move past a slab
+    lo, hi, info = _grow(_rays(FIT_LO, FIT_HI), True, monkeypatch)
+    assert lo[0] >= FIT_LO[0] - STEP - 1e-9, (lo, info)
+    assert not _over_top(lo, hi)
