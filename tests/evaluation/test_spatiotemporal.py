@@ -201,6 +201,31 @@ def test_the_wall_metric_reads_the_truth_against_itself_as_exact(run):
     assert r["registered_footprint"]["p90_abs_error"] > 0.05
 
 
+def test_the_wall_metric_measures_a_wall_fitted_in_front_of_the_true_one(run, tmp_path):
+    # the truth with its +X wall moved 0.25 m into the room (an over-layer): every ray onto that
+    # wall is misplaced (its first hit 0.25 / |cos| >= 0.25 m off), the fitted plane's inset reads
+    # 0.25 m; the other walls' rays stay registered and exact
+    from usdibl.capture.manifest import load_capture
+    from usdibl.evaluation.spatiotemporal import MISPLACED_M, wall_reflectance_error
+
+    truth = json.loads((run["static"].parent / "truth.json").read_text())
+    scene = run["static"].parent / "truth.usda"
+    moved = tmp_path / "moved.usda"
+    over = "".join(f'over "{n}"\n{{\n' for n in ("Room", "Geometry", "Walls", "wall_xpos"))
+    moved.write_text(f"#usda 1.0\n(\n    subLayers = [@{scene.as_posix()}@]\n)\n\n{over}"
+                     'double3 xformOp:translate = (-0.25, 0, 0)\nuniform token[] xformOpOrder = ["xformOp:translate"]\n'
+                     + "}\n" * 4)
+    origins = load_capture(run["static"]).probe.world_from_probe()[:, :3, 3]
+    r = wall_reflectance_error(scene, moved, origins, truth["room"]["min"], truth["room"]["max"], rays=1024)
+    f = r["faces"]
+    assert f["+X"]["rays"] > 50 and f["+X"]["misplaced_share"] == 1.0 and abs(f["+X"]["inset_m"] - 0.25) < 1e-3
+    for k in ("-X", "-Z", "+Z"):
+        assert f[k]["median_abs_error"] == 0.0 and abs(f[k]["inset_m"]) < 1e-3 and f[k]["misplaced_share"] < 0.1
+    assert r["misplaced"]["beyond_m"] == MISPLACED_M and r["placed"]["median_abs_error"] == 0.0
+    assert abs(r["misplaced"]["share"] + r["placed"]["share"] - 1.0) < 1e-9
+    assert r["misplaced"]["rays"] >= f["+X"]["rays"]
+
+
 @pytest.mark.xfail(strict=True, reason="issue 15 target: reflectance median error on the walls < 5 % per ray; "
                    "measured 12.4 % (fifth session; registered rays 6.8 %: the fitted walls 10-24 cm off). On the "
                    "true geometry 6.5 %: the irradiance estimate is within 1.6 %, the texel radiance 5.2 % off the "

@@ -42,7 +42,7 @@ from .irradiance import EVAL_NORMALS, EVAL_POSITIONS, TARGET_ERROR, TARGET_RATIO
 
 __all__ = ["BELOW_LIGHT_M", "spatiotemporal_positions", "frame_truth_room", "single_probe_frame_stage",
            "rgb_error", "basis_truth_irradiance", "evaluate_spatiotemporal", "spatiotemporal_table", "TRUTH_SPP",
-           "MODEL_SPP", "wall_reflectance_error", "REGISTERED_M"]
+           "MODEL_SPP", "wall_reflectance_error", "REGISTERED_M", "MISPLACED_M"]
 
 #: How far below (along its emission) each light its test point sits (m): the distance of
 #: :data:`.irradiance.EVAL_POSITIONS`' "near_key_light" (0.8 m below the key light).
@@ -396,6 +396,15 @@ WALL_TOLERANCE_M = 0.01
 #: patterned textures (first hits 4-52 cm apart in the median per wall). Issue 15's target
 #: ("reflectance median error under 5 %") is the per-ray figure, ``median_abs_error``.
 REGISTERED_M = 0.05
+#: A ray's fitted wall counts as *misplaced* when its first hit in the reconstruction lies more
+#: than this (m) from the truth's: the take family's split (docs/reflectance.md, seventh
+#: session: beyond 15 cm the irradiance at the fitted texel is 13-24 % off, within 5 cm 2-4 %).
+MISPLACED_M = 0.15
+#: The four walls of the room box: name, axis, which end (0: ``room_lo``, 1: ``room_hi``).
+WALL_FACES = (("-X", 0, 0), ("+X", 0, 1), ("-Z", 2, 0), ("+Z", 2, 1))
+#: A fitted hit lies on a plane parallel to the true wall when its normal is within about 25
+#: degrees of the wall's axis (|n . axis| above this): its offset along the axis is the wall's.
+PARALLEL_COS = 0.9
 
 
 def wall_reflectance_error(true_stage: str | os.PathLike, recon_stage: str | os.PathLike, origins,
@@ -417,6 +426,11 @@ def wall_reflectance_error(true_stage: str | os.PathLike, recon_stage: str | os.
         ``registered_footprint``: the registered rays against the truth's albedo averaged over
         a ``footprint_m`` square around the true hit (4 x 4 points in the wall's plane): a
         reconstructed texel is a mean over that square, the patterned truth is not.
+        ``placed`` / ``misplaced``: the rays whose first hits lie within / beyond
+        :data:`MISPLACED_M` of each other (``share`` of the rays); ``faces``: per wall of the
+        box (:data:`WALL_FACES`) the same figures, the misplaced share and ``inset_m``, the
+        median distance by which the fitted plane lies in front of the true wall (inside the
+        room: positive) on the rays whose fitted hit is parallel to it (:data:`PARALLEL_COS`).
     """
     from usdibl_hydra.scene import load_scene
 
@@ -425,11 +439,12 @@ def wall_reflectance_error(true_stage: str | os.PathLike, recon_stage: str | os.
     d = rng.normal(size=(len(o), 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     lo, hi = np.asarray(room_lo, np.float64), np.asarray(room_hi, np.float64)
-    albedo, points = [], []
+    albedo, points, normals = [], [], []
     for path in (true_stage, recon_stage):
         scene = load_scene(os.fspath(path))
         hit = scene.intersect(o, d)
         points.append(np.where(hit.valid[:, None], hit.p, np.nan))
+        normals.append(hit.ng)
         rho = np.full((len(o), 3), np.nan)
         for m in np.unique(hit.mat[hit.valid]):
             sel = hit.valid & (hit.mat == m)
@@ -447,12 +462,34 @@ def wall_reflectance_error(true_stage: str | os.PathLike, recon_stage: str | os.
     out = {**_error_figures(err), "median_hit_distance_m": float(np.median(gap)) if len(gap) else float("nan"),
            "registered": {**_error_figures(err[reg]), "share": float(reg.mean()) if len(reg) else 0.0,
                           "within_m": REGISTERED_M}}
+    out.update(_by_placement(err, gap, points[0][ok], points[1][ok], normals[1][ok], lo, hi))
     if footprint_m:
         sel = np.flatnonzero(ok)[reg]
         true_mean = _footprint_albedo(load_scene(os.fspath(true_stage)), o[sel], points[0][sel], lo, hi, footprint_m)
         good = np.all(true_mean > 0, axis=1)
         out["registered_footprint"] = {**_error_figures((albedo[1][sel][good] / true_mean[good] - 1.0).mean(axis=1)),
                                        "footprint_m": float(footprint_m)}
+    return out
+
+
+def _by_placement(err: np.ndarray, gap: np.ndarray, p_true: np.ndarray, p_fit: np.ndarray, n_fit: np.ndarray,
+                  lo: np.ndarray, hi: np.ndarray) -> dict[str, Any]:
+    """The wall figures split by the fit's placement: rays within / beyond :data:`MISPLACED_M`,
+    and per wall of the box its rays' error, misplaced share and the fitted plane's inset."""
+    far = gap > MISPLACED_M
+    n = max(len(err), 1)
+    out: dict[str, Any] = {"placed": {**_error_figures(err[~far]), "share": float((~far).sum() / n)},
+                           "misplaced": {**_error_figures(err[far]), "share": float(far.sum() / n),
+                                         "beyond_m": MISPLACED_M}, "faces": {}}
+    for name, axis, end in WALL_FACES:
+        wall = (lo, hi)[end][axis]
+        on = np.abs(p_true[:, axis] - wall) < WALL_TOLERANCE_M
+        inward = 1.0 if end == 0 else -1.0
+        par = on & (np.abs(n_fit[:, axis]) > PARALLEL_COS)
+        inset = inward * (p_fit[par, axis] - wall)
+        out["faces"][name] = {**_error_figures(err[on]), "misplaced_share": float(far[on].mean()) if on.any() else 0.0,
+                              "inset_m": float(np.median(inset)) if len(inset) else float("nan"),
+                              "parallel_rays": int(par.sum())}
     return out
 
 
