@@ -8,6 +8,14 @@ merged into it (its seed is recorded). A light whose rays do not converge on it 
 sun, a sky through an opening; :mod:`.converge`) is not a light: its rays are the far field's
 (``claimed`` -1); a light outside the room's box is dropped. Without samples the share is of
 the candidates' total luminance x projected area.
+
+Small lamps (:func:`small_lamp`, switch :data:`SMALL_LAMPS`): the issue counts a light of 1 % of
+the *lights'* energy, and where the walls carry most of what the probes capture a 5 % lamp is
+under 1 % of the captured energy. A light under ``min_energy_share`` is kept when it carries that
+share of the *lit* energy (the rays at or above the scene's threshold) and its own fit says it is
+a lamp: bright well above the threshold (a wall patch lit by a lamp barely crosses it), its shape
+explaining its bright rays, and its centre outside every accepted light (a fragment of one lies
+inside it). Kept ones carry the flag ``small-lamp`` and ``stats["lit_share"]``.
 """
 from __future__ import annotations
 
@@ -29,7 +37,8 @@ from .room import ROOM_TOLERANCE_M, outside_room
 from .settings import LightSettings, SkippedRegion
 from .threshold import volume_weights
 
-__all__ = ["duplicate_of", "power_proxy", "accept_lights", "volume_only_shares", "FAR_FIELD_CLAIM"]
+__all__ = ["duplicate_of", "power_proxy", "accept_lights", "volume_only_shares", "small_lamp", "lit_energy",
+           "FAR_FIELD_CLAIM", "SMALL_LAMPS"]
 
 log = logging.getLogger("usdibl.spatial.lights")
 
@@ -41,6 +50,17 @@ DUPLICATE_PLANE_VOXELS = 2
 
 #: ``SampleSet.claimed`` of a ray that belongs to the far field (bright, converging nowhere).
 FAR_FIELD_CLAIM = -1
+
+#: Keep a light under ``min_energy_share`` of the captured energy when it carries that share of
+#: the lit energy and its fit's evidence says lamp (:func:`small_lamp`; docs/spatial_family.md,
+#: "Small lamps by the fit's evidence").
+SMALL_LAMPS = False
+#: Its luminance over the scene's threshold: the family's small lamps are XX - YY x, the lit
+#: regions that are no lamp ZZ x (docs/spatial_family.md, the eighth session's table).
+SMALL_MIN_CONTRAST = 4.0
+#: Its chosen shape's residual (misexplained share of its bright rays): the family's small lamps
+#: XX - YY.
+SMALL_MAX_RESIDUAL = 0.3
 
 
 def duplicate_of(light: AreaLight, accepted: Sequence[AreaLight], h: float) -> int | None:
@@ -100,9 +120,40 @@ def _where_it_is(light: AreaLight, cand: Candidate, ray_idx: NDArray | None, smp
     return conv
 
 
+def lit_energy(smp: SampleSet, tau: float) -> float:
+    """The captured energy of the valid rays at or above the threshold ``tau`` (nits)."""
+    return float(smp.energy[smp.valid & (smp.y >= tau)].sum())
+
+
+def _bounding_radius(x: AreaLight) -> float:
+    """Radius of the smallest ball about the light's centre that holds it."""
+    return 0.5 * math.hypot(x.width, x.height) if x.shape == "rect" else float(x.radius)
+
+
+def small_lamp(light: AreaLight, accepted: Sequence[AreaLight], lit_share: float, tau: float, h: float,
+               settings: LightSettings) -> str | None:
+    """Why a light under ``min_energy_share`` of the captured energy is no small lamp, or None when
+    it is one: at least ``min_energy_share`` of the lit energy (``lit_share``), luminance at least
+    :data:`SMALL_MIN_CONTRAST` x ``tau``, residual at most :data:`SMALL_MAX_RESIDUAL`, centre
+    farther than a voxel beyond every accepted light's bounding radius."""
+    if lit_share < settings.min_energy_share:
+        return f"{lit_share:.4f} of the lit energy"
+    y = float(np.asarray(light.radiance, dtype=np.float64) @ volume_weights())
+    if not y >= SMALL_MIN_CONTRAST * tau:
+        return f"{lit_share:.4f} of the lit energy but {y / tau:.1f} x the threshold < {SMALL_MIN_CONTRAST:g}"
+    if light.fit_residual > SMALL_MAX_RESIDUAL:
+        return f"{lit_share:.4f} of the lit energy but residual {light.fit_residual:.3f} > {SMALL_MAX_RESIDUAL:g}"
+    for i, a in enumerate(accepted):
+        if float(np.linalg.norm(light.centre - a.centre)) <= _bounding_radius(a) + h:
+            return f"{lit_share:.4f} of the lit energy but its centre lies inside candidate {i + 1}"
+    return None
+
+
 def _judge(light: AreaLight, cand: Candidate, accepted: list[AreaLight], smp: SampleSet | None,
-           settings: LightSettings, h: float, skipped: list[SkippedRegion]) -> bool:
-    """Whether a fitted light is accepted; a rejected one is recorded (skipped or merged)."""
+           settings: LightSettings, h: float, skipped: list[SkippedRegion],
+           lit: tuple[float, float] | None = None) -> AreaLight | None:
+    """The fitted light when accepted (a small lamp flagged), None when rejected (recorded as
+    skipped or merged); ``lit``: the lit energy and the threshold, for :func:`small_lamp`."""
     seed_t = tuple(float(x) for x in cand.seed_world)
     where = np.round(cand.seed_world, 3).tolist()
     n_vox = int(cand.loc.shape[0])
@@ -111,7 +162,7 @@ def _judge(light: AreaLight, cand: Candidate, accepted: list[AreaLight], smp: Sa
                   f">= max_residual {settings.max_residual:g}")
         skipped.append(SkippedRegion(seed_t, reason, light.energy_share, n_vox))
         log.info("region %d at %s: %s; skipped", cand.region_id, where, reason)
-        return False
+        return None
     dup = duplicate_of(light, accepted, h)
     if dup is not None:
         old = accepted[dup]
@@ -119,20 +170,35 @@ def _judge(light: AreaLight, cand: Candidate, accepted: list[AreaLight], smp: Sa
         skipped.append(SkippedRegion(seed_t, f"merged into candidate {dup + 1} ({old.describe()}): same plane "
                                              "and footprint", light.energy_share, n_vox))
         log.info("region %d at %s: duplicate of candidate %d; merged", cand.region_id, where, dup + 1)
-        return False
+        return None
     if smp is not None and light.energy_share < settings.min_energy_share:
+        why = "the small-lamp rule is off"
+        if SMALL_LAMPS and lit is not None and lit[0] > 0:
+            lit_share = light.energy_share * smp.total_energy / lit[0]
+            why = small_lamp(light, accepted, lit_share, lit[1], h, settings)
+            if why is None:
+                log.info("region %d at %s: %s, %.2f %% of the lit energy: a small lamp", cand.region_id, where,
+                         light.describe(), 100 * lit_share)
+                return replace(light, flags=tuple(dict.fromkeys((*light.flags, "small-lamp"))),
+                               stats={**light.stats, "lit_share": lit_share})
         skipped.append(SkippedRegion(seed_t, f"energy share {light.energy_share:.4f} below min_energy_share "
-                                             f"{settings.min_energy_share:g}", light.energy_share, n_vox))
-        log.info("region %d at %s: %s below min_energy_share %g; skipped", cand.region_id, where,
-                 light.describe(), settings.min_energy_share)
-        return False
-    return True
+                                             f"{settings.min_energy_share:g} ({why})", light.energy_share, n_vox))
+        log.info("region %d at %s: %s below min_energy_share %g (%s); skipped", cand.region_id, where,
+                 light.describe(), settings.min_energy_share, why)
+        return None
+    return light
 
 
 def accept_lights(crop: Crop, candidates: Sequence[Candidate], smp: SampleSet | None, settings: LightSettings,
-                  skipped: list[SkippedRegion]) -> list[AreaLight]:
-    """Fit the regions in order (brightest first); an accepted light claims the rays it explains."""
+                  skipped: list[SkippedRegion], tau: float | None = None) -> list[AreaLight]:
+    """Fit the regions in order (brightest first); an accepted light claims the rays it explains.
+    ``tau``: the scene's threshold (the lit energy's, :func:`small_lamp`); without it the lowest
+    region threshold."""
     accepted: list[AreaLight] = []
+    lit = None
+    if smp is not None and candidates:
+        tau = min(float(c.thr) for c in candidates) if tau is None else float(tau)
+        lit = (lit_energy(smp, tau), tau)
     for cand in candidates:
         seed_t = tuple(float(x) for x in cand.seed_world)
         where = np.round(cand.seed_world, 3).tolist()
@@ -148,7 +214,8 @@ def accept_lights(crop: Crop, candidates: Sequence[Candidate], smp: SampleSet | 
             if conv is None:
                 continue
             light = replace(light, stats={**light.stats, "convergence": conv})
-        if not _judge(light, cand, accepted, smp, settings, crop.h, skipped):
+        light = _judge(light, cand, accepted, smp, settings, crop.h, skipped, lit)
+        if light is None:
             continue
         if ray_idx is not None and smp is not None:
             smp.claimed[ray_idx] = len(accepted) + 1
