@@ -181,6 +181,10 @@ def takes_summary(records) -> dict[str, Any]:
             "track_worst": _dist(r["track_worst"] for r in records),
             "walls_median_abs_error": _dist(r["walls"]["median_abs_error"] for r in records),
             "walls_registered_median_abs_error": _dist(r["walls"]["registered"]["median_abs_error"] for r in records),
+            # the rays whose fitted wall lies within MISPLACED_M of the true one, and the share beyond
+            "walls_placed_median_abs_error": _dist(r["walls"].get("placed", {}).get("median_abs_error", float("nan"))
+                                                   for r in records),
+            "walls_misplaced_share": _dist(r["walls"].get("misplaced", {}).get("share", float("nan")) for r in records),
             "seconds_per_take": _dist(r["seconds"]["total"] for r in records)}
 
 
@@ -188,14 +192,25 @@ def _pct(v: float) -> str:
     return f"{100 * v:.1f} %"
 
 
+def _walls_cell(w: Mapping[str, Any]) -> str:
+    """Per ray / registered, and (when measured) the placed rays' figure and the misplaced share."""
+    cell = f"{_pct(w['median_abs_error'])} / {_pct(w['registered']['median_abs_error'])}"
+    if "placed" in w:
+        cell += f" / {_pct(w['placed']['median_abs_error'])} ({100 * w['misplaced']['share']:.0f} %)"
+    return cell
+
+
 def takes_markdown(result: Mapping[str, Any]) -> str:
     """The family's table: a row per take, then the distribution."""
     m, sm = result["machine"], result["summary"]
+    test_sizes = all(result["sizes"].get(k) == v for k, v in TAKE_SIZES.items())
     lines = ["# Issue 15's targets over a seeded family of takes", "",
              f"Machine: {m.get('cpu')}, {m.get('cores')} cores. Seeds {result['seeds']}; sizes {result['sizes']} "
-             "(the test configuration); frames evaluated 0, F // 2, F - 1.", "",
+             f"({'the test configuration' if test_sizes else 'not the test configuration'}); frames evaluated 0, "
+             "F // 2, F - 1.", "",
              "| seed | room (m) | roles key / strip / lamp / accent | probe | frames | worst (a) (where) | "
-             "ratio where changing, Y (where) / RGB | tracks worst | walls per ray / registered |",
+             "ratio where changing, Y (where) / RGB | tracks worst | walls per ray / registered / placed "
+             "(misplaced share) |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in result["takes"]:
         v = r["variant"]
@@ -212,7 +227,7 @@ def takes_markdown(result: Mapping[str, Any]) -> str:
         lines.append(f"| {r['seed']} | {' x '.join(f'{c:g}' for c in v['size'])} | {roles} | {probe} | "
                      f"{v['frames']} | {_pct(x['joined_worst_error'])} ({where}) | {x['worst_ratio_changing']:.2f} "
                      f"({rwhere}) / {x['worst_ratio_changing_rgb']:.2f} | {r['track_worst']:.3f} | "
-                     f"{_pct(r['walls']['median_abs_error'])} / {_pct(r['walls']['registered']['median_abs_error'])} |")
+                     f"{_walls_cell(r['walls'])} |")
     n = sm["takes"]
     lines += ["", f"Refused by the tracker (every target failed): {sm['failed'] or 'none'}; median and worst over "
               "the others.", "",
@@ -228,6 +243,9 @@ def takes_markdown(result: Mapping[str, Any]) -> str:
               f"{sm['track_worst']['worst']:.3f} |",
               f"| wall reflectance median error < 5 % per ray | {sm['walls_met']} | "
               f"{_pct(sm['walls_median_abs_error']['median'])} | {_pct(sm['walls_median_abs_error']['worst'])} |",
+              f"| the same on the rays whose fitted wall lies within 15 cm of the true one (not a target) | - | "
+              f"{_pct(sm['walls_placed_median_abs_error']['median'])} | "
+              f"{_pct(sm['walls_placed_median_abs_error']['worst'])} |",
               "", f"Seconds per take: median {sm['seconds_per_take']['median']:.0f}, worst "
               f"{sm['seconds_per_take']['worst']:.0f}.", ""]
     return "\n".join(lines)
