@@ -86,9 +86,6 @@ RELIGHT_FILL = False
 #: Cosine-distributed rays per re-lit point (64: the irradiance of a diffuse surface in a
 #: room of a few bright patches to about 10 %, which the albedo's ratio shares).
 RELIGHT_RAYS = 64
-#: Rays a side when choosing the side of the surface the room is on (fewer escapes and fewer
-#: hits on the point's own mesh: a wall's inside, a box's outside).
-RELIGHT_SIDE_RAYS = 8
 #: Re-lit points on a grid of this many texels (3: about 4 cm at the full-size texel of
 #: 1.4 cm; pull-push interpolates between them).
 RELIGHT_STRIDE = 3
@@ -144,20 +141,13 @@ def _lookup(atlases: Sequence[Any], flat: NDArray, offsets: NDArray, lights: Seq
     return out
 
 
-def _irradiance(caster: Any, own: int, x: NDArray, n: NDArray, look: Any, rng: np.random.Generator) -> NDArray:
-    """(M, 3) irradiance at points ``x`` of mesh ``own`` on the side of normals ``n`` the room is on."""
-    from .caster import HIT_MESH, HIT_NONE
+def _irradiance(caster: Any, x: NDArray, n: NDArray, look: Any, rng: np.random.Generator) -> NDArray:
+    """(M, 3) irradiance at points ``x`` on the side of their normals ``n`` (a mesh's winding: the
+    side it is seen from, :class:`usdibl.spatial.geometry.SurfaceMesh`)."""
     if not len(x):
         return np.zeros((0, 3))
-    score = []
-    for sgn in (1.0, -1.0):
-        d = _cosine_dirs(sgn * n, RELIGHT_SIDE_RAYS, rng).reshape(-1, 3)
-        h = caster.cast(np.repeat(x + sgn * RELIGHT_EPS * n, RELIGHT_SIDE_RAYS, 0), d)
-        bad = 2.0 * (h.kind == HIT_NONE) + ((h.kind == HIT_MESH) & (h.target == own))
-        score.append(bad.reshape(len(x), -1).sum(1))
-    side = np.where(score[0] <= score[1], 1.0, -1.0)[:, None]
-    d = _cosine_dirs(side * n, RELIGHT_RAYS, rng).reshape(-1, 3)
-    h = caster.cast(np.repeat(x + side * RELIGHT_EPS * n, RELIGHT_RAYS, 0), d)
+    d = _cosine_dirs(n, RELIGHT_RAYS, rng).reshape(-1, 3)
+    h = caster.cast(np.repeat(x + RELIGHT_EPS * n, RELIGHT_RAYS, 0), d)
     return np.pi * look(h).reshape(len(x), RELIGHT_RAYS, 3).mean(1)
 
 
@@ -166,7 +156,7 @@ def relight_fill(atlases: Sequence[Any], radiance: Sequence[NDArray], observed: 
     """Texels far from every observation re-lit from the model: L = albedo * E / pi.
 
     For each mesh, E is the irradiance the model (its current textures, its lights, ``escape``
-    for rays that leave it) gives a texel on the side the room is on, from
+    for rays that leave it) gives a texel on the side its winding faces, from
     :data:`RELIGHT_RAYS` cosine-distributed rays; the albedo is the median of pi L / E over up to
     :data:`RELIGHT_ALBEDO_POINTS` of the mesh's observed texels (per channel). Texels at least
     :data:`RELIGHT_MIN_GAP` texels from an observed one are re-lit on a grid of
@@ -211,20 +201,20 @@ def relight_fill(atlases: Sequence[Any], radiance: Sequence[NDArray], observed: 
             oy, ox = np.nonzero(obs)
             pick = rng.choice(len(oy), min(len(oy), RELIGHT_ALBEDO_POINTS), replace=False)
             oy, ox = oy[pick], ox[pick]
-            e_obs = _irradiance(caster, i, a.texel_world[oy, ox].astype(np.float64),
+            e_obs = _irradiance(caster, a.texel_world[oy, ox].astype(np.float64),
                                 a.texel_normal[oy, ox].astype(np.float64), look, rng)
             l_obs = np.asarray(radiance[i], np.float64)[oy, ox]
             ok = e_obs > 1e-9
             albedo = np.array([np.median(np.pi * l_obs[ok[:, c], c] / e_obs[ok[:, c], c]) if ok[:, c].any() else 0.0
                                for c in range(3)])
             ty, tx = np.nonzero(tgt)
-            e = _irradiance(caster, i, a.texel_world[ty, tx].astype(np.float64),
+            e = _irradiance(caster, a.texel_world[ty, tx].astype(np.float64),
                             a.texel_normal[ty, tx].astype(np.float64), look, rng)
-            img = np.where(obs[..., None], np.asarray(radiance[i], np.float64), 0.0)
+            seen = np.asarray(observed[i], bool)  # (with the texels beside a chart its samples reached)
+            img = np.where(seen[..., None], np.asarray(radiance[i], np.float64), 0.0)
             img[ty, tx] = albedo * e / np.pi
-            w = (obs | tgt).astype(np.float64)
-            filled = pull_push(img, w)
-            filled[obs] = np.asarray(radiance[i], np.float32)[obs]
+            filled = pull_push(img, (seen | tgt).astype(np.float64))
+            filled[seen] = np.asarray(radiance[i], np.float32)[seen]
             new.append(filled)
             relit[i] = int(len(ty))
         out = new
