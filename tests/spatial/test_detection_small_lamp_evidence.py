@@ -109,7 +109,7 @@ def test_small_lamp_kept_bright_wall_patch_of_the_same_share_rejected(scene, mon
     # on: the lamp is kept (within the family's match tolerances), the patch is not
     assert len(on.lights) == 1, [x.describe() for x in on.lights]
     lamp = on.lights[0]
-    assert "small-lamp" in lamp.flags and lamp.stats["lit_share"] >= SHARE
+    assert "small-lamp" in lamp.flags and lamp.stats["power_share"] == pytest.approx(1.0)     # the only light
     truth = [{"name": "disk", "shape": "disk", "centre": LAMP_C.tolist(), "normal": [0.0, 0.0, 1.0],
               "area": math.pi * LAMP_R ** 2, "luminance": LAMP_Y, "energy_share": 1.0}]
     got = [{"name": "Light_1", "shape": lamp.shape, "centre": lamp.centre.tolist(),

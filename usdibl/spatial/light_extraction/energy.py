@@ -10,12 +10,13 @@ sun, a sky through an opening; :mod:`.converge`) is not a light: its rays are th
 the candidates' total luminance x projected area.
 
 Small lamps (:func:`small_lamp`, switch :data:`SMALL_LAMPS`): the issue counts a light of 1 % of
-the *lights'* energy, and where the walls carry most of what the probes capture a 5 % lamp is
-under 1 % of the captured energy. A light under ``min_energy_share`` is kept when it carries that
-share of the *lit* energy (the rays at or above the scene's threshold) and its own fit says it is
-a lamp: bright well above the threshold (a wall patch lit by a lamp barely crosses it), its shape
-explaining its bright rays, and its centre outside every accepted light (a fragment of one lies
-inside it). Kept ones carry the flag ``small-lamp`` and ``stats["lit_share"]``.
+the *lights'* energy (power, pi x luminance x area), and where the walls carry most of what the
+probes capture a 5 % lamp is under 1 % of the captured energy. A light under ``min_energy_share``
+is kept, flagged ``small-lamp``, when its own fit says lamp: bright well above the threshold (a
+wall patch lit by a lamp barely crosses it), resolved (an unresolved fit's extent is not
+measured), its shape explaining its bright rays and its centre outside every accepted light (a
+fragment of one lies inside it); once all regions are fitted, it stays when its power is at least
+``min_energy_share`` of all the accepted lights' (``stats["power_share"]``).
 """
 from __future__ import annotations
 
@@ -31,13 +32,14 @@ from ..light import AreaLight
 from .converge import MIN_CONVERGENCE, convergence
 from .crop import Crop
 from .fit import fit_candidate
+from .flux import UNRESOLVED_PX
 from .rays import SampleSet
 from .regions import Candidate
 from .room import ROOM_TOLERANCE_M, outside_room
 from .settings import LightSettings, SkippedRegion
 from .threshold import volume_weights
 
-__all__ = ["duplicate_of", "power_proxy", "accept_lights", "volume_only_shares", "small_lamp", "lit_energy",
+__all__ = ["duplicate_of", "power_proxy", "accept_lights", "volume_only_shares", "small_lamp", "light_power",
            "FAR_FIELD_CLAIM", "SMALL_LAMPS"]
 
 log = logging.getLogger("usdibl.spatial.lights")
@@ -51,8 +53,8 @@ DUPLICATE_PLANE_VOXELS = 2
 #: ``SampleSet.claimed`` of a ray that belongs to the far field (bright, converging nowhere).
 FAR_FIELD_CLAIM = -1
 
-#: Keep a light under ``min_energy_share`` of the captured energy when it carries that share of
-#: the lit energy and its fit's evidence says lamp (:func:`small_lamp`; docs/spatial_family.md,
+#: Keep a light under ``min_energy_share`` of the captured energy when its fit's evidence says
+#: lamp and it carries that share of the lights' power (:func:`small_lamp`; docs/spatial_family.md,
 #: "Small lamps by the fit's evidence").
 SMALL_LAMPS = False
 #: Its luminance over the scene's threshold: the family's small lamps are XX - YY x, the lit
@@ -120,9 +122,9 @@ def _where_it_is(light: AreaLight, cand: Candidate, ray_idx: NDArray | None, smp
     return conv
 
 
-def lit_energy(smp: SampleSet, tau: float) -> float:
-    """The captured energy of the valid rays at or above the threshold ``tau`` (nits)."""
-    return float(smp.energy[smp.valid & (smp.y >= tau)].sum())
+def light_power(x: AreaLight) -> float:
+    """pi x luminance x area (a sphere's surface): the light's power as the family's truth counts it."""
+    return math.pi * max(float(np.asarray(x.radiance, dtype=np.float64) @ volume_weights()), 0.0) * float(x.area)
 
 
 def _bounding_radius(x: AreaLight) -> float:
@@ -130,30 +132,53 @@ def _bounding_radius(x: AreaLight) -> float:
     return 0.5 * math.hypot(x.width, x.height) if x.shape == "rect" else float(x.radius)
 
 
-def small_lamp(light: AreaLight, accepted: Sequence[AreaLight], lit_share: float, tau: float, h: float,
-               settings: LightSettings) -> str | None:
+def small_lamp(light: AreaLight, accepted: Sequence[AreaLight], tau: float, h: float) -> str | None:
     """Why a light under ``min_energy_share`` of the captured energy is no small lamp, or None when
-    it is one: at least ``min_energy_share`` of the lit energy (``lit_share``), luminance at least
-    :data:`SMALL_MIN_CONTRAST` x ``tau``, residual at most :data:`SMALL_MAX_RESIDUAL`, centre
-    farther than a voxel beyond every accepted light's bounding radius."""
-    if lit_share < settings.min_energy_share:
-        return f"{lit_share:.4f} of the lit energy"
+    its fit says lamp: luminance at least :data:`SMALL_MIN_CONTRAST` x the scene's threshold ``tau``,
+    resolved (at least :data:`.flux.UNRESOLVED_PX`), residual at most :data:`SMALL_MAX_RESIDUAL`,
+    centre farther than a voxel beyond every accepted light's bounding radius. Its power share is
+    judged once all regions are fitted (:func:`accept_lights`)."""
     y = float(np.asarray(light.radiance, dtype=np.float64) @ volume_weights())
     if not y >= SMALL_MIN_CONTRAST * tau:
-        return f"{lit_share:.4f} of the lit energy but {y / tau:.1f} x the threshold < {SMALL_MIN_CONTRAST:g}"
+        return f"{y / tau if tau > 0 else math.inf:.1f} x the threshold < {SMALL_MIN_CONTRAST:g}"
+    px = float(light.stats.get("resolution_px", math.inf))
+    if px < UNRESOLVED_PX:
+        return f"unresolved ({px:.1f} px < {UNRESOLVED_PX:g})"
     if light.fit_residual > SMALL_MAX_RESIDUAL:
-        return f"{lit_share:.4f} of the lit energy but residual {light.fit_residual:.3f} > {SMALL_MAX_RESIDUAL:g}"
+        return f"residual {light.fit_residual:.3f} > {SMALL_MAX_RESIDUAL:g}"
     for i, a in enumerate(accepted):
         if float(np.linalg.norm(light.centre - a.centre)) <= _bounding_radius(a) + h:
-            return f"{lit_share:.4f} of the lit energy but its centre lies inside candidate {i + 1}"
+            return f"its centre lies inside candidate {i + 1}"
     return None
 
 
+def _power_shares(accepted: list[AreaLight], settings: LightSettings, skipped: list[SkippedRegion]
+                  ) -> list[AreaLight]:
+    """The accepted lights less the small lamps under ``min_energy_share`` of all their power."""
+    power = np.array([light_power(x) for x in accepted])
+    total = float(power.sum())
+    kept = []
+    for x, p in zip(accepted, power):
+        if "small-lamp" not in x.flags:
+            kept.append(x)
+            continue
+        share = p / total if total > 0 else 0.0
+        if share >= settings.min_energy_share:
+            kept.append(replace(x, stats={**x.stats, "power_share": share}))
+            log.info("%s: a small lamp, %.2f %% of the lights' power", x.describe(), 100 * share)
+            continue
+        skipped.append(SkippedRegion(tuple(float(c) for c in x.seed),
+                                     f"energy share {x.energy_share:.4f} below min_energy_share "
+                                     f"{settings.min_energy_share:g} (a small lamp's evidence, but "
+                                     f"{share:.4f} of the lights' power)", x.energy_share, x.region_voxels))
+        log.info("%s: %.2f %% of the lights' power; skipped", x.describe(), 100 * share)
+    return kept
+
+
 def _judge(light: AreaLight, cand: Candidate, accepted: list[AreaLight], smp: SampleSet | None,
-           settings: LightSettings, h: float, skipped: list[SkippedRegion],
-           lit: tuple[float, float] | None = None) -> AreaLight | None:
-    """The fitted light when accepted (a small lamp flagged), None when rejected (recorded as
-    skipped or merged); ``lit``: the lit energy and the threshold, for :func:`small_lamp`."""
+           settings: LightSettings, h: float, skipped: list[SkippedRegion], tau: float = 0.0) -> AreaLight | None:
+    """The fitted light when accepted (a small lamp flagged, :func:`small_lamp`), None when
+    rejected (recorded as skipped or merged); ``tau``: the scene's threshold."""
     seed_t = tuple(float(x) for x in cand.seed_world)
     where = np.round(cand.seed_world, 3).tolist()
     n_vox = int(cand.loc.shape[0])
@@ -173,14 +198,11 @@ def _judge(light: AreaLight, cand: Candidate, accepted: list[AreaLight], smp: Sa
         return None
     if smp is not None and light.energy_share < settings.min_energy_share:
         why = "the small-lamp rule is off"
-        if SMALL_LAMPS and lit is not None and lit[0] > 0:
-            lit_share = light.energy_share * smp.total_energy / lit[0]
-            why = small_lamp(light, accepted, lit_share, lit[1], h, settings)
+        if SMALL_LAMPS:
+            why = small_lamp(light, accepted, tau, h)
             if why is None:
-                log.info("region %d at %s: %s, %.2f %% of the lit energy: a small lamp", cand.region_id, where,
-                         light.describe(), 100 * lit_share)
-                return replace(light, flags=tuple(dict.fromkeys((*light.flags, "small-lamp"))),
-                               stats={**light.stats, "lit_share": lit_share})
+                log.info("region %d at %s: %s: a small lamp by its fit", cand.region_id, where, light.describe())
+                return replace(light, flags=tuple(dict.fromkeys((*light.flags, "small-lamp"))))
         skipped.append(SkippedRegion(seed_t, f"energy share {light.energy_share:.4f} below min_energy_share "
                                              f"{settings.min_energy_share:g} ({why})", light.energy_share, n_vox))
         log.info("region %d at %s: %s below min_energy_share %g (%s); skipped", cand.region_id, where,
@@ -191,14 +213,12 @@ def _judge(light: AreaLight, cand: Candidate, accepted: list[AreaLight], smp: Sa
 
 def accept_lights(crop: Crop, candidates: Sequence[Candidate], smp: SampleSet | None, settings: LightSettings,
                   skipped: list[SkippedRegion], tau: float | None = None) -> list[AreaLight]:
-    """Fit the regions in order (brightest first); an accepted light claims the rays it explains.
-    ``tau``: the scene's threshold (the lit energy's, :func:`small_lamp`); without it the lowest
-    region threshold."""
+    """Fit the regions in order (brightest first); an accepted light claims the rays it explains;
+    last, the small lamps under ``min_energy_share`` of the lights' power are dropped. ``tau``:
+    the scene's threshold (:func:`small_lamp`); without it the lowest region threshold."""
     accepted: list[AreaLight] = []
-    lit = None
-    if smp is not None and candidates:
-        tau = min(float(c.thr) for c in candidates) if tau is None else float(tau)
-        lit = (lit_energy(smp, tau), tau)
+    if tau is None:
+        tau = min((float(c.thr) for c in candidates), default=0.0)
     for cand in candidates:
         seed_t = tuple(float(x) for x in cand.seed_world)
         where = np.round(cand.seed_world, 3).tolist()
@@ -214,7 +234,7 @@ def accept_lights(crop: Crop, candidates: Sequence[Candidate], smp: SampleSet | 
             if conv is None:
                 continue
             light = replace(light, stats={**light.stats, "convergence": conv})
-        light = _judge(light, cand, accepted, smp, settings, crop.h, skipped, lit)
+        light = _judge(light, cand, accepted, smp, settings, crop.h, skipped, float(tau))
         if light is None:
             continue
         if ray_idx is not None and smp is not None:
@@ -222,7 +242,7 @@ def accept_lights(crop: Crop, candidates: Sequence[Candidate], smp: SampleSet | 
         accepted.append(light)
         log.info("region %d at %s (%d voxels): %s, residual %.3f, flags %s", cand.region_id, where, n_vox,
                  light.describe(), light.fit_residual, list(light.flags))
-    return accepted
+    return _power_shares(accepted, settings, skipped)
 
 
 def volume_only_shares(accepted: list[AreaLight], settings: LightSettings, skipped: list[SkippedRegion],
