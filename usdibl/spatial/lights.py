@@ -288,7 +288,7 @@ def extract_lights(volume: FocalVolume, samples: Any | None = None,
                                None if smp is None else np.zeros(0, np.int64))
     skipped: list[SkippedRegion] = []
     candidates = _regions(crop, tau, settings, smp, skipped, stats)       # 2. seeds, 3. regions, 4. PCA
-    accepted = accept_lights(crop, candidates, smp, settings, skipped)     # 5.-7. fits, 8. energy
+    accepted = accept_lights(crop, candidates, smp, settings, skipped, tau)    # 5.-7. fits, 8. energy
     accepted, joined = merge_fragments(accepted, crop.h, w, settings.texture_max_res)   # one light, not fragments
     if smp is None:
         accepted = volume_only_shares(accepted, settings, skipped, w)
