@@ -9,7 +9,13 @@ Nothing is counted twice: samples that hit the modelled geometry or a light neve
 dome (they are on the textures and lights), and every direction that cannot leave the room
 through any opening from anywhere inside it (d . n_out <= 0 for every opening's outward
 normal: those solid angles are covered by geometry and lights from everywhere in the room)
-is masked to zero. Directions that can leave but that no capture position saw leaving are
+is masked to zero. The far field is distant, so every capture position sees the same radiance
+in a direction: a sample far off its direction's median *in linear luminance* saw something
+the model lacks between the probe and the opening (a table in front of a night window, the
+lit wall in a pixel at the window's edge) and is left out (:func:`distant_inliers`); the
+log-luminance rejection of the textures cannot see it where sensor noise spreads a dark far
+field's logarithms over decades, and there it would drop the negative noise alone (it replaces
+that rejection for the dome). Directions that can leave but that no capture position saw leaving are
 filled by pull-push from the observed ones (marked in the confidence texture); with
 openings, a renderer only ever sees them through an opening.
 
@@ -28,13 +34,72 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..capture.colour import luminance_weights
 from ..errors import SettingsError
 from ..probe.latlong import latlong_directions, latlong_solid_angles, world_to_latlong
 from .reproject import pull_push, robust_means
 
-__all__ = ["FarField", "far_field_dome", "escape_mask"]
+__all__ = ["FarField", "far_field_dome", "escape_mask", "distant_inliers", "DISTANT_REJECT", "DISTANT_DARK_ONLY"]
 
 log = logging.getLogger(__name__)
+
+#: Reject escaped samples by their direction's linear-luminance median (:func:`distant_inliers`).
+#: On: the eighth session's measurement (docs/spatial_family.md, "Night windows at full size").
+DISTANT_REJECT = True
+
+#: Only where a texel's median is within ``reject_k`` robust deviations of zero (sensor noise:
+#: a night); elsewhere the log rejection alone, as before.
+DISTANT_DARK_ONLY = True
+
+#: Relative floor of the linear spread, as the log rejection's ``min_log_spread`` (0.1): a
+#: direction whose samples agree within noise-free footprint differences keeps them all.
+DISTANT_MIN_REL_SPREAD = 0.1
+
+#: 1.4826 MAD estimates a normal standard deviation; bins with fewer samples reject nothing.
+_MAD_TO_SIGMA = 1.4826
+_MIN_SAMPLES = 3
+
+
+def distant_inliers(keys: ArrayLike, y: ArrayLike, *, reject_k: float = 3.0,
+                    min_rel_spread: float = DISTANT_MIN_REL_SPREAD) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Samples within ``reject_k`` robust deviations of their bin's median, in linear luminance.
+
+    Parameters
+    ----------
+    keys : (N,) int
+        Dome texel of each sample.
+    y : (N,) float
+        Luminance of each sample (may be negative: sensor noise).
+    reject_k : float
+        Outliers are ``|y - median| > reject_k * max(1.4826 MAD, min_rel_spread * |median|)``.
+    min_rel_spread : float
+        Floor of the spread relative to the median.
+
+    Returns
+    -------
+    inliers, noisy : (N,) bool
+        ``inliers``: every sample of a bin with fewer than 3 samples is one. ``noisy``: the
+        sample's bin has its median within ``reject_k`` robust deviations of zero (its sign is
+        in the noise: the log-luminance test cannot judge it).
+    """
+    k = np.asarray(keys, dtype=np.int64).reshape(-1)
+    v = np.asarray(y, dtype=np.float64).reshape(-1)
+    if len(k) == 0:
+        return np.ones(0, bool), np.zeros(0, bool)
+    order = np.lexsort((v, k))
+    ks, vs = k[order], v[order]
+    _, start, cnt = np.unique(ks, return_index=True, return_counts=True)
+    med = np.repeat(0.5 * (vs[start + (cnt - 1) // 2] + vs[start + cnt // 2]), cnt)
+    dev = np.abs(vs - med)
+    order2 = np.lexsort((dev, ks))
+    ds = dev[order2]
+    mad = np.repeat(0.5 * (ds[start + (cnt - 1) // 2] + ds[start + cnt // 2]) * _MAD_TO_SIGMA, cnt)
+    lim = float(reject_k) * np.maximum(mad, float(min_rel_spread) * np.abs(med))
+    ok_s = (dev <= lim) | (np.repeat(cnt, cnt) < _MIN_SAMPLES)
+    ok, noisy = np.empty(len(k), bool), np.empty(len(k), bool)
+    ok[order] = ok_s
+    noisy[order] = np.abs(med) <= float(reject_k) * mad
+    return ok, noisy
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,6 +123,29 @@ class FarField:
     def confidence(self) -> NDArray[np.float32]:
         """(H, W, 3): sample count, mask (0/1: can leave the room), observed (0/1)."""
         return np.stack([self.count, self.mask.astype(np.float32), self.observed.astype(np.float32)], axis=-1)
+
+
+def _dome_means(keys: NDArray, rad: NDArray, wt: NDArray, n: int, reject_k: float, frames: ArrayLike | None,
+                luminance: ArrayLike | None) -> tuple[dict[str, Any], NDArray[np.bool_]]:
+    """Per-texel robust means: log-luminance rejection, and (:data:`DISTANT_REJECT`) the linear one
+    where a texel's median is in the noise (:data:`DISTANT_DARK_ONLY`) or everywhere; returns them
+    and the samples the linear test kept."""
+    g = None if frames is None else np.asarray(frames).reshape(-1)
+    if not DISTANT_REJECT:
+        return robust_means(keys, rad, wt, n, reject_k=reject_k, groups=g, luminance=luminance), np.ones(len(keys), bool)
+    lum = luminance_weights() if luminance is None else np.asarray(luminance, dtype=np.float64)
+    far, noisy = distant_inliers(keys, rad @ lum, reject_k=reject_k)
+    lin = noisy if DISTANT_DARK_ONLY else np.ones(len(keys), bool)
+    far = far | ~lin
+    parts = []
+    # the linear test replaces the log one where it acts: under read noise a dark texel's negative
+    # samples sit decades below the median in ln Y, and the log test would drop them alone (a bias)
+    for sel, k in ((lin & far, np.inf), (~lin, reject_k)):
+        if sel.any():
+            parts.append(robust_means(keys[sel], rad[sel], wt[sel], n, reject_k=k,
+                                      groups=None if g is None else g[sel], luminance=luminance))
+    r = {key: sum(p[key] for p in parts) for key in parts[0]} if parts else robust_means(keys, rad, wt, n)
+    return r, far
 
 
 def escape_mask(width: int, openings: Sequence[Mapping[str, Any]] | None, *, margin: float = 0.0) -> NDArray[np.bool_]:
@@ -132,13 +220,14 @@ def far_field_dome(
     j = np.clip(np.floor(v * h).astype(np.int64), 0, h - 1)
     keys = j * w + i
     wt = np.ones(len(d)) if weights is None else np.asarray(weights, dtype=np.float64)
-    r = robust_means(keys, rad, wt, w * h, reject_k=reject_k, groups=frames, luminance=luminance)
+    r, far = _dome_means(keys, rad, wt, w * h, reject_k, frames, luminance)
     mean = r["mean"].reshape(h, w, 3)
     count = r["count"].reshape(h, w)
     observed = count > 0
     filled = pull_push(mean, observed.astype(np.float64))
     img = np.where(mask[..., None], filled, 0.0).astype(np.float32)
     stats = {"samples": int(len(d)), "rejected": int(r["rejected"]), "width": w,
+             "rejected_not_distant": int((~far).sum()),
              "observed_sr": float(sa[observed].sum()), "mask_sr": float(sa[mask].sum()),
              "filled_sr": float(sa[mask & ~observed].sum()),
              "observed_outside_mask_sr": float(sa[observed & ~mask].sum())}
