@@ -120,14 +120,12 @@ def _cosine_dirs(normals: NDArray, k: int, rng: np.random.Generator) -> NDArray:
 
 
 def _lookup(atlases: Sequence[Any], flat: NDArray, offsets: NDArray, lights: Sequence[Any], escape: NDArray,
-            hits: Any) -> NDArray:
-    """(N, 3) radiance along cast rays: a mesh's current texel, a light's radiance, else ``escape``."""
+            hits: Any, lamp_hits: Any, d: NDArray) -> NDArray:
+    """(N, 3) radiance along rays ``d``: a light hit on its emitting side before the meshes (a sphere
+    from anywhere; a rect's or disk's back is dark and hides nothing, as in a renderer), else
+    the mesh's current texel, else ``escape``."""
     from .caster import HIT_LIGHT, HIT_MESH
     out = np.repeat(np.asarray(escape, np.float64)[None], len(hits.kind), 0)
-    for i, light in enumerate(lights):
-        sel = (hits.kind == HIT_LIGHT) & (hits.target == i)
-        if light.radiance is not None:
-            out[sel] = np.asarray(light.radiance, np.float64)
     for i, a in enumerate(atlases):
         j = np.flatnonzero((hits.kind == HIT_MESH) & (hits.target == i))
         if not len(j):
@@ -138,21 +136,33 @@ def _lookup(atlases: Sequence[Any], flat: NDArray, offsets: NDArray, lights: Seq
         ix = np.clip(np.floor(uv[:, 0] * a.width).astype(np.int64), 0, a.width - 1)
         iy = np.clip(np.floor(uv[:, 1] * a.height).astype(np.int64), 0, a.height - 1)
         out[j] = flat[offsets[i] + iy * a.width + ix]
+    if lamp_hits is None:
+        return out
+    for i, light in enumerate(lights):
+        sel = (lamp_hits.kind == HIT_LIGHT) & (lamp_hits.target == i) & (lamp_hits.distance < hits.distance)
+        if light.radiance is None or not sel.any():
+            continue
+        if light.shape != "sphere":
+            sel &= d @ np.asarray(light.normal, np.float64) < 0.0
+        out[sel] = np.asarray(light.radiance, np.float64)
     return out
 
 
-def _irradiance(caster: Any, x: NDArray, n: NDArray, look: Any, rng: np.random.Generator) -> NDArray:
+def _irradiance(caster: Any, x: NDArray, n: NDArray, look: Any, rng: np.random.Generator,
+                lamps: Any = None) -> NDArray:
     """(M, 3) irradiance at points ``x`` on the side of their normals ``n`` (a mesh's winding: the
-    side it is seen from, :class:`usdibl.spatial.geometry.SurfaceMesh`)."""
+    side it is seen from, :class:`usdibl.spatial.geometry.SurfaceMesh`); ``caster`` holds the
+    meshes, ``lamps`` (a Caster, optional) the lights."""
     if not len(x):
         return np.zeros((0, 3))
     d = _cosine_dirs(n, RELIGHT_RAYS, rng).reshape(-1, 3)
-    h = caster.cast(np.repeat(x + RELIGHT_EPS * n, RELIGHT_RAYS, 0), d)
-    return np.pi * look(h).reshape(len(x), RELIGHT_RAYS, 3).mean(1)
+    o = np.repeat(x + RELIGHT_EPS * n, RELIGHT_RAYS, 0)
+    h = caster.cast(o, d)
+    return np.pi * look(h, None if lamps is None else lamps.cast(o, d), d).reshape(len(x), RELIGHT_RAYS, 3).mean(1)
 
 
 def relight_fill(atlases: Sequence[Any], radiance: Sequence[NDArray], observed: Sequence[NDArray], caster: Any,
-                 lights: Sequence[Any], escape: ArrayLike, *, seed: int = 0) -> tuple[list[NDArray], list[int]]:
+                 lights: Sequence[Any], escape: ArrayLike, *, lamps: Any = None, seed: int = 0) -> tuple[list[NDArray], list[int]]:
     """Texels far from every observation re-lit from the model: L = albedo * E / pi.
 
     For each mesh, E is the irradiance the model (its current textures, its lights, ``escape``
@@ -169,7 +179,9 @@ def relight_fill(atlases: Sequence[Any], radiance: Sequence[NDArray], observed: 
         Each mesh's filled texture (the first pass's lookups).
     observed : sequence of (H, W) bool
     caster : Caster
-        Of exactly these atlases and ``lights``.
+        Of exactly these atlases (no lights).
+    lamps : Caster, optional
+        Of exactly ``lights`` (no meshes).
     escape : (3,) array_like
         Radiance of a ray that leaves the model.
 
@@ -186,8 +198,8 @@ def relight_fill(atlases: Sequence[Any], radiance: Sequence[NDArray], observed: 
     for _ in range(RELIGHT_PASSES):
         flat = np.concatenate([r.reshape(-1, 3) for r in out]).astype(np.float64)
 
-        def look(h: Any) -> NDArray:
-            return _lookup(atlases, flat, offsets, lights, esc, h)
+        def look(h: Any, lh: Any, d: NDArray) -> NDArray:
+            return _lookup(atlases, flat, offsets, lights, esc, h, lh, d)
 
         new = []
         for i, a in enumerate(atlases):
@@ -202,14 +214,14 @@ def relight_fill(atlases: Sequence[Any], radiance: Sequence[NDArray], observed: 
             pick = rng.choice(len(oy), min(len(oy), RELIGHT_ALBEDO_POINTS), replace=False)
             oy, ox = oy[pick], ox[pick]
             e_obs = _irradiance(caster, a.texel_world[oy, ox].astype(np.float64),
-                                a.texel_normal[oy, ox].astype(np.float64), look, rng)
+                                a.texel_normal[oy, ox].astype(np.float64), look, rng, lamps)
             l_obs = np.asarray(radiance[i], np.float64)[oy, ox]
             ok = e_obs > 1e-9
             albedo = np.array([np.median(np.pi * l_obs[ok[:, c], c] / e_obs[ok[:, c], c]) if ok[:, c].any() else 0.0
                                for c in range(3)])
             ty, tx = np.nonzero(tgt)
             e = _irradiance(caster, a.texel_world[ty, tx].astype(np.float64),
-                            a.texel_normal[ty, tx].astype(np.float64), look, rng)
+                            a.texel_normal[ty, tx].astype(np.float64), look, rng, lamps)
             seen = np.asarray(observed[i], bool)  # (with the texels beside a chart its samples reached)
             img = np.where(seen[..., None], np.asarray(radiance[i], np.float64), 0.0)
             img[ty, tx] = albedo * e / np.pi

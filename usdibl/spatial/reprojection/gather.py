@@ -200,7 +200,7 @@ def _surface_textures(atlases: Sequence[MeshAtlas], stats: Mapping[str, Any], hi
     return textures
 
 
-def _relit(atlases: Sequence[MeshAtlas], textures: list[SurfaceTexture], caster: Caster,
+def _relit(atlases: Sequence[MeshAtlas], textures: list[SurfaceTexture],
            lights: Sequence[AreaLight], rad: NDArray, hits: Hits) -> list[SurfaceTexture]:
     """With :data:`usdibl.spatial.reprojection.fill.RELIGHT_FILL`, the textures with the texels far
     from every observation re-lit (:func:`relight_fill`; a ray that leaves the model brings the
@@ -209,8 +209,8 @@ def _relit(atlases: Sequence[MeshAtlas], textures: list[SurfaceTexture], caster:
         return textures
     escaped = rad[hits.kind == HIT_NONE]
     escape = escaped.astype(np.float64).mean(0) if len(escaped) else np.zeros(3)
-    rad, relit = relight_fill(atlases, [t.radiance for t in textures], [t.observed for t in textures], caster,
-                              lights, escape)
+    rad, relit = relight_fill(atlases, [t.radiance for t in textures], [t.observed for t in textures], Caster(atlases),
+                              lights, escape, lamps=Caster([], lights) if lights else None)
     return [replace(t, radiance=r, stats={**t.stats, "relit_points": n}) for t, r, n in zip(textures, rad, relit)]
 
 
@@ -301,7 +301,7 @@ def reproject(
     keys = _texel_keys(atlases, hits, idx, offsets)
     stats = robust_means(keys, rad[idx], hits.cos[idx], int(offsets[-1]), reject_k=reject_k, groups=fr[idx],
                          luminance=luminance)
-    textures = _relit(atlases, _surface_textures(atlases, stats, hits, idx, offsets), caster, lights, rad, hits)
+    textures = _relit(atlases, _surface_textures(atlases, stats, hits, idx, offsets), lights, rad, hits)
     light_stats = _light_stats(lights, hits, rad, reject_k, luminance)
     summary = {"samples": int(len(o)), "on_meshes": int(on_mesh.sum()),
                "grazing_dropped": int(((hits.kind == HIT_MESH) & (hits.cos < min_cos)).sum()),
