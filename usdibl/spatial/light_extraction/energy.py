@@ -57,11 +57,14 @@ FAR_FIELD_CLAIM = -1
 #: lamp and it carries that share of the lights' power (:func:`small_lamp`; docs/spatial_family.md,
 #: "Small lamps by the fit's evidence").
 SMALL_LAMPS = False
-#: Its luminance over the scene's threshold: the family's small lamps are XX - YY x, the lit
-#: regions that are no lamp ZZ x (docs/spatial_family.md, the eighth session's table).
-SMALL_MIN_CONTRAST = 4.0
-#: Its chosen shape's residual (misexplained share of its bright rays): the family's small lamps
-#: XX - YY.
+#: Its luminance over the scene's threshold: on the family (full-size seeds 1, 2, 10, 11, 13, 17,
+#: 20 and the quick 0 - 23, lights only) the dimmest lamp found is 3.4 x (full seed 20's 1.9 %
+#: panel), the small lamps kept 6.1 - 16.2 x; the lit region that is no lamp 1.8 x (quick seed
+#: 17, 0.35 m from its ball); 2.5 lies between (their geometric mean).
+SMALL_MIN_CONTRAST = 2.5
+#: Its chosen shape's residual (misexplained share of its bright rays): the same family's small
+#: lamps kept 0.04 - 0.20, the fits under the bar that match nothing 0.35 - 0.49 (quick 17's lit
+#: region, full seed 2's fragment of its ball, quick 17's 6.7 % fit 6 cm off its panel).
 SMALL_MAX_RESIDUAL = 0.3
 
 
