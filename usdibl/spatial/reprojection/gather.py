@@ -200,13 +200,16 @@ def _surface_textures(atlases: Sequence[MeshAtlas], stats: Mapping[str, Any], hi
     return textures
 
 
-def _relit(atlases: Sequence[MeshAtlas], textures: list[SurfaceTexture],
-           lights: Sequence[AreaLight], rad: NDArray, hits: Hits) -> list[SurfaceTexture]:
+def _relit(atlases: Sequence[MeshAtlas], textures: list[SurfaceTexture], lights: Sequence[AreaLight],
+           light_stats: Sequence[Mapping[str, Any]], rad: NDArray, hits: Hits) -> list[SurfaceTexture]:
     """With :data:`usdibl.spatial.reprojection.fill.RELIGHT_FILL`, the textures with the texels far
-    from every observation re-lit (:func:`relight_fill`; a ray that leaves the model brings the
+    from every observation re-lit (:func:`relight_fill`; a light without a radiance yet brings its
+    samples' robust mean, as the stage later gives it; a ray that leaves the model brings the
     mean of the samples that left it)."""
     if not fill_module.RELIGHT_FILL:
         return textures
+    lights = [lt if lt.radiance is not None else replace(lt, radiance=np.asarray(st["measured_radiance"], np.float32))
+              for lt, st in zip(lights, light_stats)]
     escaped = rad[hits.kind == HIT_NONE]
     escape = escaped.astype(np.float64).mean(0) if len(escaped) else np.zeros(3)
     rad, relit = relight_fill(atlases, [t.radiance for t in textures], [t.observed for t in textures], Caster(atlases),
@@ -301,8 +304,8 @@ def reproject(
     keys = _texel_keys(atlases, hits, idx, offsets)
     stats = robust_means(keys, rad[idx], hits.cos[idx], int(offsets[-1]), reject_k=reject_k, groups=fr[idx],
                          luminance=luminance)
-    textures = _relit(atlases, _surface_textures(atlases, stats, hits, idx, offsets), lights, rad, hits)
     light_stats = _light_stats(lights, hits, rad, reject_k, luminance)
+    textures = _relit(atlases, _surface_textures(atlases, stats, hits, idx, offsets), lights, light_stats, rad, hits)
     summary = {"samples": int(len(o)), "on_meshes": int(on_mesh.sum()),
                "grazing_dropped": int(((hits.kind == HIT_MESH) & (hits.cos < min_cos)).sum()),
                "on_lights": int((hits.kind == HIT_LIGHT).sum()), "escaped": int((hits.kind == HIT_NONE).sum()),
