@@ -230,9 +230,21 @@ def test_the_wall_metric_measures_a_wall_fitted_in_front_of_the_true_one(run, tm
                    "measured 12.4 % (fifth session; registered rays 6.8 %: the fitted walls 10-24 cm off). On the "
                    "true geometry 6.5 %: the irradiance estimate is within 1.6 %, the texel radiance 5.2 % off the "
                    "truth's over the texel: the 128 px panoramas' pixels are 15 cm on the walls (the texel 8.4, the "
-                   "pattern 3 cm); against the truth over the pixel's footprint 4.3 % (docs/reflectance.md)")
+                   "pattern 3 cm); against the truth over the pixel's footprint 4.3 % (docs/reflectance.md). Met at "
+                   "a real capture's 512 px (the benchmark's size): 2.8 % on this take, every wall fitted within 3 cm")
 def test_target_wall_reflectance(run):
     assert _walls(run)["median_abs_error"] < 0.05
+
+
+def test_the_benchmark_measures_the_walls_at_a_real_capture_size():
+    # the take family's benchmark runs the static capture at the room family's full size (512 px,
+    # where seed 0's walls read 2.8 % per ray), everything else at the test configuration
+    from usdibl.bench.spatial_family import family_sizes
+    from usdibl.bench.takes_family import FULL_TAKE_SIZES, TAKE_SIZES
+
+    assert FULL_TAKE_SIZES["spatial_res"] == family_sizes(False)["latlong_res"] == 4 * TAKE_SIZES["spatial_res"]
+    assert {k: v for k, v in FULL_TAKE_SIZES.items() if k != "spatial_res"} == \
+        {k: v for k, v in TAKE_SIZES.items() if k != "spatial_res"}
 
 
 def test_the_image_strip_across_the_switch(run):

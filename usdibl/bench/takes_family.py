@@ -5,7 +5,8 @@ of :func:`usdibl_samples.lit_room_video.take_variant` (seed 0 is the take of the
 demo; other seeds vary the room's size, which light switches, dims, changes colour or stays,
 the dimmer's end, the colour target, the far field's change, a fixed probe's position or the
 moving path, and the frame count) the interreflecting take is made at the test
-configuration's sizes (:data:`TAKE_SIZES`), the spatial stage runs with ``surfaces="both"``,
+configuration's sizes with the static capture at a real capture's 512 px
+(:data:`FULL_TAKE_SIZES`; ``quick``: the test configuration, :data:`TAKE_SIZES`), the spatial stage runs with ``surfaces="both"``,
 the tracker joins the take, and :func:`usdibl.evaluation.spatiotemporal.evaluate_spatiotemporal`
 measures (a) joined, (b) static and (c) temporal dome at the frames before, during and after
 the changes (0, F // 2, F - 1), with the wall reflectance and the tracks' error against the
@@ -26,7 +27,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["TAKE_SIZES", "run_take", "bench_takes_family", "takes_summary", "takes_markdown", "extent_area"]
+__all__ = ["TAKE_SIZES", "FULL_TAKE_SIZES", "run_take", "bench_takes_family", "takes_summary", "takes_markdown", "extent_area"]
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +35,13 @@ log = logging.getLogger(__name__)
 #: at 2 x 2 sub-pixels and 8 paths (at 1 x 1 the take's ceiling was fitted at 2.07 m), frames
 #: 64 x 32; the models' irradiance at MODEL_SPP, the truth's at 4096 paths, 2048 wall rays.
 TAKE_SIZES = {"res": 64, "spatial_res": 128, "supersample": 2, "spp": 8, "truth_spp": 4096, "wall_rays": 2048}
+#: The benchmark's sizes: the test configuration with the static capture at the room family's
+#: full size (512 px lat-longs, ``usdibl.bench.spatial_family.family_sizes(False)``), what a real
+#: capture has. At 128 px a panorama pixel is 15 cm on the walls against their 3 cm pattern and
+#: the weakly textured +X wall is fitted 21-31 cm inside the room in 5 of 8 takes: the walls read
+#: 8.6-15.4 % per ray; at 512 px seed 0 reads 2.8 % (texel 2.1 cm, every wall within 3 cm;
+#: docs/reflectance.md, eighth session). ``quick`` keeps the test configuration.
+FULL_TAKE_SIZES = {**TAKE_SIZES, "spatial_res": 512}
 #: Issue 15's intensity-track target (within 3 %).
 TRACK_TARGET = 0.03
 #: Issue 15's wall reflectance target (median error per ray under 5 %).
@@ -256,13 +264,15 @@ def bench_takes_family(out_dir: str | os.PathLike, quick: bool = False, *, count
                        sizes: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Run ``count`` takes from ``seed``; writes ``takes-family.json`` / ``.md`` into ``out_dir``.
 
-    ``quick`` lowers the truth's paths and the wall rays to 1024 (``sizes`` overrides any size;
-    both reported); ``keep``: a folder for the takes and stages (reused between runs: a take is
+    Sizes :data:`FULL_TAKE_SIZES` (static capture 512 px); ``quick``: the test configuration
+    (:data:`TAKE_SIZES`, 128 px) with the truth's paths and the wall rays lowered to 1024
+    (``sizes`` overrides any size; both reported); ``keep``: a folder for the takes and stages (reused between runs: a take is
     made once per seed and size), default a temporary folder, removed.
     """
     from .report import machine, write_report
 
-    sz = {**TAKE_SIZES, **({"truth_spp": 1024, "wall_rays": 1024} if quick else {}), **dict(sizes or {})}
+    sz = {**(TAKE_SIZES if quick else FULL_TAKE_SIZES), **({"truth_spp": 1024, "wall_rays": 1024} if quick else {}),
+          **dict(sizes or {})}
     work = Path(keep) if keep is not None else Path(tempfile.mkdtemp(prefix="usdibl-bench-takes-"))
     work.mkdir(parents=True, exist_ok=True)
     log_path = Path(out_dir) / "takes-family.takes.jsonl"
