@@ -55,7 +55,8 @@ def _night_mean(room, image, centre):
     sa = np.broadcast_to(latlong_solid_angles(64, 32).reshape(32, -1), (32, 64)).reshape(-1)
     sel = room.trace(np.asarray(centre)[None], d).kind == HIT_WINDOW
     lw = luminance_weights()
-    return [float(sa[sel] @ (sample_latlong(img, d[sel]) @ lw) / sa[sel].sum()) for img in (room.far_field.image, image)]
+    return [float(sa[sel] @ (sample_latlong(img, d[sel]) @ lw) / sa[sel].sum())
+            for img in (room.far_field.image, image)]
 
 
 @pytest.fixture(scope="module")

@@ -10,12 +10,12 @@ dome (they are on the textures and lights), and every direction that cannot leav
 through any opening from anywhere inside it (d . n_out <= 0 for every opening's outward
 normal: those solid angles are covered by geometry and lights from everywhere in the room)
 is masked to zero. The far field is distant, so every capture position sees the same radiance
-in a direction: a sample far off its direction's median *in linear luminance* saw something
-the model lacks between the probe and the opening (a table in front of a night window, the
-lit wall in a pixel at the window's edge) and is left out (:func:`distant_inliers`); the
-log-luminance rejection of the textures cannot see it where sensor noise spreads a dark far
-field's logarithms over decades, and there it would drop the negative noise alone (it replaces
-that rejection for the dome). Directions that can leave but that no capture position saw leaving are
+in a direction. Samples far off their direction's median are left out: in log luminance, as
+for the textures; but where a direction's median is in the sensor noise (a night) in linear
+luminance (:func:`distant_inliers`), since there the logarithms spread over decades, the log
+test drops the negative noise alone and keeps what the model lacks between the probe and the
+opening (a table in front of a night window, the lit wall in a pixel at the window's edge,
+100 - 1000 x the night). Directions that can leave but that no capture position saw leaving are
 filled by pull-push from the observed ones (marked in the confidence texture); with
 openings, a renderer only ever sees them through an opening.
 
@@ -44,12 +44,18 @@ __all__ = ["FarField", "far_field_dome", "escape_mask", "distant_inliers", "DIST
 log = logging.getLogger(__name__)
 
 #: Reject escaped samples by their direction's linear-luminance median (:func:`distant_inliers`).
-#: On: the eighth session's measurement (docs/spatial_family.md, "Night windows at full size").
+#: On: measured on the full-size family's 14 rooms with windows (docs/spatial_family.md, "Night
+#: windows at full size (eighth session, HC)"): the night domes' mean error 1.6 - 8 x -> 3 - 8 %.
 DISTANT_REJECT = True
 
-#: Only where a texel's median is within ``reject_k`` robust deviations of zero (sensor noise:
+#: Only where a texel's median is in the noise (:data:`DISTANT_NOISE_SIGMAS`; sensor noise:
 #: a night); elsewhere the log rejection alone, as before.
 DISTANT_DARK_ONLY = True
+
+#: ...where the median is within this many robust (1.4826 MAD) deviations of zero: 1, the signal
+#: under the noise (3 also took in wide-spread sunlit texels: courtyard domes' mean error 1.4 ->
+#: 2.9 %; 1 left the full-size sunlit, overcast and courtyard domes within 0.2 points).
+DISTANT_NOISE_SIGMAS = 1.0
 
 #: Relative floor of the linear spread, as the log rejection's ``min_log_spread`` (0.1): a
 #: direction whose samples agree within noise-free footprint differences keeps them all.
@@ -61,7 +67,8 @@ _MIN_SAMPLES = 3
 
 
 def distant_inliers(keys: ArrayLike, y: ArrayLike, *, reject_k: float = 3.0,
-                    min_rel_spread: float = DISTANT_MIN_REL_SPREAD) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+                    min_rel_spread: float = DISTANT_MIN_REL_SPREAD,
+                    noise_sigmas: float | None = None) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """Samples within ``reject_k`` robust deviations of their bin's median, in linear luminance.
 
     Parameters
@@ -74,16 +81,20 @@ def distant_inliers(keys: ArrayLike, y: ArrayLike, *, reject_k: float = 3.0,
         Outliers are ``|y - median| > reject_k * max(1.4826 MAD, min_rel_spread * |median|)``.
     min_rel_spread : float
         Floor of the spread relative to the median.
+    noise_sigmas : float, optional
+        A bin is noisy when its median is within this many robust deviations of zero
+        (default :data:`DISTANT_NOISE_SIGMAS`).
 
     Returns
     -------
     inliers, noisy : (N,) bool
         ``inliers``: every sample of a bin with fewer than 3 samples is one. ``noisy``: the
-        sample's bin has its median within ``reject_k`` robust deviations of zero (its sign is
-        in the noise: the log-luminance test cannot judge it).
+        sample's bin has its median within ``noise_sigmas`` robust deviations of zero (its sign
+        is in the noise: the log-luminance test cannot judge it).
     """
     k = np.asarray(keys, dtype=np.int64).reshape(-1)
     v = np.asarray(y, dtype=np.float64).reshape(-1)
+    noise_sigmas = DISTANT_NOISE_SIGMAS if noise_sigmas is None else noise_sigmas
     if len(k) == 0:
         return np.ones(0, bool), np.zeros(0, bool)
     order = np.lexsort((v, k))
@@ -98,7 +109,7 @@ def distant_inliers(keys: ArrayLike, y: ArrayLike, *, reject_k: float = 3.0,
     ok_s = (dev <= lim) | (np.repeat(cnt, cnt) < _MIN_SAMPLES)
     ok, noisy = np.empty(len(k), bool), np.empty(len(k), bool)
     ok[order] = ok_s
-    noisy[order] = np.abs(med) <= float(reject_k) * mad
+    noisy[order] = np.abs(med) <= float(noise_sigmas) * mad
     return ok, noisy
 
 
@@ -132,7 +143,8 @@ def _dome_means(keys: NDArray, rad: NDArray, wt: NDArray, n: int, reject_k: floa
     and the samples the linear test kept."""
     g = None if frames is None else np.asarray(frames).reshape(-1)
     if not DISTANT_REJECT:
-        return robust_means(keys, rad, wt, n, reject_k=reject_k, groups=g, luminance=luminance), np.ones(len(keys), bool)
+        r = robust_means(keys, rad, wt, n, reject_k=reject_k, groups=g, luminance=luminance)
+        return r, np.ones(len(keys), bool)
     lum = luminance_weights() if luminance is None else np.asarray(luminance, dtype=np.float64)
     far, noisy = distant_inliers(keys, rad @ lum, reject_k=reject_k)
     lin = noisy if DISTANT_DARK_ONLY else np.ones(len(keys), bool)
