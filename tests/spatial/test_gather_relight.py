@@ -59,15 +59,26 @@ def _box_truth(x, n):
     return _ALBEDO * _walls_radiance(o, d.reshape(-1, 3)).reshape(len(x), -1).mean(1)
 
 
-def _scene():
+def _painted_box(box):
+    """A box painted as the family paints furniture: a 1.5-nit top, sides at 0.2 nits with 10 %
+    stripes, whatever lights them."""
+    w, n = box.texel_world.astype(np.float64), box.texel_normal.astype(np.float64)
+    side = 0.2 * (1.0 + 0.1 * np.sin(2 * np.pi * w[..., 1] / 0.15))
+    return np.where(box.chart, np.where(n[..., 1] > 0.5, 1.5, side), 0.0)
+
+
+def _scene(painted=False):
     w_pts, w_tri = rectangle_mesh([1.0, 0.0, -1.0], [0, 0, 2.0], [0, 2.0, 0])
     w2_pts, w2_tri = rectangle_mesh([-0.5, 0.0, -1.0], [0, 2.0, 0], [0, 0, 2.0])
     atlases = [build_atlas(SurfaceMesh("wall", w_pts, w_tri, "room"), _TEXEL),
                build_atlas(SurfaceMesh("wall2", w2_pts, w2_tri, "room"), _TEXEL), build_atlas(_box_mesh(), _TEXEL)]
     box = atlases[2]
     truth = np.zeros(box.chart.shape)
-    truth[box.chart] = _box_truth(box.texel_world[box.chart].astype(np.float64),
-                                  box.texel_normal[box.chart].astype(np.float64))
+    if painted:
+        truth = _painted_box(box)
+    else:
+        truth[box.chart] = _box_truth(box.texel_world[box.chart].astype(np.float64),
+                                      box.texel_normal[box.chart].astype(np.float64))
     probes = np.array([[x, y, z] for x in (-0.2, 0.3) for y in (0.9, 1.6) for z in (-0.6, 0.6)] +
                       [[0.6, 1.8, -0.9], [0.6, 1.8, 0.9]])
     k = 20000  # Fibonacci sphere: about 1.5 cm footprints at 0.6 m, a texel of 2.5 cm
@@ -120,3 +131,20 @@ def test_a_box_side_no_probe_sees_is_lit_by_the_wall_it_faces(monkeypatch, scene
     # the observed texels are untouched
     assert np.array_equal(on.radiance[on.observed], off.radiance[off.observed])
     assert on.stats["relit_points"] > 0
+
+
+def test_a_box_side_no_probe_sees_takes_the_finish_of_its_opposite_side(monkeypatch):
+    atlases, o, d, rad, frame, truth = _scene(painted=True)
+    box = atlases[2]
+    out = {}
+    for on in (False, True):
+        monkeypatch.setattr(fill, "OPPOSITE_FACE_FILL", on)
+        out[on] = reproject(atlases, [], o, d, rad, frames=frame).textures[2]
+    side = box.chart & (box.texel_normal[..., 0] > 0.5) & ~out[True].observed
+    assert side.sum() > 300
+    y_truth = float(truth[side].mean())
+    err = {on: abs(float(out[on].radiance[side, 1].mean()) - y_truth) / y_truth for on in out}
+    assert err[False] > 0.15  # pull-push brings the lit top into the hidden side (0.21 here)
+    assert err[True] < 0.05
+    assert np.array_equal(out[True].radiance[out[True].observed], out[False].radiance[out[False].observed])
+    assert out[True].stats["opposite_face_texels"] >= side.sum() // 2

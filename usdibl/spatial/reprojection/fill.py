@@ -11,7 +11,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["pull_push", "relight_fill", "RELIGHT_FILL"]
+__all__ = ["pull_push", "relight_fill", "opposite_face_fill", "RELIGHT_FILL", "OPPOSITE_FACE_FILL"]
 
 
 def pull_push(image: ArrayLike, weight: ArrayLike) -> NDArray[np.float32]:
@@ -231,3 +231,57 @@ def relight_fill(atlases: Sequence[Any], radiance: Sequence[NDArray], observed: 
             relit[i] = int(len(ty))
         out = new
     return out, relit
+
+
+#: Fill a box face no probe saw from the box's opposite face instead of pull-push from its atlas
+#: neighbours (:func:`opposite_face_fill`): a furniture box's sides share their finish, its top
+#: does not (the family's boxes: a "side" and a "top" pattern), and pull-push fills a side that
+#: faces a wall from whatever charts xatlas packed next to it, often the top. Family seed 0 at
+#: full size: its cabinet's +x side filled at 0.84 nits for 0.19 (94 % of corner_3's 69 %
+#: error); seed 13: box_01's +z side 0.78 for 0.25 (50 % of corner_2's 47 %).
+#: Off until measured on the family (docs/spatial_family.md, eighth session, HG).
+OPPOSITE_FACE_FILL = False
+#: Texels a face group's normals may differ by and still be one face (|n . n'| >= this), and
+#: the opposite face's (n . n' <= -this).
+FACE_COS = 0.98
+
+
+def opposite_face_fill(atlas: Any, radiance: ArrayLike, observed: ArrayLike) -> tuple[NDArray[np.float32], int]:
+    """A box mesh's texels far from every observation (at least :data:`RELIGHT_MIN_GAP` texels)
+    set to the per-channel median of the observed texels of the opposite face (normal within
+    :data:`FACE_COS` of the reverse), where that face has at least :data:`RELIGHT_MIN_OBSERVED`
+    of them; pull-push blends the rest. Meshes that are not boxes are returned as they are.
+
+    Returns
+    -------
+    (texture, texels): the float32 texture and the number of texels set from an opposite face.
+    """
+    from scipy import ndimage
+    rad = np.asarray(radiance, dtype=np.float32)
+    seen = np.asarray(observed, bool)
+    if getattr(atlas, "kind", "") != "box" or not seen.any():
+        return rad, 0
+    obs = seen & atlas.chart
+    far = atlas.chart & ~obs & (ndimage.distance_transform_edt(~obs) >= RELIGHT_MIN_GAP)
+    n = atlas.texel_normal.astype(np.float64)
+    img = np.where(seen[..., None], rad.astype(np.float64), 0.0)
+    tgt = np.zeros(far.shape, bool)
+    todo = far.copy()
+    while todo.any():
+        y0, x0 = np.argwhere(todo)[0]
+        ng = n[y0, x0]
+        face = todo & (n @ ng >= FACE_COS)
+        todo &= ~face
+        if not face.any():
+            todo[y0, x0] = False
+            continue
+        opp = obs & (n @ ng <= -FACE_COS)
+        if opp.sum() < RELIGHT_MIN_OBSERVED:
+            continue
+        img[face] = np.median(rad[opp].astype(np.float64), axis=0)
+        tgt |= face
+    if not tgt.any():
+        return rad, 0
+    out = pull_push(img, (seen | tgt).astype(np.float64))
+    out[seen] = rad[seen]
+    return out, int(tgt.sum())

@@ -25,7 +25,7 @@ from ..light import AreaLight
 from .atlas import MeshAtlas
 from .caster import HIT_LIGHT, HIT_MESH, HIT_NONE, Caster, Hits
 from . import fill as fill_module
-from .fill import pull_push, relight_fill
+from .fill import opposite_face_fill, pull_push, relight_fill
 from .robust import group_inliers, robust_means
 
 __all__ = ["SurfaceTexture", "Reprojection", "reproject"]
@@ -202,10 +202,14 @@ def _surface_textures(atlases: Sequence[MeshAtlas], stats: Mapping[str, Any], hi
 
 def _relit(atlases: Sequence[MeshAtlas], textures: list[SurfaceTexture], lights: Sequence[AreaLight],
            light_stats: Sequence[Mapping[str, Any]], rad: NDArray, hits: Hits) -> list[SurfaceTexture]:
-    """With :data:`usdibl.spatial.reprojection.fill.RELIGHT_FILL`, the textures with the texels far
+    """With :data:`usdibl.spatial.reprojection.fill.OPPOSITE_FACE_FILL`, a box face no probe saw
+    filled from its opposite face (:func:`opposite_face_fill`); with
+    :data:`usdibl.spatial.reprojection.fill.RELIGHT_FILL`, the textures with the texels far
     from every observation re-lit (:func:`relight_fill`; a light without a radiance yet brings its
     samples' robust mean, as the stage later gives it; a ray that leaves the model brings the
     mean of the samples that left it)."""
+    if fill_module.OPPOSITE_FACE_FILL:
+        textures = [_opposite(a, t) for a, t in zip(atlases, textures)]
     if not fill_module.RELIGHT_FILL:
         return textures
     lights = [lt if lt.radiance is not None else replace(lt, radiance=np.asarray(st["measured_radiance"], np.float32))
@@ -215,6 +219,12 @@ def _relit(atlases: Sequence[MeshAtlas], textures: list[SurfaceTexture], lights:
     rad, relit = relight_fill(atlases, [t.radiance for t in textures], [t.observed for t in textures], Caster(atlases),
                               lights, escape, lamps=Caster([], lights) if lights else None)
     return [replace(t, radiance=r, stats={**t.stats, "relit_points": n}) for t, r, n in zip(textures, rad, relit)]
+
+
+def _opposite(atlas: MeshAtlas, tex: SurfaceTexture) -> SurfaceTexture:
+    """One texture with :func:`opposite_face_fill` applied."""
+    r, n = opposite_face_fill(atlas, tex.radiance, tex.observed)
+    return replace(tex, radiance=r, stats={**tex.stats, "opposite_face_texels": n}) if n else tex
 
 
 def _light_stats(lights: Sequence[AreaLight], hits: Hits, rad: NDArray, reject_k: float,
