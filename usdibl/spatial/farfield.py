@@ -45,7 +45,9 @@ log = logging.getLogger(__name__)
 
 #: Reject escaped samples by their direction's linear-luminance median (:func:`distant_inliers`).
 #: On: measured on the full-size family's 14 rooms with windows (docs/spatial_family.md, "Night
-#: windows at full size (eighth session, HC)"): the night domes' mean error 1.6 - 8 x -> 3 - 8 %.
+#: windows at full size (eighth session, HC)"): the stage's night domes' mean error seed 20 161
+#: -> 5 %, seed 10 25 -> 9 %; the sunlit, overcast, courtyard and interior ones (10 rooms, their
+#: probe images in the true room) within 0.2 points.
 DISTANT_REJECT = True
 
 #: Only where a texel's median is in the noise (:data:`DISTANT_NOISE_SIGMAS`; sensor noise:
