@@ -55,8 +55,9 @@ FAR_FIELD_CLAIM = -1
 
 #: Keep a light under ``min_energy_share`` of the captured energy when its fit's evidence says
 #: lamp and it carries that share of the lights' power (:func:`small_lamp`; docs/spatial_family.md,
-#: "Small lamps by the fit's evidence").
-SMALL_LAMPS = False
+#: "Small lamps by the fit's evidence"; on: full-size seeds 10 and 17 meet every target with it,
+#: 3 -> 4 and 1 -> 4, and on the quick family 0 - 23 no other room's lights change).
+SMALL_LAMPS = True
 #: Its luminance over the scene's threshold: on the family (full-size seeds 1, 2, 10, 11, 13, 17,
 #: 20 and the quick 0 - 23, lights only) the dimmest lamp found is 3.4 x (full seed 20's 1.9 %
 #: panel), the small lamps kept 6.1 - 16.2 x; the lit region that is no lamp 1.8 x (quick seed
