@@ -141,13 +141,11 @@ def test_target_error_everywhere(run):
     assert run["result"]["summary"]["target_error_met"]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 15 target: at most a third of the better of (b), (c) where the "
-                   "lights change (luminance, as every irradiance target here); measured worst ratio 0.47 (fifth "
-                   "session, 88612b1): below the lamp after its colour change, which keeps its luminance: (b) 10.1 %, "
-                   "(a) 4.8 %, the static error there. Cause: the fitted ceiling 1.6 cm low (2.984 m) with the lamp "
-                   "seated on it (and 8 mm off in x); with the ceiling and lights at the truth (an over-layer) (a) "
-                   "there is 1.8 % (was 3.4 %, same seeds), a ratio of about 0.2")
 def test_target_ratio_where_the_lights_change(run):
+    """Issue 15's target (at most a third of the better of (b), (c) where the lights change), met
+    since the planar lights' area comes from their pixels' coverage (eighth session; the worst was
+    0.47 below the lamp after its colour change, from the static error there: the fitted lamp's area
+    and the ceiling it is seated on)."""
     assert run["result"]["summary"]["target_ratio_met"]
 
 

@@ -123,8 +123,8 @@ def test_rescaled_light_keeps_centre_aspect_and_radiance_and_gets_the_true_area(
     assert fl.width * fl.height * fl.radiance[0] == pytest.approx(w_fit * h_fit * LAMP_Y, rel=1e-9)
 
 
-def test_switch_is_off_by_default():
-    assert extent.EXTENT_FROM_COVERAGE is False
+def test_switch_is_on_by_default():
+    assert extent.EXTENT_FROM_COVERAGE is True
 
 
 def test_a_light_fitted_tilted_off_its_ceiling_is_measured_levelled(smp):

@@ -11,7 +11,7 @@ does not depend on any threshold.
 
 :func:`coverage_area` measures it per view; :func:`rescaled_to_coverage` scales a fitted rect or
 disk (centre, orientation and aspect kept) to the views' median when they agree.
-:data:`EXTENT_FROM_COVERAGE` switches the rule into the extraction (off by default).
+:data:`EXTENT_FROM_COVERAGE` switches the rule into the extraction (on by default).
 """
 from __future__ import annotations
 
@@ -28,10 +28,12 @@ from .vectors import perp_frame
 
 __all__ = ["EXTENT_FROM_COVERAGE", "Coverage", "coverage_area", "rescaled_to_coverage"]
 
-#: Whether the extraction rescales a planar light to its pixels' coverage area (off: built and
-#: measured in the seventh session, docs/spatial_family.md "A light's extent from its pixels'
-#: coverage"; the take family's final run was already under way on the old default).
-EXTENT_FROM_COVERAGE = False
+#: Whether the extraction rescales a planar light to its pixels' coverage area. On since the
+#: eighth session: built and measured in the seventh (docs/spatial_family.md "A light's extent
+#: from its pixels' coverage": the take family's 32 lights' area error median 3.3 -> 0.8 %, worst
+#: 17.8 -> 3.4 %; tracks within 3 % in 8 of 8 takes, was 4), then checked on the full-size room
+#: family (the eighth session's runs, docs/spatial_family.md "The final code of the eighth session").
+EXTENT_FROM_COVERAGE = True
 
 #: The window beyond the fitted outline in which pixels count, in pixel footprints on the plane
 #: (2: the fitted edge is within about one footprint of the true one, HD7's 1 - 5 cm at 2 - 4 cm
