@@ -203,7 +203,9 @@ def far_field_dome(
         The model's openings (``normal_out``); directions that cannot leave through any are
         masked. None or empty with escaped samples: no mask (an open scene).
     reject_k : float
-        Robust rejection, as :func:`usdibl.spatial.reproject.robust_means`.
+        Robust rejection, as :func:`usdibl.spatial.reproject.robust_means` (log luminance), and
+        in linear luminance where a texel's median is in the noise (:func:`distant_inliers`;
+        ``stats["rejected_not_distant"]`` counts the samples that left out).
     luminance : (3,) array_like, optional
         Luminance weights of the working space (:func:`usdibl.capture.colour.luminance_weights`)
         the robust rejection measures luminance with; default: of ``lin_rec709_scene``.
