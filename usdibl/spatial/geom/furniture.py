@@ -114,13 +114,16 @@ GROW_FREE_SHARE = 0.5
 #: A face no capture position lies beyond (its plane between the box and every position: the
 #: back the probes never see) grows while fewer than this share of the slab's rays see through
 #: it (:func:`grow_depth`). Over a box's true top behind its seen front the probe images' rays
-#: find their surface through it 0.37 - 0.71 of the time (the top seen at a glancing angle, its
+#: find their surface through it 0.10 - 0.71 of the time (the top seen at a glancing angle, its
 #: photo-consistency spread along the ray); past its true back, 0.80 - 0.87 (full size, family
 #: seeds 9, 16, 19; docs/spatial_family.md, "Furniture tops at full size"): between the two. A
-#: front's first slab (free floor by the seen face, 0.41 - 0.68) keeps :data:`GROW_FREE_SHARE`.
+#: front's first slab (free floor by the seen face, 0.42 - 0.68) keeps :data:`GROW_FREE_SHARE`.
 GROW_UNSEEN_FREE_SHARE = 0.75
 #: Whether an unseen face uses :data:`GROW_UNSEEN_FREE_SHARE` (else :data:`GROW_FREE_SHARE`).
-GROW_UNSEEN = False
+#: On: at full size seeds 19 (every target, over_box_0 17.6 -> 3.8 %) and 16 (over_box_1 11.8 ->
+#: 2.2 %); seeds 0, 1, 7, 9, 14, 20 lose no target (seed 0 corner_3 69 -> 31 %); make
+#: test's small family unchanged in its targets (docs/spatial_family.md, "Furniture tops at full size").
+GROW_UNSEEN = True
 #: The stats key of a furniture mesh cut from a stereo cluster by :func:`height_pieces`: the
 #: index of that cluster (its pieces share it).
 PIECE_OF_STAT = "stereo_piece_of"
