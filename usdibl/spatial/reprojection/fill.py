@@ -81,7 +81,8 @@ def pull_push(image: ArrayLike, weight: ArrayLike) -> NDArray[np.float32]:
 #: probe of a 0.5 - 1.5 m grid; pull-push fills it from the nearest charts in the atlas (the
 #: box's lamp-lit top), not from what lights it: family seed 0 (the sample room) at full size,
 #: its cabinet's +x side filled at 0.84 nits where the truth is 0.19, 94 % of corner_3's 69 %
-#: error (docs/spatial_family.md, eighth session, HG). Off until measured on the family.
+#: error (docs/spatial_family.md, eighth session, HG). Off: the family cannot judge it (its truth
+#: is painted, not lit: the re-lit floor behind seed 0's cabinet read 0.04 nits for 0.27).
 RELIGHT_FILL = False
 #: Cosine-distributed rays per re-lit point (64: the irradiance of a diffuse surface in a
 #: room of a few bright patches to about 10 %, which the albedo's ratio shares).
@@ -238,9 +239,11 @@ def relight_fill(atlases: Sequence[Any], radiance: Sequence[NDArray], observed: 
 #: does not (the family's boxes: a "side" and a "top" pattern), and pull-push fills a side that
 #: faces a wall from whatever charts xatlas packed next to it, often the top. Family seed 0 at
 #: full size: its cabinet's +x side filled at 0.84 nits for 0.19 (94 % of corner_3's 69 %
-#: error); seed 13: box_01's +z side 0.78 for 0.25 (50 % of corner_2's 47 %).
-#: Off until measured on the family (docs/spatial_family.md, eighth session, HG).
-OPPOSITE_FACE_FILL = False
+#: error); seed 13: box_01's +z side 0.78 for 0.25 (50 % of corner_2's 47 %). On: at full size
+#: (56b2a83) seed 0 corner_3 69.4 -> 26.4 %, seed 13 corner_2 47.5 -> 25.3 %; seeds 1, 2, 3, 6, 9,
+#: 14, 19 lose no target (worst moves: 13's over_box_0 8.2 -> 9.8 %, 9's over_shape_0 6.1 -> 6.9 %);
+#: test_room_family unchanged (docs/spatial_family.md, eighth session, HG).
+OPPOSITE_FACE_FILL = True
 #: Texels a face group's normals may differ by and still be one face (|n . n'| >= this), and
 #: the opposite face's (n . n' <= -this).
 FACE_COS = 0.98
