@@ -242,8 +242,10 @@ def relight_fill(atlases: Sequence[Any], radiance: Sequence[NDArray], observed: 
 #: error); seed 13: box_01's +z side 0.78 for 0.25 (50 % of corner_2's 47 %). On: at full size
 #: (56b2a83) seed 0 corner_3 69.4 -> 26.4 %, seed 13 corner_2 47.5 -> 25.3 %; seeds 1, 2, 3, 6, 9,
 #: 14, 19 lose no target (worst moves: 13's over_box_0 8.2 -> 9.8 %, 9's over_shape_0 6.1 -> 6.9 %);
-#: test_room_family unchanged (docs/spatial_family.md, eighth session, HG).
-OPPOSITE_FACE_FILL = True
+#: test_room_family unchanged. Off again: with furniture.GROW_UNSEEN (on in main since) the boxes
+#: grow into the unseen gaps and their grown faces take the front's finish where the truth sees the
+#: walls: seed 0 corner_3 31.2 % off, 36.3 % on (002eb12; docs/spatial_family.md, eighth session, HG).
+OPPOSITE_FACE_FILL = False
 #: Texels a face group's normals may differ by and still be one face (|n . n'| >= this), and
 #: the opposite face's (n . n' <= -this).
 FACE_COS = 0.98
