@@ -2,6 +2,8 @@
 the lights-layer writer, and the ``focal`` / ``focal-surface`` commands."""
 from __future__ import annotations
 
+import json
+
 import math
 import time
 from pathlib import Path
@@ -121,7 +123,9 @@ def test_lights_layer_holds_the_extraction(run):
         assert values["sampleCount"] == light.sample_count > 1000
         assert values["energyShare"] == pytest.approx(light.energy_share, rel=1e-6)
         assert 0 < values["fitResidual"] < 0.05
-        assert '"flags": []' in prim.GetCustomDataByKey("usdibl:light")
+        # no flag but the coverage extent's (light_extraction.extent, on since the eighth session)
+        flags = json.loads(prim.GetCustomDataByKey("usdibl:light"))["flags"]
+        assert set(flags) <= {"extent-coverage"} and flags == list(light.flags)
     assert lights[0].energy_share > lights[1].energy_share
 
 
