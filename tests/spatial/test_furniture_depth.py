@@ -7,40 +7,20 @@ depth from focus along them (whose own test is ``test_carving.py``).
 from __future__ import annotations
 
 import numpy as np
+from cabinet_room import HI, LO, STEP, TOL, sight_rays
 
-from usdibl.spatial.geom.carving import SightRays, fibonacci_dirs
-from usdibl.spatial.geom.furniture import GROW_BAND_TOLERANCES, GROW_MAX_M, RoomFrame, grow_depth, slab_evidence
-
-LO, HI, TOL = np.array([-3.0, 0.0, -3.0]), np.array([3.0, 3.0, 3.0]), 0.05
-STEP = 3 * TOL
-
-
-def _views() -> np.ndarray:
-    x, z = np.meshgrid([0.0, 0.8, 1.6], [-1.0, 0.0, 1.0], indexing="ij")
-    return np.stack([x.ravel(), np.full(x.size, 1.4), z.ravel()], axis=1)
-
-
-def _slab(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t0, t1 = (lo - o) / d, (hi - o) / d
-        tn = np.nanmax(np.minimum(t0, t1), axis=1)
-        tf = np.nanmin(np.maximum(t0, t1), axis=1)
-    return np.where((tf >= tn) & (tn > 0), tn, np.inf)
+from usdibl.spatial.geom.carving import SightRays
+from usdibl.spatial.geom.furniture import (
+    GROW_BAND_TOLERANCES,
+    GROW_MAX_M,
+    RoomFrame,
+    grow_depth,
+    slab_evidence,
+)
 
 
 def _rays(cab_lo: np.ndarray, cab_hi: np.ndarray) -> SightRays:
-    """Every lattice direction from every view, the depth of its first surface (cabinet or room)."""
-    dirs = fibonacci_dirs(4096)
-    o_all, d_all, t_all = [], [], []
-    for v in _views():
-        o = np.broadcast_to(v, dirs.shape)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            exit_room = np.nanmin(np.maximum((LO - o) / dirs, (HI - o) / dirs), axis=1)
-        t = np.minimum(_slab(o, dirs, cab_lo, cab_hi), exit_room)
-        o_all.append(o)
-        d_all.append(dirs)
-        t_all.append(t)
-    return SightRays(np.concatenate(o_all), np.concatenate(d_all), np.concatenate(t_all))
+    return sight_rays(cab_lo, cab_hi)
 
 
 def _evidence(rays: SightRays):

@@ -12,13 +12,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from cabinet_room import HI, LO, STEP, TOL, sight_rays, views
 
 import usdibl.spatial.geom.furniture as furniture
-from usdibl.spatial.geom.carving import SightRays, fibonacci_dirs
-from usdibl.spatial.geom.furniture import GROW_BAND_TOLERANCES, RoomFrame, grow_depth, slab_evidence
+from usdibl.spatial.geom.carving import SightRays
+from usdibl.spatial.geom.furniture import (
+    GROW_BAND_TOLERANCES,
+    RoomFrame,
+    grow_depth,
+    slab_evidence,
+)
 
-LO, HI, TOL = np.array([-3.0, 0.0, -3.0]), np.array([3.0, 3.0, 3.0]), 0.05
-STEP = 3 * TOL
 GLANCE_DEG = 12.0
 TRUE_LO, TRUE_HI = np.array([-2.0, 0.0, -0.5]), np.array([-0.8, 0.9, 0.5])
 FIT_LO, FIT_HI = np.array([-1.1, 0.0, -0.5]), np.array([-0.8, 0.9, 0.5])
@@ -26,34 +30,8 @@ FIT_LO, FIT_HI = np.array([-1.1, 0.0, -0.5]), np.array([-0.8, 0.9, 0.5])
 POINT = np.array([-1.85, 1.2, 0.0])
 
 
-def _views() -> np.ndarray:
-    x, z = np.meshgrid([0.0, 0.8, 1.6], [-1.0, 0.0, 1.0], indexing="ij")
-    return np.stack([x.ravel(), np.full(x.size, 1.4), z.ravel()], axis=1)
-
-
-def _box_depth(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t0, t1 = (lo - o) / d, (hi - o) / d
-        tn = np.nanmax(np.minimum(t0, t1), axis=1)
-        tf = np.nanmin(np.maximum(t0, t1), axis=1)
-    return np.where((tf >= tn) & (tn > 0), tn, np.inf)
-
-
 def _rays(cab_lo: np.ndarray, cab_hi: np.ndarray) -> SightRays:
-    dirs = fibonacci_dirs(4096)
-    o_all, d_all, t_all = [], [], []
-    for v in _views():
-        o = np.broadcast_to(v, dirs.shape)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            exit_room = np.nanmin(np.maximum((LO - o) / dirs, (HI - o) / dirs), axis=1)
-        t_box = _box_depth(o, dirs, cab_lo, cab_hi)
-        hit_y = o[:, 1] + np.where(np.isfinite(t_box), t_box, 0.0) * dirs[:, 1]
-        glancing = np.isfinite(t_box) & (np.abs(hit_y - cab_hi[1]) < 1e-6) & (
-            -dirs[:, 1] < np.sin(np.radians(GLANCE_DEG)))
-        o_all.append(o)
-        d_all.append(dirs)
-        t_all.append(np.where(glancing, exit_room, np.minimum(t_box, exit_room)))
-    return SightRays(np.concatenate(o_all), np.concatenate(d_all), np.concatenate(t_all))
+    return sight_rays(cab_lo, cab_hi, GLANCE_DEG)
 
 
 def _grow(rays: SightRays, unseen: bool, monkeypatch) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -61,7 +39,7 @@ def _grow(rays: SightRays, unseen: bool, monkeypatch) -> tuple[np.ndarray, np.nd
     band = GROW_BAND_TOLERANCES * TOL
     room = RoomFrame(np.eye(3), LO, HI, TOL)
     return grow_depth(FIT_LO, FIT_HI, room, lambda lo, hi: slab_evidence(rays, lo, hi, band, band), [],
-                      step=STEP, views=_views())
+                      step=STEP, views=views())
 
 
 def _over_top(lo: np.ndarray, hi: np.ndarray) -> bool:
