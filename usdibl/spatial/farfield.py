@@ -37,7 +37,8 @@ from numpy.typing import ArrayLike, NDArray
 from ..capture.colour import luminance_weights
 from ..errors import SettingsError
 from ..probe.latlong import latlong_directions, latlong_solid_angles, world_to_latlong
-from .reproject import pull_push, robust_means
+from .reproject import bin_medians, pull_push, robust_means
+from .reprojection.robust import MAD_TO_SIGMA, MIN_REJECT_SAMPLES
 
 __all__ = ["FarField", "far_field_dome", "escape_mask", "distant_inliers", "DISTANT_REJECT", "DISTANT_DARK_ONLY"]
 
@@ -62,10 +63,6 @@ DISTANT_NOISE_SIGMAS = 1.0
 #: Relative floor of the linear spread, as the log rejection's ``min_log_spread`` (0.1): a
 #: direction whose samples agree within noise-free footprint differences keeps them all.
 DISTANT_MIN_REL_SPREAD = 0.1
-
-#: 1.4826 MAD estimates a normal standard deviation; bins with fewer samples reject nothing.
-_MAD_TO_SIGMA = 1.4826
-_MIN_SAMPLES = 3
 
 
 def distant_inliers(keys: ArrayLike, y: ArrayLike, *, reject_k: float = 3.0,
@@ -99,20 +96,14 @@ def distant_inliers(keys: ArrayLike, y: ArrayLike, *, reject_k: float = 3.0,
     noise_sigmas = DISTANT_NOISE_SIGMAS if noise_sigmas is None else noise_sigmas
     if len(k) == 0:
         return np.ones(0, bool), np.zeros(0, bool)
-    order = np.lexsort((v, k))
-    ks, vs = k[order], v[order]
-    _, start, cnt = np.unique(ks, return_index=True, return_counts=True)
-    med = np.repeat(0.5 * (vs[start + (cnt - 1) // 2] + vs[start + cnt // 2]), cnt)
-    dev = np.abs(vs - med)
-    order2 = np.lexsort((dev, ks))
-    ds = dev[order2]
-    mad = np.repeat(0.5 * (ds[start + (cnt - 1) // 2] + ds[start + cnt // 2]) * _MAD_TO_SIGMA, cnt)
+    uk, cnt, med_b = bin_medians(k, v)
+    at = np.searchsorted(uk, k)                  # each sample's bin
+    med = med_b[at]
+    dev = np.abs(v - med)
+    mad = bin_medians(k, dev)[2][at] * MAD_TO_SIGMA
     lim = float(reject_k) * np.maximum(mad, float(min_rel_spread) * np.abs(med))
-    ok_s = (dev <= lim) | (np.repeat(cnt, cnt) < _MIN_SAMPLES)
-    ok, noisy = np.empty(len(k), bool), np.empty(len(k), bool)
-    ok[order] = ok_s
-    noisy[order] = np.abs(med) <= float(noise_sigmas) * mad
-    return ok, noisy
+    ok = (dev <= lim) | (cnt[at] < MIN_REJECT_SAMPLES)
+    return ok, np.abs(med) <= float(noise_sigmas) * mad
 
 
 @dataclass(frozen=True, eq=False)

@@ -51,7 +51,7 @@ from .reprojection.emitters import lights_from_textures
 from .reprojection.fill import pull_push
 from .reprojection.gather import Reprojection, SurfaceTexture, reproject
 from .reprojection.openings import find_openings
-from .reprojection.robust import robust_means
+from .reprojection.robust import bin_medians, robust_means
 from .reprojection.seating import clear_lines_of_sight, seat_lights
 from .reprojection.texture_files import write_surface_texture
 
@@ -64,6 +64,7 @@ __all__ = [
     "texel_size_from_footprint",
     "build_atlas",
     "robust_means",
+    "bin_medians",
     "reproject",
     "pull_push",
     "find_openings",

@@ -6,7 +6,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ...capture.colour import luminance_weights
 
-__all__ = ["robust_means", "group_inliers", "MAD_TO_SIGMA", "LOG_FLOOR"]
+__all__ = ["robust_means", "group_inliers", "bin_medians", "MAD_TO_SIGMA", "LOG_FLOOR"]
 
 #: 1.4826 MAD estimates the standard deviation of normally distributed values (1 / Phi^-1(3/4)).
 MAD_TO_SIGMA = 1.4826
@@ -91,7 +91,7 @@ def robust_means(keys: ArrayLike, rgb: ArrayLike, weights: ArrayLike, n_keys: in
     return out
 
 
-def _bin_medians(keys: NDArray, vals: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+def bin_medians(keys: NDArray, vals: NDArray) -> tuple[NDArray, NDArray, NDArray]:
     """Unique keys, their counts and the median of ``vals`` in each (keys int64, vals float64)."""
     order = np.lexsort((vals, keys))
     ks, vs = keys[order], vals[order]
@@ -122,12 +122,12 @@ def group_inliers(keys: ArrayLike, rgb: ArrayLike, groups: ArrayLike, *, reject_
     ly = np.log(np.maximum(np.asarray(rgb, dtype=np.float64).reshape(-1, 3) @ lum, LOG_FLOOR))
     ng = int(g.max()) + 1
     pair_keys, pair_of = np.unique(k * ng + g, return_inverse=True)
-    _, _, pair_med = _bin_medians(pair_of.astype(np.int64), ly)
+    _, _, pair_med = bin_medians(pair_of.astype(np.int64), ly)
     pair_bin = pair_keys // ng
-    ub, nb, bin_med = _bin_medians(pair_bin, pair_med)
+    ub, nb, bin_med = bin_medians(pair_bin, pair_med)
     at = np.searchsorted(ub, pair_bin)
     dev = np.abs(pair_med - bin_med[at])
-    _, _, mad = _bin_medians(pair_bin, dev)
+    _, _, mad = bin_medians(pair_bin, dev)
     lim = float(reject_k) * np.maximum(mad * MAD_TO_SIGMA, float(min_log_spread))
     pair_ok = (dev <= lim[at]) | (nb[at] < MIN_REJECT_SAMPLES)
     return pair_ok[pair_of.reshape(-1)]
