@@ -88,6 +88,7 @@ from .reprojection.atlas import MeshAtlas
 from .reprojection.caster import HIT_LIGHT, HIT_MESH, HIT_NONE, Caster
 
 __all__ = ["SURFACE_MODES", "HALO_TEXELS", "light_distance", "ReflectanceTexture", "ReflectanceResult", "estimate_reflectance", "gather_irradiance",
+           "cosine_directions", "texture_lookup",
            "HEMISPHERE_STRATA", "LIGHT_STRATA", "RAY_OFFSET", "TEXEL_CHUNK", "CONFIDENCE_CHANNELS"]
 
 log = logging.getLogger(__name__)
@@ -188,6 +189,19 @@ def _strata(k: int, n: int, rng: np.random.Generator) -> tuple[NDArray[np.float6
     return u, v
 
 
+def cosine_directions(normals: ArrayLike, k: int, rng: np.random.Generator) -> NDArray[np.float64]:
+    """(N, k*k, 3) cosine-weighted unit directions about unit ``normals`` (N, 3): Malley's method
+    on a jittered k x k grid of the unit square (:func:`_strata`), turned into each normal's frame
+    (:func:`_frame`). The hemisphere gather's directions (:func:`gather_irradiance`); with pdf
+    cos / pi, the irradiance of radiance L_i along them is pi mean(L_i)."""
+    n = np.asarray(normals, np.float64).reshape(-1, 3)
+    u, v = _strata(k, len(n), rng)
+    r, phi = np.sqrt(u), 2 * np.pi * v
+    lx, ly, lz = r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0.0, 1 - u))
+    t, b = _frame(n)
+    return lx[..., None] * t[:, None] + ly[..., None] * b[:, None] + lz[..., None] * n[:, None]
+
+
 def _concentric(u: NDArray, v: NDArray) -> tuple[NDArray, NDArray]:
     """Shirley-Chiu concentric map of the unit square onto the unit disk."""
     a, b = 2 * u - 1, 2 * v - 1
@@ -198,7 +212,7 @@ def _concentric(u: NDArray, v: NDArray) -> tuple[NDArray, NDArray]:
     return r * np.cos(phi), r * np.sin(phi)
 
 
-def _texture_lookup(atlases: Sequence[MeshAtlas], radiance: Sequence[NDArray], target: NDArray, tri: NDArray,
+def texture_lookup(atlases: Sequence[MeshAtlas], radiance: Sequence[NDArray], target: NDArray, tri: NDArray,
                     bary: NDArray) -> NDArray[np.float64]:
     """Radiance (N, 3) of the nearest texel at mesh hits (target mesh, triangle, barycentrics)."""
     out = np.zeros((len(target), radiance[0].shape[-1] if len(radiance) else 3))
@@ -302,20 +316,15 @@ def _indirect(caster: Caster, x: NDArray, n: NDArray, atlases: Sequence[MeshAtla
     """E_indirect (N, 3) from the measured radiance of the meshes and the far field, its
     variance, and the share of rays that met a light; mesh hits within ``halo_margin`` of a
     light read ``halo_fill[mesh]`` instead of the texture."""
-    u, v = _strata(k, len(x), rng)
-    r, phi = np.sqrt(u), 2 * np.pi * v
-    lx, ly, lz = r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0.0, 1 - u))
-    t, b = _frame(n)
-    d = lx[..., None] * t[:, None] + ly[..., None] * b[:, None] + lz[..., None] * n[:, None]
-    d = d.reshape(-1, 3)
+    d = cosine_directions(n, k, rng).reshape(-1, 3)
     o = np.repeat(x + RAY_OFFSET * n, k * k, axis=0)
     hits = caster.cast(o, d)
     li = np.zeros((len(d), 3))
     on = hits.kind == HIT_MESH
-    li[on] = _texture_lookup(atlases, radiance, hits.target[on], hits.tri[on], hits.bary[on])
+    li[on] = texture_lookup(atlases, radiance, hits.target[on], hits.tri[on], hits.bary[on])
     if emitters is not None:   # emitting texels beyond the near field are sampled as lights instead
         hit = np.nonzero(on)[0]
-        em = _texture_lookup(atlases, emitters["masks"], hits.target[hit], hits.tri[hit], hits.bary[hit])[:, 0] > 0
+        em = texture_lookup(atlases, emitters["masks"], hits.target[hit], hits.tri[hit], hits.bary[hit])[:, 0] > 0
         li[hit[em & (hits.distance[hit] > emitters["near"])]] = 0.0
     if halo_margin > 0 and lights and halo_fill is not None:
         hit = np.nonzero(on)[0]

@@ -6,6 +6,7 @@ Gortler, S. J., Grzeszczuk, R., Szeliski, R., Cohen, M. F. (1996). The lumigraph
 """
 from __future__ import annotations
 
+import math
 from typing import Any, Sequence
 
 import numpy as np
@@ -85,7 +86,8 @@ def pull_push(image: ArrayLike, weight: ArrayLike) -> NDArray[np.float32]:
 #: is painted, not lit: the re-lit floor behind seed 0's cabinet read 0.04 nits for 0.27).
 RELIGHT_FILL = False
 #: Cosine-distributed rays per re-lit point (64: the irradiance of a diffuse surface in a
-#: room of a few bright patches to about 10 %, which the albedo's ratio shares).
+#: room of a few bright patches to about 10 %, which the albedo's ratio shares); a square, the
+#: hemisphere gather's strata (:func:`usdibl.spatial.reflectance.gather_irradiance`) squared.
 RELIGHT_RAYS = 64
 #: Re-lit points on a grid of this many texels (3: about 4 cm at the full-size texel of
 #: 1.4 cm; pull-push interpolates between them).
@@ -97,81 +99,47 @@ RELIGHT_MIN_GAP = 4.0
 RELIGHT_ALBEDO_POINTS = 800
 #: A mesh with fewer observed texels than this keeps its pull-push fill (no albedo to go on).
 RELIGHT_MIN_OBSERVED = 50
-#: Offset of a re-lit ray's origin along the normal, metres (1 mm: clear of the surface).
-RELIGHT_EPS = 1e-3
 #: Passes (2: the second re-lights with the first's fill, a box side that faces a filled wall).
 RELIGHT_PASSES = 2
 
 
 def _cosine_dirs(normals: NDArray, k: int, rng: np.random.Generator) -> NDArray:
-    """(M, k, 3) cosine-distributed unit directions about unit ``normals`` (M, 3), stratified."""
-    m = len(normals)
-    s = int(np.ceil(np.sqrt(k)))
-    cells = np.stack(np.meshgrid(np.arange(s), np.arange(s), indexing="ij"), -1).reshape(-1, 2)[:k]
-    u = (cells[None, :, 0] + rng.random((m, k))) / s
-    v = (cells[None, :, 1] + rng.random((m, k))) / s
-    r, phi = np.sqrt(u), 2.0 * np.pi * v
-    loc = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(1.0 - u, 0.0))], -1)
-    n = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
-    a = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-    t = np.cross(n, a)
-    t /= np.linalg.norm(t, axis=1, keepdims=True)
-    b = np.cross(n, t)
-    return loc[..., :1] * t[:, None] + loc[..., 1:2] * b[:, None] + loc[..., 2:] * n[:, None]
+    """(M, k, 3) cosine-distributed unit directions about unit ``normals`` (M, 3), stratified on a
+    square grid (``k`` a square): :func:`usdibl.spatial.reflectance.cosine_directions`."""
+    from ..reflectance import cosine_directions
+    s = math.isqrt(int(k))
+    if s * s != k:
+        raise ValueError(f"_cosine_dirs: {k} rays is not a square number of strata")
+    return cosine_directions(normals, s, rng)
 
 
-def _lookup(atlases: Sequence[Any], flat: NDArray, offsets: NDArray, lights: Sequence[Any], escape: NDArray,
-            hits: Any, lamp_hits: Any, d: NDArray) -> NDArray:
-    """(N, 3) radiance along rays ``d``: a light hit on its emitting side before the meshes (a sphere
-    from anywhere; a rect's or disk's back is dark and hides nothing, as in a renderer), else
-    the mesh's current texel, else ``escape``."""
-    from .caster import HIT_LIGHT, HIT_MESH
-    out = np.repeat(np.asarray(escape, np.float64)[None], len(hits.kind), 0)
-    for i, a in enumerate(atlases):
-        j = np.flatnonzero((hits.kind == HIT_MESH) & (hits.target == i))
-        if not len(j):
-            continue
-        f = a.faces[hits.tri[j]]
-        u, v = hits.bary[j, 0:1].astype(np.float64), hits.bary[j, 1:2].astype(np.float64)
-        uv = (1.0 - u - v) * a.uv[f[:, 0]] + u * a.uv[f[:, 1]] + v * a.uv[f[:, 2]]
-        ix = np.clip(np.floor(uv[:, 0] * a.width).astype(np.int64), 0, a.width - 1)
-        iy = np.clip(np.floor(uv[:, 1] * a.height).astype(np.int64), 0, a.height - 1)
-        out[j] = flat[offsets[i] + iy * a.width + ix]
-    if lamp_hits is None:
-        return out
-    for i, light in enumerate(lights):
-        sel = (lamp_hits.kind == HIT_LIGHT) & (lamp_hits.target == i) & (lamp_hits.distance < hits.distance)
-        if light.radiance is None or not sel.any():
-            continue
-        if light.shape != "sphere":
-            sel &= d @ np.asarray(light.normal, np.float64) < 0.0
-        out[sel] = np.asarray(light.radiance, np.float64)
-    return out
-
-
-def _irradiance(caster: Any, x: NDArray, n: NDArray, look: Any, rng: np.random.Generator,
-                lamps: Any = None) -> NDArray:
+def _irradiance(caster: Any, atlases: Sequence[Any], textures: Sequence[NDArray], lights: Sequence[Any],
+                escape: NDArray, x: NDArray, n: NDArray, rng: np.random.Generator) -> NDArray:
     """(M, 3) irradiance at points ``x`` on the side of their normals ``n`` (a mesh's winding: the
-    side it is seen from, :class:`usdibl.spatial.geometry.SurfaceMesh`); ``caster`` holds the
-    meshes, ``lamps`` (a Caster, optional) the lights."""
+    side it is seen from, :class:`usdibl.spatial.geometry.SurfaceMesh`): the reflectance's gather
+    (:func:`usdibl.spatial.reflectance.gather_irradiance`: the lights sampled on their emitting
+    side with shadow rays, :data:`RELIGHT_RAYS` hemisphere rays reading the meshes' current
+    texels), a ray that leaves the model bringing ``escape`` (a one-texel far field)."""
+    from ..reflectance import gather_irradiance
     if not len(x):
         return np.zeros((0, 3))
-    d = _cosine_dirs(n, RELIGHT_RAYS, rng).reshape(-1, 3)
-    o = np.repeat(x + RELIGHT_EPS * n, RELIGHT_RAYS, 0)
-    h = caster.cast(o, d)
-    return np.pi * look(h, None if lamps is None else lamps.cast(o, d), d).reshape(len(x), RELIGHT_RAYS, 3).mean(1)
+    far = np.broadcast_to(np.asarray(escape, np.float32).reshape(1, 1, 3), (1, 2, 3))
+    e, _, _ = gather_irradiance(caster, x, n, atlases, textures, lights, far_field=np.ascontiguousarray(far),
+                                hemisphere=math.isqrt(RELIGHT_RAYS), rng=rng)
+    return e
 
 
 def relight_fill(atlases: Sequence[Any], radiance: Sequence[NDArray], observed: Sequence[NDArray], caster: Any,
-                 lights: Sequence[Any], escape: ArrayLike, *, lamps: Any = None, seed: int = 0) -> tuple[list[NDArray], list[int]]:
+                 lights: Sequence[Any], escape: ArrayLike, *, seed: int = 0) -> tuple[list[NDArray], list[int]]:
     """Texels far from every observation re-lit from the model: L = albedo * E / pi.
 
     For each mesh, E is the irradiance the model (its current textures, its lights, ``escape``
-    for rays that leave it) gives a texel on the side its winding faces, from
-    :data:`RELIGHT_RAYS` cosine-distributed rays; the albedo is the median of pi L / E over up to
-    :data:`RELIGHT_ALBEDO_POINTS` of the mesh's observed texels (per channel). Texels at least
-    :data:`RELIGHT_MIN_GAP` texels from an observed one are re-lit on a grid of
-    :data:`RELIGHT_STRIDE`; pull-push fills between them and the observed texels.
+    for rays that leave it) gives a texel on the side its winding faces (:func:`_irradiance`,
+    the reflectance's gather with :data:`RELIGHT_RAYS` hemisphere rays); the albedo is the
+    median of pi L / E over up to :data:`RELIGHT_ALBEDO_POINTS` of the mesh's observed texels
+    (per channel). Texels at least :data:`RELIGHT_MIN_GAP` texels from an observed one are
+    re-lit on a grid of :data:`RELIGHT_STRIDE`; pull-push fills between them and the observed
+    texels.
 
     Parameters
     ----------
@@ -180,9 +148,10 @@ def relight_fill(atlases: Sequence[Any], radiance: Sequence[NDArray], observed: 
         Each mesh's filled texture (the first pass's lookups).
     observed : sequence of (H, W) bool
     caster : Caster
-        Of exactly these atlases (no lights).
-    lamps : Caster, optional
-        Of exactly ``lights`` (no meshes).
+        Of exactly these atlases and then ``lights``, in that order (as
+        :func:`usdibl.spatial.reflectance.gather_irradiance` wants it).
+    lights : sequence of AreaLight
+        Each with a radiance (a light without one is skipped).
     escape : (3,) array_like
         Radiance of a ray that leaves the model.
 
@@ -193,14 +162,14 @@ def relight_fill(atlases: Sequence[Any], radiance: Sequence[NDArray], observed: 
     from scipy import ndimage
     rng = np.random.default_rng(seed)
     esc = np.asarray(escape, dtype=np.float64).reshape(3)
-    offsets = np.cumsum([0] + [a.width * a.height for a in atlases])
     out = [np.asarray(r, np.float32) for r in radiance]
     relit = [0] * len(atlases)
     for _ in range(RELIGHT_PASSES):
-        flat = np.concatenate([r.reshape(-1, 3) for r in out]).astype(np.float64)
+        current = list(out)
 
-        def look(h: Any, lh: Any, d: NDArray) -> NDArray:
-            return _lookup(atlases, flat, offsets, lights, esc, h, lh, d)
+        def irradiance(a: Any, yy: NDArray, xx: NDArray) -> NDArray:
+            return _irradiance(caster, atlases, current, lights, esc, a.texel_world[yy, xx].astype(np.float64),
+                               a.texel_normal[yy, xx].astype(np.float64), rng)
 
         new = []
         for i, a in enumerate(atlases):
@@ -214,15 +183,13 @@ def relight_fill(atlases: Sequence[Any], radiance: Sequence[NDArray], observed: 
             oy, ox = np.nonzero(obs)
             pick = rng.choice(len(oy), min(len(oy), RELIGHT_ALBEDO_POINTS), replace=False)
             oy, ox = oy[pick], ox[pick]
-            e_obs = _irradiance(caster, a.texel_world[oy, ox].astype(np.float64),
-                                a.texel_normal[oy, ox].astype(np.float64), look, rng, lamps)
+            e_obs = irradiance(a, oy, ox)
             l_obs = np.asarray(radiance[i], np.float64)[oy, ox]
             ok = e_obs > 1e-9
             albedo = np.array([np.median(np.pi * l_obs[ok[:, c], c] / e_obs[ok[:, c], c]) if ok[:, c].any() else 0.0
                                for c in range(3)])
             ty, tx = np.nonzero(tgt)
-            e = _irradiance(caster, a.texel_world[ty, tx].astype(np.float64),
-                            a.texel_normal[ty, tx].astype(np.float64), look, rng, lamps)
+            e = irradiance(a, ty, tx)
             seen = np.asarray(observed[i], bool)  # (with the texels beside a chart its samples reached)
             img = np.where(seen[..., None], np.asarray(radiance[i], np.float64), 0.0)
             img[ty, tx] = albedo * e / np.pi

@@ -216,8 +216,8 @@ def _relit(atlases: Sequence[MeshAtlas], textures: list[SurfaceTexture], lights:
               for lt, st in zip(lights, light_stats)]
     escaped = rad[hits.kind == HIT_NONE]
     escape = escaped.astype(np.float64).mean(0) if len(escaped) else np.zeros(3)
-    rad, relit = relight_fill(atlases, [t.radiance for t in textures], [t.observed for t in textures], Caster(atlases),
-                              lights, escape, lamps=Caster([], lights) if lights else None)
+    rad, relit = relight_fill(atlases, [t.radiance for t in textures], [t.observed for t in textures],
+                              Caster(atlases, lights), lights, escape)
     return [replace(t, radiance=r, stats={**t.stats, "relit_points": n}) for t, r, n in zip(textures, rad, relit)]
 
 
