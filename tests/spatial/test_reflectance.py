@@ -273,32 +273,24 @@ def test_surfaces_both_is_a_variant_set_that_switches_every_material(lit_spatial
     assert report["out_of_range"] == sum(m["out_of_range"] for m in report["meshes"].values())
 
 
-#: The lit room's constant-albedo surfaces, and the one the whole stage misses at 5 % (fifth session):
-#: the 0.4 m panel Light_b, missed before and now found by the ray-convergence seeds at this test's
-#: 64 px, is extracted 17 % too large (0.436 x 0.430 m: edges 1.8 cm out, where a pixel spans about
-#: 20 cm) at the right radiance, so every surface's irradiance is a few % high and its reflectance
-#: low: floor -3.4 / -2.9 / -2.4 %, ceiling -2.1 / -1.1 / -1.5, wall_px -1.6 / -2.1 / -2.9, wall_nz
-#: -3.5 / -2.8 / -3.0, wall_nx -5.3 / -4.6 / -4.6 % (per channel). With the panel missed its ceiling
-#: texels emitted in its place: within 1.5 % everywhere.
+#: The lit room's constant-albedo surfaces. Fifth session: the 0.4 m panel Light_b, missed before
+#: and now found by the ray-convergence seeds at this test's 64 px, is extracted 17 % too large
+#: (0.436 x 0.430 m: edges 1.8 cm out, where a pixel spans about 20 cm) at the right radiance.
+#: Eighth session: with the coverage extent on the 0.6 m panel Light_a, 9.5 px across, came out
+#: +6.8 % (floor -5.6 / -5.2 / -4.8 %, wall_px -4.0 / -4.7 / -5.3, wall_nx -5.3 %: strict xfails).
+#: Ninth session (H1, tests/spatial/test_extent_scales.py): not the pixel count: its plane was
+#: fitted 3.1 cm behind the ceiling, where its coverage reads the solid angle it fills (1.068 of
+#: its area; 0.989 on the true plane), and seating moved it onto the ceiling keeping its size.
+#: Seated with its extent scaled by the views' distance it is 0.992 of its area: floor -1.9 / -1.4
+#: / -0.9 %, ceiling -2.1 / -1.1 / -1.5, wall_px 0.0 / -0.3 / -1.1, wall_nz -2.3 / -1.7 / -1.7,
+#: wall_nx -4.6 / -3.8 / -3.7 (Light_b still 1.17: its views disagree, spread 0.17).
 LIT_SURFACES = ("floor", "ceiling", "wall_px", "wall_nz", "wall_nx")
-#: Eighth session: with the coverage extent on (light_extraction.extent) the 0.6 m panel Light_a,
-#: 9.5 px across at 64 px, is rescaled from 0.612 x 0.601 m (area +2.2 %) to 0.626 x 0.614 m (+6.8 %;
-#: its coverage over 8 views 0.384 m^2 for 0.360, spread 0.05) at the same radiance, and the 0.4 m
-#: panel's coverage (0.136 m^2 for 0.160, spread 0.17) is not applied: floor and wall_px pass 5 %.
-_COVERAGE_AT_64PX = (" With the coverage extent (eighth session) the 0.6 m panel, 9.5 px across, is rescaled to "
-                     "+6.8 % of its area (was +2.2 %): at 64 px its pixels' coverage over-reads it.")
-LIT_OVER_5 = {"wall_nx": "wall_nx reads -5.3 % (red): the ray-seeded 0.4 m panel is extracted 17 % too large "
-                         "at 64 px (its radiance right), so the irradiance on the walls is a few % high",
-              "floor": "floor reads -5.6 / -5.2 / -4.8 % (was -3.4 / -2.9 / -2.4)." + _COVERAGE_AT_64PX,
-              "wall_px": "wall_px reads -4.0 / -4.7 / -5.3 % (blue; was -1.6 / -2.1 / -2.9)." + _COVERAGE_AT_64PX}
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=(pytest.mark.xfail(strict=True, reason=LIT_OVER_5[n]),)
-                                               if n in LIT_OVER_5 else ()) for n in LIT_SURFACES])
+@pytest.mark.parametrize("name", LIT_SURFACES)
 def test_the_whole_spatial_stage_recovers_the_lit_rooms_albedos(lit_spatial_both, name):
     """Through the extracted lights (the pipeline as a user runs it): each constant-albedo
-    surface's median rho within 5% of the truth per channel (see LIT_OVER_5 for the one that
-    is not, and why)."""
+    surface's median rho within 5% of the truth per channel (LIT_SURFACES: the measured numbers)."""
     from usdibl_samples.lit_room import default_lit_room
 
     _, _, res = lit_spatial_both
