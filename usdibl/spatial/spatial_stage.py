@@ -361,6 +361,13 @@ class FarFieldPhase:
 # helpers
 
 
+#: The extraction's view statistics each light carries into the room and seating steps (the views'
+#: centroid and median depth from the light's plane): a light moved along the line of sight onto
+#: its face or surface has its extent scaled with the distance, so it keeps the solid angle the
+#: probes measured (:func:`.light_extraction.room._along_views`, :func:`.reprojection.seating.seat_lights`).
+VIEW_STATS = ("view_centroid", "view_depth_m")
+
+
 def _lights_from_extraction(extraction, texture_scales: Sequence[Any]) -> list[AreaLight]:
     """The extracted lights as the spatial stage casts and writes them: named ``Light_<n>``,
     provenance "focal volume", radiance float32 (as the report records it) and, for a rect, the
@@ -370,6 +377,9 @@ def _lights_from_extraction(extraction, texture_scales: Sequence[Any]) -> list[A
         st: dict[str, Any] = {"energy_share": float(x.energy_share), "flags": list(x.flags)}
         if "disk_alternative" in x.stats:   # where a ball's rays agree: the room step's disk lies there
             st["disk_alternative"] = x.stats["disk_alternative"]
+        for k in VIEW_STATS:   # where the views saw it from: a light moved onto its face keeps its solid angle
+            if k in x.stats:
+                st[k] = x.stats[k]
         if x.shape == "rect":
             st["texture_file"] = f"Light_{i}.exr"  # written by the focal stage into lights/
             st["texture_scale"] = scale           # and the scale its prim carries

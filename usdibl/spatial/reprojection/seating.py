@@ -77,6 +77,20 @@ def _flatten(light: AreaLight, tilt_deg: float, max_tilt_deg: float, tolerance: 
     return tilt_deg <= CUT_MAX_TILT_DEG and rim * math.sin(math.radians(tilt_deg)) > tolerance
 
 
+def _depth_scale(light: AreaLight, shift: float) -> float:
+    """The factor on a planar light's extent when it is moved ``shift`` metres along its emission
+    (towards the views: > 0): the light is the cross-section of the probes' cone of rays, so its
+    extent scales with their distance (``stats["view_depth_m"]``, the views' median depth from the
+    fitted plane; 1 without it, or when the move would reach the views). The lit room of
+    usdibl_samples.lit_room at 64 px: its 0.6 m panel fitted 3.1 cm behind its ceiling (views 0.8
+    - 1.8 m below), its pixels' coverage area 1.068 of the truth on the fitted plane and 0.989 on
+    the true one; seated without the factor it kept the 1.068."""
+    depth = float((light.stats or {}).get("view_depth_m") or 0.0)
+    if light.shape not in ("rect", "disk") or depth <= 0 or depth - shift <= 0:
+        return 1.0
+    return (depth - shift) / depth
+
+
 def seat_lights(lights: Sequence[AreaLight], atlases: Sequence[MeshAtlas], *, tolerance: float,
                 offset: float = 0.002, max_tilt_deg: float = FACE_SNAP_DEG) -> tuple[list[AreaLight], list[dict[str, Any]]]:
     """Put each light just in front of the surface it hangs on.
@@ -137,9 +151,13 @@ def seat_lights(lights: Sequence[AreaLight], atlases: Sequence[MeshAtlas], *, to
             out.append(light)
             continue
         m[:3, 3] = target
-        out.append(replace(light, world_from_light=m, stats={**dict(light.stats), "seated_shift_m": shift,
-                                                             "seated_tilt_deg": tilt if flat else 0.0}))
-        moves.append({"light": light.name, "shift_m": shift, "tilt_removed_deg": tilt if flat else 0.0})
+        k = _depth_scale(light, shift)
+        out.append(replace(light, world_from_light=m, width=float(light.width) * k, height=float(light.height) * k,
+                           radius=float(light.radius) * k,
+                           stats={**dict(light.stats), "seated_shift_m": shift, "seated_tilt_deg": tilt if flat else 0.0,
+                                  "seated_extent_scale": k}))
+        moves.append({"light": light.name, "shift_m": shift, "tilt_removed_deg": tilt if flat else 0.0,
+                      "extent_scale": k})
         log.info("light %s moved %.4f m along its emission (tilt %.2f deg removed) to sit %.3f m in front of "
                  "its surface", light.name, shift, tilt if flat else 0.0, offset)
     return out, moves
