@@ -100,3 +100,14 @@ def test_the_stage_carries_the_extractions_view_statistics():
     assert set(VIEW_STATS) == {"view_centroid", "view_depth_m"}
     assert got.stats["view_centroid"] == stats["view_centroid"] and got.stats["view_depth_m"] == 1.37
     assert "coverage" not in got.stats
+
+
+def test_the_switch_is_on_and_off_keeps_the_size(monkeypatch):
+    """``seating.KEEP_SOLID_ANGLE`` on by default; off, a seated light keeps its size (main's rule)."""
+    from usdibl.spatial.reprojection import seating
+
+    assert seating.KEEP_SOLID_ANGLE is True
+    light = AreaLight(name="L", width=0.6, height=0.3, stats={"view_depth_m": 1.3})
+    assert seating._depth_scale(light, 0.03) == pytest.approx(1.27 / 1.3)
+    monkeypatch.setattr(seating, "KEEP_SOLID_ANGLE", False)
+    assert seating._depth_scale(light, 0.03) == 1.0

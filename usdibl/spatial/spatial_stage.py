@@ -90,6 +90,7 @@ from .light import AreaLight, light_from_record
 from .light_extraction.room import FACE_SNAP_DEG, lights_inside_room
 from .lights import LightSettings
 from .radiance_samples import RadianceSamples, radiance_samples
+from .reprojection import seating
 from .reprojection.openings import detect_openings, far_source_lights, unsure_summary
 from .reproject import (
     HIT_MESH,
@@ -377,8 +378,8 @@ def _lights_from_extraction(extraction, texture_scales: Sequence[Any]) -> list[A
         st: dict[str, Any] = {"energy_share": float(x.energy_share), "flags": list(x.flags)}
         if "disk_alternative" in x.stats:   # where a ball's rays agree: the room step's disk lies there
             st["disk_alternative"] = x.stats["disk_alternative"]
-        for k in VIEW_STATS:   # where the views saw it from: a light moved onto its face keeps its solid angle
-            if k in x.stats:
+        for k in VIEW_STATS if seating.KEEP_SOLID_ANGLE else ():   # where the views saw it from: a light
+            if k in x.stats:                                             # moved onto its face keeps its solid angle
                 st[k] = x.stats[k]
         if x.shape == "rect":
             st["texture_file"] = f"Light_{i}.exr"  # written by the focal stage into lights/

@@ -17,7 +17,7 @@ from ..light_extraction.room import FACE_SNAP_DEG
 from .atlas import MeshAtlas
 from .caster import HIT_MESH, Caster
 
-__all__ = ["seat_lights", "clear_lines_of_sight"]
+__all__ = ["seat_lights", "clear_lines_of_sight", "KEEP_SOLID_ANGLE"]
 
 log = logging.getLogger("usdibl.spatial.reproject")
 
@@ -77,6 +77,14 @@ def _flatten(light: AreaLight, tilt_deg: float, max_tilt_deg: float, tolerance: 
     return tilt_deg <= CUT_MAX_TILT_DEG and rim * math.sin(math.radians(tilt_deg)) > tolerance
 
 
+#: Whether a light moved along its emission keeps the solid angle the views measured: seating
+#: scales its extent by the views' distance (:func:`_depth_scale`) and the stage carries the
+#: extraction's view statistics to the room step, which scales a light put on its face
+#: (``spatial_stage.VIEW_STATS``, ``light_extraction.room._along_views``). On since the ninth
+#: session (H1; tests/spatial/test_extent_scales.py, docs/spatial_family.md).
+KEEP_SOLID_ANGLE = True
+
+
 def _depth_scale(light: AreaLight, shift: float) -> float:
     """The factor on a planar light's extent when it is moved ``shift`` metres along its emission
     (towards the views: > 0): the light is the cross-section of the probes' cone of rays, so its
@@ -86,7 +94,7 @@ def _depth_scale(light: AreaLight, shift: float) -> float:
     - 1.8 m below), its pixels' coverage area 1.068 of the truth on the fitted plane and 0.989 on
     the true one; seated without the factor it kept the 1.068."""
     depth = float((light.stats or {}).get("view_depth_m") or 0.0)
-    if light.shape not in ("rect", "disk") or depth <= 0 or depth - shift <= 0:
+    if not KEEP_SOLID_ANGLE or light.shape not in ("rect", "disk") or depth <= 0 or depth - shift <= 0:
         return 1.0
     return (depth - shift) / depth
 
