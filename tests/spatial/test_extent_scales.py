@@ -8,7 +8,8 @@ lit room of usdibl_samples.lit_room at 64 px (tests/spatial/test_reflectance.py)
 plane; seated onto the ceiling with its size kept it stayed +6.8 % (floor reflectance -5.6 %). So
 the light must keep its solid angle when the stage moves it along the line of sight: seating
 scales its extent by the views' distance (reprojection.seating), and the stage carries the
-extraction's view statistics to the room step and seating (spatial_stage.VIEW_STATS).
+views' depth to seating (seating.VIEW_DEPTH_KEY). The room step's own scaling of a light it puts
+on a face (spatial_stage.ROOM_STEP_KEEPS_SOLID_ANGLE) stays off: a loss on the 128 px take.
 """
 from __future__ import annotations
 
@@ -66,6 +67,7 @@ def test_seating_a_light_keeps_the_solid_angle_the_views_measured():
     median depth, ``view_depth_m``): the directions of its corners from a view at depth D on its
     axis are unchanged; without the depth it keeps its size."""
     from usdibl.spatial.geometry import SurfaceMesh, rectangle_mesh
+    from usdibl.spatial.reprojection import seating
     from usdibl.spatial.reproject import build_atlas, seat_lights
 
     pts, tri = rectangle_mesh([-1.0, 0, 1.0], [2.0, 0, 0], [0, 0, -2.0])
@@ -76,7 +78,7 @@ def test_seating_a_light_keeps_the_solid_angle_the_views_measured():
     x = np.array([1.0, 0.0, 0.0])
     m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, np.cross(z, x), z, [0.1, -delta, 0.0]
     fitted = AreaLight(name="L", world_from_light=m, width=w, height=0.5 * w,
-                       stats={"view_depth_m": depth + delta})
+                       stats={seating.VIEW_DEPTH_KEY: depth + delta})
     seated, moves = seat_lights([fitted], [atlas], tolerance=0.05)
     s = seated[0]
     shift = moves[0]["shift_m"]
@@ -89,17 +91,23 @@ def test_seating_a_light_keeps_the_solid_angle_the_views_measured():
     assert plain[0].width == w
 
 
-def test_the_stage_carries_the_extractions_view_statistics():
-    """The stage rebuilds each extracted light's stats; the views' centroid and depth, which the
-    room step (``room._along_views``) and seating scale a moved light's extent by, travel with it."""
-    from usdibl.spatial.spatial_stage import VIEW_STATS, _lights_from_extraction
+def test_the_stage_carries_the_views_depth_to_seating_and_the_view_stats_only_by_the_switch(monkeypatch):
+    """The stage rebuilds each extracted light's stats: the views' depth travels to seating
+    (``seating.VIEW_DEPTH_KEY``); the views' centroid and depth, by which the room step
+    (``room._along_views``) scales a light it puts on a face, only with
+    ``ROOM_STEP_KEEPS_SOLID_ANGLE`` (off: measured a loss on the 128 px take)."""
+    from usdibl.spatial import spatial_stage
+    from usdibl.spatial.reprojection import seating
 
     stats = {"view_centroid": [0.1, 1.2, -0.3], "view_depth_m": 1.37, "coverage": {"area_m2": 0.36}}
     x = AreaLight(name="", width=0.6, height=0.6, radiance=np.ones(3), stats=stats)
-    got = _lights_from_extraction(SimpleNamespace(lights=(x,)), [None])[0]
-    assert set(VIEW_STATS) == {"view_centroid", "view_depth_m"}
+    got = spatial_stage._lights_from_extraction(SimpleNamespace(lights=(x,)), [None])[0]
+    assert spatial_stage.ROOM_STEP_KEEPS_SOLID_ANGLE is False
+    assert got.stats[seating.VIEW_DEPTH_KEY] == 1.37
+    assert not set(spatial_stage.VIEW_STATS) & set(got.stats) and "coverage" not in got.stats
+    monkeypatch.setattr(spatial_stage, "ROOM_STEP_KEEPS_SOLID_ANGLE", True)
+    got = spatial_stage._lights_from_extraction(SimpleNamespace(lights=(x,)), [None])[0]
     assert got.stats["view_centroid"] == stats["view_centroid"] and got.stats["view_depth_m"] == 1.37
-    assert "coverage" not in got.stats
 
 
 def test_the_switch_is_on_and_off_keeps_the_size(monkeypatch):
@@ -107,7 +115,7 @@ def test_the_switch_is_on_and_off_keeps_the_size(monkeypatch):
     from usdibl.spatial.reprojection import seating
 
     assert seating.KEEP_SOLID_ANGLE is True
-    light = AreaLight(name="L", width=0.6, height=0.3, stats={"view_depth_m": 1.3})
+    light = AreaLight(name="L", width=0.6, height=0.3, stats={seating.VIEW_DEPTH_KEY: 1.3})
     assert seating._depth_scale(light, 0.03) == pytest.approx(1.27 / 1.3)
     monkeypatch.setattr(seating, "KEEP_SOLID_ANGLE", False)
     assert seating._depth_scale(light, 0.03) == 1.0

@@ -362,10 +362,16 @@ class FarFieldPhase:
 # helpers
 
 
-#: The extraction's view statistics each light carries into the room and seating steps (the views'
-#: centroid and median depth from the light's plane): a light moved along the line of sight onto
-#: its face or surface has its extent scaled with the distance, so it keeps the solid angle the
-#: probes measured (:func:`.light_extraction.room._along_views`, :func:`.reprojection.seating.seat_lights`).
+#: The extraction's view statistics (the views' centroid and median depth from the light's plane)
+#: each light carries into the room step: a light put on its face is then moved along the line of
+#: sight with its extent scaled by the distance, keeping its solid angle
+#: (:func:`.light_extraction.room._along_views`; until the ninth session the stage dropped them and
+#: the room step never scaled). OFF: on the take of tests/evaluation/test_spatiotemporal.py (128 px)
+#: it moved the four lights 0.3 - 2.1 cm onto the fitted ceiling, their centres 0.2 - 0.5 cm off
+#: the truth (was 0.3 - 1.1) but areas 0.988 - 1.010 (was 0.991 - 1.010), and the ratio where the
+#: lights change 0.227 -> 0.371 (the target, 1/3, lost: 1004 near_lamp), worst error 4.4 -> 5.1 %
+#: (H1). Seating's own scale (``seating.KEEP_SOLID_ANGLE``) reads the depth under its own key.
+ROOM_STEP_KEEPS_SOLID_ANGLE = False
 VIEW_STATS = ("view_centroid", "view_depth_m")
 
 
@@ -378,9 +384,11 @@ def _lights_from_extraction(extraction, texture_scales: Sequence[Any]) -> list[A
         st: dict[str, Any] = {"energy_share": float(x.energy_share), "flags": list(x.flags)}
         if "disk_alternative" in x.stats:   # where a ball's rays agree: the room step's disk lies there
             st["disk_alternative"] = x.stats["disk_alternative"]
-        for k in VIEW_STATS if seating.KEEP_SOLID_ANGLE else ():   # where the views saw it from: a light
-            if k in x.stats:                                             # moved onto its face keeps its solid angle
+        for k in VIEW_STATS if ROOM_STEP_KEEPS_SOLID_ANGLE else ():   # a light put on its face keeps its
+            if k in x.stats:                                                # solid angle (off: see the switch)
                 st[k] = x.stats[k]
+        if "view_depth_m" in x.stats:     # a light seated along its emission keeps its solid angle
+            st[seating.VIEW_DEPTH_KEY] = x.stats["view_depth_m"]
         if x.shape == "rect":
             st["texture_file"] = f"Light_{i}.exr"  # written by the focal stage into lights/
             st["texture_scale"] = scale           # and the scale its prim carries

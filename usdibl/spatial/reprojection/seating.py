@@ -17,7 +17,7 @@ from ..light_extraction.room import FACE_SNAP_DEG
 from .atlas import MeshAtlas
 from .caster import HIT_MESH, Caster
 
-__all__ = ["seat_lights", "clear_lines_of_sight", "KEEP_SOLID_ANGLE"]
+__all__ = ["seat_lights", "clear_lines_of_sight", "KEEP_SOLID_ANGLE", "VIEW_DEPTH_KEY"]
 
 log = logging.getLogger("usdibl.spatial.reproject")
 
@@ -77,23 +77,28 @@ def _flatten(light: AreaLight, tilt_deg: float, max_tilt_deg: float, tolerance: 
     return tilt_deg <= CUT_MAX_TILT_DEG and rim * math.sin(math.radians(tilt_deg)) > tolerance
 
 
-#: Whether a light moved along its emission keeps the solid angle the views measured: seating
-#: scales its extent by the views' distance (:func:`_depth_scale`) and the stage carries the
-#: extraction's view statistics to the room step, which scales a light put on its face
-#: (``spatial_stage.VIEW_STATS``, ``light_extraction.room._along_views``). On since the ninth
-#: session (H1; tests/spatial/test_extent_scales.py, docs/spatial_family.md).
+#: Whether seating keeps the solid angle the views measured when it moves a light along its
+#: emission: its extent scaled by the views' distance (:func:`_depth_scale`, from
+#: ``stats[VIEW_DEPTH_KEY]``, which the stage copies from the extraction's ``view_depth_m``). On
+#: since the ninth session (H1): the lit room at 64 px, its 0.6 m panel fitted 3.1 cm behind its
+#: ceiling, 1.068 -> 0.992 of its area (floor albedo -5.6 -> -1.9 %); the take at 128 px and the
+#: family's lights are seated after the room step put them on their face (shifts < 1 mm: no change).
 KEEP_SOLID_ANGLE = True
+#: The stats key seating reads the views' depth from (not ``view_depth_m``: the room step reads
+#: that one, and scales a light it puts on a face only where the stage carries it,
+#: ``spatial_stage.ROOM_STEP_KEEPS_SOLID_ANGLE``).
+VIEW_DEPTH_KEY = "seating_view_depth_m"
 
 
 def _depth_scale(light: AreaLight, shift: float) -> float:
     """The factor on a planar light's extent when it is moved ``shift`` metres along its emission
     (towards the views: > 0): the light is the cross-section of the probes' cone of rays, so its
-    extent scales with their distance (``stats["view_depth_m"]``, the views' median depth from the
+    extent scales with their distance (``stats[VIEW_DEPTH_KEY]``, the views' median depth from the
     fitted plane; 1 without it, or when the move would reach the views). The lit room of
     usdibl_samples.lit_room at 64 px: its 0.6 m panel fitted 3.1 cm behind its ceiling (views 0.8
     - 1.8 m below), its pixels' coverage area 1.068 of the truth on the fitted plane and 0.989 on
     the true one; seated without the factor it kept the 1.068."""
-    depth = float((light.stats or {}).get("view_depth_m") or 0.0)
+    depth = float((light.stats or {}).get(VIEW_DEPTH_KEY) or 0.0)
     if not KEEP_SOLID_ANGLE or light.shape not in ("rect", "disk") or depth <= 0 or depth - shift <= 0:
         return 1.0
     return (depth - shift) / depth
