@@ -92,6 +92,36 @@ def test_reach_holds_a_light_beyond_3m_and_ignores_the_sun():
     assert np.allclose(r0.bounds[0], bounds_from_rays(o_b, d_b, max_distance=3.0)[0])
 
 
+@pytest.mark.parametrize("rounds, inside", [(1, False), (None, True)])
+def test_reach_holds_a_small_lamp_behind_large_ones(monkeypatch, rounds, inside):
+    """Family seed 20's class: three large panels own almost every bright ray, a small ball
+    4 m away has 0.3 % of them; one pairing round sees a handful of its rays and leaves it out of
+    the grid, the later rounds (over the rays no dense cell explains) take it in."""
+    from usdibl.spatial.focal import reach
+
+    if rounds is not None:
+        monkeypatch.setattr(reach, "PAIR_ROUNDS", rounds)
+    rng = np.random.default_rng(20)
+    probes = grid()
+    parts = [rays_to_disk(probes, np.array(c), 0.7, 1100, rng) for c in ([-1.5, 3.0, 0.0], [0.0, 3.0, 1.5],
+                                                                          [1.0, 3.0, -1.5])]
+    ball = np.array([4.2, 2.2, 0.5])
+    parts.append(rays_to_disk(probes, ball, 0.08, 10, rng))            # 0.3 % of the bright rays
+    o = np.concatenate([p[0] for p in parts])
+    d = np.concatenate([p[1] for p in parts])
+    o_b = np.repeat(probes, 2000, 0)                                   # dim walls all around
+    d_b = rng.normal(size=(len(o_b), 3))
+    d_b /= np.linalg.norm(d_b, axis=1, keepdims=True)
+    y = np.concatenate([np.full(len(o), 800.0), 10 ** rng.normal(0, 0.15, len(o_b))])
+    r = room_reach(np.concatenate([o, o_b]), np.concatenate([d, d_b]), y, np.full(len(y), 1e-3))
+    lo, hi = (np.asarray(b) for b in r.bounds)
+    assert bool(np.all(ball >= lo) and np.all(ball <= hi)) is inside
+    if inside:   # the rounds are recorded, and the later ones found the ball only
+        rounds_seen = r.statistics["rounds"]
+        assert len(rounds_seen) >= 2 and rounds_seen[1]["rays"] < 0.1 * rounds_seen[0]["rays"]
+        assert hi[0] < ball[0] + reach.MARGIN_M + 0.2
+
+
 def rect(centre, w, h, rad, n=(0.0, -1.0, 0.0), tex=(4, 4), share=0.1, seed=(0, 0, 0)):
     m = np.eye(4)
     m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = (1, 0, 0), (0, 0, 1), -np.asarray(n), centre

@@ -12,7 +12,12 @@ sun, a sky through a window) meet nowhere and add nothing. The grid holds
 - the dense meeting points (cells of :data:`CELL_M` holding :data:`CELL_MIN_POINTS`), plus
   :data:`MARGIN_M`,
 
-capped at ``cap_m`` from the capture's centre. The fine grid's memory budget stays with
+capped at ``cap_m`` from the capture's centre. The pairing takes :data:`PAIR_RAYS` of the bright
+rays, evenly; a lamp seen by a few hundred of a hundred thousand bright rays (family seed 20: a
+ball with 297 of 98,893, behind three large lights) gets a handful of them and no dense cell, so
+it fell outside the grid. Up to :data:`PAIR_ROUNDS` rounds therefore pair again the bright rays
+that pass through no dense cell of the rounds before (:func:`_unexplained`): the lights already
+found drop out and the next one gets the sample. The fine grid's memory budget stays with
 :func:`usdibl.spatial.focal_stage.plan_grid` (it coarsens the voxel to fit and says so; the
 kernel refuses a grid over its limit with its own message).
 """
@@ -42,6 +47,12 @@ FALLBACK_M = 3.0
 #: Bright rays paired (2000: 4 M pairs in blocks; a light seen by a few hundred bright rays from
 #: several positions gives hundreds of meeting points).
 PAIR_RAYS = 2000
+#: Pairing rounds at most (each over the bright rays the earlier rounds' dense cells do not
+#: explain); a round that finds no new dense cell ends the search.
+PAIR_ROUNDS = 3
+#: Fewest unexplained bright rays for another round (fewer cannot give MIN_POINTS meetings of
+#: MIN_MEETINGS each from several positions).
+MIN_ROUND_RAYS = 50
 #: Rows of one block of pairs (300 x 3000 pairs of float64 triples: about 100 MiB at once).
 PAIR_BLOCK = 300
 #: Two rays meet when their directions differ by at least this (2 degrees: parallel rays have no
@@ -96,6 +107,40 @@ class RoomReach:
         return {"bounds": [list(self.bounds[0]), list(self.bounds[1])],
                 "room_bounds": [list(self.room_bounds[0]), list(self.room_bounds[1])],
                 "method": self.method, "statistics": dict(self.statistics)}
+
+
+def _unexplained(o: NDArray, d: NDArray, cells: NDArray, cell: float, cap: float) -> NDArray[np.bool_]:
+    """Which rays pass through none of the cubes ``cells`` (their minimum corners, edge ``cell``)
+    within ``cap`` of their origin (slab test, in blocks of rays)."""
+    out = np.ones(len(o), bool)
+    if len(cells) == 0:
+        return out
+    lo, hi = cells[None], cells[None] + cell
+    for s0 in range(0, len(o), 4096):
+        oi, di = o[s0:s0 + 4096, None, :], d[s0:s0 + 4096, None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (lo - oi) / di, (hi - oi) / di
+        # an axis the ray runs parallel to: inside the slab (all t) or outside (none)
+        t1 = np.where(di == 0, np.where((oi >= lo) & (oi <= hi), -np.inf, np.inf), t1)
+        t2 = np.where(di == 0, np.where((oi >= lo) & (oi <= hi), np.inf, -np.inf), t2)
+        t_near = np.max(np.minimum(t1, t2), axis=2)
+        t_far = np.min(np.maximum(t1, t2), axis=2)
+        hit = (t_far >= np.maximum(t_near, 0.0)) & (np.maximum(t_near, 0.0) <= cap)
+        out[s0:s0 + 4096] = ~hit.any(axis=1)
+    return out
+
+
+def _dense_points(pts: NDArray) -> tuple[NDArray, NDArray, float]:
+    """The meeting points in dense cells (CELL_M, doubled up to CELL_MAX_M while none is dense),
+    the dense cells' minimum corners and the cell size."""
+    cell = CELL_M
+    while True:
+        keys, inv, cnt = np.unique(np.floor(pts / cell).astype(np.int64), axis=0, return_inverse=True,
+                                   return_counts=True)
+        dense = pts[cnt[inv.reshape(-1)] >= CELL_MIN_POINTS]
+        if len(dense) or cell * 2 > CELL_MAX_M + 1e-9:
+            return dense, keys[cnt >= CELL_MIN_POINTS].astype(np.float64) * cell, cell
+        cell *= 2
 
 
 def _subsample(n: int, limit: int) -> NDArray[np.int64]:
@@ -169,34 +214,47 @@ def room_reach(origins: ArrayLike, dirs: ArrayLike, luminance: ArrayLike, solid_
     lo, hi = bounds_from_rays(o[ok], d[ok], max_distance=float(base_m))
     tau, tstats = auto_threshold(y[ok], np.asarray(solid_angle, dtype=np.float64).reshape(-1)[ok])
     bright = np.flatnonzero(ok & (y >= tau)) if tau > 0 else np.zeros(0, np.int64)
-    bright = bright[_subsample(bright.size, PAIR_RAYS)]
-    ob, db = o[bright], d[bright] / np.linalg.norm(d[bright], axis=1, keepdims=True)
-    _, g = np.unique(np.round(ob, 4), axis=0, return_inverse=True)
     centre = o[ok].mean(axis=0)
-    pts = _pair_points(ob, db, g.reshape(-1), float(cap_m))
-    stats: dict[str, Any] = {"threshold": tau, "bright_rays": int(bright.size), "rays_meeting": int(len(pts)),
-                             "cap_m": float(cap_m), "base_m": float(base_m), "threshold_statistics": tstats}
+    ob_all, db_all = o[bright], d[bright] / np.linalg.norm(d[bright], axis=1, keepdims=True)
+    _, g_all = np.unique(np.round(ob_all, 4), axis=0, return_inverse=True)
+    g_all = g_all.reshape(-1)
+    stats: dict[str, Any] = {"threshold": tau, "bright_rays": int(bright.size), "cap_m": float(cap_m),
+                             "base_m": float(base_m), "threshold_statistics": tstats}
     base = (tuple(lo.tolist()), tuple(hi.tolist()))
-    if len(pts) < MIN_POINTS:
-        return RoomReach(base, base, f"rays within {base_m:g} m (bright rays meet nowhere)", stats)
-    cell = CELL_M
-    while True:
-        _, inv, cnt = np.unique(np.floor(pts / cell).astype(np.int64), axis=0, return_inverse=True,
-                                return_counts=True)
-        dense = pts[cnt[inv.reshape(-1)] >= CELL_MIN_POINTS]
-        if len(dense) or cell * 2 > CELL_MAX_M + 1e-9:
+    # pairing rounds: each over the bright rays no dense cell of the earlier rounds explains
+    todo = np.arange(bright.size)
+    dense_parts, rounds = [], []
+    for _ in range(PAIR_ROUNDS):
+        if todo.size < (MIN_ROUND_RAYS if rounds else 1):
             break
-        cell *= 2
-    stats["dense_cells"] = int(np.count_nonzero(cnt >= CELL_MIN_POINTS))
-    stats["cell_m"] = cell
-    if len(dense) == 0:
+        pick = todo[_subsample(todo.size, PAIR_RAYS)]
+        pts = _pair_points(ob_all[pick], db_all[pick], g_all[pick], float(cap_m))
+        rnd: dict[str, Any] = {"rays": int(todo.size), "paired": int(pick.size), "rays_meeting": int(len(pts))}
+        rounds.append(rnd)
+        if len(pts) < MIN_POINTS:
+            break
+        dense, cells, cell = _dense_points(pts)
+        rnd.update(dense_cells=int(len(cells)), cell_m=cell)
+        if len(dense) == 0:
+            break
+        dense_parts.append(dense)
+        rnd["lights_bounds"] = [dense.min(axis=0).tolist(), dense.max(axis=0).tolist()]
+        todo = todo[_unexplained(ob_all[todo], db_all[todo], cells, cell, float(cap_m))]
+    stats["rays_meeting"] = rounds[0]["rays_meeting"] if rounds else 0
+    stats["rounds"] = rounds
+    if rounds and "cell_m" in rounds[0]:
+        stats["dense_cells"], stats["cell_m"] = rounds[0]["dense_cells"], rounds[0]["cell_m"]
+    if not rounds or rounds[0]["rays_meeting"] < MIN_POINTS:
+        return RoomReach(base, base, f"rays within {base_m:g} m (bright rays meet nowhere)", stats)
+    if not dense_parts:
         return RoomReach(base, base, f"rays within {base_m:g} m (bright rays meet nowhere densely)", stats)
+    dense = np.concatenate(dense_parts)
     plo, phi = dense.min(axis=0), dense.max(axis=0)
     glo = np.maximum(np.minimum(lo, plo - MARGIN_M), centre - cap_m)
     ghi = np.minimum(np.maximum(hi, phi + MARGIN_M), centre + cap_m)
     stats["lights_bounds"] = [plo.tolist(), phi.tolist()]
-    log.info("focal reach: bright rays meet within %s .. %s m (%d meeting points); grid %s .. %s m",
-             np.round(plo, 2).tolist(), np.round(phi, 2).tolist(), len(pts), np.round(glo, 2).tolist(),
-             np.round(ghi, 2).tolist())
+    log.info("focal reach: bright rays meet within %s .. %s m (%d dense meeting points, %d round(s)); "
+             "grid %s .. %s m", np.round(plo, 2).tolist(), np.round(phi, 2).tolist(), len(dense), len(rounds),
+             np.round(glo, 2).tolist(), np.round(ghi, 2).tolist())
     return RoomReach((tuple(glo.tolist()), tuple(ghi.tolist())), (tuple(plo.tolist()), tuple(phi.tolist())),
                      f"rays within {base_m:g} m and where the bright rays meet", stats)
