@@ -61,10 +61,11 @@ from numpy.typing import NDArray
 
 from ..errors import CaptureError
 from ..probe.latlong import latlong_solid_angles, latlong_to_world, world_to_latlong
+from .reproject import pull_push
 from .light_tracking import REC709_LUMA, Occluder, fill_unmeasured, frame_pixel_dirs
 
 __all__ = ["FarFieldTrack", "track_far_field", "seen_through_openings", "held_far_field_segments",
-           "frame_dome", "FAR_VARY_TOLERANCE", "OPENING_INSET", "EDGE_MARGIN_PX", "MIN_TEXELS", "ROBUST_MADS", "NOISE_SIGMAS"]
+           "frame_dome", "pool_unobserved", "POOL_UNOBSERVED", "FAR_VARY_TOLERANCE", "OPENING_INSET", "EDGE_MARGIN_PX", "MIN_TEXELS", "ROBUST_MADS", "NOISE_SIGMAS"]
 
 #: The far field varies when its mean radiance leaves its median over the take by more than this
 #: (relative): 1 %, the lights' tolerance (:data:`usdibl.spatial.light_tracking.VARY_TOLERANCE`).
@@ -95,6 +96,13 @@ STATIC_PRIOR = 0.0625
 ROBUST_MADS = 3.0
 #: Standard errors of the per-frame ratio added to the tolerance (as the lights' NOISE_SIGMAS).
 NOISE_SIGMAS = 3.0
+#: Pool what the take sees of the texels the static capture never observed (:func:`pool_unobserved`):
+#: each measured frame's radiance there, divided by that frame's level, is an observation of the
+#: far field at the static dome's level; their mean joins the static dome's observed texels and
+#: the rest of the dome is filled again (pull-push) from the wider set, for every frame. Without
+#: it a frame's dome takes the frame's own radiance at the texels that frame sees, and every
+#: other frame keeps the static fill there.
+POOL_UNOBSERVED = True
 
 
 @dataclass(frozen=True)
@@ -493,6 +501,9 @@ def track_far_field(static: NDArray, mask: NDArray[np.bool_], openings: Sequence
     per_frame = [_to_fine(idx, rgb, f, mask) for idx, rgb in per_frame]
     measured = (seen >= MIN_TEXELS) & np.isfinite(sem)  # sem NaN: too few texels with a static radiance
     ratio = fill_unmeasured(ratio, measured)
+    pooled = np.zeros_like(mask)
+    if POOL_UNOBSERVED:
+        static, pooled = pool_unobserved(static, mask, observed, ratio, per_frame, measured)
     means, static_mean = _frame_means(static, mask, ratio, per_frame)
     noise = float(np.nanmedian(sem[measured])) if measured.any() else 0.0
     med = float(np.median(means))
@@ -507,11 +518,59 @@ def track_far_field(static: NDArray, mask: NDArray[np.bool_], openings: Sequence
     for first in (frame_numbers if all_domes else [s[0] for s in segments] if varies else ()):
         domes[first] = frame_dome(static, mask, ratio[pos[first]], *per_frame[pos[first]])
     steady = None
-    if not varies and measured.any() and abs(med / max(static_mean, 1e-12) - 1.0) > bound:
+    if not varies and measured.any() and (abs(med / max(static_mean, 1e-12) - 1.0) > bound or pooled.any()):
         steady = frame_dome(static, mask, np.median(ratio[measured], axis=0), np.zeros(0, np.int64), np.zeros((0, 3)))
     return FarFieldTrack(frames=frame_numbers, ratio=ratio, mean_radiance=means, static_mean=static_mean, seen=seen,
                          measured=measured, varies=varies, max_change=change, noise=noise, segments=segments,
                          flags=flags, domes=domes, steady_dome=steady)
+
+
+def pool_unobserved(static: NDArray, mask: NDArray[np.bool_], observed: NDArray[np.bool_], ratio: NDArray[np.float64],
+                    per_frame: Sequence[tuple[NDArray[np.int64], NDArray[np.float64]]], measured: NDArray[np.bool_]
+                    ) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    """The static dome with the take's view of the texels the static capture never observed.
+
+    Parameters
+    ----------
+    static : (H, W, 3) array
+        The static dome (its unobserved texels filled).
+    mask, observed : (H, W) bool
+        Directions that can leave the room; texels the static capture observed.
+    ratio : (F, 3) float64
+        Each frame's level against the static dome.
+    per_frame : sequence of (idx, rgb)
+        Per frame, the flat texel indices the frame's own radiance replaces and that radiance.
+    measured : (F,) bool
+        Frames whose level was measured (the others' radiance is not used).
+
+    Returns
+    -------
+    dome : (H, W, 3) float32
+        Observed texels unchanged; the newly seen ones the mean over the measured frames of the
+        frame's radiance over its level (per channel); the remaining unobserved texels inside the
+        mask filled again by pull-push from both; 0 outside the mask.
+    seen : (H, W) bool
+        The newly seen texels.
+    """
+    h, w = mask.shape
+    obs = np.asarray(observed, bool).reshape(-1) & mask.reshape(-1)
+    acc, cnt = np.zeros((h * w, 3)), np.zeros(h * w)
+    for k, (idx, rgb) in enumerate(per_frame):
+        lvl = np.asarray(ratio[k], np.float64)
+        if not measured[k] or idx.size == 0 or not np.all(lvl > 0):
+            continue
+        new = ~obs[idx]
+        np.add.at(acc, idx[new], np.maximum(np.asarray(rgb, np.float64)[new], 0.0) / lvl)
+        np.add.at(cnt, idx[new], 1.0)
+    seen = cnt > 0
+    if not seen.any():
+        return np.asarray(static, np.float32), seen.reshape(h, w)
+    base = np.asarray(static, np.float64)[..., :3].reshape(-1, 3).copy()
+    base[seen] = acc[seen] / cnt[seen, None]
+    known = (obs | seen).reshape(h, w)
+    filled = pull_push(base.reshape(h, w, 3), known.astype(np.float64))
+    dome = np.where(mask[..., None], np.where(known[..., None], base.reshape(h, w, 3), filled), 0.0)
+    return dome.astype(np.float32), seen.reshape(h, w)
 
 
 def _frame_means(static: NDArray, mask: NDArray[np.bool_], ratio: NDArray[np.float64],

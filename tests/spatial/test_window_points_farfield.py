@@ -1,0 +1,82 @@
+"""The far field a point by a window sees: directions the static capture never saw through it.
+
+The analytic set of ``test_farfield_tracking`` (a 6 x 3 x 5 m room, a 1.6 x 1.2 m window in the
++X wall, a sky of 200 + 800 max(d_y, 0) nits and a 5000-nit sun behind it). The static dome's
+texels above the horizon were never observed (filled, as pull-push fills what no capture
+position saw, here with a tenth of the sky); a moving probe's frames see some of them, each
+frame others. A point by the window sees all of them, in every frame.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_farfield_tracking import DOME_W, LUMA, WINDOW, _poses, frame, static_dome
+
+from usdibl.probe.latlong import latlong_directions
+from usdibl.spatial import farfield_tracking
+from usdibl.spatial.farfield_tracking import pool_unobserved, seen_through_openings, track_far_field
+
+
+def _unobserved_sky():
+    static, mask = static_dome()
+    d = latlong_directions(DOME_W, DOME_W // 2, np.float64)
+    filled = mask & (d[..., 1] > 0.0)
+    wrong = static.copy()
+    wrong[filled] *= 0.1
+    return static, wrong, mask, filled, d
+
+
+#: Two positions of a moving probe (1.3 m apart across the window, above its middle), a cloud between them.
+POSITIONS = [np.array([0.0, 1.8, -0.6]), np.array([0.6, 1.7, 0.6])]
+CLOUDS = [1.0, 0.6]
+
+
+def _seen(d, mask):
+    return [seen_through_openings(d.reshape(-1, 3), o, [WINDOW], np.pi / 64).reshape(mask.shape) for o in POSITIONS]
+
+
+@pytest.mark.parametrize("pool", [True, False])
+def test_what_one_frame_saw_of_the_unobserved_sky_serves_every_frame(monkeypatch, pool):
+    static, wrong, mask, filled, d = _unobserved_sky()
+    seen = _seen(d, mask)
+    only = [s & filled & ~other for s, other in zip(seen, seen[::-1])]
+    assert min(o.sum() for o in only) >= 3  # each frame sees unobserved texels the other does not
+    monkeypatch.setattr(farfield_tracking, "POOL_UNOBSERVED", pool)
+    images = [frame(o, c) for o, c in zip(POSITIONS, CLOUDS)]
+    res = track_far_field(wrong, mask, [WINDOW], images, _poses(POSITIONS), observed=~filled, all_domes=True)
+    assert res.varies and np.abs(res.ratio @ LUMA - np.array(CLOUDS)).max() < 0.02
+    y_true = static.astype(np.float64) @ LUMA
+    for k, c in enumerate(CLOUDS):
+        y = res.domes[k].astype(np.float64) @ LUMA
+        own, other = only[k], only[1 - k]
+        assert np.abs(y[own] / (c * y_true[own]) - 1).max() < 0.1  # its own view: either way
+        err = np.abs(y[other] / (c * y_true[other]) - 1)
+        if pool:   # the other frame's view, at this frame's level
+            assert err.max() < 0.1, err.max()
+        else:      # the static fill, a tenth of the sky
+            assert err.min() > 0.8
+
+
+def test_pooled_texels_are_the_frames_radiance_over_their_level_and_the_rest_is_refilled():
+    static, wrong, mask, filled, d = _unobserved_sky()
+    h, w = mask.shape
+    idx = np.flatnonzero((filled & (d[..., 2] > 0.2)).reshape(-1))[:5]
+    truth = static.reshape(-1, 3)[idx].astype(np.float64)
+    ratio = np.array([[1.0, 1.0, 1.0], [0.5, 0.5, 0.5], [2.0, 2.0, 2.0]])
+    per_frame = [(idx, truth * 1.0), (idx, truth * 0.5), (idx, truth * 9.0)]
+    measured = np.array([True, True, False])  # the third frame's level was interpolated: not used
+    dome, new = pool_unobserved(wrong, mask, ~filled, ratio, per_frame, measured)
+    assert new.sum() == len(idx)
+    np.testing.assert_allclose(dome.reshape(-1, 3)[idx], truth, rtol=1e-6)
+    keep = (~filled & mask)
+    np.testing.assert_array_equal(dome[keep], wrong[keep])  # observed texels as they were
+    assert np.all(dome[~mask] == 0)
+    # the unobserved neighbours are filled again from the wider set: nearer the new texels' sky
+    # than the static fill (a tenth of it)
+    rest = filled & ~new
+    y, y_true, y_wrong = (a.astype(np.float64) @ LUMA for a in (dome, static, wrong))
+    near = rest & (d[..., 2] > 0.2) & (d[..., 1] > 0.0)
+    assert np.median(np.abs(y[near] / y_true[near] - 1)) < np.median(np.abs(y_wrong[near] / y_true[near] - 1))
+    # nothing new seen: the static dome unchanged
+    same, none = pool_unobserved(wrong, mask, ~filled, ratio, [(np.zeros(0, np.int64), np.zeros((0, 3)))] * 3, measured)
+    assert not none.any() and np.array_equal(same, wrong)
