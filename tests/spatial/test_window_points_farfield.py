@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from test_farfield_tracking import DOME_W, LUMA, WINDOW, _poses, frame, static_dome
 
-from usdibl.probe.latlong import latlong_directions
+from usdibl.probe.latlong import latlong_directions, latlong_solid_angles
 from usdibl.spatial import farfield_tracking
 from usdibl.spatial.farfield_tracking import pool_unobserved, seen_through_openings, track_far_field
 
@@ -80,3 +80,50 @@ def test_pooled_texels_are_the_frames_radiance_over_their_level_and_the_rest_is_
     # nothing new seen: the static dome unchanged
     same, none = pool_unobserved(wrong, mask, ~filled, ratio, [(np.zeros(0, np.int64), np.zeros((0, 3)))] * 3, measured)
     assert not none.any() and np.array_equal(same, wrong)
+
+
+def _band(mask, d, top_deg):
+    el = np.degrees(np.arcsin(d[..., 1]))
+    az = np.degrees(np.arctan2(d[..., 2], d[..., 0]))
+    return mask & (el < top_deg) & (el > -15) & (np.abs(az) < 20)
+
+
+def test_the_fill_keeps_what_was_seen_and_stays_within_it():
+    from usdibl.spatial.farfield import fill_unobserved
+
+    static, mask = static_dome()   # sky 200 - 1000 nits and a 5000-nit sun
+    d = latlong_directions(DOME_W, DOME_W // 2, np.float64)
+    obs = _band(mask, d, 30.0)     # what far probes see through the window: the sun at its top
+    y_obs = static[obs].astype(np.float64) @ LUMA
+    lin, lg = (fill_unobserved(static, obs, log=flag) for flag in (False, True))
+    for img in (lin, lg):
+        np.testing.assert_array_equal(img[obs], static[obs].astype(np.float64))
+        y = img[~obs] @ LUMA
+        assert np.all(np.isfinite(y)) and y.min() >= 0.99 * y_obs.min() and y.max() <= 1.01 * y_obs.max()
+    # a geometric mean is never above the arithmetic one: the sun spreads less in the logs
+    assert np.all(lg[~obs] @ LUMA <= lin[~obs] @ LUMA * (1 + 1e-6))  # float32 pull-push
+    sun_share = lambda img: float(np.mean(img[mask & ~obs] @ LUMA > 2000.0))  # noqa: E731
+    assert sun_share(lg) < sun_share(lin)
+    # a constant far field is filled exactly either way
+    flat = np.where(mask[..., None], 300.0, 0.0)
+    for flag in (False, True):
+        np.testing.assert_allclose(fill_unobserved(flat, obs, log=flag)[mask], 300.0, rtol=1e-6)
+
+
+def test_a_night_far_field_in_the_noise_fills_finite_and_non_negative():
+    from usdibl.spatial.farfield import FILL_LOG_FLOOR, fill_unobserved
+
+    static, mask = static_dome()
+    d = latlong_directions(DOME_W, DOME_W // 2, np.float64)
+    obs = _band(mask, d, 25.0)
+    rng = np.random.default_rng(5)
+    night = static * 1e-5 + rng.normal(0.0, 0.004, static.shape)  # 2e-3 - 1e-2 nits under 4e-3 of noise
+    out = fill_unobserved(night, obs, log=True)
+    assert np.all(np.isfinite(out)) and np.all(out[~obs] > 0)
+    sa = np.broadcast_to(latlong_solid_angles(DOME_W, DOME_W // 2).reshape(DOME_W // 2, -1), mask.shape)[obs]
+    level = (night[obs] * sa[:, None]).sum(axis=0) / sa.sum()
+    assert np.all(level > 0)
+    assert np.all(out[~obs] >= FILL_LOG_FLOOR * level * (1 - 1e-6))
+    # every observed mean at or under zero: the linear fill (the log one has no level to floor at)
+    neg = -np.abs(night)
+    np.testing.assert_allclose(fill_unobserved(neg, obs, log=True), fill_unobserved(neg, obs, log=False))

@@ -17,7 +17,13 @@ test drops the negative noise alone and keeps what the model lacks between the p
 opening (a table in front of a night window, the lit wall in a pixel at the window's edge,
 100 - 1000 x the night). Directions that can leave but that no capture position saw leaving are
 filled by pull-push from the observed ones (marked in the confidence texture); with
-openings, a renderer only ever sees them through an opening.
+openings, a renderer only ever sees them through an opening, and a point by a window sees
+many of them (0.5 m before the take's 1.5 x 1.2 m window, 66 - 86 % of what it sees through it
+per face at 512 px; the grid's probes, 2.5 m off, see a narrow cone). The fill may be in log
+radiance (:data:`FILL_LOG`, :func:`fill_unobserved`): a geometric mean of the observed
+neighbours, so a compact bright region at the edge of what was seen (the sunlit ground, a sun)
+spreads less of its radiance over the directions no probe saw, but a sky that brightens upward
+beyond the seen band is filled darker.
 
 References
 ----------
@@ -40,7 +46,8 @@ from ..probe.latlong import latlong_directions, latlong_solid_angles, world_to_l
 from .reproject import bin_medians, pull_push, robust_means
 from .reprojection.robust import MAD_TO_SIGMA, MIN_REJECT_SAMPLES
 
-__all__ = ["FarField", "far_field_dome", "escape_mask", "distant_inliers", "DISTANT_REJECT", "DISTANT_DARK_ONLY"]
+__all__ = ["FarField", "far_field_dome", "escape_mask", "distant_inliers", "fill_unobserved", "DISTANT_REJECT",
+           "DISTANT_DARK_ONLY", "FILL_LOG", "FILL_LOG_FLOOR"]
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +66,22 @@ DISTANT_DARK_ONLY = True
 #: under the noise (3 also took in wide-spread sunlit texels: courtyard domes' mean error 1.4 ->
 #: 2.9 %; 1 left the full-size sunlit, overcast and courtyard domes within 0.2 points).
 DISTANT_NOISE_SIGMAS = 1.0
+
+#: Fill the unobserved directions in log radiance (:func:`fill_unobserved`); off (the default):
+#: linear pull-push. Measured by swapping the direct far-field term at the points 0.5 m before a
+#: window (the rest of the model as rendered): the take of seed 0 at 512 px (a fixed probe, the
+#: courtyard) per face, truth / linear / log: +X 2.95 / 6.10 / 2.70, -Y 0.24 / 2.03 / 0.40, the
+#: point's mean error 15.7 -> 9.5 %; the same take at 128 px 2.4 -> 7.4 % (its wall 22 cm inside
+#: and its lights 1.2 nits low on +X offset the far field's excess); the analytic sky of
+#: tests/spatial/test_window_points_farfield.py (200 - 1000 nits rising with elevation): 3 % under
+#: the linear fill, 19 % under the log one, but with the sun at the edge of what was seen 76 %
+#: against 34 %. Not a net gain shown over the family: off.
+FILL_LOG = False
+
+#: Radiance floor of the log fill, a share of the observed texels' solid-angle-weighted mean
+#: luminance (per channel of its mean colour): a night's noise-negative texels are held there
+#: instead of at -inf in the logs.
+FILL_LOG_FLOOR = 0.01
 
 #: Relative floor of the linear spread, as the log rejection's ``min_log_spread`` (0.1): a
 #: direction whose samples agree within noise-free footprint differences keeps them all.
@@ -153,6 +176,45 @@ def _dome_means(keys: NDArray, rad: NDArray, wt: NDArray, n: int, reject_k: floa
     return r, far
 
 
+def fill_unobserved(mean: ArrayLike, observed: ArrayLike, solid_angle: ArrayLike | None = None, *,
+                    log: bool | None = None) -> NDArray[np.float64]:
+    """Fill the texels no sample reached from the observed ones (pull-push, Gortler et al. 1996).
+
+    Parameters
+    ----------
+    mean : (H, W, 3) array_like
+        Per-texel radiance where ``observed``; anything elsewhere.
+    observed : (H, W) bool array_like
+    solid_angle : (H, W) array_like, optional
+        Texel solid angles (default the lat-long's), for the log floor.
+    log : bool, optional
+        In log radiance (default :data:`FILL_LOG`): the observed values floored at
+        :data:`FILL_LOG_FLOOR` of their solid-angle-weighted mean, pulled and pushed as logs, the
+        result exponentiated. Linear pull-push where the observed mean is not positive.
+
+    Returns
+    -------
+    (H, W, 3) float64
+        Observed texels exactly as given; the others filled.
+    """
+    img = np.asarray(mean, dtype=np.float64)
+    obs = np.asarray(observed, dtype=bool)
+    log = FILL_LOG if log is None else bool(log)
+    if not obs.any():
+        return np.zeros(img.shape, np.float64)
+    if log:
+        h, w = obs.shape
+        sa = (np.broadcast_to(latlong_solid_angles(w, h).reshape(h, -1), (h, w)) if solid_angle is None
+              else np.asarray(solid_angle, dtype=np.float64))
+        level = (img[obs] * sa[obs][:, None]).sum(axis=0) / float(sa[obs].sum())
+        if np.all(level > 0):
+            floor = FILL_LOG_FLOOR * level
+            lg = np.log(np.maximum(img, floor))
+            filled = np.exp(pull_push(np.where(obs[..., None], lg, 0.0), obs.astype(np.float64)).astype(np.float64))
+            return np.where(obs[..., None], img, filled)
+    return np.where(obs[..., None], img, pull_push(img, obs.astype(np.float64)).astype(np.float64))
+
+
 def escape_mask(width: int, openings: Sequence[Mapping[str, Any]] | None, *, margin: float = 0.0) -> NDArray[np.bool_]:
     """Lat-long directions that can leave the room through some opening.
 
@@ -231,7 +293,7 @@ def far_field_dome(
     mean = r["mean"].reshape(h, w, 3)
     count = r["count"].reshape(h, w)
     observed = count > 0
-    filled = pull_push(mean, observed.astype(np.float64))
+    filled = fill_unobserved(mean, observed, sa)
     img = np.where(mask[..., None], filled, 0.0).astype(np.float32)
     stats = {"samples": int(len(d)), "rejected": int(r["rejected"]), "width": w,
              "rejected_not_distant": int((~far).sum()),

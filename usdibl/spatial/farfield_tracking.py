@@ -61,7 +61,7 @@ from numpy.typing import NDArray
 
 from ..errors import CaptureError
 from ..probe.latlong import latlong_solid_angles, latlong_to_world, world_to_latlong
-from .reproject import pull_push
+from .farfield import fill_unobserved
 from .light_tracking import REC709_LUMA, Occluder, fill_unmeasured, frame_pixel_dirs
 
 __all__ = ["FarFieldTrack", "track_far_field", "seen_through_openings", "held_far_field_segments",
@@ -99,7 +99,7 @@ NOISE_SIGMAS = 3.0
 #: Pool what the take sees of the texels the static capture never observed (:func:`pool_unobserved`):
 #: each measured frame's radiance there, divided by that frame's level, is an observation of the
 #: far field at the static dome's level; their mean joins the static dome's observed texels and
-#: the rest of the dome is filled again (pull-push) from the wider set, for every frame. Without
+#: the rest of the dome is filled again from the wider set (as the static stage fills), for every frame. Without
 #: it a frame's dome takes the frame's own radiance at the texels that frame sees, and every
 #: other frame keeps the static fill there.
 POOL_UNOBSERVED = True
@@ -548,7 +548,8 @@ def pool_unobserved(static: NDArray, mask: NDArray[np.bool_], observed: NDArray[
     dome : (H, W, 3) float32
         Observed texels unchanged; the newly seen ones the mean over the measured frames of the
         frame's radiance over its level (per channel); the remaining unobserved texels inside the
-        mask filled again by pull-push from both; 0 outside the mask.
+        mask filled again from both (:func:`usdibl.spatial.farfield.fill_unobserved`, as the static
+        stage fills); 0 outside the mask.
     seen : (H, W) bool
         The newly seen texels.
     """
@@ -568,8 +569,7 @@ def pool_unobserved(static: NDArray, mask: NDArray[np.bool_], observed: NDArray[
     base = np.asarray(static, np.float64)[..., :3].reshape(-1, 3).copy()
     base[seen] = acc[seen] / cnt[seen, None]
     known = (obs | seen).reshape(h, w)
-    filled = pull_push(base.reshape(h, w, 3), known.astype(np.float64))
-    dome = np.where(mask[..., None], np.where(known[..., None], base.reshape(h, w, 3), filled), 0.0)
+    dome = np.where(mask[..., None], fill_unobserved(base.reshape(h, w, 3), known), 0.0)
     return dome.astype(np.float32), seen.reshape(h, w)
 
 
