@@ -95,19 +95,28 @@ def test_the_fill_keeps_what_was_seen_and_stays_within_it():
     d = latlong_directions(DOME_W, DOME_W // 2, np.float64)
     obs = _band(mask, d, 30.0)     # what far probes see through the window: the sun at its top
     y_obs = static[obs].astype(np.float64) @ LUMA
-    lin, lg = (fill_unobserved(static, obs, log=flag) for flag in (False, True))
-    for img in (lin, lg):
+    lin, lg, rm = (fill_unobserved(static, obs, mode=m) for m in ("pull-push", "log", "robust-mean"))
+    for img in (lin, lg, rm):
         np.testing.assert_array_equal(img[obs], static[obs].astype(np.float64))
         y = img[~obs] @ LUMA
         assert np.all(np.isfinite(y)) and y.min() >= 0.99 * y_obs.min() and y.max() <= 1.01 * y_obs.max()
     # a geometric mean is never above the arithmetic one: the sun spreads less in the logs
     assert np.all(lg[~obs] @ LUMA <= lin[~obs] @ LUMA * (1 + 1e-6))  # float32 pull-push
     sun_share = lambda img: float(np.mean(img[mask & ~obs] @ LUMA > 2000.0))  # noqa: E731
-    assert sun_share(lg) < sun_share(lin)
-    # a constant far field is filled exactly either way
-    flat = np.where(mask[..., None], 300.0, 0.0)
-    for flag in (False, True):
-        np.testing.assert_allclose(fill_unobserved(flat, obs, log=flag)[mask], 300.0, rtol=1e-6)
+    assert sun_share(lg) < sun_share(lin) and sun_share(rm) == 0.0
+    # the robust mean: one colour, the seen sky's mean without the sun (its texels over 10 x the
+    # median), solid-angle weighted
+    sky_seen = obs & (static @ LUMA <= 10 * np.median(y_obs))
+    assert sky_seen.sum() < obs.sum()  # the sun was left out
+    sa = np.broadcast_to(latlong_solid_angles(DOME_W, DOME_W // 2).reshape(DOME_W // 2, -1), mask.shape)
+    want = (static[sky_seen] * sa[sky_seen, None]).sum(axis=0) / sa[sky_seen].sum()
+    np.testing.assert_allclose(rm[mask & ~obs], np.broadcast_to(want, rm[mask & ~obs].shape), rtol=1e-6)
+    # a constant far field is filled exactly every way
+    flat = np.where(mask[..., None], np.full(3, 300.0), 0.0)
+    for m in ("pull-push", "log", "robust-mean"):
+        np.testing.assert_allclose(fill_unobserved(flat, obs, mode=m)[mask], 300.0, rtol=1e-6)
+    with pytest.raises(ValueError):
+        fill_unobserved(flat, obs, mode="nearest")
 
 
 def test_a_night_far_field_in_the_noise_fills_finite_and_non_negative():
@@ -118,7 +127,7 @@ def test_a_night_far_field_in_the_noise_fills_finite_and_non_negative():
     obs = _band(mask, d, 25.0)
     rng = np.random.default_rng(5)
     night = static * 1e-5 + rng.normal(0.0, 0.004, static.shape)  # 2e-3 - 1e-2 nits under 4e-3 of noise
-    out = fill_unobserved(night, obs, log=True)
+    out = fill_unobserved(night, obs, mode="log")
     assert np.all(np.isfinite(out)) and np.all(out[~obs] > 0)
     sa = np.broadcast_to(latlong_solid_angles(DOME_W, DOME_W // 2).reshape(DOME_W // 2, -1), mask.shape)[obs]
     level = (night[obs] * sa[:, None]).sum(axis=0) / sa.sum()
@@ -126,4 +135,5 @@ def test_a_night_far_field_in_the_noise_fills_finite_and_non_negative():
     assert np.all(out[~obs] >= FILL_LOG_FLOOR * level * (1 - 1e-6))
     # every observed mean at or under zero: the linear fill (the log one has no level to floor at)
     neg = -np.abs(night)
-    np.testing.assert_allclose(fill_unobserved(neg, obs, log=True), fill_unobserved(neg, obs, log=False))
+    for m in ("log", "robust-mean"):
+        np.testing.assert_allclose(fill_unobserved(neg, obs, mode=m), fill_unobserved(neg, obs, mode="pull-push"))

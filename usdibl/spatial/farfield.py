@@ -19,11 +19,10 @@ opening (a table in front of a night window, the lit wall in a pixel at the wind
 filled by pull-push from the observed ones (marked in the confidence texture); with
 openings, a renderer only ever sees them through an opening, and a point by a window sees
 many of them (0.5 m before the take's 1.5 x 1.2 m window, 66 - 86 % of what it sees through it
-per face at 512 px; the grid's probes, 2.5 m off, see a narrow cone). The fill may be in log
-radiance (:data:`FILL_LOG`, :func:`fill_unobserved`): a geometric mean of the observed
-neighbours, so a compact bright region at the edge of what was seen (the sunlit ground, a sun)
-spreads less of its radiance over the directions no probe saw, but a sky that brightens upward
-beyond the seen band is filled darker.
+per face at 512 px; the grid's probes, 2.5 m off, see a narrow cone). Pull-push extends the
+edge of what was seen tens of degrees (a sunlit ground's radiance over the whole lower half);
+:data:`FILL_MODE` can fill in log radiance instead, or with the robust mean of what was seen
+(:func:`fill_unobserved`).
 
 References
 ----------
@@ -47,7 +46,7 @@ from .reproject import bin_medians, pull_push, robust_means
 from .reprojection.robust import MAD_TO_SIGMA, MIN_REJECT_SAMPLES
 
 __all__ = ["FarField", "far_field_dome", "escape_mask", "distant_inliers", "fill_unobserved", "DISTANT_REJECT",
-           "DISTANT_DARK_ONLY", "FILL_LOG", "FILL_LOG_FLOOR"]
+           "DISTANT_DARK_ONLY", "FILL_MODE", "FILL_MODES", "FILL_LOG_FLOOR", "FILL_BRIGHT_CLIP"]
 
 log = logging.getLogger(__name__)
 
@@ -67,21 +66,29 @@ DISTANT_DARK_ONLY = True
 #: 2.9 %; 1 left the full-size sunlit, overcast and courtyard domes within 0.2 points).
 DISTANT_NOISE_SIGMAS = 1.0
 
-#: Fill the unobserved directions in log radiance (:func:`fill_unobserved`); off (the default):
-#: linear pull-push. Measured by swapping the direct far-field term at the points 0.5 m before a
-#: window (the rest of the model as rendered): the take of seed 0 at 512 px (a fixed probe, the
-#: courtyard) per face, truth / linear / log: +X 2.95 / 6.10 / 2.70, -Y 0.24 / 2.03 / 0.40, the
-#: point's mean error 15.7 -> 9.5 %; the same take at 128 px 2.4 -> 7.4 % (its wall 22 cm inside
-#: and its lights 1.2 nits low on +X offset the far field's excess); the analytic sky of
-#: tests/spatial/test_window_points_farfield.py (200 - 1000 nits rising with elevation): 3 % under
-#: the linear fill, 19 % under the log one, but with the sun at the edge of what was seen 76 %
-#: against 34 %. Not a net gain shown over the family: off.
-FILL_LOG = False
+#: How the directions no capture position saw are filled (:func:`fill_unobserved`):
+#: ``"pull-push"`` (the default: linear pull-push from the observed texels), ``"log"`` (pull-push
+#: in log radiance) or ``"robust-mean"`` (one colour, the solid-angle-weighted mean of the observed
+#: texels no brighter than :data:`FILL_BRIGHT_CLIP` x their median luminance: what was seen,
+#: without its compact bright sources). Measured by swapping the direct far-field term at the
+#: points 0.5 m before a window (the rest of the model as rendered; mean error of the point,
+#: pull-push / log / robust-mean): the take of seed 0 at 512 px (a fixed probe, the courtyard)
+#: 15.7 / 9.5 / 4.2 %; the room family's seed 14 at full size (courtyard, two windows)
+#: by_window_0 26.0 / 14.1 / 4.5 %, by_window_1 13.1 / 14.1 / 12.6 %; seed 0's take at 128 px
+#: 2.4 / 7.4 / 13.8 % (its +X wall 22 cm inside and its lights 1.2 nits low on +X offset the
+#: far field's excess there). Not run over the family: the default stays.
+FILL_MODE = "pull-push"
+
+#: Fill modes :data:`FILL_MODE` takes.
+FILL_MODES = ("pull-push", "log", "robust-mean")
 
 #: Radiance floor of the log fill, a share of the observed texels' solid-angle-weighted mean
-#: luminance (per channel of its mean colour): a night's noise-negative texels are held there
-#: instead of at -inf in the logs.
+#: (per channel): a night's noise-negative texels are held there instead of at -inf in the logs.
 FILL_LOG_FLOOR = 0.01
+
+#: The robust-mean fill leaves out observed texels brighter than this many times the observed
+#: median luminance (a sun, a lamp in the far field: compact, and no reason to be everywhere).
+FILL_BRIGHT_CLIP = 10.0
 
 #: Relative floor of the linear spread, as the log rejection's ``min_log_spread`` (0.1): a
 #: direction whose samples agree within noise-free footprint differences keeps them all.
@@ -177,8 +184,8 @@ def _dome_means(keys: NDArray, rad: NDArray, wt: NDArray, n: int, reject_k: floa
 
 
 def fill_unobserved(mean: ArrayLike, observed: ArrayLike, solid_angle: ArrayLike | None = None, *,
-                    log: bool | None = None) -> NDArray[np.float64]:
-    """Fill the texels no sample reached from the observed ones (pull-push, Gortler et al. 1996).
+                    mode: str | None = None, luminance: ArrayLike | None = None) -> NDArray[np.float64]:
+    """Fill the texels no sample reached from the observed ones.
 
     Parameters
     ----------
@@ -186,32 +193,53 @@ def fill_unobserved(mean: ArrayLike, observed: ArrayLike, solid_angle: ArrayLike
         Per-texel radiance where ``observed``; anything elsewhere.
     observed : (H, W) bool array_like
     solid_angle : (H, W) array_like, optional
-        Texel solid angles (default the lat-long's), for the log floor.
-    log : bool, optional
-        In log radiance (default :data:`FILL_LOG`): the observed values floored at
-        :data:`FILL_LOG_FLOOR` of their solid-angle-weighted mean, pulled and pushed as logs, the
-        result exponentiated. Linear pull-push where the observed mean is not positive.
+        Texel solid angles (default the lat-long's).
+    mode : str, optional
+        One of :data:`FILL_MODES` (default :data:`FILL_MODE`). ``"pull-push"``: Gortler et al.
+        (1996). ``"log"``: the same in log radiance, the observed values floored at
+        :data:`FILL_LOG_FLOOR` of their solid-angle-weighted mean. ``"robust-mean"``: every
+        unobserved texel the solid-angle-weighted mean of the observed texels whose luminance is
+        at most :data:`FILL_BRIGHT_CLIP` x the observed median. Both fall back to pull-push where
+        what they need is not positive (a night in the noise).
+    luminance : (3,) array_like, optional
+        Luminance weights (default :func:`usdibl.capture.colour.luminance_weights`).
 
     Returns
     -------
     (H, W, 3) float64
         Observed texels exactly as given; the others filled.
+
+    Raises
+    ------
+    SettingsError
+        An unknown mode (also a ``ValueError``).
     """
     img = np.asarray(mean, dtype=np.float64)
     obs = np.asarray(observed, dtype=bool)
-    log = FILL_LOG if log is None else bool(log)
+    mode = FILL_MODE if mode is None else str(mode)
+    if mode not in FILL_MODES:
+        raise SettingsError(f"far-field fill must be one of {', '.join(FILL_MODES)}, got {mode!r}")
     if not obs.any():
         return np.zeros(img.shape, np.float64)
-    if log:
-        h, w = obs.shape
-        sa = (np.broadcast_to(latlong_solid_angles(w, h).reshape(h, -1), (h, w)) if solid_angle is None
-              else np.asarray(solid_angle, dtype=np.float64))
+    h, w = obs.shape
+    sa = (np.broadcast_to(latlong_solid_angles(w, h).reshape(h, -1), (h, w)) if solid_angle is None
+          else np.asarray(solid_angle, dtype=np.float64))
+    if mode == "log":
         level = (img[obs] * sa[obs][:, None]).sum(axis=0) / float(sa[obs].sum())
         if np.all(level > 0):
-            floor = FILL_LOG_FLOOR * level
-            lg = np.log(np.maximum(img, floor))
+            lg = np.log(np.maximum(img, FILL_LOG_FLOOR * level))
             filled = np.exp(pull_push(np.where(obs[..., None], lg, 0.0), obs.astype(np.float64)).astype(np.float64))
             return np.where(obs[..., None], img, filled)
+    elif mode == "robust-mean":
+        lum = luminance_weights() if luminance is None else np.asarray(luminance, dtype=np.float64)
+        y = img[obs] @ lum
+        med = float(np.median(y))
+        keep = y <= FILL_BRIGHT_CLIP * med
+        if med > 0 and keep.any():
+            wt = sa[obs][keep]
+            level = (img[obs][keep] * wt[:, None]).sum(axis=0) / float(wt.sum())
+            if np.all(level >= 0):
+                return np.where(obs[..., None], img, level)
     return np.where(obs[..., None], img, pull_push(img, obs.astype(np.float64)).astype(np.float64))
 
 

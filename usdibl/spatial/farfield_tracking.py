@@ -101,8 +101,9 @@ NOISE_SIGMAS = 3.0
 #: far field at the static dome's level; their mean joins the static dome's observed texels and
 #: the rest of the dome is filled again from the wider set (as the static stage fills), for every frame. Without
 #: it a frame's dome takes the frame's own radiance at the texels that frame sees, and every
-#: other frame keeps the static fill there.
-POOL_UNOBSERVED = True
+#: other frame keeps the static fill there. Off: not yet measured on the take family's moving
+#: takes (a fixed probe, seed 0 at 512 px, sees no texel the static grid did not: no change).
+POOL_UNOBSERVED = False
 
 
 @dataclass(frozen=True)
