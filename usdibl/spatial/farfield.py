@@ -321,7 +321,7 @@ def far_field_dome(
     mean = r["mean"].reshape(h, w, 3)
     count = r["count"].reshape(h, w)
     observed = count > 0
-    filled = fill_unobserved(mean, observed, sa)
+    filled = fill_unobserved(mean, observed, sa, luminance=luminance)
     img = np.where(mask[..., None], filled, 0.0).astype(np.float32)
     stats = {"samples": int(len(d)), "rejected": int(r["rejected"]), "width": w,
              "rejected_not_distant": int((~far).sum()),
