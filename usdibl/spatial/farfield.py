@@ -74,9 +74,13 @@ DISTANT_NOISE_SIGMAS = 1.0
 #: points 0.5 m before a window (the rest of the model as rendered; mean error of the point,
 #: pull-push / log / robust-mean): the take of seed 0 at 512 px (a fixed probe, the courtyard)
 #: 15.7 / 9.5 / 4.2 %; the room family's seed 14 at full size (courtyard, two windows)
-#: by_window_0 26.0 / 14.1 / 4.5 %, by_window_1 13.1 / 14.1 / 12.6 %; seed 0's take at 128 px
-#: 2.4 / 7.4 / 13.8 % (its +X wall 22 cm inside and its lights 1.2 nits low on +X offset the
-#: far field's excess there). Not run over the family: the default stays.
+#: by_window_0 26.0 / 14.1 / 4.5 %, by_window_1 13.1 / 14.1 / 12.6 %; seed 1 (sunset)
+#: by_window_0 11.6 / 12.3 / 12.0 %; seed 2 (sun) by_window_0 47.2 / 46.9 / 46.7 % (the point
+#: stands in the sun's beam through the window, no probe does: the dome has no sun there, no
+#: fill gives one); their other points within 1 point every way; seed 0's take at 128 px (the
+#: test configuration) 2.4 / 7.4 / 13.8 % (its +X wall 22 cm inside and its lights 1.2 nits low
+#: on +X offset the far field's excess there). Not run over the family's passing window rooms
+#: nor the takes' tests: the default stays.
 FILL_MODE = "pull-push"
 
 #: Fill modes :data:`FILL_MODE` takes.
