@@ -79,8 +79,9 @@ DISTANT_NOISE_SIGMAS = 1.0
 #: stands in the sun's beam through the window, no probe does: the dome has no sun there, no
 #: fill gives one); their other points within 1 point every way; seed 0's take at 128 px (the
 #: test configuration) 2.4 / 7.4 / 13.8 % (its +X wall 22 cm inside and its lights 1.2 nits low
-#: on +X offset the far field's excess there). Not run over the family's passing window rooms
-#: nor the takes' tests: the default stays.
+#: on +X offset the far field's excess there); seed 3 (overcast, passing) by_window_0 0.6 / 0.6 /
+#: 1.3 %, corner_1 0.8 / 0.8 / 2.5 %. Not run over the other passing window rooms nor the takes'
+#: tests: the default stays.
 FILL_MODE = "pull-push"
 
 #: Fill modes :data:`FILL_MODE` takes.
