@@ -43,7 +43,7 @@ from ...probe.latlong import world_to_latlong
 
 __all__ = ["ProbeViews", "probe_views", "sweep_face", "sweep_unsure_sides", "viewpoint_positions", "plane_score",
            "first_clear_minimum", "MIN_CONTRAST", "MAX_ROOM_M", "STEP_M", "START_BACK_M", "MIN_VIEWS",
-           "SCORE_FLOOR"]
+           "SCORE_FLOOR", "agreeing_points", "SKIP_DISAGREEING_POINTS", "AGREE_MAX", "MIN_AGREEING_SHARE"]
 
 log = logging.getLogger(__name__)
 
@@ -132,6 +132,27 @@ END_MARGIN_M = 0.12
 #: rejected as a wall (:func:`furniture_occluders`): the furniture's own edges and texture, seen
 #: in front of the wall by some views and not by others, score against the wall's faint gradient.
 SWEEP_SKIPS_FURNITURE = True
+#: Whether a side's sweep leaves out the points of its planes that the views agree on at no
+#: offset of the sweep (:data:`AGREE_MAX`): there the views see no surface of that side at any
+#: depth (a window onto a night or a view, whose far field is by direction; the mixed pixels at
+#: its edges; furniture or a lamp in front of the wall from some views), and those points' spread
+#: (clipped at :data:`CLIP_LOG`, the largest of any point's) was most of the pooled score, so
+#: the minimum was where *they* scored least. Full-size seed 16's +X wall (a night window 15 %
+#: of it, a cabinet below it; docs/spatial_family.md, ninth session, H2): the points within the
+#: window's outline scored 0.21 - 0.33 at every offset and pulled the first clear minimum to
+#: 3.66 m (true 4.11; contrast 1.42); with them out (62 % of the points kept) 4.16 m, contrast
+#: 3.6. A wall the views agree on everywhere (textureless or textured, seen right) keeps every
+#: point: no change.
+SKIP_DISAGREEING_POINTS = True
+#: A point of the sweep's planes agrees at an offset where its spread (mean clipped squared
+#: deviation of log luminance from its median, per view) is at most this (ln^2: a spread of
+#: 0.14, 15 % in luminance). Seed 16's +X wall: its wall points 0.0006 - 0.005 at their best,
+#: the window's 0.2 - 0.33 at theirs; 0.01 - 0.05 put the face at 4.06 - 4.16 m (true 4.11),
+#: 0.1 at 3.66 (as with every point): 0.02, 4 x the score floor and 2.5 x from where it fails.
+AGREE_MAX = 0.02
+#: The disagreeing points are left out only when at least this share of the seen points agree
+#: somewhere (fewer: the side's sweep is scored as before, every point in).
+MIN_AGREEING_SHARE = 0.2
 
 
 @dataclass(frozen=True)
@@ -280,24 +301,58 @@ def occluded(views_room: NDArray, pts_room: NDArray, boxes: Sequence[Mapping[str
     return out
 
 
-def plane_score(views: ProbeViews, world: NDArray, hidden: NDArray | None = None) -> tuple[float, float]:
-    """Robust spread of log radiance across the views at world points (P, 3): the pooled mean
-    of clipped squared deviations from each point's median (per channel); and the share of
-    points seen by :data:`MIN_VIEWS` views or more. ``hidden`` (V, P): view-point pairs left out
-    (the rays cross furniture, :func:`occluded`)."""
+def _point_spreads(views: ProbeViews, world: NDArray, hidden: NDArray | None = None
+                   ) -> tuple[NDArray[np.float64], NDArray[np.int64], int]:
+    """Per point of ``world`` (P, 3): the sum over the views and channels of the clipped squared
+    deviations of log radiance from the point's median, how many views see it, and the channel
+    count. ``hidden`` (V, P): view-point pairs left out (the rays cross furniture, :func:`occluded`)."""
     vals = _lookup(views, world)                       # (V, P, C)
     if hidden is not None:
         vals[hidden] = np.nan
     seen = np.isfinite(vals).all(axis=2)
     n = seen.sum(axis=0)
+    dev = np.zeros(len(n))
+    good = n >= MIN_VIEWS
+    if good.any():
+        v = vals[:, good]
+        with np.errstate(all="ignore"):
+            med = np.nanmedian(v, axis=0)
+        dev[good] = np.where(seen[:, good, None], np.minimum((v - med) ** 2, CLIP_LOG ** 2), 0.0).sum(axis=(0, 2))
+    return dev, n, int(vals.shape[2])
+
+
+def _pooled(dev: NDArray, n: NDArray, nc: int, keep: NDArray | None = None) -> tuple[float, float]:
+    """The pooled spread of the points seen by :data:`MIN_VIEWS` views (and in ``keep``) and the
+    share of points so seen."""
     good = n >= MIN_VIEWS
     if not good.any():
         return float("inf"), 0.0
-    v = vals[:, good]
+    use = good if keep is None else good & keep
+    if not use.any():
+        return float("inf"), float(good.mean())
+    return float(dev[use].sum() / max(float((n[use] - 1).sum()) * nc, 1.0)), float(good.mean())
+
+
+def plane_score(views: ProbeViews, world: NDArray, hidden: NDArray | None = None) -> tuple[float, float]:
+    """Robust spread of log radiance across the views at world points (P, 3): the pooled mean
+    of clipped squared deviations from each point's median (per channel); and the share of
+    points seen by :data:`MIN_VIEWS` views or more. ``hidden`` (V, P): view-point pairs left out
+    (the rays cross furniture, :func:`occluded`)."""
+    return _pooled(*_point_spreads(views, world, hidden))
+
+
+def agreeing_points(dev: NDArray, n: NDArray, nc: int) -> NDArray[np.bool_] | None:
+    """Which points of a sweep's planes (``dev``, ``n``: (O, P) per offset, :func:`_point_spreads`)
+    the views agree on at some offset (spread at most :data:`AGREE_MAX`); None when fewer than
+    :data:`MIN_AGREEING_SHARE` of the points seen agree anywhere (then every point is scored)."""
+    good = n >= MIN_VIEWS
     with np.errstate(all="ignore"):
-        med = np.nanmedian(v, axis=0)
-    dev = np.where(seen[:, good, None], np.minimum((v - med) ** 2, CLIP_LOG ** 2), 0.0)
-    return float(dev.sum() / max(float((n[good] - 1).sum()) * v.shape[2], 1.0)), float(good.mean())
+        spread = np.where(good, dev / np.maximum((n - 1) * nc, 1), np.inf)
+    ever = good.any(axis=0)
+    keep = spread.min(axis=0) <= AGREE_MAX
+    if not ever.any() or keep[ever].mean() < MIN_AGREEING_SHARE:
+        return None
+    return keep
 
 
 def sweep_face(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, axis: int, side: int,
@@ -332,18 +387,22 @@ def sweep_face(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, axis: in
     r = np.asarray(r, dtype=np.float64)
     base = _plane_points(np.asarray(lo, float), np.asarray(hi, float), axis)
     offs = np.linspace(start, stop, max(int(math.floor(abs(stop - start) / step)) + 1, 2))
-    scores, seen = _curve(views, r, base, axis, offs, occluders)
+    scores, seen, (dev, n, nc) = _curve(views, r, base, axis, offs, occluders)
+    keep = agreeing_points(dev, n, nc) if SKIP_DISAGREEING_POINTS else None
+    if keep is not None:
+        scores = _rescored(dev, n, nc, seen, keep)
     rec: dict[str, Any] = {"found": False, "offset": float("nan"), "contrast": float("nan"),
                            "score": float("nan"), "start": float(start), "stop": float(stop),
                            "offsets": offs.round(4).tolist(),
-                           "scores": [float(x) if np.isfinite(x) else None for x in scores]}
+                           "scores": [float(x) if np.isfinite(x) else None for x in scores],
+                           "agreeing_share": 1.0 if keep is None else float(keep[(n >= MIN_VIEWS).any(axis=0)].mean())}
     if np.isfinite(scores).sum() < 3:
         rec["why"] = "the views see too little of the candidate planes"
         return rec
     k, contrast = first_clear_minimum(offs, scores)
     # the minimum to FINE_STEP_M between its neighbours, then a parabola through the finest three
     fine = np.linspace(offs[max(k - 1, 0)], offs[min(k + 1, len(offs) - 1)], 2 * int(round(step / FINE_STEP_M)) + 1)
-    fs_, _ = _curve(views, r, base, axis, fine, occluders)
+    fs_, _, _ = _curve(views, r, base, axis, fine, occluders, keep)
     j = int(np.argmin(fs_))
     off = float(fine[j])
     if 0 < j < len(fine) - 1 and np.all(np.isfinite(fs_[j - 1:j + 2])):
@@ -360,19 +419,34 @@ def sweep_face(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, axis: in
 
 
 def _curve(views: ProbeViews, r: NDArray, base: NDArray, axis: int, offs: NDArray,
-           occluders: Sequence[Mapping[str, Any]] = ()) -> tuple[NDArray, NDArray]:
+           occluders: Sequence[Mapping[str, Any]] = (), keep: NDArray | None = None
+           ) -> tuple[NDArray, NDArray, tuple[NDArray, NDArray, int]]:
     """Scores (inf where too little is seen) and seen shares of the planes at ``offs``, the
-    views' rays through ``occluders`` (room-frame boxes) left out."""
+    views' rays through ``occluders`` (room-frame boxes) left out and only the points in ``keep``
+    scored; and the per-point spreads ((O, P) sums, view counts, channels: :func:`_point_spreads`)."""
     scores = np.full(len(offs), np.inf)
     seen = np.zeros(len(offs))
     vr = views.positions @ r
+    devs, counts, nc = [], [], 1
     for i, c in enumerate(offs):
         pts = base.copy()
         pts[:, axis] = c
-        sc, sh = plane_score(views, pts @ r.T, occluded(vr, pts, occluders) if occluders else None)
+        dev, n, nc = _point_spreads(views, pts @ r.T, occluded(vr, pts, occluders) if occluders else None)
+        devs.append(dev)
+        counts.append(n)
+        sc, sh = _pooled(dev, n, nc, keep)
         if sh >= MIN_SEEN_SHARE:
             scores[i], seen[i] = sc, sh
-    return scores, seen
+    return scores, seen, (np.asarray(devs), np.asarray(counts), nc)
+
+
+def _rescored(dev: NDArray, n: NDArray, nc: int, seen: NDArray, keep: NDArray) -> NDArray:
+    """A curve's scores with only the points in ``keep`` (the offsets too little seen stay inf)."""
+    out = np.full(len(dev), np.inf)
+    for i in range(len(dev)):
+        if seen[i] >= MIN_SEEN_SHARE:
+            out[i] = _pooled(dev[i], n[i], nc, keep)[0]
+    return out
 
 
 def first_clear_minimum(offs: NDArray, scores: NDArray) -> tuple[int, float]:
@@ -416,7 +490,8 @@ def _side_range(lo: NDArray, hi: NDArray, axis: int, side: int, centre: NDArray)
 
 
 def _summary(res: dict[str, Any]) -> dict[str, Any]:
-    return {k: res[k] for k in ("found", "offset", "minimum", "contrast", "score", "start", "stop", "why", "inner_pass")
+    return {k: res[k] for k in ("found", "offset", "minimum", "contrast", "score", "start", "stop", "why", "inner_pass",
+                                "agreeing_share")
             if k in res}
 
 
