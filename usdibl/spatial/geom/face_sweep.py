@@ -43,7 +43,8 @@ from ...probe.latlong import world_to_latlong
 
 __all__ = ["ProbeViews", "probe_views", "sweep_face", "sweep_unsure_sides", "viewpoint_positions", "plane_score",
            "first_clear_minimum", "MIN_CONTRAST", "MAX_ROOM_M", "STEP_M", "START_BACK_M", "MIN_VIEWS",
-           "SCORE_FLOOR", "agreeing_points", "SKIP_DISAGREEING_POINTS", "AGREE_MAX", "MIN_AGREEING_SHARE"]
+           "SCORE_FLOOR", "agreeing_points", "SKIP_DISAGREEING_POINTS", "AGREE_MAX", "MIN_AGREEING_SHARE",
+           "sweep_sure_walls", "SWEEP_SURE_WALLS", "SURE_MAX_OUT_M"]
 
 log = logging.getLogger(__name__)
 
@@ -144,6 +145,19 @@ SWEEP_SKIPS_FURNITURE = True
 #: 3.6. A wall the views agree on everywhere (textureless or textured, seen right) keeps every
 #: point: no change.
 SKIP_DISAGREEING_POINTS = True
+#: Whether the walls the point fit is sure of are swept as well and moved *out* to the sweep's
+#: clear minimum when it lies more than 2 tolerances and at most :data:`SURE_MAX_OUT_M` beyond the
+#: plane (:func:`sweep_sure_walls`). A wall whose surface is partly an opening (a window onto a
+#: view or a night) gets depth-from-focus points biased into the room: the voxels at and behind
+#: the wall near the window collect the rays through it, whose spread is high, so the rays'
+#: minima fall in front. Issue 15's takes at 128 px: the +X (window) wall's points spread 0.6 m
+#: with their mode 0.35 m inside (take 0; the -X wall's 0.05 m), its plane 0.21 m inside, while
+#: the probe images' sweep (the window's points left out) has its minimum 0.09 m from the wall.
+#: Only outward: the bias is inward, and a nearer surface that the views agree on is furniture.
+SWEEP_SURE_WALLS = True
+#: The farthest a sure wall is moved out by the sweep (m): a layer of biased points, not a
+#: different surface (takes at 128 px: 0.21 - 0.31 m inside).
+SURE_MAX_OUT_M = 0.5
 #: A point of the sweep's planes agrees at an offset where its spread (mean clipped squared
 #: deviation of log luminance from its median, per view) is at most this (ln^2: a spread of
 #: 0.14, 15 % in luminance). Seed 16's +X wall: its wall points 0.0006 - 0.005 at their best,
@@ -557,6 +571,43 @@ def sweep_unsure_sides(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, 
                      res["offset"], res["contrast"])
     room_stats["unsure"] = unsure
     room_stats["beyond_grid"] = out
+    return out
+
+
+def sweep_sure_walls(views: ProbeViews, r: NDArray, lo: NDArray, hi: NDArray, room_stats: dict[str, Any],
+                     tol: float, up_axis: int = 1) -> dict[str, dict[str, Any]]:
+    """Sweep each wall side the point fit chose a plane for (not unsure, not the floor or the
+    ceiling: ``up_axis``) on the probe images from :data:`START_BACK_M` inside it to
+    :data:`SURE_MAX_OUT_M` plus :data:`RISE_M` beyond; move it out to the sweep's clear minimum
+    when that lies more than 2 ``tol`` and at most :data:`SURE_MAX_OUT_M` beyond the plane
+    (``lo``, ``hi`` updated in place). Returns (and records as ``room_stats["sure_walls"]``) per
+    side the sweep's summary and ``action`` (``moved``, ``confirmed``, ``kept``)."""
+    out: dict[str, dict[str, Any]] = {}
+    skip = {u.split(":")[0] for u in room_stats.get("unsure", [])} | set(room_stats.get("unsupported", []))
+    skip |= set(room_stats.get("beyond_grid", {}))
+    occ = furniture_occluders(room_stats) if SWEEP_SKIPS_FURNITURE else []
+    for axis in range(3):
+        if axis == up_axis:
+            continue
+        for side in (0, 1):
+            name = f"{'xyz'[axis]}{('min', 'max')[side]}"
+            if name in skip:
+                continue
+            sign = 1.0 if side else -1.0
+            cur = float(hi[axis] if side else lo[axis])
+            start, stop = cur - sign * START_BACK_M, cur + sign * (SURE_MAX_OUT_M + RISE_M)
+            res = sweep_face(views, r, lo, hi, axis, side, start, stop, occluders=occ)
+            rec = _summary(res)
+            outward = (res["offset"] - cur) * sign if res["found"] else float("nan")
+            if res["found"] and 2 * tol < outward <= SURE_MAX_OUT_M:
+                rec.update(action="moved", moved_m=float(outward))
+                (hi if side else lo)[axis] = res["offset"]
+                log.info("room side %s moved out %.2f m by the probe-image sweep (contrast %.2f)", name, outward,
+                         res["contrast"])
+            else:
+                rec["action"] = "confirmed" if res["found"] and abs(outward) <= 2 * tol else "kept"
+            out[name] = rec
+    room_stats["sure_walls"] = out
     return out
 
 

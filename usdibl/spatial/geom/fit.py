@@ -37,10 +37,11 @@ from .furniture import (CLUSTER_CELL_TOLERANCES, MIN_CLUSTER_POINTS, FurnitureRe
                         box_surface_distance, cluster_box, clusters, furniture)
 from .meshes import FACE_DIRS, ROOM_FACES, room_face_mesh
 from .model import SOURCE_FOCAL, Plane, PointCloud, SceneGeometry, SurfaceMesh
-from .face_sweep import ProbeViews, sweep_unsure_sides, viewpoint_positions
+from . import face_sweep
+from .face_sweep import ProbeViews, sweep_sure_walls, sweep_unsure_sides, viewpoint_positions
 from .photo_sweep import MOVE_CONTRAST, accept_shift, confirmed, photo_sweep
 from .planes import manhattan_frame, ransac_planes
-from .room_faces import side_faces, volume_edge_points
+from .room_faces import UP_AXIS, side_faces, volume_edge_points
 
 __all__ = ["fit_geometry", "room_box", "photo_sweep", "accept_shift", "clusters", "box_surface_distance",
            "cluster_box", "ROOM_FACES", "RoomFrame", "MOVE_CONTRAST"]
@@ -205,6 +206,8 @@ def _fit_room(q: NDArray, planes: Sequence[Plane], r: NDArray, snap_deg: float, 
                       volume_edge_points_dropped=0 if edge_points is None else len(edge_points))
     if isinstance(viewpoints, ProbeViews) and len(viewpoints) and room_stats["unsure"]:
         sweep_unsure_sides(viewpoints, r, lo, hi, room_stats, np.median(views, axis=0), tol)
+    if isinstance(viewpoints, ProbeViews) and len(viewpoints) and face_sweep.SWEEP_SURE_WALLS:
+        sweep_sure_walls(viewpoints, r, lo, hi, room_stats, tol, UP_AXIS)
     photo = _refine_room(volume, r, lo, hi, threads)
     room_stats["photo"] = {f: {k: v for k, v in res.items() if k in ("shift", "contrast", "moved", "support")}
                            for f, res in photo.items()}
