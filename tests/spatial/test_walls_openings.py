@@ -9,6 +9,8 @@ the probes, is textured and may hold a window onto a view (the far field by dire
    probe images agree (``SWEEP_SURE_WALLS``); a wall whose points are right stays.
 2. The points of the sweep's planes that the views agree on at no offset are left out of its
    score (``SKIP_DISAGREEING_POINTS``): a window onto a view with fine structure has them.
+Both switches are off by default (a net loss on the family with the second: full-size seed 20);
+the tests switch them on.
 """
 from __future__ import annotations
 
@@ -109,12 +111,12 @@ def _cloud(xpos: float) -> "PointCloud":
 
 
 def _fit(xpos: float, window: str | None, sure: bool = True):
-    keep = face_sweep.SWEEP_SURE_WALLS
+    keep = face_sweep.SWEEP_SURE_WALLS, face_sweep.SKIP_DISAGREEING_POINTS
     try:
-        face_sweep.SWEEP_SURE_WALLS = sure
+        face_sweep.SWEEP_SURE_WALLS, face_sweep.SKIP_DISAGREEING_POINTS = sure, True
         return fit_geometry(_cloud(xpos), tolerance=0.05, viewpoints=_views(window))
     finally:
-        face_sweep.SWEEP_SURE_WALLS = keep
+        face_sweep.SWEEP_SURE_WALLS, face_sweep.SKIP_DISAGREEING_POINTS = keep
 
 
 def test_a_sure_wall_in_front_of_the_true_one_is_moved_out_where_the_views_agree():
@@ -158,9 +160,14 @@ def test_the_points_no_view_agrees_on_are_left_out_of_the_sweep():
     # and the sweep uses it: the window's points are left out of the score (its record says so)
     lo, hi = LO.copy(), HI.copy()
     hi[0] = HI[0] - BIASED_INSET_M
-    res = sweep_face(_views("view"), np.eye(3), lo, hi, 0, 1, hi[0] - 0.5, hi[0] + 1.5)
+    keep = face_sweep.SKIP_DISAGREEING_POINTS
+    try:
+        face_sweep.SKIP_DISAGREEING_POINTS = True
+        res = sweep_face(_views("view"), np.eye(3), lo, hi, 0, 1, hi[0] - 0.5, hi[0] + 1.5)
+        plain = sweep_face(_views(None), np.eye(3), lo, hi, 0, 1, hi[0] - 0.5, hi[0] + 1.5)
+    finally:
+        face_sweep.SKIP_DISAGREEING_POINTS = keep
     assert res["agreeing_share"] < 0.95
-    plain = sweep_face(_views(None), np.eye(3), lo, hi, 0, 1, hi[0] - 0.5, hi[0] + 1.5)
     assert plain["agreeing_share"] == 1.0 and abs(plain["offset"] - HI[0]) < FOUND_TOL_M
 
 

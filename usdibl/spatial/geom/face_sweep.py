@@ -143,8 +143,12 @@ SWEEP_SKIPS_FURNITURE = True
 #: window's outline scored 0.21 - 0.33 at every offset and pulled the first clear minimum to
 #: 3.66 m (true 4.11; contrast 1.42); with them out (62 % of the points kept) 4.16 m, contrast
 #: 3.6. A wall the views agree on everywhere (textureless or textured, seen right) keeps every
-#: point: no change.
-SKIP_DISAGREEING_POINTS = True
+#: point: no change. **Off: a net loss on the family** (whole rooms at full size, ninth session):
+#: seed 16's +X -0.40 -> -0.01 m (worst point 54.6 -> 12.5 %), but seed 20's +X sweep 3.78 -> 3.15 m
+#: (true 3.80: -0.02 -> -0.65 m; worst point 16.5 -> 71.9 %, three points outside the fitted room)
+#: and seed 4's -Z sweep -0.003 -> -0.062 m (fit only); in tests/spatial/test_face_sweep.py's
+#: dark pane 0.15 m in -> 0.04 m out.
+SKIP_DISAGREEING_POINTS = False
 #: Whether the walls the point fit is sure of are swept as well and moved *out* to the sweep's
 #: clear minimum when it lies more than 2 tolerances and at most :data:`SURE_MAX_OUT_M` beyond the
 #: plane (:func:`sweep_sure_walls`). A wall whose surface is partly an opening (a window onto a
@@ -154,7 +158,12 @@ SKIP_DISAGREEING_POINTS = True
 #: with their mode 0.35 m inside (take 0; the -X wall's 0.05 m), its plane 0.21 m inside, while
 #: the probe images' sweep (the window's points left out) has its minimum 0.09 m from the wall.
 #: Only outward: the bias is inward, and a nearer surface that the views agree on is furniture.
-SWEEP_SURE_WALLS = True
+#: **Off**: with :data:`SKIP_DISAGREEING_POINTS` on, takes 0 and 3 at 128 px had their +X insets cut
+#: 0.215 -> 0.092 m and 0.317 -> 0.075 m (walls 12.4 -> 11.0 % and 13.4 -> 9.2 % per ray; take 3's
+#: worst (a) 16.4 -> 11.8 %; take 0's ratio where lights change 0.23 -> 0.45, its target lost) and
+#: no full-size wall moved (seeds 4, 13, 16, 20: every sure wall confirmed or kept); without it take
+#: 0's sweep minimum is 0.06 m out (confirmed, no move): alone it was not measured to gain.
+SWEEP_SURE_WALLS = False
 #: The farthest a sure wall is moved out by the sweep (m): a layer of biased points, not a
 #: different surface (takes at 128 px: 0.21 - 0.31 m inside).
 SURE_MAX_OUT_M = 0.5
