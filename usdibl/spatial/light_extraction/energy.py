@@ -67,6 +67,13 @@ SMALL_MIN_CONTRAST = 2.5
 #: lamps kept 0.04 - 0.20, the fits under the bar that match nothing 0.35 - 0.49 (quick 17's lit
 #: region, full seed 2's fragment of its ball, quick 17's 6.7 % fit 6 cm off its panel).
 SMALL_MAX_RESIDUAL = 0.3
+#: An unresolved fit (under :data:`.flux.UNRESOLVED_PX`) is a small lamp too when its views' image
+#: moments placed and sized it (flag ``moment-size``: :mod:`.flux`, "Size from the moments") and
+#: it spans at least this many pixels: under about two a pixel holds both of its edges and the
+#: pixel's own variance (p^2 / 12) is most of its image's. On the family the unresolved lamps
+#: fitted at their place span 2.7 - 2.8 px (full seed 11), the unresolved fits that match nothing
+#: or lie 11 cm off 1.6 - 1.8 px (full seed 2's fragment, quick seeds 11 and 17; HA8's table).
+SMALL_MOMENT_MIN_PX = 2.2
 
 
 def duplicate_of(light: AreaLight, accepted: Sequence[AreaLight], h: float) -> int | None:
@@ -146,7 +153,7 @@ def small_lamp(light: AreaLight, accepted: Sequence[AreaLight], tau: float, h: f
     if not y >= SMALL_MIN_CONTRAST * tau:
         return f"{y / tau if tau > 0 else math.inf:.1f} x the threshold < {SMALL_MIN_CONTRAST:g}"
     px = float(light.stats.get("resolution_px", math.inf))
-    if px < UNRESOLVED_PX:
+    if px < UNRESOLVED_PX and not ("moment-size" in light.flags and px >= SMALL_MOMENT_MIN_PX):
         return f"unresolved ({px:.1f} px < {UNRESOLVED_PX:g})"
     if light.fit_residual > SMALL_MAX_RESIDUAL:
         return f"residual {light.fit_residual:.3f} > {SMALL_MAX_RESIDUAL:g}"

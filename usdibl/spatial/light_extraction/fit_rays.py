@@ -20,7 +20,8 @@ from numpy.typing import NDArray
 from ..light import AreaLight
 from . import extent
 from .crop import Crop
-from .flux import FLUX_MAX_RATIO, UNRESOLVED_PX, flux_radiance
+from . import flux
+from .flux import FLUX_MAX_RATIO, UNRESOLVED_PX, flux_radiance, flux_views, moment_radius
 from .make import make_light
 from .outline import ball_or_disk, outline_slope
 from .ownership import foreign_rays, triangulate
@@ -316,8 +317,12 @@ def _flux_corrected(light: AreaLight, smp: SampleSet, dark_below: float, extra: 
     """An unresolved light with the radiance of its pixels' flux (:mod:`.flux`; flag
     ``flux-radiance``, the factor in ``extra["flux_factor"]``), or as it was when the flux is not
     measurable or lies more than :data:`.flux.FLUX_MAX_RATIO` from the fitted radiance."""
+    views = flux_views(smp, light.shape, light.centre, light.emission_direction, light.width, light.height,
+                       light.radius, dark_below)
+    if flux.MOMENT_EXTENT:
+        light, views = _moment_fit(light, smp, dark_below, views, extra)
     got = flux_radiance(smp, light.shape, light.centre, light.emission_direction, light.width, light.height,
-                        light.radius, dark_below)
+                        light.radius, dark_below, views)
     old = np.asarray(light.radiance, dtype=np.float64)
     if got is None or not np.all(old > 0):
         return light
@@ -328,6 +333,110 @@ def _flux_corrected(light: AreaLight, smp: SampleSet, dark_below: float, extra: 
     extra["flux_factor"] = lum
     tex = (np.asarray(light.texture, dtype=np.float64) * ratio).astype(np.float32)
     return replace(light, texture=tex, radiance=got, flags=tuple(dict.fromkeys((*light.flags, "flux-radiance"))))
+
+
+def _bounding(light: AreaLight) -> float:
+    """Radius of the smallest ball about the light's centre that holds it."""
+    return 0.5 * math.hypot(light.width, light.height) if light.shape == "rect" else float(light.radius)
+
+
+def _with_frame(light: AreaLight, centre: NDArray | None = None, shape: str | None = None) -> AreaLight:
+    """The light moved to ``centre`` and/or turned into a ball (identity frame, a 1 x 1 texture)."""
+    m = np.asarray(light.world_from_light, dtype=np.float64).copy()
+    if centre is not None:
+        m[:3, 3] = centre
+    if shape != "sphere":
+        return replace(light, world_from_light=m)
+    n, ex, ey = sphere_frame()
+    m[:3, 0], m[:3, 1], m[:3, 2] = ex, ey, -n
+    tex = np.asarray(light.radiance, dtype=np.float32).reshape(1, 1, 3)
+    return replace(light, shape="sphere", world_from_light=m, texture=tex,
+                   fit_residual=float(light.residuals.get("sphere", light.fit_residual)))
+
+
+def _views_facing_deg(views: list, n: NDArray) -> float:
+    """Angle (degrees) between ``n`` and the views' mean direction from the light (90 without views)."""
+    if not views:
+        return 90.0
+    m = normalised(np.mean([fv.to_view for fv in views], axis=0))
+    return float(np.degrees(np.arccos(np.clip(abs(float(np.dot(m, n))), 0.0, 1.0))))
+
+
+def _turned(light: AreaLight, n: NDArray) -> AreaLight:
+    """A planar light turned to emit along ``n`` (its width axis projected into the new plane)."""
+    m = np.asarray(light.world_from_light, dtype=np.float64).copy()
+    ex = m[:3, 0] - float(np.dot(m[:3, 0], n)) * n
+    if float(np.linalg.norm(ex)) < 1e-6:
+        ex, _ = perp_frame(n)
+    ex = normalised(ex)
+    m[:3, 0], m[:3, 1], m[:3, 2] = ex, np.cross(-n, ex), -n
+    return replace(light, world_from_light=m)
+
+
+def _moment_fit(light: AreaLight, smp: SampleSet, dark_below: float, views: list, extra: dict
+                ) -> tuple[AreaLight, list]:
+    """An unresolved light placed and sized by its views' image moments (:mod:`.flux`, "Size
+    from the moments"; flag ``moment-size``): its centre where the views' image centroids meet
+    (within :data:`.flux.MOMENT_MAX_SHIFT` bounding radii of the fit, flag ``moment-centre``); its
+    shape and facing, which its rays do not fix: a ball where the views' flux does not follow
+    their obliquity to the fitted plane (:func:`.flux.obliquity_slope` under
+    :data:`.flux.MOMENT_BALL_SLOPE`), or where the obliquities cannot tell and the plane faces
+    every view (within :data:`.shape.FACING_DEG` of their mean direction) more than
+    :data:`AXIS_PLANE_DEG` off every world axis; a planar light within :data:`AXIS_PLANE_DEG` of an
+    axis is turned onto it (levelled sets mount their lamps on the room's faces: flag
+    ``moment-axis``; family seed 11's 10 cm wall rect was fitted 16.5 degrees off its wall, its
+    5 cm wall ball as a rect facing the views 46 degrees off every axis); its radius or area from
+    the moments (within :data:`.flux.MOMENT_MAX_RATIO` of the fit). The fit's values go to
+    ``extra``; returns the light and the views measured about it."""
+    flags = []
+    c_new = flux.moment_centre(views)
+    if c_new is not None and np.linalg.norm(c_new - light.centre) <= flux.MOMENT_MAX_SHIFT * _bounding(light):
+        extra["fit_centre"] = light.centre.tolist()
+        light = _with_frame(light, centre=c_new)
+        views = flux_views(smp, light.shape, light.centre, light.emission_direction, light.width, light.height,
+                           light.radius, dark_below)
+        flags.append("moment-centre")
+    shape = light.shape
+    if shape != "sphere":
+        slope = flux.obliquity_slope(views, light.emission_direction)
+        extra["obliquity_slope"] = slope
+        n = light.emission_direction
+        j = int(np.argmax(np.abs(n)))
+        off_axis = math.degrees(math.acos(min(1.0, abs(float(n[j])))))
+        facing = _views_facing_deg(views, n)
+        if slope is not None and slope < flux.MOMENT_BALL_SLOPE:
+            shape = "sphere"
+        elif slope is None and facing <= FACING_DEG and off_axis > AXIS_PLANE_DEG:
+            shape = "sphere"      # faces every view, off the room's axes: the rays cannot tell it from a ball
+        elif off_axis <= AXIS_PLANE_DEG and off_axis >= AXIS_PLANE_MIN_DEG:
+            axis = np.zeros(3)
+            axis[j] = 1.0 if n[j] > 0 else -1.0
+            extra["fit_normal"] = n.tolist()
+            light = _turned(light, axis)
+            views = flux_views(smp, light.shape, light.centre, light.emission_direction, light.width, light.height,
+                               light.radius, dark_below)
+            flags.append("moment-axis")
+    if shape == "sphere":
+        r = moment_radius(views)
+        r_fit = float(light.radius) if light.shape == "sphere" else math.sqrt(light.area / math.pi)
+        if r is not None and 1.0 / flux.MOMENT_MAX_RATIO <= r / max(r_fit, 1e-12) <= flux.MOMENT_MAX_RATIO:
+            extra.update(fit_shape=light.shape, fit_area_m2=float(light.area), moment_radius_m=r)
+            light = replace(_with_frame(light, shape="sphere"), radius=r, width=2.0 * r, height=2.0 * r)
+            flags.append("moment-size")
+    else:
+        a = flux.moment_area(views, shape, light.emission_direction)
+        ratio = None if a is None else a / max(light.area, 1e-12)
+        if ratio is not None and flux.MOMENT_MAX_RATIO ** -2 <= ratio <= flux.MOMENT_MAX_RATIO ** 2:
+            k = math.sqrt(ratio)
+            extra.update(fit_area_m2=float(light.area), moment_area_m2=a)
+            light = replace(light, width=light.width * k, height=light.height * k, radius=light.radius * k)
+            flags.append("moment-size")
+    if "moment-size" in flags:
+        views = flux_views(smp, light.shape, light.centre, light.emission_direction, light.width, light.height,
+                           light.radius, dark_below)
+    if flags:
+        light = replace(light, flags=tuple(dict.fromkeys((*light.flags, *flags))))
+    return light, views
 
 
 def _resolution(final: RaySet, s_in: NDArray, t_in: NDArray, shape: str, w: float, hgt: float, r: float,
