@@ -72,6 +72,10 @@ FACING_REFINE_ROUNDS = 2
 #: the fine search's tilt step (0.03 rad).
 AXIS_PLANE_DEG = 25.0
 AXIS_PLANE_MIN_DEG = 0.5
+#: A plane more than AXIS_PLANE_DEG from every world axis (between two: take seed 3's strip at 512
+#: px, ninth session, fitted 48 and 49 degrees off the X and Y axes, rect residual 0.58, and
+#: dropped; on its ceiling 0.05) is tried along every axis within this angle, the shapes judge.
+AXIS_FALLBACK_DEG = 60.0
 
 #: Fewest unclaimed bright rays near a region for a fit (3: a sphere's centre needs three lines).
 MIN_BRIGHT_RAYS = 3
@@ -158,11 +162,20 @@ def _fit_reach(fit: Any, shape: str, p0: NDArray) -> float:
 
 def _axis_planes(cost, n: NDArray, p0: NDArray, radius: float) -> list[tuple[NDArray, NDArray]]:
     """The plane along the world axis nearest to ``n`` (within :data:`AXIS_PLANE_DEG`, and not
-    already on it), at its offset of least ``cost``: a candidate the shapes judge."""
+    already on it), at its offset of least ``cost``: a candidate the shapes judge. Beyond
+    AXIS_PLANE_DEG from every axis (between two), each axis within :data:`AXIS_FALLBACK_DEG` is one."""
     j = int(np.argmax(np.abs(n)))
     off = math.degrees(math.acos(min(1.0, abs(float(n[j])))))
-    if off > AXIS_PLANE_DEG or off < AXIS_PLANE_MIN_DEG:
+    if off < AXIS_PLANE_MIN_DEG:
         return []
+    if off > AXIS_PLANE_DEG:      # between the axes: every axis within AXIS_FALLBACK_DEG is a candidate
+        out = []
+        for k in range(3):
+            if math.degrees(math.acos(min(1.0, abs(float(n[k]))))) <= AXIS_FALLBACK_DEG:
+                m = np.zeros(3)
+                m[k] = 1.0 if n[k] > 0 else -1.0
+                out.append(_facing_plane(cost, m, p0, radius))
+        return out
     m = np.zeros(3)
     m[j] = 1.0 if n[j] > 0 else -1.0
     return [_facing_plane(cost, m, p0, radius)]
