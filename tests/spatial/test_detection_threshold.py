@@ -101,6 +101,12 @@ def test_the_choice_in_words_and_on_the_lights():
     b = _annotated(doubt, words)
     assert b.custom["unsure"] == ["light_or_bright_wall", "sphere_or_disk", "light_or_far_source"]
     assert "65%" in b.custom["unsure_reason"]
+    # an unresolved light: its reason says what fixed its size (the rays' edges or the views' moments)
+    small = replace(ok, stats={"convergence": {"ratio": 0.9}, "resolution_px": 2.8, "nearest_view_m": 2.3})
+    assert "not fixed by the rays" in _annotated(small, words).custom["unsure_reason"]
+    sized = _annotated(replace(small, flags=["moment-size"]), words).custom
+    assert sized["unsure"] == ["unresolved"] and "image moments" in sized["unsure_reason"]
+    assert "not fixed" not in sized["unsure_reason"]
 
 
 def test_spatial_cli_threshold_and_seed_overrides():

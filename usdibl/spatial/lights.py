@@ -206,8 +206,12 @@ def _annotated(x: AreaLight, provenance: str) -> AreaLight:
     px = x.stats.get("resolution_px")
     if px is not None and px < UNRESOLVED_PX:
         unsure.append("unresolved")
-        why.append(f"it spans {px:.1f} pixels of its nearest view ({x.stats.get('nearest_view_m', 0.0):.1f} m away): "
-                   "its size, shape and facing are not fixed by the rays, only its power (radiance x area)")
+        where = f"it spans {px:.1f} pixels of its nearest view ({x.stats.get('nearest_view_m', 0.0):.1f} m away): "
+        if "moment-size" in x.flags:   # placed and sized by its views' image moments (light_extraction.flux)
+            why.append(where + "its centre and size come from its views' image moments and its shape from how its "
+                       "flux follows the viewing angle, not from the rays' edges")
+        else:
+            why.append(where + "its size, shape and facing are not fixed by the rays, only its power (radiance x area)")
     conv = x.stats.get("convergence") or {}
     if conv.get("ratio") is not None and conv["ratio"] < 2 * MIN_CONVERGENCE:
         unsure.append("light_or_far_source")
