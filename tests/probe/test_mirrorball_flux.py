@@ -9,13 +9,12 @@ import math
 
 import numpy as np
 import pytest
+from ball_pixels import family_ball, stage_pixels
 
-from usdibl.probe.mirrorball import (mirrorball_origins, mirrorball_pixel_sides, mirrorball_solid_angle, mirrorball_to_world,
-                                     pixel_to_disc)
-from usdibl.probe.resample import DEFAULT_MASK_POLAR_DEG
+from usdibl.probe.mirrorball import mirrorball_origins, mirrorball_pixel_sides, mirrorball_solid_angle, pixel_to_disc
 from usdibl.spatial.light_extraction.flux import flux_radiance
 from usdibl.spatial.light_extraction.rays import SampleSet
-from usdibl.spatial.radiance_samples import RIM_INSET_PX, RadianceSamples
+from usdibl.spatial.radiance_samples import RadianceSamples
 from usdibl_samples.render import render_mirrorball
 
 REFLECTANCE = 0.6
@@ -46,22 +45,6 @@ class _Ball:
         return np.where(hit[:, None], self.lum, self.bg) * np.ones((1, 3))
 
 
-def _ball(res):
-    return 0.46875 * res, (0.5 * res, 0.5 * res)  # the family's ball (usdibl_samples.captures)
-
-
-def _stage_pixels(res):
-    """Disc coordinates, rows, cols of the pixels the spatial stage reads (radiance_samples)."""
-    radius, centre = _ball(res)
-    rr, cc = np.mgrid[0:res, 0:res]
-    x, y = pixel_to_disc(cc, rr, centre, radius)
-    lim = 1.0 - RIM_INSET_PX / radius
-    k = x * x + y * y <= lim * lim
-    d = mirrorball_to_world(x[k], y[k])
-    keep = d[:, 2] >= math.cos(math.radians(DEFAULT_MASK_POLAR_DEG))
-    return x[k][keep], y[k][keep], rr[k][keep], cc[k][keep], d[keep]
-
-
 @pytest.mark.parametrize("res, half_deg", [(96, 4.0), (256, 1.9)])
 @pytest.mark.parametrize("polar_deg", [0.0, 90.0, 140.0])
 def test_ball_image_carries_the_source_power(res, half_deg, polar_deg):
@@ -70,14 +53,14 @@ def test_ball_image_carries_the_source_power(res, half_deg, polar_deg):
     1.05 at 96 px, 0.995 - 1.045 at 256 px over these positions)."""
     p = math.radians(polar_deg)
     half = math.radians(half_deg)
-    radius, centre = _ball(res)
+    radius, centre = family_ball(res)
     img = render_mirrorball(_Cone([math.sin(p), 0.0, math.cos(p)], half, 1000.0), np.eye(4), res, centre, radius,
                             radius_m=0.05, reflectance=REFLECTANCE, supersample=4)[..., 1] / REFLECTANCE
     truth = 1000.0 * 2.0 * math.pi * (1.0 - math.cos(half))
     rr, cc = np.mgrid[0:res, 0:res]
     x, y = pixel_to_disc(cc, rr, centre, radius)
     whole = float((img * mirrorball_solid_angle(x, y, 1.0 / radius ** 2)).sum())
-    xs, ys, rows, cols, _ = _stage_pixels(res)
+    xs, ys, rows, cols, _ = stage_pixels(res)
     stage = float((img[rows, cols] * mirrorball_solid_angle(xs, ys, 1.0 / radius ** 2)).sum())
     assert whole / truth == pytest.approx(1.0, abs=0.06)
     assert stage / truth == pytest.approx(1.0, abs=0.06)
@@ -85,7 +68,7 @@ def test_ball_image_carries_the_source_power(res, half_deg, polar_deg):
 
 def _frame(lamp, pos, res, polar, supersample):
     """One capture position's radiance samples, the lamp ``polar`` radians from the camera axis."""
-    radius, centre = _ball(res)
+    radius, centre = family_ball(res)
     to = lamp.c - pos
     to /= np.linalg.norm(to)
     a = np.cross(to, [0.0, 0.0, 1.0])
@@ -95,7 +78,7 @@ def _frame(lamp, pos, res, polar, supersample):
     m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = a, np.cross(z, a), z, pos
     img = render_mirrorball(lamp, m, res, centre, radius, radius_m=0.05, reflectance=REFLECTANCE,
                             supersample=supersample)
-    xs, ys, rows, cols, d = _stage_pixels(res)
+    xs, ys, rows, cols, d = stage_pixels(res)
     o = mirrorball_origins(xs, ys, 0.05) @ m[:3, :3].T + pos
     return o, d @ m[:3, :3].T, img[rows, cols] / REFLECTANCE, mirrorball_solid_angle(xs, ys, 1.0 / radius ** 2)
 
@@ -113,8 +96,8 @@ def _flux(res, polars_deg, radius_m, lum=1800.0, dist=5.0, supersample=8, seed=N
         pol = pol if rng is None else pol + rng.uniform(-3.0, 3.0)
         o, d, rad, sa = _frame(lamp, pos, res, math.radians(pol), supersample)
         parts.append((o, d, rad, sa, np.full(len(o), i)))
-    xs, ys = _stage_pixels(res)[:2]
-    foot = mirrorball_pixel_sides(xs, ys, 1.0 / _ball(res)[0])[0] if footprint else None
+    xs, ys = stage_pixels(res)[:2]
+    foot = mirrorball_pixel_sides(xs, ys, 1.0 / family_ball(res)[0])[0] if footprint else None
     smp = SampleSet(RadianceSamples(*(np.concatenate([p[j] for p in parts]) for j in range(5)),
                                     footprint=None if foot is None else np.tile(foot, len(parts))),
                     np.array([0.0, 1.0, 0.0]))

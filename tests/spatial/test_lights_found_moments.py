@@ -14,15 +14,14 @@ import math
 
 import numpy as np
 import pytest
+from ball_pixels import family_ball, stage_pixels
 
 from usdibl.probe.latlong import latlong_directions, latlong_solid_angles
-from usdibl.probe.mirrorball import (mirrorball_origins, mirrorball_pixel_sides, mirrorball_solid_angle,
-                                     mirrorball_to_world, pixel_to_disc)
-from usdibl.probe.resample import DEFAULT_MASK_POLAR_DEG
+from usdibl.probe.mirrorball import mirrorball_origins, mirrorball_pixel_sides, mirrorball_solid_angle
 from usdibl.spatial.light_extraction.flux import (MOMENT_BALL_SLOPE, flux_radiance, flux_views, moment_area,
                                                   moment_centre, moment_radius, obliquity_slope)
 from usdibl.spatial.light_extraction.rays import SampleSet
-from usdibl.spatial.radiance_samples import RIM_INSET_PX, RadianceSamples
+from usdibl.spatial.radiance_samples import RadianceSamples
 
 WIDTH = 256
 BG = 1.0
@@ -127,14 +126,8 @@ def _ball_views(ball, res=256, polar_deg=150.0):
     (4 x 4 sub-samples; the samples carry their pixels' long sides, as radiance_samples gives them)."""
     from usdibl_samples.render import render_mirrorball
 
-    radius, centre = 0.46875 * res, (0.5 * res, 0.5 * res)
-    rr, cc = np.mgrid[0:res, 0:res]
-    x, y = pixel_to_disc(cc, rr, centre, radius)
-    lim = 1.0 - RIM_INSET_PX / radius
-    k = x * x + y * y <= lim * lim
-    d = mirrorball_to_world(x[k], y[k])
-    keep = d[:, 2] >= math.cos(math.radians(DEFAULT_MASK_POLAR_DEG))
-    xs, ys, rows, cols, d = x[k][keep], y[k][keep], rr[k][keep], cc[k][keep], d[keep]
+    radius, centre = family_ball(res)
+    xs, ys, rows, cols, d = stage_pixels(res)
 
     class _Scene:
         def radiance(self, o, dd):
