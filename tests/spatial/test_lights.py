@@ -160,7 +160,10 @@ def test_room_energy_share_filter_and_user_seeds(clean):
     seeded = extract_lights(volume, samples, LightSettings(seeds=((1.0, 2.9, 0.9), (0.0, 1.2, 0.0))))
     assert len(seeded.lights) == 1
     assert np.linalg.norm(seeded.lights[0].centre - [1.02, 2.998, 0.9]) < 0.01
-    assert len(seeded.skipped) == 1 and "no shape explains" in seeded.skipped[0].reason
+    # skipped either as no light (no shape explains its rays) or, once a shape is fitted to its few
+    # rays, as rays that converge nowhere in the room (since the ninth session's axis-plane candidates)
+    assert len(seeded.skipped) == 1 and any(w in seeded.skipped[0].reason
+                                            for w in ("no shape explains", "do not converge in the room"))
     # restricted shapes: the best disk is a much worse fit than the rectangle was
     disks = extract_lights(volume, samples, LightSettings(shapes=("disk",)))
     assert {x.shape for x in disks.lights} == {"disk"}
