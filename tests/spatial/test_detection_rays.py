@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from usdibl.errors import VolumeError
 from usdibl.spatial.focal.grid import bounds_from_rays
 from usdibl.spatial.focal.reach import room_reach
 from usdibl.spatial.light import AreaLight
@@ -120,6 +121,41 @@ def test_reach_holds_a_small_lamp_behind_large_ones(monkeypatch, rounds, inside)
         rounds_seen = r.statistics["rounds"]
         assert len(rounds_seen) >= 2 and rounds_seen[1]["rays"] < 0.1 * rounds_seen[0]["rays"]
         assert hi[0] < ball[0] + reach.MARGIN_M + 0.2
+
+
+@pytest.mark.parametrize("min_positions, crossing_inside", [(1, True), (None, False)])
+def test_reach_ignores_where_two_positions_rays_cross(monkeypatch, min_positions, crossing_inside):
+    """Tenth session, family seeds 11 and 16: after the first round the rays left over (a light's
+    edges, a window's) from two capture positions crossed metres outside the room, and the grid
+    grew to hold them. A cluster needs the rays of MIN_POSITIONS positions; a real lamp seen from
+    every position still extends the grid, and frames group the rays as origins do."""
+    from usdibl.spatial.focal import reach
+
+    if min_positions is not None:
+        monkeypatch.setattr(reach, "MIN_POSITIONS", min_positions)
+    rng = np.random.default_rng(11)
+    probes = grid()
+    lamp = np.array([0.3, 5.0, -0.4])                                  # 3.5 m above the grid: beyond base_m
+    o_l, d_l = rays_to_disk(probes, lamp, 0.25, 60, rng)
+    crossing = np.array([0.5, 1.5, 7.5])                               # behind a wall, 7.5 m away
+    o_c, d_c = rays_to_disk(probes[[4, 22]], crossing, 0.15, 150, rng)  # two positions only
+    o_b = np.repeat(probes, 800, 0)
+    d_b = rng.normal(size=(len(o_b), 3))
+    d_b /= np.linalg.norm(d_b, axis=1, keepdims=True)
+    o = np.concatenate([o_l, o_c, o_b])
+    d = np.concatenate([d_l, d_c, d_b])
+    y = np.concatenate([np.full(len(o_l) + len(o_c), 600.0), 10 ** rng.normal(0, 0.15, len(o_b))])
+    frames = np.unique(np.round(o, 4), axis=0, return_inverse=True)[1].reshape(-1) + 100
+    for kw in ({}, {"frames": frames}):
+        r = room_reach(o, d, y, np.full(len(y), 1e-3), **kw)
+        lo, hi = (np.asarray(b) for b in r.bounds)
+        assert np.all(lamp + 0.25 <= hi) and np.all(lamp - 0.25 >= lo)
+        assert bool(np.all(crossing >= lo) and np.all(crossing <= hi)) is crossing_inside
+        if not crossing_inside:
+            assert hi[2] < 3.0 + 0.75 + 1e-6                           # the 3 m base reach, no more
+            assert sum(rnd.get("clusters_dropped", 0) for rnd in r.statistics["rounds"]) >= 1
+    with pytest.raises(VolumeError, match="frames has 3 entries"):
+        room_reach(o, d, y, np.full(len(y), 1e-3), frames=[1, 2, 3])
 
 
 def rect(centre, w, h, rad, n=(0.0, -1.0, 0.0), tex=(4, 4), share=0.1, seed=(0, 0, 0)):

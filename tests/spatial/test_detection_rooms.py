@@ -25,7 +25,7 @@ def _extract(manifest):
     cap = load_capture(manifest)
     s = radiance_samples(cap)
     w = luminance_weights(WORKING_SPACE)
-    reach = room_reach(s.origins, s.dirs, s.radiance @ w, s.solid_angle)
+    reach = room_reach(s.origins, s.dirs, s.radiance @ w, s.solid_angle, frames=s.frame)
     foc = compute_focal(cap, FocalSettings(bounds=reach.bounds, threads=1), samples=s)
     out = []
     for i, x in enumerate(foc.extraction.lights):
@@ -86,7 +86,7 @@ def test_far_lamp_reached_found_and_flagged_unresolved(tmp_path):
     truth = json.loads((tmp_path / "room" / "truth.json").read_text())
     (disk,) = truth["all_lights"]
     ext, reach = _extract(member)
-    assert reach.statistics["cell_m"] > 0.25 and reach.bounds[1][0] > disk["centre"][0]
+    assert reach.statistics["rounds"][0]["cell_m"] > 0.25 and reach.bounds[1][0] > disk["centre"][0]
     assert len(ext) == 1
     d = float(np.linalg.norm(np.asarray(ext[0]["centre"]) - disk["centre"]))
     assert d < 0.10, d

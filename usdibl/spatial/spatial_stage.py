@@ -535,7 +535,7 @@ def volume_phase(capture: Capture, samples: RadianceSamples, settings: SpatialSe
         fs, reach = _focal_settings(settings), None
         if settings.max_distance is None:   # the reach from the data: where the bright rays meet
             reach = room_reach(samples.origins, samples.dirs, samples.radiance @ luminance_weights(settings.working_space),
-                               samples.solid_angle)
+                               samples.solid_angle, frames=samples.frame)
             fs = replace(fs, bounds=reach.bounds)
         focal = compute_focal(capture, fs, samples=samples, scheduler=scheduler, frames_per_task=frames_per_task)
         if reach is not None:

@@ -17,7 +17,14 @@ rays, evenly; a lamp seen by a few hundred of a hundred thousand bright rays (fa
 ball with 297 of 98,893, behind three large lights) gets a handful of them and no dense cell, so
 it fell outside the grid. Up to :data:`PAIR_ROUNDS` rounds therefore pair again the bright rays
 that pass through no dense cell of the rounds before (:func:`_unexplained`): the lights already
-found drop out and the next one gets the sample. The fine grid's memory budget stays with
+found drop out and the next one gets the sample. The dense cells are grouped into connected
+clusters, and a cluster counts only when the rays whose meetings fill it come from at least
+:data:`MIN_POSITIONS` capture positions (:func:`_dense_points`): the rays of two positions cross
+somewhere whatever they see, and the later rounds, left with a light's edge rays and the rays
+through a window, found such crossings metres outside the room (tenth session: family seed 11 at
+z 7.0 m in a room reaching 2.6 m, seed 16 at y 4.5 - 6.8 m under a 2.6 m ceiling); the grid grew
+to hold them, its voxels coarsened to fit the memory budget, and the light search spent minutes
+on regions there. The fine grid's memory budget stays with
 :func:`usdibl.spatial.focal_stage.plan_grid` (it coarsens the voxel to fit and says so; the
 kernel refuses a grid over its limit with its own message).
 """
@@ -76,6 +83,11 @@ CELL_MIN_POINTS = 5
 #: meets them scattered over 0.4 m (family seed 5: 53 meeting points, none five to a 25 cm cell,
 #: their median 17 cm from the disk's centre); 1 m stays below the largest lights (1.5 m).
 CELL_MAX_M = 1.0
+#: Fewest capture positions whose rays fill a cluster of dense cells for it to count (3: a point
+#: seen from two positions is where two bundles cross; every light of the 24-room family is seen
+#: from 8 - 27 positions, the spurious crossings from 1 - 2). Positions are the rays' frames
+#: (a mirror ball's rays each start on the ball), or their origins when no frames are given.
+MIN_POSITIONS = 3
 #: Margin around the meeting points, metres (0.5: the largest lights are 1.5 m, and the point
 #: where two rays meet may be anywhere on the light).
 MARGIN_M = 0.5
@@ -130,31 +142,55 @@ def _unexplained(o: NDArray, d: NDArray, cells: NDArray, cell: float, cap: float
     return out
 
 
-def _dense_points(pts: NDArray) -> tuple[NDArray, NDArray, float]:
-    """The meeting points in dense cells (CELL_M, doubled up to CELL_MAX_M while none is dense),
-    the dense cells' minimum corners and the cell size."""
+def _dense_points(pts: NDArray, pos: NDArray) -> tuple[NDArray, NDArray, float, int]:
+    """The meeting points in dense cells (CELL_M, doubled up to CELL_MAX_M while none is dense)
+    whose connected cluster of dense cells holds points of at least :data:`MIN_POSITIONS`
+    capture positions (``pos``: each point's position), the kept cells' minimum corners, the cell
+    size, and how many clusters were dropped for too few positions."""
+    from scipy import ndimage
+
     cell = CELL_M
     while True:
         keys, inv, cnt = np.unique(np.floor(pts / cell).astype(np.int64), axis=0, return_inverse=True,
                                    return_counts=True)
-        dense = pts[cnt[inv.reshape(-1)] >= CELL_MIN_POINTS]
-        if len(dense) or cell * 2 > CELL_MAX_M + 1e-9:
-            return dense, keys[cnt >= CELL_MIN_POINTS].astype(np.float64) * cell, cell
+        inv = inv.reshape(-1)
+        is_dense = cnt >= CELL_MIN_POINTS
+        if is_dense.any() or cell * 2 > CELL_MAX_M + 1e-9:
+            break
         cell *= 2
+    if not is_dense.any():
+        return np.zeros((0, 3)), np.zeros((0, 3)), cell, 0
+    # clusters: the dense cells' 26-connected components
+    dk = keys[is_dense]
+    lo = dk.min(axis=0)
+    occupied = np.zeros(dk.max(axis=0) - lo + 1, bool)
+    occupied[tuple((dk - lo).T)] = True
+    labels, n = ndimage.label(occupied, np.ones((3, 3, 3), bool))
+    cluster = np.zeros(len(keys), np.int64)
+    cluster[is_dense] = labels[tuple((dk - lo).T)]
+    point_cluster = cluster[inv]
+    # the positions behind each cluster's points
+    pairs = np.unique(np.stack([point_cluster, pos], axis=1)[point_cluster > 0], axis=0)
+    positions = np.bincount(pairs[:, 0], minlength=n + 1)
+    keep = positions >= MIN_POSITIONS
+    keep[0] = False
+    return (pts[keep[point_cluster]], keys[keep[cluster]].astype(np.float64) * cell, cell,
+            int(np.count_nonzero(~keep[1:])))
 
 
 def _subsample(n: int, limit: int) -> NDArray[np.int64]:
     return np.arange(n) if n <= limit else np.linspace(0, n - 1, limit).astype(np.int64)
 
 
-def _pair_points(o: NDArray, d: NDArray, g: NDArray, cap: float) -> NDArray:
+def _pair_points(o: NDArray, d: NDArray, g: NDArray, cap: float) -> tuple[NDArray, NDArray]:
     """Where each bright ray meets the others: (K, 3) points at the median depth (along the ray)
     of its meetings with rays from other capture positions (closest approach of pairs at least
     :data:`MIN_PAIR_DEG` apart, in front of both origins, within ``cap``, missing each other by
     at most ``MISS_M + MISS_SLOPE x depth``), for rays with at least :data:`MIN_MEETINGS`. Rays
     that hit one spot of a lamp meet on it; those hitting different spots of a large panel meet
-    in front of it or behind it at random, so the median lies on it."""
-    out = []
+    in front of it or behind it at random, so the median lies on it. Also returns the (K,) rows
+    of ``o`` the points belong to."""
+    out, rows_out = [], []
     sin2 = math.sin(math.radians(MIN_PAIR_DEG)) ** 2
     for s0 in range(0, len(o), PAIR_BLOCK):
         oi, di, gi = o[s0:s0 + PAIR_BLOCK, None, :], d[s0:s0 + PAIR_BLOCK, None, :], g[s0:s0 + PAIR_BLOCK, None]
@@ -176,11 +212,15 @@ def _pair_points(o: NDArray, d: NDArray, g: NDArray, cap: float) -> NDArray:
             with np.errstate(all="ignore"):
                 depth = np.nanmedian(np.where(ok[rows], si[rows], np.nan), axis=1)
             out.append(o[s0:s0 + PAIR_BLOCK][rows] + depth[:, None] * d[s0:s0 + PAIR_BLOCK][rows])
-    return np.concatenate(out) if out else np.zeros((0, 3))
+            rows_out.append(s0 + np.flatnonzero(rows))
+    if not out:
+        return np.zeros((0, 3)), np.zeros(0, np.int64)
+    return np.concatenate(out), np.concatenate(rows_out)
 
 
 def room_reach(origins: ArrayLike, dirs: ArrayLike, luminance: ArrayLike, solid_angle: ArrayLike, *,
-               cap_m: float = REACH_CAP_M, base_m: float = FALLBACK_M) -> RoomReach:
+               cap_m: float = REACH_CAP_M, base_m: float = FALLBACK_M,
+               frames: ArrayLike | None = None) -> RoomReach:
     """Grid bounds that hold every local light the bright rays converge on (module notes).
 
     Parameters
@@ -216,8 +256,14 @@ def room_reach(origins: ArrayLike, dirs: ArrayLike, luminance: ArrayLike, solid_
     bright = np.flatnonzero(ok & (y >= tau)) if tau > 0 else np.zeros(0, np.int64)
     centre = o[ok].mean(axis=0)
     ob_all, db_all = o[bright], d[bright] / np.linalg.norm(d[bright], axis=1, keepdims=True)
-    _, g_all = np.unique(np.round(ob_all, 4), axis=0, return_inverse=True)
-    g_all = g_all.reshape(-1)
+    if frames is not None:
+        fr = np.asarray(frames).reshape(-1)
+        if fr.shape != y.shape:
+            raise VolumeError(f"room reach: frames has {fr.size} entries for {y.size} rays")
+        g_all = fr[bright].astype(np.int64)
+    else:
+        _, g_all = np.unique(np.round(ob_all, 4), axis=0, return_inverse=True)
+        g_all = g_all.reshape(-1)
     stats: dict[str, Any] = {"threshold": tau, "bright_rays": int(bright.size), "cap_m": float(cap_m),
                              "base_m": float(base_m), "threshold_statistics": tstats}
     base = (tuple(lo.tolist()), tuple(hi.tolist()))
@@ -228,22 +274,19 @@ def room_reach(origins: ArrayLike, dirs: ArrayLike, luminance: ArrayLike, solid_
         if todo.size < (MIN_ROUND_RAYS if rounds else 1):
             break
         pick = todo[_subsample(todo.size, PAIR_RAYS)]
-        pts = _pair_points(ob_all[pick], db_all[pick], g_all[pick], float(cap_m))
+        pts, rows = _pair_points(ob_all[pick], db_all[pick], g_all[pick], float(cap_m))
         rnd: dict[str, Any] = {"rays": int(todo.size), "paired": int(pick.size), "rays_meeting": int(len(pts))}
         rounds.append(rnd)
         if len(pts) < MIN_POINTS:
             break
-        dense, cells, cell = _dense_points(pts)
-        rnd.update(dense_cells=int(len(cells)), cell_m=cell)
+        dense, cells, cell, dropped = _dense_points(pts, g_all[pick][rows])
+        rnd.update(dense_cells=int(len(cells)), cell_m=cell, clusters_dropped=dropped)
         if len(dense) == 0:
             break
         dense_parts.append(dense)
         rnd["lights_bounds"] = [dense.min(axis=0).tolist(), dense.max(axis=0).tolist()]
         todo = todo[_unexplained(ob_all[todo], db_all[todo], cells, cell, float(cap_m))]
-    stats["rays_meeting"] = rounds[0]["rays_meeting"] if rounds else 0
     stats["rounds"] = rounds
-    if rounds and "cell_m" in rounds[0]:
-        stats["dense_cells"], stats["cell_m"] = rounds[0]["dense_cells"], rounds[0]["cell_m"]
     if not rounds or rounds[0]["rays_meeting"] < MIN_POINTS:
         return RoomReach(base, base, f"rays within {base_m:g} m (bright rays meet nowhere)", stats)
     if not dense_parts:
