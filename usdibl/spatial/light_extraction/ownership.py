@@ -33,10 +33,21 @@ OWN_CHUNK_POINTS = 4_000_000
 
 
 def _region_mask(crop: Crop, cand: Candidate) -> NDArray:
+    """The region's voxels dilated by :data:`OWN_DILATION_VOXELS`, over the whole crop; the
+    dilation runs in the region's bounding box grown by the dilation (the same voxels: a
+    3 x 3 x 3 step reaches one voxel), not over the grid (1.2 s a region at full size)."""
     mask = np.zeros(crop.shape, dtype=bool)
-    mask[tuple(cand.loc.T)] = True
-    if OWN_DILATION_VOXELS > 0:
-        mask = ndimage.binary_dilation(mask, structure=np.ones((3, 3, 3), bool), iterations=OWN_DILATION_VOXELS)
+    loc = np.asarray(cand.loc, dtype=np.int64).reshape(-1, 3)
+    if loc.size == 0:
+        return mask
+    pad = max(int(OWN_DILATION_VOXELS), 0)
+    lo = np.maximum(loc.min(axis=0) - pad, 0)
+    hi = np.minimum(loc.max(axis=0) + pad + 1, np.asarray(crop.shape))
+    box = np.zeros(tuple((hi - lo).tolist()), dtype=bool)
+    box[tuple((loc - lo).T)] = True
+    if pad > 0:
+        box = ndimage.binary_dilation(box, structure=np.ones((3, 3, 3), bool), iterations=pad)
+    mask[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = box
     return mask
 
 

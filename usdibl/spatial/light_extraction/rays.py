@@ -5,6 +5,7 @@ light claimed each ray); :class:`RaySet` is the subset near one region.
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -15,6 +16,11 @@ from .threshold import volume_weights
 from .vectors import normalised
 
 __all__ = ["RaySet", "SampleSet", "subsample_rays", "plane_hits", "line_distance", "GRAZING_COS"]
+
+#: A frame whose ray origins spread further than this from their centre (metres) is searched
+#: ray by ray in :meth:`SampleSet.near` (a mirror ball's origins lie on the ball, centimetres
+#: apart; samples without frames share frame 0 across every position).
+MAX_CONE_SPREAD_M = 0.5
 
 #: Smallest |cos| between a ray and a plane for its hit to be used by the plane search (0.1:
 #: about 84 degrees; a more grazing hit lands far from where it crossed the cone).
@@ -56,6 +62,7 @@ class SampleSet:
                       else np.ascontiguousarray(frame, dtype=np.int64).reshape(-1))
         fp = getattr(samples, "footprint", None)  # a pixel's long side (radians; a mirror ball's rim), or None
         self.long_side = None if fp is None else np.ascontiguousarray(fp, dtype=np.float64).reshape(-1)
+        self._cones: list[tuple[NDArray, NDArray, float, Any]] | None = None
 
     def __len__(self) -> int:
         return int(self.y.shape[0])
@@ -82,12 +89,59 @@ class SampleSet:
         p_max = np.maximum(sa / p_min, p_min)
         return 0.5 * np.sqrt(p_min * p_min + p_max * p_max)
 
+    def _frame_cones(self) -> list[tuple[NDArray, NDArray, float, Any]]:
+        """Per capture frame: its valid rays' indices, their origins' centre and spread (metres)
+        and a k-d tree of their directions (built once, on the first :meth:`near`)."""
+        if self._cones is None:
+            from scipy.spatial import cKDTree
+
+            cones = []
+            valid = np.flatnonzero(self.valid)
+            order = valid[np.argsort(self.frame[valid], kind="stable")]
+            starts = np.flatnonzero(np.diff(self.frame[order], prepend=np.int64(-2 ** 62)))
+            for k in np.split(order, starts[1:]):
+                k = np.sort(k)
+                centre = self.o[k].mean(axis=0)
+                spread = float(np.sqrt(np.max(np.sum((self.o[k] - centre) ** 2, axis=1))))
+                cones.append((k, centre, spread, cKDTree(self.d[k]) if spread <= MAX_CONE_SPREAD_M else None))
+            self._cones = cones
+        return self._cones
+
+    def _candidates(self, c: NDArray, radius: float) -> NDArray:
+        """Indices (ascending) of every valid ray that may pass within ``radius`` of c: per frame,
+        the directions within the cone from the frame's origins that holds all such rays."""
+        out = []
+        for k, centre, spread, tree in self._frame_cones():
+            dist = float(np.linalg.norm(c - centre))
+            if tree is None or dist - spread <= radius:       # c among (or next to) the origins
+                out.append(k)
+                continue
+            # a ray from within `spread` of the centre that passes within `radius` of c leaves at
+            # most asin(radius / (dist - spread)) + asin(spread / dist) from the centre's view of c
+            ang = math.asin(min(1.0, radius / (dist - spread))) + math.asin(min(1.0, spread / dist))
+            chord = 2.0 * math.sin(min(ang, math.pi) / 2.0) * (1.0 + 1e-9) + 1e-12
+            hit = tree.query_ball_point((c - centre) / dist, chord)
+            if hit:
+                out.append(k[np.asarray(hit, dtype=np.int64)])
+        return np.sort(np.concatenate(out)) if out else np.zeros(0, np.int64)
+
     def near(self, c: NDArray, radius: float) -> RaySet:
-        """Unclaimed valid rays whose forward half-line passes within ``radius`` of c."""
-        w = np.asarray(c, dtype=np.float64) - self.o
-        tt = np.einsum("ij,ij->i", w, self.d)
+        """Unclaimed valid rays whose forward half-line passes within ``radius`` of c.
+
+        Notes
+        -----
+        The exact test (distance of the forward half-line from c) runs on the rays of each frame
+        whose directions lie in the cone that holds every ray passing that close
+        (:meth:`_candidates`), not on all rays: the same rays, in the same order, at a fraction of
+        the cost (family seed 11: 465 calls over 3.5 M rays took 287 of the extraction's 513 s).
+        """
+        c = np.asarray(c, dtype=np.float64)
+        cand = self._candidates(c, float(radius))
+        w = c - self.o[cand]
+        d = self.d[cand]
+        tt = np.einsum("ij,ij->i", w, d)
         dist2 = np.einsum("ij,ij->i", w, w) - tt * tt
-        idx = np.flatnonzero(self.valid & (tt > 0) & (dist2 < radius * radius) & (self.claimed == 0))
+        idx = cand[(tt > 0) & (dist2 < radius * radius) & (self.claimed[cand] == 0)]
         return RaySet(idx, self.o[idx], self.d[idx], self.y[idx], self.rgb[idx], self.sa[idx])
 
 
