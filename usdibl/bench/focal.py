@@ -8,7 +8,11 @@
   (:func:`usdibl.spatial.reference_visits`) on a subset of the same rays;
 - how time and memory grow with the number of rays, the grid size (64^3 to 1024^3) and the
   occupancy (rays filling the volume vs a narrow bundle, the cone of a light);
-- the time of a 512 x 512 focal-surface slice.
+- the time of a 512 x 512 focal-surface slice;
+- the light search's ray lookup (:meth:`usdibl.spatial.light_extraction.rays.SampleSet.near`:
+  the rays passing within a radius of a point) on panorama rays of 27 capture positions, per
+  frame in a cone of directions against the brute-force test over every ray, with the check
+  that both return the same rays.
 
 Memory is the kernel's own account (touched bricks x 32 KiB over all threads, plus brick
 tables) and the process's peak RSS. It writes ``focal.json`` (the returned dict) and
@@ -266,12 +270,76 @@ def bench_focal(out_dir: Path, quick: bool = False) -> dict[str, Any]:
     del rays
     res["scaling_rays"] = _scaling_rays(quick, grid, cap)
     res["scaling_grid"] = _scaling_grid(quick, cap)
+    res["ray_lookup"] = _ray_lookup(quick)
     res["peak_rss_mib"] = _peak_rss_mib()
     res["load_after"] = _load()
     res["seconds_total"] = time.perf_counter() - t_start
     (out_dir / "focal.json").write_text(json.dumps(res, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     (out_dir / "focal.md").write_text(_markdown(res), encoding="utf-8")
     return res
+
+
+#: The ray lookup's problem: 27 capture positions (a 3 x 3 x 3 probe grid, 0.75 m apart) of
+#: lat-long panoramas, 128 wide (quick) or 512 (the family's full size: 3.5 M rays), and points
+#: and radii like the light search's (a lamp's window, 5 - 70 cm, 0.5 - 4 m from the grid).
+_LOOKUP_WIDTHS = {True: 128, False: 512}
+_LOOKUP_QUERIES = 40
+
+
+def _ray_lookup(quick: bool) -> dict[str, Any]:
+    """The light search's ray lookup, cone per frame against brute force (same process)."""
+    from types import SimpleNamespace
+
+    from ..spatial.light_extraction.rays import SampleSet
+
+    width = _LOOKUP_WIDTHS[bool(quick)]
+    d1 = panorama_rays(width, 1)[1]
+    g = (np.arange(3) - 1) * 0.75
+    probes = np.stack(np.meshgrid(g, g + 1.5, g, indexing="ij"), -1).reshape(-1, 3)
+    o = np.repeat(probes, len(d1), axis=0)
+    d = np.tile(d1, (len(probes), 1))
+    frame = np.repeat(np.arange(len(probes)), len(d1))
+    rng = np.random.default_rng(12)
+    smp = SampleSet(SimpleNamespace(origins=o, dirs=d, radiance=rng.uniform(0.1, 5.0, (len(o), 3)),
+                                    solid_angle=np.full(len(o), 4 * np.pi / len(d1)), frame=frame))
+    t = time.perf_counter()
+    smp.near(np.zeros(3), 0.1)                       # builds the per-frame trees
+    build = time.perf_counter() - t
+    dirs = _unit(rng.normal(size=(_LOOKUP_QUERIES, 3)))
+    pts = probes.mean(axis=0) + dirs * rng.uniform(0.5, 4.0, (_LOOKUP_QUERIES, 1))
+    radii = rng.uniform(0.05, 0.7, _LOOKUP_QUERIES)
+    t_cone = t_brute = 0.0
+    same, found = True, 0
+    for c, r in zip(pts, radii):
+        t = time.perf_counter()
+        got = smp.near(c, float(r)).idx
+        t_cone += time.perf_counter() - t
+        t = time.perf_counter()
+        w = c - smp.o
+        tt = np.einsum("ij,ij->i", w, smp.d)
+        dist2 = np.einsum("ij,ij->i", w, w) - tt * tt
+        ref = np.flatnonzero(smp.valid & (tt > 0) & (dist2 < r * r) & (smp.claimed == 0))
+        t_brute += time.perf_counter() - t
+        same &= bool(np.array_equal(got, ref))
+        found += int(ref.size)
+    return {"rays": int(len(o)), "positions": int(len(probes)), "width": width, "queries": _LOOKUP_QUERIES,
+            "rays_found_mean": found / _LOOKUP_QUERIES, "build_seconds": build,
+            "cone_ms": 1e3 * t_cone / _LOOKUP_QUERIES, "brute_ms": 1e3 * t_brute / _LOOKUP_QUERIES,
+            "speedup": t_brute / max(t_cone, 1e-12), "identical": same}
+
+
+def _lookup_markdown(lk: dict[str, Any] | None) -> list[str]:
+    """The ray-lookup section's lines (none without its results)."""
+    if not lk:
+        return []
+    return ["", "## The light search's ray lookup (rays within a radius of a point)", "",
+            f"{lk['positions']} capture positions of {lk['width']}-wide lat-longs ({lk['rays']:,} rays), "
+            f"{lk['queries']} points 0.5 - 4 m from the grid, radii 5 - 70 cm "
+            f"({lk['rays_found_mean']:,.0f} rays found on average).", "",
+            "| per-frame cone (ms) | brute force over every ray (ms) | speedup | same rays | trees built (s) |",
+            "|---:|---:|---:|---|---:|",
+            f"| {lk['cone_ms']:.1f} | {lk['brute_ms']:.1f} | {lk['speedup']:.1f}x | "
+            f"{'yes' if lk['identical'] else 'NO'} | {lk['build_seconds']:.2f} |"]
 
 
 def _avail_bytes() -> int:
@@ -325,6 +393,7 @@ def _markdown(res: dict[str, Any]) -> str:
             lines.append(f"| {row['grid']}^3 | {row['occupancy']} | {row['rays']:,} | {row['seconds_wall']:.2f} | "
                          f"{row['updates_per_s_wall'] / 1e6:.1f} | {row['voxels']:,} | {row['bricks']:,} | "
                          f"{row['accumulator_mib']:,.1f} | {row['brick_fill']:.2f} | {row['dense_bytes_mib']:,.0f} |")
+    lines += _lookup_markdown(res.get("ray_lookup"))
     lines += ["", f"Memory cap for these runs: {res['memory_cap_mib']:,.0f} MiB "
               "(refusals carry the kernel's estimate). "
               f"Peak RSS of the process: {res['peak_rss_mib']:,.0f} MiB. Total {res['seconds_total']:.0f} s.", ""]
