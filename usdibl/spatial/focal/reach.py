@@ -218,6 +218,17 @@ def _pair_points(o: NDArray, d: NDArray, g: NDArray, cap: float) -> tuple[NDArra
     return np.concatenate(out), np.concatenate(rows_out)
 
 
+def _positions(frames: ArrayLike | None, n: int, bright: NDArray, ob: NDArray) -> NDArray[np.int64]:
+    """The capture position of each bright ray: its frame, or (without frames) its origin to
+    0.1 mm."""
+    if frames is None:
+        return np.unique(np.round(ob, 4), axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
+    fr = np.asarray(frames).reshape(-1)
+    if fr.size != n:
+        raise VolumeError(f"room reach: frames has {fr.size} entries for {n} rays")
+    return fr[bright].astype(np.int64)
+
+
 def room_reach(origins: ArrayLike, dirs: ArrayLike, luminance: ArrayLike, solid_angle: ArrayLike, *,
                cap_m: float = REACH_CAP_M, base_m: float = FALLBACK_M,
                frames: ArrayLike | None = None) -> RoomReach:
@@ -256,14 +267,7 @@ def room_reach(origins: ArrayLike, dirs: ArrayLike, luminance: ArrayLike, solid_
     bright = np.flatnonzero(ok & (y >= tau)) if tau > 0 else np.zeros(0, np.int64)
     centre = o[ok].mean(axis=0)
     ob_all, db_all = o[bright], d[bright] / np.linalg.norm(d[bright], axis=1, keepdims=True)
-    if frames is not None:
-        fr = np.asarray(frames).reshape(-1)
-        if fr.shape != y.shape:
-            raise VolumeError(f"room reach: frames has {fr.size} entries for {y.size} rays")
-        g_all = fr[bright].astype(np.int64)
-    else:
-        _, g_all = np.unique(np.round(ob_all, 4), axis=0, return_inverse=True)
-        g_all = g_all.reshape(-1)
+    g_all = _positions(frames, y.size, bright, ob_all)
     stats: dict[str, Any] = {"threshold": tau, "bright_rays": int(bright.size), "cap_m": float(cap_m),
                              "base_m": float(base_m), "threshold_statistics": tstats}
     base = (tuple(lo.tolist()), tuple(hi.tolist()))

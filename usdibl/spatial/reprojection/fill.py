@@ -213,7 +213,7 @@ def relight_fill(atlases: Sequence[Any], radiance: Sequence[NDArray], observed: 
 #: grow into the unseen gaps and their grown faces take the front's finish where the truth sees the
 #: walls: seed 0 corner_3 31.2 % off, 36.3 % on (002eb12; docs/spatial_family.md, eighth session, HG).
 #: Measured again with GROW_UNSEEN on (ninth session, H4; f182fd2, full size, against the table of
-#: docs/bench/spatial-family-full.json): seed 13 corner_2 15.7 -> 10.8 % (still failing), seed 16
+#: docs/bench/spatial-family-full.session8.json): seed 13 corner_2 15.7 -> 10.8 % (still failing), seed 16
 #: over_box_0 15.2 -> 15.6 % (its box's grown back does take the front's finish, 13806 texels: the
 #: point's error is the +x room side, wall_xpos, not the fill); every other point of both rooms
 #: within 0.5 points, no target changed. With seed 0's 31.2 -> 36.3 % a wash: still off.
