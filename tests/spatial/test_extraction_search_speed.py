@@ -76,3 +76,47 @@ def test_region_mask_is_the_whole_grid_dilation(seed, n, edge):
     ref[tuple(loc.T)] = True
     ref = ndimage.binary_dilation(ref, structure=np.ones((3, 3, 3), bool), iterations=OWN_DILATION_VOXELS)
     assert np.array_equal(got, ref)
+
+
+def _reference_fields(volume, lo, hi, y_all):
+    """The dense window as it was built before the tenth session (three index arrays)."""
+    shape = tuple(int(x) for x in (np.asarray(hi) - lo + 1))
+    ijk = volume.ijk.astype(np.int64)
+    sel = np.all((ijk >= lo) & (ijk <= np.asarray(hi)), axis=1)
+    loc = tuple((ijk[sel] - lo).T)
+    f = {k: np.zeros(shape, np.float32) for k in ("y", "q", "count")}
+    rgb = np.zeros((3,) + shape, np.float32)
+    ys = y_all[sel]
+    var = np.maximum(volume.luminance_variance[sel].astype(np.float64), 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f["q"][loc] = np.where(ys * ys + var > 0, ys * ys / (ys * ys + var), 0.0)
+    f["y"][loc] = ys
+    f["count"][loc] = volume.count[sel].astype(np.float32)
+    for c in range(3):
+        rgb[c][loc] = volume.mean[sel, c]
+    return f, rgb
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), whole=st.booleans())
+def test_crop_fields_are_the_three_index_scatter(seed, whole):
+    from usdibl.spatial.light_extraction.crop import Crop
+
+    rng = np.random.default_rng(seed)
+    dims = np.array([19, 11, 23])
+    flat = rng.choice(int(np.prod(dims)), size=700, replace=False)
+    ijk = np.stack(np.unravel_index(np.sort(flat), tuple(dims)), axis=1).astype(np.int32)
+    mean = rng.uniform(0.0, 50.0, (len(ijk), 3)).astype(np.float32)
+    mean[::13] = 0.0                                     # y = 0 and var = 0: q is 0
+    var = rng.uniform(-1.0, 30.0, len(ijk)).astype(np.float32)      # a negative variance is 0
+    grid = SimpleNamespace(voxel_size=0.05, dims=tuple(dims), bounds_min=(0.0, 0.0, 0.0),
+                           bounds_max=tuple(dims * 0.05))
+    vol = SimpleNamespace(grid=grid, ijk=ijk, mean=mean, luminance_variance=var,
+                          count=rng.integers(1, 40, len(ijk)).astype(np.uint32))
+    y = mean.astype(np.float64) @ np.array([0.2126, 0.7152, 0.0722])
+    lo, hi = (np.zeros(3, np.int64), dims - 1) if whole else (np.array([2, 1, 5]), np.array([15, 9, 20]))
+    got = Crop(vol, lo, hi, y)
+    ref, rgb = _reference_fields(vol, np.asarray(lo, np.int64), hi, y)
+    for k, v in ref.items():
+        assert np.array_equal(getattr(got, k), v), k
+    assert np.array_equal(got.rgb, rgb) and got.shape == ref["y"].shape

@@ -51,21 +51,41 @@ class Crop:
         if n > MAX_CROP_VOXELS:
             raise VolumeError(f"light extraction: the bright part of the volume spans {self.shape} voxels "
                               f"({n / 1e6:.0f} M); raise the threshold or the voxel size")
-        ijk = volume.ijk.astype(np.int64)
-        sel = np.all((ijk >= self.lo) & (ijk <= np.asarray(hi)), axis=1)
-        loc = tuple((ijk[sel] - self.lo).T)
+        # the stored voxels inside the window, as flat indices of the dense fields; few
+        # temporaries (on the 2-vCPU machine every fresh 150 MB array costs its page faults: the
+        # window of family seed 11, 18.6 M voxels, took 19 s)
+        sel = np.ones(len(volume.ijk), bool)
+        for a in range(3):
+            col = volume.ijk[:, a]
+            sel &= (col >= self.lo[a]) & (col <= int(hi[a]))
+        every = bool(sel.all())
+        ijk = volume.ijk if every else volume.ijk[sel]
+        flat = ijk[:, 0].astype(np.int64)
+        flat -= self.lo[0]
+        for a in (1, 2):
+            flat *= self.shape[a]
+            flat += ijk[:, a]
+            flat -= self.lo[a]
         self.y = np.zeros(self.shape, np.float32)
         self.q = np.zeros(self.shape, np.float32)
         self.count = np.zeros(self.shape, np.float32)
         self.rgb = np.zeros((3,) + self.shape, np.float32)
-        ys = y_all[sel]
-        var = np.maximum(volume.luminance_variance[sel].astype(np.float64), 0.0)
+        ys = y_all if every else y_all[sel]
+        # q = y^2 / (y^2 + var), 0 where the sum is not positive
+        y2 = ys * ys
+        den = np.maximum(volume.luminance_variance if every else volume.luminance_variance[sel], 0.0,
+                         dtype=np.float64)
+        den += y2
         with np.errstate(invalid="ignore", divide="ignore"):
-            self.q[loc] = np.where(ys * ys + var > 0, ys * ys / (ys * ys + var), 0.0)
-        self.y[loc] = ys
-        self.count[loc] = volume.count[sel].astype(np.float32)
+            q = np.divide(y2, den, out=np.zeros(den.shape, np.float64), where=den > 0)
+        del y2, den
+        self.q.reshape(-1)[flat] = q
+        del q
+        self.y.reshape(-1)[flat] = ys
+        self.count.reshape(-1)[flat] = volume.count if every else volume.count[sel]
+        mean = volume.mean if every else volume.mean[sel]
         for c in range(3):
-            self.rgb[c][loc] = volume.mean[sel, c]
+            self.rgb[c].reshape(-1)[flat] = mean[:, c]
         self.claimed = np.zeros(self.shape, np.int32)     # 0 free, k > 0 region k
         self.dims = np.asarray(g.dims, dtype=np.int64)
         self.bmin = np.asarray(g.bounds_min, dtype=np.float64)
