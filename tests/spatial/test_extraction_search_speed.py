@@ -30,6 +30,8 @@ def _samples(rng, kind: str):
 
 
 def _brute(smp: SampleSet, c, r):
+    """The exact test over every ray, written out (the reference ``near_exhaustive`` is checked
+    against it too)."""
     w = c - smp.o
     tt = np.einsum("ij,ij->i", w, smp.d)
     dist2 = np.einsum("ij,ij->i", w, w) - tt * tt
@@ -49,7 +51,7 @@ def test_near_is_the_brute_force_search(kind, c, r):
     c = np.asarray(c)
     got = smp.near(c, r)
     ref = _brute(smp, c, r)
-    assert np.array_equal(got.idx, ref)
+    assert np.array_equal(got.idx, ref) and np.array_equal(smp.near_exhaustive(c, r), ref)
     assert np.array_equal(got.o, smp.o[ref]) and np.array_equal(got.y, smp.y[ref])
 
 

@@ -315,10 +315,7 @@ def _ray_lookup(quick: bool) -> dict[str, Any]:
         got = smp.near(c, float(r)).idx
         t_cone += time.perf_counter() - t
         t = time.perf_counter()
-        w = c - smp.o
-        tt = np.einsum("ij,ij->i", w, smp.d)
-        dist2 = np.einsum("ij,ij->i", w, w) - tt * tt
-        ref = np.flatnonzero(smp.valid & (tt > 0) & (dist2 < r * r) & (smp.claimed == 0))
+        ref = smp.near_exhaustive(c, float(r))
         t_brute += time.perf_counter() - t
         same &= bool(np.array_equal(got, ref))
         found += int(ref.size)

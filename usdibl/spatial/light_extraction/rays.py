@@ -97,10 +97,9 @@ class SampleSet:
 
             cones = []
             valid = np.flatnonzero(self.valid)
-            order = valid[np.argsort(self.frame[valid], kind="stable")]
-            starts = np.flatnonzero(np.diff(self.frame[order], prepend=np.int64(-2 ** 62)))
+            order = valid[np.argsort(self.frame[valid], kind="stable")]     # each frame's rays ascending
+            _, starts = np.unique(self.frame[order], return_index=True)
             for k in np.split(order, starts[1:]):
-                k = np.sort(k)
                 centre = self.o[k].mean(axis=0)
                 spread = float(np.sqrt(np.max(np.sum((self.o[k] - centre) ** 2, axis=1))))
                 cones.append((k, centre, spread, cKDTree(self.d[k]) if spread <= MAX_CONE_SPREAD_M else None))
@@ -136,13 +135,22 @@ class SampleSet:
         the cost (family seed 11: 465 calls over 3.5 M rays took 287 of the extraction's 513 s).
         """
         c = np.asarray(c, dtype=np.float64)
-        cand = self._candidates(c, float(radius))
-        w = c - self.o[cand]
-        d = self.d[cand]
-        tt = np.einsum("ij,ij->i", w, d)
-        dist2 = np.einsum("ij,ij->i", w, w) - tt * tt
-        idx = cand[(tt > 0) & (dist2 < radius * radius) & (self.claimed[cand] == 0)]
+        idx = self._passing(c, float(radius), self._candidates(c, float(radius)))
         return RaySet(idx, self.o[idx], self.d[idx], self.y[idx], self.rgb[idx], self.sa[idx])
+
+    def near_exhaustive(self, c: NDArray, radius: float) -> NDArray[np.int64]:
+        """The indices :meth:`near` returns, by the exact test over every ray (its reference: the
+        tests and ``usdibl bench focal`` compare the two)."""
+        c = np.asarray(c, dtype=np.float64)
+        return self._passing(c, float(radius), np.flatnonzero(self.valid))
+
+    def _passing(self, c: NDArray, radius: float, cand: NDArray) -> NDArray[np.int64]:
+        """Those of the valid rays ``cand`` (ascending) that are unclaimed and whose forward
+        half-line passes within ``radius`` of c."""
+        w = c - self.o[cand]
+        tt = np.einsum("ij,ij->i", w, self.d[cand])
+        dist2 = np.einsum("ij,ij->i", w, w) - tt * tt
+        return cand[(tt > 0) & (dist2 < radius * radius) & (self.claimed[cand] == 0)]
 
 
 def subsample_rays(rays: RaySet, limit: int) -> RaySet:
