@@ -6,7 +6,7 @@ stereo have something to match. Depth-from-focus stand-ins are uniform points on
 """
 from __future__ import annotations
 
-from typing import Iterable
+from typing import Callable, Iterable
 
 import numpy as np
 
@@ -25,6 +25,20 @@ def box_hit(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray, inside
         return tmax.min(axis=1), np.argmin(tmax, axis=1)
     tn, tf = tmin.max(axis=1), tmax.min(axis=1)
     return np.where((tn <= tf) & (tn > 0), tn, np.inf), np.argmax(tmin, axis=1)
+
+
+def face_shading(hit: np.ndarray, axis: np.ndarray, d: np.ndarray,
+                 texture: Callable[[str, np.ndarray, np.ndarray], np.ndarray]) -> np.ndarray:
+    """Radiance of rays ``d`` at their hits ``hit`` on the inside of a box room, ``axis`` the hit
+    face's axis: ``texture(face, u, v)`` with face ``"xpos"`` .. ``"zneg"`` (the wall the ray
+    travels towards) and (u, v) the hit's other two coordinates in axis order."""
+    lum = np.zeros(len(hit))
+    for a in range(3):
+        others = [k for k in range(3) if k != a]
+        for sign, name in ((1, "pos"), (-1, "neg")):
+            m = (axis == a) & (np.sign(d[:, a]) == sign)
+            lum[m] = texture(f"{'xyz'[a]}{name}", hit[m, others[0]], hit[m, others[1]])
+    return lum
 
 
 def soft_checker(base: float, period: float, u: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ from usdibl.probe.latlong import latlong_directions
 from usdibl.spatial.geom.face_sweep import MIN_CONTRAST, probe_views, sweep_face
 from usdibl.spatial.geometry import PointCloud, fit_geometry
 
-from box_room import face_points, focal_cloud, world_xmax
+from box_room import face_points, face_shading, focal_cloud, world_xmax
 
 #: The true room (world, metres): the far +X wall at 4.1 m, 5 m from the probes.
 LO = np.array([-2.0, 0.0, -2.2])
@@ -64,12 +64,7 @@ def _rays(flat_xpos: bool = False, width: int = 128, dark_window: bool = False):
     axis = np.argmin(t, axis=1)
     tt = t[np.arange(len(t)), axis]
     hit = o + tt[:, None] * dd
-    lum = np.zeros(len(o))
-    for a in range(3):
-        for sign, name in ((1, "pos"), (-1, "neg")):
-            m = (axis == a) & (np.sign(dd[:, a]) == sign)
-            others = [k for k in range(3) if k != a]
-            lum[m] = _texture(f"{'xyz'[a]}{name}", hit[m, others[0]], hit[m, others[1]], flat_xpos, dark_window)
+    lum = face_shading(hit, axis, dd, lambda f, u, v: _texture(f, u, v, flat_xpos, dark_window))
     frame = np.repeat(np.arange(len(g)), len(d))
     return o, dd, np.repeat(lum[:, None], 3, axis=1).astype(np.float32), frame
 

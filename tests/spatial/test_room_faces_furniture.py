@@ -22,7 +22,7 @@ from usdibl.spatial.geom import room_faces
 from usdibl.spatial.geom.face_sweep import probe_views
 from usdibl.spatial.geometry import PointCloud, fit_geometry
 
-from box_room import face_points, focal_cloud, world_xmax
+from box_room import face_points, face_shading, focal_cloud, world_xmax
 
 #: The true room (world, metres): the +X wall at 4.1 m, 4.3 - 5.5 m from the probes.
 LO = np.array([-2.0, 0.0, -2.2])
@@ -56,12 +56,7 @@ def _views():
         t = np.minimum(np.where(dd > 0, (HI - o) / dd, np.inf), np.where(dd < 0, (LO - o) / dd, np.inf))
     axis = np.argmin(t, axis=1)
     hit = o + t[np.arange(len(t)), axis][:, None] * dd
-    lum = np.zeros(len(o))
-    for a in range(3):
-        for sign, name in ((1, "pos"), (-1, "neg")):
-            m = (axis == a) & (np.sign(dd[:, a]) == sign)
-            others = [k for k in range(3) if k != a]
-            lum[m] = _texture(f"{'xyz'[a]}{name}", hit[m, others[0]], hit[m, others[1]])
+    lum = face_shading(hit, axis, dd, _texture)
     return probe_views(o, dd, np.repeat(lum[:, None], 3, axis=1).astype(np.float32), np.repeat(np.arange(len(g)), len(d)))
 
 

@@ -24,7 +24,7 @@ from usdibl.spatial.geom import face_sweep
 from usdibl.spatial.geom.face_sweep import probe_views, sweep_face
 from usdibl.spatial.geometry import PointCloud, fit_geometry
 
-from box_room import box_hit, face_points, focal_cloud, soft_checker, world_xmax
+from box_room import box_hit, face_points, face_shading, focal_cloud, soft_checker, world_xmax
 
 #: The true room (world, metres): the +X wall at 4.1 m, 5 m from the probes.
 LO = np.array([-2.0, 0.0, -2.2])
@@ -86,12 +86,7 @@ def _views(window: str | None, turn_deg: float = TRACKING_DEG):
     dd = np.concatenate([_turned(d, turn_deg, rng) for _ in g])    # where each probe's pixels look
     t, axis = box_hit(o, dd, LO, HI, inside=True)
     hit = o + t[:, None] * dd
-    lum = np.zeros(len(o))
-    for a in range(3):
-        for sign, name in ((1, "pos"), (-1, "neg")):
-            m = (axis == a) & (np.sign(dd[:, a]) == sign)
-            others = [k for k in range(3) if k != a]
-            lum[m] = _wall(f"{'xyz'[a]}{name}", hit[m, others[0]], hit[m, others[1]])
+    lum = face_shading(hit, axis, dd, _wall)
     if window:
         (y0, y1), (z0, z1) = WINDOW
         w = (axis == 0) & (dd[:, 0] > 0) & (hit[:, 1] > y0) & (hit[:, 1] < y1) & (hit[:, 2] > z0) & (hit[:, 2] < z1)
