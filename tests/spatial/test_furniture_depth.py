@@ -25,7 +25,7 @@ def _rays(cab_lo: np.ndarray, cab_hi: np.ndarray) -> SightRays:
 
 def _evidence(rays: SightRays):
     band = GROW_BAND_TOLERANCES * TOL
-    return lambda lo, hi: slab_evidence(rays, lo, hi, band, band)
+    return lambda lo, hi, _box: slab_evidence(rays, lo, hi, band, band)
 
 
 def _room() -> RoomFrame:

@@ -38,7 +38,7 @@ def _grow(rays: SightRays, unseen: bool, monkeypatch) -> tuple[np.ndarray, np.nd
     monkeypatch.setattr(furniture, "GROW_UNSEEN", unseen)
     band = GROW_BAND_TOLERANCES * TOL
     room = RoomFrame(np.eye(3), LO, HI, TOL)
-    return grow_depth(FIT_LO, FIT_HI, room, lambda lo, hi: slab_evidence(rays, lo, hi, band, band), [],
+    return grow_depth(FIT_LO, FIT_HI, room, lambda lo, hi, _box: slab_evidence(rays, lo, hi, band, band), [],
                       step=STEP, views=views())
 
 

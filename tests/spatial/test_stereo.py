@@ -11,9 +11,12 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+import pytest
 
 from usdibl.probe.latlong import latlong_directions
+from usdibl.spatial.geom import furniture
 from usdibl.spatial.geom.face_sweep import probe_views
+from usdibl.spatial.geom.furniture import GROW_BAND_TOLERANCES, RoomFrame, grow_depth, photo_evidence
 from usdibl.spatial.geom.stereo import stereo_points
 from usdibl.spatial.geometry import fit_geometry
 
@@ -108,3 +111,54 @@ def test_fit_geometry_with_probe_images_fits_the_cabinet_as_a_box():
     # and the box stays inside the cabinet: its back and +X side, seen only at grazing angles
     # over the top (2 - 3 texels a checker period at 128 px: few points), are short of the truth
     assert np.all(blo >= CAB_LO - BOX_TOL_M) and np.all(bhi <= CAB_HI + BOX_TOL_M), (blo, bhi)
+
+
+#: The growth's slab (a clustering cell: 3 tolerances of 5 cm).
+STEP = 0.15
+
+
+def _photo(box_aware: bool):
+    room = RoomFrame(np.eye(3), LO, HI, 0.05)
+    band = GROW_BAND_TOLERANCES * room.tolerance
+
+    def evidence(lo, hi, box):
+        return photo_evidence(_views(), room, lo, hi, STEP, band, box=box if box_aware else None)
+    return room, evidence
+
+
+@pytest.mark.parametrize("box_aware", [True, False])
+def test_growth_keeps_a_seen_front_out_of_the_free_floor_before_it(box_aware):
+    # boxes fitted to the cabinet's seen faces: the front 0 - 8 cm proud of the true front (family
+    # seed 0's cabinet: 4 cm), the unseen +X side short by 0 - 0.3 m. The slab of free floor before
+    # the front sees the cabinet's front face just under the top, inside the fitted footprint;
+    # counted as the slab's top (box=None: the evidence before this rule) the front grows a slab
+    # into the room (seed 0: front -1.81 -> -1.66, true -1.85)
+    room, evidence = _photo(box_aware)
+    grown_front, past_side = 0, 0
+    for x_hi in (1.2, 1.35, 1.5):
+        for proud in (0.0, 0.02, 0.04, 0.06, 0.08):
+            blo, bhi = CAB_LO.copy(), np.array([x_hi, CAB_HI[1], CAB_HI[2] + proud])
+            glo, ghi, info = grow_depth(blo, bhi, room, evidence, [], step=STEP, views=GRID)
+            grown_front += int(ghi[2] > bhi[2])
+            past_side += int(ghi[0] > CAB_HI[0] + 0.01)
+    if box_aware:   # the front stays; the unseen +X side never grows past the cabinet's
+        assert grown_front == 0 and past_side == 0
+    else:   # the defect the box-aware evidence removes
+        assert grown_front >= 3, grown_front
+
+
+def test_free_floor_before_a_front_is_seen_through_once_the_box_is_left_out():
+    # the slab of free floor just before the fitted front: leaving out the surfaces inside the
+    # box, well over the stop (GROW_FREE_SHARE, 0.5) of the rays see through it; counting the
+    # cabinet's front face under its top, the share falls to the stop (0.49 - 0.68 measured)
+    shares = []
+    for proud in (0.0, 0.02, 0.04, 0.06):
+        bhi = CAB_HI + np.array([0.0, 0.0, proud])
+        lo, hi = CAB_LO.copy(), bhi.copy()
+        lo[2], hi[2] = bhi[2], bhi[2] + STEP
+        top, through = _photo(True)[1](lo, hi, (CAB_LO, bhi))
+        top_all, through_all = _photo(False)[1](lo, hi, None)
+        assert through == through_all and top < top_all   # only the box's surfaces are left out
+        assert through / (top + through) >= 0.6, (proud, top, through)
+        shares.append(through_all / (top_all + through_all))
+    assert min(shares) < furniture.GROW_FREE_SHARE, shares

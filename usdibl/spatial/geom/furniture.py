@@ -124,6 +124,17 @@ GROW_UNSEEN_FREE_SHARE = 0.75
 #: 2.2 %); seeds 0, 1, 7, 9, 14, 20 lose no target (seed 0 corner_3 69 -> 31 %); make
 #: test's small family unchanged in its targets (docs/spatial_family.md, "Furniture tops at full size").
 GROW_UNSEEN = True
+#: Whether a face some capture position lies beyond (a front, a side seen) grows on evidence
+#: that leaves out the surfaces inside the box grown so far (:func:`photo_evidence`'s ``box``).
+#: Those positions see the free floor before the face; the rays they aim at the slab's top go on
+#: to meet the box's own face just under its top, which counted as the slab's top: at full size
+#: 8 seen faces of 7 rooms fitted within 3 - 6 cm of the truth grew a slab (15 cm) into free
+#: space (family seed 0's cabinet front -1.81 -> -1.66 m, true -1.85). An unseen face keeps the
+#: box's own top as evidence: its top is seen at a glancing angle, and a ray's surface found on
+#: the box short of the slab is what tells a top that goes on (seeds 16, 19: with the box left
+#: out there too, their backs stop after a slab, 0.8 and 0.6 m short); docs/spatial_family.md,
+#: "A seen face's growth and its own box".
+GROW_SEEN_OWN_BOX = True
 #: The stats key of a furniture mesh cut from a stereo cluster by :func:`height_pieces`: the
 #: index of that cluster (its pieces share it).
 PIECE_OF_STAT = "stereo_piece_of"
@@ -305,15 +316,18 @@ def _limit(blo: NDArray, bhi: NDArray, room: RoomFrame, others: Sequence[tuple[N
     return face + sign * min(max(sign * (limit - face), 0.0), GROW_MAX_M)
 
 
-def photo_evidence(viewpoints, room: RoomFrame, lo: NDArray, hi: NDArray, step: float, band: float
-                   ) -> tuple[int, int]:
+def photo_evidence(viewpoints, room: RoomFrame, lo: NDArray, hi: NDArray, step: float, band: float,
+                   box: tuple[NDArray, NDArray] | None = None) -> tuple[int, int]:
     """:func:`slab_evidence` from the probe images: the rays of the capture positions above the
     top towards points on the slab's top (``step`` / 2 apart) and where each finds its surface
     photo-consistently (:func:`.stereo.sight_depths`; a room face that explains the ray is its
     surface): ``(top, through)``, the rays whose surface lies within ``band`` of the top's
     height over the slab (within half a ``step``; not on a wall: the box's fitted top may be a
     little high, and a shallow ray then finds the true top a slab or two on), and those whose surface lies beyond the point more
-    than ``band`` below the top (the floor) or on a wall."""
+    than ``band`` below the top (the floor) or on a wall. A surface inside the footprint of
+    ``box`` (the box grown so far, room frame) is not the slab's: the box's own top edge, or its
+    front face just below the top when the slab is free floor before it, would count as top.
+    """
     from .stereo import sight_depths
 
     h = 0.5 * step
@@ -331,9 +345,19 @@ def photo_evidence(viewpoints, room: RoomFrame, lo: NDArray, hi: NDArray, step: 
     wall = np.min(np.minimum(np.abs(hit[..., [0, 2]] - room.lo[[0, 2]]), np.abs(room.hi[[0, 2]] - hit[..., [0, 2]])),
                   axis=-1) <= band
     foot = np.all((hit[..., [0, 2]] >= lo[[0, 2]] - h) & (hit[..., [0, 2]] <= hi[[0, 2]] + h), axis=-1)
+    if box is not None:   # the box's own surface is not evidence of the slab beside it
+        foot &= ~np.all((hit[..., [0, 2]] > box[0][[0, 2]]) & (hit[..., [0, 2]] < box[1][[0, 2]]), axis=-1)
     top = ok & ~wall & foot & (np.abs(hit[..., 1] - hi[1]) <= band)
     through = ok & (wall | (hit[..., 1] < hi[1] - band)) & (depth > dist - band)
     return int(top.sum()), int(through.sum())
+
+
+def _seen(views: NDArray | None, axis: int, sign: int, face: float) -> bool:
+    """Whether some capture position ``views`` (room frame) lies beyond a box's face on side
+    ``sign`` of ``axis``: it sees the space before that face."""
+    if views is None or not len(views):
+        return False
+    return bool(np.any(sign * (np.asarray(views, dtype=np.float64)[:, axis] - face) > 0.0))
 
 
 def _free_share(views: NDArray | None, axis: int, sign: int, face: float) -> float:
@@ -341,11 +365,11 @@ def _free_share(views: NDArray | None, axis: int, sign: int, face: float) -> flo
     no capture position lies beyond (with :data:`GROW_UNSEEN`), else :data:`GROW_FREE_SHARE`."""
     if not GROW_UNSEEN or views is None or not len(views):
         return GROW_FREE_SHARE
-    seen = np.any(sign * (np.asarray(views, dtype=np.float64)[:, axis] - face) > 0.0)
-    return GROW_FREE_SHARE if seen else GROW_UNSEEN_FREE_SHARE
+    return GROW_FREE_SHARE if _seen(views, axis, sign, face) else GROW_UNSEEN_FREE_SHARE
 
 
-def grow_depth(blo: NDArray, bhi: NDArray, room: RoomFrame, evidence: Callable[[NDArray, NDArray], tuple[int, int]],
+def grow_depth(blo: NDArray, bhi: NDArray, room: RoomFrame,
+               evidence: Callable[[NDArray, NDArray, tuple[NDArray, NDArray] | None], tuple[int, int]],
                others: Sequence[tuple[NDArray, NDArray]], *, step: float, views: NDArray | None = None
                ) -> tuple[NDArray, NDArray, dict[str, Any]]:
     """A box fitted to the points of the faces the capture saw, grown to its unseen extent.
@@ -353,7 +377,9 @@ def grow_depth(blo: NDArray, bhi: NDArray, room: RoomFrame, evidence: Callable[[
     Each vertical face is moved outwards one slab (``step`` thick) at a time while the capture
     positions' rays see the box's top on the slab and fewer than :data:`GROW_FREE_SHARE` of
     those meeting it see through it (``evidence(lo, hi)`` of the slab: ``(top, through)`` ray
-    counts, :func:`slab_evidence` or :func:`photo_evidence`), at most :data:`GROW_MAX_M`, never beyond the
+    counts, :func:`slab_evidence` or :func:`photo_evidence`; ``evidence(lo, hi, box)``, ``box``
+    the box grown so far for a face some position lies beyond (:data:`GROW_SEEN_OWN_BOX`), else
+    None), at most :data:`GROW_MAX_M`, never beyond the
     room or into another box ``others`` it overlaps across (:func:`_limit`). A face the probes
     see (its front; a back seen from behind) has free space before it and stays where it is.
     With :data:`GROW_UNSEEN` and the capture positions ``views`` (room frame), a face none of
@@ -367,11 +393,14 @@ def grow_depth(blo: NDArray, bhi: NDArray, room: RoomFrame, evidence: Callable[[
             face = blo[axis] if sign < 0 else bhi[axis]
             limit, new = _limit(blo, bhi, room, others, axis, sign), face
             share = _free_share(views, axis, sign, face)
+            own = GROW_SEEN_OWN_BOX and _seen(views, axis, sign, face)
             while sign * (limit - new) >= 0.5 * step:
                 nxt = new + sign * min(step, sign * (limit - new))
                 slo, shi = blo.copy(), bhi.copy()
                 slo[axis], shi[axis] = min(new, nxt), max(new, nxt)
-                top, through = evidence(slo, shi)
+                cur_lo, cur_hi = blo.copy(), bhi.copy()
+                (cur_lo if sign < 0 else cur_hi)[axis] = new
+                top, through = evidence(slo, shi, (cur_lo, cur_hi) if own else None)
                 if top == 0 or through >= share * (top + through):
                     break
                 new = nxt
@@ -394,15 +423,15 @@ def _grown(blo: NDArray, bhi: NDArray, room: RoomFrame, volume, views: NDArray |
         return blo, bhi, {}
     band = GROW_BAND_TOLERANCES * room.tolerance
     if isinstance(viewpoints, ProbeViews) and len(viewpoints):
-        def evidence(lo: NDArray, hi: NDArray) -> tuple[int, int]:
-            return photo_evidence(viewpoints, room, lo, hi, cell, band)
+        def evidence(lo: NDArray, hi: NDArray, box: tuple[NDArray, NDArray] | None) -> tuple[int, int]:
+            return photo_evidence(viewpoints, room, lo, hi, cell, band, box=box)
     elif views is not None and len(views) and volume is not None and len(volume):
         rlo, rhi = blo.copy(), bhi.copy()
         rlo[[0, 2]] = np.maximum(room.lo[[0, 2]], blo[[0, 2]] - GROW_MAX_M)
         rhi[[0, 2]] = np.minimum(room.hi[[0, 2]], bhi[[0, 2]] + GROW_MAX_M)
         rays = sight_rays(volume, room.world_from_room, views, [(rlo, rhi)], threads=threads)
 
-        def evidence(lo: NDArray, hi: NDArray) -> tuple[int, int]:
+        def evidence(lo: NDArray, hi: NDArray, _box: tuple[NDArray, NDArray] | None) -> tuple[int, int]:
             return slab_evidence(rays, lo, hi, band, band)
     else:
         return blo, bhi, {}
