@@ -68,3 +68,43 @@ def test_shallow_box_with_unseen_back_stays_shallow(monkeypatch):
     lo, hi, info = _grow(_rays(FIT_LO, FIT_HI), True, monkeypatch)
     assert lo[0] >= FIT_LO[0] - STEP - 1e-9, (lo, info)
     assert not _over_top(lo, hi)
+
+
+@pytest.mark.parametrize("true_depth", [0.3, 0.6, 1.2])
+def test_box_seen_from_one_side_takes_its_depth_from_the_growth(true_depth, monkeypatch):
+    # only the cabinet's front was seen (its stereo points 0.1 m deep): cluster_box extends it by
+    # ONE_SIDED_DEPTH (1 m) whatever its depth; grown from its thin extent, it is as deep as the
+    # free space behind it says (family seeds 18 and 20: 0.82 and 0.51 m deep, extended to the wall
+    # and to 1.0 m; grown, 0.83 and 0.67 m)
+    monkeypatch.setattr(furniture, "GROW_UNSEEN", True)
+    true_lo = TRUE_HI - np.array([true_depth, TRUE_HI[1], TRUE_HI[2] - TRUE_LO[2]])
+    rays = _rays(true_lo, TRUE_HI)
+    band = GROW_BAND_TOLERANCES * TOL
+    room = RoomFrame(np.eye(3), LO, HI, TOL)
+
+    def grow(lo, hi):
+        return grow_depth(lo, hi, room, lambda a, b, _box: slab_evidence(rays, a, b, band, band), [], step=STEP,
+                          views=views())
+    thin_lo = FIT_HI - np.array([0.1, FIT_HI[1], FIT_HI[2] - FIT_LO[2]])
+    ext_lo = thin_lo - np.array([furniture.ONE_SIDED_DEPTH - 0.1, 0.0, 0.0])
+    glo, ghi, _ = furniture._grown_one_sided(ext_lo, FIT_HI, thin_lo, FIT_HI, grow)
+    assert abs(glo[0] - true_lo[0]) <= STEP + TOL, (true_depth, glo)
+    np.testing.assert_allclose(ghi, FIT_HI)
+    # without it, the extension's depth stands (1 m: 0.7 m too deep for the shallow cabinet)
+    monkeypatch.setattr(furniture, "ONE_SIDED_GROW", False)
+    olo, _, _ = furniture._grown_one_sided(ext_lo, FIT_HI, thin_lo, FIT_HI, grow)
+    assert olo[0] <= ext_lo[0] + 1e-9
+
+
+def test_one_sided_extension_stands_where_the_growth_finds_nothing():
+    calls = []
+
+    def grow(lo, hi):   # no evidence: nothing moves
+        calls.append((lo.copy(), hi.copy()))
+        return lo, hi, {"grown_m": {}}
+    thin_lo, thin_hi = np.array([-0.9, 0.0, -0.5]), np.array([-0.8, 0.9, 0.5])
+    ext_lo = np.array([-1.8, 0.0, -0.5])
+    glo, ghi, _ = furniture._grown_one_sided(ext_lo, thin_hi, thin_lo, thin_hi, grow)
+    np.testing.assert_allclose(calls[0][0], thin_lo)   # grown from the thin box
+    np.testing.assert_allclose(glo, ext_lo)            # and the extension kept
+    np.testing.assert_allclose(ghi, thin_hi)

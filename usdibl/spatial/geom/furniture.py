@@ -135,6 +135,10 @@ GROW_UNSEEN = True
 #: out there too, their backs stop after a slab, 0.8 and 0.6 m short); docs/spatial_family.md,
 #: "A seen face's growth and its own box".
 GROW_SEEN_OWN_BOX = True
+#: Whether a stereo box seen from one side only (thinner than :data:`ONE_SIDED_TOLERANCES`)
+#: gets its depth from the growth (:func:`_grown_one_sided`) rather than
+#: :data:`ONE_SIDED_DEPTH`; the extension stands where the growth finds no evidence.
+ONE_SIDED_GROW = True
 #: The stats key of a furniture mesh cut from a stereo cluster by :func:`height_pieces`: the
 #: index of that cluster (its pieces share it).
 PIECE_OF_STAT = "stereo_piece_of"
@@ -196,12 +200,14 @@ def box_surface_distance(q: NDArray, lo: NDArray, hi: NDArray) -> NDArray:
 
 
 def cluster_box(qc: NDArray, room: RoomFrame, centre: NDArray, percentiles: tuple[float, float] = BOX_PERCENTILES,
-                floor_gap: float = FLOOR_GAP_TOLERANCES) -> tuple[NDArray, NDArray, list[str]]:
+                floor_gap: float = FLOOR_GAP_TOLERANCES, one_sided_depth: float | None = ONE_SIDED_DEPTH
+                ) -> tuple[NDArray, NDArray, list[str]]:
     """The box (room frame) of a cluster's points, snapped to the floor and walls it is near.
 
     Furniture rests on the floor and stands against walls: gaps of a few tolerances are closed.
     A box seen from one side only is extended away from the capture (``centre``, the median of
-    all points), towards the wall behind; a flat patch becomes a box one tolerance thick.
+    all points), towards the wall behind, by ``one_sided_depth`` (None: not extended; still
+    named in the returned list); a flat patch becomes a box one tolerance thick.
     """
     lo, hi, tol = room.lo, room.hi, room.tolerance
     blo = np.percentile(qc, percentiles[0], axis=0)
@@ -216,10 +222,12 @@ def cluster_box(qc: NDArray, room: RoomFrame, centre: NDArray, percentiles: tupl
             snapped.append(f"{'xyz'[axis]}max")
     for axis in (0, 2):
         if bhi[axis] - blo[axis] < ONE_SIDED_TOLERANCES * tol:
-            if np.median(qc[:, axis]) < centre[axis]:
-                blo[axis] = max(lo[axis], bhi[axis] - ONE_SIDED_DEPTH)
+            if one_sided_depth is None:
+                pass
+            elif np.median(qc[:, axis]) < centre[axis]:
+                blo[axis] = max(lo[axis], bhi[axis] - one_sided_depth)
             else:
-                bhi[axis] = min(hi[axis], blo[axis] + ONE_SIDED_DEPTH)
+                bhi[axis] = min(hi[axis], blo[axis] + one_sided_depth)
             snapped.append(f"{'xyz'[axis]}extended")
     ext = bhi - blo
     if np.any(ext < THIN_TOLERANCES * tol):
@@ -438,6 +446,24 @@ def _grown(blo: NDArray, bhi: NDArray, room: RoomFrame, volume, views: NDArray |
     return grow_depth(blo, bhi, room, evidence, others, step=cell, views=views)
 
 
+def _grown_one_sided(blo: NDArray, bhi: NDArray, tlo: NDArray, thi: NDArray,
+                     grow: Callable[[NDArray, NDArray], tuple[NDArray, NDArray, dict[str, Any]]]
+                     ) -> tuple[NDArray, NDArray, dict[str, Any]]:
+    """``grow`` (:func:`_grown`) of a box ``blo``, ``bhi`` that :func:`cluster_box` extended
+    from its thin extent ``tlo``, ``thi`` (seen from one side only) by :data:`ONE_SIDED_DEPTH`:
+    with :data:`ONE_SIDED_GROW` the thin box is grown, and the extension stands only on a side
+    the growth found no evidence to move."""
+    if not ONE_SIDED_GROW or (np.array_equal(blo, tlo) and np.array_equal(bhi, thi)):
+        return grow(blo, bhi)
+    glo, ghi, info = grow(tlo.copy(), thi.copy())
+    for axis in (0, 2):
+        if blo[axis] != tlo[axis] and glo[axis] == tlo[axis]:
+            glo[axis] = blo[axis]
+        if bhi[axis] != thi[axis] and ghi[axis] == thi[axis]:
+            ghi[axis] = bhi[axis]
+    return glo, ghi, info
+
+
 def free_space(q: NDArray, rest: NDArray, room: RoomFrame, volume, views: NDArray | None, *, cell: float,
                min_points: int, threads: int | None) -> NDArray[np.bool_]:
     """Which of the candidates ``q[rest]`` lie in space the capture positions ``views`` (room
@@ -644,7 +670,10 @@ def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *,
             # failed on them (the top seen from above, the sides from below, in every voxel)
             blo, bhi, bphoto = ((blo, bhi, {}) if near > tol else _refine_box(volume, room, blo, bhi, bfaces, threads))
             if near > tol:   # a stereo box: as deep as the free space behind its seen faces allows
-                blo, bhi, snapped_grow = _grown(blo, bhi, room, volume, views, viewpoints, st_bounds, cell, threads)
+                def grow(lo_: NDArray, hi_: NDArray) -> tuple[NDArray, NDArray, dict[str, Any]]:
+                    return _grown(lo_, hi_, room, volume, views, viewpoints, st_bounds, cell, threads)
+                unext = cluster_box(qc, room, centre, pct, gap, one_sided_depth=None)[:2]
+                blo, bhi, snapped_grow = _grown_one_sided(blo, bhi, *unext, grow)
                 snapped = snapped + [f"grown_{k}" for k in snapped_grow.get("grown_m", {})]
             if bphoto and not any(v.get("confirmed") for v in bphoto.values()):
                 # no face of it is where the samples agree: not an object the capture saw
