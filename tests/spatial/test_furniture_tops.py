@@ -108,3 +108,24 @@ def test_one_sided_extension_stands_where_the_growth_finds_nothing():
     np.testing.assert_allclose(calls[0][0], thin_lo)   # grown from the thin box
     np.testing.assert_allclose(glo, ext_lo)            # and the extension kept
     np.testing.assert_allclose(ghi, thin_hi)
+
+
+@pytest.mark.parametrize("jump", [None, 0.4])
+def test_unseen_face_stops_where_the_through_share_jumps(jump, monkeypatch):
+    # the back's slabs see through 0.20, 0.25, then 0.70 and 0.90 of the time (family seed 20's
+    # +X side: 0.20, 0.22, 0.25 over its top, 0.71 and 0.87 past it): under the unseen stop
+    # (0.75) the third slab grows too; with GROW_JUMP the face stops where the share jumps, at
+    # the true back
+    monkeypatch.setattr(furniture, "GROW_UNSEEN", True)
+    monkeypatch.setattr(furniture, "GROW_JUMP", jump)
+    shares = [0.20, 0.25, 0.70, 0.90]
+    room = RoomFrame(np.eye(3), LO, HI, TOL)
+
+    def evidence(lo, hi, _box):
+        if hi[0] > FIT_LO[0] + 1e-9:   # not a slab behind the back (the front and the sides stay)
+            return 0, 1
+        k = int(round((FIT_LO[0] - lo[0]) / STEP)) - 1
+        return 100 - int(100 * shares[k]), int(100 * shares[k])
+    lo, _, info = grow_depth(FIT_LO, FIT_HI, room, evidence, [], step=STEP, views=views())
+    grown = 2 if jump is not None else 3
+    assert lo[0] == pytest.approx(FIT_LO[0] - grown * STEP), info

@@ -135,6 +135,14 @@ GROW_UNSEEN = True
 #: out there too, their backs stop after a slab, 0.8 and 0.6 m short); docs/spatial_family.md,
 #: "A seen face's growth and its own box".
 GROW_SEEN_OWN_BOX = True
+#: A growing face stops where the through share of its next slab exceeds the share of the slab
+#: before by more than this (None: never), even under the stop share. Over a box's true top the
+#: share holds: a slab at least 80 % over it rose by at most 0.34 from the slab before; past
+#: the true face, with the share still under the stop, it rose by 0.46 - 0.62 (full size, the
+#: growth logs of all 18 furniture rooms: seeds 0 cabinet +X, 13 box_1 +Z, 20 box_0 +X, each a
+#: slab, 15 - 17 cm, too far); between the two. docs/spatial_family.md, "A seen face's growth and
+#: its own box".
+GROW_JUMP: float | None = 0.4
 #: Whether a stereo box seen from one side only (thinner than :data:`ONE_SIDED_TOLERANCES`)
 #: gets its depth from the growth (:func:`_grown_one_sided`) rather than
 #: :data:`ONE_SIDED_DEPTH`; the extension stands where the growth finds no evidence.
@@ -392,7 +400,8 @@ def grow_depth(blo: NDArray, bhi: NDArray, room: RoomFrame,
     see (its front; a back seen from behind) has free space before it and stays where it is.
     With :data:`GROW_UNSEEN` and the capture positions ``views`` (room frame), a face none of
     them lies beyond grows while fewer than :data:`GROW_UNSEEN_FREE_SHARE` of the rays see
-    through (:func:`_free_share`).
+    through (:func:`_free_share`). A face also stops where the share rises by more than
+    :data:`GROW_JUMP` over the slab before.
     """
     info: dict[str, Any] = {"grown_m": {}}
     out_lo, out_hi = blo.copy(), bhi.copy()
@@ -402,6 +411,7 @@ def grow_depth(blo: NDArray, bhi: NDArray, room: RoomFrame,
             limit, new = _limit(blo, bhi, room, others, axis, sign), face
             share = _free_share(views, axis, sign, face)
             own = GROW_SEEN_OWN_BOX and _seen(views, axis, sign, face)
+            last = None   # the through share of the slab accepted before
             while sign * (limit - new) >= 0.5 * step:
                 nxt = new + sign * min(step, sign * (limit - new))
                 slo, shi = blo.copy(), bhi.copy()
@@ -411,7 +421,10 @@ def grow_depth(blo: NDArray, bhi: NDArray, room: RoomFrame,
                 top, through = evidence(slo, shi, (cur_lo, cur_hi) if own else None)
                 if top == 0 or through >= share * (top + through):
                     break
-                new = nxt
+                now = through / (top + through)
+                if GROW_JUMP is not None and last is not None and now - last > GROW_JUMP:
+                    break   # past the true face: over the top the share holds, beyond it it jumps
+                new, last = nxt, now
             (out_lo if sign < 0 else out_hi)[axis] = new
             if new != face:
                 info["grown_m"]["xyz"[axis] + "-+"[sign > 0]] = float(abs(new - face))
