@@ -145,7 +145,10 @@ GROW_SEEN_OWN_BOX = True
 GROW_JUMP: float | None = 0.4
 #: Whether a stereo box seen from one side only (thinner than :data:`ONE_SIDED_TOLERANCES`)
 #: gets its depth from the growth (:func:`_grown_one_sided`) rather than
-#: :data:`ONE_SIDED_DEPTH`; the extension stands where the growth finds no evidence.
+#: :data:`ONE_SIDED_DEPTH`; the extension stands where the growth finds no evidence. Full size:
+#: the family's two such boxes, seed 18 box_0 (0.82 m deep, extended to the wall: back 14 cm out)
+#: grown to within 1 cm of its back, IoU 0.73 -> 0.82; seed 20 box_0 (0.51 m deep, extended to
+#: 1.0 m) 0.47 -> 0.82 with :data:`GROW_JUMP`.
 ONE_SIDED_GROW = True
 #: The stats key of a furniture mesh cut from a stereo cluster by :func:`height_pieces`: the
 #: index of that cluster (its pieces share it).

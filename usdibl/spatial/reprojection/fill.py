@@ -217,7 +217,11 @@ def relight_fill(atlases: Sequence[Any], radiance: Sequence[NDArray], observed: 
 #: over_box_0 15.2 -> 15.6 % (its box's grown back does take the front's finish, 13806 texels: the
 #: point's error is the +x room side, wall_xpos, not the fill); every other point of both rooms
 #: within 0.5 points, no target changed. With seed 0's 31.2 -> 36.3 % a wash: still off.
-OPPOSITE_FACE_FILL = False
+#: On again (eleventh session): the growth no longer carries a box past its true sides
+#: (furniture.GROW_SEEN_OWN_BOX, GROW_JUMP), so an unseen side faces the gap, not the wall: seed 0
+#: corner_3 69 -> 26 %, seed 13 corner_2 32 -> 15 % (full size, the growth fixed; off, the sides
+#: take the lamp-lit top's fill); docs/spatial_family.md, "A seen face's growth and its own box".
+OPPOSITE_FACE_FILL = True
 #: Texels a face group's normals may differ by and still be one face (|n . n'| >= this), and
 #: the opposite face's (n . n' <= -this).
 FACE_COS = 0.98
