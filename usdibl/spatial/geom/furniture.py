@@ -480,6 +480,18 @@ def _grown_one_sided(blo: NDArray, bhi: NDArray, tlo: NDArray, thi: NDArray,
     return glo, ghi, info
 
 
+def _stereo_box_grown(qc: NDArray, room: RoomFrame, centre: NDArray, box_args: tuple[tuple[float, float], float],
+                      blo: NDArray, bhi: NDArray, snapped: list[str], **grow_kw: Any
+                      ) -> tuple[NDArray, NDArray, list[str]]:
+    """A stereo cluster's box ``blo``, ``bhi`` (:func:`cluster_box` of ``qc`` with ``box_args``:
+    percentiles, floor gap) grown (:func:`_grown` with ``grow_kw``), from its thin extent where
+    it was seen from one side only (:func:`_grown_one_sided`); ``snapped`` with a ``grown_<face>``
+    per face that moved."""
+    thin = cluster_box(qc, room, centre, *box_args, one_sided_depth=None)[:2]
+    glo, ghi, info = _grown_one_sided(blo, bhi, *thin, lambda lo, hi: _grown(lo, hi, room, **grow_kw))
+    return glo, ghi, snapped + [f"grown_{k}" for k in info.get("grown_m", {})]
+
+
 def free_space(q: NDArray, rest: NDArray, room: RoomFrame, volume, views: NDArray | None, *, cell: float,
                min_points: int, threads: int | None) -> NDArray[np.bool_]:
     """Which of the candidates ``q[rest]`` lie in space the capture positions ``views`` (room
@@ -686,11 +698,8 @@ def furniture(p: NDArray, q: NDArray, rest: NDArray, room: RoomFrame, volume, *,
             # failed on them (the top seen from above, the sides from below, in every voxel)
             blo, bhi, bphoto = ((blo, bhi, {}) if near > tol else _refine_box(volume, room, blo, bhi, bfaces, threads))
             if near > tol:   # a stereo box: as deep as the free space behind its seen faces allows
-                def grow(lo_: NDArray, hi_: NDArray) -> tuple[NDArray, NDArray, dict[str, Any]]:
-                    return _grown(lo_, hi_, room, volume, views, viewpoints, st_bounds, cell, threads)
-                unext = cluster_box(qc, room, centre, pct, gap, one_sided_depth=None)[:2]
-                blo, bhi, snapped_grow = _grown_one_sided(blo, bhi, *unext, grow)
-                snapped = snapped + [f"grown_{k}" for k in snapped_grow.get("grown_m", {})]
+                blo, bhi, snapped = _stereo_box_grown(qc, room, centre, (pct, gap), blo, bhi, snapped, volume=volume, views=views,
+                                                      viewpoints=viewpoints, others=st_bounds, cell=cell, threads=threads)
             if bphoto and not any(v.get("confirmed") for v in bphoto.values()):
                 # no face of it is where the samples agree: not an object the capture saw
                 out.unconfirmed += len(idx)
