@@ -128,8 +128,8 @@ GROW_UNSEEN = True
 #: that leaves out the surfaces inside the box grown so far (:func:`photo_evidence`'s ``box``).
 #: Those positions see the free floor before the face; the rays they aim at the slab's top go on
 #: to meet the box's own face just under its top, which counted as the slab's top: at full size
-#: 8 seen faces of 7 rooms fitted within 3 - 6 cm of the truth grew a slab (15 cm) into free
-#: space (family seed 0's cabinet front -1.81 -> -1.66 m, true -1.85). An unseen face keeps the
+#: 11 seen faces of 9 rooms fitted within 3 - 12 cm of the truth grew a slab (15 cm) into free
+#: space, their share 0.24 - 0.47 (family seed 0's cabinet front -1.81 -> -1.66 m, true -1.85). An unseen face keeps the
 #: box's own top as evidence: its top is seen at a glancing angle, and a ray's surface found on
 #: the box short of the slab is what tells a top that goes on (seeds 16, 19: with the box left
 #: out there too, their backs stop after a slab, 0.8 and 0.6 m short); docs/spatial_family.md,
