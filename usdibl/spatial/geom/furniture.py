@@ -419,9 +419,11 @@ def grow_depth(blo: NDArray, bhi: NDArray, room: RoomFrame,
                 nxt = new + sign * min(step, sign * (limit - new))
                 slo, shi = blo.copy(), bhi.copy()
                 slo[axis], shi[axis] = min(new, nxt), max(new, nxt)
-                cur_lo, cur_hi = blo.copy(), bhi.copy()
-                (cur_lo if sign < 0 else cur_hi)[axis] = new
-                top, through = evidence(slo, shi, (cur_lo, cur_hi) if own else None)
+                box = None
+                if own:   # the box grown so far
+                    box = (blo.copy(), bhi.copy())
+                    box[0 if sign < 0 else 1][axis] = new
+                top, through = evidence(slo, shi, box)
                 if top == 0 or through >= share * (top + through):
                     break
                 now = through / (top + through)
@@ -469,7 +471,7 @@ def _grown_one_sided(blo: NDArray, bhi: NDArray, tlo: NDArray, thi: NDArray,
     from its thin extent ``tlo``, ``thi`` (seen from one side only) by :data:`ONE_SIDED_DEPTH`:
     with :data:`ONE_SIDED_GROW` the thin box is grown, and the extension stands only on a side
     the growth found no evidence to move."""
-    if not ONE_SIDED_GROW or (np.array_equal(blo, tlo) and np.array_equal(bhi, thi)):
+    if not ONE_SIDED_GROW:
         return grow(blo, bhi)
     glo, ghi, info = grow(tlo.copy(), thi.copy())
     for axis in (0, 2):
@@ -487,8 +489,13 @@ def _stereo_box_grown(qc: NDArray, room: RoomFrame, centre: NDArray, box_args: t
     percentiles, floor gap) grown (:func:`_grown` with ``grow_kw``), from its thin extent where
     it was seen from one side only (:func:`_grown_one_sided`); ``snapped`` with a ``grown_<face>``
     per face that moved."""
-    thin = cluster_box(qc, room, centre, *box_args, one_sided_depth=None)[:2]
-    glo, ghi, info = _grown_one_sided(blo, bhi, *thin, lambda lo, hi: _grown(lo, hi, room, **grow_kw))
+    def grow(lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray, dict[str, Any]]:
+        return _grown(lo, hi, room, **grow_kw)
+    if any(name.endswith("extended") for name in snapped):
+        thin = cluster_box(qc, room, centre, *box_args, one_sided_depth=None)[:2]
+        glo, ghi, info = _grown_one_sided(blo, bhi, *thin, grow)
+    else:
+        glo, ghi, info = grow(blo, bhi)
     return glo, ghi, snapped + [f"grown_{k}" for k in info.get("grown_m", {})]
 
 
