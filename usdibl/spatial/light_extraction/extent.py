@@ -60,6 +60,14 @@ MAX_AREA_RATIO = 1.5
 #: fitted 8.5 degrees off its ceiling: area 0.89 of the truth, views' spread 0.08; levelled 1.00,
 #: 0.02). 0.5 degrees: fit_rays.AXIS_PLANE_MIN_DEG.
 LEVEL_MIN_DEG = 0.5
+#: A planar light with fewer than MIN_VIEW_PIXELS pixels wholly inside its outline (a lamp 3 - 6
+#: px across: its edge pixels are most of it) has no interior level to read; its coverage is then
+#: measured at its fitted radiance's luminance (the rect texture's, which its sharpest pixels set).
+#: Power is what this keeps: with a level L and no clip at full coverage the area times
+#: (L - surround) is the pixels' excess flux whatever L is. Not for a light
+#: whose radiance came from its flux (``flux-radiance``: its power is already the flux rule's).
+#: Twelfth session: the family's mirror-ball seed 23 wall rect, 4.5 px, was left 13 % small.
+COVERAGE_AT_FITTED_LEVEL = True
 #: Smallest |cos| of a ray with the light's plane (0.2: 78 degrees; a grazing pixel's footprint
 #: is long and its coverage a sliver).
 MIN_COS = 0.2
@@ -87,13 +95,17 @@ def _outside(shape: str, a: NDArray, b: NDArray, half_w: float, half_h: float, r
 
 
 def coverage_area(smp: SampleSet, shape: str, centre: NDArray, n: NDArray, ex: NDArray, ey: NDArray,
-                  w: float, hgt: float, r: float, y_light: float | None = None) -> Coverage | None:
+                  w: float, hgt: float, r: float, y_light: float | None = None, full_clip: bool = True
+                  ) -> Coverage | None:
     """The light's area per view from its pixels' coverage; None when too few views measure it.
 
     ``n`` is the emission direction (the views' rays arrive against it), ``ex``/``ey`` the
     outline's axes (a rect's width and height), ``r`` a disk's radius, ``y_light`` the light's
     luminance (None: the median of the pixels wholly inside the outline, at least
-    MIN_VIEW_PIXELS of them). Uses the unclaimed valid samples (:meth:`SampleSet.near`).
+    MIN_VIEW_PIXELS of them). ``full_clip=False`` lets a pixel brighter than ``y_light`` count
+    more than its footprint: the sum is then the pixels' excess flux over ``y_light - surround``,
+    which keeps the power of a light whose ``y_light`` is a fit's estimate. Uses the unclaimed
+    valid samples (:meth:`SampleSet.near`).
     """
     n = np.asarray(n, np.float64)
     reach = (r if shape == "disk" else 0.5 * math.hypot(w, hgt))
@@ -132,7 +144,7 @@ def coverage_area(smp: SampleSet, shape: str, centre: NDArray, n: NDArray, ex: N
         y_f = float(np.median(y[k_ring])) if PER_VIEW_SURROUND and np.count_nonzero(k_ring) >= MIN_VIEW_PIXELS else y_s
         if y_f >= y_light:
             continue
-        c = np.clip((y[k] - y_f) / (y_light - y_f), 0.0, 1.0)
+        c = np.clip((y[k] - y_f) / (y_light - y_f), 0.0, 1.0 if full_clip else None)
         areas.append(float(np.sum(c * area_px[k], dtype=np.float64)))
     if len(areas) < MIN_VIEWS:
         return None
@@ -151,17 +163,23 @@ def rescaled_to_coverage(light: AreaLight, smp: SampleSet) -> AreaLight:
         return light
     m = np.asarray(light.world_from_light, np.float64)
     centre = m[:3, 3]
+    y_fit = float(np.asarray(light.radiance, np.float64) @ np.asarray(smp.weights, np.float64))
+    at_fit = COVERAGE_AT_FITTED_LEVEL and "flux-radiance" not in light.flags and y_fit > 0
     covs = []
     for plane, (n, ex, ey) in _planes(m):
-        cov = coverage_area(smp, light.shape, centre, n, ex, ey, light.width, light.height, light.radius)
+        cov, level = coverage_area(smp, light.shape, centre, n, ex, ey, light.width, light.height, light.radius), "interior"
+        if cov is None and at_fit:      # too few pixels wholly inside: its fitted level
+            cov, level = coverage_area(smp, light.shape, centre, n, ex, ey, light.width, light.height,
+                                       light.radius, y_light=y_fit, full_clip=False), "fitted"
         if cov is not None:
-            covs.append((cov.spread, plane, cov))
+            covs.append((cov.spread, plane, cov, level))
     fitted = light.width * light.height if light.shape == "rect" else math.pi * light.radius ** 2
     if not covs or fitted <= 0:
         return light
-    _, plane, cov = min(covs, key=lambda q: q[0])
+    _, plane, cov, level = min(covs, key=lambda q: q[0])
     stats = {**light.stats, "coverage": {"area_m2": cov.median, "fitted_area_m2": fitted, "spread": cov.spread,
-                                         "views": int(cov.per_view.size), "surround": cov.surround, "plane": plane}}
+                                         "views": int(cov.per_view.size), "surround": cov.surround, "plane": plane,
+                                         "level": level}}
     ratio = cov.median / fitted
     if not cov.agree or not (1.0 / MAX_AREA_RATIO <= ratio <= MAX_AREA_RATIO):
         return replace(light, stats=stats)

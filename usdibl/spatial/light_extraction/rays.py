@@ -51,7 +51,8 @@ class SampleSet:
         n = self.o.shape[0]
         if self.d.shape[0] != n or self.rgb.shape[0] != n or self.sa.shape[0] != n:
             raise VolumeError("radiance samples: origins, dirs, radiance and solid_angle differ in length")
-        self.y = self.rgb @ volume_weights(weights)
+        self.weights = volume_weights(weights)     # the luminance weights of ``y``
+        self.y = self.rgb @ self.weights
         self.valid = (np.isfinite(self.o).all(axis=1) & np.isfinite(self.d).all(axis=1) & np.isfinite(self.y)
                       & np.isfinite(self.sa) & (np.linalg.norm(self.d, axis=1) > 0))
         self.energy = np.where(self.valid, np.maximum(self.y, 0.0) * np.maximum(self.sa, 0.0), 0.0)
