@@ -29,19 +29,20 @@ PIX_DEG = 1.0
 SUB = 4
 
 
-def _on_lamp(o, d, w, h):
-    dn = d @ NORMAL
-    t = ((CENTRE - o) @ NORMAL) / np.where(dn == 0, 1e-30, dn)
-    q = o + t[:, None] * d - CENTRE
-    return (t > 0) & (dn < 0) & (np.abs(q @ EX) <= 0.5 * w) & (np.abs(q @ EY) <= 0.5 * h)
+def _on_lamp(o, d, w, h, centre=CENTRE, normal=NORMAL, ex=EX, ey=EY):
+    dn = d @ normal
+    t = ((centre - o) @ normal) / np.where(dn == 0, 1e-30, dn)
+    q = o + t[:, None] * d - centre
+    return (t > 0) & (dn < 0) & (np.abs(q @ ex) <= 0.5 * w) & (np.abs(q @ ey) <= 0.5 * h)
 
 
-def _samples(w=W, h=H):
-    """The probes' pixels about the lamp (gnomonic grid of PIX_DEG steps, 4 lamp radii wide)."""
-    a = math.radians(PIX_DEG)
+def _samples(w=W, h=H, centre=CENTRE, normal=NORMAL, ex=EX, ey=EY, probes=PROBES, pix_deg=PIX_DEG,
+             lamp_y=LAMP_Y, wall_y=WALL_Y):
+    """The probes' pixels about the lamp (gnomonic grid of pix_deg steps, 4 lamp radii wide)."""
+    a = math.radians(pix_deg)
     o_all, d_all, y_all, sa_all, f_all = [], [], [], [], []
-    for k, p in enumerate(PROBES):
-        wv = CENTRE - p
+    for k, p in enumerate(probes):
+        wv = centre - p
         dist = float(np.linalg.norm(wv))
         wv = wv / dist
         u, v = perp_frame(wv)
@@ -54,12 +55,12 @@ def _samples(w=W, h=H):
 
         o = np.repeat(p[None], gu.size, 0)
         offs = (np.arange(SUB) + 0.5) / SUB - 0.5
-        cov = sum(_on_lamp(o, dirs(du, dv), w, h) for du in offs for dv in offs) / SUB ** 2
+        cov = sum(_on_lamp(o, dirs(du, dv), w, h, centre, normal, ex, ey) for du in offs for dv in offs) / SUB ** 2
         tu, tv = np.tan(gu), np.tan(gv)
         sa = a * a / (np.cos(gu) ** 2 * np.cos(gv) ** 2) / (1 + tu * tu + tv * tv) ** 1.5
         o_all.append(o)
         d_all.append(dirs(0.0, 0.0))
-        y_all.append(cov * LAMP_Y + (1 - cov) * WALL_Y)
+        y_all.append(cov * lamp_y + (1 - cov) * wall_y)
         sa_all.append(sa)
         f_all.append(np.full(gu.size, k))
     y = np.concatenate(y_all)
@@ -73,9 +74,9 @@ def smp():
     return SampleSet(_samples(), weights=np.full(3, 1.0 / 3.0))
 
 
-def _light(w, h, y=LAMP_Y, flags=()):
+def _light(w, h, y=LAMP_Y, flags=(), centre=CENTRE, normal=NORMAL, ex=EX, ey=EY):
     m = np.eye(4)
-    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = EX, EY, -NORMAL, CENTRE
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = ex, ey, -normal, centre
     return AreaLight(shape="rect", world_from_light=m, width=w, height=h, radius=0.5 * math.hypot(w, h),
                      radiance=np.full(3, y), texture=np.full((2, 2, 3), y, np.float32), flags=flags)
 
@@ -122,3 +123,62 @@ def test_a_resolved_lamp_still_reads_its_interior_level():
     got = extent.rescaled_to_coverage(_light(1.8 * W, 1.8 * H, 0.9 * LAMP_Y), big)
     assert got.stats["coverage"]["level"] == "interior"
     assert abs(got.width * got.height / (4 * W * H) - 1.0) < 0.03
+
+
+# --- a hanging panel fitted tilted (extent.LEVEL_MAX_DEG, TURN_TO_LEVEL) -------------------------
+#: The family's seed 17 light_4: a 0.20 x 0.73 m rect hanging 40 cm under a 2.7 m ceiling,
+#: emitting down, seen from 2 - 3.5 m (its plane search landed 15 - 21 degrees tilted).
+PANEL_C = np.array([-3.4, 2.27, 0.48])
+PANEL_W, PANEL_H = 0.73, 0.20                  # along X (width) and Z
+DOWN = np.array([0.0, -1.0, 0.0])
+PANEL_PROBES = np.array([[-1.0, 1.3, 0.0], [-1.5, 1.5, 1.5], [-0.5, 1.4, -1.0], [-2.0, 0.6, -1.2],
+                         [-0.8, 0.7, 1.8], [-1.8, 1.45, 2.6]])
+
+
+def _tilted(deg, about=np.array([1.0, 0.0, 0.0])):
+    """DOWN, EX' and EZ' turned by ``deg`` about ``about`` (Rodrigues)."""
+    a = math.radians(deg)
+    k = about / np.linalg.norm(about)
+    rot = lambda v: v * math.cos(a) + np.cross(k, v) * math.sin(a) + k * (k @ v) * (1 - math.cos(a))
+    return rot(DOWN), rot(np.array([1.0, 0.0, 0.0])), rot(np.array([0.0, 0.0, 1.0]))
+
+
+@pytest.fixture(scope="module")
+def panel():
+    return SampleSet(_samples(PANEL_W, PANEL_H, PANEL_C, DOWN, np.array([1.0, 0, 0]), np.array([0, 0, 1.0]),
+                              PANEL_PROBES, 0.7, 15.0, 0.5), weights=np.full(3, 1.0 / 3.0))
+
+
+@pytest.mark.parametrize("deg", [18.0, 24.0])
+def test_a_panel_fitted_tilted_is_turned_onto_the_plane_its_views_agree_on(panel, deg):
+    n, ex, ey = _tilted(deg)
+    fit = _light(0.97 * PANEL_W, 0.7 * PANEL_H, 15.0, centre=PANEL_C, normal=n, ex=ex, ey=-np.cross(n, ex))
+    tilted = extent.coverage_area(panel, "rect", PANEL_C, n, ex, -np.cross(n, ex), fit.width, fit.height, 0.0)
+    assert tilted is None or tilted.spread > extent.AGREE_SPREAD, tilted       # the case: the fitted plane disagrees
+    got = extent.rescaled_to_coverage(fit, panel)
+    assert got.stats["coverage"]["plane"] == "tilted-level" and "levelled-by-coverage" in got.flags
+    assert math.degrees(math.acos(min(1.0, float(got.emission_direction @ DOWN)))) < 0.01
+    m = np.asarray(got.world_from_light)
+    assert np.dot(np.cross(m[:3, 0], m[:3, 1]), m[:3, 2]) > 0.999        # right-handed, emits along local -Z
+    assert abs(got.width * got.height / (PANEL_W * PANEL_H) - 1.0) < 0.03
+    np.testing.assert_allclose(got.centre, PANEL_C)
+    monkey = extent.TURN_TO_LEVEL
+    try:
+        extent.TURN_TO_LEVEL = False
+        kept = extent.rescaled_to_coverage(fit, panel)
+        np.testing.assert_allclose(kept.emission_direction, n, atol=1e-9)
+    finally:
+        extent.TURN_TO_LEVEL = monkey
+
+
+def test_a_panel_tilted_on_purpose_keeps_its_tilt():
+    """The same panel really turned 20 degrees: its fitted plane's views agree, the level one is
+    not taken, and the area comes from the tilted plane."""
+    n, ex, ez = _tilted(20.0)
+    smp = SampleSet(_samples(PANEL_W, PANEL_H, PANEL_C, n, ex, ez, PANEL_PROBES, 0.7, 15.0, 0.5),
+                    weights=np.full(3, 1.0 / 3.0))
+    fit = _light(0.95 * PANEL_W, 0.9 * PANEL_H, 15.0, centre=PANEL_C, normal=n, ex=ex, ey=-np.cross(n, ex))
+    got = extent.rescaled_to_coverage(fit, smp)
+    assert got.stats["coverage"]["plane"] == "fitted" and "levelled-by-coverage" not in got.flags
+    np.testing.assert_allclose(got.emission_direction, n, atol=1e-9)
+    assert abs(got.width * got.height / (PANEL_W * PANEL_H) - 1.0) < 0.03

@@ -60,6 +60,18 @@ MAX_AREA_RATIO = 1.5
 #: fitted 8.5 degrees off its ceiling: area 0.89 of the truth, views' spread 0.08; levelled 1.00,
 #: 0.02). 0.5 degrees: fit_rays.AXIS_PLANE_MIN_DEG.
 LEVEL_MIN_DEG = 0.5
+#: A plane fitted between FACE_SNAP_DEG and this far off a world axis is measured levelled too,
+#: and the levelled plane replaces it only where the fitted plane's views disagree (spread over
+#: AGREE_SPREAD) and the levelled one's agree: a lamp tilted on purpose keeps its tilt, one whose
+#: plane search landed in a tilted optimum is turned. Twelfth session: the family's seed 17
+#: hanging 0.20 x 0.73 m rect, fitted 15 - 21 degrees tilted from 3 m (5 px across its short
+#: side): views' spread 0.46 - 0.50 on the fitted plane, 0.03 levelled, where the coverage is
+#: 0.146 - 0.148 m^2 against the true 0.147.
+LEVEL_MAX_DEG = 30.0
+#: Whether a light whose levelled plane is kept (above) is turned onto it (flag
+#: ``levelled-by-coverage``); within FACE_SNAP_DEG the stage's mounting on a room face does that
+#: later for a light on a face, and this turns a hanging one too.
+TURN_TO_LEVEL = True
 #: A planar light with fewer than MIN_VIEW_PIXELS pixels wholly inside its outline (a lamp 3 - 6
 #: px across: its edge pixels are most of it) has no interior level to read; its coverage is then
 #: measured at its fitted radiance's luminance (the rect texture's, which its sharpest pixels set).
@@ -176,6 +188,10 @@ def rescaled_to_coverage(light: AreaLight, smp: SampleSet) -> AreaLight:
     fitted = light.width * light.height if light.shape == "rect" else math.pi * light.radius ** 2
     if not covs or fitted <= 0:
         return light
+    fitted_spread = next((q[0] for q in covs if q[1] == "fitted"), math.inf)
+    covs = [q for q in covs if q[1] != "tilted-level" or (fitted_spread > AGREE_SPREAD and q[2].agree)]
+    if not covs:
+        return light
     _, plane, cov, level = min(covs, key=lambda q: q[0])
     stats = {**light.stats, "coverage": {"area_m2": cov.median, "fitted_area_m2": fitted, "spread": cov.spread,
                                          "views": int(cov.per_view.size), "surround": cov.surround, "plane": plane,
@@ -184,8 +200,15 @@ def rescaled_to_coverage(light: AreaLight, smp: SampleSet) -> AreaLight:
     if not cov.agree or not (1.0 / MAX_AREA_RATIO <= ratio <= MAX_AREA_RATIO):
         return replace(light, stats=stats)
     k = math.sqrt(ratio)
-    out = replace(light, width=light.width * k, height=light.height * k, radius=light.radius * k, stats=stats,
-                  flags=tuple(dict.fromkeys((*light.flags, "extent-coverage"))))
+    flags = (*light.flags, "extent-coverage")
+    wfl = m
+    if plane != "fitted" and TURN_TO_LEVEL:      # onto the plane on which its views agree
+        n2, ex2, ey2 = dict(_planes(m))[plane]
+        wfl = m.copy()
+        wfl[:3, 0], wfl[:3, 1], wfl[:3, 2] = ex2, np.cross(-n2, ex2), -n2
+        flags = (*flags, "levelled-by-coverage")
+    out = replace(light, world_from_light=wfl, width=light.width * k, height=light.height * k,
+                  radius=light.radius * k, stats=stats, flags=tuple(dict.fromkeys(flags)))
     if "flux-radiance" in light.flags:
         tex = (np.asarray(light.texture, np.float64) / ratio).astype(np.float32)
         out = replace(out, texture=tex, radiance=np.asarray(light.radiance, np.float64) / ratio)
@@ -194,18 +217,19 @@ def rescaled_to_coverage(light: AreaLight, smp: SampleSet) -> AreaLight:
 
 
 def _planes(m: NDArray) -> list[tuple[str, tuple[NDArray, NDArray, NDArray]]]:
-    """The light's plane (emission direction, x and y axes) and, within FACE_SNAP_DEG of a world
-    axis, the levelled one (the axes projected onto it)."""
+    """The light's plane (emission direction, x and y axes) and, within LEVEL_MAX_DEG of a world
+    axis, the levelled one (the axes projected onto it): ``levelled`` within FACE_SNAP_DEG,
+    ``tilted-level`` beyond it."""
     ex, ey = m[:3, 0] / np.linalg.norm(m[:3, 0]), m[:3, 1] / np.linalg.norm(m[:3, 1])
     n = -m[:3, 2] / np.linalg.norm(m[:3, 2])
     out = [("fitted", (n, ex, ey))]
     j = int(np.argmax(np.abs(n)))
     off = math.degrees(math.acos(min(1.0, abs(float(n[j])))))
-    if LEVEL_MIN_DEG <= off <= FACE_SNAP_DEG:
+    if LEVEL_MIN_DEG <= off <= LEVEL_MAX_DEG:
         n2 = np.zeros(3)
         n2[j] = math.copysign(1.0, float(n[j]))
         ex2 = ex - (ex @ n2) * n2
         ex2 /= np.linalg.norm(ex2)
         ey2 = np.cross(n2, ex2)
-        out.append(("levelled", (n2, ex2, ey2 if ey2 @ ey >= 0 else -ey2)))
+        out.append(("levelled" if off <= FACE_SNAP_DEG else "tilted-level", (n2, ex2, ey2 if ey2 @ ey >= 0 else -ey2)))
     return out
