@@ -157,6 +157,12 @@ def test_a_panel_fitted_tilted_is_turned_onto_the_plane_its_views_agree_on(panel
     assert tilted is None or tilted.spread > extent.AGREE_SPREAD, tilted       # the case: the fitted plane disagrees
     got = extent.rescaled_to_coverage(fit, panel)
     assert got.stats["coverage"]["plane"] == "tilted-level" and "levelled-by-coverage" in got.flags
+    assert got.stats["coverage"]["turned_deg"] == pytest.approx(deg, abs=1e-6)
+    assert got.stats["coverage"]["fitted_spread"] > extent.AGREE_SPREAD >= got.stats["coverage"]["spread"]
+    # the layer says so: an unsure token with its reason on the light's prim (spatial/lights.py)
+    from usdibl.spatial.lights import _annotated
+    custom = _annotated(got, "test").custom
+    assert "plane_levelled" in custom["unsure"] and f"{deg:.0f} degrees off" in custom["unsure_reason"]
     assert math.degrees(math.acos(min(1.0, float(got.emission_direction @ DOWN)))) < 0.01
     m = np.asarray(got.world_from_light)
     assert np.dot(np.cross(m[:3, 0], m[:3, 1]), m[:3, 2]) > 0.999        # right-handed, emits along local -Z

@@ -124,8 +124,11 @@ def test_lights_layer_holds_the_extraction(run):
         assert values["energyShare"] == pytest.approx(light.energy_share, rel=1e-6)
         assert 0 < values["fitResidual"] < 0.05
         # no flag but the coverage extent's (light_extraction.extent, on since the eighth session)
+        # and its turn onto the level plane where the views agree better there (twelfth session)
         flags = json.loads(prim.GetCustomDataByKey("usdibl:light"))["flags"]
-        assert set(flags) <= {"extent-coverage"} and flags == list(light.flags)
+        assert set(flags) <= {"extent-coverage", "levelled-by-coverage"} and flags == list(light.flags)
+        if "levelled-by-coverage" in flags:     # the ceiling lamp is level: turned, it emits straight down
+            assert (world[:3, :3] @ [0, 0, -1]) @ [0, -1, 0] == pytest.approx(1.0, abs=1e-12)
     assert lights[0].energy_share > lights[1].energy_share
 
 

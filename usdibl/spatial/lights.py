@@ -212,6 +212,12 @@ def _annotated(x: AreaLight, provenance: str) -> AreaLight:
                        "flux follows the viewing angle, not from the rays' edges")
         else:
             why.append(where + "its size, shape and facing are not fixed by the rays, only its power (radiance x area)")
+    cov = x.stats.get("coverage") or {}
+    if "levelled-by-coverage" in x.flags and cov.get("plane") == "tilted-level":
+        unsure.append("plane_levelled")
+        why.append(f"its rays' plane came out {cov.get('turned_deg', 0.0):.0f} degrees off the room axis, where its "
+                   f"views' coverage areas disagree (spread {cov.get('fitted_spread', float('nan')):.2f}); turned "
+                   f"onto the axis plane, where they agree (spread {cov.get('spread', float('nan')):.2f})")
     conv = x.stats.get("convergence") or {}
     if conv.get("ratio") is not None and conv["ratio"] < 2 * MIN_CONVERGENCE:
         unsure.append("light_or_far_source")

@@ -207,6 +207,8 @@ def rescaled_to_coverage(light: AreaLight, smp: SampleSet) -> AreaLight:
         wfl = m.copy()
         wfl[:3, 0], wfl[:3, 1], wfl[:3, 2] = ex2, np.cross(-n2, ex2), -n2
         flags = (*flags, "levelled-by-coverage")
+        turned = math.degrees(math.acos(min(1.0, abs(float(n2 @ (-m[:3, 2] / np.linalg.norm(m[:3, 2])))))))
+        stats["coverage"].update(turned_deg=turned, fitted_spread=fitted_spread)
     out = replace(light, world_from_light=wfl, width=light.width * k, height=light.height * k,
                   radius=light.radius * k, stats=stats, flags=tuple(dict.fromkeys(flags)))
     if "flux-radiance" in light.flags:
