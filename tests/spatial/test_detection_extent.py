@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -21,6 +20,8 @@ from usdibl.spatial.light_extraction.settings import LightSettings
 from usdibl.spatial.light_extraction.shape import shape_fits
 from usdibl.spatial.light_extraction.vectors import perp_frame
 
+from lamp_views import rect_lamp_samples
+
 LAMP_Y, CEILING_Y = 12.0, 0.6           # the take family's contrast (lamps ~10 - 20 x the ceiling)
 CENTRE = np.array([0.3, 2.8, -0.2])     # the lamp's centre on the ceiling (y = 2.8), emitting down
 NORMAL = np.array([0.0, -1.0, 0.0])
@@ -31,43 +32,10 @@ PIX_DEG = 2.8                           # 360 / 128
 SUB = 4
 
 
-def _on_lamp(o, d):
-    dn = d @ NORMAL
-    t = ((CENTRE - o) @ NORMAL) / dn
-    q = o + t[:, None] * d - CENTRE
-    return (t > 0) & (dn < 0) & (np.abs(q @ EX) <= 0.5 * W) & (np.abs(q @ EY) <= 0.5 * H)
-
-
 def _samples():
     """The probes' pixels around the lamp (gnomonic grid of PIX_DEG steps, 3 lamp radii wide)."""
-    a = math.radians(PIX_DEG)
-    o_all, d_all, y_all, sa_all, f_all = [], [], [], [], []
-    for k, p in enumerate(PROBES):
-        w = CENTRE - p
-        dist = float(np.linalg.norm(w))
-        w = w / dist
-        u, v = perp_frame(w)
-        m = int(math.ceil(1.5 * math.hypot(W, H) / dist / a))
-        gu, gv = (g.ravel() for g in np.meshgrid(np.arange(-m, m + 1) * a, np.arange(-m, m + 1) * a))
-
-        def dirs(du, dv, gu=gu, gv=gv, w=w, u=u, v=v):
-            d = w[None] + np.tan(gu + du * a)[:, None] * u + np.tan(gv + dv * a)[:, None] * v
-            return d / np.linalg.norm(d, axis=1, keepdims=True)
-
-        o = np.repeat(p[None], gu.size, 0)
-        offs = (np.arange(SUB) + 0.5) / SUB - 0.5
-        cov = sum(_on_lamp(o, dirs(du, dv)) for du in offs for dv in offs) / SUB ** 2
-        tu, tv = np.tan(gu), np.tan(gv)
-        sa = a * a / (np.cos(gu) ** 2 * np.cos(gv) ** 2) / (1 + tu * tu + tv * tv) ** 1.5
-        o_all.append(o)
-        d_all.append(dirs(0.0, 0.0))
-        y_all.append(cov * LAMP_Y + (1 - cov) * CEILING_Y)
-        sa_all.append(sa)
-        f_all.append(np.full(gu.size, k))
-    y = np.concatenate(y_all)
-    return SimpleNamespace(origins=np.concatenate(o_all), dirs=np.concatenate(d_all),
-                           radiance=np.repeat(y[:, None], 3, axis=1), solid_angle=np.concatenate(sa_all),
-                           frame=np.concatenate(f_all))
+    return rect_lamp_samples(PROBES, CENTRE, NORMAL, EX, EY, W, H, pix_deg=PIX_DEG, lamp_y=LAMP_Y,
+                             surround_y=CEILING_Y, sub=SUB, reach=1.5)
 
 
 @pytest.fixture(scope="module")

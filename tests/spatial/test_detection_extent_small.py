@@ -9,7 +9,6 @@ and where that radiance is off the power (area x radiance) still is.
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -17,7 +16,8 @@ import pytest
 from usdibl.spatial.light import AreaLight
 from usdibl.spatial.light_extraction import extent
 from usdibl.spatial.light_extraction.rays import SampleSet
-from usdibl.spatial.light_extraction.vectors import perp_frame
+
+from lamp_views import rect_lamp_samples
 
 LAMP_Y, WALL_Y = 6000.0, 0.4            # seed 23's contrast: a 6000-nit lamp on a 0.4-nit wall
 CENTRE = np.array([-3.3, 2.47, 1.21])   # on the wall x = -3.3, emitting along +X
@@ -29,44 +29,11 @@ PIX_DEG = 1.0
 SUB = 4
 
 
-def _on_lamp(o, d, w, h, centre=CENTRE, normal=NORMAL, ex=EX, ey=EY):
-    dn = d @ normal
-    t = ((centre - o) @ normal) / np.where(dn == 0, 1e-30, dn)
-    q = o + t[:, None] * d - centre
-    return (t > 0) & (dn < 0) & (np.abs(q @ ex) <= 0.5 * w) & (np.abs(q @ ey) <= 0.5 * h)
-
-
 def _samples(w=W, h=H, centre=CENTRE, normal=NORMAL, ex=EX, ey=EY, probes=PROBES, pix_deg=PIX_DEG,
              lamp_y=LAMP_Y, wall_y=WALL_Y):
     """The probes' pixels about the lamp (gnomonic grid of pix_deg steps, 4 lamp radii wide)."""
-    a = math.radians(pix_deg)
-    o_all, d_all, y_all, sa_all, f_all = [], [], [], [], []
-    for k, p in enumerate(probes):
-        wv = centre - p
-        dist = float(np.linalg.norm(wv))
-        wv = wv / dist
-        u, v = perp_frame(wv)
-        m = int(math.ceil(2.0 * math.hypot(w, h) / dist / a))
-        gu, gv = (g.ravel() for g in np.meshgrid(np.arange(-m, m + 1) * a, np.arange(-m, m + 1) * a))
-
-        def dirs(du, dv, gu=gu, gv=gv, wv=wv, u=u, v=v):
-            d = wv[None] + np.tan(gu + du * a)[:, None] * u + np.tan(gv + dv * a)[:, None] * v
-            return d / np.linalg.norm(d, axis=1, keepdims=True)
-
-        o = np.repeat(p[None], gu.size, 0)
-        offs = (np.arange(SUB) + 0.5) / SUB - 0.5
-        cov = sum(_on_lamp(o, dirs(du, dv), w, h, centre, normal, ex, ey) for du in offs for dv in offs) / SUB ** 2
-        tu, tv = np.tan(gu), np.tan(gv)
-        sa = a * a / (np.cos(gu) ** 2 * np.cos(gv) ** 2) / (1 + tu * tu + tv * tv) ** 1.5
-        o_all.append(o)
-        d_all.append(dirs(0.0, 0.0))
-        y_all.append(cov * lamp_y + (1 - cov) * wall_y)
-        sa_all.append(sa)
-        f_all.append(np.full(gu.size, k))
-    y = np.concatenate(y_all)
-    return SimpleNamespace(origins=np.concatenate(o_all), dirs=np.concatenate(d_all),
-                           radiance=np.repeat(y[:, None], 3, axis=1), solid_angle=np.concatenate(sa_all),
-                           frame=np.concatenate(f_all))
+    return rect_lamp_samples(probes, centre, normal, ex, ey, w, h, pix_deg=pix_deg, lamp_y=lamp_y,
+                             surround_y=wall_y, sub=SUB, reach=2.0)
 
 
 @pytest.fixture(scope="module")
