@@ -87,12 +87,15 @@ MIN_COS = 0.2
 
 @dataclass(frozen=True)
 class Coverage:
-    """The per-view coverage areas of a planar light (m^2), their median and spread."""
+    """The per-view coverage areas of a planar light (m^2), their median and spread, and where
+    the light's level came from (``interior``: its pixels wholly inside; ``fitted``: the fit's,
+    :data:`COVERAGE_AT_FITTED_LEVEL`; ``given``: the caller's)."""
 
     per_view: NDArray
     median: float
     spread: float
     surround: float
+    level: str = "interior"
 
     @property
     def agree(self) -> bool:
@@ -107,17 +110,18 @@ def _outside(shape: str, a: NDArray, b: NDArray, half_w: float, half_h: float, r
 
 
 def coverage_area(smp: SampleSet, shape: str, centre: NDArray, n: NDArray, ex: NDArray, ey: NDArray,
-                  w: float, hgt: float, r: float, y_light: float | None = None, full_clip: bool = True
-                  ) -> Coverage | None:
+                  w: float, hgt: float, r: float, y_light: float | None = None, *,
+                  y_fitted: float | None = None) -> Coverage | None:
     """The light's area per view from its pixels' coverage; None when too few views measure it.
 
     ``n`` is the emission direction (the views' rays arrive against it), ``ex``/``ey`` the
     outline's axes (a rect's width and height), ``r`` a disk's radius, ``y_light`` the light's
     luminance (None: the median of the pixels wholly inside the outline, at least
-    MIN_VIEW_PIXELS of them). ``full_clip=False`` lets a pixel brighter than ``y_light`` count
-    more than its footprint: the sum is then the pixels' excess flux over ``y_light - surround``,
-    which keeps the power of a light whose ``y_light`` is a fit's estimate. Uses the unclaimed
-    valid samples (:meth:`SampleSet.near`).
+    MIN_VIEW_PIXELS of them). ``y_fitted``, the fit's luminance, stands in where fewer pixels
+    lie wholly inside (:data:`COVERAGE_AT_FITTED_LEVEL`); a pixel brighter than it then counts
+    more than its footprint (no clip at full coverage), so that the sum is the pixels' excess
+    flux over ``y_fitted - surround`` and keeps the light's power. Uses the unclaimed valid
+    samples (:meth:`SampleSet.near`).
     """
     n = np.asarray(n, np.float64)
     reach = (r if shape == "disk" else 0.5 * math.hypot(w, hgt))
@@ -139,11 +143,15 @@ def coverage_area(smp: SampleSet, shape: str, centre: NDArray, n: NDArray, ex: N
         return None
     y = rays.y[sel]
     y_s = float(np.median(y[ring]))
+    level, full_clip = "given", True
     if y_light is None:
         interior = out <= -side
-        if np.count_nonzero(interior) < MIN_VIEW_PIXELS:
+        if np.count_nonzero(interior) >= MIN_VIEW_PIXELS:
+            y_light, level = float(np.median(y[interior])), "interior"
+        elif y_fitted is not None:      # too few pixels wholly inside: the fit's level, its power kept
+            y_light, level, full_clip = float(y_fitted), "fitted", False
+        else:
             return None
-        y_light = float(np.median(y[interior]))
     if y_light <= y_s:
         return None
     frames = smp.frame[rays.idx[sel]]
@@ -163,7 +171,7 @@ def coverage_area(smp: SampleSet, shape: str, centre: NDArray, n: NDArray, ex: N
     per_view = np.asarray(areas)
     med = float(np.median(per_view))
     q1, q3 = np.percentile(per_view, [25, 75])
-    return Coverage(per_view, med, float((q3 - q1) / med) if med > 0 else float("inf"), y_s)
+    return Coverage(per_view, med, float((q3 - q1) / med) if med > 0 else float("inf"), y_s, level)
 
 
 def rescaled_to_coverage(light: AreaLight, smp: SampleSet) -> AreaLight:
@@ -177,25 +185,24 @@ def rescaled_to_coverage(light: AreaLight, smp: SampleSet) -> AreaLight:
     centre = m[:3, 3]
     y_fit = float(np.asarray(light.radiance, np.float64) @ np.asarray(smp.weights, np.float64))
     at_fit = COVERAGE_AT_FITTED_LEVEL and "flux-radiance" not in light.flags and y_fit > 0
-    covs = []
-    for plane, (n, ex, ey) in _planes(m):
-        cov, level = coverage_area(smp, light.shape, centre, n, ex, ey, light.width, light.height, light.radius), "interior"
-        if cov is None and at_fit:      # too few pixels wholly inside: its fitted level
-            cov, level = coverage_area(smp, light.shape, centre, n, ex, ey, light.width, light.height,
-                                       light.radius, y_light=y_fit, full_clip=False), "fitted"
+    planes = dict(_planes(m))
+    covs = {}
+    for plane, (n, ex, ey) in planes.items():
+        cov = coverage_area(smp, light.shape, centre, n, ex, ey, light.width, light.height, light.radius,
+                            y_fitted=y_fit if at_fit else None)
         if cov is not None:
-            covs.append((cov.spread, plane, cov, level))
+            covs[plane] = cov
+    fitted_spread = covs["fitted"].spread if "fitted" in covs else math.inf
+    if "tilted-level" in covs and not (fitted_spread > AGREE_SPREAD and covs["tilted-level"].agree):
+        del covs["tilted-level"]        # beyond FACE_SNAP_DEG only where the fitted plane's views disagree
     fitted = light.width * light.height if light.shape == "rect" else math.pi * light.radius ** 2
     if not covs or fitted <= 0:
         return light
-    fitted_spread = next((q[0] for q in covs if q[1] == "fitted"), math.inf)
-    covs = [q for q in covs if q[1] != "tilted-level" or (fitted_spread > AGREE_SPREAD and q[2].agree)]
-    if not covs:
-        return light
-    _, plane, cov, level = min(covs, key=lambda q: q[0])
+    plane = min(covs, key=lambda q: covs[q].spread)
+    cov = covs[plane]
     stats = {**light.stats, "coverage": {"area_m2": cov.median, "fitted_area_m2": fitted, "spread": cov.spread,
                                          "views": int(cov.per_view.size), "surround": cov.surround, "plane": plane,
-                                         "level": level}}
+                                         "level": cov.level}}
     ratio = cov.median / fitted
     if not cov.agree or not (1.0 / MAX_AREA_RATIO <= ratio <= MAX_AREA_RATIO):
         return replace(light, stats=stats)
@@ -203,11 +210,11 @@ def rescaled_to_coverage(light: AreaLight, smp: SampleSet) -> AreaLight:
     flags = (*light.flags, "extent-coverage")
     wfl = m
     if plane != "fitted" and TURN_TO_LEVEL:      # onto the plane on which its views agree
-        n2, ex2, ey2 = dict(_planes(m))[plane]
+        n2, ex2, _ = planes[plane]
         wfl = m.copy()
         wfl[:3, 0], wfl[:3, 1], wfl[:3, 2] = ex2, np.cross(-n2, ex2), -n2
         flags = (*flags, "levelled-by-coverage")
-        turned = math.degrees(math.acos(min(1.0, abs(float(n2 @ (-m[:3, 2] / np.linalg.norm(m[:3, 2])))))))
+        turned = math.degrees(math.acos(min(1.0, abs(float(n2 @ planes["fitted"][0])))))
         stats["coverage"].update(turned_deg=turned, fitted_spread=fitted_spread)
     out = replace(light, world_from_light=wfl, width=light.width * k, height=light.height * k,
                   radius=light.radius * k, stats=stats, flags=tuple(dict.fromkeys(flags)))
